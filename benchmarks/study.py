@@ -7,8 +7,8 @@ A study spec is a TOML file (``benchmarks/studies/*.toml``)::
     base = "default"                 # a scenes/library spec name, or a path (relative to this file)
     seed = 7                         # the study's seed: every trial's seed derives from it
     trials = 50                      # seeded Monte Carlo trials per cell
-    calibrators = ["zhang", "opencv", "mrcal"]
-    detectors = ["oracle"]           # "oracle" (true corners + noise, no rendering), "sb", "classic"
+    calibrators = ["zhang", "opencv", "mrcal"]   # or entry points, or "cmd:PROGRAM {observations} {output}"
+    detectors = ["oracle"]           # "oracle" (true corners + noise, no rendering), "sb", "classic", plug-ins
     oracle_sigma_px = 0.2            # oracle corner noise when it is not swept, pixels
     truth = "spec"                   # "spec": poses from the dataset spec; "zhang1999": the paper's planes
 
@@ -293,13 +293,15 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
 
     calibrators = _str_list(data, "calibrators", where, ["zhang"])
     known = _known_methods()
-    bad = [c for c in calibrators if c not in known]
+    bad = [c for c in calibrators if c not in known and not _plugin(c, "calibrator", where)]
     if bad:
-        raise StudyError(f"{where}: calibrators: unknown calibrator {bad[0]!r} (known: {sorted(known)})")
+        raise StudyError(f"{where}: calibrators: unknown calibrator {bad[0]!r} (known: {sorted(known)}, "
+                         "zhangbench.calibrators entry points, cmd:'PROGRAM {observations} {output}')")
     detectors = _str_list(data, "detectors", where, ["oracle"])
-    bad = [d for d in detectors if d not in DETECTORS]
+    bad = [d for d in detectors if d not in DETECTORS and not _plugin(d, "detector", where)]
     if bad:
-        raise StudyError(f"{where}: detectors: unknown detector {bad[0]!r} (known: {list(DETECTORS)})")
+        raise StudyError(f"{where}: detectors: unknown detector {bad[0]!r} (known: {list(DETECTORS)}, "
+                         "zhangbench.detectors entry points, cmd:'PROGRAM {image} {output}')")
 
     sigma = data.get("oracle_sigma_px", 0.2)
     if not _is_number(sigma) or sigma < 0:
@@ -447,6 +449,22 @@ def _known_methods() -> set[str]:
     if names is not None:
         known |= set(names)
     return known
+
+
+def _plugin(name: str, kind: str, where: str) -> bool:
+    """Whether ``name`` is a plug-in calibrator/detector (:mod:`calib.plugins`); a malformed cmd: raises."""
+    from calib import plugins  # noqa: PLC0415
+
+    if plugins.is_command(name):
+        ph, req = ((plugins.CALIBRATOR_PLACEHOLDERS, ("observations", "output")) if kind == "calibrator"
+                   else (plugins.DETECTOR_PLACEHOLDERS, ("image", "output")))
+        try:
+            plugins.parse_command(name, ph, req)
+        except plugins.PluginError as exc:
+            raise StudyError(f"{where}: {kind}s: {exc}") from None
+        return True
+    names = plugins.calibrator_names() if kind == "calibrator" else plugins.detector_names()
+    return name in names
 
 
 def _load_base(base: str, path: Path | None) -> DatasetSpec:

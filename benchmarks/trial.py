@@ -82,7 +82,7 @@ def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
     out: dict[str, Any] = {}
     results = []
     for method in trial.calibrators:
-        reason = available.get(method, f"calibrator {method!r} is not registered")
+        reason = available.get(method) or _plugin_status(method)
         if reason is not True:
             out[method] = {"status": "unavailable", "error": str(reason), "metrics": {}}
             continue
@@ -110,6 +110,13 @@ def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
         out[a]["metrics"][f"agree_{b}_px"] = rms
         out[b]["metrics"][f"agree_{a}_px"] = rms
     return out, results
+
+
+def _plugin_status(method: str):
+    """True for a plug-in calibrator (entry point or cmd:, :mod:`calib.plugins`), else why it cannot run."""
+    from calib.plugins import is_external_calibrator  # noqa: PLC0415
+
+    return True if is_external_calibrator(method) else f"calibrator {method!r} is not registered"
 
 
 def _availability(avail) -> dict:

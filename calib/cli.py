@@ -29,7 +29,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from calib.registry import METHODS  # noqa: PLC0415
 
     parser.add_argument("source", help="observations file (zhangbench.observations/1 JSON) or a folder of images")
-    parser.add_argument("--method", choices=sorted(METHODS), default="zhang", help="calibrator (default: zhang)")
+    parser.add_argument("--method", default="zhang", metavar="NAME|cmd:'PROG {observations} {output}'",
+                        help=f"calibrator: {', '.join(sorted(METHODS))}, an installed zhangbench.calibrators entry point, "
+                        "or an external program (default: zhang)")
     parser.add_argument("--skew", action="store_true", help="estimate the skew K[0, 1] (not with opencv)")
     parser.add_argument("--radial", type=int, choices=(0, 1, 2, 3), default=3, help="radial coefficients k1..k3 (default 3)")
     parser.add_argument("--no-tangential", action="store_true", help="hold p1 = p2 = 0")

@@ -442,8 +442,7 @@ def detect_dataset(
     from scenes.truth import read_ground_truth
 
     dataset_dir = Path(dataset_dir)
-    if detector not in DETECTORS:
-        raise InputError(f"detector must be one of {list(DETECTORS)}, got {detector!r}")
+    _check_detector(detector, DETECTORS)
     if not dataset_dir.is_dir():
         raise InputError(f"dataset folder not found: {dataset_dir}")
     gt = read_ground_truth(dataset_dir / "ground_truth.json")
@@ -459,6 +458,15 @@ def detect_dataset(
         reasons = "; ".join(f"{n}: {r}" for n, r in dropped[:3])
         raise DetectionError(f"{dataset_dir}: no corners detected in any of the {len(items)} views ({reasons})")
     return DetectedObservations(size, detector_label(detector), views, dropped, len(items))
+
+
+def _check_detector(detector: str, builtin: tuple) -> None:
+    """Refuse a detector that is neither built in nor a plug-in (:mod:`calib.plugins`)."""
+    from calib.plugins import is_external_detector  # noqa: PLC0415
+
+    if detector not in builtin and not is_external_detector(detector):
+        raise InputError(f"detector must be one of {list(builtin)}, an installed zhangbench.detectors entry point "
+                         f"or cmd:'PROGRAM {{image}} {{output}}', got {detector!r}")
 
 
 def _detect_views(items, target, detector, require_orientation, image_size, progress):
@@ -478,6 +486,11 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
     views, dropped = [], []
     first = None
     bar = None
+    external = None
+    if detector not in DETECTORS:  # a plug-in (calib.plugins): entry point or cmd: program
+        from calib.plugins import external_detector  # noqa: PLC0415
+
+        external = external_detector(detector)
     if progress:
         from tqdm import tqdm
 
@@ -495,12 +508,16 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
                     "one camera must have the same size"
                 )
             try:
-                uv = detect_image(img, target, detector, require_orientation=require_orientation)
+                if external is None:
+                    uv, ids = detect_image(img, target, detector, require_orientation=require_orientation), None
+                else:
+                    uv, ids = external(path, img, target)
             except DetectionError as exc:
                 dropped.append((name, str(exc)))
                 warnings.warn(f"{path}: view {name!r} dropped: {exc}", DetectionWarning, stacklevel=3)
             else:
-                views.append(ViewObservation(name, target.object_points(), uv))
+                obj = target.object_points() if ids is None else target.object_points()[ids]
+                views.append(ViewObservation(name, obj, uv))
             if bar is not None:
                 bar.update(1)
     finally:
@@ -548,8 +565,7 @@ def detect_image_folder(
     if not folder.is_dir():
         raise InputError(f"image folder not found: {folder}")
     target = Chessboard(int(cols), int(rows), float(square_m))
-    if detector not in IMAGE_DETECTORS:
-        raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
+    _check_detector(detector, IMAGE_DETECTORS)
     paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
     if not paths:
         raise InputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")

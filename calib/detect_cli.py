@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import re
 import sys
 import time
 import warnings
@@ -31,9 +32,10 @@ def _sigma(text: str) -> float:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", help="dataset folder (ground_truth.json, images/<view>.png)")
     parser.add_argument(
-        "--detector", choices=["sb", "classic", "oracle"], default="sb",
+        "--detector", default="sb", metavar="sb|classic|oracle|NAME|cmd:'PROG {image} {output}'",
         help="sb: findChessboardCornersSB; classic: findChessboardCorners + cornerSubPix; "
-        "oracle: true corners + Gaussian noise (no images). Default: sb",
+        "oracle: true corners + Gaussian noise (no images); an installed zhangbench.detectors entry point; "
+        "or an external program writing a zhangbench.corners/1 file. Default: sb",
     )
     parser.add_argument("--sigma", type=_sigma, default=0.0, metavar="PX", help="oracle noise per coordinate, pixels (default 0)")
     parser.add_argument("--seed", type=int, default=0, help="oracle noise seed (default 0)")
@@ -50,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     if args.detector != "oracle" and args.sigma:
         raise InputError(f"--sigma applies to --detector oracle only (got --detector {args.detector})")
     dataset = Path(args.dataset)
-    out = Path(args.output) if args.output else dataset / f"observations_{args.detector}.json"
+    label = args.detector if re.fullmatch(r"[\w.-]+", args.detector) else "cmd"  # cmd: programs: no path in a file name
+    out = Path(args.output) if args.output else dataset / f"observations_{label}.json"
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DetectionWarning)  # reported below, once per view

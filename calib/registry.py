@@ -113,7 +113,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     Parameters
     ----------
     method : str
-        A key of :data:`METHODS`.
+        A key of :data:`METHODS`, an entry point of ``zhangbench.calibrators``
+        or ``cmd:PROGRAM {observations} {output}`` (:mod:`calib.plugins`).
     observations : Observations
     model : dict, optional
         Flags of :data:`calib.result.DEFAULT_MODEL`.
@@ -130,7 +131,12 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         Whatever the calibrator refuses (e.g. :class:`calib.zhang.CalibrationError`).
     """
     if method not in METHODS:
-        raise RegistryError(f"unknown calibration method {method!r}; known: {', '.join(METHODS)}")
+        from calib import plugins  # noqa: PLC0415 (entry points and cmd: programs)
+
+        if plugins.is_external_calibrator(method):
+            return plugins.calibrate_external(method, observations, check_model(model))
+        raise RegistryError(f"unknown calibration method {method!r}; known: {', '.join(METHODS)}, installed "
+                            f"zhangbench.calibrators entry points, or cmd:'PROGRAM {{observations}} {{output}}'")
     full = check_model(model)
     entry = METHODS[method]
     if entry.available is not None:

@@ -1,0 +1,457 @@
+"""Calibrators and detectors from outside the repository: Python entry points and external programs.
+
+Two ways in, for calibrators and for detectors alike.
+
+Python entry points
+    A package declares, in its ``pyproject.toml``::
+
+        [project.entry-points."zhangbench.calibrators"]
+        mycal = "mypkg.calib:calibrate"          # f(observations, model) -> CalibrationResult
+
+        [project.entry-points."zhangbench.detectors"]
+        mydet = "mypkg.corners:detect"           # f(image, target) -> (N, 2) ndarray or (uv, ids)
+
+    and ``mycal`` / ``mydet`` are then accepted wherever a calibrator or
+    detector name is (``--method``, ``--detector``, a study's lists). The
+    calibrator's signature is the built-ins' (:data:`calib.registry.METHODS`):
+    it receives :class:`calib.observations.Observations` and the model flags
+    (a dict of :data:`calib.result.DEFAULT_MODEL`) and returns a
+    :class:`calib.result.CalibrationResult` (or the ``zhangbench.calibration/1``
+    JSON object as a dict). The detector's is :func:`calib.detect.detect_image`'s
+    without the detector name: ``(image (H, W[, 3]) ndarray, target
+    scenes.target.Chessboard)`` returning the image points, pixels, in the
+    board's object-point order (or ``(uv (M, 2), ids (M,))`` for the corners
+    it saw, ids indexing ``target.object_points()``); it raises
+    :class:`calib.detect.DetectionError` when the board is not in the image.
+
+External programs (``cmd:``)
+    ``cmd:PROGRAM ARGS...`` with placeholders, split with :func:`shlex.split`
+    and run without a shell. Calibrators::
+
+        cmd:python mycal.py {observations} {output}
+
+    reads our observations JSON (``zhangbench.observations/1``) and writes our
+    calibration JSON (``zhangbench.calibration/1``). Detectors::
+
+        cmd:python mydet.py {image} {output} {cols} {rows}
+
+    reads one image and writes a corners JSON (:data:`CORNERS_FORMAT`)::
+
+        {"format": "zhangbench.corners/1", "image_points": [[u, v], ...]}
+
+    ``image_points`` in pixels (:mod:`scenes.conventions`: integers at pixel
+    centres), in the board's object-point order (x fastest, index
+    ``r * cols + c``); with ``"ids": [i, ...]`` (indices into that order, one
+    per point) for a partial board. A board that is not in the image is
+    ``{"format": "zhangbench.corners/1", "found": false, "reason": "..."}``:
+    that view is dropped, as with the built-in detectors.
+
+    Placeholders: ``{observations}``, ``{output}`` (calibrators); ``{image}``,
+    ``{output}``, ``{target}`` (a JSON file with the target object), ``{cols}``,
+    ``{rows}``, ``{square}`` (detectors); ``{model}`` (a JSON file with the model flags,
+    calibrators); ``{python}`` (this Python) for both. ``{output}`` is
+    a path in a fresh temporary folder; the program must write it. The time
+    limit is :data:`DEFAULT_TIMEOUT_S`, or ``cmd[timeout=SECONDS]:...``.
+
+A broken plug-in (it cannot be imported, exits non-zero, runs out of time,
+writes no file or a wrong one, or puts NaN in it) raises :class:`PluginError`
+with the reason, which a study records as that trial's failure.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import json
+import math
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from scenes.errors import InputError
+
+CALIBRATOR_GROUP = "zhangbench.calibrators"
+DETECTOR_GROUP = "zhangbench.detectors"
+CORNERS_FORMAT = "zhangbench.corners/1"
+#: Time limit of an external program, seconds (``cmd[timeout=S]:...`` sets another).
+DEFAULT_TIMEOUT_S = 120.0
+#: Lines of the program's stderr quoted in an error.
+STDERR_LINES = 12
+
+CALIBRATOR_PLACEHOLDERS = ("observations", "output", "model", "python")
+DETECTOR_PLACEHOLDERS = ("image", "output", "target", "cols", "rows", "square", "python")
+
+#: ``{name}``; other braces (a JSON argument, Python code) are left as they are.
+_PLACEHOLDER = re.compile(r"\{([A-Za-z_]\w*)\}")
+_CMD = re.compile(r"cmd(?:\[timeout=(?P<timeout>[0-9.eE+-]+)\])?:(?P<command>.*)", re.S)
+
+
+class PluginError(InputError):
+    """A plug-in that cannot be loaded, fails, or returns something that is not valid; the message says which and why."""
+
+
+# ----------------------------------------------------------------- entry points
+
+
+def entry_points(group: str) -> dict[str, Any]:
+    """``{name: EntryPoint}`` of an entry-point group (:data:`CALIBRATOR_GROUP`, :data:`DETECTOR_GROUP`)."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=group)}
+
+
+def load_entry_point(group: str, name: str) -> Callable:
+    """The callable an entry point names; a missing or broken one raises :class:`PluginError`."""
+    eps = entry_points(group)
+    if name not in eps:
+        raise PluginError(f"no entry point {name!r} in group {group!r}")
+    ep = eps[name]
+    try:
+        obj = ep.load()
+    except Exception as exc:  # noqa: BLE001 (any import failure of a user's package is a plug-in error)
+        raise PluginError(f"entry point {name!r} ({ep.value}) cannot be loaded: {type(exc).__name__}: {exc}") from None
+    if not callable(obj):
+        raise PluginError(f"entry point {name!r} ({ep.value}) is not callable")
+    return obj
+
+
+# -------------------------------------------------------------------- commands
+
+
+def is_command(name: str) -> bool:
+    """Whether ``name`` is a ``cmd:`` external program."""
+    return isinstance(name, str) and (name.startswith("cmd:") or name.startswith("cmd["))
+
+
+def parse_command(name: str, placeholders: tuple[str, ...], required: tuple[str, ...]) -> tuple[list[str], float]:
+    """Split ``cmd[timeout=S]:PROGRAM ARGS`` into an argument list (placeholders still in it) and a time limit.
+
+    Raises
+    ------
+    PluginError
+        Empty command, unbalanced quotes, an unknown or missing placeholder, a bad time limit.
+    """
+    m = _CMD.fullmatch(name)
+    if m is None:
+        raise PluginError(f"{short_name(name)!r} is not an external program (expected cmd:'PROGRAM ARGS')")
+    timeout = DEFAULT_TIMEOUT_S
+    if m.group("timeout") is not None:
+        try:
+            timeout = float(m.group("timeout"))
+        except ValueError:
+            timeout = math.nan
+        if not math.isfinite(timeout) or timeout <= 0:
+            raise PluginError(f"{short_name(name)!r}: timeout must be a positive number of seconds, got {m.group('timeout')!r}")
+    try:
+        argv = shlex.split(m.group("command"))
+    except ValueError as exc:
+        raise PluginError(f"{short_name(name)!r}: cannot split the command line ({exc})") from None
+    if not argv:
+        raise PluginError(f"{short_name(name)!r}: empty command")
+    used = set()
+    for arg in argv:
+        for field in _PLACEHOLDER.findall(arg):
+            if field not in placeholders:
+                raise PluginError(f"{short_name(name)!r}: unknown placeholder {{{field}}} (known: {', '.join('{' + p + '}' for p in placeholders)})")
+            used.add(field)
+    missing = [p for p in required if p not in used]
+    if missing:
+        raise PluginError(f"{short_name(name)!r}: the command must contain {', '.join('{' + p + '}' for p in missing)}")
+    return argv, timeout
+
+
+def _substitute(argv: list[str], values: dict[str, str]) -> list[str]:
+    return [_PLACEHOLDER.sub(lambda m: values[m.group(1)], a) for a in argv]
+
+
+def _stderr_tail(text: str) -> str:
+    lines = [ln for ln in (text or "").strip().splitlines() if ln.strip()]
+    if not lines:
+        return "(no stderr)"
+    tail = lines[-STDERR_LINES:]
+    return "stderr: " + " | ".join(tail)
+
+
+def short_name(name: str, width: int = 72) -> str:
+    """``name`` cut to ``width`` characters for messages (a cmd: line can be long)."""
+    name = " ".join(name.split())
+    return name if len(name) <= width else name[: width - 3] + "..."
+
+
+def run_command(name: str, argv: list[str], timeout_s: float, output: Path) -> Any:
+    """Run an external program (no shell) and read the JSON it wrote to ``output``.
+
+    Raises
+    ------
+    PluginError
+        The program is not found, exits non-zero or is killed, exceeds
+        ``timeout_s``, writes nothing or no valid JSON; the message quotes the
+        end of its stderr.
+    """
+    try:
+        # Its own session, so a time-out kills whatever the program started too.
+        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, errors="replace", start_new_session=True)
+    except FileNotFoundError:
+        raise PluginError(f"{name}: program not found: {argv[0]!r}") from None
+    except PermissionError:
+        raise PluginError(f"{name}: program is not executable: {argv[0]!r}") from None
+    try:
+        _, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        _, err = proc.communicate()
+        raise PluginError(f"{name}: timed out after {timeout_s:g} s (killed); {_stderr_tail(err)}") from None
+    except BaseException:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait()
+        raise
+    if proc.returncode != 0:
+        how = f"killed by signal {-proc.returncode}" if proc.returncode < 0 else f"exit status {proc.returncode}"
+        raise PluginError(f"{name}: failed ({how}); {_stderr_tail(err)}")
+    if not output.is_file():
+        raise PluginError(f"{name}: exited 0 but wrote no output file ({{output}}); {_stderr_tail(err)}")
+    try:
+        return json.loads(output.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise PluginError(f"{name}: the output file is not valid JSON ({exc})") from None
+
+
+# ------------------------------------------------------------------ validation
+
+
+def check_result(result: Any, name: str, n_views: int | None = None):
+    """A :class:`CalibrationResult` from whatever a plug-in returned, checked for finiteness.
+
+    Raises
+    ------
+    PluginError
+        Not a result (or its JSON), a field missing or not finite (NaN, inf).
+    """
+    from calib.result import CalibrationFileError, CalibrationResult  # noqa: PLC0415
+
+    if isinstance(result, dict):
+        try:
+            result = CalibrationResult.from_json(_no_nan_constants(result, name), where=f"{name}: output")
+        except CalibrationFileError as exc:
+            raise PluginError(str(exc)) from None
+    if not isinstance(result, CalibrationResult):
+        raise PluginError(f"{name}: returned {type(result).__name__}, expected a CalibrationResult (or its JSON)")
+    if not math.isfinite(float(result.rms)):
+        raise PluginError(f"{name}: rms_px is not finite ({result.rms})")
+    for i, (r, t) in enumerate(zip(result.rvecs, result.tvecs)):
+        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
+            raise PluginError(f"{name}: view {i} ({result.view_names[i]!r}): rvec/tvec not finite")
+    if n_views is not None and len(result.view_names) != n_views:
+        raise PluginError(f"{name}: returned {len(result.view_names)} views, the observations have {n_views}")
+    return result
+
+
+def _named(result, method: str):
+    """``result`` under the name it was called by (scores and agreements key on it); its own name goes to ``message``."""
+    if result.method != method:
+        result.message = f"[{result.method}] {result.message}".strip()
+        result.method = method
+    return result
+
+
+def _no_nan_constants(obj: Any, name: str) -> Any:
+    """``obj`` unchanged; raises when a number in it is NaN or infinite (JSON's ``NaN`` extension)."""
+    def walk(x, path):
+        if isinstance(x, float) and not math.isfinite(x):
+            raise PluginError(f"{name}: output field {path} is {x} (not a finite number)")
+        if isinstance(x, dict):
+            for k, v in x.items():
+                walk(v, f"{path}.{k}" if path else str(k))
+        elif isinstance(x, list):
+            for i, v in enumerate(x):
+                walk(v, f"{path}[{i}]")
+    walk(obj, "")
+    return obj
+
+
+# ----------------------------------------------------------------- calibrators
+
+
+def calibrator_names() -> list[str]:
+    """Names of the calibrators installed as entry points."""
+    try:
+        return sorted(entry_points(CALIBRATOR_GROUP))
+    except Exception:  # noqa: BLE001 (broken metadata must not break the built-ins)
+        return []
+
+
+def is_external_calibrator(method: str) -> bool:
+    return is_command(method) or method in calibrator_names()
+
+
+def calibrate_external(method: str, observations, model: dict):
+    """Calibrate with an entry-point calibrator or a ``cmd:`` program.
+
+    Parameters
+    ----------
+    method : str
+        An entry-point name of :data:`CALIBRATOR_GROUP`, or ``cmd:...``.
+    observations : calib.observations.Observations
+    model : dict
+        Complete model flags (:func:`calib.registry.check_model`).
+
+    Returns
+    -------
+    CalibrationResult
+        Checked by :func:`check_result`; its ``method`` is ``method`` (the
+        plug-in's own name, if another, starts ``message``).
+    """
+    if is_command(method):
+        return _calibrate_command(method, observations, model)
+    fn = load_entry_point(CALIBRATOR_GROUP, method)
+    try:
+        result = fn(observations, dict(model))
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001
+        raise PluginError(f"calibrator {method!r} raised {type(exc).__name__}: {exc}") from None
+    return _named(check_result(result, f"calibrator {method!r}", len(observations.views)), method)
+
+
+def _calibrate_command(method: str, observations, model: dict):
+    from calib.observations import write_observations  # noqa: PLC0415
+
+    argv, timeout = parse_command(method, CALIBRATOR_PLACEHOLDERS, ("observations", "output"))
+    with tempfile.TemporaryDirectory(prefix="zhangbench-cmd-") as tmp:
+        tmp = Path(tmp)
+        obs_path = write_observations(tmp / "observations.json", observations)
+        model_path = tmp / "model.json"
+        model_path.write_text(json.dumps(model), encoding="utf-8")
+        out = tmp / "calibration.json"
+        values = {"observations": str(obs_path), "output": str(out), "model": str(model_path), "python": sys.executable}
+        obj = run_command(short_name(method), _substitute(argv, values), timeout, out)
+    return _named(check_result(obj, short_name(method), len(observations.views)), method)
+
+
+# ------------------------------------------------------------------- detectors
+
+
+def detector_names() -> list[str]:
+    """Names of the detectors installed as entry points."""
+    try:
+        return sorted(entry_points(DETECTOR_GROUP))
+    except Exception:  # noqa: BLE001
+        return []
+
+
+def is_external_detector(name: str) -> bool:
+    return is_command(name) or name in detector_names()
+
+
+def external_detector(name: str) -> Callable:
+    """A function ``detect(image_path, image, target) -> (uv (M, 2), ids (M,))`` for an external detector.
+
+    The returned function raises :class:`calib.detect.DetectionError` for a
+    view without the board (a dropped view) and :class:`PluginError` for a
+    broken detector (which fails the whole detection).
+    """
+    if is_command(name):
+        argv, timeout = parse_command(name, DETECTOR_PLACEHOLDERS, ("image", "output"))
+
+        def detect(path, image, target):
+            with tempfile.TemporaryDirectory(prefix="zhangbench-cmd-") as tmp:
+                tmp = Path(tmp)
+                target_path = tmp / "target.json"
+                target_path.write_text(json.dumps(_target_json(target)), encoding="utf-8")
+                out = tmp / "corners.json"
+                values = {"image": str(Path(path).resolve()), "output": str(out), "target": str(target_path),
+                          "cols": str(target.cols), "rows": str(target.rows), "square": repr(float(target.square_m)),
+                          "python": sys.executable}
+                obj = run_command(f"{short_name(name)} on {Path(path).name}", _substitute(argv, values), timeout, out)
+            return read_corners(obj, target, f"{short_name(name)} on {Path(path).name}")
+
+        return detect
+
+    fn = load_entry_point(DETECTOR_GROUP, name)
+
+    def detect(path, image, target):
+        from calib.detect import DetectionError  # noqa: PLC0415
+
+        try:
+            out = fn(image, target)
+        except DetectionError:
+            raise
+        except Exception as exc:  # noqa: BLE001
+            raise PluginError(f"detector {name!r} raised {type(exc).__name__}: {exc}") from None
+        if isinstance(out, tuple) and len(out) == 2:
+            obj = {"format": CORNERS_FORMAT, "image_points": np.asarray(out[0], float).tolist(),
+                   "ids": np.asarray(out[1]).tolist()}
+        else:
+            obj = {"format": CORNERS_FORMAT, "image_points": np.asarray(out, float).tolist()}
+        return read_corners(obj, target, f"detector {name!r}: {Path(path).name}")
+
+    return detect
+
+
+def _target_json(target) -> dict:
+    if hasattr(target, "to_json"):
+        return target.to_json()
+    return {"type": "chessboard", "cols": target.cols, "rows": target.rows, "square": target.square_m}
+
+
+def read_corners(obj: Any, target, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a corners object (:data:`CORNERS_FORMAT`).
+
+    Returns
+    -------
+    uv : (M, 2) ndarray, pixels
+    ids : (M,) ndarray of int
+        Indices into ``target.object_points()``.
+
+    Raises
+    ------
+    calib.detect.DetectionError
+        ``"found": false`` (the view is dropped, with the program's reason).
+    PluginError
+        Anything else that is not a valid corners object.
+    """
+    from calib.detect import DetectionError  # noqa: PLC0415
+
+    if not isinstance(obj, dict) or obj.get("format") != CORNERS_FORMAT:
+        got = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
+        raise PluginError(f"{where}: output must be a JSON object with \"format\": {CORNERS_FORMAT!r}, got {got!r}")
+    if obj.get("found", True) is False:
+        raise DetectionError(f"{where}: board not found ({obj.get('reason', 'no reason given')})")
+    pts = obj.get("image_points")
+    try:
+        uv = np.array(pts, dtype=float)
+    except (TypeError, ValueError):
+        raise PluginError(f"{where}: 'image_points' must be a list of [u, v] pairs") from None
+    if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) == 0:
+        raise PluginError(f"{where}: 'image_points' must be a non-empty list of [u, v] pairs, got shape {list(uv.shape)}")
+    if not np.all(np.isfinite(uv)):
+        bad = int(np.argwhere(~np.isfinite(uv))[0, 0])
+        raise PluginError(f"{where}: image point {bad} is not finite ({uv[bad].tolist()})")
+    n = int(target.n_points)
+    if "ids" in obj:
+        try:
+            ids = np.array(obj["ids"])
+        except (TypeError, ValueError):
+            ids = np.array([None])
+        if ids.ndim != 1 or len(ids) != len(uv) or not np.issubdtype(ids.dtype, np.integer):
+            raise PluginError(f"{where}: 'ids' must be one integer per image point")
+        if ids.min() < 0 or ids.max() >= n or len(set(ids.tolist())) != len(ids):
+            raise PluginError(f"{where}: 'ids' must be distinct indices in 0..{n - 1}")
+    else:
+        if len(uv) != n:
+            raise PluginError(f"{where}: {len(uv)} image points, the board has {n} (give 'ids' for a partial board)")
+        ids = np.arange(n)
+    return uv, ids.astype(int)
