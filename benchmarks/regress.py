@@ -14,17 +14,36 @@ calibrations of a cell may not drop. A calibrator that is unavailable here
 (e.g. mrcal not installed) is reported and skipped, not counted as a regression.
 
 ``zhangbench regress --update`` rewrites the baseline from this run.
-Exit status: 0 no regression, 1 regressions (each named on its own line).
+Exit status: 0 no regression, 1 regressions (each named on its own line),
+2 bad input (a missing or invalid baseline, an unknown study or calibrator).
+
+Anyone's calibrator (``--calibrator``)::
+
+    zhangbench regress --calibrator NAME|cmd:'PROG {observations} {output}' [--detector D]
+                       [--studies regress_oracle,regress_render,MY_STUDY.toml] --baseline FILE [--update]
+                       [--junit FILE] [--summary FILE]
+
+runs the studies with that one calibrator (a registered name, a
+``zhangbench.calibrators`` entry point or a ``cmd:`` program,
+:mod:`calib.plugins`) and, with ``--detector``, that detector in place of the
+rendered studies' own; the baseline is the user's file. Rows are keyed by
+``--label`` (default: the calibrator's name, ``cmd`` for a program), so the
+same baseline serves a checkout at any path. An unavailable calibrator is a
+failure here, not a note. ``--junit`` and ``--summary`` write the checks for
+CI systems (:mod:`benchmarks.regress_report`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
 import shutil
 import sys
 import tempfile
 from pathlib import Path
 
+from scenes.errors import InputError
 from scenes.io import read_json, write_json
 
 from benchmarks.study import load_study
@@ -77,6 +96,17 @@ def configure(parser) -> None:
                         help="render cache folder (default: a fresh one, so the renderer itself is checked too)")
     parser.add_argument("--only", choices=STUDIES, default=None, help="run only this regression study")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--calibrator", default=None, metavar="NAME|cmd:'PROG {observations} {output}'",
+                        help="check this calibrator (yours) against --baseline instead of zhangbench's own")
+    parser.add_argument("--detector", default=None, metavar="NAME|cmd:'PROG {image} {output}'",
+                        help="with --calibrator: the detector of the rendered studies (default: theirs, sb)")
+    parser.add_argument("--studies", default=None, metavar="A,B,STUDY.toml",
+                        help=f"with --calibrator: comma-separated studies (default: {','.join(STUDIES)})")
+    parser.add_argument("--label", default=None,
+                        help="with --calibrator: its name in the baseline (default: the name, or 'cmd' for a program)")
+    parser.add_argument("--junit", default=None, metavar="FILE", help="write JUnit XML: one test case per cell x metric")
+    parser.add_argument("--summary", default=None, metavar="FILE",
+                        help="write a Markdown summary (worst changes first) and FILE's .png plot beside it")
 
 
 def baseline_rows(summary: list[dict], metrics) -> list[dict]:
@@ -98,8 +128,74 @@ def baseline_rows(summary: list[dict], metrics) -> list[dict]:
     return rows
 
 
-def compare(study: str, base_rows: list[dict], new_rows: list[dict], tol: dict) -> tuple[list[str], list[str]]:
-    """Compare a new summary with the baseline's.
+def _with_errors(rows: list[dict], summary: list[dict]) -> list[dict]:
+    """``rows`` with each cell's most common error kinds (for messages; not written to a baseline)."""
+    errors = {(s["cell"], s["detector"], s["calibrator"]): s.get("errors", {}) for s in summary}
+    return [{**r, "errors": errors.get((r["cell"], r["detector"], r["calibrator"]), {})} for r in rows]
+
+
+def checks(study: str, base_rows: list[dict], new_rows: list[dict], tol: dict, unavailable_ok: bool = True) -> list[dict]:
+    """Every comparison of a new summary with the baseline's, one record per cell row and metric.
+
+    Returns
+    -------
+    list of dict
+        ``study, where (cell, detector, calibrator), metric ("ok" for the count
+        of successful calibrations, "cell" for a missing row), baseline, new,
+        limit (None where there is none), status ("pass", "fail", "skip",
+        "improved") and message`` (the line printed for a failure or a note).
+        An unavailable calibrator is a skip, or a failure when
+        ``unavailable_ok`` is False (a user's calibrator must run).
+    """
+    out = []
+    new = {(r["cell"], r["detector"], r["calibrator"]): r for r in new_rows}
+
+    def rec(where, metric, status, message, base=None, value=None, limit=None):
+        out.append({"study": study, "where": where, "metric": metric, "baseline": base, "new": value,
+                    "limit": limit, "status": status, "message": f"{where}: {message}"})
+
+    for b in base_rows:
+        key = (b["cell"], b["detector"], b["calibrator"])
+        where = f"{study} [{', '.join(f'{k}={v}' for k, v in b['factors'].items()) or 'base'}] {b['detector']} {b['calibrator']}"
+        n = new.get(key)
+        if n is None:
+            rec(where, "cell", "fail", "missing from this run")
+            continue
+        if n["unavailable"] and n["ok"] == 0:
+            if not unavailable_ok:
+                rec(where, "ok", "fail", f"calibrator unavailable here ({n['unavailable']} of {n['trials']} trials)",
+                    b["ok"], 0, b["ok"])
+            elif b["ok"]:
+                rec(where, "ok", "skip", "calibrator unavailable here, not compared", b["ok"], 0)
+            continue
+        ok_status = "fail" if n["ok"] < b["ok"] else "pass"
+        rec(where, "ok", ok_status, f"successful calibrations {b['ok']} -> {n['ok']} of {n['trials']}"
+            + (f" ({_first_error(n)})" if ok_status == "fail" and _first_error(n) else ""), b["ok"], n["ok"], b["ok"])
+        for m, bv in b["median"].items():
+            nv = n["median"].get(m)
+            if bv is None or (isinstance(bv, float) and math.isnan(bv)):
+                continue
+            if nv is None or (isinstance(nv, float) and math.isnan(nv)):
+                rec(where, m, "fail", f"{m} missing (baseline {bv:.6g})", bv)
+                continue
+            limit = bv * (1.0 + tol["rel"]) + tol["abs"]
+            if nv > limit:
+                rec(where, m, "fail", f"{m} got worse: {bv:.6g} -> {nv:.6g} (limit {limit:.6g} = baseline x "
+                    f"{1 + tol['rel']:g} + {tol['abs']:g})", bv, nv, limit)
+            elif nv < bv * (1.0 - tol["rel"]) - tol["abs"]:
+                rec(where, m, "improved", f"{m} improved: {bv:.6g} -> {nv:.6g} (consider --update)", bv, nv, limit)
+            else:
+                rec(where, m, "pass", f"{m}: {bv:.6g} -> {nv:.6g} (limit {limit:.6g})", bv, nv, limit)
+    return out
+
+
+def _first_error(row: dict) -> str:
+    errors = row.get("errors") or {}
+    return next(iter(errors), "")
+
+
+def compare(study: str, base_rows: list[dict], new_rows: list[dict], tol: dict, unavailable_ok: bool = True) -> tuple[list[str], list[str]]:
+    """Compare a new summary with the baseline's (:func:`checks` as lines).
 
     Returns
     -------
@@ -108,36 +204,9 @@ def compare(study: str, base_rows: list[dict], new_rows: list[dict], tol: dict) 
     notes : list of str
         Skipped comparisons (unavailable calibrators, missing cells) and improvements.
     """
-    regressions, notes = [], []
-    new = {(r["cell"], r["detector"], r["calibrator"]): r for r in new_rows}
-    for b in base_rows:
-        key = (b["cell"], b["detector"], b["calibrator"])
-        where = f"{study} [{', '.join(f'{k}={v}' for k, v in b['factors'].items()) or 'base'}] {b['detector']} {b['calibrator']}"
-        n = new.get(key)
-        if n is None:
-            regressions.append(f"{where}: missing from this run")
-            continue
-        if n["unavailable"] and n["ok"] == 0:
-            if b["ok"]:
-                notes.append(f"{where}: calibrator unavailable here, not compared")
-            continue
-        if n["ok"] < b["ok"]:
-            regressions.append(f"{where}: successful calibrations {b['ok']} -> {n['ok']} of {n['trials']}")
-        for m, bv in b["median"].items():
-            nv = n["median"].get(m)
-            if bv is None or (isinstance(bv, float) and math.isnan(bv)):
-                continue
-            if nv is None or (isinstance(nv, float) and math.isnan(nv)):
-                regressions.append(f"{where}: {m} missing (baseline {bv:.6g})")
-                continue
-            limit = bv * (1.0 + tol["rel"]) + tol["abs"]
-            if nv > limit:
-                regressions.append(
-                    f"{where}: {m} got worse: {bv:.6g} -> {nv:.6g} (limit {limit:.6g} = baseline x {1 + tol['rel']:g} + {tol['abs']:g})"
-                )
-            elif nv < bv * (1.0 - tol["rel"]) - tol["abs"]:
-                notes.append(f"{where}: {m} improved: {bv:.6g} -> {nv:.6g} (consider --update)")
-    return regressions, notes
+    recs = checks(study, base_rows, new_rows, tol, unavailable_ok)
+    return ([r["message"] for r in recs if r["status"] == "fail"],
+            [r["message"] for r in recs if r["status"] in ("skip", "improved")])
 
 
 def run_regression(out_root: Path, workers=None, cache_dir=None, only=None, progress=True) -> dict:
@@ -158,7 +227,8 @@ def run_regression(out_root: Path, workers=None, cache_dir=None, only=None, prog
     return out
 
 
-def run(args) -> int:
+def _run_own(args) -> int:
+    """``zhangbench regress`` without ``--calibrator``: zhangbench's calibrators against the committed baseline."""
     path = Path(args.baseline)
     base = None
     if not args.update:  # check the baseline before spending a minute on the studies
@@ -192,25 +262,229 @@ def run(args) -> int:
         })
         print(f"zhangbench regress: baseline written to {path}")
         return 0
-    regressions, notes = [], []
+    return report_checks(evaluate(base, new), path, junit=args.junit, summary=args.summary)
+
+
+# ------------------------------------------------------------ anyone's calibrator
+
+#: Metrics and tolerances of a user's study (not one of :data:`STUDIES`), by kind: oracle corners or rendered.
+KIND_METRICS = {"oracle": METRICS["regress_oracle"], "render": METRICS["regress_render"]}
+KIND_TOLERANCES = {"oracle": TOLERANCES["regress_oracle"], "render": TOLERANCES["regress_render"]}
+
+
+def study_kind(study) -> str:
+    """``"oracle"`` for an oracle-corner study (no rendering), else ``"render"``."""
+    return "oracle" if tuple(study.detectors) == ("oracle",) else "render"
+
+
+def default_label(name: str) -> str:
+    """A calibrator's or detector's name in a baseline: itself, or ``cmd`` for an external program."""
+    from calib.plugins import is_command  # noqa: PLC0415
+
+    return "cmd" if is_command(name) else name
+
+
+def calibrator_studies(calibrator: str, studies=STUDIES, detector: str | None = None) -> list:
+    """The studies to run for one calibrator: each with ``calibrators = [calibrator]`` (and ``detector``).
+
+    Returns
+    -------
+    list of (Study as given, Study to run)
+    """
+    from benchmarks.study import parse_study  # noqa: PLC0415
+
+    out = []
+    for name in studies:
+        given = load_study(name)
+        raw = {**given.raw, "calibrators": [calibrator]}
+        if detector is not None and study_kind(given) == "render":
+            raw["detectors"] = [detector]
+        out.append((given, parse_study(raw, path=given.path)))
+    return out
+
+
+def run_calibrator_regression(calibrator: str, out_root: Path, studies=STUDIES, detector: str | None = None,
+                              label: str | None = None, workers=None, cache_dir=None, progress=True) -> dict:
+    """Run the regression studies for one calibrator into ``out_root``.
+
+    Returns
+    -------
+    dict
+        ``{study name: {"spec_hash", "rows", "metrics", "tolerance", "calibrator", "detector"}}``;
+        rows name the calibrator ``label`` (default :func:`default_label`), and
+        the detector by its label when ``detector`` replaced the study's.
+        ``spec_hash`` is the study's own (before the calibrator was put in), so
+        the baseline stays valid wherever the calibrator's program lives.
+    """
+    from benchmarks.runner import run_study  # noqa: PLC0415
+    from benchmarks.store import Store  # noqa: PLC0415
+
+    label = label or default_label(calibrator)
+    det_label = default_label(detector) if detector else None
+    out = {}
+    for given, study in calibrator_studies(calibrator, studies, detector):
+        if given.name in out:
+            raise InputError(f"--studies names the study {given.name!r} twice")
+        kind = study_kind(given)
+        metrics = METRICS.get(given.name, KIND_METRICS[kind])
+        folder = out_root / given.name
+        if folder.exists():
+            shutil.rmtree(folder)
+        run_study(study, folder, workers=workers, cache_dir=cache_dir, progress=progress)
+        with Store(folder / "trials.sqlite", study) as store:
+            summary = summarize(store.rows(), list(study.calibrators))
+        rows = _with_errors(baseline_rows(summary, metrics), summary)
+        for r in rows:
+            r["calibrator"] = label
+            if det_label and r["detector"] == detector:
+                r["detector"] = det_label
+        out[given.name] = {"spec_hash": given.content_hash(), "rows": rows, "metrics": list(metrics),
+                           "tolerance": TOLERANCES.get(given.name, KIND_TOLERANCES[kind]),
+                           "calibrator": calibrator, "detector": detector}
+    return out
+
+
+def read_baseline(path: Path) -> dict:
+    """A baseline file; a missing, unreadable or foreign one raises :class:`InputError` naming it."""
+    try:
+        base = read_json(path, "baseline file")
+    except FileNotFoundError:
+        raise InputError(f"baseline file not found: {path} (create it with --update)") from None
+    except ValueError as exc:
+        raise InputError(f"baseline file {exc}") from None
+    if not isinstance(base, dict) or base.get("format") != FORMAT or not isinstance(base.get("studies"), dict):
+        raise InputError(f"{path}: not a baseline file (field 'format' must be {FORMAT!r})")
+    for name, b in base["studies"].items():
+        if not isinstance(b, dict) or not isinstance(b.get("rows"), list) or not isinstance(b.get("tolerance"), dict):
+            raise InputError(f"{path}: studies.{name} needs 'rows' (a list) and 'tolerance' (rel, abs)")
+    return base
+
+
+def write_baseline(path: Path, new: dict, old: dict | None = None) -> Path:
+    """Write (or update) a baseline file with the runs in ``new``; other studies of ``old`` are kept."""
+    studies = dict((old or {}).get("studies", {}))
+    for name, data in new.items():
+        entry = {k: v for k, v in data.items() if k != "rows"}
+        entry["rows"] = [{k: v for k, v in r.items() if k != "errors"} for r in data["rows"]]
+        entry.setdefault("metrics", list(METRICS.get(name, ())))
+        entry.setdefault("tolerance", TOLERANCES.get(name))
+        studies[name] = entry
+    return write_json(path, {
+        "format": FORMAT,
+        "rule": "a metric regresses when new_median > baseline_median * (1 + rel) + abs; "
+                "the count of successful calibrations per cell may not drop",
+        "studies": studies,
+    })
+
+
+def evaluate(base: dict, new: dict, unavailable_ok: bool = True) -> list[dict]:
+    """All checks of the runs in ``new`` against the baseline ``base`` (:func:`checks` records)."""
+    recs = []
     for name, data in new.items():
         b = base["studies"].get(name)
         if b is None:
-            notes.append(f"{name}: not in the baseline, not compared (run with --update)")
+            recs.append({"study": name, "where": name, "metric": "study", "baseline": None, "new": None, "limit": None,
+                         "status": "fail" if not unavailable_ok else "skip",
+                         "message": f"{name}: not in the baseline, not compared (run with --update)"})
             continue
         if b.get("spec_hash") != data["spec_hash"]:
-            regressions.append(f"{name}: the study spec changed since the baseline was made; rerun with --update")
+            recs.append({"study": name, "where": name, "metric": "spec", "baseline": None, "new": None, "limit": None,
+                         "status": "fail",
+                         "message": f"{name}: the study spec changed since the baseline was made; rerun with --update"})
             continue
-        r, n = compare(name, b["rows"], data["rows"], b["tolerance"])
-        regressions += r
-        notes += n
-    for n in notes:
-        print(f"note: {n}")
-    for r in regressions:
-        print(f"REGRESSION: {r}")
-    checked = sum(len(b["rows"]) for k, b in base["studies"].items() if k in new)
-    if regressions:
-        print(f"zhangbench regress: {len(regressions)} regression(s) against {path}")
+        recs += checks(name, b["rows"], data["rows"], b["tolerance"], unavailable_ok)
+    return recs
+
+
+def report_checks(recs: list[dict], path: Path, junit=None, summary=None, title: str = "zhangbench regress") -> int:
+    """Print the notes and regressions, write the JUnit / Markdown files asked for; returns the exit status."""
+    from benchmarks import regress_report  # noqa: PLC0415
+
+    for r in recs:
+        if r["status"] in ("skip", "improved"):
+            print(f"note: {r['message']}")
+    fails = [r for r in recs if r["status"] == "fail"]
+    for r in fails:
+        print(f"REGRESSION: {r['message']}")
+    if junit:
+        regress_report.write_junit(junit, recs)
+    if summary:
+        regress_report.write_summary(summary, recs, baseline=str(path), title=title)
+    rows = len({(r["study"], r["where"]) for r in recs if r["metric"] not in ("study", "spec")})
+    if fails:
+        print(f"zhangbench regress: {len(fails)} regression(s) against {path}")
         return 1
-    print(f"zhangbench regress: no regression ({checked} cell x calibrator rows checked against {path})")
+    print(f"zhangbench regress: no regression ({rows} cell x calibrator rows checked against {path})")
     return 0
+
+
+@dataclasses.dataclass
+class Outcome:
+    """What :func:`regress_calibrator` found: the exit status, the checks and the lines it printed."""
+
+    status: int
+    checks: list
+    regressions: list
+    updated: bool = False
+
+
+def regress_calibrator(calibrator: str, baseline: str | os.PathLike, studies=STUDIES, detector: str | None = None,
+                       label: str | None = None, update: bool = False, workers=None, cache_dir=None, out=None,
+                       junit=None, summary=None, progress=True) -> Outcome:
+    """Run the regression studies for ``calibrator`` and compare with (or, ``update``, write) ``baseline``.
+
+    The engine of ``zhangbench regress --calibrator`` and of the pytest
+    fixture ``zhangbench_regress`` (:mod:`benchmarks.pytest_plugin`).
+    """
+    path = Path(baseline)
+    studies = tuple(studies)
+    if not studies:
+        raise InputError("--studies: name at least one study")
+    base = None if update else read_baseline(path)  # fail on a bad baseline before running anything
+    old = read_baseline(path) if update and path.exists() else None
+    tmp = None
+    if out:
+        out_root = Path(out)
+    else:
+        tmp = tempfile.mkdtemp(prefix="zhangbench-regress-")
+        out_root = Path(tmp)
+    try:
+        cache = cache_dir if cache_dir else out_root / "render-cache"
+        new = run_calibrator_regression(calibrator, out_root, studies, detector, label, workers, cache, progress)
+    finally:
+        if tmp:
+            shutil.rmtree(tmp, ignore_errors=True)
+    if update:
+        bad = [f"{n} [{r['cell']}]: {_first_error(r) or 'no successful calibration'}"
+               for n, d in new.items() for r in d["rows"] if r["ok"] == 0]
+        for line in bad:
+            print(f"zhangbench regress: warning: {line}", file=sys.stderr)
+        write_baseline(path, new, old)
+        print(f"zhangbench regress: baseline written to {path}")
+        return Outcome(0, [], [], updated=True)
+    recs = evaluate(base, new, unavailable_ok=False)
+    status = report_checks(recs, path, junit=junit, summary=summary,
+                           title=f"zhangbench regress: {label or default_label(calibrator)}")
+    return Outcome(status, recs, [r["message"] for r in recs if r["status"] == "fail"])
+
+
+def _run_calibrator(args) -> int:
+    studies = tuple(s.strip() for s in (args.studies or ",".join(STUDIES)).split(",") if s.strip())
+    if args.only:
+        raise InputError("--only is for zhangbench's own regression; with --calibrator use --studies")
+    return regress_calibrator(args.calibrator, args.baseline, studies, args.detector, args.label, args.update,
+                              args.workers, args.cache, args.out, args.junit, args.summary,
+                              progress=not args.quiet).status
+
+
+def run(args) -> int:
+    if args.workers is not None and args.workers < 1:
+        raise InputError("--workers must be >= 1")
+    if args.calibrator is not None:
+        if args.baseline == str(BASELINE):
+            raise InputError("--calibrator needs --baseline FILE (your own baseline; --update creates it)")
+        return _run_calibrator(args)
+    for flag in ("detector", "studies", "label"):
+        if getattr(args, flag) is not None:
+            raise InputError(f"--{flag} needs --calibrator")
+    return _run_own(args)
