@@ -262,7 +262,7 @@ def test_real_entry_point_lookup_uses_the_group_names(tmp_path, monkeypatch, obs
 
 # -------------------------------------------------------------------- detectors
 
-CAM = Camera((640, 480), 520.0, 520.0, 322.3, 238.6, 0.0, (-0.2, 0.05, 0.0005, -0.0003, 0.0))
+CAM = Camera((320, 240), 300.0, 300.0, 161.1, 119.3, 0.0, (-0.2, 0.05, 0.0005, -0.0003, 0.0))  # small: quick to rasterise
 BOARD = Chessboard(9, 6, 0.025)
 
 
@@ -282,7 +282,7 @@ def dataset(tmp_path_factory):
     write_ground_truth(root / "ground_truth.json", gt)
     (root / "images").mkdir()
     for i, v in enumerate(gt.views):
-        img = render_board(CAM, BOARD, v.rvec, v.tvec) if i != 3 else np.full((480, 640), 200, np.uint8)
+        img = render_board(CAM, BOARD, v.rvec, v.tvec) if i != 3 else np.full((240, 320), 200, np.uint8)
         cv2.imwrite(str(root / "images" / f"{v.name}.png"), img)
     return root, gt
 

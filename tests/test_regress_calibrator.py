@@ -135,3 +135,22 @@ def test_pytest_fixture_passes_and_fails_with_the_same_lines(baseline, study_fil
     result = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider")
     result.assert_outcomes(passed=1, failed=1)
     result.stdout.fnmatch_lines(["*REGRESSION: my_regress [[]oracle_sigma_px=0.1[]] oracle cmd: abs_cx_err got worse*"])
+
+
+def test_pytest_fixture_update_creates_the_baseline(study_file, pytester, tmp_path):
+    new = tmp_path / "new_baseline.json"
+    pytester.makepyfile(textwrap.dedent(f"""
+        def test_make(zhangbench_regress):
+            out = zhangbench_regress({CMD!r}, baseline={str(new)!r}, studies=[{str(study_file)!r}], workers=2)
+            assert out.updated
+    """))
+    result = pytester.runpytest_subprocess("-q", "-p", "no:cacheprovider", "--zhangbench-update")
+    result.assert_outcomes(passed=1)
+    assert read_json(new, "baseline")["studies"]["my_regress"]["rows"]
+
+
+def test_detector_replaces_only_the_rendered_studies_detector():
+    det = "cmd:prog {image} {output}"
+    (o_given, o_run), (r_given, r_run) = regress.calibrator_studies("zhang", regress.STUDIES, det)
+    assert o_run.detectors == ("oracle",) and o_run.calibrators == ("zhang",)
+    assert r_given.detectors == ("sb",) and r_run.detectors == (det,) and r_run.calibrators == ("zhang",)
