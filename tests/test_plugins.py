@@ -322,7 +322,7 @@ def test_broken_cmd_detector_fails_the_detection_with_the_reason(dataset, bad, r
 
 
 def test_entry_point_detector(monkeypatch, dataset):
-    from calib.detect import DetectionError, detect_image
+    from calib.detect import detect_image
 
     root, _ = dataset
 
@@ -343,7 +343,6 @@ def test_entry_point_detector(monkeypatch, dataset):
         detect_dataset(root, "nandet")
     with pytest.raises(InputError, match="detector must be one of"):
         detect_dataset(root, "nosuchdet")
-    assert DetectionError  # (imported for the documentation of the contract)
 
 
 # ---------------------------------------------------------------------- studies
