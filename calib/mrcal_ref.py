@@ -1,22 +1,33 @@
-"""mrcal as a reference calibrator: Debian's ``mrcal-calibrate-cameras`` driven as a subprocess.
+"""mrcal as a reference calibrator: Debian's mrcal, run by its own Python, outside our venv.
 
 mrcal (http://mrcal.secretsauce.net) is not a Python dependency of
 zhangbench: Debian's package ``mrcal`` (2.2) installs the tool
 ``mrcal-calibrate-cameras`` and a module ``mrcal`` for the *system* Python
 (``/usr/bin/python3`` with Debian's numpy), which cannot be imported into our
-virtual environment. So this module
+virtual environment. Two ways to run it, with the same solution:
 
-1. writes our observations as mrcal's corners file (a vnlog
-   ``# filename x y level``, one full ``object-width-n x object-height-n``
-   grid per image, ``- - -`` for a corner not seen),
-2. runs ``mrcal-calibrate-cameras`` on it with the lens model matching the
-   requested model, in an environment cleaned of this virtual environment
-   (no ``PYTHONPATH``, ``PYTHONHOME``, ``VIRTUAL_ENV``, venv ``bin`` on ``PATH``),
-3. reads the ``.cameramodel`` back with a small script run by the same system
-   interpreter (``import mrcal``, prints JSON): intrinsics in full precision,
-   per-view board poses (``frames_rt_toref``), and the intrinsics covariance
-   from mrcal's own uncertainty propagation,
-4. fills a :class:`calib.result.CalibrationResult` (method ``"mrcal"``).
+- ``backend="resident"`` (the default): each process keeps one server,
+  ``/usr/bin/python3 -I calib/mrcal_server.py serve``
+  (:mod:`calib.mrcal_resident` starts, restarts and stops it), and sends it
+  the corners over a pipe; the server repeats the solves
+  ``mrcal-calibrate-cameras`` makes, with the same settings, by calling
+  ``mrcal.optimize`` directly, so a calibration costs its solve and not the
+  CLI's second of start-up.
+- ``backend="subprocess"``: per call,
+
+  1. write our observations as mrcal's corners file (a vnlog
+     ``# filename x y level``, one full ``object-width-n x object-height-n``
+     grid per image, ``- - -`` for a corner not seen),
+  2. run ``mrcal-calibrate-cameras`` on it with the lens model matching the
+     requested model, in an environment cleaned of this virtual environment
+     (no ``PYTHONPATH``, ``PYTHONHOME``, ``VIRTUAL_ENV``, venv ``bin`` on ``PATH``),
+  3. read the ``.cameramodel`` back with ``calib/mrcal_server.py extract``, run
+     by the same system interpreter.
+
+Either way the answer holds the intrinsics in full precision, per-view board
+poses (``frames_rt_toref``) and the intrinsics covariance from mrcal's own
+uncertainty propagation, and fills a :class:`calib.result.CalibrationResult`
+(method ``"mrcal"``).
 
 What is switched off, and why
 -----------------------------
@@ -104,57 +115,11 @@ _GRID_TOL = 1e-6
 #: Seconds before we give up on one mrcal run.
 DEFAULT_TIMEOUT_S = 600.0
 
-# Run by mrcal's own interpreter: argv[1] = .cameramodel; prints one JSON object.
-_EXTRACT_SCRIPT = r"""
-import json, sys
-import numpy as np
-import mrcal
-model = mrcal.cameramodel(sys.argv[1])
-oi = model.optimization_inputs()
-if oi is None:
-    raise SystemExit("the .cameramodel has no optimization_inputs")
-out = {
-    "mrcal_version": str(getattr(mrcal, "__version__", "unknown")),
-    "lensmodel": oi["lensmodel"],
-    "intrinsics": np.asarray(oi["intrinsics"][0], float).tolist(),
-    "frames_rt_toref": np.asarray(oi["frames_rt_toref"], float).tolist(),
-    "extrinsics_rt_fromref": np.asarray(oi["extrinsics_rt_fromref"], float).reshape(-1, 6).tolist(),
-    "imagepaths": [str(p) for p in oi["imagepaths"]],
-    "calobject_warp": None if oi.get("calobject_warp") is None else np.asarray(oi["calobject_warp"]).tolist(),
-    "do_apply_regularization": bool(oi["do_apply_regularization"]),
-}
-bpacked, x, Jpacked, factorization = mrcal.optimizer_callback(**oi)
-out["norm2x"] = float(np.dot(x, x))
-residuals = mrcal.residuals_chessboard(oi, residuals=x).ravel()
-sigma = float(np.std(residuals))
-out["sigma_px"] = sigma
-out["gn_step_packed"] = None
-out["intrinsics_cov"] = None
-out["cov_error"] = None
-if factorization is None:
-    out["cov_error"] = "mrcal could not factor J^T J at the optimum (singular problem)"
-else:
-    # Gauss-Newton step left at the optimum, in mrcal's unitless packed state.
-    g = np.asarray(Jpacked.T @ x).ravel()
-    out["gn_step_packed"] = float(np.linalg.norm(factorization.solve_xt_JtJ_bt(g[None, :])[0]))
-    try:
-        from mrcal.model_analysis import _propagate_calibration_uncertainty
-        nstate = len(bpacked)
-        i0 = mrcal.state_index_intrinsics(0, **oi)
-        n = mrcal.num_states_intrinsics(**oi)
-        D = np.ones(nstate)
-        mrcal.unpack_state(D, **oi)  # D: d(unpacked state) / d(packed state), diagonal
-        dF = np.zeros((n, nstate))
-        dF[np.arange(n), i0 + np.arange(n)] = D[i0:i0 + n]
-        nobs = mrcal.num_measurements_boards(**oi)
-        if nobs == mrcal.num_measurements(**oi):
-            nobs = None
-        cov = _propagate_calibration_uncertainty(dF, factorization, Jpacked, nobs, sigma, "covariance")
-        out["intrinsics_cov"] = np.asarray(cov, float).tolist()
-    except Exception as exc:
-        out["cov_error"] = f"{type(exc).__name__}: {exc}"
-print(json.dumps(out))
-"""
+#: The program run by mrcal's interpreter (``extract`` for the subprocess path, ``serve`` for the resident one).
+SERVER_SCRIPT = Path(__file__).with_name("mrcal_server.py")
+
+#: How ``calibrate_mrcal`` runs mrcal by default: one resident server per process.
+DEFAULT_BACKEND = "resident"
 
 
 class MrcalUnavailable(RuntimeError):
@@ -471,8 +436,9 @@ def calibrate_mrcal(
     regularization: bool = False,
     timeout_s: float = DEFAULT_TIMEOUT_S,
     keep_dir: str | os.PathLike | None = None,
+    backend: str | None = None,
 ) -> CalibrationResult:
-    """Calibrate with mrcal (``mrcal-calibrate-cameras`` as a subprocess).
+    """Calibrate with mrcal: a resident mrcal server, or ``mrcal-calibrate-cameras`` as a subprocess.
 
     Parameters
     ----------
@@ -487,7 +453,14 @@ def calibrate_mrcal(
     timeout_s : float
         Give up on mrcal after this many seconds.
     keep_dir : path, optional
-        Run in this folder and keep mrcal's files (corners.vnl, camera-0.cameramodel, log.txt).
+        Run the CLI in this folder and keep mrcal's files (corners.vnl,
+        camera-0.cameramodel, log.txt); implies ``backend="subprocess"``.
+    backend : {"resident", "subprocess"}, optional
+        ``"resident"`` (default, :data:`DEFAULT_BACKEND`): this process's
+        resident server (:mod:`calib.mrcal_resident`), which repeats the CLI's
+        solves without its start-up cost; ``"subprocess"``: one run of
+        ``mrcal-calibrate-cameras`` per call. Both give the same solution
+        (``tests/test_mrcal_ref.py``).
 
     Returns
     -------
@@ -505,16 +478,68 @@ def calibrate_mrcal(
     MrcalFailed
         mrcal ran and failed; the message quotes its output.
     """
+    if backend is None:
+        backend = "subprocess" if keep_dir is not None else DEFAULT_BACKEND
+    if backend not in ("resident", "subprocess"):
+        raise InputError(f"mrcal backend must be 'resident' or 'subprocess', got {backend!r}")
+    if keep_dir is not None and backend != "subprocess":
+        raise InputError("keep_dir keeps the files of mrcal-calibrate-cameras: it needs backend='subprocess'")
     model = {**DEFAULT_MODEL, **(model or {})}
     lensmodel = lensmodel_for(model)
     ok, reason, tool, python = _probe()
     if not ok:
         raise MrcalUnavailable(f"mrcal is unavailable: {reason}")
     _check_observations(observations)
-    width_n, height_n, spacing_m, origin_m, cells = grid_layout(observations)
+    layout = grid_layout(observations)
+    origin_m = layout[3]
+    image_paths = [f"frame{i:06d}.png" for i in range(len(observations.views))]
+    if backend == "resident":
+        data = _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s)
+        cost_history = _parse_final_iterations(data.pop("log", ""))
+        data["runner"] = "mrcal (resident server, the solves of " + MRCAL_TOOL + ")"
+    else:
+        data, cost_history, image_paths = _solve_subprocess(
+            observations, lensmodel, layout, tool, python, regularization, timeout_s, keep_dir,
+        )
+    return _to_result(observations, model, lensmodel, data, origin_m, image_paths, cost_history, regularization)
+
+
+def _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s) -> dict:
+    """The problem sent to this process's resident server (:mod:`calib.mrcal_server`); its answer."""
+    from calib import mrcal_resident  # noqa: PLC0415
+
+    width_n, height_n, spacing_m, _, cells = layout
+    w, h = observations.image_size
+    message = {
+        "op": "solve",
+        "lensmodel": lensmodel,
+        "focal_px": _focal_seed(observations),
+        "imagersize": [int(w), int(h)],
+        "spacing_m": float(spacing_m),
+        "width_n": int(width_n),
+        "height_n": int(height_n),
+        "regularization": bool(regularization),
+        "imagepaths": image_paths,
+        "views": [{"cells": np.asarray(c, int).tolist(), "uv_px": np.asarray(v.image_points, float).tolist()}
+                  for v, c in zip(observations.views, cells)],
+    }
+    server = mrcal_resident.get_server(python, clean_env())
+    try:
+        answer = server.request(message, timeout_s)
+    except mrcal_resident.ServerTimeout:
+        raise MrcalFailed(f"the resident mrcal server did not finish within {timeout_s:g} s (it was restarted)") from None
+    except mrcal_resident.ServerDied as exc:
+        raise MrcalFailed(f"the resident mrcal server ({python} {SERVER_SCRIPT}) failed: {exc}") from None
+    if not answer.get("ok"):
+        raise MrcalFailed(f"mrcal failed on these observations: {answer.get('error', '(no reason given)')}")
+    return answer["data"]
+
+
+def _solve_subprocess(observations, lensmodel, layout, tool, python, regularization, timeout_s, keep_dir):
+    """``mrcal-calibrate-cameras`` on a corners file, then its model read back: (data, cost_history, image_paths)."""
+    width_n, height_n, spacing_m, _, cells = layout
     w, h = observations.image_size
     env = clean_env()
-
     tmp = None
     if keep_dir is None:
         tmp = tempfile.TemporaryDirectory(prefix="zhangbench-mrcal-")
@@ -559,18 +584,18 @@ def calibrate_mrcal(
         cost_history = _parse_final_iterations(log)
 
         ext = subprocess.run(
-            [python, "-c", _EXTRACT_SCRIPT, str(model_file)],
+            [python, "-I", str(SERVER_SCRIPT), "extract", str(model_file)],
             env=env, cwd=work, capture_output=True, text=True, timeout=timeout_s,
         )
         if ext.returncode != 0:
             tail = " | ".join(line.strip() for line in ext.stderr.strip().splitlines()[-4:] if line.strip())
             raise MrcalFailed(f"reading mrcal's camera model with {python} failed: {tail}")
         data = json.loads(ext.stdout.strip().splitlines()[-1])
+        data["runner"] = MRCAL_TOOL
     finally:
         if tmp is not None:
             tmp.cleanup()
-
-    return _to_result(observations, model, lensmodel, data, origin_m, image_paths, cost_history, regularization)
+    return data, cost_history, image_paths
 
 
 def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history, regularization) -> CalibrationResult:
@@ -621,7 +646,7 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
     converged = step is not None and step < 1e-6
     notes.insert(
         0,
-        f"{MRCAL_TOOL} {lensmodel}, regularization {'on' if regularization else 'off'}, no outlier rejection, flat board; "
+        f"{data.get('runner', MRCAL_TOOL)} {lensmodel}, regularization {'on' if regularization else 'off'}, no outlier rejection, flat board; "
         f"final solve {max(len(cost_history) - 1, 0)} dogleg iteration(s), Gauss-Newton step left "
         f"{'n/a' if step is None else f'{step:.2e}'} (unitless)",
     )
@@ -640,5 +665,6 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
         message="; ".join(notes),
         cost_history=cost_history,
         stages={"mrcal": {"lensmodel": lensmodel, "version": data.get("mrcal_version"), "norm2x": data["norm2x"],
-                          "sigma_px": data["sigma_px"], "regularization": bool(data["do_apply_regularization"])}},
+                          "sigma_px": data["sigma_px"], "regularization": bool(data["do_apply_regularization"]),
+                          "runner": data.get("runner", MRCAL_TOOL), "solve_s": data.get("solve_s")}},
     )

@@ -307,3 +307,126 @@ def test_real_corners_agree_with_opencv():
     diff = (_vec(res.camera) - vec_cv)[:8]
     assert np.all(np.abs(diff) < 1e-4 * sd), diff / sd
     assert res.rms == pytest.approx(rms_cv, rel=1e-9)
+
+
+# --------------------------------------------------------------------------
+# The resident server (calib/mrcal_server.py, calib/mrcal_resident.py)
+# --------------------------------------------------------------------------
+
+
+def _everything(res):
+    """Every number of a result that a study reads: intrinsics, poses, stddevs, RMS."""
+    return np.concatenate([_vec(res.camera), np.ravel(res.rvecs), np.ravel(res.tvecs),
+                           [res.stddev[p] for p in sorted(res.stddev)], [res.rms], res.per_view_rms])
+
+
+@needs_mrcal
+@pytest.mark.parametrize("model", [{}, {"radial": 2}, {"radial": 0, "tangential": False}],
+                         ids=["OPENCV5", "OPENCV4", "PINHOLE"])
+def test_resident_server_gives_the_subprocess_solution(truth, model):
+    # The server repeats the CLI's solves with the same settings; only the CLI's
+    # unseeded +-1e-6 seed of the new distortions differs, which moves the optimum
+    # by ~1e-13 relative (two CLI runs differ by as much). 1e-9 relative is the
+    # agreement the two paths must have; the poses are compared in absolute terms
+    # (radians, metres) at 1e-9 of their scale.
+    obs = _obs(truth, noise_px=0.5, seed=1)
+    if model.get("radial") == 0:
+        obs = Observations(obs.image_size, obs.detector, obs.views[:6])  # the pinhole fit is poor but well defined
+    sub = mrcal_ref.calibrate_mrcal(obs, model, backend="subprocess")
+    res = mrcal_ref.calibrate_mrcal(obs, model, backend="resident")
+    assert sorted(sub.stddev) == sorted(res.stddev)
+    a, b = _everything(sub), _everything(res)
+    np.testing.assert_allclose(b, a, rtol=1e-9, atol=1e-12)
+    assert res.cost_history == pytest.approx(sub.cost_history, rel=1e-9)
+    assert res.iterations == sub.iterations and res.converged == sub.converged
+    assert "resident server" in res.message and "resident" not in sub.message
+
+
+@needs_mrcal
+def test_resident_server_is_restarted_when_it_dies(truth):
+    from calib import mrcal_resident
+
+    obs = _obs(truth, noise_px=0.5, seed=2)
+    first = mrcal_ref.calibrate_mrcal(obs, {})
+    server = mrcal_resident._server
+    assert server is not None and server.alive()
+    starts = server.starts
+    server.proc.kill()
+    server.proc.wait()
+    again = mrcal_ref.calibrate_mrcal(obs, {})
+    assert server.starts == starts + 1 and server.alive()
+    np.testing.assert_array_equal(_everything(again), _everything(first))  # same server code: bit for bit
+
+
+@needs_mrcal
+def test_resident_server_timeout_kills_it_and_the_next_call_works(truth):
+    from calib import mrcal_resident
+
+    mrcal_resident.shutdown()
+    # 0.01 s is far below the server's start-up (Python + numpy + mrcal, ~0.3 s).
+    with pytest.raises(mrcal_ref.MrcalFailed, match="did not finish within 0.01 s"):
+        mrcal_ref.calibrate_mrcal(_obs(truth), {}, timeout_s=0.01)
+    assert not mrcal_resident._server.alive()
+    res = mrcal_ref.calibrate_mrcal(_obs(truth), {})
+    assert res.rms < 1e-6
+
+
+@needs_mrcal
+def test_resident_server_reports_a_bad_request_and_keeps_serving():
+    from calib import mrcal_resident
+
+    _, _, _, python = mrcal_ref._probe()
+    server = mrcal_resident.get_server(python, mrcal_ref.clean_env())
+    ans = server.request({"op": "solve", "lensmodel": "LENSMODEL_OPENCV5"}, timeout_s=60)
+    assert ans["ok"] is False and "KeyError" in ans["error"]
+    assert server.request({"op": "ping"}, timeout_s=60) == {"ok": True}
+
+
+_CHILD = r"""
+import sys
+sys.path[:0] = sys.argv[1:3]
+from test_mrcal_ref import _obs
+from scenes.spec import load_spec
+from scenes.truth import make_ground_truth
+from calib import mrcal_ref, mrcal_resident
+import concurrent.futures as cf, multiprocessing
+
+def pid_in_worker():
+    mrcal_ref.calibrate_mrcal(_obs(make_ground_truth(load_spec())), {})
+    return mrcal_resident._server.proc.pid
+
+if __name__ == "__main__":
+    mrcal_ref.calibrate_mrcal(_obs(make_ground_truth(load_spec())), {})
+    print(mrcal_resident._server.proc.pid)
+    with cf.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("forkserver")) as pool:
+        print(pool.submit(pid_in_worker).result())
+"""
+
+
+@needs_mrcal
+def test_servers_end_with_their_process(tmp_path):
+    # This process's server and a pool worker's: both gone once the child Python
+    # and its pool have exited (atexit, multiprocessing's exit hook, or end of input).
+    import subprocess
+    import time
+
+    script = tmp_path / "child.py"
+    script.write_text(_CHILD)
+    here = os.path.dirname(__file__)
+    proc = subprocess.run([sys.executable, str(script), here, os.path.dirname(here)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    pids = [int(p) for p in proc.stdout.split()]
+    assert len(pids) == 2 and pids[0] != pids[1]
+    deadline = time.monotonic() + 10
+    while any(_pid_running(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_pid_running(p) for p in pids)
+
+
+def _pid_running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"  # a zombie has exited
+    except FileNotFoundError:
+        return False
