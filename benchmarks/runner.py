@@ -41,6 +41,26 @@ class RunSummary:
     failed: int
 
 
+#: Imported once by the pool's forkserver, in this order, so that every worker forks with
+#: them loaded: without it each worker imports numpy, OpenCV, scipy and the calibrators
+#: itself before its first trial (~0.4 s of CPU per worker, the larger part of what kept the
+#: pool's speed-up on 2 cores at ~1.6x for a 40-trial study). The first sets the thread
+#: limits before numpy loads (setting them in :func:`_init_worker` is too late for
+#: OpenBLAS, which reads them when numpy is imported).
+WORKER_PRELOAD = [
+    "benchmarks.worker_env",
+    "benchmarks.trial",
+    "benchmarks.score",
+    "calib.registry",
+    "calib.zhang",
+    "calib.opencv_ref",
+    "calib.mrcal_ref",
+    "calib.detect",
+    "scenes.truth",
+    "cv2",
+]
+
+
 def _init_worker() -> None:
     """One thread per worker process: the pool already uses every core."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -61,6 +81,7 @@ def _local_results(trials: list[Trial], workers: int, cache_dir: str | None) -> 
     # forkserver, not fork: forking a process whose BLAS/OpenCV thread pools already run (e.g. after
     # trials ran in-process) can deadlock the child on a lock held by a thread that was not copied.
     ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(WORKER_PRELOAD)  # only takes effect if the forkserver is not running yet
     pool = cf.ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, mp_context=ctx)
     try:
         futures = {pool.submit(run_trial, t, cache_dir): t for t in trials}

@@ -118,7 +118,9 @@ DEFAULT_TIMEOUT_S = 600.0
 #: The program run by mrcal's interpreter (``extract`` for the subprocess path, ``serve`` for the resident one).
 SERVER_SCRIPT = Path(__file__).with_name("mrcal_server.py")
 
-#: How ``calibrate_mrcal`` runs mrcal by default: one resident server per process.
+#: How ``calibrate_mrcal`` runs mrcal by default: one resident server per process. The
+#: environment variable ``ZHANGBENCH_MRCAL_BACKEND=subprocess`` selects the CLI instead
+#: (``benchmarks/perf/study.py`` times both).
 DEFAULT_BACKEND = "resident"
 
 
@@ -202,17 +204,15 @@ def _probe() -> tuple[bool, str, str | None, str | None]:
     if tool is None:
         return (False, f"{MRCAL_TOOL} not found on PATH (install Debian's package 'mrcal': apt-get install mrcal)", None, None)
     python = _interpreter_of(tool)
+    # Start this process's resident server and ask it for mrcal's version: that it answers
+    # is the proof that the interpreter imports mrcal, and the server is then ready.
+    from calib import mrcal_resident  # noqa: PLC0415
+
     try:
-        proc = subprocess.run(
-            [python, "-c", "import mrcal, numpy; print(getattr(mrcal, '__version__', 'unknown'))"],
-            env=env, capture_output=True, text=True, timeout=60,
-        )
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return (False, f"{MRCAL_TOOL} found at {tool}, but its interpreter {python} cannot run: {exc}", None, None)
-    if proc.returncode != 0:
-        tail = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
-        return (False, f"{MRCAL_TOOL} found at {tool}, but '{python} -c \"import mrcal\"' fails: {tail}", None, None)
-    return (True, f"mrcal {proc.stdout.strip()} ({tool}, {python})", tool, python)
+        answer = mrcal_resident.get_server(python, env).request({"op": "ping"}, timeout_s=120)
+    except (mrcal_resident.ServerDied, mrcal_resident.ServerTimeout) as exc:
+        return (False, f"{MRCAL_TOOL} found at {tool}, but its interpreter {python} cannot run mrcal: {exc}", None, None)
+    return (True, f"mrcal {answer.get('mrcal_version')} ({tool}, {python})", tool, python)
 
 
 def is_available() -> tuple[bool, str]:
@@ -456,7 +456,8 @@ def calibrate_mrcal(
         Run the CLI in this folder and keep mrcal's files (corners.vnl,
         camera-0.cameramodel, log.txt); implies ``backend="subprocess"``.
     backend : {"resident", "subprocess"}, optional
-        ``"resident"`` (default, :data:`DEFAULT_BACKEND`): this process's
+        Default: ``$ZHANGBENCH_MRCAL_BACKEND``, else :data:`DEFAULT_BACKEND`.
+        ``"resident"``: this process's
         resident server (:mod:`calib.mrcal_resident`), which repeats the CLI's
         solves without its start-up cost; ``"subprocess"``: one run of
         ``mrcal-calibrate-cameras`` per call. Both give the same solution
@@ -479,9 +480,9 @@ def calibrate_mrcal(
         mrcal ran and failed; the message quotes its output.
     """
     if backend is None:
-        backend = "subprocess" if keep_dir is not None else DEFAULT_BACKEND
+        backend = "subprocess" if keep_dir is not None else os.environ.get("ZHANGBENCH_MRCAL_BACKEND") or DEFAULT_BACKEND
     if backend not in ("resident", "subprocess"):
-        raise InputError(f"mrcal backend must be 'resident' or 'subprocess', got {backend!r}")
+        raise InputError(f"mrcal backend (or ZHANGBENCH_MRCAL_BACKEND) must be 'resident' or 'subprocess', got {backend!r}")
     if keep_dir is not None and backend != "subprocess":
         raise InputError("keep_dir keeps the files of mrcal-calibrate-cameras: it needs backend='subprocess'")
     model = {**DEFAULT_MODEL, **(model or {})}

@@ -29,7 +29,7 @@ Request ``{"op": "solve", "lensmodel", "focal_px", "imagersize": [w, h],
 "spacing_m", "width_n", "height_n", "regularization": bool, "imagepaths":
 [...], "views": [{"cells": [...], "uv_px": [[u, v], ...]}, ...]}``; answer
 ``{"ok": true, "data": {...as extract, plus "log", "solve_s"}}`` or
-``{"ok": false, "error": "..."}``. ``{"op": "ping"}`` answers ``{"ok": true}``.
+``{"ok": false, "error": "..."}``. ``{"op": "ping"}`` answers ``{"ok": true, "mrcal_version", "python", "numpy"}``.
 """
 
 import json
@@ -251,7 +251,10 @@ def serve(inp, out):
             req = json.loads(body.decode("utf-8"))
             op = req.get("op")
             if op == "ping":
-                ans = {"ok": True}
+                import mrcal
+
+                ans = {"ok": True, "mrcal_version": str(getattr(mrcal, "__version__", "unknown")),
+                       "python": sys.executable, "numpy": np.__version__}
             elif op == "solve":
                 ans = {"ok": True, "data": solve(req)}
             else:
@@ -277,8 +280,17 @@ def main(argv):
         # The protocol owns the original stdout; anything else printed (by Python or C) goes to stderr.
         out = os.fdopen(os.dup(1), "wb")
         os.dup2(2, 1)
-        import mrcal  # noqa: F401 (import once, before the first problem)
+        # Import now what the first problem would import on the way (mrcal's seed imports
+        # cv2, optimizer_callback scipy.sparse): the first answer then costs a solve, like the others.
+        import mrcal
+        import mrcal.model_analysis  # noqa: F401
         import numpysane  # noqa: F401
+
+        for lazy in ("cv2", "scipy.sparse", "scipy.linalg"):
+            try:
+                __import__(lazy)
+            except ImportError:  # mrcal says so itself if it needs it
+                pass
 
         serve(sys.stdin.buffer, out)
         return 0

@@ -379,7 +379,26 @@ def test_resident_server_reports_a_bad_request_and_keeps_serving():
     server = mrcal_resident.get_server(python, mrcal_ref.clean_env())
     ans = server.request({"op": "solve", "lensmodel": "LENSMODEL_OPENCV5"}, timeout_s=60)
     assert ans["ok"] is False and "KeyError" in ans["error"]
-    assert server.request({"op": "ping"}, timeout_s=60) == {"ok": True}
+    ping = server.request({"op": "ping"}, timeout_s=60)
+    assert ping["ok"] is True and ping["mrcal_version"]
+
+
+def test_an_interpreter_that_cannot_serve_makes_mrcal_unavailable(monkeypatch):
+    # The probe starts the resident server and pings it; an interpreter that exits at
+    # once (here /bin/false) is "unavailable" with the reason, not a hang or a traceback.
+    if not os.path.exists("/bin/false"):
+        pytest.skip("needs /bin/false")
+    monkeypatch.setattr(mrcal_ref.shutil, "which", lambda *a, **k: "/usr/bin/mrcal-calibrate-cameras")
+    monkeypatch.setattr(mrcal_ref, "_interpreter_of", lambda tool: "/bin/false")
+    mrcal_ref._probe.cache_clear()
+    try:
+        ok, why = mrcal_ref.is_available()
+        assert not ok and "/bin/false cannot run mrcal" in why and "died twice" in why
+    finally:
+        mrcal_ref._probe.cache_clear()
+        from calib import mrcal_resident
+
+        mrcal_resident.shutdown()
 
 
 _CHILD = r"""
