@@ -21,6 +21,7 @@ COMMANDS = {
     "detect": ("calib.detect_cli", "detect corners in a dataset's images, write observations"),
     "calibrate": ("calib.cli", "calibrate from observations (or a folder of images)"),
     "score": ("benchmarks.score_cli", "score calibration results against a dataset's truth"),
+    "export": ("calib.export_cli", "write a calibration for OpenCV, ROS, mrcal, COLMAP or Kalibr"),
     "study": ("benchmarks.study_cli", "run a study: factors x seeded trials -> results/"),
     "regress": ("benchmarks.regress", "rerun the baseline study, fail on accuracy regressions"),
     "demo": ("benchmarks.demo", "render, detect, calibrate with every calibrator, compare"),

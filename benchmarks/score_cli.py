@@ -9,10 +9,11 @@ results. ``--json OUT`` also writes the scores.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from calib.observations import read_observations
-from calib.result import read_calibration
+from calib.formats import read_calibration_any
 from scenes.errors import InputError
 from scenes.io import write_json
 from scenes.truth import read_ground_truth
@@ -23,7 +24,8 @@ from benchmarks.table import comparison_table
 
 def configure(parser) -> None:
     parser.add_argument("dataset", help="dataset folder (with ground_truth.json)")
-    parser.add_argument("results", nargs="+", help="calibration result files (zhangbench.calibration/1)")
+    parser.add_argument("results", nargs="+", help="calibration result files (zhangbench.calibration/1 JSON, or "
+                        "OpenCV / ROS / Kalibr YAML, an mrcal .cameramodel, a COLMAP cameras.txt)")
     parser.add_argument("--observations", default=None, help="observations file, for the detection error")
     parser.add_argument("--json", default=None, metavar="OUT", help="also write the scores as JSON")
 
@@ -41,7 +43,7 @@ def score_files(dataset: str | Path, results: list, observations: str | Path | N
     if not dataset.is_dir():
         raise InputError(f"dataset folder not found: {dataset}")
     truth = read_ground_truth(dataset)
-    cals = [read_calibration(p) for p in results]
+    cals = [read_calibration_any(p) for p in results]  # ours, or OpenCV/ROS/mrcal/COLMAP/Kalibr files
     names = [c.method for c in cals]
     for i, c in enumerate(cals):  # two results of one method: keep both apart by file name
         if names.count(c.method) > 1:
@@ -72,8 +74,13 @@ def run(args) -> int:
     if args.json:
         write_json(args.json, {
             "dataset": str(args.dataset),
-            "scores": {c["method"]: c["scores"] for c in s["columns"]},
+            "scores": {c["method"]: _json_safe(c["scores"]) for c in s["columns"]},
             "detection": s["detection"],
             "agreement": [{"a": a, "b": b, "rms_px": v} for (a, b), v in s["agreement"].items()],
         })
     return 0
+
+
+def _json_safe(scores: dict) -> dict:
+    """NaN (a score that does not exist, e.g. pose errors of a file without poses) as JSON null."""
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in scores.items()}

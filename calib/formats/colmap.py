@@ -1,0 +1,97 @@
+"""COLMAP's ``cameras.txt``: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS...``, model OPENCV or FULL_OPENCV.
+
+- ``OPENCV``: ``fx fy cx cy k1 k2 p1 p2`` (COLMAP's ``OpenCVCameraModel``,
+  OpenCV's formula without k3), written when k3 is zero;
+- ``FULL_OPENCV``: ``fx fy cx cy k1 k2 p1 p2 k3 k4 k5 k6`` (the rational
+  model; ``k4 = k5 = k6 = 0`` gives ours), written when k3 is not zero.
+
+Pixels: COLMAP puts the centre of the top-left pixel at (0.5, 0.5) (its
+image coordinates count pixel *edges* from the image corner), OpenCV and
+zhangbench at (0, 0) (:mod:`scenes.conventions`). So ``cx_colmap = cx + 0.5``
+and ``cy_colmap = cy + 0.5``; the focal lengths and coefficients are the same.
+Reading converts back, and also takes COLMAP's ``SIMPLE_PINHOLE``,
+``PINHOLE``, ``SIMPLE_RADIAL`` and ``RADIAL`` models.
+"""
+
+from __future__ import annotations
+
+from calib.formats.common import FormatError, imported_result, make_camera
+from calib.result import CalibrationResult
+from scenes.camera import Camera
+
+NAME = "colmap"
+SUFFIX = ".txt"
+
+#: COLMAP's pixel coordinate of the centre of the top-left pixel, minus ours.
+COLMAP_PIXEL_OFFSET = 0.5
+
+_HEADER = (
+    "# Camera list with one line of data per camera:\n"
+    "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n"
+    "# Number of cameras: 1\n"
+)
+
+
+def model_of(camera: Camera) -> str:
+    return "OPENCV" if camera.dist[4] == 0.0 else "FULL_OPENCV"
+
+
+def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
+    k1, k2, p1, p2, k3 = camera.dist
+    model = model_of(camera)
+    params = [camera.fx, camera.fy, camera.cx + COLMAP_PIXEL_OFFSET, camera.cy + COLMAP_PIXEL_OFFSET, k1, k2, p1, p2]
+    if model == "FULL_OPENCV":
+        params += [k3, 0.0, 0.0, 0.0]
+    w, h = camera.image_size
+    return _HEADER + f"1 {model} {int(w)} {int(h)} " + " ".join(repr(float(p)) for p in params) + "\n"
+
+
+def looks_like(text: str) -> bool:
+    line = _data_line(text)
+    return line is not None and len(line.split()) >= 5 and line.split()[1].isupper() and line.split()[0].isdigit()
+
+
+def _data_line(text: str) -> str | None:
+    for line in text.splitlines():
+        if line.strip() and not line.lstrip().startswith("#"):
+            return line.strip()
+    return None
+
+
+#: model -> (number of params, function params -> (fx, fy, cx, cy, dist5) in COLMAP's pixels)
+_MODELS = {
+    "SIMPLE_PINHOLE": (3, lambda p: (p[0], p[0], p[1], p[2], (0, 0, 0, 0, 0))),
+    "PINHOLE": (4, lambda p: (p[0], p[1], p[2], p[3], (0, 0, 0, 0, 0))),
+    "SIMPLE_RADIAL": (4, lambda p: (p[0], p[0], p[1], p[2], (p[3], 0, 0, 0, 0))),
+    "RADIAL": (5, lambda p: (p[0], p[0], p[1], p[2], (p[3], p[4], 0, 0, 0))),
+    "OPENCV": (8, lambda p: (p[0], p[1], p[2], p[3], (p[4], p[5], p[6], p[7], 0))),
+    "FULL_OPENCV": (12, lambda p: (p[0], p[1], p[2], p[3], (p[4], p[5], p[6], p[7], p[8]))),
+}
+
+
+def loads(text: str, where: str, method: str) -> CalibrationResult:
+    """The first camera of a ``cameras.txt``."""
+    line = _data_line(text)
+    if line is None:
+        raise FormatError(f"{where}: no camera line in this cameras.txt")
+    fields = line.split()
+    if len(fields) < 4:
+        raise FormatError(f"{where}: a camera line is 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...', got {line!r}")
+    model = fields[1]
+    if model not in _MODELS:
+        raise FormatError(f"{where}: COLMAP camera model {model!r} is not supported; zhangbench reads "
+                          f"{', '.join(_MODELS)}")
+    n, unpack = _MODELS[model]
+    try:
+        w, h = int(fields[2]), int(fields[3])
+        params = [float(v) for v in fields[4:]]
+    except ValueError as exc:
+        raise FormatError(f"{where}: {line!r}: {exc}") from None
+    if len(params) != n:
+        raise FormatError(f"{where}: COLMAP model {model} has {n} parameters, got {len(params)}")
+    if model == "FULL_OPENCV" and any(params[9:]):
+        raise FormatError(f"{where}: FULL_OPENCV with k4, k5, k6 = {params[9:]}: the rational terms are not zhangbench's "
+                          "model (they must be 0)")
+    fx, fy, cx, cy, dist = unpack(params)
+    camera = make_camera(where, (w, h), fx, fy, cx - COLMAP_PIXEL_OFFSET, cy - COLMAP_PIXEL_OFFSET, 0.0, dist)
+    return imported_result(camera, method, message=f"imported from COLMAP cameras.txt {where} (model {model})")

@@ -1,0 +1,95 @@
+"""What every export format shares: the skew rule, YAML-safe numbers, the imported result."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from calib.result import DEFAULT_MODEL, CalibrationResult
+from scenes.camera import Camera, CameraError
+from scenes.errors import InputError
+
+
+class FormatError(InputError):
+    """A calibration that a format cannot hold, or a file in a format that cannot be read; names the file and field."""
+
+
+def camera_for_export(camera: Camera, fmt: str, drop_skew: bool, where: str) -> Camera:
+    """The camera to write: refused if it has a skew the format cannot hold, unless ``drop_skew``.
+
+    None of the export formats has a skew term (OpenCV's and ROS's K could
+    hold ``K[0, 1]``, but OpenCV's projection functions ignore it), so a
+    non-zero skew is an error unless the caller accepts a camera without it,
+    whose projection differs from the calibration's by up to
+    ``|skew| * |y_normalised|`` pixels.
+    """
+    if camera.skew != 0.0:
+        if not drop_skew:
+            raise FormatError(
+                f"{where}: camera.skew = {camera.skew!r} px is not zero and the {fmt} format has no skew term; "
+                "pass --drop-skew to export the camera without it (its projection then differs from this "
+                "calibration's), or calibrate without --skew"
+            )
+        camera = dataclasses.replace(camera, skew=0.0)
+    return camera
+
+
+def yaml_float(x: float) -> str:
+    """``repr(x)`` in a spelling every YAML 1.1 reader takes as a float (``1e-05`` -> ``1.0e-05``)."""
+    x = float(x)
+    if not math.isfinite(x):
+        raise FormatError(f"cannot write the non-finite number {x!r}")
+    text = repr(x)
+    if "e" in text:
+        mant, exp = text.split("e")
+        if "." not in mant:
+            mant += ".0"
+        if exp[0] not in "+-":
+            exp = "+" + exp
+        text = f"{mant}e{exp}"
+    return text
+
+
+def yaml_list(values) -> str:
+    return "[" + ", ".join(yaml_float(v) for v in values) + "]"
+
+
+def dist5(dist, fmt: str, where: str) -> tuple[float, ...]:
+    """``(k1, k2, p1, p2, k3)`` from a format's coefficient list: 4 or 5 terms, more only if they are zero."""
+    d = [float(v) for v in dist]
+    if len(d) < 4:
+        raise FormatError(f"{where}: {fmt} distortion needs at least 4 coefficients (k1 k2 p1 p2), got {len(d)}")
+    extra = d[5:]
+    if any(v != 0.0 for v in extra):
+        raise FormatError(
+            f"{where}: {fmt} distortion has non-zero terms beyond k1 k2 p1 p2 k3 ({extra}); zhangbench's camera "
+            "model is Brown-Conrady with 5 coefficients"
+        )
+    d = (d + [0.0])[:5]
+    return tuple(d)
+
+
+def imported_result(camera: Camera, method: str, *, rms: float = math.nan, names=None, rvecs=None, tvecs=None,
+                    per_view=None, message: str = "") -> CalibrationResult:
+    """A :class:`CalibrationResult` for a calibration read from another tool's file.
+
+    The model flags say what the file's coefficients allow (k3 absent or zero:
+    ``radial = 2``); poses are kept when the file has them.
+    """
+    rvecs = [np.asarray(r, float).reshape(3) for r in (rvecs or [])]
+    tvecs = [np.asarray(t, float).reshape(3) for t in (tvecs or [])]
+    names = list(names) if names is not None else [str(i) for i in range(len(rvecs))]
+    per_view = np.asarray(per_view if per_view is not None else [math.nan] * len(rvecs), float)
+    model = {**DEFAULT_MODEL, "skew": camera.skew != 0.0, "radial": 3 if camera.dist[4] != 0.0 else 2}
+    return CalibrationResult(method=method, model=model, camera=camera, rms=float(rms), view_names=names,
+                             rvecs=rvecs, tvecs=tvecs, per_view_rms=per_view, message=message)
+
+
+def make_camera(where: str, image_size, fx, fy, cx, cy, skew=0.0, dist=(0.0,) * 5) -> Camera:
+    try:
+        return Camera((int(image_size[0]), int(image_size[1])), float(fx), float(fy), float(cx), float(cy),
+                      float(skew), tuple(float(d) for d in dist))
+    except (CameraError, TypeError, ValueError) as exc:
+        raise FormatError(f"{where}: {exc}") from None

@@ -1,0 +1,94 @@
+"""mrcal's ``.cameramodel``: a Python-literal dict with ``lensmodel``, ``intrinsics``, ``extrinsics``, ``imagersize``.
+
+::
+
+    {
+        'lensmodel':  'LENSMODEL_OPENCV5',
+        'intrinsics': [ fx, fy, cx, cy, k1, k2, p1, p2, k3, ],
+        'extrinsics': [ 0., 0., 0., 0., 0., 0., ],
+        'imagersize': [ w, h, ],
+    }
+
+``LENSMODEL_OPENCV5`` is OpenCV's 5-coefficient model (the same projection
+formula), ``LENSMODEL_OPENCV4`` the same without k3, written when k3 is zero
+(the model fixed it, or it came out exactly zero). mrcal's pixel coordinates
+put integers at pixel centres like OpenCV's and ours, so nothing is
+converted. ``extrinsics`` is ``rt_cam_ref`` (a Rodrigues vector and a
+translation, reference to camera); a single calibrated camera *is* the
+reference, so it is zero. No ``optimization_inputs`` are written: a model
+read from this file projects, but mrcal cannot compute its uncertainty.
+"""
+
+from __future__ import annotations
+
+import ast
+
+import numpy as np
+
+from calib.formats.common import FormatError, imported_result, make_camera
+from calib.result import CalibrationResult
+from scenes.camera import Camera
+
+NAME = "mrcal"
+SUFFIX = ".cameramodel"
+
+
+def lensmodel_of(camera: Camera) -> str:
+    return "LENSMODEL_OPENCV4" if camera.dist[4] == 0.0 else "LENSMODEL_OPENCV5"
+
+
+def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
+    lensmodel = lensmodel_of(camera)
+    intr = [camera.fx, camera.fy, camera.cx, camera.cy, *camera.dist[: 4 if lensmodel.endswith("4") else 5]]
+    w, h = camera.image_size
+
+    def lst(values):
+        return "[ " + " ".join(f"{float(v)!r}," for v in values) + " ]"
+
+    return (
+        f"# camera {camera_name!r}, calibrated by zhangbench ({result.method}), RMS {float(result.rms):.6g} px\n"
+        "{\n"
+        f"    'lensmodel':  '{lensmodel}',\n"
+        "    # intrinsics are fx,fy,cx,cy,distortion0,distortion1,....\n"
+        f"    'intrinsics': {lst(intr)},\n"
+        "    # extrinsics are rt_fromref\n"
+        f"    'extrinsics': {lst([0.0] * 6)},\n"
+        f"    'imagersize': [ {int(w)}, {int(h)}, ],\n"
+        "}\n"
+    )
+
+
+def looks_like(text: str) -> bool:
+    body = "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("#"))
+    return body.lstrip().startswith("{") and ("'lensmodel'" in body or '"lensmodel"' in body)
+
+
+def loads(text: str, where: str, method: str) -> CalibrationResult:
+    """A calibration from ``.cameramodel`` text (OPENCV4, OPENCV5 or PINHOLE models)."""
+    body = "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("#"))
+    try:
+        obj = ast.literal_eval(body)
+    except (ValueError, SyntaxError) as exc:
+        raise FormatError(f"{where}: not a .cameramodel (a Python-literal dict): {exc}") from None
+    if not isinstance(obj, dict):
+        raise FormatError(f"{where}: a .cameramodel is a dict")
+    lensmodel = obj.get("lensmodel")
+    n_dist = {"LENSMODEL_PINHOLE": 0, "LENSMODEL_OPENCV4": 4, "LENSMODEL_OPENCV5": 5}.get(lensmodel)
+    if n_dist is None:
+        raise FormatError(f"{where}: lensmodel {lensmodel!r} is not supported; zhangbench reads LENSMODEL_PINHOLE, "
+                          "LENSMODEL_OPENCV4 and LENSMODEL_OPENCV5")
+    try:
+        intr = [float(v) for v in obj["intrinsics"]]
+        size = [int(v) for v in obj["imagersize"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise FormatError(f"{where}: needs numeric 'intrinsics' and 'imagersize' ({exc})") from None
+    if len(intr) != 4 + n_dist:
+        raise FormatError(f"{where}: {lensmodel} has {4 + n_dist} intrinsics, got {len(intr)}")
+    ext = obj.get("extrinsics")
+    if ext is not None and np.any(np.asarray(ext, float) != 0):
+        note = "; its extrinsics (rt_cam_ref) are not zero, and are ignored (zhangbench scores one camera)"
+    else:
+        note = ""
+    dist = (intr[4:] + [0.0] * 5)[:5]
+    camera = make_camera(where, size, intr[0], intr[1], intr[2], intr[3], 0.0, dist)
+    return imported_result(camera, method, message=f"imported from mrcal .cameramodel {where}{note}")

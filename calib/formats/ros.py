@@ -1,0 +1,97 @@
+"""ROS ``sensor_msgs/CameraInfo`` calibration YAML, as ``camera_calibration_parsers`` writes it.
+
+::
+
+    image_width: 640
+    image_height: 480
+    camera_name: camera
+    camera_matrix: {rows: 3, cols: 3, data: [fx, 0, cx, 0, fy, cy, 0, 0, 1]}
+    distortion_model: plumb_bob
+    distortion_coefficients: {rows: 1, cols: 5, data: [k1, k2, p1, p2, k3]}
+    rectification_matrix: {rows: 3, cols: 3, data: identity}
+    projection_matrix: {rows: 3, cols: 4, data: [fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0]}
+
+(block style, one key a line, as the ROS writer does). ``plumb_bob`` is
+OpenCV's 5-coefficient Brown-Conrady model and ROS's pixels are OpenCV's, so
+nothing is converted. A monocular camera has no rectification: R is the
+identity and P = [K | 0], the camera of the rectified (undistorted) image
+with the same intrinsics (ROS's calibrator instead scales P to an optimal
+new camera matrix; both are valid CameraInfo).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calib.formats.common import FormatError, dist5, imported_result, make_camera, yaml_float, yaml_list
+from calib.result import CalibrationResult
+from scenes.camera import Camera
+
+NAME = "ros"
+SUFFIX = ".yaml"
+
+
+def _matrix(name: str, rows: int, cols: int, data) -> str:
+    return f"{name}:\n  rows: {rows}\n  cols: {cols}\n  data: {yaml_list(data)}\n"
+
+
+def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
+    K = np.asarray(camera.K, float)
+    P = np.hstack([K, np.zeros((3, 1))])
+    w, h = camera.image_size
+    return (
+        f"image_width: {int(w)}\n"
+        f"image_height: {int(h)}\n"
+        f"camera_name: {_name(camera_name)}\n"
+        + _matrix("camera_matrix", 3, 3, K.ravel())
+        + "distortion_model: plumb_bob\n"
+        + _matrix("distortion_coefficients", 1, 5, camera.dist)
+        + _matrix("rectification_matrix", 3, 3, np.eye(3).ravel())
+        + _matrix("projection_matrix", 3, 4, P.ravel())
+    )
+
+
+def _name(name: str) -> str:
+    import re  # noqa: PLC0415
+
+    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_/]*", name):
+        raise FormatError(f"camera name {name!r}: ROS names are letters, digits, '_' and '/', starting with a letter or '_'")
+    return name
+
+
+def looks_like(obj) -> bool:
+    return isinstance(obj, dict) and "camera_matrix" in obj and "distortion_model" in obj
+
+
+def _read_matrix(obj: dict, key: str, where: str, shape: tuple[int, int] | None) -> np.ndarray:
+    m = obj.get(key)
+    if not isinstance(m, dict) or not {"rows", "cols", "data"} <= set(m):
+        raise FormatError(f"{where}: field {key!r} must have rows, cols and data")
+    try:
+        rows, cols = int(m["rows"]), int(m["cols"])
+        data = np.array([float(v) for v in m["data"]])
+    except (TypeError, ValueError) as exc:
+        raise FormatError(f"{where}: field {key!r}: {exc}") from None
+    if data.size != rows * cols or (shape is not None and (rows, cols) != shape):
+        raise FormatError(f"{where}: field {key!r} is {rows} x {cols} with {data.size} values"
+                          + (f"; expected {shape[0]} x {shape[1]}" if shape else ""))
+    return data.reshape(rows, cols)
+
+
+def loads(obj: dict, where: str, method: str) -> CalibrationResult:
+    """A calibration from a parsed camera_info YAML (a dict)."""
+    model = obj.get("distortion_model")
+    if model != "plumb_bob":
+        raise FormatError(f"{where}: distortion_model {model!r} is not supported; zhangbench reads 'plumb_bob'")
+    K = _read_matrix(obj, "camera_matrix", where, (3, 3))
+    D = _read_matrix(obj, "distortion_coefficients", where, None).ravel()
+    R = obj.get("rectification_matrix")
+    if R is not None and not np.allclose(_read_matrix(obj, "rectification_matrix", where, (3, 3)), np.eye(3), atol=0):
+        raise FormatError(f"{where}: rectification_matrix is not the identity (a stereo camera's); only monocular "
+                          "calibrations are read")
+    try:
+        size = (int(obj["image_width"]), int(obj["image_height"]))
+    except (KeyError, TypeError, ValueError):
+        raise FormatError(f"{where}: image_width and image_height must be integers") from None
+    camera = make_camera(where, size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], dist5(D, "plumb_bob", where))
+    return imported_result(camera, method, message=f"imported from ROS camera_info YAML {where}")
