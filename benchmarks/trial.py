@@ -78,7 +78,7 @@ def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
     """
     from calib.registry import available_methods, calibrate_observations  # noqa: PLC0415
 
-    available = _availability(available_methods())
+    available = _availability(available_methods(trial.calibrators))  # probe only these: mrcal's probe starts a server
     out: dict[str, Any] = {}
     results = []
     for method in trial.calibrators:

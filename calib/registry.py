@@ -77,19 +77,28 @@ METHODS: dict[str, Calibrator] = {
 }
 
 
-def available_methods() -> dict[str, Any]:
-    """``{name: True}`` for calibrators that can run here, ``{name: reason}`` for those that cannot."""
-    out: dict[str, Any] = {}
-    for name, entry in METHODS.items():
-        if entry.available is None:
-            out[name] = True
-            continue
-        try:
-            ok, reason = _resolve(entry.available)()
-        except ImportError as exc:
-            ok, reason = False, f"cannot import {entry.available.split(':')[0]}: {exc}"
-        out[name] = True if ok else str(reason)
-    return out
+def available_methods(names=None) -> dict[str, Any]:
+    """``{name: True}`` for calibrators that can run here, ``{name: reason}`` for those that cannot.
+
+    Parameters
+    ----------
+    names : iterable of str, optional
+        Probe only these registered calibrators (a probe may be costly: mrcal's
+        starts its resident server); default all.
+    """
+    wanted = None if names is None else set(names)
+    return {name: _status(entry) for name, entry in METHODS.items() if wanted is None or name in wanted}
+
+
+def _status(entry: Calibrator):
+    """True if the calibrator can run here, else the reason."""
+    if entry.available is None:
+        return True
+    try:
+        ok, reason = _resolve(entry.available)()
+    except ImportError as exc:
+        ok, reason = False, f"cannot import {entry.available.split(':')[0]}: {exc}"
+    return True if ok else str(reason)
 
 
 def check_model(model: dict | None) -> dict:
@@ -134,7 +143,7 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     full = check_model(model)
     entry = METHODS[method]
     if entry.available is not None:
-        status = available_methods()[method]
+        status = _status(entry)
         if status is not True:
             raise RegistryError(f"calibration method {method!r} is unavailable here: {status}")
     return _resolve(entry.call)(observations, full)

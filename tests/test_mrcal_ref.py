@@ -449,3 +449,19 @@ def _pid_running(pid: int) -> bool:
             return f.read().split(")")[-1].split()[0] != "Z"  # a zombie has exited
     except FileNotFoundError:
         return False
+
+
+def test_trials_without_mrcal_do_not_probe_it(monkeypatch):
+    # mrcal's probe starts its resident server (~1 s of CPU per worker process): a
+    # study that does not calibrate with mrcal must not pay it.
+    from benchmarks.study import parse_study
+    from benchmarks.trial import run_trial
+
+    def boom():
+        raise AssertionError("mrcal was probed")
+
+    monkeypatch.setattr(mrcal_ref, "is_available", boom)
+    study = parse_study({"name": "no_mrcal", "base": "default", "seed": 1, "trials": 1, "calibrators": ["zhang"],
+                         "detectors": ["oracle"], "oracle_sigma_px": 0.1, "overrides": {"poses": {"views": 5}}})
+    rec = run_trial(study.trial_list()[0])
+    assert rec["status"] == "ok" and rec["scores"]["zhang"]["status"] == "ok", rec
