@@ -12,6 +12,7 @@ length and UTF-8 JSON (:mod:`calib.mrcal_server` describes the messages).
 - restarted when it has died (one retry per request; a second death is an error
   quoting the server's stderr);
 - killed when a request outruns its time limit (the next request starts a new one);
+- one request at a time (threads of one process take turns);
 - shut down when this process exits (``atexit``, and multiprocessing's own exit
   hook, which pool workers run instead of ``atexit``); the server also exits by
   itself when its stdin closes, so a worker killed outright leaves nothing behind.
@@ -64,6 +65,7 @@ class ResidentServer:
         self.proc: subprocess.Popen | None = None
         self._stderr = None
         self.starts = 0
+        self._busy = threading.Lock()  # one message at a time on the pipe (Dask runs trials in threads)
 
     # -- process ---------------------------------------------------------
 
@@ -136,8 +138,12 @@ class ResidentServer:
         ServerDied
             The server died twice in a row (or could not start); says why.
         """
-        deadline = time.monotonic() + timeout_s
         data = json.dumps(message, allow_nan=False).encode("utf-8")
+        with self._busy:
+            deadline = time.monotonic() + timeout_s  # the time limit starts when this request has the pipe
+            return self._request_locked(data, deadline)
+
+    def _request_locked(self, data: bytes, deadline: float) -> dict:
         for attempt in (0, 1):
             if not self.alive():
                 try:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import shutil
 import subprocess
 
 import cv2
@@ -420,3 +419,12 @@ def test_bad_imports_name_the_file(tmp_path, capsys):
     broken.write_text(rational.read_text().replace("rows: 8", "rows: 9"))
     with pytest.raises(FormatError, match="broken.yaml: field 'distortion_coefficients' is not a valid OpenCV matrix"):
         read_calibration_any(broken)
+
+
+@pytest.mark.parametrize("x", [1e-05, -2.5e-300, 1e16, 0.0, -0.0, 123.456, 5e-324, 1.7976931348623157e308])
+def test_yaml_numbers_are_floats_to_every_reader(x):
+    # PyYAML (YAML 1.1) reads "1e-05" as a string; the writer's spelling must be a float, bit for bit.
+    from calib.formats.common import yaml_float
+
+    back = yaml.safe_load(f"v: {yaml_float(x)}")["v"]
+    assert isinstance(back, float) and back == x and np.signbit(back) == np.signbit(x)

@@ -465,3 +465,20 @@ def test_trials_without_mrcal_do_not_probe_it(monkeypatch):
                          "detectors": ["oracle"], "oracle_sigma_px": 0.1, "overrides": {"poses": {"views": 5}}})
     rec = run_trial(study.trial_list()[0])
     assert rec["status"] == "ok" and rec["scores"]["zhang"]["status"] == "ok", rec
+
+
+@needs_mrcal
+def test_threads_share_the_resident_server_safely(truth):
+    # Dask runs trials in threads: requests from two threads take turns on the one pipe,
+    # and each gets its own answer (bit for bit the answer it gets alone).
+    import concurrent.futures as cf
+
+    obs = [_obs(truth, noise_px=0.5, seed=s) for s in (11, 12, 13, 14)]
+    alone = [_everything(mrcal_ref.calibrate_mrcal(o, {})) for o in obs]
+    # Without the turn-taking, a thread often reads another's answer (2 of 3 runs failed
+    # when it was taken out); 3 rounds make a miss unlikely.
+    for _ in range(3):
+        with cf.ThreadPoolExecutor(4) as pool:
+            together = list(pool.map(lambda o: _everything(mrcal_ref.calibrate_mrcal(o, {})), obs))
+        for a, b in zip(alone, together):
+            np.testing.assert_array_equal(a, b)

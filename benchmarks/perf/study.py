@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -55,6 +56,12 @@ def _child(args) -> int:
         t0 = time.perf_counter()
         summary = run_study(study, Path(tmp) / study.name, workers=args.workers, progress=False)
         dt = time.perf_counter() - t0
+    try:  # stop (and reap) the pool's forkserver, so that the CPU time of its workers counts for this process
+        from multiprocessing import forkserver  # noqa: PLC0415
+
+        forkserver._forkserver._stop()
+    except (AttributeError, OSError, ChildProcessError):
+        pass
     if summary.ran != len(study.trial_list()) or summary.failed:
         print(json.dumps({"error": f"{summary.ran} trials ran, {summary.failed} failed"}))
         return 1
@@ -62,12 +69,25 @@ def _child(args) -> int:
     return 0
 
 
-def run_child(trials: int, workers: int, calibrators: str, env_extra: dict | None = None) -> float:
-    """Seconds for one study run in a fresh interpreter."""
+def _cpu_of_children() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def run_child(trials: int, workers: int, calibrators: str, env_extra: dict | None = None, cpu: list | None = None) -> float:
+    """Seconds of ``run_study`` in a fresh interpreter; appends the CPU seconds of its whole process tree to ``cpu``.
+
+    The CPU time (the child, its forkserver, workers and mrcal servers, all
+    reaped before it exits) does not grow when other processes share the
+    machine, unlike the wall time.
+    """
     env = {**os.environ, **(env_extra or {})}
     cmd = [sys.executable, __file__, "--child", "--trials", str(trials), "--workers", str(workers),
            "--calibrators", calibrators]
+    c0 = _cpu_of_children()
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    if cpu is not None:
+        cpu.append(_cpu_of_children() - c0)
     lines = proc.stdout.strip().splitlines()
     out = json.loads(lines[-1]) if lines else {"error": proc.stderr.strip()[-400:]}
     if proc.returncode != 0 or "error" in out:
@@ -118,16 +138,21 @@ def main(argv=None) -> int:
     n = args.trials
     print(f"oracle study, {n} trials x 20 views, calibrators {args.calibrators}; load average before: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    serial, pooled = [], []
+    serial, pooled, cpu1, cpu_w = [], [], [], []
     for _ in range(args.repeat):
-        serial.append(run_child(n, 1, args.calibrators))
-        pooled.append(run_child(n, args.workers, args.calibrators))
+        serial.append(run_child(n, 1, args.calibrators, cpu=cpu1))
+        pooled.append(run_child(n, args.workers, args.calibrators, cpu=cpu_w))
     rate1 = [n / s for s in serial]
     rate_w = [n / s for s in pooled]
     speed = [s / q for s, q in zip(serial, pooled)]
     print(f"one process       : trials/s {_spread(rate1)}")
     print(f"pool of {args.workers:2d} workers: trials/s {_spread(rate_w)}")
     print(f"speed-up          : {_spread(speed)} x on {os.cpu_count()} cores (target >= 1.8 on 2)")
+    # CPU seconds of each whole run (interpreter start and imports included): what the pool costs
+    # beyond one process, and the speed-up an otherwise idle machine would allow at most.
+    c1, cw = statistics.median(cpu1), statistics.median(cpu_w)
+    print(f"CPU seconds       : one process {c1:.2f}, pool {cw:.2f} (+{cw - c1:.2f} s for the pool); "
+          f"CPU-bound speed-up {args.workers * c1 / cw:.2f}x (= workers x CPU(one) / CPU(pool))")
 
     if args.mrcal_trials > 0:
         from calib.mrcal_ref import is_available  # noqa: PLC0415

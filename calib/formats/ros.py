@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.formats.common import FormatError, dist5, imported_result, make_camera, yaml_float, yaml_list
+from calib.formats.common import FormatError, dist5, imported_result, make_camera, yaml_list
 from calib.result import CalibrationResult
 from scenes.camera import Camera
 
