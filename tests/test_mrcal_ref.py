@@ -277,10 +277,11 @@ def test_bad_observations_are_refused_before_running(truth):
 
 @needs_mrcal
 def test_mrcal_failure_is_reported_not_hidden(truth):
-    # A run that cannot finish (here: a timeout far below mrcal's start-up time) is a
-    # clear MrcalFailed, never a silently missing result.
+    # A run that cannot finish (here: a timeout far below the CLI's start-up time) is a
+    # clear MrcalFailed, never a silently missing result. (The resident server's time
+    # limit: test_resident_server_timeout_kills_it_and_the_next_call_works.)
     with pytest.raises(mrcal_ref.MrcalFailed, match="did not finish within"):
-        mrcal_ref.calibrate_mrcal(_obs(truth), {}, timeout_s=0.01)
+        mrcal_ref.calibrate_mrcal(_obs(truth), {}, timeout_s=0.01, backend="subprocess")
 
 
 @needs_mrcal
