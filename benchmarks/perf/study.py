@@ -13,6 +13,13 @@ noise) run in fresh Python processes, so every measurement pays what a user's
    the resident server (the default), and what one mrcal calibration adds to a
    trial against the time mrcal's solves take (``stages.mrcal.solve_s``).
 
+On a machine shared with other work the wall-clock rates, and so the
+speed-up, measure the share of the machine this run got more than the pool;
+the CPU seconds of each run (its whole process tree) do not depend on that
+share, and give the speed-up the pool would reach at most on idle cores,
+``workers x CPU(one process) / CPU(pool)`` (the pool's only serial part, the
+forkserver's ~0.2 s of imports, is left out of that bound).
+
 Run::
 
     .venv/bin/python benchmarks/perf/study.py [--trials 40] [--workers N] [--repeat 3] [--mrcal-trials 10]
@@ -151,7 +158,7 @@ def main(argv=None) -> int:
     # CPU seconds of each whole run (interpreter start and imports included): what the pool costs
     # beyond one process, and the speed-up an otherwise idle machine would allow at most.
     c1, cw = statistics.median(cpu1), statistics.median(cpu_w)
-    print(f"CPU seconds       : one process {c1:.2f}, pool {cw:.2f} (+{cw - c1:.2f} s for the pool); "
+    print(f"CPU seconds       : one process {c1:.2f}, pool {cw:.2f} ({cw - c1:+.2f} s for the pool); "
           f"CPU-bound speed-up {args.workers * c1 / cw:.2f}x (= workers x CPU(one) / CPU(pool))")
 
     if args.mrcal_trials > 0:
