@@ -14,6 +14,8 @@ A dataset is rendered into a temporary folder and renamed into place, so a
 folder named by a hash is always complete; concurrent workers wanting the
 same dataset wait on the lock (``fcntl.flock``; on a cluster the cache must
 be on a shared file system that supports it) and the second one finds it made.
+Temporary folders carry their owner (:func:`scenes.io.owner_tag`); those of
+processes that died (``kill -9``) are swept when a dataset is next rendered.
 """
 
 from __future__ import annotations
@@ -25,7 +27,13 @@ import os
 import shutil
 from pathlib import Path
 
+from scenes.errors import InputError
+from scenes.io import make_dir, owner_tag, sweep_stale
 from scenes.spec import DatasetSpec
+
+
+class CacheError(InputError):
+    """A render cache location that cannot be used (a file, a path under a file, no permission)."""
 
 #: Environment variable naming the cache folder.
 CACHE_ENV = "ZHANGBENCH_CACHE"
@@ -56,6 +64,25 @@ def code_fingerprint() -> str:
 def cache_key(spec: DatasetSpec) -> str:
     """The cache folder name of ``spec``: its content hash combined with :func:`code_fingerprint`."""
     return hashlib.sha256(f"{spec.content_hash()}:{code_fingerprint()}".encode()).hexdigest()
+
+
+def check_cache_dir(path: str | os.PathLike) -> Path:
+    """Refuse a cache path that is not a folder (or creatable as one), before any trial runs.
+
+    Returns
+    -------
+    path : Path
+        As given; nothing is created.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise CacheError(f"render cache {path} exists and is not a folder; give a folder for --cache")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise CacheError(f"render cache {path}: {parent} is a file, not a folder")
+            break
+    return path
 
 
 def cached_path(spec: DatasetSpec, cache_dir: str | os.PathLike | None = None) -> Path:
@@ -93,12 +120,15 @@ def dataset_for(spec: DatasetSpec, cache_dir: str | os.PathLike | None = None, r
     folder = cached_path(spec, cache_dir)
     if (folder / "ground_truth.json").is_file():
         return folder
-    folder.parent.mkdir(parents=True, exist_ok=True)
+    check_cache_dir(folder.parent)
+    make_dir(folder.parent, "render cache")
     with open(folder.parent / f"{folder.name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         if (folder / "ground_truth.json").is_file():
             return folder
-        tmp = folder.parent / f".{folder.name}.tmp-{os.getpid()}"
+        for suffix in (".tmp", ".partial"):  # left by renders killed with SIGKILL
+            sweep_stale(folder.parent, ".", suffix)
+        tmp = folder.parent / f".{folder.name}.{owner_tag()}.tmp"
         if tmp.exists():
             shutil.rmtree(tmp)
         try:

@@ -1,9 +1,12 @@
 """The ``zhangbench`` command: one dispatcher, each subcommand in the package that owns it.
 
 A subcommand module exposes ``configure(parser)`` and ``run(args) -> int``.
-Errors of bad input (:class:`scenes.errors.InputError`, a missing file) are
-printed as one line and exit with status 2; set ``ZHANGBENCH_DEBUG=1`` for
-the traceback.
+Errors of bad input (:class:`scenes.errors.InputError`, a missing file, an OS
+error naming a file) are printed as one line and exit with status 2; set
+``ZHANGBENCH_DEBUG=1`` for the traceback. SIGTERM is handled like Ctrl-C
+(SIGINT): it raises :class:`Terminated` (a ``KeyboardInterrupt``) where the
+program is, so staging folders and temporary files are cleaned up on the way
+out; exit status 130 for SIGINT, 143 for SIGTERM.
 """
 
 from __future__ import annotations
@@ -11,7 +14,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import signal
 import sys
+import threading
 
 from scenes.errors import InputError
 
@@ -25,6 +30,14 @@ COMMANDS = {
     "regress": ("benchmarks.regress", "rerun the baseline study, fail on accuracy regressions"),
     "demo": ("benchmarks.demo", "render, detect, calibrate with every calibrator, compare"),
 }
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is so that it cleans up as for Ctrl-C."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
 
 
 def build_parser(available: dict[str, object]) -> argparse.ArgumentParser:
@@ -51,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise
     parser = build_parser(available)
     args = parser.parse_args(argv)
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args._module.run(args) or 0)
     except (InputError, FileNotFoundError) as exc:
@@ -58,9 +74,18 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"zhangbench {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"zhangbench {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except OSError as exc:  # the last resort: the writers and readers turn OS errors into InputError
+        if os.environ.get("ZHANGBENCH_DEBUG") or not exc.filename:
+            raise
+        print(f"zhangbench {args.command}: error: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        term = isinstance(exc, Terminated)
+        print(f"zhangbench {args.command}: {'terminated' if term else 'interrupted'}", file=sys.stderr)
+        return 143 if term else 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

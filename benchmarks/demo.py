@@ -46,6 +46,8 @@ def _parse_size(text: str) -> tuple[int, int]:
         w, h = (int(x) for x in text.lower().split("x"))
     except ValueError:
         raise SpecError(f"--size must be WxH (e.g. 640x480), got {text!r}") from None
+    if w < 1 or h < 1:
+        raise SpecError(f"--size must be WxH with positive integers, got {text!r}")
     return w, h
 
 
@@ -70,7 +72,9 @@ def run_demo(spec, out: Path, detector: str = "sb", calibrators=CALIBRATORS) -> 
 
     from benchmarks.trial import _availability  # noqa: PLC0415
 
-    out.mkdir(parents=True, exist_ok=True)
+    from scenes.io import make_dir  # noqa: PLC0415
+
+    make_dir(out, "--out")
     t0 = time.perf_counter()
     _log(f"demo: rendering {spec.poses.views} views at {spec.camera.image_size[0]}x{spec.camera.image_size[1]}, "
          f"{spec.render.spp} spp (cached in {out / 'datasets'}) ...")

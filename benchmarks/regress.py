@@ -21,11 +21,11 @@ from __future__ import annotations
 
 import math
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
-from scenes.io import read_json, write_json
+from scenes.errors import InputError
+from scenes.io import check_output_file, make_dir, read_json, write_json
 
 from benchmarks.study import load_study
 from benchmarks.summary import summarize
@@ -140,17 +140,53 @@ def compare(study: str, base_rows: list[dict], new_rows: list[dict], tol: dict) 
     return regressions, notes
 
 
+class BaselineError(InputError):
+    """A baseline file that is not one (bad JSON, wrong format, missing fields); the message names the file."""
+
+
+def _is_number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+def read_baseline(path: str | Path) -> dict:
+    """Read and check a baseline file (``zhangbench.baseline/1``); errors name the file and the field."""
+    path = Path(path)
+    base = read_json(path, "baseline file")
+    if not isinstance(base, dict) or base.get("format") != FORMAT or not isinstance(base.get("studies"), dict):
+        raise BaselineError(f"{path}: not a baseline file (field 'format' must be {FORMAT!r}, 'studies' an object)")
+    for name, b in base["studies"].items():
+        where = f"{path}: studies.{name}"
+        if not isinstance(b, dict):
+            raise BaselineError(f"{where} must be an object")
+        if not isinstance(b.get("spec_hash"), str):
+            raise BaselineError(f"{where}.spec_hash must be a string")
+        tol = b.get("tolerance")
+        if not isinstance(tol, dict) or not all(_is_number(tol.get(k)) and tol[k] >= 0 for k in ("rel", "abs")):
+            raise BaselineError(f"{where}.tolerance must have numbers 'rel' and 'abs' >= 0")
+        rows = b.get("rows")
+        if not isinstance(rows, list):
+            raise BaselineError(f"{where}.rows must be a list")
+        for i, r in enumerate(rows):
+            keys = ("cell", "factors", "detector", "calibrator", "ok", "median")
+            if not isinstance(r, dict) or any(k not in r for k in keys):
+                raise BaselineError(f"{where}.rows[{i}] must be an object with {', '.join(keys)}")
+            if not isinstance(r["median"], dict) or not all(v is None or _is_number(v) for v in r["median"].values()):
+                raise BaselineError(f"{where}.rows[{i}].median must map metric names to numbers")
+            if not isinstance(r["factors"], dict) or isinstance(r["ok"], bool) or not isinstance(r["ok"], int):
+                raise BaselineError(f"{where}.rows[{i}]: 'factors' must be an object and 'ok' an integer")
+    return base
+
+
 def run_regression(out_root: Path, workers=None, cache_dir=None, only=None, progress=True) -> dict:
     """Run the regression studies afresh into ``out_root``; returns ``{study: baseline rows}``."""
     from benchmarks.runner import run_study  # noqa: PLC0415
-    from benchmarks.store import Store  # noqa: PLC0415
+    from benchmarks.store import Store, clear_results  # noqa: PLC0415
 
     out = {}
     for name in STUDIES if only is None else (only,):
         study = load_study(name)
         folder = out_root / name
-        if folder.exists():
-            shutil.rmtree(folder)
+        clear_results(folder)  # only what a study wrote: anything else under --out is the user's
         run_study(study, folder, workers=workers, cache_dir=cache_dir, progress=progress)
         with Store(folder / "trials.sqlite", study) as store:
             summary = summarize(store.rows(), list(study.calibrators))
@@ -161,12 +197,18 @@ def run_regression(out_root: Path, workers=None, cache_dir=None, only=None, prog
 def run(args) -> int:
     path = Path(args.baseline)
     base = None
-    if not args.update:  # check the baseline before spending a minute on the studies
-        base = read_json(path, "baseline file")
-        if not isinstance(base, dict) or base.get("format") != FORMAT or not isinstance(base.get("studies"), dict):
-            print(f"zhangbench regress: error: {path}: not a baseline file (field 'format' must be {FORMAT!r})",
-                  file=sys.stderr)
-            return 2
+    # check the baseline, --out and --cache before spending a minute on the studies
+    if not args.update:
+        base = read_baseline(path)
+    else:
+        check_output_file(path, "--baseline")
+        old = read_baseline(path) if path.exists() else {"studies": {}}
+    if args.out:
+        make_dir(args.out, "--out")
+    if args.cache:
+        from benchmarks.cache import check_cache_dir  # noqa: PLC0415
+
+        check_cache_dir(args.cache)
     tmp = None
     if args.out:
         out_root = Path(args.out)
@@ -180,7 +222,6 @@ def run(args) -> int:
         if tmp:
             shutil.rmtree(tmp, ignore_errors=True)
     if args.update:
-        old = read_json(path, "baseline") if path.is_file() else {"studies": {}}
         studies = dict(old.get("studies", {}))
         for name, data in new.items():
             studies[name] = {**data, "metrics": list(METRICS[name]), "tolerance": TOLERANCES[name]}

@@ -24,7 +24,6 @@ from benchmarks.summary import summarize, write_summary
 
 def representative_trial(study: Study) -> Trial:
     """The trial whose details (field, residuals) the report shows: middle value of the plotted factor, trial 0."""
-    trials = study.trial_list()
     cells = study.cells()
     x = study.plot.get("x")
     cell = 0
@@ -32,7 +31,7 @@ def representative_trial(study: Study) -> Trial:
         values = study.factors[x]
         mid = values[len(values) // 2]
         cell = next(i for i, c in enumerate(cells) if c[x] == mid)
-    return next(t for t in trials if t.cell == cell and t.index == 0)
+    return next(t for t in study.iter_trials() if t.cell == cell and t.index == 0)
 
 
 def trial_details(trial: Trial, cache_dir=None) -> dict:

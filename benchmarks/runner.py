@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import dataclasses
+import itertools
 import multiprocessing
 import os
 import sys
@@ -25,8 +26,8 @@ from typing import Callable, Iterable
 
 from tqdm import tqdm
 
-from benchmarks.cache import default_cache_dir
-from benchmarks.store import Store
+from benchmarks.cache import check_cache_dir, default_cache_dir
+from benchmarks.store import Store, StudyLock
 from benchmarks.study import Study, Trial
 from benchmarks.trial import run_trial
 
@@ -53,7 +54,13 @@ def _init_worker() -> None:
         pass
 
 
-def _local_results(trials: list[Trial], workers: int, cache_dir: str | None) -> Iterable[tuple[Trial, dict]]:
+#: Trials in flight per worker: the trials are built as they are submitted, never all at once, so a
+#: study's size costs no memory before its first trial.
+IN_FLIGHT_PER_WORKER = 4
+
+
+def _local_results(trials: Iterable[Trial], workers: int, cache_dir: str | None) -> Iterable[tuple[Trial, dict]]:
+    trials = iter(trials)
     if workers <= 1:
         for t in trials:
             yield t, run_trial(t, cache_dir)
@@ -62,31 +69,62 @@ def _local_results(trials: list[Trial], workers: int, cache_dir: str | None) -> 
     # trials ran in-process) can deadlock the child on a lock held by a thread that was not copied.
     ctx = multiprocessing.get_context("forkserver")
     pool = cf.ProcessPoolExecutor(max_workers=workers, initializer=_init_worker, mp_context=ctx)
+    pending: dict = {}
+
+    def fill() -> None:
+        while len(pending) < IN_FLIGHT_PER_WORKER * workers:
+            t = next(trials, None)
+            if t is None:
+                return
+            pending[pool.submit(run_trial, t, cache_dir)] = t
+
     try:
-        futures = {pool.submit(run_trial, t, cache_dir): t for t in trials}
-        for fut in cf.as_completed(futures):
-            try:
-                rec = fut.result()
-            except cf.process.BrokenProcessPool as exc:
-                raise RuntimeError(
-                    f"a worker process died ({exc}); finished trials are stored, rerun the study to resume"
-                ) from None
-            yield futures[fut], rec
+        fill()
+        while pending:
+            finished, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            for fut in finished:
+                t = pending.pop(fut)
+                try:
+                    rec = fut.result()
+                except cf.process.BrokenProcessPool as exc:
+                    raise RuntimeError(
+                        f"a worker process died ({exc}); finished trials are stored, rerun the study to resume"
+                    ) from None
+                yield t, rec
+            fill()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _dask_results(trials: list[Trial], scheduler: str, cache_dir: str | None) -> Iterable[tuple[Trial, dict]]:
+def _dask_results(trials: Iterable[Trial], scheduler: str, cache_dir: str | None) -> Iterable[tuple[Trial, dict]]:
     from dask.distributed import Client, as_completed  # noqa: PLC0415
 
+    trials = iter(trials)
     with Client(scheduler, set_as_default=False) as client:
-        futures = client.map(run_trial, trials, cache_dir=cache_dir, pure=False)
-        by_key = {f.key: t for f, t in zip(futures, trials)}
+        window = IN_FLIGHT_PER_WORKER * max(1, sum(client.nthreads().values()))
+        by_key: dict = {}
+        outstanding: dict = {}
+
+        def submit(t: Trial):
+            fut = client.submit(run_trial, t, cache_dir=cache_dir, pure=False)
+            by_key[fut.key] = t
+            outstanding[fut.key] = fut
+            return fut
+
+        first = [submit(t) for t in itertools.islice(trials, window)]
+        queue = as_completed(first, loop=client.loop)
         try:
-            for fut in as_completed(futures, loop=client.loop):
-                yield by_key[fut.key], fut.result()
+            for fut in queue:
+                t = by_key.pop(fut.key)
+                outstanding.pop(fut.key, None)
+                rec = fut.result()
+                nxt = next(trials, None)
+                if nxt is not None:
+                    queue.add(submit(nxt))
+                yield t, rec
         finally:
-            client.cancel(futures)
+            if outstanding:
+                client.cancel(list(outstanding.values()))
 
 
 def run_study(
@@ -99,7 +137,7 @@ def run_study(
     on_record: Callable[[Trial, dict], None] | None = None,
     retry_failed: bool = False,
 ) -> RunSummary:
-    """Run (or resume) a study into ``out_dir/trials.sqlite``.
+    """Run (or resume) a study into ``out_dir/trials.sqlite``, holding its :class:`benchmarks.store.StudyLock`.
 
     Parameters
     ----------
@@ -121,22 +159,22 @@ def run_study(
         otherwise a failure is a result and is kept.
     """
     out_dir = Path(out_dir)
-    trials = study.trial_list()
-    cache = str(Path(cache_dir).resolve() if cache_dir is not None else default_cache_dir())
-    with Store(out_dir / "trials.sqlite", study) as store:
+    total = study.n_trials()
+    cache = str(check_cache_dir(Path(cache_dir).resolve() if cache_dir is not None else default_cache_dir()))
+    with StudyLock(out_dir), Store(out_dir / "trials.sqlite", study) as store:
         if retry_failed:
             store.forget_failed()
         done = store.finished_ids()
-        todo = [t for t in trials if t.trial_id not in done]
-        summary = RunSummary(total=len(trials), skipped=len(trials) - len(todo), ran=0, failed=0)
-        if not todo:
+        summary = RunSummary(total=total, skipped=min(len(done), total), ran=0, failed=0)
+        if summary.skipped >= total:
             return summary
+        todo = (t for t in study.iter_trials() if t.trial_id not in done)
         if scheduler:
             results = _dask_results(todo, scheduler, cache)
         else:
             results = _local_results(todo, workers or os.cpu_count() or 1, cache)
         bar = tqdm(
-            total=len(trials), initial=summary.skipped, desc=study.name, unit="trial", file=sys.stderr,
+            total=total, initial=summary.skipped, desc=study.name, unit="trial", file=sys.stderr,
             disable=not progress, dynamic_ncols=True,
         )
         try:

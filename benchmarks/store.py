@@ -11,18 +11,27 @@ Tables::
 in one transaction (its ``trials`` row and all its ``scores`` rows), so a
 study killed at any moment leaves only whole trials behind; resuming skips
 exactly the trials already present.
+
+A damaged or foreign ``trials.sqlite`` is reported (naming the file and the
+remedy), never overwritten. One run at a time owns a results folder
+(:class:`StudyLock`: ``fcntl.flock`` on ``OUT/<study>/.lock``, which says who
+holds it); :func:`clear_results` deletes only the files a study writes.
 """
 
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
+import os
+import socket
 import sqlite3
+import stat
 import time
 from pathlib import Path
 
-from scenes.io import atomic_write_text
+from scenes.io import atomic_write_text, make_dir
 
 from benchmarks.study import Study, StudyError, Trial
 
@@ -40,6 +49,100 @@ CREATE TABLE IF NOT EXISTS scores (
 """
 
 
+#: The lock file in a study's results folder.
+LOCK_NAME = ".lock"
+#: What a study writes into its results folder (benchmarks.report): the only files --fresh deletes.
+RESULT_FILES = ("trials.sqlite", "trials.sqlite-wal", "trials.sqlite-shm", "trials.sqlite-journal",
+                "trials.csv", "summary.json", "summary.csv", "report.md")
+PLOTS = "plots"
+
+
+class StudyBusyError(StudyError):
+    """Another process is running a study into the same results folder."""
+
+
+class StudyLock:
+    """Exclusive use of a study's results folder by this process, for as long as the ``with`` block.
+
+    ``fcntl.flock`` on ``out_dir/.lock`` (created with the folder), non-blocking:
+    a second run on the same folder fails at once with :class:`StudyBusyError`
+    naming the process that holds it (written into the lock file). The kernel
+    releases the lock when its holder exits, however it exits, so a killed run
+    never leaves a stale lock. Re-entrant within one process.
+    """
+
+    _held: dict[str, list] = {}
+
+    def __init__(self, out_dir: str | Path):
+        self.out_dir = Path(out_dir)
+        self.path = self.out_dir / LOCK_NAME
+        self._key: str | None = None
+
+    def __enter__(self) -> "StudyLock":
+        make_dir(self.out_dir, "study results folder")
+        key = os.path.realpath(self.path)
+        held = StudyLock._held.get(key)
+        if held is not None:
+            held[1] += 1
+            self._key = key
+            return self
+        try:
+            f = open(self.path, "a+", encoding="utf-8")
+        except OSError as exc:
+            raise StudyError(f"cannot open the lock file {self.path}: {exc.strerror or exc}") from None
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "another process"
+            f.close()
+            raise StudyBusyError(
+                f"{self.out_dir} is in use by another run ({holder}; lock {self.path}); wait for it to finish, "
+                "or give another --out"
+            ) from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"process {os.getpid()} on {socket.gethostname()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        f.flush()
+        StudyLock._held[key] = [f, 1]
+        self._key = key
+        return self
+
+    def __exit__(self, *exc) -> None:
+        held = StudyLock._held.get(self._key)
+        if held is None:
+            return
+        held[1] -= 1
+        if held[1] == 0:
+            del StudyLock._held[self._key]
+            held[0].close()  # closing the file releases the flock
+
+
+def clear_results(out_dir: str | Path) -> list[Path]:
+    """Delete what a study wrote into ``out_dir`` (:data:`RESULT_FILES`, ``plots/*.png``), nothing else.
+
+    Returns the paths deleted. Files of the user's in the folder are kept (and so is the folder).
+    """
+    out_dir = Path(out_dir)
+    removed = []
+    for name in RESULT_FILES:
+        p = out_dir / name
+        if p.is_file() and not p.is_symlink():
+            p.unlink()
+            removed.append(p)
+    plots = out_dir / PLOTS
+    if plots.is_dir() and not plots.is_symlink():
+        for p in plots.glob("*.png"):
+            if p.is_file() and not p.is_symlink():
+                p.unlink()
+                removed.append(p)
+        try:
+            plots.rmdir()
+        except OSError:
+            pass  # something of the user's is in it
+    return removed
+
+
 class Store:
     """The SQLite results of one study (see module docstring).
 
@@ -54,14 +157,28 @@ class Store:
 
     def __init__(self, path: str | Path, study: Study):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self.conn = sqlite3.connect(str(self.path), timeout=30.0)
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("PRAGMA synchronous=FULL")
-        with self.conn:
-            self.conn.executescript(SCHEMA)
+        make_dir(self.path.parent, "study results folder")
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            st = None
+        except OSError as exc:
+            raise StudyError(f"cannot open the results store {self.path}: {exc.strerror or exc}") from None
+        if st is not None and not stat.S_ISREG(st.st_mode):
+            raise StudyError(f"results store {self.path} is not a regular file; move it aside")
+        try:
+            self.conn = sqlite3.connect(str(self.path), timeout=30.0)
+        except sqlite3.Error as exc:
+            raise StudyError(f"cannot open the results store {self.path}: {exc}") from None
+        try:
+            row = self._open(study, new=st is None or st.st_size == 0)
+        except sqlite3.DatabaseError as exc:
+            self.conn.close()
+            raise StudyError(
+                f"{self.path} is damaged or not a results store ({exc}); nothing was changed: move it aside "
+                "to keep it, or rerun with --fresh to delete it and start over"
+            ) from None
         digest = study.content_hash()
-        row = self.conn.execute("SELECT value FROM meta WHERE key = 'spec_hash'").fetchone()
         if row is None:
             with self.conn:
                 self.conn.executemany(
@@ -73,6 +190,21 @@ class Store:
                 f"{self.path}: these results were made by a different version of study {study.name!r}; "
                 "delete the folder or pass --fresh to start over"
             )
+
+    def _open(self, study: Study, new: bool):
+        """Check an existing store before changing anything in it; returns its ``spec_hash`` row (None when new)."""
+        if not new:
+            problem = self.conn.execute("PRAGMA quick_check").fetchone()
+            if problem is None or problem[0] != "ok":
+                raise sqlite3.DatabaseError(f"integrity check: {problem[0] if problem else 'no answer'}")
+            tables = {r[0] for r in self.conn.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+            if not {"meta", "trials", "scores"} <= tables:
+                raise sqlite3.DatabaseError(f"it has tables {sorted(tables)}, not meta, trials and scores")
+        self.conn.execute("PRAGMA journal_mode=WAL")
+        self.conn.execute("PRAGMA synchronous=FULL")
+        with self.conn:
+            self.conn.executescript(SCHEMA)
+        return self.conn.execute("SELECT value FROM meta WHERE key = 'spec_hash'").fetchone()
 
     def close(self) -> None:
         self.conn.close()

@@ -59,6 +59,7 @@ import itertools
 import json
 import math
 import os
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -86,6 +87,11 @@ TOP_KEYS = {
     "name", "description", "base", "seed", "trials", "calibrators", "detectors", "oracle_sigma_px",
     "truth", "model", "overrides", "factors", "plot", "field_cols",
 }
+#: A study name is a plain file name: it names the results folder OUT/<name>/.
+NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
+#: Trials per study at most (cells x detectors x trials); a larger study is more than a day even at the
+#: oracle's ~1 ms per trial. Split it into several studies, or raise benchmarks.study.MAX_TRIALS.
+MAX_TRIALS = 10_000_000
 DEFAULT_METRICS = ("proj_rms_px", "proj_aligned_rms_px", "abs_fx_err", "abs_cx_err", "rot_err_deg", "rms_true_px")
 
 
@@ -200,9 +206,16 @@ class Study:
         except SpecError as exc:
             raise StudyError(str(exc)) from None
 
+    def n_trials(self) -> int:
+        """How many trials the study has: cells x detectors x trials (nothing is built)."""
+        return math.prod(len(v) for v in self.factors.values()) * len(self.detectors) * self.trials
+
     def trial_list(self) -> list[Trial]:
-        """All trials, cell-major, then detector, then trial index."""
-        out = []
+        """All trials, cell-major, then detector, then trial index (:meth:`iter_trials` as a list)."""
+        return list(self.iter_trials())
+
+    def iter_trials(self):
+        """The trials one by one, in :meth:`trial_list`'s order, built as they are asked for."""
         for c, cell in enumerate(self.cells()):
             cell_dict = self.cell_spec(cell).to_dict()  # validated once per cell; the seed needs no check
             sigma = float(cell.get("oracle_sigma_px", self.oracle_sigma_px))
@@ -210,7 +223,7 @@ class Study:
             for det in self.detectors:
                 for i in range(self.trials):
                     seed = trial_seed(self.seed, i)
-                    out.append(
+                    yield (
                         Trial(
                             trial_id=f"{c:04d}/{det}/{i:05d}",
                             cell=c,
@@ -227,7 +240,6 @@ class Study:
                             field_cols=self.field_cols,
                         )
                     )
-        return out
 
     @property
     def _where(self) -> str:
@@ -279,8 +291,11 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     if unknown:
         raise StudyError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(TOP_KEYS))})")
     name = data.get("name", path.stem if path else None)
-    if not isinstance(name, str) or not name or "/" in name:
-        raise StudyError(f"{where}: 'name' must be a non-empty string without '/', got {name!r}")
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or name in (".", ".."):
+        raise StudyError(
+            f"{where}: 'name' must be a plain file name (letters, digits, '_', '-', '.'; not '.' or '..'): "
+            f"it names the results folder; got {name!r}"
+        )
     description = data.get("description", "")
     if not isinstance(description, str):
         raise StudyError(f"{where}: 'description' must be a string, got {description!r}")
@@ -342,6 +357,10 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     metrics = plot.get("metrics", list(DEFAULT_METRICS))
     if not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics):
         raise StudyError(f"{where}: plot.metrics must be a list of metric names, got {metrics!r}")
+    known_m = known_metrics(calibrators)
+    bad = [m for m in metrics if m not in known_m]
+    if bad:
+        raise StudyError(f"{where}: plot.metrics: unknown metric {bad[0]!r} (known: {', '.join(sorted(known_m))})")
     x = plot.get("x", next(iter(factors), None))
     if x is not None and x not in factors:
         raise StudyError(f"{where}: plot.x must be one of the factors {list(factors)}, got {x!r}")
@@ -365,6 +384,12 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         field_cols=field_cols,
         raw=data,
     )
+    if study.n_trials() > MAX_TRIALS:
+        raise StudyError(
+            f"{where}: {study.n_trials():,} trials ({len(study.cells())} cells x {len(detectors)} detectors x "
+            f"{trials} trials) is more than {MAX_TRIALS:,} per study; split it into several studies "
+            "(or raise benchmarks.study.MAX_TRIALS)"
+        )
     # Build every cell's dataset spec now, so a bad value fails before any trial runs.
     study.base_spec()
     for cell in study.cells():
@@ -434,6 +459,21 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
 
 
 # -------------------------------------------------------------------- helpers
+
+
+def known_metrics(calibrators=KNOWN_CALIBRATORS) -> set[str]:
+    """Every metric name a trial stores (benchmarks.trial, benchmarks.score), with the summary's ``abs_`` twins."""
+    from benchmarks.score import PARAM_NAMES  # noqa: PLC0415
+
+    signed = [f"{p}_err" for p in PARAM_NAMES] + ["fx_rel_pct", "fy_rel_pct", "det_bias_u_px", "det_bias_v_px"]
+    names = set(signed) | {f"abs_{m}" for m in signed}
+    names |= {f"{p}_{kind}" for p in PARAM_NAMES for kind in ("std", "z")}
+    names |= {"proj_rms_px", "proj_max_px", "proj_aligned_rms_px", "proj_aligned_max_px", "frame_rot_deg",
+              "rot_err_deg", "rot_err_max_deg", "trans_err_m", "trans_err_max_m", "views_matched",
+              "rms_reported_px", "rms_true_px", "iterations", "converged",
+              "det_rms_px", "det_points", "views_observed", "views_dropped"}
+    names |= {f"agree_{c}_px" for c in calibrators}
+    return names
 
 
 def _known_methods() -> set[str]:

@@ -11,7 +11,6 @@ Examples::
 
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 
@@ -26,7 +25,8 @@ def configure(parser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on an existing Dask cluster")
     parser.add_argument("--cache", default=None, help="render cache folder (default: $ZHANGBENCH_CACHE or .cache/renders)")
     parser.add_argument("--trials", type=int, default=None, help="override the study's trials per cell")
-    parser.add_argument("--fresh", action="store_true", help="discard stored results of this study and start over")
+    parser.add_argument("--fresh", action="store_true",
+                        help="discard stored results of this study (only the files a study writes) and start over")
     parser.add_argument("--retry-failed", action="store_true",
                         help="run again the stored trials that failed (a failure is otherwise kept as a result)")
     parser.add_argument("--no-plots", action="store_true", help="write tables and report without plots")
@@ -60,12 +60,20 @@ def run(args) -> int:
             print("zhangbench study: error: --trials must be >= 1", file=sys.stderr)
             return 2
         study = _with_trials(study, args.trials)
+    from benchmarks.cache import check_cache_dir  # noqa: PLC0415
+    from benchmarks.store import StudyLock, clear_results  # noqa: PLC0415
+    from scenes.io import make_dir  # noqa: PLC0415
+
+    if args.cache is not None:
+        check_cache_dir(args.cache)
+    make_dir(args.out, "--out")
     out_dir = Path(args.out) / study.name
-    if args.fresh and out_dir.exists():
-        shutil.rmtree(out_dir)
-    summary = run_study(study, out_dir, workers=args.workers, scheduler=args.scheduler, cache_dir=args.cache,
-                        progress=not args.quiet, retry_failed=args.retry_failed)
-    report = write_results(study, out_dir, cache_dir=args.cache, with_plots=not args.no_plots)
+    with StudyLock(out_dir):  # one run per results folder, from --fresh to the report
+        if args.fresh:
+            clear_results(out_dir)
+        summary = run_study(study, out_dir, workers=args.workers, scheduler=args.scheduler, cache_dir=args.cache,
+                            progress=not args.quiet, retry_failed=args.retry_failed)
+        report = write_results(study, out_dir, cache_dir=args.cache, with_plots=not args.no_plots)
     print(
         f"{study.name}: {summary.total} trials ({summary.skipped} already stored, {summary.ran} run now, "
         f"{summary.failed} with a failure); results in {out_dir}/ (report: {report})"

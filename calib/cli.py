@@ -37,7 +37,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fix-principal-point", action="store_true", help="hold (cx, cy) at the image centre")
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M",
                         help="with an image folder: inner corners and square size in metres, e.g. 9x6:0.025")
-    parser.add_argument("-o", "--output", metavar="RESULT.json", help="write the calibration result here")
+    parser.add_argument("-o", "--output", metavar="RESULT.json",
+                        help="write the calibration result here ('-': standard output, the summary then goes to stderr)")
 
 
 def parse_board(text: str) -> tuple[int, int, float]:
@@ -107,11 +108,17 @@ def summary(result: CalibrationResult, source: str = "") -> str:
 def run(args: argparse.Namespace) -> int:
     """Run ``zhangbench calibrate``; returns the exit status."""
     from calib.registry import calibrate_observations  # noqa: PLC0415
+    from scenes.io import STDOUT, check_output_file  # noqa: PLC0415
 
+    check_output_file(args.output, "-o")  # before the work, not after it
     obs = load_source(args.source, args.board)
     result = calibrate_observations(args.method, obs, model_from_args(args))
-    print(summary(result, args.source))
+    to_stdout = args.output == STDOUT
+    print(summary(result, args.source), file=sys.stderr if to_stdout else sys.stdout)
+    for s in result.suspect_views:
+        print(f"zhangbench calibrate: warning: view {s['name']!r}: {s['reason']}", file=sys.stderr)
     if args.output:
         write_calibration(args.output, result)
-        print(f"wrote {args.output}", file=sys.stderr)
+        if not to_stdout:
+            print(f"wrote {args.output}", file=sys.stderr)
     return 0 if result.converged else 1

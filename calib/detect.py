@@ -438,7 +438,7 @@ def detect_dataset(
         Missing dataset or ground truth, unreadable or wrongly sized image
         (naming the file), unknown detector, or no view detected at all.
     """
-    from scenes.spec import rng_for
+    from scenes.spec import dataset_record, rng_for
     from scenes.truth import read_ground_truth
 
     dataset_dir = Path(dataset_dir)
@@ -449,16 +449,19 @@ def detect_dataset(
     gt = read_ground_truth(dataset_dir / "ground_truth.json")
     if detector != "oracle" and sigma_px:
         raise InputError(f"--sigma applies to the oracle detector only, not {detector!r}")
+    dataset = dataset_record(dataset_dir)
     if detector == "oracle":
         obs = oracle_observations(gt, sigma_px, rng_for(seed, "oracle"))
-        return DetectedObservations(obs.image_size, obs.detector, obs.views, [], len(gt.views))
+        return DetectedObservations(obs.image_size, obs.detector, obs.views, dataset=dataset, dropped=[],
+                                    total_views=len(gt.views))
 
     items = [(v.name, _image_path(dataset_dir, v.name)) for v in gt.views]
     views, dropped, size = _detect_views(items, gt.target, detector, True, gt.camera.image_size, progress)
     if not views:
         reasons = "; ".join(f"{n}: {r}" for n, r in dropped[:3])
         raise DetectionError(f"{dataset_dir}: no corners detected in any of the {len(items)} views ({reasons})")
-    return DetectedObservations(size, detector_label(detector), views, dropped, len(items))
+    return DetectedObservations(size, detector_label(detector), views, dataset=dataset, dropped=dropped,
+                                total_views=len(items))
 
 
 def _detect_views(items, target, detector, require_orientation, image_size, progress):
@@ -561,4 +564,4 @@ def detect_image_folder(
     if not views:
         reasons = "; ".join(f"{n}: {r}" for n, r in dropped[:3])
         raise DetectionError(f"{folder}: no {cols}x{rows} chessboard found in any of the {len(paths)} images ({reasons})")
-    return DetectedObservations(size, detector_label(detector), views, dropped, len(paths))
+    return DetectedObservations(size, detector_label(detector), views, dropped=dropped, total_views=len(paths))

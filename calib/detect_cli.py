@@ -38,7 +38,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sigma", type=_sigma, default=0.0, metavar="PX", help="oracle noise per coordinate, pixels (default 0)")
     parser.add_argument("--seed", type=int, default=0, help="oracle noise seed (default 0)")
     parser.add_argument("-o", "--output", default=None, metavar="OBS.json",
-                        help="observations file to write (default: DATASET/observations_<detector>.json)")
+                        help="observations file to write (default: DATASET/observations_<detector>.json; "
+                        "'-': standard output)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -49,8 +50,12 @@ def run(args: argparse.Namespace) -> int:
 
     if args.detector != "oracle" and args.sigma:
         raise InputError(f"--sigma applies to --detector oracle only (got --detector {args.detector})")
+    from scenes.io import STDOUT, check_output_file
+
     dataset = Path(args.dataset)
-    out = Path(args.output) if args.output else dataset / f"observations_{args.detector}.json"
+    out = args.output if args.output == STDOUT else (
+        Path(args.output) if args.output else dataset / f"observations_{args.detector}.json")
+    check_output_file(out, "-o")  # before the work, not after it
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DetectionWarning)  # reported below, once per view
@@ -61,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     n_pts = sum(len(v.image_points) for v in obs.views)
     print(
         f"detected {len(obs.views)} / {obs.total_views} views ({obs.detector}, {n_pts} corners) "
-        f"in {time.perf_counter() - t0:.1f} s -> {out}"
+        f"in {time.perf_counter() - t0:.1f} s -> {'standard output' if out == STDOUT else out}",
+        file=sys.stderr if out == STDOUT else sys.stdout,
     )
     return 0

@@ -7,7 +7,11 @@ and any calibrator. Format, from ``../shared/DESIGN.md``::
      "views": [{"name": "...", "object_points": [[x, y, z], ...], "image_points": [[u, v], ...]}]}
 
 ``object_points`` in metres in the board frame, ``image_points`` in pixels
-(conventions in :mod:`scenes.conventions`).
+(conventions in :mod:`scenes.conventions`). ``dataset`` (optional,
+``{"spec_hash"}``, :func:`scenes.spec.dataset_record`) names the dataset the
+points were detected in. Reading refuses anything but JSON numbers as
+coordinates (``true`` is not 1.0) and image points farther outside the image
+than :data:`OUTSIDE_MARGIN_FRACTION` of its larger side.
 """
 
 from __future__ import annotations
@@ -20,10 +24,15 @@ from typing import Any
 import numpy as np
 
 from scenes.errors import InputError
-
 from scenes.io import read_json, write_json
+from scenes.spec import check_dataset_record
 
 FORMAT = "zhangbench.observations/1"
+
+#: Image points may lie outside the image (-0.5 .. w - 0.5, -0.5 .. h - 0.5) by at most this fraction of
+#: the image's larger side (64 px for 640 x 480): a detector reports points inside the image, oracle noise
+#: moves them by a few sigma; farther out, the image_size or the points are wrong.
+OUTSIDE_MARGIN_FRACTION = 0.1
 
 
 class ObservationsError(InputError):
@@ -53,6 +62,7 @@ class Observations:
     image_size: tuple[int, int]
     detector: str
     views: list[ViewObservation]
+    dataset: dict | None = None
 
     @property
     def object_points(self) -> list[np.ndarray]:
@@ -67,7 +77,7 @@ class Observations:
         return [v.name for v in self.views]
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        obj = {
             "format": FORMAT,
             "image_size": list(self.image_size),
             "detector": self.detector,
@@ -80,6 +90,9 @@ class Observations:
                 for v in self.views
             ],
         }
+        if self.dataset:
+            obj["dataset"] = dict(self.dataset)
+        return obj
 
     @classmethod
     def from_json(cls, obj: Any, where: str = "observations") -> "Observations":
@@ -94,7 +107,7 @@ class Observations:
         if (
             not isinstance(size, list)
             or len(size) != 2
-            or not all(isinstance(s, int) and s > 0 for s in size)
+            or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size)
         ):
             raise ObservationsError(f"{where}: 'image_size' must be [width, height] in pixels, got {size!r}")
         if not isinstance(obj["views"], list) or not obj["views"]:
@@ -110,6 +123,7 @@ class Observations:
             vw = f"{where}: view {i} ({name!r})"
             obj_pts = _points(v.get("object_points"), 3, f"{vw} 'object_points'")
             img_pts = _points(v.get("image_points"), 2, f"{vw} 'image_points'")
+            _check_inside(img_pts, size, f"{vw} 'image_points'")
             if len(obj_pts) != len(img_pts):
                 raise ObservationsError(
                     f"{vw}: {len(obj_pts)} object_points but {len(img_pts)} image_points; they must pair up"
@@ -119,12 +133,21 @@ class Observations:
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
             raise ObservationsError(f"{where}: duplicate view name(s) {dup}")
-        return cls((size[0], size[1]), str(obj["detector"]), views)
+        try:
+            dataset = check_dataset_record(obj.get("dataset"), where)
+        except InputError as exc:
+            raise ObservationsError(str(exc)) from None
+        return cls((size[0], size[1]), str(obj["detector"]), views, dataset=dataset)
 
 
 def _points(value: Any, dim: int, where: str) -> np.ndarray:
     if not isinstance(value, list):
         raise ObservationsError(f"{where}: must be a list of [{', '.join('xyz'[:dim] if dim == 3 else 'uv')}] points")
+    for i, p in enumerate(value):  # JSON numbers only: numpy would take true as 1.0 and "2" as 2.0
+        if not isinstance(p, list) or len(p) != dim or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in p
+        ):
+            raise ObservationsError(f"{where}: point {i} must be {dim} numbers, got {p!r}")
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError):
@@ -137,6 +160,24 @@ def _points(value: Any, dim: int, where: str) -> np.ndarray:
         bad = int(np.argwhere(~np.isfinite(arr))[0, 0])
         raise ObservationsError(f"{where}: point {bad} is not finite ({value[bad]})")
     return arr
+
+
+def _check_inside(uv_px: np.ndarray, size, where: str) -> None:
+    """Refuse image points farther outside the image than :data:`OUTSIDE_MARGIN_FRACTION` of its larger side."""
+    if not len(uv_px):
+        return
+    w, h = size
+    margin = OUTSIDE_MARGIN_FRACTION * max(w, h)
+    lo = -0.5 - margin
+    out = (uv_px[:, 0] < lo) | (uv_px[:, 0] > w - 0.5 + margin) | (uv_px[:, 1] < lo) | (uv_px[:, 1] > h - 0.5 + margin)
+    if np.any(out):
+        i = int(np.argmax(out))
+        u, v = uv_px[i]
+        raise ObservationsError(
+            f"{where}: point {i} ({u:g}, {v:g}) lies outside the {w}x{h} image by more than the allowed "
+            f"{margin:g} px ({OUTSIDE_MARGIN_FRACTION:g} of its larger side): wrong 'image_size', or points of "
+            "another camera"
+        )
 
 
 def read_observations(path: str | os.PathLike) -> Observations:

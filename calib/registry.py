@@ -137,4 +137,7 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         status = available_methods()[method]
         if status is not True:
             raise RegistryError(f"calibration method {method!r} is unavailable here: {status}")
-    return _resolve(entry.call)(observations, full)
+    result = _resolve(entry.call)(observations, full)
+    if getattr(result, "dataset", None) is None:  # say where the result came from (issue 11)
+        result.dataset = getattr(observations, "dataset", None)
+    return result

@@ -7,12 +7,16 @@ Format, from ``../shared/DESIGN.md``::
      "iterations", "converged"}
 
 plus ``"message"`` (why it stopped) and ``"cost_history"`` where the
-calibrator has them.
+calibrator has them, ``"dataset"`` (``{"spec_hash"}`` of the dataset the
+observations came from, when known) and ``"suspect_views"`` (views whose RMS
+is far above the others', :func:`suspect_views`). Reading refuses
+non-finite numbers and a result without views.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -23,6 +27,7 @@ from scenes.errors import InputError
 
 from scenes.camera import Camera, CameraError
 from scenes.io import read_json, write_json
+from scenes.spec import check_dataset_record
 
 FORMAT = "zhangbench.calibration/1"
 
@@ -38,6 +43,42 @@ DEFAULT_MODEL = {
 
 class CalibrationFileError(InputError):
     """A calibration file that is not valid; the message names the file and field."""
+
+
+#: A view is suspect when its RMS exceeds SUSPECT_RATIO x the median per-view RMS *and* SUSPECT_FLOOR_PX.
+#: Why 5: the median is the noise's own scale (robust while fewer than half the views are bad). For an
+#: honest view of N >= 4 points with Gaussian noise, RMS^2 / sigma^2 is about chi^2 with >= 2 degrees of
+#: freedom over their number, whose median is 0.69 (RMS 0.83 sigma) and whose chance of exceeding
+#: (5 x 0.83)^2 = 17.3 is e^-17.3 ~ 3e-8: an honest view is practically never flagged, while a view with
+#: wrong correspondences (tens of pixels) always is. The floor keeps noise-free data (RMS ~1e-10 px)
+#: from flagging round-off: below 0.1 px any view fits better than a corner detector measures.
+SUSPECT_RATIO = 5.0
+SUSPECT_FLOOR_PX = 0.1
+#: Fewer views than this give no meaningful median.
+SUSPECT_MIN_VIEWS = 3
+
+
+def suspect_views(view_names, per_view_rms) -> list[dict]:
+    """Views whose RMS is far above the others' (:data:`SUSPECT_RATIO`): likely wrong correspondences.
+
+    Returns
+    -------
+    list of {"name", "rms_px", "reason"}
+    """
+    rms = np.asarray(per_view_rms, float).reshape(-1)
+    finite = rms[np.isfinite(rms)]
+    if finite.size < SUSPECT_MIN_VIEWS:
+        return []
+    median = float(np.median(finite))
+    limit = max(SUSPECT_RATIO * median, SUSPECT_FLOOR_PX)
+    out = []
+    for name, r in zip(view_names, rms):
+        if math.isfinite(r) and r > limit:
+            out.append({"name": str(name), "rms_px": float(r),
+                        "reason": f"RMS {r:.3g} px is {r / median if median > 0 else math.inf:.0f}x the median per-view "
+                                  f"RMS {median:.3g} px (limit {SUSPECT_RATIO:g}x and {SUSPECT_FLOOR_PX:g} px): "
+                                  "wrong correspondences or another camera?"})
+    return out
 
 
 @dataclasses.dataclass
@@ -70,6 +111,8 @@ class CalibrationResult:
         Sum of squared residuals (pixels^2) after each iteration, the initial one first.
     stages : dict
         Intermediate stages for people who learn from them (calibrator specific).
+    dataset : dict or None
+        ``{"spec_hash"}`` of the dataset the observations came from (:func:`scenes.spec.dataset_record`).
     """
 
     method: str
@@ -86,6 +129,12 @@ class CalibrationResult:
     message: str = ""
     cost_history: list = dataclasses.field(default_factory=list)
     stages: dict = dataclasses.field(default_factory=dict)
+    dataset: dict | None = None
+
+    @property
+    def suspect_views(self) -> list[dict]:
+        """:func:`suspect_views` of this result."""
+        return suspect_views(self.view_names, self.per_view_rms)
 
     @property
     def K(self) -> np.ndarray:
@@ -98,7 +147,7 @@ class CalibrationResult:
         return self.camera.dist_array
 
     def to_json(self) -> dict[str, Any]:
-        return {
+        obj = {
             "format": FORMAT,
             "method": self.method,
             "model": dict(self.model),
@@ -119,6 +168,12 @@ class CalibrationResult:
             "message": self.message,
             "cost_history": [float(c) for c in self.cost_history],
         }
+        suspects = self.suspect_views
+        if suspects:
+            obj["suspect_views"] = suspects
+        if self.dataset:
+            obj["dataset"] = dict(self.dataset)
+        return obj
 
     @classmethod
     def from_json(cls, obj: Any, where: str = "calibration") -> "CalibrationResult":
@@ -134,28 +189,65 @@ class CalibrationResult:
         except CameraError as exc:
             raise CalibrationFileError(str(exc)) from None
         views = obj["views"]
+        if not isinstance(views, list) or not views:
+            raise CalibrationFileError(f"{where}: 'views' must be a non-empty list")
+        names, rvecs, tvecs, per_view = [], [], [], []
+        for i, v in enumerate(views):
+            vw = f"{where}: views[{i}]"
+            if not isinstance(v, dict) or not isinstance(v.get("name"), str) or not v["name"]:
+                raise CalibrationFileError(f"{vw} must be an object with a 'name' string, rvec [3], tvec [3]")
+            vw = f"{where}: view {v['name']!r}"
+            names.append(v["name"])
+            rvecs.append(_finite_vector(v.get("rvec"), 3, f"{vw} 'rvec'"))
+            tvecs.append(_finite_vector(v.get("tvec"), 3, f"{vw} 'tvec'"))
+            per_view.append(_finite_number(v["rms_px"], f"{vw} 'rms_px'", lo=0.0) if "rms_px" in v else np.nan)
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise CalibrationFileError(f"{where}: duplicate view name(s) {dup}")
+        per_view = np.array(per_view, float)
+        rms = _finite_number(obj["rms_px"], f"{where}: 'rms_px'", lo=0.0)
+        stddev = obj.get("stddev", {})
+        if not isinstance(stddev, dict):
+            raise CalibrationFileError(f"{where}: 'stddev' must be an object of parameter: number")
+        stddev = {str(k): _finite_number(x, f"{where}: stddev.{k}", lo=0.0) for k, x in stddev.items()}
+        history = obj.get("cost_history", [])
+        if not isinstance(history, list):
+            raise CalibrationFileError(f"{where}: 'cost_history' must be a list of numbers")
+        history = [_finite_number(c, f"{where}: cost_history[{i}]") for i, c in enumerate(history)]
         try:
-            names = [str(v["name"]) for v in views]
-            rvecs = [np.array(v["rvec"], float).reshape(3) for v in views]
-            tvecs = [np.array(v["tvec"], float).reshape(3) for v in views]
-            per_view = np.array([float(v.get("rms_px", np.nan)) for v in views])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise CalibrationFileError(f"{where}: 'views' entries need name, rvec [3], tvec [3] ({exc})") from None
+            dataset = check_dataset_record(obj.get("dataset"), where)
+        except InputError as exc:
+            raise CalibrationFileError(str(exc)) from None
         return cls(
             method=str(obj["method"]),
             model={**DEFAULT_MODEL, **obj.get("model", {})},
             camera=camera,
-            rms=float(obj["rms_px"]),
+            rms=rms,
             view_names=names,
             rvecs=rvecs,
             tvecs=tvecs,
             per_view_rms=per_view,
-            stddev={k: float(v) for k, v in obj.get("stddev", {}).items()},
+            stddev=stddev,
             iterations=int(obj.get("iterations", 0)),
             converged=bool(obj.get("converged", True)),
             message=str(obj.get("message", "")),
-            cost_history=list(obj.get("cost_history", [])),
+            cost_history=history,
+            dataset=dataset,
         )
+
+
+def _finite_number(value: Any, where: str, lo: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise CalibrationFileError(f"{where} must be a finite number, got {value!r}")
+    if lo is not None and value < lo:
+        raise CalibrationFileError(f"{where} must be >= {lo:g}, got {value!r}")
+    return float(value)
+
+
+def _finite_vector(value: Any, n: int, where: str) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != n:
+        raise CalibrationFileError(f"{where} must be {n} finite numbers, got {value!r}")
+    return np.array([_finite_number(x, where) for x in value], float)
 
 
 def write_calibration(path: str | os.PathLike, result: CalibrationResult) -> Path:

@@ -21,7 +21,7 @@ sensor noise from ``rng_for(seed, "noise", view)``.
 from __future__ import annotations
 
 import dataclasses
-import json
+import math
 import os
 import sys
 import time
@@ -30,7 +30,93 @@ from pathlib import Path
 from scenes.spec import DatasetSpec, rng_for
 from scenes.truth import GroundTruth, make_ground_truth
 
+from scenes.errors import InputError
 from renderer.writers import StagedFolder, check_output_folder
+
+#: Environment variable raising the pixel limit (:data:`DEFAULT_MAX_PIXELS`).
+MAX_PIXELS_ENV = "ZHANGBENCH_MAX_PIXELS"
+#: Pixels per image at most, unless ``$ZHANGBENCH_MAX_PIXELS`` says otherwise: 8192 x 8192.
+DEFAULT_MAX_PIXELS = 8192 * 8192
+#: Mitsuba's llvm variant renders at most 2**32 samples (pixels x spp) in one pass; beyond it splits the
+#: render into passes, which its samplers accept only for some spp ("sample_count should be a multiple
+#: of samples_per_wavefront"), so the renderer stays within one pass.
+MAX_SAMPLES_PER_PASS = 2**32 - 1
+#: Peak memory of a render: about 300 MB (Python, Mitsuba, the kernel) plus 90 B per pixel (the film,
+#: float64 copies of the linear image, the noise draws, the PNG), measured with ru_maxrss on 320x240,
+#: 1280x960 and 2560x1920 renders; rounded up.
+BASE_BYTES = 300e6
+BYTES_PER_PIXEL = 100.0
+
+
+class RenderBudgetError(InputError):
+    """A render larger than the renderer or this machine can do; the message states the limit."""
+
+
+def max_pixels() -> int:
+    """The pixel limit per image: ``$ZHANGBENCH_MAX_PIXELS`` or :data:`DEFAULT_MAX_PIXELS`."""
+    text = os.environ.get(MAX_PIXELS_ENV, "").strip()
+    if not text:
+        return DEFAULT_MAX_PIXELS
+    try:
+        value = int(float(text))
+    except ValueError:
+        raise RenderBudgetError(f"${MAX_PIXELS_ENV} must be a number of pixels, got {text!r}") from None
+    if value < 1:
+        raise RenderBudgetError(f"${MAX_PIXELS_ENV} must be a positive number of pixels, got {text!r}")
+    return value
+
+
+def available_memory_bytes() -> float | None:
+    """``MemAvailable`` of ``/proc/meminfo`` in bytes; None where it cannot be read."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def render_memory_bytes(image_size: tuple[int, int]) -> float:
+    """Estimated peak memory of rendering one view of ``image_size`` (:data:`BYTES_PER_PIXEL`), bytes."""
+    w, h = image_size
+    return BASE_BYTES + BYTES_PER_PIXEL * float(w) * float(h)
+
+
+def check_render_budget(spec: DatasetSpec) -> None:
+    """Refuse, before anything is rendered, an image or sample count past the stated limits.
+
+    Raises
+    ------
+    RenderBudgetError
+        More pixels than :func:`max_pixels`; more samples per image than Mitsuba renders in one
+        pass (:data:`MAX_SAMPLES_PER_PASS`); an estimated peak memory above what is available.
+    """
+    w, h = spec.camera.image_size
+    pixels = w * h
+    limit = max_pixels()
+    if pixels > limit:
+        raise RenderBudgetError(
+            f"camera.image_size {w}x{h} is {pixels:,} pixels, more than the renderer's limit of {limit:,} "
+            f"(about {render_memory_bytes((w, h)) / 1e9:.1f} GB to render); render a smaller image, or set "
+            f"{MAX_PIXELS_ENV} to a larger number of pixels if this machine has the memory"
+        )
+    spp = spec.render.spp
+    if pixels * spp > MAX_SAMPLES_PER_PASS:
+        most = MAX_SAMPLES_PER_PASS // pixels
+        hint = f"at most {most} at {w}x{h}" + (f" (a perfect square: {math.isqrt(most) ** 2})" if spec.render.sampler == "stratified" else "")
+        raise RenderBudgetError(
+            f"render.spp = {spp} at {w}x{h} is {pixels * spp:,} samples per image, more than Mitsuba renders "
+            f"in one pass (2^32); use spp {hint}, or a smaller image"
+        )
+    need = render_memory_bytes((w, h))
+    have = available_memory_bytes()
+    if have is not None and need > have:
+        raise RenderBudgetError(
+            f"camera.image_size {w}x{h} needs about {need / 1e9:.1f} GB to render, and only {have / 1e9:.1f} GB "
+            "of memory is available; render a smaller image or free memory"
+        )
 
 
 @dataclasses.dataclass
@@ -80,7 +166,8 @@ def render_dataset(
     ----------
     spec : scenes.spec.DatasetSpec
     out_dir : path
-        Must not exist, be empty, or be an earlier dataset folder (replaced).
+        Must not exist, be empty, or be provably a complete dataset of ours with nothing
+        else in it (replaced; :func:`renderer.writers.check_output_folder`).
     progress : bool
         Show a tqdm bar (stderr) with ETA.
     exr : bool
@@ -95,12 +182,13 @@ def render_dataset(
     Raises
     ------
     scenes.errors.InputError
-        Poses that cannot fit, an unusable render setting or output folder; raised
-        before anything is written.
+        Poses that cannot fit, an unusable render setting or output folder, a render past
+        :func:`check_render_budget`; raised before anything is written.
     """
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     check_output_folder(out_dir)
+    check_render_budget(spec)
     truth: GroundTruth = make_ground_truth(spec)
 
     from renderer import noise

@@ -18,6 +18,11 @@ import numpy as np
 
 from scenes.errors import InputError
 
+#: The largest mean numpy's Poisson generator draws from (``numpy.random._common.POISSON_LAM_MAX``:
+#: int64 max - 10 sqrt(int64 max), about 9.2e18 electrons); beyond it ``rng.poisson`` raises
+#: "lam value too large".
+POISSON_LAM_MAX = float(np.iinfo(np.int64).max - np.sqrt(np.iinfo(np.int64).max) * 10)
+
 
 def to_mono(linear: np.ndarray) -> np.ndarray:
     """(H, W) float64 linear image from an (H, W) or (H, W, C) render (mean of the channels)."""
@@ -50,6 +55,12 @@ def expose(linear: np.ndarray, sensor, rng: np.random.Generator | None) -> np.nd
     if sensor.noise:
         if rng is None:
             raise ValueError("sensor noise needs a generator")
+        peak = float(mean_e.max()) if mean_e.size else 0.0
+        if not peak <= POISSON_LAM_MAX:
+            raise InputError(
+                f"sensor.exposure x sensor.full_well_e x the brightest pixel is {peak:.3g} electrons, more than the "
+                f"shot noise model can draw ({POISSON_LAM_MAX:.3g}); lower sensor.exposure or sensor.full_well_e"
+            )
         signal_e = rng.poisson(mean_e).astype(np.float64)
         if sensor.read_noise_e > 0:
             signal_e += rng.normal(0.0, float(sensor.read_noise_e), size=mean_e.shape)

@@ -5,7 +5,9 @@
   (same pixels, same bytes);
 * a dataset folder (``spec.toml``, ``ground_truth.json``, ``images/``) is built
   in a hidden sibling folder and renamed into place at the end
-  (:class:`StagedFolder`), so a failure never leaves a half-written dataset.
+  (:class:`StagedFolder`), so a failure never leaves a half-written dataset;
+  an existing folder is replaced only when it is provably a complete dataset
+  of ours with nothing else in it (:func:`not_our_dataset`).
 """
 
 from __future__ import annotations
@@ -18,12 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from scenes.errors import InputError
-from scenes.io import atomic_write_bytes, atomic_write_text
+from scenes.errors import InputError, OutputError
+from scenes.io import atomic_write_bytes, atomic_write_text, make_dir, os_error, owner_tag, sweep_stale
 
-
-class OutputError(InputError):
-    """An output location that cannot be used; the message names it."""
+OutputError = OutputError  # re-exported: renderer.writers.OutputError is where it used to live
 
 
 def exr_bytes(linear: np.ndarray) -> bytes:
@@ -84,16 +84,68 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
     return atomic_write_bytes(path, png_bytes(image))
 
 
-_DATASET_MARKERS = ("ground_truth.json", "spec.toml")
+#: What the dataset writer puts at the top of a dataset folder (renderer.dataset).
+DATASET_FILES = ("spec.toml", "ground_truth.json")
+DATASET_IMAGES = "images"
+#: What it puts in ``images/`` for each view of the ground truth (the ``.exr`` is optional).
+IMAGE_SUFFIXES = (".png", ".exr")
+PARTIAL_SUFFIX = ".partial"
+
+
+def not_our_dataset(folder: str | os.PathLike) -> str:
+    """Why ``folder`` is not provably a complete dataset written by :mod:`renderer.dataset`; ``""`` when it is.
+
+    Provably ours means: exactly ``spec.toml``, ``ground_truth.json`` (readable)
+    and ``images/``, all regular files and folders (no symbolic links), and in
+    ``images/`` exactly one ``<view>.png`` (and at most one ``<view>.exr``) for
+    every view of the ground truth, nothing else. Anything more (an
+    ``observations_*.json`` that ``zhangbench detect`` wrote, a user's notes)
+    makes it not ours to replace.
+    """
+    from scenes.truth import read_ground_truth  # noqa: PLC0415
+
+    folder = Path(folder)
+    try:
+        top = sorted(os.listdir(folder))
+    except OSError as exc:
+        return f"cannot list it ({exc.strerror or exc})"
+    extra = [n for n in top if n not in DATASET_FILES + (DATASET_IMAGES,)]
+    if extra:
+        more = f" and {len(extra) - 3} more" if len(extra) > 3 else ""
+        return f"it holds {', '.join(extra[:3])}{more}, which a dataset does not"
+    for name in DATASET_FILES:
+        p = folder / name
+        if name not in top or p.is_symlink() or not p.is_file():
+            return f"it has no regular file {name}"
+    images = folder / DATASET_IMAGES
+    if DATASET_IMAGES not in top or images.is_symlink() or not images.is_dir():
+        return f"it has no {DATASET_IMAGES}/ folder"
+    try:
+        views = [v.name for v in read_ground_truth(folder / "ground_truth.json").views]
+    except InputError as exc:
+        return f"its ground_truth.json is not one of ours ({exc})"
+    allowed = {f"{v}{s}" for v in views for s in IMAGE_SUFFIXES}
+    entries = sorted(os.listdir(images))
+    extra = [n for n in entries if n not in allowed or (images / n).is_symlink() or not (images / n).is_file()]
+    if extra:
+        more = f" and {len(extra) - 3} more" if len(extra) > 3 else ""
+        return f"{DATASET_IMAGES}/ holds {', '.join(extra[:3])}{more}, which are not images of its views"
+    missing = [v for v in views if f"{v}.png" not in entries]
+    if missing:
+        return f"{DATASET_IMAGES}/ lacks {missing[0]}.png"
+    return ""
 
 
 class StagedFolder:
     """Build a folder next to ``target`` and move it into place only on success.
 
-    ``target`` must not exist, be empty, or be a previous dataset folder
-    (holding ``ground_truth.json`` or ``spec.toml``), which is replaced. Use as a
-    context manager; on an exception the staging folder is deleted and
-    ``target`` is left as it was.
+    ``target`` must not exist, be empty, or be provably a complete dataset of
+    ours with nothing else in it (:func:`not_our_dataset`), which is replaced
+    (:func:`check_output_folder`, checked again just before the replacement).
+    Use as a context manager; on an exception (also Ctrl-C or SIGTERM, which
+    the CLI turns into one) the staging folder is deleted and ``target`` is
+    left as it was. The staging folder's name carries this process's
+    :func:`scenes.io.owner_tag`; those of dead processes are swept on entry.
 
     Attributes
     ----------
@@ -102,14 +154,19 @@ class StagedFolder:
     """
 
     def __init__(self, target: str | os.PathLike):
-        self.target = Path(target)
+        self.target = Path(os.path.abspath(target))
         check_output_folder(self.target)
         self.path: Path | None = None
 
     def __enter__(self) -> "StagedFolder":
-        parent = self.target.resolve().parent
-        parent.mkdir(parents=True, exist_ok=True)
-        self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".partial", dir=parent))
+        parent = self.target.parent
+        make_dir(parent)
+        sweep_stale(parent, f".{self.target.name}.", PARTIAL_SUFFIX)
+        try:
+            self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{owner_tag()}.", suffix=PARTIAL_SUFFIX,
+                                              dir=parent))
+        except OSError as exc:
+            raise os_error(self.target, exc, "create a folder beside") from None
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(self.path, 0o777 & ~umask)  # mkdtemp makes it private; a dataset is an ordinary folder
@@ -126,28 +183,61 @@ class StagedFolder:
             shutil.rmtree(self.path, ignore_errors=True)
             return
         old = None
-        if self.target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".old", dir=self.path.parent))
-            os.rmdir(old)
-            os.replace(self.target, old)
         try:
+            check_output_folder(self.target)  # the user may have put files there while we rendered
+            if os.path.lexists(self.target):
+                old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{owner_tag()}.", suffix=".old",
+                                            dir=self.path.parent))
+                os.rmdir(old)
+                os.replace(self.target, old)
             os.replace(self.path, self.target)
-        except BaseException:
-            if old is not None:
+        except BaseException as exc:
+            if old is not None and old.exists() and not os.path.lexists(self.target):
                 os.replace(old, self.target)
             shutil.rmtree(self.path, ignore_errors=True)
+            if isinstance(exc, OSError):
+                raise os_error(self.target, exc, "move the new dataset into") from None
             raise
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
 
 
 def check_output_folder(target: str | os.PathLike) -> None:
-    """Refuse an output folder that exists and is neither empty nor a dataset (so nothing of the user's is lost)."""
-    target = Path(target)
+    """Refuse an output folder whose replacement could lose anything of the user's.
+
+    Accepted: a path that does not exist (its parent creatable), an empty
+    folder, or a folder that is provably a complete dataset of ours
+    (:func:`not_our_dataset`). Refused, with the reason: a file, a symbolic
+    link, the current folder or one holding it, a file-system root, or a
+    folder holding anything else.
+    """
+    given = target
+    target = Path(os.path.abspath(target))
+    if target.parent == target:
+        raise OutputError(f"output {given} is a file-system root; name a new folder")
+    cwd = Path(os.path.abspath(os.getcwd()))
+    if target == cwd or target in cwd.parents:
+        raise OutputError(f"output {given} is the current folder or holds it; name a new folder instead")
+    if target.is_symlink():
+        raise OutputError(f"output {given} is a symbolic link; refusing to replace it (name the folder itself)")
     if not target.exists():
+        for parent in target.parents:
+            if parent.exists():
+                if not parent.is_dir():
+                    raise OutputError(f"cannot create output {given}: {parent} is a file, not a folder")
+                break
         return
     if not target.is_dir():
-        raise OutputError(f"output {target} exists and is not a folder")
-    entries = list(target.iterdir())
-    if entries and not any((target / m).is_file() for m in _DATASET_MARKERS):
-        raise OutputError(f"output folder {target} is not empty and is not a dataset; refusing to replace it")
+        raise OutputError(f"output {given} exists and is not a folder")
+    try:
+        empty = not os.listdir(target)
+    except OSError as exc:
+        raise os_error(target, exc, "list") from None
+    if empty:
+        return
+    why = not_our_dataset(target)
+    if why:
+        raise OutputError(
+            f"output folder {given} is not empty and is not a dataset of ours with nothing else in it ({why}); "
+            "refusing to replace it: choose another --out, or move its contents away"
+        )

@@ -52,17 +52,21 @@ class Camera:
 
     def __post_init__(self) -> None:
         w, h = self.image_size
-        if int(w) != w or int(h) != h or w <= 0 or h <= 0:
+        if any(isinstance(s, bool) or not isinstance(s, (int, float, np.integer, np.floating)) for s in (w, h)) or (
+            not all(math.isfinite(s) for s in (w, h)) or int(w) != w or int(h) != h or w <= 0 or h <= 0
+        ):
             raise CameraError(f"camera.image_size must be two positive integers, got {list(self.image_size)}")
         object.__setattr__(self, "image_size", (int(w), int(h)))
         for name in ("fx", "fy", "cx", "cy", "skew"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float, np.floating, np.integer)) or not math.isfinite(value):
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not math.isfinite(value):
                 raise CameraError(f"camera.{name} must be a finite number, got {value!r}")
             object.__setattr__(self, name, float(value))
         for name in ("fx", "fy"):
             if getattr(self, name) <= 0:
                 raise CameraError(f"camera.{name} must be positive (pixels), got {getattr(self, name)}")
+        if any(isinstance(d, bool) or not isinstance(d, (int, float, np.floating, np.integer)) for d in self.dist):
+            raise CameraError(f"camera.dist must be 5 finite numbers {list(DIST_NAMES)}, got {list(self.dist)}")
         dist = tuple(float(d) for d in self.dist)
         if len(dist) != 5 or not all(math.isfinite(d) for d in dist):
             raise CameraError(f"camera.dist must be 5 finite numbers {list(DIST_NAMES)}, got {list(self.dist)}")

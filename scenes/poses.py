@@ -68,6 +68,10 @@ POSE_SETS = {
     "close": PoseRanges(distance_m=(0.25, 0.4)),
 }
 
+#: The sampler's budget: this many tries per requested view, and at least MIN_POSE_TRIES.
+POSE_TRIES_PER_VIEW = 100
+MIN_POSE_TRIES = 20000
+
 #: Fraction of the one-to-one radius the corners may reach (keeps Newton's inverse well conditioned).
 ONE_TO_ONE_SAFETY = 0.95
 
@@ -116,7 +120,7 @@ def pose_is_valid(camera: Camera, target: Chessboard, rvec, tvec_m, margin_px: f
 
 
 def sample_poses(
-    camera: Camera, target: Chessboard, n_views: int, ranges: PoseRanges, rng: np.random.Generator, max_tries: int = 20000
+    camera: Camera, target: Chessboard, n_views: int, ranges: PoseRanges, rng: np.random.Generator, max_tries: int | None = None
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Draw ``n_views`` valid poses.
 
@@ -128,6 +132,8 @@ def sample_poses(
     ranges : PoseRanges
     rng : numpy.random.Generator
         Seeded; the same generator state gives the same poses.
+    max_tries : int, optional
+        Default ``max(MIN_POSE_TRIES, POSE_TRIES_PER_VIEW * n_views)``.
 
     Returns
     -------
@@ -139,6 +145,10 @@ def sample_poses(
         When the board cannot fit at any allowed distance, or no valid pose is found in ``max_tries``.
     """
     _check_can_fit(camera, target, ranges)
+    budget = "given"
+    if max_tries is None:
+        max_tries = max(MIN_POSE_TRIES, POSE_TRIES_PER_VIEW * n_views)
+        budget = f"{POSE_TRIES_PER_VIEW} per view, at least {MIN_POSE_TRIES}"
     w, h = camera.image_size
     f = ranges.center_fraction
     poses = []
@@ -147,8 +157,8 @@ def sample_poses(
     while len(poses) < n_views:
         if tries >= max_tries:
             raise PoseError(
-                f"found only {len(poses)} of {n_views} valid poses in {max_tries} tries "
-                f"(last rejection: {last_reason}); widen poses.distance_m, lower poses.tilt_deg or poses.margin_px"
+                f"found only {len(poses)} of {n_views} valid poses in the sampler's budget of {max_tries} tries "
+                f"({budget}; last rejection: {last_reason}); fewer poses.views, or widen poses.distance_m, lower poses.tilt_deg or poses.margin_px"
             )
         tries += 1
         tilt = math.radians(rng.uniform(*ranges.tilt_deg))

@@ -36,6 +36,23 @@ from scenes.poses import POSE_SETS, PoseRanges
 from scenes.target import Chessboard, TargetError
 
 LIBRARY = Path(__file__).resolve().parent / "library"
+
+#: Plausibility bounds of a dataset's camera (a spec describes a real-looking pinhole camera):
+#: image sides at most MAX_IMAGE_SIDE px, horizontal and vertical fields of view in
+#: [MIN_FOV_DEG, MAX_FOV_DEG] (2 atan(w / 2 fx)), pixel aspect fy / fx in [1 / MAX_ASPECT, MAX_ASPECT],
+#: |skew| <= MAX_SKEW_RATIO fx (pixel axes within about 27 degrees of perpendicular), the principal
+#: point inside the image (pixel areas: -0.5 .. w - 0.5).
+MAX_IMAGE_SIDE = 65536
+MIN_FOV_DEG = 0.5
+MAX_FOV_DEG = 170.0
+MAX_ASPECT = 4.0
+MAX_SKEW_RATIO = 0.5
+#: At most this many views in a dataset (the pose sampler's budget is POSE_TRIES_PER_VIEW tries per view).
+MAX_VIEWS = 10000
+#: Electrons at full brightness (exposure x full_well_e x lighting.radiance) at most this: numpy's Poisson
+#: draws means up to 9.2e18 (renderer.noise.POISSON_LAM_MAX), and lit pixels can be brighter than
+#: the radiance; a real sensor's well holds fewer than 1e6.
+MAX_SIGNAL_E = 1e15
 LIGHTING_PRESETS = ("emissive", "uniform", "area")
 SAMPLERS = ("stratified", "multijitter")
 
@@ -186,6 +203,8 @@ def resolve_spec_path(name_or_path: str | os.PathLike) -> Path:
     p = Path(name_or_path)
     if p.is_file():
         return p
+    if p.is_dir():
+        raise SpecError(f"spec {name_or_path} is a folder, not a spec file (a TOML file or a library spec name)")
     lib = LIBRARY / f"{name_or_path}.toml"
     if lib.is_file():
         return lib
@@ -230,6 +249,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         camera = Camera.from_json(data["camera"], where="camera")
     except CameraError as exc:
         raise SpecError(f"{where}: {exc}") from None
+    check_camera_plausible(camera, where)
     tgt = data["target"]
     try:
         target = Chessboard.from_json({"type": "chessboard", **tgt} if "type" not in tgt else tgt, where="target")
@@ -248,7 +268,13 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         margin_px=_float(p, "margin_px", where, base.margin_px, lo=0.0, section="poses"),
         center_fraction=_float(p, "center_fraction", where, base.center_fraction, lo=0.0, hi=1.0, section="poses"),
     )
-    poses = PoseSpec(views=_int(p, "views", where, 15, minimum=1, section="poses"), set=set_name, ranges=ranges)
+    views = _int(p, "views", where, 15, minimum=1, section="poses")
+    if views > MAX_VIEWS:
+        raise SpecError(
+            f"{where}: poses.views = {views} is more than {MAX_VIEWS} views (each is an image to render and a pose "
+            f"to sample); raise scenes.spec.MAX_VIEWS to go beyond"
+        )
+    poses = PoseSpec(views=views, set=set_name, ranges=ranges)
 
     lt = data.get("lighting", {})
     preset = lt.get("preset", "emissive")
@@ -288,7 +314,72 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         read_noise_e=_float(sn, "read_noise_e", where, 5.0, lo=0.0, section="sensor"),
         bits=bits,
     )
+    signal_e = sensor.exposure * sensor.full_well_e * lighting.radiance
+    if signal_e > MAX_SIGNAL_E:
+        raise SpecError(
+            f"{where}: sensor.exposure x sensor.full_well_e x lighting.radiance = {signal_e:.3g} electrons, more than "
+            f"the noise model's limit of {MAX_SIGNAL_E:g} (numpy's Poisson draws means up to 9.2e18); lower "
+            "sensor.exposure or sensor.full_well_e"
+        )
     return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor)
+
+
+def dataset_record(folder: str | os.PathLike) -> dict | None:
+    """What observations and results record of the dataset they came from: ``{"spec_hash": ...}``.
+
+    The hash is :meth:`DatasetSpec.content_hash` of the folder's ``spec.toml``
+    (the resolved spec the renderer wrote). None when the folder has no
+    readable, valid ``spec.toml`` (a dataset made by other tools): then nothing
+    can be compared.
+    """
+    path = Path(folder) / "spec.toml"
+    if not path.is_file():
+        return None
+    try:
+        return {"spec_hash": load_spec(path).content_hash()}
+    except InputError:
+        return None
+
+
+def check_dataset_record(record: Any, where: str) -> dict | None:
+    """Validate a ``dataset`` field read from a file (None when absent: older files have none)."""
+    if record is None:
+        return None
+    if not isinstance(record, dict) or not isinstance(record.get("spec_hash"), str) or not record["spec_hash"]:
+        raise InputError(f"{where}: 'dataset' must be an object with a 'spec_hash' string, got {record!r}")
+    return dict(record)
+
+
+def check_camera_plausible(camera: Camera, where: str = "spec") -> None:
+    """Refuse a camera no real pinhole camera has, naming the key (bounds: :data:`MAX_FOV_DEG` and the rest).
+
+    Checked before any pose is sampled, so an implausible camera is blamed, not the poses.
+    """
+    w, h = camera.image_size
+    if w > MAX_IMAGE_SIDE or h > MAX_IMAGE_SIDE:
+        raise SpecError(f"{where}: camera.image_size {w}x{h} has a side above {MAX_IMAGE_SIDE} px")
+    for key, c, side in (("cx", camera.cx, w), ("cy", camera.cy, h)):
+        if not -0.5 <= c <= side - 0.5:
+            raise SpecError(
+                f"{where}: camera.{key} = {c:g} lies outside the image (-0.5 .. {side - 0.5:g} px for "
+                f"camera.image_size {w}x{h}); the principal point must be inside it"
+            )
+    for key, f, side, axis in (("fx", camera.fx, w, "horizontal"), ("fy", camera.fy, h, "vertical")):
+        fov = math.degrees(2.0 * math.atan2(side / 2.0, f))
+        if not MIN_FOV_DEG <= fov <= MAX_FOV_DEG:
+            raise SpecError(
+                f"{where}: camera.{key} = {f:g} px gives a {axis} field of view of {fov:.3g} deg over {side} px; "
+                f"a pinhole camera's must lie in [{MIN_FOV_DEG}, {MAX_FOV_DEG}] deg"
+            )
+    aspect = camera.fy / camera.fx
+    if not 1.0 / MAX_ASPECT <= aspect <= MAX_ASPECT:
+        raise SpecError(f"{where}: camera.fy / camera.fx = {aspect:.3g}; the pixel aspect must lie in "
+                        f"[{1 / MAX_ASPECT:g}, {MAX_ASPECT:g}]")
+    if abs(camera.skew) > MAX_SKEW_RATIO * camera.fx:
+        raise SpecError(
+            f"{where}: camera.skew = {camera.skew:g} px is more than {MAX_SKEW_RATIO} x camera.fx "
+            f"({MAX_SKEW_RATIO * camera.fx:g} px); real skew is near 0"
+        )
 
 
 def rng_for(seed: int, *keys: str | int) -> np.random.Generator:
