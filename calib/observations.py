@@ -57,7 +57,11 @@ class ViewObservation:
 
 @dataclasses.dataclass
 class Observations:
-    """All views of one camera, with the detector that produced them."""
+    """All views of one camera, with the detector that produced them.
+
+    ``dataset`` is ``{"spec_hash": ...}`` of the dataset they were detected in
+    (:func:`scenes.spec.dataset_record`), or None when unknown.
+    """
 
     image_size: tuple[int, int]
     detector: str

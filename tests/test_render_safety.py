@@ -199,3 +199,33 @@ def test_sigterm_during_render_leaves_nothing(variant_llvm, tmp_path):
     assert proc.returncode == 143, err
     assert "terminated" in err and "Traceback" not in err
     assert os.listdir(tmp_path) == []
+
+
+# ------------------------------------------------------------------ smaller: the pose sampler's budget
+
+
+def test_the_pose_budget_and_the_count_reached_are_stated(monkeypatch):
+    """`views = 1000000` blamed the poses; now the spec refuses it (MAX_VIEWS) and the sampler states its budget."""
+    from scenes import poses
+    from scenes.spec import SpecError, load_spec, parse_spec
+
+    d = load_spec().to_dict()
+    d["poses"]["views"] = 1_000_000
+    with pytest.raises(SpecError, match=r"poses.views = 1000000 is more than 10000 views.*MAX_VIEWS"):
+        parse_spec(d)
+    calls = {"n": 0}
+    real = poses.pose_is_valid
+
+    def rarely_valid(*args):
+        calls["n"] += 1
+        return real(*args) if calls["n"] % 200 == 0 else (False, "test rejection")
+
+    monkeypatch.setattr(poses, "pose_is_valid", rarely_valid)
+    monkeypatch.setattr(poses, "MIN_POSE_TRIES", 1000)  # keeps the test short: 30 views x 100 = 3000 tries
+    spec = load_spec()
+    with pytest.raises(poses.PoseError) as e:
+        poses.sample_poses(spec.camera, spec.target, 30, spec.poses.ranges, np.random.default_rng(0))
+    msg = str(e.value)
+    assert "budget of 3000 tries" in msg and "100 per view, at least 1000" in msg
+    found = int(msg.split("found only ")[1].split(" of ")[0])
+    assert 0 < found < 30 and "of 30 valid poses" in msg
