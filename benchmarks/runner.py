@@ -20,6 +20,7 @@ import dataclasses
 import itertools
 import multiprocessing
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Callable, Iterable
@@ -42,8 +43,14 @@ class RunSummary:
     failed: int
 
 
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
 def _init_worker() -> None:
-    """One thread per worker process: the pool already uses every core."""
+    """One thread per worker process: the pool already uses every core. SIGTERM unwinds like Ctrl-C,
+    so a render in progress removes its staging folder (renderer.writers.StagedFolder)."""
+    signal.signal(signal.SIGTERM, _raise_interrupt)
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     try:

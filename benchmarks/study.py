@@ -392,8 +392,16 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         )
     # Build every cell's dataset spec now, so a bad value fails before any trial runs.
     study.base_spec()
+    renders = any(d != "oracle" for d in detectors)
     for cell in study.cells():
-        study.cell_spec(cell)
+        spec = study.cell_spec(cell)
+        if renders:  # a render past the renderer's limits fails here, not in every trial
+            from renderer.dataset import check_render_budget  # noqa: PLC0415 (no Mitsuba import)
+
+            try:
+                check_render_budget(spec)
+            except InputError as exc:
+                raise StudyError(f"{where}: cell {cell}: {exc}") from None
     return study
 
 

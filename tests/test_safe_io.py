@@ -96,3 +96,16 @@ def test_temporary_files_of_dead_processes_are_swept(tmp_path):
     write_json(tmp_path / "x.json", {})
     assert not stale.exists() and live.exists() and other.exists()
     assert sweep_stale(tmp_path, ".x.json.", ".tmp") == []
+
+
+def test_an_os_refusal_while_writing_names_the_path_and_reason(tmp_path, monkeypatch):
+    """What `-o /sys/...` meets (tested without touching /sys): the OS refuses the temporary file."""
+    import tempfile
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(tempfile, "mkstemp", refuse)
+    with pytest.raises(OutputError, match=r"cannot write .*out\.json: Permission denied"):
+        write_json(tmp_path / "out.json", {})
+    assert os.listdir(tmp_path) == []

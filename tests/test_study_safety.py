@@ -225,3 +225,38 @@ def test_every_metric_a_trial_stores_is_known():
             from benchmarks.study import load_study
 
             load_study(p)  # every shipped study names known metrics only
+
+
+def test_sigterm_during_a_study_stops_cleanly_and_resumes(tmp_path):
+    """Item 13 for studies: SIGTERM unwinds like Ctrl-C (exit 143, no traceback), leaving whole trials."""
+    import signal
+    import sqlite3
+
+    repo = Path(__file__).resolve().parent.parent
+    spec = study_file(tmp_path, trials=400)
+    out = tmp_path / "results"
+    cmd = [sys.executable, "-m", "benchmarks.cli", "study", str(spec), "--out", str(out), "--workers", "2",
+           "--no-plots", "--quiet"]
+    proc = subprocess.Popen(cmd, cwd=repo, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    db = out / "tiny" / "trials.sqlite"
+    deadline = time.time() + 120
+    stored = 0
+    while time.time() < deadline and proc.poll() is None:
+        if db.is_file():
+            try:
+                with sqlite3.connect(db) as conn:
+                    stored = conn.execute("SELECT COUNT(*) FROM trials").fetchone()[0]
+            except sqlite3.Error:
+                stored = 0
+        if stored >= 5:
+            break
+        time.sleep(0.1)
+    assert proc.poll() is None and stored >= 5, proc.communicate()
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and "terminated" in err and "Traceback" not in err, err
+    with sqlite3.connect(db) as conn:
+        kept = conn.execute("SELECT COUNT(*) FROM trials").fetchone()[0]
+        scored = conn.execute("SELECT COUNT(DISTINCT trial_id) FROM scores").fetchone()[0]
+    assert 5 <= kept < 400 and scored == kept  # whole trials only (resuming them: test_study_run)
+    assert not [p for p in out.rglob("*") if p.name.endswith((".tmp", ".partial"))]
