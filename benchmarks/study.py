@@ -264,6 +264,8 @@ def resolve_study_path(name_or_path: str | os.PathLike) -> Path:
     p = Path(name_or_path)
     if p.is_file():
         return p
+    if p.is_dir():
+        raise StudyError(f"study {name_or_path} is a folder, not a study file (a TOML file or a named study)")
     named = STUDIES / f"{name_or_path}.toml"
     if named.is_file():
         return named

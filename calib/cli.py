@@ -98,8 +98,9 @@ def summary(result: CalibrationResult, source: str = "") -> str:
         lines.append(row(name, value, ""))
     lines.append(f"  RMS reprojection error: {result.rms:.6f} px over {len(result.view_names)} views")
     width = max(len(n) for n in result.view_names)
+    suspects = {s["name"] for s in result.suspect_views}
     for name, e in zip(result.view_names, result.per_view_rms):
-        lines.append(f"    {name:<{width}}  {e:.6f} px")
+        lines.append(f"    {name:<{width}}  {e:.6f} px" + ("  <- suspect (far above the others)" if name in suspects else ""))
     it = f"{result.iterations} iterations, " if result.method != "opencv" else ""
     lines.append(f"  {it}{'converged' if result.converged else 'NOT converged'}: {result.message}")
     return "\n".join(lines)

@@ -304,3 +304,11 @@ def test_dash_writes_standard_output_only(tmp_path, monkeypatch, capsys):
         out = capsys.readouterr().out
         assert isinstance(json.loads(out), dict), argv
     assert snapshot(tmp_path) == before
+
+
+def test_a_study_path_that_is_a_folder(tmp_path, capsys):
+    (tmp_path / "studydir").mkdir()
+    assert main(["study", str(tmp_path / "studydir"), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert "studydir is a folder" in err and len(err.strip().splitlines()) == 1
+    assert sorted(os.listdir(tmp_path)) == ["studydir"]

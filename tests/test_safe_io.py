@@ -109,3 +109,18 @@ def test_an_os_refusal_while_writing_names_the_path_and_reason(tmp_path, monkeyp
     with pytest.raises(OutputError, match=r"cannot write .*out\.json: Permission denied"):
         write_json(tmp_path / "out.json", {})
     assert os.listdir(tmp_path) == []
+
+
+def test_a_device_node_is_refused_and_kept(tmp_path):
+    """Item 18 as reported: `detect DS -o /dev/full` (as root) replaced the device node with a JSON file.
+
+    The node is made in tmp_path (major 1, minor 7 is /dev/full's); it is never opened.
+    """
+    node = tmp_path / "full"
+    try:
+        os.mknod(node, stat.S_IFCHR | 0o666, os.makedev(1, 7))
+    except (PermissionError, OSError) as exc:
+        pytest.skip(f"cannot make a device node here (needs root): {exc}")
+    with pytest.raises(OutputError, match="not a regular file"):
+        write_json(node, {"a": 1})
+    assert stat.S_ISCHR(os.lstat(node).st_mode) and os.listdir(tmp_path) == ["full"]
