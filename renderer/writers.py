@@ -20,10 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from scenes.errors import InputError, OutputError
+from scenes.errors import InputError, OutputError  # noqa: F401 (OutputError lived here: still importable)
 from scenes.io import atomic_write_bytes, atomic_write_text, make_dir, os_error, owner_tag, sweep_stale
-
-OutputError = OutputError  # re-exported: renderer.writers.OutputError is where it used to live
 
 
 def exr_bytes(linear: np.ndarray) -> bytes:
