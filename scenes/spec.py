@@ -293,6 +293,12 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
             f"grid per pixel), got {spp}; use e.g. {math.isqrt(spp) ** 2 or 1} or {(math.isqrt(spp) + 1) ** 2}, "
             "or sampler = \"multijitter\""
         )
+    if sampler == "multijitter" and _multijitter_spp(spp) != spp:
+        lower = next(n for n in range(spp, 0, -1) if _multijitter_spp(n) == n)
+        raise SpecError(
+            f"{where}: render.spp = {spp} is not a grid the multijitter sampler can stratify (Mitsuba would round "
+            f"it up to {_multijitter_spp(spp)} and render that instead); use {lower} or {_multijitter_spp(spp)}"
+        )
     render = RenderSpec(
         spp=spp,
         sampler=sampler,
@@ -380,6 +386,12 @@ def check_camera_plausible(camera: Camera, where: str = "spec") -> None:
             f"{where}: camera.skew = {camera.skew:g} px is more than {MAX_SKEW_RATIO} x camera.fx "
             f"({MAX_SKEW_RATIO * camera.fx:g} px); real skew is near 0"
         )
+
+
+def _multijitter_spp(spp: int) -> int:
+    """The sample count Mitsuba's multijitter sampler renders for ``spp``: a floor(sqrt) x ceil grid."""
+    rows = max(1, math.isqrt(spp))
+    return rows * -(-spp // rows)
 
 
 def rng_for(seed: int, *keys: str | int) -> np.random.Generator:

@@ -229,3 +229,17 @@ def test_the_pose_budget_and_the_count_reached_are_stated(monkeypatch):
     assert "budget of 3000 tries" in msg and "100 per view, at least 1000" in msg
     found = int(msg.split("found only ")[1].split(" of ")[0])
     assert 0 < found < 30 and "of 30 valid poses" in msg
+
+
+def test_multijitter_spp_that_mitsuba_would_round_is_refused():
+    """Mitsuba's multijitter sampler rounds spp up to a floor(sqrt) x ceil grid (it warned "Sample count rounded
+    up to 223728" for 223697 and rendered that), so the spec would record an spp that was not rendered."""
+    from scenes.spec import SpecError, load_spec, parse_spec
+
+    d = load_spec().to_dict()
+    d["render"].update(sampler="multijitter", spp=223697)
+    with pytest.raises(SpecError, match="round it up to 223728.*use 223256 or 223728"):
+        parse_spec(d)
+    for ok in (1, 2, 6, 12, 16, 64, 223728):
+        d["render"]["spp"] = ok
+        assert parse_spec(d).render.spp == ok
