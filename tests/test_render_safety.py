@@ -243,3 +243,14 @@ def test_multijitter_spp_that_mitsuba_would_round_is_refused():
     for ok in (1, 2, 6, 12, 16, 64, 223728):
         d["render"]["spp"] = ok
         assert parse_spec(d).render.spp == ok
+
+
+@pytest.mark.parametrize("exr", [True, False])
+def test_what_the_dataset_writer_produces_is_recognised_and_replaced(variant_llvm, tmp_path, capsys, exr):
+    """The replace check and the writer cannot drift apart: a real render is provably ours, and is replaced."""
+    out = tmp_path / "ds"
+    args = ["--out", out, "--views", "2", "--size", "160x120", "--spp", "1"] + ([] if exr else ["--no-exr"])
+    assert render(args, capsys)[0] == 0
+    assert not_our_dataset(out) == ""
+    assert render(args + ["--seed", "5"], capsys)[0] == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]  # no staging or .old folder left
