@@ -197,14 +197,15 @@ def render_dataset(
 
     for v in truth.views:
         check_pose(v.rvec, v.tvec, where=v.name)
-    board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor)
-    setup_s = time.perf_counter() - t0
 
     from tqdm import tqdm
     from scenes.truth import write_ground_truth
 
     render_s = first_s = 0.0
+    # The (hidden) staging folder first: an output the OS refuses fails before Mitsuba builds the scene.
     with StagedFolder(out_dir) as stage:
+        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor)
+        setup_s = time.perf_counter() - t0
         stage.write_text("spec.toml", spec.to_toml())
         bar = tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
         for i, v in enumerate(bar):

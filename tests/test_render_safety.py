@@ -254,3 +254,20 @@ def test_what_the_dataset_writer_produces_is_recognised_and_replaced(variant_llv
     assert not_our_dataset(out) == ""
     assert render(args + ["--seed", "5"], capsys)[0] == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]  # no staging or .old folder left
+
+
+def test_an_output_the_os_refuses_fails_before_mitsuba(variant_llvm, tmp_path, capsys, monkeypatch):
+    """Item 4 for render (`--out /sys/x` as root passes the permission bits): the staging folder comes first."""
+    import tempfile
+
+    from renderer import scene
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(tempfile, "mkdtemp", refuse)
+    monkeypatch.setattr(scene.BoardScene, "__init__", lambda *a, **k: pytest.fail("Mitsuba was started"))
+    code, cap = render(["--out", tmp_path / "ds", "--views", "1", "--size", "160x120", "--spp", "1"], capsys)
+    line = one_error_line(cap)
+    assert code == 2 and "Operation not permitted" in line and str(tmp_path / "ds") in line
+    assert os.listdir(tmp_path) == []
