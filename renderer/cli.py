@@ -23,7 +23,8 @@ def _size(text: str) -> tuple[int, int]:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("spec", nargs="?", default=None, help="dataset spec (TOML path or library name); default: the embedded default")
-    parser.add_argument("--out", required=True, help="output dataset folder (created; an earlier dataset there is replaced)")
+    parser.add_argument("--out", required=True, help="output dataset folder (created; replaced only when it is a complete dataset of ours with "
+                        "nothing else in it, refused otherwise)")
     parser.add_argument("--views", type=int, default=None, help="number of views")
     parser.add_argument("--size", type=_size, default=None, metavar="WxH", help="image size; rescales fx, fy, cx, cy")
     parser.add_argument("--spp", type=int, default=None, help="samples per pixel")
