@@ -12,7 +12,7 @@ A study spec is a TOML file (``benchmarks/studies/*.toml``)::
     oracle_sigma_px = 0.2            # oracle corner noise when it is not swept, pixels
     truth = "spec"                   # "spec": poses from the dataset spec; "zhang1999": the paper's planes
 
-    [model]                          # calibration model flags (calib.result.DEFAULT_MODEL)
+    [model]                          # calibration model flags (calib.model.Model)
     skew = false
 
     [overrides]                      # fixed changes to the base spec, same keys as a dataset spec
@@ -65,7 +65,7 @@ from typing import Any
 
 import numpy as np
 
-from calib.result import DEFAULT_MODEL
+from calib.model import Model, ModelError
 from scenes.errors import InputError
 from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
 
@@ -313,13 +313,10 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     model = data.get("model", {})
     if not isinstance(model, dict):
         raise StudyError(f"{where}: [model] must be a table, got {model!r}")
-    bad = sorted(set(model) - set(DEFAULT_MODEL))
-    if bad:
-        raise StudyError(f"{where}: model.{bad[0]} is not a model flag (flags: {', '.join(DEFAULT_MODEL)})")
-    for k, v in model.items():
-        if type(v) is not type(DEFAULT_MODEL[k]):
-            raise StudyError(f"{where}: model.{k} must be a {type(DEFAULT_MODEL[k]).__name__}, got {v!r}")
-    model = {**DEFAULT_MODEL, **model}
+    try:
+        model = Model.from_dict(model, where=f"{where}: model").to_dict()
+    except ModelError as exc:
+        raise StudyError(str(exc)) from None
 
     overrides = data.get("overrides", {})
     if not isinstance(overrides, dict):

@@ -87,8 +87,10 @@ from pathlib import Path
 import numpy as np
 
 from calib.observations import Observations
-from calib.result import DEFAULT_MODEL, CalibrationResult
+from calib.model import Model, ModelError, Supports, UnsupportedModel
+from calib.result import CalibrationResult
 from scenes.camera import Camera, project
+from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 from scenes.rotation import matrix_to_rvec, rvec_to_matrix
 
@@ -96,7 +98,7 @@ from scenes.rotation import matrix_to_rvec, rvec_to_matrix
 MRCAL_TOOL = "mrcal-calibrate-cameras"
 
 #: Names of the intrinsics in mrcal's order for the OpenCV models (same as OpenCV's).
-_INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+_INTRINSIC_NAMES = tuple(n for n in PARAM_NAMES if n != "skew")
 
 #: Relative tolerance for "object points lie on a regular grid".
 _GRID_TOL = 1e-6
@@ -161,7 +163,7 @@ class MrcalUnavailable(RuntimeError):
     """mrcal is not installed (or not runnable); the message says why and how to install it."""
 
 
-class MrcalUnsupportedModel(InputError):
+class MrcalUnsupportedModel(UnsupportedModel):
     """The requested model has no mrcal lens model; the message says which flag and why."""
 
 
@@ -268,39 +270,35 @@ def is_available() -> tuple[bool, str]:
 # --------------------------------------------------------------------------
 
 
-def lensmodel_for(model: dict) -> str:
+#: What mrcal can estimate (:class:`calib.model.Supports`).
+SUPPORTS = Supports(
+    skew="mrcal's lens models have no skew term",
+    fix_aspect="mrcal always fits fx and fy independently",
+    fix_principal_point="mrcal-calibrate-cameras cannot hold cx, cy fixed while fitting the focal lengths",
+    distortion=frozenset({(3, True), (2, True), (0, False)}),
+    distortion_why=("its OpenCV-style lens models are pinhole, OPENCV4 (k1 k2 p1 p2) and OPENCV5 (k1 k2 p1 p2 k3), "
+                    "and it cannot fix single coefficients; use radial=3 or 2 with tangential=true, or radial=0 "
+                    "without tangential"),
+)
+
+#: (radial, tangential) -> mrcal lens model, for the models of :data:`SUPPORTS`.
+_LENSMODELS = {(3, True): "LENSMODEL_OPENCV5", (2, True): "LENSMODEL_OPENCV4", (0, False): "LENSMODEL_PINHOLE"}
+
+
+def lensmodel_for(model) -> str:
     """The mrcal lens model that is exactly our model, or :class:`MrcalUnsupportedModel`.
 
     Parameters
     ----------
-    model : dict
-        Model flags (:data:`calib.result.DEFAULT_MODEL` keys; missing keys take the defaults).
+    model : Model or dict
+        Model flags (:class:`calib.model.Model`; missing keys of a dict take the defaults).
     """
-    unknown = sorted(set(model) - set(DEFAULT_MODEL))
-    if unknown:
-        raise MrcalUnsupportedModel(f"model: unknown flag(s) {unknown}; known: {sorted(DEFAULT_MODEL)}")
-    m = {**DEFAULT_MODEL, **model}
-    if m["skew"]:
-        raise MrcalUnsupportedModel("model skew=true is not supported by mrcal: mrcal's lens models have no skew term")
-    if m["fix_aspect"]:
-        raise MrcalUnsupportedModel("model fix_aspect=true is not supported by mrcal: mrcal always fits fx and fy independently")
-    if m["fix_principal_point"]:
-        raise MrcalUnsupportedModel(
-            "model fix_principal_point=true is not supported by mrcal: mrcal-calibrate-cameras cannot hold cx, cy "
-            "fixed while fitting the focal lengths"
-        )
-    radial, tangential = m["radial"], bool(m["tangential"])
-    if radial == 3 and tangential:
-        return "LENSMODEL_OPENCV5"
-    if radial == 2 and tangential:
-        return "LENSMODEL_OPENCV4"
-    if radial == 0 and not tangential:
-        return "LENSMODEL_PINHOLE"
-    raise MrcalUnsupportedModel(
-        f"model radial={radial!r}, tangential={str(tangential).lower()} is not supported by mrcal: its OpenCV-style "
-        "lens models are pinhole, OPENCV4 (k1 k2 p1 p2) and OPENCV5 (k1 k2 p1 p2 k3), and it cannot fix single "
-        "coefficients; use radial=3 or 2 with tangential=true, or radial=0 without tangential"
-    )
+    try:
+        m = Model.from_dict(model)
+    except ModelError as exc:
+        raise MrcalUnsupportedModel(str(exc)) from None
+    SUPPORTS.check(m, "mrcal", MrcalUnsupportedModel)
+    return _LENSMODELS[(m.radial, m.tangential)]
 
 
 def _dist_from_intrinsics(lensmodel: str, intrinsics: np.ndarray) -> tuple[float, float, float, float, float]:
@@ -505,8 +503,8 @@ def calibrate_mrcal(
     MrcalFailed
         mrcal ran and failed; the message quotes its output.
     """
-    model = {**DEFAULT_MODEL, **(model or {})}
-    lensmodel = lensmodel_for(model)
+    lensmodel = lensmodel_for(model or {})
+    model = Model.from_dict(model or {})
     ok, reason, tool, python = _probe()
     if not ok:
         raise MrcalUnavailable(f"mrcal is unavailable: {reason}")
@@ -627,7 +625,7 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
     )
     return CalibrationResult(
         method="mrcal",
-        model=dict(model),
+        model=model,
         camera=camera,
         rms=rms,
         view_names=[v.name for v in obs.views],

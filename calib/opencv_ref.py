@@ -12,7 +12,7 @@ ours                          OpenCV
 ``fix_principal_point``       ``CALIB_FIX_PRINCIPAL_POINT`` (at ``((w-1)/2, (h-1)/2)``
                               unless another point is given, then with
                               ``CALIB_USE_INTRINSIC_GUESS`` from ``cv2.initCameraMatrix2D``)
-``skew=True``                 refused: OpenCV's pinhole model has no skew
+``skew=True``                 refused (:data:`SUPPORTS`): OpenCV's pinhole model has no skew
 ============================  ===================================================
 
 The standard deviations are OpenCV's (``stdDeviationsIntrinsics``):
@@ -27,17 +27,25 @@ from typing import Sequence
 
 import numpy as np
 
+from calib.model import Model, ModelError, Supports
 from calib.result import CalibrationResult
 from calib.zhang.errors import CalibrationError
 from calib.zhang.inputs import pack_views
 from scenes.camera import Camera
+from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 
 #: OpenCV's default termination: 30 iterations or a step below machine epsilon.
 DEFAULT_CRITERIA = (3, 30, float(np.finfo(float).eps))  # cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS
 
-#: Order of OpenCV's ``stdDeviationsIntrinsics`` (its first 9 entries).
-_CV_INTRINSIC_ORDER = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+#: Order of OpenCV's ``stdDeviationsIntrinsics`` (its first 9 entries): ours without skew.
+_CV_INTRINSIC_ORDER = tuple(n for n in PARAM_NAMES if n != "skew")
+
+#: What OpenCV can estimate (:class:`calib.model.Supports`): everything but skew.
+SUPPORTS = Supports(
+    skew="OpenCV cannot estimate skew (its camera matrix is [fx 0 cx; 0 fy cy; 0 0 1]); "
+         "use method 'zhang' for a model with skew, or skew=False",
+)
 
 
 def flags_for(*, radial: int = 3, tangential: bool = True, fix_aspect: bool = False,
@@ -101,14 +109,13 @@ def calibrate(
     """
     import cv2
 
-    if skew:
-        raise CalibrationError(
-            "bad_option",
-            "OpenCV cannot estimate skew (its camera matrix is [fx 0 cx; 0 fy cy; 0 0 1]); "
-            "use method 'zhang' for a model with skew, or skew=False",
-        )
-    if radial not in (0, 1, 2, 3) or isinstance(radial, bool):
-        raise CalibrationError("bad_option", f"radial must be 0, 1, 2 or 3, got {radial!r}")
+    try:
+        model = Model(skew=skew, radial=radial, tangential=tangential, fix_aspect=fix_aspect,
+                      fix_principal_point=fix_principal_point)
+    except ModelError as exc:
+        raise CalibrationError("bad_option", str(exc).replace("model.", "", 1)) from None
+    if SUPPORTS.problem(model, "OpenCV") is not None:
+        raise CalibrationError("bad_option", SUPPORTS.problem(model, "OpenCV"))
     if not (np.isfinite(aspect_ratio) and aspect_ratio > 0):
         raise CalibrationError("bad_option", f"aspect_ratio must be a positive number (fx / fy), got {aspect_ratio!r}")
     views = pack_views(object_points, image_points, image_size, view_names)
@@ -136,19 +143,15 @@ def calibrate(
     if not (np.all(np.isfinite(K)) and np.all(np.isfinite(dist)) and np.isfinite(rms)):
         raise CalibrationError("degenerate_views", "cv2.calibrateCameraExtended returned non-finite parameters")
     sd = np.asarray(sd_int, float).ravel()
-    free = {"fx": not fix_aspect, "fy": True, "cx": not fix_principal_point, "cy": not fix_principal_point,
-            "k1": radial >= 1, "k2": radial >= 2, "k3": radial >= 3, "p1": tangential, "p2": tangential}
-    stddev = {name: float(sd[i]) for i, name in enumerate(_CV_INTRINSIC_ORDER) if free[name]}
+    free = model.free_parameters()
+    stddev = {name: float(sd[i]) for i, name in enumerate(_CV_INTRINSIC_ORDER) if name in free}
     if fix_aspect:
         stddev["fx"] = float(aspect_ratio) * stddev["fy"]
-    order = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
-    stddev = {n: stddev[n] for n in order if n in stddev}
+    stddev = {n: stddev[n] for n in PARAM_NAMES if n in stddev}
     try:
         camera = Camera(size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], 0.0, tuple(dist))
     except InputError as exc:
         raise CalibrationError("degenerate_views", f"OpenCV's result is not a valid camera ({exc})") from None
-    model = {"skew": False, "radial": int(radial), "tangential": bool(tangential),
-             "fix_aspect": bool(fix_aspect), "fix_principal_point": bool(fix_principal_point)}
     return CalibrationResult(
         method="opencv",
         model=model,

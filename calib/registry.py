@@ -7,8 +7,12 @@ line in :data:`METHODS`, e.g.::
 
     "mrcal": Calibrator("calib.mrcal_ref:calibrate_mrcal", "calib.mrcal_ref:is_available"),
 
-``model`` is a dict of the flags of :data:`calib.result.DEFAULT_MODEL`
-(missing keys take their defaults, unknown keys are refused).
+``model`` is a :class:`calib.model.Model` (a read-only mapping of the flags,
+so ``**model`` and ``model["radial"]`` work as with a dict); a dict given to
+:func:`calibrate_observations` is validated into one (missing keys take their
+defaults, unknown keys are refused). A calibrator declares what it can
+estimate (``supports``, a :class:`calib.model.Supports`), and a model it
+cannot estimate is refused before it runs.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ import importlib
 from typing import Any
 
 from calib.observations import Observations
-from calib.result import DEFAULT_MODEL, CalibrationResult
+from calib.model import Model, ModelError, Supports, UnsupportedModel
+from calib.result import CalibrationResult
 from scenes.errors import InputError
 
 
@@ -36,10 +41,13 @@ class Calibrator:
         ``"module:function"`` of ``f(observations: Observations, model: dict) -> CalibrationResult``.
     available : str or None
         ``"module:function"`` of ``g() -> (bool, reason)``; None means always available.
+    supports : str or None
+        ``"module:name"`` of its :class:`calib.model.Supports`; None means every model.
     """
 
     call: str
     available: str | None = None
+    supports: str | None = None
 
 
 def _resolve(spec: str):
@@ -47,14 +55,14 @@ def _resolve(spec: str):
     return getattr(importlib.import_module(module), name)
 
 
-def _zhang(observations: Observations, model: dict) -> CalibrationResult:
+def _zhang(observations: Observations, model: Model) -> CalibrationResult:
     from calib.zhang import calibrate  # noqa: PLC0415
 
     return calibrate(observations.object_points, observations.image_points, observations.image_size,
                      view_names=observations.names, **model)
 
 
-def _opencv(observations: Observations, model: dict) -> CalibrationResult:
+def _opencv(observations: Observations, model: Model) -> CalibrationResult:
     from calib.opencv_ref import calibrate  # noqa: PLC0415
 
     return calibrate(observations.object_points, observations.image_points, observations.image_size,
@@ -71,9 +79,9 @@ def _opencv_available() -> tuple[bool, str]:
 
 #: name -> Calibrator. One line per calibrator.
 METHODS: dict[str, Calibrator] = {
-    "zhang": Calibrator("calib.registry:_zhang"),
-    "opencv": Calibrator("calib.registry:_opencv", "calib.registry:_opencv_available"),
-    "mrcal": Calibrator("calib.mrcal_ref:calibrate_mrcal", "calib.mrcal_ref:is_available"),
+    "zhang": Calibrator("calib.registry:_zhang", supports="calib.zhang.pipeline:SUPPORTS"),
+    "opencv": Calibrator("calib.registry:_opencv", "calib.registry:_opencv_available", "calib.opencv_ref:SUPPORTS"),
+    "mrcal": Calibrator("calib.mrcal_ref:calibrate_mrcal", "calib.mrcal_ref:is_available", "calib.mrcal_ref:SUPPORTS"),
 }
 
 
@@ -92,19 +100,18 @@ def available_methods() -> dict[str, Any]:
     return out
 
 
-def check_model(model: dict | None) -> dict:
-    """The model flags with defaults filled in; unknown keys or wrong types raise :class:`RegistryError`."""
-    model = dict(model or {})
-    unknown = sorted(set(model) - set(DEFAULT_MODEL))
-    if unknown:
-        raise RegistryError(f"model: unknown flag(s) {unknown}; the flags are {sorted(DEFAULT_MODEL)}")
-    full = {**DEFAULT_MODEL, **model}
-    for key in ("skew", "tangential", "fix_aspect", "fix_principal_point"):
-        if not isinstance(full[key], bool):
-            raise RegistryError(f"model.{key} must be true or false, got {full[key]!r}")
-    if isinstance(full["radial"], bool) or full["radial"] not in (0, 1, 2, 3):
-        raise RegistryError(f"model.radial must be 0, 1, 2 or 3, got {full['radial']!r}")
-    return full
+def check_model(model) -> Model:
+    """The validated :class:`calib.model.Model` of a dict of flags; unknown keys or wrong types raise :class:`RegistryError`."""
+    try:
+        return Model.from_dict(model)
+    except ModelError as exc:
+        raise RegistryError(str(exc)) from None
+
+
+def supports_of(method: str) -> Supports:
+    """What the calibrator ``method`` can estimate (every model when it does not say)."""
+    entry = METHODS[method]
+    return Supports() if entry.supports is None else _resolve(entry.supports)
 
 
 def calibrate_observations(method: str, observations: Observations, model: dict | None = None) -> CalibrationResult:
@@ -115,8 +122,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     method : str
         A key of :data:`METHODS`.
     observations : Observations
-    model : dict, optional
-        Flags of :data:`calib.result.DEFAULT_MODEL`.
+    model : Model or dict, optional
+        The model flags (:class:`calib.model.Model`).
 
     Returns
     -------
@@ -126,12 +133,15 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     ------
     RegistryError
         Unknown method, unavailable calibrator, or a bad model.
+    UnsupportedModel
+        A model the calibrator cannot estimate (its ``supports``).
     InputError
         Whatever the calibrator refuses (e.g. :class:`calib.zhang.CalibrationError`).
     """
     if method not in METHODS:
         raise RegistryError(f"unknown calibration method {method!r}; known: {', '.join(METHODS)}")
     full = check_model(model)
+    supports_of(method).check(full, method)
     entry = METHODS[method]
     if entry.available is not None:
         status = available_methods()[method]

@@ -7,7 +7,9 @@ Format, from ``../shared/DESIGN.md``::
      "iterations", "converged"}
 
 plus ``"message"`` (why it stopped) and ``"cost_history"`` where the
-calibrator has them.
+calibrator has them, and ``"covariance"``: the covariance of the intrinsics
+and of every pose (:class:`calib.covariance.ParameterCovariance`, what
+``zhangbench uncertainty`` propagates to pixels), where there is one.
 """
 
 from __future__ import annotations
@@ -21,19 +23,15 @@ import numpy as np
 
 from scenes.errors import InputError
 
+from calib.covariance import CovarianceFileError, ParameterCovariance
+from calib.model import Model, ModelError
 from scenes.camera import Camera, CameraError
 from scenes.io import read_json, write_json
 
 FORMAT = "zhangbench.calibration/1"
 
-#: The model flags, with their defaults (OpenCV's default model).
-DEFAULT_MODEL = {
-    "skew": False,
-    "radial": 3,
-    "tangential": True,
-    "fix_aspect": False,
-    "fix_principal_point": False,
-}
+#: The model flags with their defaults (OpenCV's default model), as a plain dict: ``Model().to_dict()``.
+DEFAULT_MODEL = Model().to_dict()
 
 
 class CalibrationFileError(InputError):
@@ -48,8 +46,8 @@ class CalibrationResult:
     ----------
     method : str
         ``"zhang"``, ``"opencv"``, ``"mrcal"`` or a user's name.
-    model : dict
-        The model flags (:data:`DEFAULT_MODEL` keys).
+    model : Model
+        The model flags (:class:`calib.model.Model`; a dict of flags is turned into one).
     camera : Camera
         Estimated intrinsics and distortion.
     rms : float, pixels
@@ -70,6 +68,9 @@ class CalibrationResult:
         Sum of squared residuals (pixels^2) after each iteration, the initial one first.
     stages : dict
         Intermediate stages for people who learn from them (calibrator specific).
+    covariance : ParameterCovariance or None
+        Covariance of the intrinsics and of every view's pose, where the
+        calibrator gives one (:mod:`calib.covariance`).
     """
 
     method: str
@@ -86,6 +87,10 @@ class CalibrationResult:
     message: str = ""
     cost_history: list = dataclasses.field(default_factory=list)
     stages: dict = dataclasses.field(default_factory=dict)
+    covariance: ParameterCovariance | None = None
+
+    def __post_init__(self) -> None:
+        self.model = Model.from_dict(self.model)
 
     @property
     def K(self) -> np.ndarray:
@@ -101,7 +106,7 @@ class CalibrationResult:
         return {
             "format": FORMAT,
             "method": self.method,
-            "model": dict(self.model),
+            "model": self.model.to_dict(),
             "camera": self.camera.to_json(),
             "rms_px": float(self.rms),
             "views": [
@@ -118,6 +123,7 @@ class CalibrationResult:
             "converged": bool(self.converged),
             "message": self.message,
             "cost_history": [float(c) for c in self.cost_history],
+            **({"covariance": self.covariance.to_json()} if self.covariance is not None else {}),
         }
 
     @classmethod
@@ -141,9 +147,19 @@ class CalibrationResult:
             per_view = np.array([float(v.get("rms_px", np.nan)) for v in views])
         except (KeyError, TypeError, ValueError) as exc:
             raise CalibrationFileError(f"{where}: 'views' entries need name, rvec [3], tvec [3] ({exc})") from None
+        try:
+            model = Model.from_dict(obj.get("model", {}), where=f"{where}: model")
+        except ModelError as exc:
+            raise CalibrationFileError(str(exc)) from None
+        covariance = None
+        if obj.get("covariance") is not None:
+            try:
+                covariance = ParameterCovariance.from_json(obj["covariance"], len(names), where=f"{where}: covariance")
+            except CovarianceFileError as exc:
+                raise CalibrationFileError(str(exc)) from None
         return cls(
             method=str(obj["method"]),
-            model={**DEFAULT_MODEL, **obj.get("model", {})},
+            model=model,
             camera=camera,
             rms=float(obj["rms_px"]),
             view_names=names,
@@ -155,6 +171,7 @@ class CalibrationResult:
             converged=bool(obj.get("converged", True)),
             message=str(obj.get("message", "")),
             cost_history=list(obj.get("cost_history", [])),
+            covariance=covariance,
         )
 
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from scenes.errors import InputError
 
-from scenes.conventions import DIST_NAMES
+from scenes.conventions import DIST_NAMES, PARAM_NAMES
 from scenes.rotation import rvec_to_matrix
 
 
@@ -77,6 +77,24 @@ class Camera:
     def dist_array(self) -> np.ndarray:
         """(5,) ndarray: ``(k1, k2, p1, p2, k3)``."""
         return np.array(self.dist, dtype=float)
+
+    def to_vector(self) -> np.ndarray:
+        """(10,) ndarray: the parameters in the order :data:`scenes.conventions.PARAM_NAMES`."""
+        return np.array([self.fx, self.fy, self.cx, self.cy, self.skew, *self.dist], dtype=float)
+
+    @classmethod
+    def from_vector(cls, image_size: tuple[int, int], vector) -> "Camera":
+        """The camera of a (10,) parameter vector (order :data:`scenes.conventions.PARAM_NAMES`).
+
+        Raises
+        ------
+        CameraError
+            A vector of the wrong length, or one that is not a camera (e.g. ``fx <= 0``).
+        """
+        v = np.asarray(vector, dtype=float).ravel()
+        if v.shape != (len(PARAM_NAMES),):
+            raise CameraError(f"a camera vector has {len(PARAM_NAMES)} entries {list(PARAM_NAMES)}, got {v.size}")
+        return cls(tuple(image_size), v[0], v[1], v[2], v[3], v[4], tuple(v[5:].tolist()))
 
     def scaled_to(self, image_size: tuple[int, int]) -> "Camera":
         """The same lens on a sensor resampled to ``image_size`` (fx, cx, skew scale with width; fy, cy with height).

@@ -14,7 +14,8 @@ Camera frame
 
 Intrinsics
     ``K = [[fx, skew, cx], [0, fy, cy], [0, 0, 1]]``; Zhang's ``gamma`` is
-    ``skew``. All in pixels.
+    ``skew``. All in pixels. As one vector: :data:`PARAM_NAMES`,
+    ``fx fy cx cy skew k1 k2 p1 p2 k3``.
 
 Distortion
     Brown-Conrady in OpenCV's order ``(k1, k2, p1, p2, k3)``, applied to
@@ -49,3 +50,8 @@ MITSUBA_FILM_OFFSET_PX = 0.5
 
 #: Names of the distortion coefficients, in the order they are stored.
 DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
+
+#: The camera's parameters as one vector, in this order (the one source of it: the Jacobians of
+#: :mod:`calib.zhang`, the covariances of :mod:`calib.covariance`, the scores and the result files
+#: all use it; :meth:`scenes.camera.Camera.to_vector` / ``from_vector``).
+PARAM_NAMES = ("fx", "fy", "cx", "cy", "skew") + DIST_NAMES

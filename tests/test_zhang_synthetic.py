@@ -178,7 +178,7 @@ def test_chunked_evaluation_gives_the_same_answer(monkeypatch):
     obj = [o[: 70 - 7 * i] for i, o in enumerate(views.object_points)]  # different counts: padding
     img = [p[: 70 - 7 * i] for i, p in enumerate(views.image_points)]
     whole = calibrate(obj, img, views.image_size)
-    monkeypatch.setattr(sys.modules["calib.zhang.pipeline"], "CHUNK_POINTS", 1)
+    monkeypatch.setattr(sys.modules["calib.zhang.problem"], "CHUNK_POINTS", 1)
     chunked = calibrate(obj, img, views.image_size)
     np.testing.assert_allclose(chunked.K, whole.K, rtol=1e-10)
     np.testing.assert_allclose(chunked.dist, whole.dist, rtol=1e-8, atol=1e-12)

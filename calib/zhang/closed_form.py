@@ -199,6 +199,12 @@ def plane_normals(H: np.ndarray, image_size) -> np.ndarray:
     return n * np.sign(n[:, 2:3] + (n[:, 2:3] == 0))
 
 
+def _names_text(names, limit: int = 6) -> str:
+    names = list(names)
+    text = ", ".join(repr(n) for n in names[:limit])
+    return text + (f", ... {len(names) - limit} more" if len(names) > limit else "")
+
+
 def check_views_not_parallel(H: np.ndarray, image_size, names, parallel_deg: float = PARALLEL_DEG,
                              why: str = "") -> None:
     """Refuse view sets whose planes are all parallel to the image, or all parallel to each other.
@@ -224,7 +230,8 @@ def check_views_not_parallel(H: np.ndarray, image_size, names, parallel_deg: flo
     if np.all(tilt < parallel_deg):
         raise CalibrationError(
             "degenerate_views",
-            f"{why}all {len(H)} views show the board parallel to the image plane (tilts {np.round(tilt, 3).tolist()} deg, "
+            f"{why}all {len(H)} views ({_names_text(names)}) show the board parallel to the image plane "
+            f"(tilts {np.round(tilt, 3).tolist()} deg, "
             f"all below {parallel_deg} deg): Zhang's method needs tilted views (Zhang 1998, Section 4); "
             "tilt the board by 20-50 degrees in different directions",
         )
@@ -233,10 +240,40 @@ def check_views_not_parallel(H: np.ndarray, image_size, names, parallel_deg: flo
     if len(H) > 1 and np.all(angle < parallel_deg):
         raise CalibrationError(
             "degenerate_views",
-            f"{why}all {len(H)} views show the board in parallel planes (largest angle between two views' boards "
+            f"{why}all {len(H)} views ({_names_text(names)}) show the board in parallel planes "
+            f"(largest angle between two views' boards "
             f"{angle.max():.3g} deg, below {parallel_deg} deg): moving a board without rotating it adds no "
             "constraint on K (Zhang 1998, Section 4); rotate the board between views",
         )
+
+
+def suspect_views(H: np.ndarray, image_size, names, near_deg: float = NEARLY_PARALLEL_DEG) -> str:
+    """Name the views that most likely made the closed form fail: nearly parallel to the image or to another view.
+
+    Returns
+    -------
+    text : str
+        A sentence starting with ``"; "`` naming the views (by index and
+        name) whose board is within ``near_deg`` of the image plane and the
+        pairs of views within ``near_deg`` of each other, or ``""`` if none is.
+    """
+    n = plane_normals(H, image_size)
+    tilt = np.degrees(np.arccos(np.clip(np.abs(n[:, 2]), -1.0, 1.0)))
+    angle = np.degrees(np.arccos(np.clip(np.abs(n @ n.T), -1.0, 1.0)))
+
+    def view(i):
+        return f"view {i} ({names[i]!r})"
+
+    parts = []
+    flat = [int(i) for i in np.flatnonzero(tilt < near_deg)]
+    if flat:
+        parts.append("nearly parallel to the image plane: " + ", ".join(
+            f"{view(i)} at {tilt[i]:.2g} deg" for i in flat[:6]) + (" ..." if len(flat) > 6 else ""))
+    pairs = [(int(i), int(j)) for i, j in zip(*np.triu_indices(len(H), 1)) if angle[i, j] < near_deg]
+    if pairs:
+        parts.append("nearly parallel to each other: " + ", ".join(
+            f"{view(i)} and {view(j)} ({angle[i, j]:.2g} deg)" for i, j in pairs[:6]) + (" ..." if len(pairs) > 6 else ""))
+    return "; " + "; ".join(parts) if parts else ""
 
 
 def closed_form_intrinsics(
@@ -301,7 +338,8 @@ def closed_form_intrinsics(
             "degenerate_views",
             "the views do not determine the intrinsics (the constraints V b = 0 have more than one solution, "
             f"singular values {sv.tolist()}): a critical configuration such as all boards rotated about one "
-            "common axis (Zhang 1998, Section 4); add views rotated about other axes",
+            "common axis (Zhang 1998, Section 4); add views rotated about other axes"
+            + suspect_views(H, image_size, names),
         )
     b = P @ Vt[-1]
     b = b / np.linalg.norm(b)
@@ -315,7 +353,8 @@ def closed_form_intrinsics(
             "not_positive_definite",
             "the closed-form B = K^-T K^-1 is not positive definite, so no camera matrix fits the homographies: "
             "the views are too close to degenerate for the noise (nearly parallel boards) or the correspondences "
-            "are wrong; add more strongly tilted views and check the point order",
+            "are wrong; add more strongly tilted views and check the point order"
+            + suspect_views(H, image_size, names),
         )
     alpha, beta, gamma, u0, v0 = k
     if not skew:

@@ -59,11 +59,6 @@ def _normalise(pts: np.ndarray, weights: np.ndarray):
     return T, d * s[:, None, None]
 
 
-def _normalising_transforms(pts: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """(V, 3, 3) similarity per view: centroid to 0, mean distance to sqrt(2) (Hartley)."""
-    return _normalise(pts, mask / mask.sum(axis=1, keepdims=True))[0]
-
-
 def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Apply (V, 3, 3) similarities (no projective part) to (V, N, 2) points."""
     return pts @ T[:, :2, :2].transpose(0, 2, 1) + T[:, None, :2, 2]
@@ -76,8 +71,27 @@ def _project(Hn: np.ndarray, xy: np.ndarray):
     return q[..., :2] / w[..., None], w
 
 
-def _dlt(board_xy: np.ndarray, uv_px: np.ndarray, mask: np.ndarray):
-    """:func:`dlt`, also returning the normalised board and image points."""
+def dlt(board_xy: np.ndarray, uv_px: np.ndarray, mask: np.ndarray):
+    """Normalised DLT homographies of all views at once.
+
+    Parameters
+    ----------
+    board_xy : (V, N, 2) ndarray
+        Board points (plane z = 0), any length unit.
+    uv_px : (V, N, 2) ndarray, pixels
+    mask : (V, N) ndarray
+        1 for real points, 0 for padding.
+
+    Returns
+    -------
+    Hn : (V, 3, 3) ndarray
+        Homographies between the *normalised* point sets, scaled so ``Hn[2, 2] = 1``.
+    T_board, T_image : (V, 3, 3) ndarray
+        The normalising similarities; ``H = T_image^-1 Hn T_board``.
+    singular_values : (V, 9) ndarray
+        Of each view's normalised DLT matrix (descending): a second-smallest
+        near zero means the homography is not determined.
+    """
     weights = mask / mask.sum(axis=1, keepdims=True)
     T_board, X = _normalise(board_xy, weights)
     T_image, x = _normalise(uv_px, weights)
@@ -104,31 +118,7 @@ def _dlt(board_xy: np.ndarray, uv_px: np.ndarray, mask: np.ndarray):
     s[:, -1] = np.sqrt(np.einsum("vk,vk->v", Lh, Lh))
     Hn = h.reshape(V, 3, 3)
     Hn = Hn / Hn[:, 2:3, 2:3]
-    return Hn, T_board, T_image, s, X, x
-
-
-def dlt(board_xy: np.ndarray, uv_px: np.ndarray, mask: np.ndarray):
-    """Normalised DLT homographies of all views at once.
-
-    Parameters
-    ----------
-    board_xy : (V, N, 2) ndarray
-        Board points (plane z = 0), any length unit.
-    uv_px : (V, N, 2) ndarray, pixels
-    mask : (V, N) ndarray
-        1 for real points, 0 for padding.
-
-    Returns
-    -------
-    Hn : (V, 3, 3) ndarray
-        Homographies between the *normalised* point sets, scaled so ``Hn[2, 2] = 1``.
-    T_board, T_image : (V, 3, 3) ndarray
-        The normalising similarities; ``H = T_image^-1 Hn T_board``.
-    singular_values : (V, 9) ndarray
-        Of each view's normalised DLT matrix (descending): a second-smallest
-        near zero means the homography is not determined.
-    """
-    return _dlt(board_xy, uv_px, mask)[:4]
+    return Hn, T_board, T_image, s
 
 
 def refine(Hn: np.ndarray, X: np.ndarray, x: np.ndarray, mask: np.ndarray, max_iter: int = 1, tol: float = 1e-10):
@@ -219,9 +209,9 @@ def estimate_homographies(board_xy: np.ndarray, uv_px: np.ndarray, mask: np.ndar
         Board -> pixels, scaled to ``H[2, 2] = 1`` where possible.
     dlt_singular_values : (V, 9) ndarray
     """
-    Hn, T_board, T_image, s, X, x = _dlt(board_xy, uv_px, mask)
+    Hn, T_board, T_image, s = dlt(board_xy, uv_px, mask)
     if refine_iter > 0:
-        Hn, _ = refine(Hn, X, x, mask, max_iter=refine_iter)
+        Hn, _ = refine(Hn, _apply(T_board, board_xy), _apply(T_image, uv_px), mask, max_iter=refine_iter)
     H = np.linalg.inv(T_image) @ Hn @ T_board
     scale = np.where(np.abs(H[:, 2, 2]) > 1e-12 * np.abs(H).max(axis=(1, 2)), H[:, 2, 2], 1.0)
     return H / scale[:, None, None], s

@@ -44,7 +44,8 @@ gain ratio ``rho = (F - F_new) / (d^T g + lambda d^T D d)`` (actual over
 predicted decrease), an accepted step (``F_new < F``) sets
 ``lambda <- lambda max(1/3, 1 - (2 rho - 1)^3)`` and ``nu <- 2``; a refused
 one sets ``lambda <- nu lambda``, ``nu <- 2 nu`` and the step is solved again
-with the same Jacobian. Past ``lambda = 1e16`` no step lowers the cost.
+with the same Jacobian (a trial whose damped system cannot be solved counts as
+refused). Past ``lambda = 1e16`` no step lowers the cost.
 
 Stopping rules (checked in this order; ``F`` the cost, ``x`` all parameters)
 ---------------------------------------------------------------------------
@@ -54,9 +55,9 @@ Stopping rules (checked in this order; ``F`` the cost, ``x`` all parameters)
    ``F_old - F_new <= ftol * F_old``. (b) Before a step with little damping
    (``lambda <= 1e-3``) is evaluated, its predicted decrease
    ``d^T g + lambda d^T D d <= ftol * F`` (the step is not taken, saving an
-   evaluation); a step that does not lower ``F`` although predicted to lower
-   it by only ``<= 1e3 ftol F`` counts the same (the change is lost in the
-   rounding of ``F``). (c) When the last two decreases shrink by
+   evaluation); a refused step (any damping) whose predicted decrease was
+   ``<= ftol * F`` counts the same: no more damped trials are made (the
+   change is lost in the rounding of ``F``). (c) When the last two decreases shrink by
    ``r = dF_k / dF_(k-1) <= 1/2``, the decreases still to come, if they keep
    shrinking at least that fast (linear or faster convergence), sum to at
    most ``dF_k r / (1 - r)``; that being ``<= ftol * F`` stops one iteration
@@ -68,7 +69,10 @@ Stopping rules (checked in this order; ``F`` the cost, ``x`` all parameters)
    ``ftol = 1e-12`` leaves k2 1.7e-6 from the optimum);
 3. step: ``|d| <= xtol * (xtol + |x|)`` (accepted or, when no step lowers the
    cost, the smallest tried step);
-4. ``max_iter`` iterations (one Jacobian each): *not* converged;
+4. ``max_iter`` iterations: *not* converged. An iteration is one accepted
+   step and the refused trials (more damping, same Jacobian) before it; every
+   trial evaluates the residuals and the Jacobian at its point, so a run makes
+   ``LMResult.evaluations >= iterations + 1`` evaluations;
 5. ``lambda > 1e16`` with none of 1-3: *not* converged.
 
 The result says which rule stopped it (``message``) and whether that counts as
@@ -78,15 +82,45 @@ converged.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from typing import Protocol
 
 import numpy as np
 
 LAMBDA0 = 1e-7
 LAMBDA_MIN = 1e-15
 LAMBDA_MAX = 1e16
-#: A refused step whose predicted decrease is below this times ``ftol * F`` ends the iteration.
-REFUSED_FTOL_FACTOR = 1
+
+
+@dataclasses.dataclass
+class NormalBlocks:
+    """The blocks of ``J^T J`` and ``J^T e`` at one point (module docstring).
+
+    Attributes
+    ----------
+    U : (n_g, n_g) ndarray
+        ``sum_v J_g,v^T J_g,v``.
+    W : (V, n_g, 6) ndarray
+        ``J_g,v^T J_p,v``.
+    Vb : (V, 6, 6) ndarray
+        ``J_p,v^T J_p,v``.
+    ga : (n_g,) ndarray
+        ``J_g^T e``.
+    gb : (V, 6) ndarray
+        ``J_p,v^T e_v``.
+    """
+
+    U: np.ndarray
+    W: np.ndarray
+    Vb: np.ndarray
+    ga: np.ndarray
+    gb: np.ndarray
+
+
+class Problem(Protocol):
+    """What :func:`levenberg_marquardt` is handed (e.g. :class:`calib.zhang.problem.ReprojectionProblem`)."""
+
+    def evaluate(self, g: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, NormalBlocks]:
+        """Residuals ``e`` (V, M), pixels, and the :class:`NormalBlocks` at ``(g, poses)``."""
 
 
 @dataclasses.dataclass
@@ -104,13 +138,18 @@ class LMResult:
     residuals : (V, M) ndarray
         Final residuals (0 at padding).
     iterations : int
-        Jacobian evaluations after the initial one.
+        Iterations: each ends with an accepted step, or with the stopping rule
+        that ended the run (the damping trials of a refused step are part of
+        their iteration, not iterations of their own).
+    evaluations : int
+        Evaluations of the residuals and Jacobian, the initial one included
+        (one per trial step, accepted or refused).
     converged : bool
     message : str
     cost_history : list of float
         ``F`` at the start and after every iteration.
-    blocks : tuple or None
-        :func:`normal_blocks` ``(U, W, Vb, ga, gb)`` at the final point.
+    blocks : NormalBlocks or None
+        At the final point (None if the start was not finite).
     """
 
     g: np.ndarray
@@ -118,58 +157,11 @@ class LMResult:
     cost: float
     residuals: np.ndarray
     iterations: int
+    evaluations: int
     converged: bool
     message: str
     cost_history: list
-    blocks: tuple | None = None
-
-
-def normal_blocks(e: np.ndarray, Jg: np.ndarray, Jp: np.ndarray):
-    """The blocks of ``J^T J`` and ``J^T e``.
-
-    Parameters
-    ----------
-    e : (V, M) ndarray
-        Residuals of each view (M = 2 N).
-    Jg : (V, n_g, M) ndarray
-        Transposed Jacobian of each view's residuals with respect to the global parameters.
-    Jp : (V, 6, M) ndarray
-        Transposed Jacobian with respect to the view's own pose.
-
-    Returns
-    -------
-    U : (n_g, n_g), W : (V, n_g, 6), Vb : (V, 6, 6), ga : (n_g,), gb : (V, 6)
-    """
-    JgT = Jg.transpose(0, 2, 1)
-    JpT = Jp.transpose(0, 2, 1)
-    U = (Jg @ JgT).sum(axis=0)
-    ga = (Jg @ e[..., None]).sum(axis=0)[:, 0]
-    W = Jg @ JpT
-    Vb = Jp @ JpT
-    gb = (Jp @ e[..., None])[..., 0]
-    return U, W, Vb, ga, gb
-
-
-def schur_solve(U, W, Vb, ga, gb, lam: float):
-    """Solve the damped normal equations by the Schur complement over the pose blocks.
-
-    Returns
-    -------
-    dg : (n_g,) ndarray
-    dp : (V, 6) ndarray
-        The step; the new point is ``(g - dg, p - dp)``.
-
-    Raises
-    ------
-    numpy.linalg.LinAlgError
-        If a damped block is singular.
-    """
-    prep = _prepare(U, W, Vb, ga, gb)
-    dgs, dps = _scaled_step(prep, lam)
-    dg, dp = dgs * prep.sg, dps * prep.sp
-    if not (np.all(np.isfinite(dg)) and np.all(np.isfinite(dp))):
-        raise np.linalg.LinAlgError("non-finite step")
-    return dg, dp
+    blocks: NormalBlocks | None = None
 
 
 @dataclasses.dataclass
@@ -187,7 +179,7 @@ class _Prepared:
 
 
 def _prepare(U, W, Vb, ga, gb) -> _Prepared:
-    """Jacobi scaling (see :func:`schur_solve`) and the parts of the Schur solve that do not depend on lambda.
+    """Jacobi scaling (module docstring) and the parts of the Schur solve that do not depend on lambda.
 
     Raises
     ------
@@ -240,33 +232,45 @@ def _scaled(U, W, Vb):
     return sg, sp, Us, Ws, Vs
 
 
-def covariance(U, W, Vb):
-    """Unscaled covariance ``(J^T J)^-1`` of the global parameters and of each pose.
+def arrow_inverse(U, W, Vb):
+    """``(J^T J)^-1`` of the arrow matrix, factored: its global block, the pose gains and the pose blocks' inverses.
 
-    The global block of the inverse of the arrow matrix is the inverse of the
-    undamped Schur complement ``S = U - sum W_v V_v^-1 W_v^T``; a pose block is
-    ``V_v^-1 + V_v^-1 W_v^T S^-1 W_v V_v^-1``. Multiply by ``sigma^2`` (see
-    :func:`calib.zhang.pipeline.calibrate`) for standard deviations.
+    With ``S = U - sum_v W_v V_v^-1 W_v^T`` (the undamped Schur complement)
+    and ``G_v = V_v^-1 W_v^T``, the inverse is::
+
+        [ C          -C G_v^T                    ]     C = S^-1
+        [ -G_v C     delta_vw V_v^-1 + G_v C G_w^T ]
+
+    Multiply ``C`` and ``V_v^-1`` by ``sigma^2`` for the covariance
+    (:class:`calib.covariance.ParameterCovariance`). Computed on the
+    Jacobi-scaled (unit-diagonal) matrix, then unscaled.
 
     Returns
     -------
-    C_g : (n_g, n_g) ndarray
-    C_p_diag : (V, 6) ndarray
-        Diagonals of the pose blocks.
+    C : (n_g, n_g) ndarray
+    G : (V, 6, n_g) ndarray
+    V_inv : (V, 6, 6) ndarray
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        A singular block or Schur complement.
     """
-    sg, sp, Us, Ws, Vs = _scaled(U, W, Vb)  # invert the unit-diagonal scaled matrix, then unscale
-    Vinv = np.linalg.inv(Vs)
-    Y = Ws @ Vinv
-    S = Us - np.einsum("vik,vjk->ij", Y, Ws)
+    sg, sp, Us, Ws, Vs = _scaled(U, W, Vb)
+    Vinv = np.linalg.inv(Vs)  # (V, 6, 6), scaled
+    Y = Vinv @ Ws.transpose(0, 2, 1)  # (V, 6, n_g): V_v^-1 W_v^T, scaled
+    S = Us - np.einsum("vki,vkj->ij", Ws.transpose(0, 2, 1), Y)
     C_s = np.linalg.inv(S)
-    Z = Y.transpose(0, 2, 1) @ C_s @ Y  # (V, 6, 6)
-    C_g = C_s * sg[:, None] * sg[None, :]
-    C_p_diag = np.diagonal(Vinv + Z, axis1=1, axis2=2) * sp * sp
-    return C_g, C_p_diag
+    if not (np.all(np.isfinite(C_s)) and np.all(np.isfinite(Vinv))):
+        raise np.linalg.LinAlgError("J^T J is singular")
+    C = C_s * sg[:, None] * sg[None, :]
+    G = Y * sp[:, :, None] / sg[None, None, :]
+    V_inv = Vinv * sp[:, :, None] * sp[:, None, :]
+    return C, G, V_inv
 
 
 def levenberg_marquardt(
-    evaluate: Callable,
+    problem: Problem,
     g0: np.ndarray,
     poses0: np.ndarray,
     *,
@@ -280,12 +284,11 @@ def levenberg_marquardt(
 
     Parameters
     ----------
-    evaluate : callable
-        ``evaluate(g, poses)`` -> ``(e, blocks)``: residuals ``e`` (V, M) in
-        pixels and the blocks of the normal equations at that point,
-        ``blocks = (U, W, Vb, ga, gb)`` as :func:`normal_blocks` returns them
-        (the caller may accumulate them over chunks of views so the
-        Jacobians never need to exist all at once).
+    problem : Problem
+        ``problem.evaluate(g, poses)`` -> ``(e, blocks)``: residuals ``e``
+        (V, M) in pixels and the :class:`NormalBlocks` at that point (the
+        problem may accumulate them over chunks of views, so the Jacobians
+        never need to exist all at once).
     g0 : (n_g,) ndarray
     poses0 : (V, 6) ndarray
     max_iter, ftol, xtol, gtol
@@ -300,16 +303,18 @@ def levenberg_marquardt(
     g = np.asarray(g0, float).copy()
     P = np.asarray(poses0, float).copy()
     lam, nu = float(lambda0), 2.0
-    e, blocks = evaluate(g, P)
+    e, blocks = problem.evaluate(g, P)
+    evaluations = 1
     F = float(np.dot(e.ravel(), e.ravel()))
     history = [F]
     if not np.isfinite(F):
-        return LMResult(g, P, F, e, 0, False, "the initial estimate gives non-finite residuals", history, None)
+        return LMResult(g, P, F, e, 0, evaluations, False, "the initial estimate gives non-finite residuals",
+                        history, None)
     iterations = 0
     converged, message = False, ""
     dF_prev = 0.0
     while True:
-        U, W, Vb, ga, gb = blocks
+        U, W, Vb, ga, gb = blocks.U, blocks.W, blocks.Vb, blocks.ga, blocks.gb
         # Rule 1: gradient (cosine of the residual and each Jacobian column).
         if F == 0.0:
             converged, message = True, "zero residuals"
@@ -356,7 +361,8 @@ def levenberg_marquardt(
                 break  # rule 2, predicted: the (nearly Gauss-Newton) step cannot lower F by more than ftol F
             g_new, P_new = g - dg, P - dp
             # The Jacobian is evaluated with the trial residuals: steps are nearly always accepted.
-            e_new, blocks_new = evaluate(g_new, P_new)
+            e_new, blocks_new = problem.evaluate(g_new, P_new)
+            evaluations += 1
             F_new = float(np.dot(e_new.ravel(), e_new.ravel()))
             if np.isfinite(F_new) and F_new < F:
                 rho = (F - F_new) / predicted if predicted > 0 else 1.0
@@ -365,7 +371,7 @@ def levenberg_marquardt(
                 nu = 2.0
                 accepted = True
                 break
-            if step_norm <= x_tol or 0.0 <= predicted <= REFUSED_FTOL_FACTOR * ftol * F:
+            if step_norm <= x_tol or 0.0 <= predicted <= ftol * F:
                 break
             lam, nu = lam * nu, 2.0 * nu
         if not accepted:
@@ -373,9 +379,9 @@ def levenberg_marquardt(
                 converged, message = True, (
                     f"cost: predicted decrease {predicted:.3g} <= ftol * F = {ftol * F:.3g}"
                 )
-            elif 0.0 <= predicted <= REFUSED_FTOL_FACTOR * ftol * F:
+            elif 0.0 <= predicted <= ftol * F:
                 converged, message = True, (
-                    f"cost: a step predicted to lower F by only {predicted:.3g} <= {REFUSED_FTOL_FACTOR:g} ftol F "
+                    f"cost: a step predicted to lower F by only {predicted:.3g} <= ftol * F = {ftol * F:.3g} "
                     "does not lower it: the cost is at its minimum to rounding"
                 )
             elif lam <= LAMBDA_MAX:
@@ -405,4 +411,4 @@ def levenberg_marquardt(
         if step_norm <= x_tol:
             converged, message = True, f"step: |dx| = {step_norm:.3g} <= xtol (xtol + |x|) = {x_tol:.3g}"
             break
-    return LMResult(g, P, F, e, iterations, converged, message, history, blocks)
+    return LMResult(g, P, F, e, iterations, evaluations, converged, message, history, blocks)

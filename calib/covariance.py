@@ -1,0 +1,284 @@
+"""The covariance of every parameter of a calibration: the intrinsics and all the poses, in factored form.
+
+At the least-squares optimum of the reprojection error, with i.i.d. pixel
+noise of standard deviation ``sigma`` on every corner coordinate, the
+parameters ``x = (g, p_1 .. p_V)`` (the free intrinsics and each view's
+``rvec, t``) have the covariance (Hartley & Zisserman 2004, Section 5.2)::
+
+    Cov(x) = sigma^2 (J^T J)^-1
+
+``J^T J`` is an arrow matrix (:mod:`calib.zhang.lm`: the intrinsic block
+``U``, per view the 6 x 6 blocks ``V_v`` and the couplings ``W_v``), and so
+is the structure of its inverse: with ``S = U - sum_v W_v V_v^-1 W_v^T`` and
+``G_v = V_v^-1 W_v^T`` (6 x n_g)::
+
+    Cov(g, g)     = sigma^2 S^-1                                = C
+    Cov(g, p_v)   = -C G_v^T
+    Cov(p_v, p_w) = delta_vw sigma^2 V_v^-1 + G_v C G_w^T
+
+so the whole covariance, ``(n_g + 6 V)^2`` numbers, is held exactly in
+``O(V)`` numbers: ``C``, the ``P_v = sigma^2 V_v^-1`` and the ``G_v``. Here
+it is stored over the full intrinsic vector of :data:`scenes.conventions.PARAM_NAMES`
+(``fx fy cx cy skew k1 k2 p1 p2 k3``; rows of fixed parameters are zero; a
+tied ``fx = a fy`` gives the matching correlated rows): with the model's
+``full = base + A g``, ``C_full = A C A^T`` and ``G_full,v = G_v A^+`` for a
+left inverse ``A^+`` of ``A``.
+
+The covariance of any linear function ``y = A_g dg + sum_v A_v dp_v`` of the
+parameters (:meth:`ParameterCovariance.propagate`) is then::
+
+    Cov(y) = b C b^T + sum_v A_v P_v A_v^T,        b = A_g - sum_v A_v G_v
+
+``sigma`` is estimated from the residuals: ``sigma^2 = F / (2 N - n_free)``
+(the unbiased estimate, as OpenCV's ``calibrateCameraExtended``; ``n_free``
+counts the intrinsics *and* the 6 V pose parameters), or as mrcal does
+(``sigma`` = the standard deviation of all residual coordinates, no
+degrees-of-freedom correction) for mrcal's results.
+
+:func:`covariance_at` computes it for any result at its own parameters
+(OpenCV's and mrcal's), with the Jacobians of :mod:`calib.zhang.problem`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+
+from scenes.conventions import PARAM_NAMES
+from scenes.errors import InputError
+
+#: How sigma is estimated from the residuals.
+SIGMA_RULES = ("unbiased", "mrcal")
+
+
+class CovarianceFileError(InputError):
+    """A stored covariance that is not valid; the message names the field."""
+
+
+@dataclasses.dataclass
+class ParameterCovariance:
+    """The covariance of the intrinsics and of every view's pose, factored (module docstring).
+
+    Attributes
+    ----------
+    sigma_px : float
+        The noise standard deviation it was scaled with, pixels.
+    dof : int
+        ``2 N - n_free``: residual degrees of freedom.
+    sigma_rule : str
+        How ``sigma_px`` was estimated (:data:`SIGMA_RULES`).
+    intrinsics : (10, 10) ndarray
+        ``C_full``: covariance of the intrinsics, order :data:`PARAM_NAMES`
+        (pixels^2 for ``fx fy cx cy skew``; zero rows for fixed parameters).
+    poses : (V, 6, 6) ndarray
+        ``P_v``: covariance of view ``v``'s ``(rvec, t)`` given the intrinsics (rad, board units).
+    pose_gain : (V, 6, 10) ndarray
+        ``G_v``: how the pose estimate of view ``v`` moves with the intrinsics.
+    """
+
+    sigma_px: float
+    dof: int
+    intrinsics: np.ndarray
+    poses: np.ndarray
+    pose_gain: np.ndarray
+    sigma_rule: str = "unbiased"
+
+    @property
+    def n_views(self) -> int:
+        return len(self.poses)
+
+    # -- construction ------------------------------------------------------------------------------
+    @classmethod
+    def from_normal_blocks(cls, U: np.ndarray, W: np.ndarray, Vb: np.ndarray, A: np.ndarray, sigma_px: float,
+                           dof: int, sigma_rule: str = "unbiased") -> "ParameterCovariance":
+        """From the blocks of ``J^T J`` over the free parameters at the optimum.
+
+        Parameters
+        ----------
+        U : (n_g, n_g), W : (V, n_g, 6), Vb : (V, 6, 6) ndarray
+            ``J^T J``'s intrinsic block, couplings and pose blocks (:class:`calib.zhang.lm.NormalBlocks`).
+        A : (10, n_g) ndarray
+            The model's map from free to full intrinsics (``full = base + A g``).
+        sigma_px : float
+        dof : int
+
+        Raises
+        ------
+        numpy.linalg.LinAlgError
+            ``J^T J`` is singular (a parameter the views do not determine).
+        """
+        from calib.zhang.lm import arrow_inverse  # noqa: PLC0415 (calib.zhang imports this module)
+
+        C, G, Vinv = arrow_inverse(U, W, Vb)
+        s2 = float(sigma_px) ** 2
+        A = np.asarray(A, float)
+        A_pinv = np.linalg.pinv(A)  # (n_g, 10), a left inverse: A_pinv @ A = I
+        return cls(
+            sigma_px=float(sigma_px),
+            dof=int(dof),
+            intrinsics=s2 * (A @ C @ A.T),
+            poses=s2 * Vinv,
+            pose_gain=G @ A_pinv,
+            sigma_rule=sigma_rule,
+        )
+
+    # -- the blocks ----------------------------------------------------------------------------------
+    def pose(self, v: int) -> np.ndarray:
+        """(6, 6) covariance of view ``v``'s ``(rvec, t)``."""
+        G = self.pose_gain[v]
+        return self.poses[v] + G @ self.intrinsics @ G.T
+
+    def intrinsics_pose(self, v: int) -> np.ndarray:
+        """(10, 6) cross-covariance of the intrinsics and view ``v``'s pose."""
+        return -self.intrinsics @ self.pose_gain[v].T
+
+    def dense(self) -> np.ndarray:
+        """The full ``(10 + 6 V)^2`` covariance, intrinsics first, then each view's ``(rvec, t)``.
+
+        For small problems and tests; :meth:`propagate` never forms it.
+        """
+        V = self.n_views
+        Gs = self.pose_gain.reshape(6 * V, 10)
+        out = np.empty((10 + 6 * V, 10 + 6 * V))
+        out[:10, :10] = self.intrinsics
+        out[:10, 10:] = -self.intrinsics @ Gs.T
+        out[10:, :10] = out[:10, 10:].T
+        out[10:, 10:] = Gs @ self.intrinsics @ Gs.T
+        for v in range(V):
+            out[10 + 6 * v:16 + 6 * v, 10 + 6 * v:16 + 6 * v] += self.poses[v]
+        return out
+
+    def stddev(self) -> dict[str, float]:
+        """Standard deviations of the intrinsics that are free (non-zero variance), by name."""
+        d = np.diag(self.intrinsics)
+        return {n: float(math.sqrt(max(d[i], 0.0))) for i, n in enumerate(PARAM_NAMES) if d[i] > 0}
+
+    def propagate(self, A_intrinsics: np.ndarray, A_poses: np.ndarray) -> np.ndarray:
+        """Covariance of ``y = A_intrinsics d(intrinsics) + sum_v A_poses[v] d(pose_v)``.
+
+        Parameters
+        ----------
+        A_intrinsics : (..., k, 10) ndarray
+        A_poses : (..., k, V, 6) ndarray
+
+        Returns
+        -------
+        cov : (..., k, k) ndarray
+            ``b C b^T + sum_v A_v P_v A_v^T`` with ``b = A_g - sum_v A_v G_v`` (module docstring).
+        """
+        A_g = np.asarray(A_intrinsics, float)
+        A_p = np.asarray(A_poses, float)
+        b = A_g - np.einsum("...kvi,vij->...kj", A_p, self.pose_gain)
+        out = b @ self.intrinsics @ np.swapaxes(b, -1, -2)
+        AP = np.einsum("...kvi,vij->...kvj", A_p, self.poses)
+        out += np.einsum("...kvj,...lvj->...kl", AP, A_p)
+        return out
+
+    # -- files -----------------------------------------------------------------------------------------
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "sigma_px": float(self.sigma_px),
+            "sigma_rule": self.sigma_rule,
+            "dof": int(self.dof),
+            "params": list(PARAM_NAMES),
+            "intrinsics": np.asarray(self.intrinsics, float).tolist(),
+            "poses": np.asarray(self.poses, float).tolist(),
+            "pose_gain": np.asarray(self.pose_gain, float).tolist(),
+        }
+
+    @classmethod
+    def from_json(cls, obj: Any, n_views: int, where: str = "covariance") -> "ParameterCovariance":
+        """Read a stored covariance; ``n_views`` is the result's number of views.
+
+        Raises
+        ------
+        CovarianceFileError
+            A missing field or an array of the wrong shape, naming it.
+        """
+        if not isinstance(obj, dict):
+            raise CovarianceFileError(f"{where} must be an object, got {type(obj).__name__}")
+        for key in ("sigma_px", "dof", "intrinsics", "poses", "pose_gain"):
+            if key not in obj:
+                raise CovarianceFileError(f"{where}: missing field {key!r}")
+        if list(obj.get("params", PARAM_NAMES)) != list(PARAM_NAMES):
+            raise CovarianceFileError(f"{where}.params must be {list(PARAM_NAMES)}, got {obj.get('params')!r}")
+        arrays = {}
+        for key, shape in (("intrinsics", (10, 10)), ("poses", (n_views, 6, 6)), ("pose_gain", (n_views, 6, 10))):
+            try:
+                a = np.array(obj[key], dtype=float)
+            except (TypeError, ValueError):
+                raise CovarianceFileError(f"{where}.{key} must be an array of numbers") from None
+            if a.shape != shape:
+                raise CovarianceFileError(f"{where}.{key} must have shape {list(shape)}, got {list(a.shape)}")
+            if not np.all(np.isfinite(a)):
+                raise CovarianceFileError(f"{where}.{key} has non-finite entries")
+            arrays[key] = a
+        try:
+            sigma, dof = float(obj["sigma_px"]), int(obj["dof"])
+        except (TypeError, ValueError):
+            raise CovarianceFileError(f"{where}: sigma_px and dof must be numbers") from None
+        rule = str(obj.get("sigma_rule", "unbiased"))
+        if rule not in SIGMA_RULES:
+            raise CovarianceFileError(f"{where}.sigma_rule must be one of {list(SIGMA_RULES)}, got {rule!r}")
+        return cls(sigma, dof, arrays["intrinsics"], arrays["poses"], arrays["pose_gain"], rule)
+
+
+def covariance_at(result, observations, *, sigma_rule: str = "unbiased", aspect_ratio: float | None = None,
+                  principal_point=None) -> ParameterCovariance:
+    """The covariance of a result at its own parameters, from ``J^T J`` there (any calibrator).
+
+    Used for OpenCV's and mrcal's results, which do not hand over their
+    Jacobians: the Jacobians of :class:`calib.zhang.problem.ReprojectionProblem`
+    (our own, checked against finite differences) at their camera and poses.
+    At *their* optimum this is their covariance too (the problem is the same
+    reprojection error); off an optimum the formula does not apply.
+
+    Parameters
+    ----------
+    result : CalibrationResult
+    observations : Observations
+        What ``result`` was calibrated from (views matched by name).
+    sigma_rule : str
+        ``"unbiased"`` (``F / (2 N - n_free)``, OpenCV's and ours) or ``"mrcal"``
+        (the standard deviation of the residual coordinates, as mrcal's uncertainty).
+    aspect_ratio, principal_point
+        With ``fix_aspect`` / ``fix_principal_point``: default, the result's own.
+
+    Raises
+    ------
+    InputError
+        Views of the result missing from the observations.
+    numpy.linalg.LinAlgError
+        ``J^T J`` singular at the result.
+    """
+    from calib.model import Model  # noqa: PLC0415
+    from calib.zhang.inputs import pack_views  # noqa: PLC0415
+    from calib.zhang.problem import ParameterMap, ReprojectionProblem  # noqa: PLC0415
+
+    if sigma_rule not in SIGMA_RULES:
+        raise ValueError(f"sigma_rule must be one of {SIGMA_RULES}, got {sigma_rule!r}")
+    by_name = {v.name: v for v in observations.views}
+    missing = [n for n in result.view_names if n not in by_name]
+    if missing:
+        raise InputError(f"the observations have no view(s) {missing[:5]} of the {result.method} result")
+    views = [by_name[n] for n in result.view_names]
+    packed = pack_views([v.object_points for v in views], [v.image_points for v in views],
+                        observations.image_size, result.view_names)
+    model = Model.from_dict(result.model)
+    cam = result.camera
+    pmap = ParameterMap(model, aspect_ratio=cam.fx / cam.fy if aspect_ratio is None else aspect_ratio,
+                        principal_point=(cam.cx, cam.cy) if principal_point is None else principal_point)
+    problem = ReprojectionProblem(packed, pmap)
+    poses = np.concatenate([np.asarray(result.rvecs, float).reshape(-1, 3),
+                            np.asarray(result.tvecs, float).reshape(-1, 3)], axis=1)
+    e, blocks = problem.evaluate(pmap.free(cam.to_vector()), poses)
+    dof = 2 * packed.n_points - problem.n_free
+    if sigma_rule == "mrcal":
+        r = e[packed.mask_uv > 0]
+        sigma = float(np.std(r))
+    else:
+        sigma = math.sqrt(float(np.sum(e * e)) / dof)
+    return ParameterCovariance.from_normal_blocks(blocks.U, blocks.W, blocks.Vb, pmap.A, sigma, dof, sigma_rule)
