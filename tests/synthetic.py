@@ -106,3 +106,39 @@ def make_views(
         tvecs.append(t)
         img.append(uv + rng.normal(0.0, noise_px, uv.shape) if noise_px > 0 else uv)
     return SyntheticViews(camera, [obj.copy() for _ in range(n_views)], img, np.array(rvecs), np.array(tvecs))
+
+
+def covering_views(camera: Camera = DEFAULT_CAMERA, *, per_cell: int = 2, cols: int = 10, rows: int = 7,
+                   square_m: float = 0.025, tilt_deg=(20.0, 40.0), distance_m=(0.3, 0.45), margin_px: float = 5.0,
+                   seed: int = 0) -> SyntheticViews:
+    """Noise-free views whose boards are centred on a 3 x 3 grid of image positions, corners included.
+
+    ``per_cell`` boards per grid position (at 20, 50 and 80 % of the width and
+    height), each tilted by ``tilt_deg`` about a random in-plane axis at a
+    random depth in ``distance_m``: the whole image is observed, so the
+    uncertainty at its corners is an interpolation, not an extrapolation.
+    """
+    rng = np.random.default_rng(seed)
+    w, h = camera.image_size
+    obj = board_points(cols, rows, square_m)
+    centre = obj.mean(axis=0)
+    rvecs, tvecs, img = [], [], []
+    for fv in (0.2, 0.5, 0.8):
+        for fu in (0.2, 0.5, 0.8):
+            for _ in range(per_cell):
+                for _attempt in range(500):
+                    a = rng.uniform(0, 2 * np.pi)
+                    R = rvec_to_matrix(np.array([np.cos(a), np.sin(a), 0.0]) * np.radians(rng.uniform(*tilt_deg))) \
+                        @ rvec_to_matrix(np.array([0.0, 0.0, rng.uniform(-0.5, 0.5)]))
+                    ray = np.array([(fu * w - camera.cx) / camera.fx, (fv * h - camera.cy) / camera.fy, 1.0])
+                    t = ray * rng.uniform(*distance_m) - R @ centre
+                    uv = project(obj, matrix_to_rvec(R), t, camera)
+                    if np.all(uv > margin_px) and np.all(uv[:, 0] < w - 1 - margin_px) and \
+                       np.all(uv[:, 1] < h - 1 - margin_px):
+                        break
+                else:
+                    raise RuntimeError("could not place the board inside the image")
+                rvecs.append(matrix_to_rvec(R))
+                tvecs.append(t)
+                img.append(uv)
+    return SyntheticViews(camera, [obj.copy() for _ in img], img, np.array(rvecs), np.array(tvecs))

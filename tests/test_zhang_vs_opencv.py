@@ -99,6 +99,13 @@ def test_stddev_is_the_dense_covariance_over_all_parameters():
     for i, name in enumerate(names):
         assert res.stddev[name] == pytest.approx(sd[i], rel=1e-4), name
     np.testing.assert_allclose(res.stages["pose_stddev"].ravel(), sd[9:], rtol=1e-4)
+    # the whole covariance (intrinsics, poses and every cross term), from its factored form
+    dense = np.linalg.inv(J.T @ J) * sigma2
+    keep = [0, 1, 2, 3, 5, 6, 7, 8, 9] + list(range(10, 10 + 6 * len(views.object_points)))  # skew is fixed
+    ours = res.covariance.dense()[np.ix_(keep, keep)]
+    scale = np.sqrt(np.outer(np.diag(dense), np.diag(dense)))
+    np.testing.assert_allclose(ours / scale, dense / scale, atol=1e-4)
+    assert not res.covariance.dense()[4].any()
     # and OpenCV computes the same numbers
     _, _, _, sd_cv, _ = _cv2(views, {})
     np.testing.assert_allclose([res.stddev[n] for n in names], sd_cv[:9], rtol=0.02)

@@ -1,0 +1,181 @@
+"""How uncertain a calibration is where it is used: the covariance of the projection of a point seen at a pixel.
+
+The parameters of a calibration are uncertain (their covariance,
+:mod:`calib.covariance`); what a user sees is how uncertain the *projection*
+of a point is. A point is not fixed in the camera frame, though: a camera
+frame rotated a little, with every board pose rotated back, explains the
+observations as well, so the intrinsics alone (the point fixed in the
+camera frame, ``method="intrinsics"``) overstate the uncertainty wherever
+the principal point trades against a rotation. mrcal 2.x's ``mean-pcam``
+(mrcal's ``projection_uncertainty``, "mean-frames" in its tests; the default
+here) fixes the point in each *board's* frame instead::
+
+    p_cam                 the point: distance_m along the ray of pixel uv (unit ray), or the ray at infinity
+    p_b,v = T_v^-1 p_cam  in view v's board frame, with the estimated pose T_v = (R_v, t_v)
+    p'    = (1/V) sum_v T_v p_b,v      carried back by every view's pose and averaged
+    q     = project(p', intrinsics)
+
+then differentiates ``q`` with respect to the intrinsics and every pose, at
+the estimate (where ``p' = p_cam``), and propagates the full covariance::
+
+    Cov(q) = A Cov(x) A^T,   A = [dq/d intrinsics | dq/dp' dp'/d pose_1 | .. | dq/dp' dp'/d pose_V]
+    dp'/d rvec_v = (1/V) dR_v/d rvec p_b,v,    dp'/d t_v = (1/V) I
+
+At infinity (``distance_m=None``) only the rotations act on the direction:
+``p_b,v = R_v^T d`` and ``dp'/d t_v = 0``. The covariance is
+:meth:`calib.covariance.ParameterCovariance.propagate`, never the dense
+matrix; the worst-direction standard deviation is the square root of the
+larger eigenvalue of ``Cov(q)`` (mrcal's ``worst_direction_stdev``).
+
+Units: pixels; ``distance_m`` in the unit of the board points (metres by the
+project's conventions, :mod:`scenes.conventions`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenes.camera import distort, pixel_rays
+from scenes.errors import InputError
+
+#: The ways a point is held fixed while the parameters vary.
+METHODS = ("mean-pcam", "intrinsics")
+
+
+class UncertaintyError(InputError):
+    """A result that has no covariance, or a request that cannot be answered; the message says why."""
+
+
+def worst_direction_stdev(cov: np.ndarray) -> np.ndarray:
+    """(..., 2, 2) covariances -> (...) square root of the larger eigenvalue (pixels)."""
+    a, b, c = cov[..., 0, 0], cov[..., 0, 1], cov[..., 1, 1]
+    return np.sqrt(np.maximum(0.5 * (a + c) + np.sqrt(0.25 * (a - c) ** 2 + b * b), 0.0))
+
+
+def projection_jacobians(camera, p_cam: np.ndarray):
+    """Projection of camera-frame points and its derivatives.
+
+    Parameters
+    ----------
+    camera : Camera
+    p_cam : (N, 3) ndarray
+        Points (or directions) in the camera frame, ``Z > 0``.
+
+    Returns
+    -------
+    q : (N, 2) ndarray, pixels
+    dq_dp : (N, 2, 3) ndarray
+    dq_dintrinsics : (N, 2, 10) ndarray
+        Order :data:`scenes.conventions.PARAM_NAMES`.
+    """
+    p = np.asarray(p_cam, float)
+    inv_z = 1.0 / p[:, 2]
+    xn = p[:, :2] * inv_z[:, None]
+    xd, Jn, Jd = distort(xn, camera.dist_array, jacobian=True)
+    Kl = np.array([[camera.fx, camera.skew], [0.0, camera.fy]])
+    q = xd @ Kl.T + np.array([camera.cx, camera.cy])
+    dxn_dp = np.zeros((len(p), 2, 3))
+    dxn_dp[:, 0, 0] = dxn_dp[:, 1, 1] = inv_z
+    dxn_dp[:, :, 2] = -xn * inv_z[:, None]
+    dq_dp = Kl @ Jn @ dxn_dp
+    dq_di = np.zeros((len(p), 2, 10))
+    dq_di[:, 0, 0] = xd[:, 0]  # fx
+    dq_di[:, 1, 1] = xd[:, 1]  # fy
+    dq_di[:, 0, 2] = 1.0  # cx
+    dq_di[:, 1, 3] = 1.0  # cy
+    dq_di[:, 0, 4] = xd[:, 1]  # skew
+    dq_di[:, :, 5:] = Kl @ Jd  # k1 k2 p1 p2 k3
+    return q, dq_dp, dq_di
+
+
+def projection_covariance(result, uv_px, *, distance_m: float | None = None, method: str = "mean-pcam") -> np.ndarray:
+    """(N, 2, 2) covariance of the projection of the point seen at each pixel (see the module docstring).
+
+    NaN where the pixel has no ray in the result's model (outside the lens's one-to-one region).
+    """
+    if method not in METHODS:
+        raise UncertaintyError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    cov_x = getattr(result, "covariance", None)
+    if cov_x is None:
+        raise UncertaintyError(
+            f"the {result.method} result has no parameter covariance (intrinsics and poses), so its projection "
+            "uncertainty cannot be computed; calibrate with zhang, or compute one with calib.covariance.covariance_at")
+    if distance_m is not None and not (np.isfinite(distance_m) and distance_m > 0):
+        raise UncertaintyError(f"distance_m must be a positive distance (or None for infinity), got {distance_m!r}")
+    uv = np.asarray(uv_px, float).reshape(-1, 2)
+    camera = result.camera
+    xy_n, ok = pixel_rays(uv, camera)
+    out = np.full((len(uv), 2, 2), np.nan)
+    if not np.any(ok):
+        return out
+    d = np.concatenate([xy_n[ok], np.ones((int(ok.sum()), 1))], axis=1)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    p = d if distance_m is None else d * float(distance_m)
+    _, dq_dp, dq_di = projection_jacobians(camera, p)
+    V = cov_x.n_views
+    A_pose = np.zeros((len(p), 2, V, 6))
+    if method == "mean-pcam":
+        from calib.zhang.jacobians import rodrigues_jacobian  # noqa: PLC0415
+
+        R, dR = rodrigues_jacobian(np.asarray(result.rvecs, float).reshape(-1, 3))
+        t = np.asarray(result.tvecs, float).reshape(-1, 3)
+        # the point in every board frame: p_b[n, v] = R_v^T (p_n - t_v), or R_v^T d_n at infinity
+        rel = p[:, None, :] if distance_m is None else p[:, None, :] - t[None]
+        p_b = np.einsum("vji,nvj->nvi", R, np.broadcast_to(rel, (len(p), V, 3)))
+        dp = np.zeros((len(p), V, 3, 6))
+        dp[..., :3] = np.einsum("vkjl,nvl->nvjk", dR, p_b) / V  # d p' / d rvec_v[k] = dR_v[k] p_b / V
+        if distance_m is not None:
+            dp[..., 3:] = np.eye(3) / V
+        A_pose = np.einsum("nij,nvjk->nivk", dq_dp, dp)
+    out[ok] = cov_x.propagate(dq_di, A_pose)
+    return out
+
+
+def projection_stdev(result, uv_px, *, distance_m: float | None = None, method: str = "mean-pcam"):
+    """Worst-direction standard deviation of the projection of the point seen at each pixel.
+
+    Parameters
+    ----------
+    result : CalibrationResult
+        With a ``covariance`` (:class:`calib.covariance.ParameterCovariance`): every
+        result of :func:`calib.zhang.calibrate`, or one filled by
+        :func:`calib.covariance.covariance_at`.
+    uv_px : (N, 2) array_like, pixels
+    distance_m : float or None
+        Distance of the point from the camera centre along the pixel's ray, in
+        the unit of the board points (metres); None: at infinity.
+    method : str
+        ``"mean-pcam"`` (mrcal 2.x's: the point fixed in every board frame,
+        the default) or ``"intrinsics"`` (the point fixed in the camera frame:
+        only the intrinsics vary).
+
+    Returns
+    -------
+    stdev_px : (N,) ndarray, pixels
+        ``sqrt`` of the larger eigenvalue of each covariance; NaN where the
+        pixel has no ray in the model.
+    cov_px2 : (N, 2, 2) ndarray, pixels^2
+
+    Raises
+    ------
+    UncertaintyError
+        The result has no covariance, an unknown method, or a bad distance.
+    """
+    cov = projection_covariance(result, uv_px, distance_m=distance_m, method=method)
+    return worst_direction_stdev(cov), cov
+
+
+def pixel_grid(image_size, cols: int = 64):
+    """A regular grid of pixel centres over the whole image, corners included: ``(rows, cols)``, (rows * cols, 2)."""
+    w, h = image_size
+    cols = max(2, int(cols))
+    rows = max(2, int(round(cols * h / w)))
+    uu, vv = np.meshgrid(np.linspace(0.0, w - 1.0, cols), np.linspace(0.0, h - 1.0, rows))
+    return (rows, cols), np.stack([uu.ravel(), vv.ravel()], axis=1)
+
+
+def rms_stdev(cov: np.ndarray) -> float:
+    """``sqrt(mean trace(Cov))`` over the finite covariances: the predicted RMS length of the projection error, pixels."""
+    tr = np.trace(cov, axis1=-2, axis2=-1)
+    tr = tr[np.isfinite(tr)]
+    return float(np.sqrt(np.mean(tr))) if tr.size else float("nan")
