@@ -20,6 +20,7 @@ COMMANDS = {
     "render": ("renderer.cli", "render a dataset (images + ground truth) from a TOML spec"),
     "detect": ("calib.detect_cli", "detect corners in a dataset's images, write observations"),
     "calibrate": ("calib.cli", "calibrate from observations (or a folder of images)"),
+    "uncertainty": ("calib.uncertainty_cli", "projection uncertainty of a calibration over the image (heat map)"),
     "score": ("benchmarks.score_cli", "score calibration results against a dataset's truth"),
     "study": ("benchmarks.study_cli", "run a study: factors x seeded trials -> results/"),
     "regress": ("benchmarks.regress", "rerun the baseline study, fail on accuracy regressions"),

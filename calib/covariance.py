@@ -77,6 +77,9 @@ class ParameterCovariance:
         ``P_v``: covariance of view ``v``'s ``(rvec, t)`` given the intrinsics (rad, board units).
     pose_gain : (V, 6, 10) ndarray
         ``G_v``: how the pose estimate of view ``v`` moves with the intrinsics.
+    observed_px : (M, 2) ndarray or None
+        The observed corners it was computed from, all views (where the
+        uncertainty is low: plots draw them, like mrcal's).
     """
 
     sigma_px: float
@@ -85,6 +88,7 @@ class ParameterCovariance:
     poses: np.ndarray
     pose_gain: np.ndarray
     sigma_rule: str = "unbiased"
+    observed_px: np.ndarray | None = None
 
     @property
     def n_views(self) -> int:
@@ -93,7 +97,7 @@ class ParameterCovariance:
     # -- construction ------------------------------------------------------------------------------
     @classmethod
     def from_normal_blocks(cls, U: np.ndarray, W: np.ndarray, Vb: np.ndarray, A: np.ndarray, sigma_px: float,
-                           dof: int, sigma_rule: str = "unbiased") -> "ParameterCovariance":
+                           dof: int, sigma_rule: str = "unbiased", observed_px=None) -> "ParameterCovariance":
         """From the blocks of ``J^T J`` over the free parameters at the optimum.
 
         Parameters
@@ -104,6 +108,8 @@ class ParameterCovariance:
             The model's map from free to full intrinsics (``full = base + A g``).
         sigma_px : float
         dof : int
+        sigma_rule : str
+        observed_px : (M, 2) array_like, optional
 
         Raises
         ------
@@ -123,6 +129,7 @@ class ParameterCovariance:
             poses=s2 * Vinv,
             pose_gain=G @ A_pinv,
             sigma_rule=sigma_rule,
+            observed_px=None if observed_px is None else np.asarray(observed_px, float).reshape(-1, 2),
         )
 
     # -- the blocks ----------------------------------------------------------------------------------
@@ -187,6 +194,8 @@ class ParameterCovariance:
             "intrinsics": np.asarray(self.intrinsics, float).tolist(),
             "poses": np.asarray(self.poses, float).tolist(),
             "pose_gain": np.asarray(self.pose_gain, float).tolist(),
+            **({} if self.observed_px is None else
+               {"observed_px": np.round(np.asarray(self.observed_px, float), 4).tolist()}),
         }
 
     @classmethod
@@ -223,7 +232,13 @@ class ParameterCovariance:
         rule = str(obj.get("sigma_rule", "unbiased"))
         if rule not in SIGMA_RULES:
             raise CovarianceFileError(f"{where}.sigma_rule must be one of {list(SIGMA_RULES)}, got {rule!r}")
-        return cls(sigma, dof, arrays["intrinsics"], arrays["poses"], arrays["pose_gain"], rule)
+        observed = None
+        if obj.get("observed_px") is not None:
+            try:
+                observed = np.array(obj["observed_px"], dtype=float).reshape(-1, 2)
+            except (TypeError, ValueError):
+                raise CovarianceFileError(f"{where}.observed_px must be a list of [u, v] pixels") from None
+        return cls(sigma, dof, arrays["intrinsics"], arrays["poses"], arrays["pose_gain"], rule, observed)
 
 
 def covariance_at(result, observations, *, sigma_rule: str = "unbiased", aspect_ratio: float | None = None,
@@ -277,8 +292,8 @@ def covariance_at(result, observations, *, sigma_rule: str = "unbiased", aspect_
     e, blocks = problem.evaluate(pmap.free(cam.to_vector()), poses)
     dof = 2 * packed.n_points - problem.n_free
     if sigma_rule == "mrcal":
-        r = e[packed.mask_uv > 0]
-        sigma = float(np.std(r))
+        sigma = float(np.std(e[problem.mask_uv > 0]))
     else:
         sigma = math.sqrt(float(np.sum(e * e)) / dof)
-    return ParameterCovariance.from_normal_blocks(blocks.U, blocks.W, blocks.Vb, pmap.A, sigma, dof, sigma_rule)
+    return ParameterCovariance.from_normal_blocks(blocks.U, blocks.W, blocks.Vb, pmap.A, sigma, dof, sigma_rule,
+                                                  observed_px=packed.uv_px[packed.mask > 0])

@@ -178,3 +178,22 @@ def test_no_covariance_and_bad_requests_are_clear_errors():
         projection_stdev(res, [[1.0, 2.0]], method="nope")
     with pytest.raises(UncertaintyError, match="distance_m"):
         projection_stdev(res, [[1.0, 2.0]], distance_m=-1.0)
+
+
+def test_uncertainty_command_prints_the_summary_and_writes_the_map(tmp_path, capsys):
+    from benchmarks.cli import main
+
+    views = make_views(6, noise_px=0.3, seed=9)
+    res = calibrate(views.object_points, views.image_points, views.image_size)
+    path = write_calibration(tmp_path / "r.json", res)
+    assert main(["uncertainty", str(path), "--distance", "1.5", "-o", str(tmp_path / "map.png")]) == 0
+    out = capsys.readouterr().out
+    shape_uv = __import__("calib.uncertainty", fromlist=["pixel_grid"]).pixel_grid(views.image_size, 64)[1]
+    sd, _ = projection_stdev(res, shape_uv, distance_m=1.5)
+    assert f"median {np.nanmedian(sd):.4g} px, max {np.nanmax(sd):.4g} px" in out
+    assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a result without a covariance: one line, exit 2, nothing written
+    bare = write_calibration(tmp_path / "bare.json", dataclasses.replace(res, covariance=None))
+    assert main(["uncertainty", str(bare), "-o", str(tmp_path / "none.png")]) == 2
+    assert "has no covariance" in capsys.readouterr().err
+    assert not (tmp_path / "none.png").exists()

@@ -244,7 +244,8 @@ def _result(views: PackedViews, model: Model, params: ParameterMap, lm: LMResult
         if lm.blocks is None:
             raise np.linalg.LinAlgError("no Jacobian at a finite point")
         covariance = ParameterCovariance.from_normal_blocks(lm.blocks.U, lm.blocks.W, lm.blocks.Vb, params.A,
-                                                            np.sqrt(lm.cost / dof), dof)
+                                                            np.sqrt(lm.cost / dof), dof,
+                                                            observed_px=views.uv_px[views.mask > 0])
         sd = covariance.stddev()
         stddev = {n: sd.get(n, 0.0) for n in PARAM_NAMES if n in params.names or (n == "fx" and model.fix_aspect)}
         pose_sd = np.sqrt(np.maximum(np.stack([np.diag(covariance.pose(v)) for v in range(views.n_views)]), 0.0))
