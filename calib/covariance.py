@@ -269,12 +269,8 @@ def covariance_at(result, observations, *, sigma_rule: str = "unbiased", aspect_
     numpy.linalg.LinAlgError
         ``J^T J`` singular at the result.
     """
-    from calib.model import Model  # noqa: PLC0415
     from calib.zhang.inputs import pack_views  # noqa: PLC0415
-    from calib.zhang.problem import ParameterMap, ReprojectionProblem  # noqa: PLC0415
 
-    if sigma_rule not in SIGMA_RULES:
-        raise ValueError(f"sigma_rule must be one of {SIGMA_RULES}, got {sigma_rule!r}")
     by_name = {v.name: v for v in observations.views}
     missing = [n for n in result.view_names if n not in by_name]
     if missing:
@@ -282,13 +278,25 @@ def covariance_at(result, observations, *, sigma_rule: str = "unbiased", aspect_
     views = [by_name[n] for n in result.view_names]
     packed = pack_views([v.object_points for v in views], [v.image_points for v in views],
                         observations.image_size, result.view_names)
-    model = Model.from_dict(result.model)
-    cam = result.camera
+    return covariance_of_views(packed, result.model, result.camera, result.rvecs, result.tvecs,
+                               sigma_rule=sigma_rule, aspect_ratio=aspect_ratio, principal_point=principal_point)
+
+
+def covariance_of_views(packed, model, camera, rvecs, tvecs, *, sigma_rule: str = "unbiased",
+                        aspect_ratio: float | None = None, principal_point=None) -> ParameterCovariance:
+    """:func:`covariance_at` on packed views (:func:`calib.zhang.inputs.pack_views`), in the order of the poses."""
+    from calib.model import Model  # noqa: PLC0415
+    from calib.zhang.problem import ParameterMap, ReprojectionProblem  # noqa: PLC0415
+
+    if sigma_rule not in SIGMA_RULES:
+        raise ValueError(f"sigma_rule must be one of {SIGMA_RULES}, got {sigma_rule!r}")
+    model = Model.from_dict(model)
+    cam = camera
     pmap = ParameterMap(model, aspect_ratio=cam.fx / cam.fy if aspect_ratio is None else aspect_ratio,
                         principal_point=(cam.cx, cam.cy) if principal_point is None else principal_point)
     problem = ReprojectionProblem(packed, pmap)
-    poses = np.concatenate([np.asarray(result.rvecs, float).reshape(-1, 3),
-                            np.asarray(result.tvecs, float).reshape(-1, 3)], axis=1)
+    poses = np.concatenate([np.asarray(rvecs, float).reshape(-1, 3),
+                            np.asarray(tvecs, float).reshape(-1, 3)], axis=1)
     e, blocks = problem.evaluate(pmap.free(cam.to_vector()), poses)
     dof = 2 * packed.n_points - problem.n_free
     if sigma_rule == "mrcal":

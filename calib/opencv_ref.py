@@ -19,6 +19,13 @@ The standard deviations are OpenCV's (``stdDeviationsIntrinsics``):
 ``sigma^2 = sum e^2 / (2 N - n_free)`` times the diagonal of ``(J^T J)^-1``
 over all free parameters, extrinsics included; :mod:`calib.zhang.pipeline`
 computes the same quantity. OpenCV does not report its iteration count.
+
+OpenCV does not return its covariance matrix (only the diagonal, and only per
+block), so ``result.covariance`` is computed at OpenCV's solution with our own
+Jacobians (:func:`calib.covariance.covariance_of_views`: the same
+``sigma^2 (J^T J)^-1`` over intrinsics and poses, the same ``sigma``); its
+diagonal is OpenCV's ``stdDeviationsIntrinsics`` squared, to the precision of
+OpenCV's stopping point.
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ from typing import Sequence
 
 import numpy as np
 
+from calib.covariance import covariance_of_views
 from calib.model import Model, ModelError, Supports
 from calib.result import CalibrationResult
 from calib.zhang.errors import CalibrationError
@@ -152,14 +160,21 @@ def calibrate(
         camera = Camera(size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], 0.0, tuple(dist))
     except InputError as exc:
         raise CalibrationError("degenerate_views", f"OpenCV's result is not a valid camera ({exc})") from None
+    rvecs = [np.asarray(r, float).reshape(3) for r in rvecs]
+    tvecs = [np.asarray(t, float).reshape(3) for t in tvecs]
+    try:
+        covariance = covariance_of_views(views, model, camera, rvecs, tvecs,
+                                         aspect_ratio=float(K[0, 0] / K[1, 1]), principal_point=(K[0, 2], K[1, 2]))
+    except np.linalg.LinAlgError:
+        covariance = None
     return CalibrationResult(
         method="opencv",
         model=model,
         camera=camera,
         rms=float(rms),
         view_names=list(views.names),
-        rvecs=[np.asarray(r, float).reshape(3) for r in rvecs],
-        tvecs=[np.asarray(t, float).reshape(3) for t in tvecs],
+        rvecs=rvecs,
+        tvecs=tvecs,
         per_view_rms=np.asarray(per_view, float).ravel(),
         stddev=stddev,
         iterations=0,
@@ -167,4 +182,5 @@ def calibrate(
         message=f"cv2.calibrateCameraExtended, criteria {crit} (OpenCV does not report iterations)",
         cost_history=[],
         stages={"flags": flags, "K_initial": np.asarray(K0, float)},
+        covariance=covariance,
     )

@@ -69,6 +69,22 @@ def _opencv(observations: Observations, model: Model) -> CalibrationResult:
                      view_names=observations.names, **model)
 
 
+def _mrcal(observations: Observations, model: Model) -> CalibrationResult:
+    """mrcal, with the covariance of all its parameters computed at its solution (mrcal's own sigma)."""
+    import dataclasses  # noqa: PLC0415
+
+    import numpy as np  # noqa: PLC0415
+
+    from calib.covariance import covariance_at  # noqa: PLC0415
+    from calib.mrcal_ref import calibrate_mrcal  # noqa: PLC0415
+
+    result = calibrate_mrcal(observations, model)
+    try:
+        return dataclasses.replace(result, covariance=covariance_at(result, observations, sigma_rule="mrcal"))
+    except np.linalg.LinAlgError:
+        return result
+
+
 def _opencv_available() -> tuple[bool, str]:
     try:
         import cv2  # noqa: PLC0415
@@ -81,7 +97,7 @@ def _opencv_available() -> tuple[bool, str]:
 METHODS: dict[str, Calibrator] = {
     "zhang": Calibrator("calib.registry:_zhang", supports="calib.zhang.pipeline:SUPPORTS"),
     "opencv": Calibrator("calib.registry:_opencv", "calib.registry:_opencv_available", "calib.opencv_ref:SUPPORTS"),
-    "mrcal": Calibrator("calib.mrcal_ref:calibrate_mrcal", "calib.mrcal_ref:is_available", "calib.mrcal_ref:SUPPORTS"),
+    "mrcal": Calibrator("calib.registry:_mrcal", "calib.mrcal_ref:is_available", "calib.mrcal_ref:SUPPORTS"),
 }
 
 

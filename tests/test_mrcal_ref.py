@@ -226,6 +226,14 @@ def test_noisy_observations_agree_with_opencv(truth, model, flags):
     two_n = 2 * n_pts.sum()
     n_params = n + 6 * len(obs.views)
     np.testing.assert_allclose(sd * math.sqrt(two_n / (two_n - n_params)), sd_cv[:n], rtol=0.01)
+    # The full covariance (intrinsics and poses) that calib.covariance computes at mrcal's
+    # solution with our Jacobians and mrcal's sigma: its diagonal is mrcal's own propagation
+    # (the same J^T J at the same point; 1e-6 relative covers both solvers' stopping points).
+    from calib.covariance import covariance_at
+
+    cov = covariance_at(res, obs, sigma_rule="mrcal")
+    ours = cov.stddev()
+    np.testing.assert_allclose([ours[p] for p in PARAMS[:n]], sd, rtol=1e-6)
 
 
 @needs_mrcal

@@ -107,3 +107,19 @@ def test_registry_refuses_unknown_methods_and_flags(views):
         calibrate_observations("zhang", obs, {"radial": 5})
     with pytest.raises(InputError, match="skew"):
         calibrate_observations("opencv", obs, {"skew": True})
+
+
+@pytest.mark.parametrize("model", [{}, {"fix_aspect": True, "radial": 2}, {"fix_principal_point": True}],
+                         ids=["default", "aspect,radial2", "fixed-pp"])
+def test_opencv_result_carries_a_covariance_whose_diagonal_is_opencvs(model):
+    # OpenCV returns only standard deviations; the covariance is sigma^2 (J^T J)^-1 at
+    # OpenCV's solution with our Jacobians. Its diagonal must be OpenCV's stdDeviationsIntrinsics
+    # squared: same formula, same point, so equal to OpenCV's stopping accuracy (1e-4 relative
+    # would catch a wrong dof, 0.5 % here, or a missing pose block).
+    views = make_views(8, noise_px=0.3, seed=2)
+    res = calibrate_opencv(views.object_points, views.image_points, views.image_size, **model)
+    assert res.covariance is not None and res.covariance.n_views == 8
+    ours = res.covariance.stddev()
+    for name, sd in res.stddev.items():
+        assert ours[name] == pytest.approx(sd, rel=1e-4), name
+    assert set(ours) == set(res.stddev)
