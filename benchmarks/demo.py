@@ -6,8 +6,9 @@ under a minute on 2 cores):
 
 1. render the dataset (cached by the spec's content hash and the renderer's code, so a second run is instant),
 2. detect the corners (OpenCV's ``findChessboardCornersSB`` by default),
-3. calibrate with every calibrator (zhang, opencv, mrcal); one that is not
-   available is reported as unavailable, never dropped,
+3. calibrate with every calibrator (zhang, opencv, mrcal) and score each, through
+   :func:`benchmarks.trial.calibrate_and_score` (the same path as a study's
+   trials); one that is not available is reported as unavailable, never dropped,
 4. print one table: every parameter and score against the truth.
 
 Everything it makes lands in ``--out`` (default ``out/demo``): the dataset,
@@ -64,11 +65,12 @@ def run_demo(spec, out: Path, detector: str = "sb", calibrators=CALIBRATORS) -> 
     """
     from calib.detect import detect_dataset  # noqa: PLC0415
     from calib.observations import write_observations  # noqa: PLC0415
-    from calib.registry import available_methods, calibrate_observations  # noqa: PLC0415
-    from calib.result import DEFAULT_MODEL, write_calibration  # noqa: PLC0415
+    from calib.model import Model  # noqa: PLC0415
+    from calib.registry import available_methods  # noqa: PLC0415
+    from calib.result import write_calibration  # noqa: PLC0415
     from scenes.truth import read_ground_truth  # noqa: PLC0415
 
-    from benchmarks.trial import _availability  # noqa: PLC0415
+    from benchmarks.trial import calibrate_and_score  # noqa: PLC0415
 
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -84,23 +86,17 @@ def run_demo(spec, out: Path, detector: str = "sb", calibrators=CALIBRATORS) -> 
         _log(f"demo: {w.message}")
     write_observations(out / "observations.json", obs)
     _log(f"demo: detected {len(obs.views)} of {len(truth.views)} views ({detector})")
-    available = _availability(available_methods())
+    available = available_methods()
     columns, results = [], []
     for method in calibrators:
-        reason = available.get(method, f"calibrator {method!r} is not registered")
-        if reason is not True:
-            columns.append({"method": method, "status": "unavailable", "error": str(reason)})
+        o = calibrate_and_score(method, obs, truth, Model(), available=available)
+        if o["status"] != "ok":
+            columns.append({"method": method, "status": o["status"], "error": o["error"]})
             continue
-        t1 = time.perf_counter()
-        try:
-            res = calibrate_observations(method, obs, dict(DEFAULT_MODEL))
-        except Exception as exc:  # noqa: BLE001 (a failing calibrator is reported in the table)
-            columns.append({"method": method, "status": "failed", "error": f"{type(exc).__name__}: {exc}"})
-            continue
+        res = o["result"]
         write_calibration(out / f"calibration_{method}.json", res)
-        _log(f"demo: {method} calibrated in {time.perf_counter() - t1:.2f} s")
-        columns.append({"method": method, "status": "ok", "error": "", "camera": res.camera,
-                        "scores": score.score_calibration(res, truth)})
+        _log(f"demo: {method} calibrated in {o['elapsed_s']:.2f} s")
+        columns.append({"method": method, "status": "ok", "error": "", "camera": res.camera, "scores": o["metrics"]})
         results.append(res)
     return {
         "dataset": folder,
@@ -121,9 +117,9 @@ def run(args) -> int:
     spec = load_spec(args.spec).with_overrides(views=args.views, size=size, spp=args.spp)
     t0 = time.perf_counter()
     d = run_demo(spec, Path(args.out), detector=args.detector)
-    from calib.result import DEFAULT_MODEL  # noqa: PLC0415
+    from calib.model import Model  # noqa: PLC0415
 
-    model = ", ".join(f"{k}={v}" for k, v in DEFAULT_MODEL.items())
+    model = Model().text()
     print(f"zhangbench demo: {spec.name} spec, {len(d['observations'].views)} of {spec.poses.views} views detected "
           f"with {args.detector}; model {model}")
     print(comparison_table(d["truth"].camera, d["columns"], d["detection"], d["agreement"]))

@@ -25,6 +25,8 @@ LABELS = {
     "proj_max_px": "projection error field max [px]",
     "proj_aligned_rms_px": "projection error field RMS, frame rotation removed [px]",
     "frame_rot_deg": "camera-frame rotation absorbed by the poses [deg]",
+    "proj_std_px": "predicted projection uncertainty RMS (mean-pcam, infinity) [px]",
+    "proj_meanpcam_rms_px": "projection error of board-fixed points at infinity, RMS [px]",
     "rms_true_px": "RMS to the true corners [px]",
     "rms_reported_px": "reported RMS [px]",
     "rot_err_deg": "rotation error (RMS over views) [deg]",

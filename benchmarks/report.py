@@ -140,6 +140,40 @@ def honesty_table(summary: list[dict]) -> list[str]:
             "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)] + rows
 
 
+def projection_honesty_table(summary: list[dict]) -> list[str]:
+    """Projection uncertainty: the predicted RMS (``proj_std_px``) beside the measured errors, and their ratio.
+
+    ``proj_std_px`` is what the calibration's own covariance predicts for the
+    RMS over the image of the projection error of points at infinity fixed in
+    the board frames (mrcal's mean-pcam); ``proj_meanpcam_rms_px`` is that
+    error measured against the truth, and ``sqrt(mean proj_z2)`` (the RMS over
+    trials of measured / predicted) is 1 when the prediction is honest, above 1
+    when it is overconfident. Cells with at least 10 trials with a prediction.
+    """
+    rows = []
+    for s in summary:
+        z2 = s["metrics"].get("proj_z2")
+        if not z2 or z2["n"] < 10 or not math.isfinite(z2["mean"]):
+            continue
+        m = s["metrics"]
+        rows.append("| " + " | ".join([
+            _factor_text(s["factors"]), s["detector"], s["calibrator"],
+            _fmt(m.get("proj_rms_px")), _fmt(m.get("proj_meanpcam_rms_px")), _fmt(m.get("proj_std_px")),
+            f"{math.sqrt(z2['mean']):.2f} (n = {z2['n']})"]) + " |")
+    if not rows:
+        return []
+    head = ["cell", "detector", "calibrator", "`proj_rms_px`", "`proj_meanpcam_rms_px`", "`proj_std_px`",
+            "measured / predicted"]
+    return ["", "## Projection uncertainty honesty", "",
+            "`proj_std_px` is the RMS projection uncertainty over the image that each calibration predicts from "
+            "its own covariance (intrinsics and poses; points at infinity fixed in the board frames, as mrcal's "
+            "`mean-pcam`); `proj_meanpcam_rms_px` is that error measured against the truth, `proj_rms_px` the "
+            "plain projection error field. The last column is the RMS over the trials of measured / predicted: "
+            "1 when the predicted uncertainty is honest, above 1 when it is overconfident (uncertain by roughly "
+            "1 / sqrt(2 trials)).", "",
+            "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)] + rows
+
+
 def render_report(study: Study, summary: list[dict], metrics: list[str], figures, notes, n_trials: int) -> str:
     """The Markdown text of ``report.md``."""
     total = len(study.cells()) * len(study.detectors) * study.trials
@@ -171,6 +205,7 @@ def render_report(study: Study, summary: list[dict], metrics: list[str], figures
         row += [_fmt(s["metrics"].get(m)) for m in metrics]
         lines.append("| " + " | ".join(row) + " |")
     lines += honesty_table(summary)
+    lines += projection_honesty_table(summary)
     failures = [s for s in summary if s["failed"] or s["unavailable"]]
     if failures:
         lines += ["", "## Failures and unavailable calibrators", "",

@@ -223,6 +223,48 @@ def aligned_field(estimated: Camera, true: Camera, cols: int = 64, iterations: i
     return ProjectionField(shape, uv_true, err, valid), rvec
 
 
+def mean_pcam_field(result, truth, cols: int = 64) -> ProjectionField:
+    """The projection error of points at infinity fixed in the board frames (mrcal's mean-pcam), over a pixel grid.
+
+    What :func:`calib.uncertainty.projection_stdev` predicts at infinity,
+    measured: a true ray ``d`` (true camera frame) is carried into every
+    view's board frame by the true pose, back by the estimated pose, averaged
+    over the views (``d' = (1/V) sum_v R_est,v R_true,v^T d``) and projected
+    by the estimated model; the error is that minus the true projection of ``d``.
+    Views are matched by name.
+    """
+    true_views = {v.name: v for v in truth.views}
+    pairs = [(r, true_views[n].rvec) for n, r in zip(result.view_names, result.rvecs) if n in true_views]
+    shape, X, ok = true_rays(truth.camera, cols)
+    uv_true = np.full((len(X), 2), np.nan)
+    err = np.full((len(X), 2), np.nan)
+    if pairs and np.any(ok):
+        R_est = rvec_to_matrix(np.array([np.asarray(r, float).reshape(3) for r, _ in pairs]))
+        R_true = rvec_to_matrix(np.array([np.asarray(t, float).reshape(3) for _, t in pairs]))
+        # the mean implied frame rotation minus I, from the differences (exactly 0 for equal poses)
+        dM = np.mean((R_est - R_true) @ R_true.transpose(0, 2, 1), axis=0)
+        uv_true[ok] = project_points(X[ok], truth.camera)
+        err[ok] = project_points(X[ok] + X[ok] @ dM.T, result.camera) - uv_true[ok]
+    valid = ok & np.all(np.isfinite(err), axis=1)
+    err[~valid] = np.nan
+    return ProjectionField(shape, uv_true, err, valid)
+
+
+def predicted_projection_std(result, cols: int = 64) -> float:
+    """The predicted RMS projection error at infinity (mean-pcam) over the grid, pixels; NaN without a covariance.
+
+    ``sqrt(mean trace Cov(q))`` over the pixel grid
+    (:func:`calib.uncertainty.projection_covariance`): the expected RMS of
+    :func:`mean_pcam_field` when the calibration's covariance is honest.
+    """
+    from calib.uncertainty import projection_covariance, rms_stdev  # noqa: PLC0415
+
+    if getattr(result, "covariance", None) is None:
+        return math.nan
+    _, uv = pixel_grid(result.camera.image_size, cols)
+    return rms_stdev(projection_covariance(result, uv, distance_m=None, method="mean-pcam"))
+
+
 def field_difference_rms(a: Camera, b: Camera, true: Camera, cols: int = 64) -> float:
     """RMS over the true rays of a pixel grid of ``|project_a - project_b|``, pixels.
 
@@ -410,7 +452,11 @@ def score_calibration(result, truth, field_cols: int = 64) -> dict[str, float]:
         :func:`parameter_errors`; ``proj_rms_px``, ``proj_max_px`` (the
         projection error field); ``proj_aligned_rms_px``, ``proj_aligned_max_px``
         and ``frame_rot_deg`` (the field after the best camera-frame rotation
-        is taken out, and that rotation; :func:`aligned_field`); ``rot_err_deg`` and ``trans_err_m`` (RMS over
+        is taken out, and that rotation; :func:`aligned_field`);
+        ``proj_meanpcam_rms_px`` (:func:`mean_pcam_field`), ``proj_std_px``
+        (its prediction from the result's covariance,
+        :func:`predicted_projection_std`; NaN without one) and ``proj_z2``
+        (their squared ratio, when there is a prediction); ``rot_err_deg`` and ``trans_err_m`` (RMS over
         the matched views), ``rot_err_max_deg``, ``trans_err_max_m``;
         ``rms_reported_px`` (the calibrator's own RMS) and ``rms_true_px``
         (to the true corners); ``views_matched``.
@@ -423,6 +469,12 @@ def score_calibration(result, truth, field_cols: int = 64) -> dict[str, float]:
     out["proj_aligned_rms_px"] = aligned.rms_px
     out["proj_aligned_max_px"] = aligned.max_px
     out["frame_rot_deg"] = float(np.degrees(np.linalg.norm(rvec)))
+    # The projection uncertainty the calibration predicts, and the error it predicts (points at
+    # infinity fixed in the board frames); proj_z2 = (measured / predicted)^2 averages 1 when honest.
+    out["proj_meanpcam_rms_px"] = mean_pcam_field(result, truth, field_cols).rms_px
+    out["proj_std_px"] = predicted_projection_std(result, field_cols)
+    if math.isfinite(out["proj_std_px"]) and out["proj_std_px"] > 0:
+        out["proj_z2"] = (out["proj_meanpcam_rms_px"] / out["proj_std_px"]) ** 2
     poses = pose_errors(result, truth)
     if poses:
         rot = np.array([p[0] for p in poses.values()])

@@ -65,8 +65,62 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
     return read_ground_truth(folder), obs
 
 
+def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, available: dict | None = None) -> dict:
+    """One calibrator on the observations, scored against the truth: the one path of studies and the demo.
+
+    Never raises: a calibrator that is unavailable or fails, or a score that
+    fails, is a result with its reason.
+
+    Parameters
+    ----------
+    method : str
+        A registered calibrator.
+    obs : Observations
+    truth : GroundTruth
+    model : Model or dict
+    field_cols : int
+        Grid columns of the projection scores.
+    available : dict, optional
+        :func:`calib.registry.available_methods` (asked when not given).
+
+    Returns
+    -------
+    outcome : dict
+        ``status`` (``"ok"``, ``"failed"``, ``"unavailable"``), ``error``,
+        ``metrics`` (:func:`benchmarks.score.score_calibration`, the iterations,
+        convergence and each reported stddev with its z-score), ``result``
+        (the CalibrationResult, or None) and ``elapsed_s`` (of the calibration).
+    """
+    from calib.registry import available_methods, calibrate_observations  # noqa: PLC0415
+
+    available = _availability(available_methods() if available is None else available)
+    out = {"status": "ok", "error": "", "metrics": {}, "result": None, "elapsed_s": 0.0}
+    reason = available.get(method, f"calibrator {method!r} is not registered")
+    if reason is not True:
+        return {**out, "status": "unavailable", "error": str(reason)}
+    t0 = time.perf_counter()
+    try:
+        res = calibrate_observations(method, obs, model)
+    except Exception as exc:  # noqa: BLE001 (a failing calibrator is a result, recorded with its error)
+        return {**out, "status": "failed", "error": _error_text(exc), "elapsed_s": time.perf_counter() - t0}
+    elapsed = time.perf_counter() - t0
+    try:
+        metrics = score.score_calibration(res, truth, field_cols)
+    except Exception as exc:  # noqa: BLE001
+        return {**out, "status": "failed", "error": f"scoring failed: {_error_text(exc)}", "elapsed_s": elapsed}
+    metrics["iterations"] = int(res.iterations)
+    metrics["converged"] = 1.0 if res.converged else 0.0
+    for name in score.PARAM_NAMES:
+        std = res.stddev.get(name)
+        if std is not None and math.isfinite(std):
+            metrics[f"{name}_std"] = float(std)
+            if std > 0:  # error in units of the reported stddev: ~N(0, 1) over trials when honest
+                metrics[f"{name}_z"] = metrics[f"{name}_err"] / float(std)
+    return {**out, "metrics": metrics, "result": res, "elapsed_s": elapsed}
+
+
 def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
-    """Every calibrator of the trial on the same observations, each scored.
+    """Every calibrator of the trial on the same observations, each scored (:func:`calibrate_and_score`).
 
     Returns
     -------
@@ -76,36 +130,16 @@ def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
     results : list of CalibrationResult
         The successful ones, in the trial's calibrator order.
     """
-    from calib.registry import available_methods, calibrate_observations  # noqa: PLC0415
+    from calib.registry import available_methods  # noqa: PLC0415
 
-    available = _availability(available_methods())
+    available = available_methods()
     out: dict[str, Any] = {}
     results = []
     for method in trial.calibrators:
-        reason = available.get(method, f"calibrator {method!r} is not registered")
-        if reason is not True:
-            out[method] = {"status": "unavailable", "error": str(reason), "metrics": {}}
-            continue
-        try:
-            res = calibrate_observations(method, obs, dict(trial.model))
-        except Exception as exc:  # noqa: BLE001 (a failing calibrator is a result, recorded with its error)
-            out[method] = {"status": "failed", "error": _error_text(exc), "metrics": {}}
-            continue
-        try:
-            metrics = score.score_calibration(res, truth, trial.field_cols)
-        except Exception as exc:  # noqa: BLE001
-            out[method] = {"status": "failed", "error": f"scoring failed: {_error_text(exc)}", "metrics": {}}
-            continue
-        metrics["iterations"] = int(res.iterations)
-        metrics["converged"] = 1.0 if res.converged else 0.0
-        for name in score.PARAM_NAMES:
-            std = res.stddev.get(name)
-            if std is not None and math.isfinite(std):
-                metrics[f"{name}_std"] = float(std)
-                if std > 0:  # error in units of the reported stddev: ~N(0, 1) over trials when honest
-                    metrics[f"{name}_z"] = metrics[f"{name}_err"] / float(std)
-        out[method] = {"status": "ok", "error": "", "metrics": metrics}
-        results.append(res)
+        o = calibrate_and_score(method, obs, truth, dict(trial.model), trial.field_cols, available)
+        out[method] = {"status": o["status"], "error": o["error"], "metrics": o["metrics"]}
+        if o["result"] is not None:
+            results.append(o["result"])
     for (a, b), rms in score.agreement(results, truth, trial.field_cols).items():
         out[a]["metrics"][f"agree_{b}_px"] = rms
         out[b]["metrics"][f"agree_{a}_px"] = rms
