@@ -31,11 +31,10 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from scenes.camera import Camera, pixel_rays, project, project_points
-from scenes.conventions import DIST_NAMES
-from scenes.rotation import rvec_to_matrix
+from scenes.conventions import PARAM_NAMES
+from scenes.rotation import rotation_angle_deg, rvec_to_matrix
 
-#: Intrinsic parameter names, in the order they are reported.
-PARAM_NAMES = ("fx", "fy", "cx", "cy", "skew") + DIST_NAMES
+# PARAM_NAMES (imported above): the intrinsic parameter names, in the order they are reported.
 
 
 # --------------------------------------------------------------------------
@@ -54,11 +53,8 @@ def parameter_errors(estimated: Camera, true: Camera) -> dict[str, float]:
         ``fx_rel_pct`` and ``fy_rel_pct``: the relative focal length errors in
         percent, as Zhang (1999) reports them.
     """
-    out = {}
-    for name in ("fx", "fy", "cx", "cy", "skew"):
-        out[f"{name}_err"] = float(getattr(estimated, name) - getattr(true, name))
-    for name, e, t in zip(DIST_NAMES, estimated.dist, true.dist):
-        out[f"{name}_err"] = float(e - t)
+    err = estimated.to_vector() - true.to_vector()
+    out = {f"{name}_err": float(e) for name, e in zip(PARAM_NAMES, err)}
     out["fx_rel_pct"] = 100.0 * out["fx_err"] / true.fx
     out["fy_rel_pct"] = 100.0 * out["fy_err"] / true.fy
     return out
@@ -284,15 +280,8 @@ def field_difference_rms(a: Camera, b: Camera, true: Camera, cols: int = 64) -> 
 # --------------------------------------------------------------------------
 
 
-def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
-    """Rotation angle of ``R_est R_true^T`` in degrees.
-
-    Uses the chord ``|R_est - R_true|_F = 2 sqrt(2) sin(theta / 2)``, which is
-    exactly zero for equal matrices and accurate for small angles (the
-    ``arccos`` of the trace loses half the digits there).
-    """
-    chord = np.linalg.norm(np.asarray(R_est, float) - np.asarray(R_true, float))
-    return float(np.degrees(2.0 * np.arcsin(min(1.0, chord / (2.0 * math.sqrt(2.0))))))
+#: Rotation angle of ``R_est R_true^T`` in degrees (:func:`scenes.rotation.rotation_angle_deg`).
+rotation_error_deg = rotation_angle_deg
 
 
 def pose_errors(result, truth) -> dict[str, tuple[float, float]]:
@@ -455,8 +444,8 @@ def score_calibration(result, truth, field_cols: int = 64) -> dict[str, float]:
         is taken out, and that rotation; :func:`aligned_field`);
         ``proj_meanpcam_rms_px`` (:func:`mean_pcam_field`), ``proj_std_px``
         (its prediction from the result's covariance,
-        :func:`predicted_projection_std`; NaN without one) and ``proj_z2``
-        (their squared ratio, when there is a prediction); ``rot_err_deg`` and ``trans_err_m`` (RMS over
+        :func:`predicted_projection_std`) and ``proj_z2`` (their squared
+        ratio), both only for a result with a covariance; ``rot_err_deg`` and ``trans_err_m`` (RMS over
         the matched views), ``rot_err_max_deg``, ``trans_err_max_m``;
         ``rms_reported_px`` (the calibrator's own RMS) and ``rms_true_px``
         (to the true corners); ``views_matched``.
@@ -472,9 +461,10 @@ def score_calibration(result, truth, field_cols: int = 64) -> dict[str, float]:
     # The projection uncertainty the calibration predicts, and the error it predicts (points at
     # infinity fixed in the board frames); proj_z2 = (measured / predicted)^2 averages 1 when honest.
     out["proj_meanpcam_rms_px"] = mean_pcam_field(result, truth, field_cols).rms_px
-    out["proj_std_px"] = predicted_projection_std(result, field_cols)
-    if math.isfinite(out["proj_std_px"]) and out["proj_std_px"] > 0:
-        out["proj_z2"] = (out["proj_meanpcam_rms_px"] / out["proj_std_px"]) ** 2
+    std = predicted_projection_std(result, field_cols)
+    if math.isfinite(std) and std > 0:  # only for a result with a covariance
+        out["proj_std_px"] = std
+        out["proj_z2"] = (out["proj_meanpcam_rms_px"] / std) ** 2
     poses = pose_errors(result, truth)
     if poses:
         rot = np.array([p[0] for p in poses.values()])

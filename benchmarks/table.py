@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from scenes.conventions import DIST_NAMES
+from scenes.conventions import DIST_NAMES, PARAM_NAMES
 
 PARAM_ROWS = [("fx", "fx [px]"), ("fy", "fy [px]"), ("cx", "cx [px]"), ("cy", "cy [px]"), ("skew", "skew [px]")] + [
     (d, d) for d in DIST_NAMES
@@ -58,14 +58,14 @@ def comparison_table(truth_camera, columns: list[dict], detection: dict | None =
     lines = [f"{'':{label_w}s}" + "".join(f"{n:>{width}s}" for n in names)]
     lines.append("-" * len(lines[0]))
     for key, label in PARAM_ROWS:
-        t = getattr(truth_camera, key) if key in ("fx", "fy", "cx", "cy", "skew") else truth_camera.dist[DIST_NAMES.index(key)]
+        t = truth_camera.to_vector()[PARAM_NAMES.index(key)]
         cells = [_num(t)]
         for c in columns:
             if c["status"] != "ok":
                 cells.append(c["status"])
                 continue
             cam = c["camera"]
-            v = getattr(cam, key) if key in ("fx", "fy", "cx", "cy", "skew") else cam.dist[DIST_NAMES.index(key)]
+            v = cam.to_vector()[PARAM_NAMES.index(key)]
             cells.append(_num(v))
         lines.append(f"{label:{label_w}s}" + "".join(f"{x:>{width}s}" for x in cells))
     lines.append("")

@@ -47,6 +47,7 @@ import numpy as np
 from renderer.llvm import mitsuba_llvm
 from renderer import sensor as bc_sensor
 from scenes.camera import Camera
+from scenes.conventions import MITSUBA_FILM_OFFSET_PX
 from scenes.errors import InputError
 from scenes.rotation import rvec_to_matrix
 
@@ -183,8 +184,8 @@ def _sensor(camera: Camera, render, kind: str) -> dict[str, Any]:
             type="perspective",
             fov=math.degrees(2.0 * math.atan(w / (2.0 * camera.fx))),
             fov_axis="x",
-            principal_point_offset_x=(camera.cx + 0.5 - w / 2) / w,
-            principal_point_offset_y=(camera.cy + 0.5 - h / 2) / h,
+            principal_point_offset_x=(camera.cx + MITSUBA_FILM_OFFSET_PX - w / 2) / w,
+            principal_point_offset_y=(camera.cy + MITSUBA_FILM_OFFSET_PX - h / 2) / h,
             near_clip=1e-3,
             far_clip=1e4,
             **base,

@@ -43,6 +43,7 @@ import drjit as dr  # noqa: E402  (after mitsuba_llvm: the LLVM path must be set
 import numpy as np  # noqa: E402
 
 from scenes.camera import Camera, monotonic_radius  # noqa: E402
+from scenes.conventions import MITSUBA_FILM_OFFSET_PX as OFFSET_PX, PARAM_NAMES  # noqa: E402
 
 #: Plugin name used in scene dictionaries.
 PLUGIN_NAME = "brown_conrady"
@@ -73,7 +74,7 @@ NEWTON_STEP_TOL = 1e-3
 CHORD = True
 
 #: Intrinsic parameters (traversed, opaque).
-_PARAMS = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3", "aperture_radius", "focus_distance")
+_PARAMS = PARAM_NAMES + ("aperture_radius", "focus_distance")
 
 
 def distort_dr(x, y, k1, k2, p1, p2, k3):
@@ -152,7 +153,7 @@ def start_coefficients(camera: Camera, grid: tuple[int, int] = (97, 73)) -> tupl
     if not any(camera.dist):
         return (0.0,) * 10
     w, h = camera.image_size
-    gu, gv = np.meshgrid(np.linspace(-0.5, w - 0.5, grid[0]), np.linspace(-0.5, h - 0.5, grid[1]))
+    gu, gv = np.meshgrid(np.linspace(-OFFSET_PX, w - OFFSET_PX, grid[0]), np.linspace(-OFFSET_PX, h - OFFSET_PX, grid[1]))
     xy_d = pixels_to_normalized(np.stack([gu.ravel(), gv.ravel()], 1), camera)
     xy_n, ok = undistort(xy_d, camera.dist_array)
     if ok.sum() < 20:
@@ -327,10 +328,10 @@ class BrownConradySensor(mi.Sensor):
         self._derived_for = camera
         w, h = camera.image_size
         # film (s, t) -> distorted normalised, folded into 3 multiply-adds:
-        # y_d = (t H - 0.5 - cy) / fy,  x_d = (s W - 0.5 - cx - skew y_d) / fx
-        self.film_to_xd = [mi.Float(w / camera.fx), mi.Float(-(0.5 + camera.cx) / camera.fx),
+        # y_d = (t H - 0.5 - cy) / fy,  x_d = (s W - 0.5 - cx - skew y_d) / fx  (0.5: OFFSET_PX)
+        self.film_to_xd = [mi.Float(w / camera.fx), mi.Float(-(OFFSET_PX + camera.cx) / camera.fx),
                            mi.Float(-camera.skew / camera.fx)]
-        self.film_to_yd = [mi.Float(h / camera.fy), mi.Float(-(0.5 + camera.cy) / camera.fy)]
+        self.film_to_yd = [mi.Float(h / camera.fy), mi.Float(-(OFFSET_PX + camera.cy) / camera.fy)]
         self.r_mono = mi.Float(monotonic_radius(camera.dist_array))
         self.g = [mi.Float(c) for c in start_coefficients(camera)]
         dr.make_opaque(*self.film_to_xd, *self.film_to_yd, self.r_mono, *self.g, *[getattr(self, n) for n in _PARAMS])
@@ -440,13 +441,14 @@ def newton_steps_for(camera: Camera, max_steps: int = 12, spacing_px: float = 0.
     from scenes.camera import distort, normalized_to_pixels, pixels_to_normalized, undistort
 
     w, h = camera.image_size
-    us = np.arange(-0.5, w - 0.5 + 1e-9, spacing_px)
-    vs = np.arange(-0.5, h - 0.5 + 1e-9, spacing_px)
+    lo, hi_u, hi_v = -OFFSET_PX, w - OFFSET_PX, h - OFFSET_PX  # the film's edges in OpenCV pixels
+    us = np.arange(lo, hi_u + 1e-9, spacing_px)
+    vs = np.arange(lo, hi_v + 1e-9, spacing_px)
     edge = np.concatenate([
-        np.stack([us, np.full_like(us, -0.5)], 1), np.stack([us, np.full_like(us, h - 0.5)], 1),
-        np.stack([np.full_like(vs, -0.5), vs], 1), np.stack([np.full_like(vs, w - 0.5), vs], 1),
+        np.stack([us, np.full_like(us, lo)], 1), np.stack([us, np.full_like(us, hi_v)], 1),
+        np.stack([np.full_like(vs, lo), vs], 1), np.stack([np.full_like(vs, hi_u), vs], 1),
     ])
-    gu, gv = np.meshgrid(np.arange(-0.5, w, grid_px), np.arange(-0.5, h, grid_px))
+    gu, gv = np.meshgrid(np.arange(lo, w, grid_px), np.arange(lo, h, grid_px))
     uv = np.concatenate([edge, np.stack([gu.ravel(), gv.ravel()], 1)])
     xy_d = pixels_to_normalized(uv, camera)
     ok_np = undistort(xy_d, camera.dist_array)[1]

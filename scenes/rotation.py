@@ -76,11 +76,12 @@ def matrix_to_rvec(R: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
-    """Angle of ``R_a @ R_b.T`` in degrees: how far apart two rotations are.
+    """Angle of ``R_a @ R_b.T`` in degrees: how far apart two rotations are (the project's one such function).
 
-    Computed with ``atan2(sin, cos)``, accurate for tiny angles where
-    ``arccos((trace - 1) / 2)`` loses half the digits.
+    From the chord ``|R_a - R_b|_F = 2 sqrt(2) sin(theta / 2)``: exactly zero
+    for equal matrices, accurate to rounding (~1e-16 rad) for small angles,
+    where ``arccos((trace - 1) / 2)`` loses half the digits; near 180 degrees
+    it loses half the digits instead (~1e-8 rad), far below any pose error.
     """
-    R = np.asarray(R_a) @ np.asarray(R_b).T
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    return float(np.degrees(np.arctan2(np.linalg.norm(w) / 2.0, (np.trace(R) - 1.0) / 2.0)))
+    chord = float(np.linalg.norm(np.asarray(R_a, float) - np.asarray(R_b, float)))
+    return float(np.degrees(2.0 * np.arcsin(min(1.0, chord / (2.0 * np.sqrt(2.0))))))

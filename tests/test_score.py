@@ -22,11 +22,10 @@ def truth():
 def test_truth_scores_exactly_zero(truth):
     res = score.truth_as_calibration(truth)
     s = score.score_calibration(res, truth)
+    assert "proj_std_px" not in s and "proj_z2" not in s  # the truth has no covariance: nothing is predicted
     for key, value in s.items():
         if key in ("views_matched",):
             assert value == len(truth.views)
-        elif key == "proj_std_px":  # the truth has no covariance: nothing is predicted
-            assert np.isnan(value) and "proj_z2" not in s
         else:
             assert value == 0.0, key  # exact: same numbers through the same code
     obs = Observations(truth.camera.image_size, "oracle", [

@@ -22,10 +22,11 @@ from __future__ import annotations
 import numpy as np
 
 from scenes.camera import distort_components
+from scenes.conventions import PARAM_NAMES
 from scenes.rotation import rvec_to_matrix
 
-#: Order of the full intrinsic vector used by the Jacobians.
-INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
+#: Order of the full intrinsic vector used by the Jacobians: :data:`scenes.conventions.PARAM_NAMES`.
+INTRINSIC_NAMES = PARAM_NAMES
 
 
 #: ``[e_i]_x`` for the three unit vectors, flattened: ``[v]_x = (v @ _SKEW_BASIS).reshape(3, 3)``.
