@@ -121,7 +121,7 @@ class ParameterCovariance:
         C, G, Vinv = arrow_inverse(U, W, Vb)
         s2 = float(sigma_px) ** 2
         A = np.asarray(A, float)
-        A_pinv = np.linalg.pinv(A)  # (n_g, 10), a left inverse: A_pinv @ A = I
+        A_pinv = _left_inverse(A)  # (n_g, 10): A_pinv @ A = I
         return cls(
             sigma_px=float(sigma_px),
             dof=int(dof),
@@ -137,6 +137,11 @@ class ParameterCovariance:
         """(6, 6) covariance of view ``v``'s ``(rvec, t)``."""
         G = self.pose_gain[v]
         return self.poses[v] + G @ self.intrinsics @ G.T
+
+    def pose_variances(self) -> np.ndarray:
+        """(V, 6) variances of every view's ``(rvec, t)``: the diagonals of :meth:`pose`, all views at once."""
+        GC = self.pose_gain @ self.intrinsics  # (V, 6, 10)
+        return np.diagonal(self.poses, axis1=1, axis2=2) + np.einsum("vij,vij->vi", GC, self.pose_gain)
 
     def intrinsics_pose(self, v: int) -> np.ndarray:
         """(10, 6) cross-covariance of the intrinsics and view ``v``'s pose."""
@@ -239,6 +244,13 @@ class ParameterCovariance:
             except (TypeError, ValueError):
                 raise CovarianceFileError(f"{where}.observed_px must be a list of [u, v] pixels") from None
         return cls(sigma, dof, arrays["intrinsics"], arrays["poses"], arrays["pose_gain"], rule, observed)
+
+
+def _left_inverse(A: np.ndarray) -> np.ndarray:
+    """A left inverse of a full-column-rank ``A``: ``A^T`` for a selection matrix, else ``(A^T A)^-1 A^T``."""
+    if np.all(A.sum(axis=0) == 1.0) and np.all((A == 0.0) | (A == 1.0)):
+        return A.T.copy()
+    return np.linalg.solve(A.T @ A, A.T)
 
 
 def covariance_at(result, observations, *, sigma_rule: str = "unbiased", aspect_ratio: float | None = None,

@@ -248,7 +248,7 @@ def _result(views: PackedViews, model: Model, params: ParameterMap, lm: LMResult
                                                             observed_px=views.uv_px[views.mask > 0])
         sd = covariance.stddev()
         stddev = {n: sd.get(n, 0.0) for n in PARAM_NAMES if n in params.names or (n == "fx" and model.fix_aspect)}
-        pose_sd = np.sqrt(np.maximum(np.stack([np.diag(covariance.pose(v)) for v in range(views.n_views)]), 0.0))
+        pose_sd = np.sqrt(np.maximum(covariance.pose_variances(), 0.0))
     except np.linalg.LinAlgError:
         stages["covariance_error"] = "J^T J is singular at the optimum: the parameters are not all determined"
     stages["pose_stddev"] = pose_sd
