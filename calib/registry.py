@@ -22,7 +22,7 @@ import importlib
 from typing import Any
 
 from calib.observations import Observations
-from calib.model import Model, ModelError, Supports, UnsupportedModel
+from calib.model import Model, ModelError, Supports
 from calib.result import CalibrationResult
 from scenes.errors import InputError
 
@@ -149,7 +149,7 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     ------
     RegistryError
         Unknown method, unavailable calibrator, or a bad model.
-    UnsupportedModel
+    calib.model.UnsupportedModel
         A model the calibrator cannot estimate (its ``supports``).
     InputError
         Whatever the calibrator refuses (e.g. :class:`calib.zhang.CalibrationError`).

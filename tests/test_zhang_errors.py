@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -120,3 +121,34 @@ def test_bad_options_and_shapes(views):
     _raises("bad_shape", views.object_points, views.image_points, (0, 480))
     _raises("bad_shape", views.object_points[0], views.image_points[0], views.image_size)
     _raises("bad_shape", [o[:, :1] for o in views.object_points], views.image_points, views.image_size)
+
+
+def test_suspect_views_are_named_by_index_and_name():
+    # When the closed form fails, the views most likely to blame are named: here view 1 is
+    # 3 deg from fronto-parallel and views 2 and 3 are 2 deg apart (boards of known pose,
+    # H = K [r1 r2 t] exactly).
+    from calib.zhang.closed_form import suspect_views
+
+    K = PINHOLE.K
+    rots = [np.array([0.5, 0.0, 0.0]), np.array([np.radians(3.0), 0.0, 0.1]),
+            np.array([0.0, 0.6, 0.0]), np.array([0.0, 0.6 + np.radians(2.0), 0.0])]
+    H = []
+    for r in rots:
+        R = rvec_to_matrix(r)
+        H.append(K @ np.stack([R[:, 0], R[:, 1], np.array([-0.1, -0.05, 0.8])], axis=1))
+    names = ["a", "b", "c", "d"]
+    text = suspect_views(np.array(H), PINHOLE.image_size, names)
+    # (the angles come from plane normals with a guessed K, so they are close, not exact)
+    assert re.search(r"nearly parallel to the image plane: view 1 \('b'\) at 3(\.\d)? deg", text), text
+    assert re.search(r"view 2 \('c'\) and view 3 \('d'\) \(2(\.\d)? deg\)", text), text
+    assert "view 0" not in text
+    assert suspect_views(np.array(H[:1] + H[2:3]), PINHOLE.image_size, ["a", "c"]) == ""
+
+
+@CAMERAS
+def test_all_parallel_views_are_named(camera):
+    R = rvec_to_matrix(np.array([0.5, 0.2, 0.1]))
+    ts = [np.array([-0.1 + 0.03 * i, -0.08 + 0.01 * i, 0.7 + 0.05 * i]) for i in range(4)]
+    obj, img = _views_with_rotations([R] * 4, ts, camera)
+    msg = _raises("degenerate_views", obj, img, camera.image_size, view_names=["w", "x", "y", "z"])
+    assert "'w', 'x', 'y', 'z'" in msg

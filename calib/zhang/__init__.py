@@ -8,13 +8,13 @@ Research technical report MSR-TR-98-71 (1998; updated 2008); IEEE TPAMI
 - :mod:`calib.zhang.closed_form` (Sections 2.3, 3.1, Appendix B)
 - :mod:`calib.zhang.extrinsics` (Section 3.1, Appendix C)
 - :mod:`calib.zhang.distortion_init` (Section 3.3)
-- :mod:`calib.zhang.jacobians`, :mod:`calib.zhang.lm` (Sections 3.2, 3.3)
+- :mod:`calib.zhang.problem`, :mod:`calib.zhang.jacobians`, :mod:`calib.zhang.lm` (Sections 3.2, 3.3)
 - :mod:`calib.zhang.pipeline` (all of it: :func:`calibrate` and the outputs)
 
 Conventions (pixels, frames, distortion order): :mod:`scenes.conventions`.
 """
 
-from calib.zhang.pipeline import calibrate
+from calib.zhang.pipeline import SUPPORTS, calibrate
 from calib.zhang.errors import CalibrationError
 
-__all__ = ["calibrate", "CalibrationError"]
+__all__ = ["calibrate", "CalibrationError", "SUPPORTS"]
