@@ -9,10 +9,11 @@ maximum likelihood estimation")::
     F(g, p_1..p_V) = sum_v sum_j |m_vj - proj(g, p_v, M_vj)|^2        (pixels^2)
 
 ``g`` are the free intrinsic parameters (``n_g`` of them, at most 10) and
-``p_v = (rvec_v, t_v)`` the 6 pose parameters of view ``v``; the problem
-itself (residuals and blocks) is :class:`calib.zhang.problem.ReprojectionProblem`,
-handed to :func:`levenberg_marquardt` (Zhang
-parametrises rotations by Rodrigues vectors, as here).
+``p_v = (rvec_v, t_v)`` the 6 pose parameters of view ``v`` (Zhang
+parametrises rotations by Rodrigues vectors, as here). The problem itself,
+its residuals and the blocks below, is
+:class:`calib.zhang.problem.ReprojectionProblem`; :func:`levenberg_marquardt`
+is handed it and knows nothing else about cameras.
 
 The normal equations and their block structure
 ----------------------------------------------
