@@ -315,3 +315,38 @@ def test_real_corners_agree_with_opencv():
     diff = (_vec(res.camera) - vec_cv)[:8]
     assert np.all(np.abs(diff) < 1e-4 * sd), diff / sd
     assert res.rms == pytest.approx(rms_cv, rel=1e-9)
+
+
+@needs_mrcal
+def test_projection_uncertainty_is_mrcals_own(truth, tmp_path):
+    # calib.uncertainty's mean-pcam on mrcal's result (covariance computed at mrcal's solution
+    # with our Jacobians and mrcal's sigma) against mrcal.projection_uncertainty on mrcal's own
+    # .cameramodel, at four pixels, at infinity and at 1 m. The same J^T J at the same point and
+    # the same propagation: equal to the solvers' stopping accuracy (measured 1e-7 relative).
+    import json
+    import subprocess
+
+    from calib.covariance import covariance_at
+    from calib.uncertainty import projection_stdev
+
+    obs = _obs(truth, noise_px=0.5, seed=1)
+    res = mrcal_ref.calibrate_mrcal(obs, {}, keep_dir=tmp_path)
+    res = dataclasses.replace(res, covariance=covariance_at(res, obs, sigma_rule="mrcal"))
+    model_file = next(tmp_path.rglob("*.cameramodel"))
+    w, h = obs.image_size
+    pixels = [[w / 2, h / 2], [w / 3, h / 3], [50.0, 40.0], [w - 60.0, h - 30.0]]
+    script = (
+        "import sys, json, numpy as np, mrcal\n"
+        "m = mrcal.cameramodel(sys.argv[1]); q = np.array(json.loads(sys.argv[2]))\n"
+        "v = mrcal.unproject(q, *m.intrinsics(), normalize=True)\n"
+        "print(json.dumps({'inf': mrcal.projection_uncertainty(v, model=m, atinfinity=True, "
+        "what='worstdirection-stdev').tolist(), '1': mrcal.projection_uncertainty(v * 1.0, model=m, "
+        "what='worstdirection-stdev').tolist()}))\n"
+    )
+    python = mrcal_ref._probe()[3]
+    out = subprocess.run([python, "-c", script, str(model_file), json.dumps(pixels)], capture_output=True, text=True,
+                         env=mrcal_ref.clean_env(), timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    theirs = json.loads(out.stdout.strip().splitlines()[-1])
+    np.testing.assert_allclose(projection_stdev(res, pixels)[0], theirs["inf"], rtol=1e-5)
+    np.testing.assert_allclose(projection_stdev(res, pixels, distance_m=1.0)[0], theirs["1"], rtol=1e-5)
