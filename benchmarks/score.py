@@ -506,12 +506,13 @@ def truth_as_calibration(truth, method: str = "truth"):
     Scoring it gives exactly zero errors; tests and reports use it as the
     reference row.
     """
-    from calib.result import DEFAULT_MODEL, CalibrationResult
+    from calib.model import Model
+    from calib.result import CalibrationResult
 
     names = [v.name for v in truth.views]
     return CalibrationResult(
         method=method,
-        model=dict(DEFAULT_MODEL),
+        model=Model(),
         camera=truth.camera,
         rms=0.0,
         view_names=names,

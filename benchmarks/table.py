@@ -17,6 +17,8 @@ SCORE_ROWS = [
     ("proj_rms_px", "projection error RMS [px]", 1.0),
     ("proj_max_px", "projection error max [px]", 1.0),
     ("proj_aligned_rms_px", "  frame rotation removed [px]", 1.0),
+    ("proj_meanpcam_rms_px", "  board-fixed points, infinity [px]", 1.0),
+    ("proj_std_px", "  predicted (covariance) [px]", 1.0),
     ("rms_reported_px", "reported RMS [px]", 1.0),
     ("rms_true_px", "RMS to true corners [px]", 1.0),
     ("rot_err_deg", "rotation error RMS [deg]", 1.0),
