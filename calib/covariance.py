@@ -121,13 +121,21 @@ class ParameterCovariance:
         C, G, Vinv = arrow_inverse(U, W, Vb)
         s2 = float(sigma_px) ** 2
         A = np.asarray(A, float)
-        A_pinv = _left_inverse(A)  # (n_g, 10): A_pinv @ A = I
+        sel = _selection(A)
+        if sel is not None:  # every free parameter is one entry of the full vector: scatter, no products
+            C_full = np.zeros((10, 10))
+            C_full[np.ix_(sel, sel)] = C
+            G_full = np.zeros(G.shape[:2] + (10,))
+            G_full[:, :, sel] = G
+        else:  # e.g. a tied aspect ratio: C_full = A C A^T, G_full = G A^+ with a left inverse A^+
+            C_full = A @ C @ A.T
+            G_full = G @ np.linalg.solve(A.T @ A, A.T)
         return cls(
             sigma_px=float(sigma_px),
             dof=int(dof),
-            intrinsics=s2 * (A @ C @ A.T),
+            intrinsics=s2 * C_full,
             poses=s2 * Vinv,
-            pose_gain=G @ A_pinv,
+            pose_gain=G_full,
             sigma_rule=sigma_rule,
             observed_px=None if observed_px is None else np.asarray(observed_px, float).reshape(-1, 2),
         )
@@ -246,11 +254,11 @@ class ParameterCovariance:
         return cls(sigma, dof, arrays["intrinsics"], arrays["poses"], arrays["pose_gain"], rule, observed)
 
 
-def _left_inverse(A: np.ndarray) -> np.ndarray:
-    """A left inverse of a full-column-rank ``A``: ``A^T`` for a selection matrix, else ``(A^T A)^-1 A^T``."""
-    if np.all(A.sum(axis=0) == 1.0) and np.all((A == 0.0) | (A == 1.0)):
-        return A.T.copy()
-    return np.linalg.solve(A.T @ A, A.T)
+def _selection(A: np.ndarray):
+    """The rows of the full vector that the columns of ``A`` select, when ``A`` is a selection matrix; else None."""
+    if A.shape[1] and np.all(np.count_nonzero(A, axis=0) == 1) and np.all(A.max(axis=0) == 1.0):
+        return np.argmax(A, axis=0)
+    return None
 
 
 def covariance_at(result, observations, *, sigma_rule: str = "unbiased", aspect_ratio: float | None = None,
