@@ -151,10 +151,6 @@ class ParameterCovariance:
         GC = self.pose_gain @ self.intrinsics  # (V, 6, 10)
         return np.diagonal(self.poses, axis1=1, axis2=2) + np.einsum("vij,vij->vi", GC, self.pose_gain)
 
-    def intrinsics_pose(self, v: int) -> np.ndarray:
-        """(10, 6) cross-covariance of the intrinsics and view ``v``'s pose."""
-        return -self.intrinsics @ self.pose_gain[v].T
-
     def dense(self) -> np.ndarray:
         """The full ``(10 + 6 V)^2`` covariance, intrinsics first, then each view's ``(rvec, t)``.
 
