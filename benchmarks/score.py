@@ -31,11 +31,10 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 
 from scenes.camera import Camera, pixel_rays, project, project_points
-from scenes.conventions import DIST_NAMES
-from scenes.rotation import rvec_to_matrix
+from scenes.conventions import PARAM_NAMES
+from scenes.rotation import rotation_angle_deg, rvec_to_matrix
 
-#: Intrinsic parameter names, in the order they are reported.
-PARAM_NAMES = ("fx", "fy", "cx", "cy", "skew") + DIST_NAMES
+# PARAM_NAMES (imported above): the intrinsic parameter names, in the order they are reported.
 
 
 # --------------------------------------------------------------------------
@@ -54,11 +53,8 @@ def parameter_errors(estimated: Camera, true: Camera) -> dict[str, float]:
         ``fx_rel_pct`` and ``fy_rel_pct``: the relative focal length errors in
         percent, as Zhang (1999) reports them.
     """
-    out = {}
-    for name in ("fx", "fy", "cx", "cy", "skew"):
-        out[f"{name}_err"] = float(getattr(estimated, name) - getattr(true, name))
-    for name, e, t in zip(DIST_NAMES, estimated.dist, true.dist):
-        out[f"{name}_err"] = float(e - t)
+    err = estimated.to_vector() - true.to_vector()
+    out = {f"{name}_err": float(e) for name, e in zip(PARAM_NAMES, err)}
     out["fx_rel_pct"] = 100.0 * out["fx_err"] / true.fx
     out["fy_rel_pct"] = 100.0 * out["fy_err"] / true.fy
     return out
@@ -223,6 +219,48 @@ def aligned_field(estimated: Camera, true: Camera, cols: int = 64, iterations: i
     return ProjectionField(shape, uv_true, err, valid), rvec
 
 
+def mean_pcam_field(result, truth, cols: int = 64) -> ProjectionField:
+    """The projection error of points at infinity fixed in the board frames (mrcal's mean-pcam), over a pixel grid.
+
+    What :func:`calib.uncertainty.projection_stdev` predicts at infinity,
+    measured: a true ray ``d`` (true camera frame) is carried into every
+    view's board frame by the true pose, back by the estimated pose, averaged
+    over the views (``d' = (1/V) sum_v R_est,v R_true,v^T d``) and projected
+    by the estimated model; the error is that minus the true projection of ``d``.
+    Views are matched by name.
+    """
+    true_views = {v.name: v for v in truth.views}
+    pairs = [(r, true_views[n].rvec) for n, r in zip(result.view_names, result.rvecs) if n in true_views]
+    shape, X, ok = true_rays(truth.camera, cols)
+    uv_true = np.full((len(X), 2), np.nan)
+    err = np.full((len(X), 2), np.nan)
+    if pairs and np.any(ok):
+        R_est = rvec_to_matrix(np.array([np.asarray(r, float).reshape(3) for r, _ in pairs]))
+        R_true = rvec_to_matrix(np.array([np.asarray(t, float).reshape(3) for _, t in pairs]))
+        # the mean implied frame rotation minus I, from the differences (exactly 0 for equal poses)
+        dM = np.mean((R_est - R_true) @ R_true.transpose(0, 2, 1), axis=0)
+        uv_true[ok] = project_points(X[ok], truth.camera)
+        err[ok] = project_points(X[ok] + X[ok] @ dM.T, result.camera) - uv_true[ok]
+    valid = ok & np.all(np.isfinite(err), axis=1)
+    err[~valid] = np.nan
+    return ProjectionField(shape, uv_true, err, valid)
+
+
+def predicted_projection_std(result, cols: int = 64) -> float:
+    """The predicted RMS projection error at infinity (mean-pcam) over the grid, pixels; NaN without a covariance.
+
+    ``sqrt(mean trace Cov(q))`` over the pixel grid
+    (:func:`calib.uncertainty.projection_covariance`): the expected RMS of
+    :func:`mean_pcam_field` when the calibration's covariance is honest.
+    """
+    from calib.uncertainty import projection_covariance, rms_stdev  # noqa: PLC0415
+
+    if getattr(result, "covariance", None) is None:
+        return math.nan
+    _, uv = pixel_grid(result.camera.image_size, cols)
+    return rms_stdev(projection_covariance(result, uv, distance_m=None, method="mean-pcam"))
+
+
 def field_difference_rms(a: Camera, b: Camera, true: Camera, cols: int = 64) -> float:
     """RMS over the true rays of a pixel grid of ``|project_a - project_b|``, pixels.
 
@@ -242,15 +280,8 @@ def field_difference_rms(a: Camera, b: Camera, true: Camera, cols: int = 64) -> 
 # --------------------------------------------------------------------------
 
 
-def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:
-    """Rotation angle of ``R_est R_true^T`` in degrees.
-
-    Uses the chord ``|R_est - R_true|_F = 2 sqrt(2) sin(theta / 2)``, which is
-    exactly zero for equal matrices and accurate for small angles (the
-    ``arccos`` of the trace loses half the digits there).
-    """
-    chord = np.linalg.norm(np.asarray(R_est, float) - np.asarray(R_true, float))
-    return float(np.degrees(2.0 * np.arcsin(min(1.0, chord / (2.0 * math.sqrt(2.0))))))
+#: Rotation angle of ``R_est R_true^T`` in degrees (:func:`scenes.rotation.rotation_angle_deg`).
+rotation_error_deg = rotation_angle_deg
 
 
 def pose_errors(result, truth) -> dict[str, tuple[float, float]]:
@@ -410,7 +441,11 @@ def score_calibration(result, truth, field_cols: int = 64) -> dict[str, float]:
         :func:`parameter_errors`; ``proj_rms_px``, ``proj_max_px`` (the
         projection error field); ``proj_aligned_rms_px``, ``proj_aligned_max_px``
         and ``frame_rot_deg`` (the field after the best camera-frame rotation
-        is taken out, and that rotation; :func:`aligned_field`); ``rot_err_deg`` and ``trans_err_m`` (RMS over
+        is taken out, and that rotation; :func:`aligned_field`);
+        ``proj_meanpcam_rms_px`` (:func:`mean_pcam_field`), ``proj_std_px``
+        (its prediction from the result's covariance,
+        :func:`predicted_projection_std`) and ``proj_z2`` (their squared
+        ratio), both only for a result with a covariance; ``rot_err_deg`` and ``trans_err_m`` (RMS over
         the matched views), ``rot_err_max_deg``, ``trans_err_max_m``;
         ``rms_reported_px`` (the calibrator's own RMS) and ``rms_true_px``
         (to the true corners); ``views_matched``.
@@ -423,6 +458,13 @@ def score_calibration(result, truth, field_cols: int = 64) -> dict[str, float]:
     out["proj_aligned_rms_px"] = aligned.rms_px
     out["proj_aligned_max_px"] = aligned.max_px
     out["frame_rot_deg"] = float(np.degrees(np.linalg.norm(rvec)))
+    # The projection uncertainty the calibration predicts, and the error it predicts (points at
+    # infinity fixed in the board frames); proj_z2 = (measured / predicted)^2 averages 1 when honest.
+    out["proj_meanpcam_rms_px"] = mean_pcam_field(result, truth, field_cols).rms_px
+    std = predicted_projection_std(result, field_cols)
+    if math.isfinite(std) and std > 0:  # only for a result with a covariance
+        out["proj_std_px"] = std
+        out["proj_z2"] = (out["proj_meanpcam_rms_px"] / std) ** 2
     poses = pose_errors(result, truth)
     if poses:
         rot = np.array([p[0] for p in poses.values()])
@@ -464,12 +506,13 @@ def truth_as_calibration(truth, method: str = "truth"):
     Scoring it gives exactly zero errors; tests and reports use it as the
     reference row.
     """
-    from calib.result import DEFAULT_MODEL, CalibrationResult
+    from calib.model import Model
+    from calib.result import CalibrationResult
 
     names = [v.name for v in truth.views]
     return CalibrationResult(
         method=method,
-        model=dict(DEFAULT_MODEL),
+        model=Model(),
         camera=truth.camera,
         rms=0.0,
         view_names=names,

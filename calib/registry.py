@@ -7,8 +7,12 @@ line in :data:`METHODS`, e.g.::
 
     "mrcal": Calibrator("calib.mrcal_ref:calibrate_mrcal", "calib.mrcal_ref:is_available"),
 
-``model`` is a dict of the flags of :data:`calib.result.DEFAULT_MODEL`
-(missing keys take their defaults, unknown keys are refused).
+``model`` is a :class:`calib.model.Model` (a read-only mapping of the flags,
+so ``**model`` and ``model["radial"]`` work as with a dict); a dict given to
+:func:`calibrate_observations` is validated into one (missing keys take their
+defaults, unknown keys are refused). A calibrator declares what it can
+estimate (``supports``, a :class:`calib.model.Supports`), and a model it
+cannot estimate is refused before it runs.
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ import importlib
 from typing import Any
 
 from calib.observations import Observations
-from calib.result import DEFAULT_MODEL, CalibrationResult
+from calib.model import Model, ModelError, Supports
+from calib.result import CalibrationResult
 from scenes.errors import InputError
 
 
@@ -36,10 +41,13 @@ class Calibrator:
         ``"module:function"`` of ``f(observations: Observations, model: dict) -> CalibrationResult``.
     available : str or None
         ``"module:function"`` of ``g() -> (bool, reason)``; None means always available.
+    supports : str or None
+        ``"module:name"`` of its :class:`calib.model.Supports`; None means every model.
     """
 
     call: str
     available: str | None = None
+    supports: str | None = None
 
 
 def _resolve(spec: str):
@@ -47,18 +55,34 @@ def _resolve(spec: str):
     return getattr(importlib.import_module(module), name)
 
 
-def _zhang(observations: Observations, model: dict) -> CalibrationResult:
+def _zhang(observations: Observations, model: Model) -> CalibrationResult:
     from calib.zhang import calibrate  # noqa: PLC0415
 
     return calibrate(observations.object_points, observations.image_points, observations.image_size,
                      view_names=observations.names, **model)
 
 
-def _opencv(observations: Observations, model: dict) -> CalibrationResult:
+def _opencv(observations: Observations, model: Model) -> CalibrationResult:
     from calib.opencv_ref import calibrate  # noqa: PLC0415
 
     return calibrate(observations.object_points, observations.image_points, observations.image_size,
                      view_names=observations.names, **model)
+
+
+def _mrcal(observations: Observations, model: Model) -> CalibrationResult:
+    """mrcal, with the covariance of all its parameters computed at its solution (mrcal's own sigma)."""
+    import dataclasses  # noqa: PLC0415
+
+    import numpy as np  # noqa: PLC0415
+
+    from calib.covariance import covariance_at  # noqa: PLC0415
+    from calib.mrcal_ref import calibrate_mrcal  # noqa: PLC0415
+
+    result = calibrate_mrcal(observations, model)
+    try:
+        return dataclasses.replace(result, covariance=covariance_at(result, observations, sigma_rule="mrcal"))
+    except np.linalg.LinAlgError:
+        return result
 
 
 def _opencv_available() -> tuple[bool, str]:
@@ -71,9 +95,9 @@ def _opencv_available() -> tuple[bool, str]:
 
 #: name -> Calibrator. One line per calibrator.
 METHODS: dict[str, Calibrator] = {
-    "zhang": Calibrator("calib.registry:_zhang"),
-    "opencv": Calibrator("calib.registry:_opencv", "calib.registry:_opencv_available"),
-    "mrcal": Calibrator("calib.mrcal_ref:calibrate_mrcal", "calib.mrcal_ref:is_available"),
+    "zhang": Calibrator("calib.registry:_zhang", supports="calib.zhang.pipeline:SUPPORTS"),
+    "opencv": Calibrator("calib.registry:_opencv", "calib.registry:_opencv_available", "calib.opencv_ref:SUPPORTS"),
+    "mrcal": Calibrator("calib.registry:_mrcal", "calib.mrcal_ref:is_available", "calib.mrcal_ref:SUPPORTS"),
 }
 
 
@@ -101,19 +125,18 @@ def _status(entry: Calibrator):
     return True if ok else str(reason)
 
 
-def check_model(model: dict | None) -> dict:
-    """The model flags with defaults filled in; unknown keys or wrong types raise :class:`RegistryError`."""
-    model = dict(model or {})
-    unknown = sorted(set(model) - set(DEFAULT_MODEL))
-    if unknown:
-        raise RegistryError(f"model: unknown flag(s) {unknown}; the flags are {sorted(DEFAULT_MODEL)}")
-    full = {**DEFAULT_MODEL, **model}
-    for key in ("skew", "tangential", "fix_aspect", "fix_principal_point"):
-        if not isinstance(full[key], bool):
-            raise RegistryError(f"model.{key} must be true or false, got {full[key]!r}")
-    if isinstance(full["radial"], bool) or full["radial"] not in (0, 1, 2, 3):
-        raise RegistryError(f"model.radial must be 0, 1, 2 or 3, got {full['radial']!r}")
-    return full
+def check_model(model) -> Model:
+    """The validated :class:`calib.model.Model` of a dict of flags; unknown keys or wrong types raise :class:`RegistryError`."""
+    try:
+        return Model.from_dict(model)
+    except ModelError as exc:
+        raise RegistryError(str(exc)) from None
+
+
+def supports_of(method: str) -> Supports:
+    """What the calibrator ``method`` can estimate (every model when it does not say)."""
+    entry = METHODS[method]
+    return Supports() if entry.supports is None else _resolve(entry.supports)
 
 
 def calibrate_observations(method: str, observations: Observations, model: dict | None = None) -> CalibrationResult:
@@ -125,8 +148,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         A key of :data:`METHODS`, an entry point of ``zhangbench.calibrators``
         or ``cmd:PROGRAM {observations} {output}`` (:mod:`calib.plugins`).
     observations : Observations
-    model : dict, optional
-        Flags of :data:`calib.result.DEFAULT_MODEL`.
+    model : Model or dict, optional
+        The model flags (:class:`calib.model.Model`).
 
     Returns
     -------
@@ -136,6 +159,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     ------
     RegistryError
         Unknown method, unavailable calibrator, or a bad model.
+    calib.model.UnsupportedModel
+        A model the calibrator cannot estimate (its ``supports``).
     InputError
         Whatever the calibrator refuses (e.g. :class:`calib.zhang.CalibrationError`).
     """
@@ -147,6 +172,7 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         raise RegistryError(f"unknown calibration method {method!r}; known: {', '.join(METHODS)}, installed "
                             f"zhangbench.calibrators entry points, or cmd:'PROGRAM {{observations}} {{output}}'")
     full = check_model(model)
+    supports_of(method).check(full, method)
     entry = METHODS[method]
     if entry.available is not None:
         status = _status(entry)

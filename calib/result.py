@@ -8,8 +8,11 @@ Format, from ``../shared/DESIGN.md``::
 
 plus ``"message"`` (why it stopped) and ``"cost_history"`` where the
 calibrator has them, ``"dataset"`` (``{"spec_hash"}`` of the dataset the
-observations came from, when known) and ``"suspect_views"`` (views whose RMS
-is far above the others', :func:`suspect_views`). Reading refuses
+observations came from, when known), ``"suspect_views"`` (views whose RMS
+is far above the others', :func:`suspect_views`) and ``"covariance"``: the
+covariance of the intrinsics and of every pose
+(:class:`calib.covariance.ParameterCovariance`, what ``zhangbench
+uncertainty`` propagates to pixels), where there is one. Reading refuses
 non-finite numbers and a result without views.
 """
 
@@ -25,20 +28,16 @@ import numpy as np
 
 from scenes.errors import InputError
 
+from calib.covariance import CovarianceFileError, ParameterCovariance
+from calib.model import Model, ModelError
 from scenes.camera import Camera, CameraError
 from scenes.io import read_json, write_json
 from scenes.spec import check_dataset_record
 
 FORMAT = "zhangbench.calibration/1"
 
-#: The model flags, with their defaults (OpenCV's default model).
-DEFAULT_MODEL = {
-    "skew": False,
-    "radial": 3,
-    "tangential": True,
-    "fix_aspect": False,
-    "fix_principal_point": False,
-}
+#: The model flags with their defaults (OpenCV's default model), as a plain dict: ``Model().to_dict()``.
+DEFAULT_MODEL = Model().to_dict()
 
 
 class CalibrationFileError(InputError):
@@ -89,8 +88,8 @@ class CalibrationResult:
     ----------
     method : str
         ``"zhang"``, ``"opencv"``, ``"mrcal"`` or a user's name.
-    model : dict
-        The model flags (:data:`DEFAULT_MODEL` keys).
+    model : Model
+        The model flags (:class:`calib.model.Model`; a dict of flags is turned into one).
     camera : Camera
         Estimated intrinsics and distortion.
     rms : float, pixels
@@ -113,6 +112,9 @@ class CalibrationResult:
         Intermediate stages for people who learn from them (calibrator specific).
     dataset : dict or None
         ``{"spec_hash"}`` of the dataset the observations came from (:func:`scenes.spec.dataset_record`).
+    covariance : ParameterCovariance or None
+        Covariance of the intrinsics and of every view's pose, where the
+        calibrator gives one (:mod:`calib.covariance`).
     """
 
     method: str
@@ -130,6 +132,10 @@ class CalibrationResult:
     cost_history: list = dataclasses.field(default_factory=list)
     stages: dict = dataclasses.field(default_factory=dict)
     dataset: dict | None = None
+    covariance: ParameterCovariance | None = None
+
+    def __post_init__(self) -> None:
+        self.model = Model.from_dict(self.model)
 
     @property
     def suspect_views(self) -> list[dict]:
@@ -150,7 +156,7 @@ class CalibrationResult:
         obj = {
             "format": FORMAT,
             "method": self.method,
-            "model": dict(self.model),
+            "model": self.model.to_dict(),
             "camera": self.camera.to_json(),
             "rms_px": float(self.rms),
             "views": [
@@ -167,6 +173,7 @@ class CalibrationResult:
             "converged": bool(self.converged),
             "message": self.message,
             "cost_history": [float(c) for c in self.cost_history],
+            **({"covariance": self.covariance.to_json()} if self.covariance is not None else {}),
         }
         suspects = self.suspect_views
         if suspects:
@@ -218,9 +225,19 @@ class CalibrationResult:
             dataset = check_dataset_record(obj.get("dataset"), where)
         except InputError as exc:
             raise CalibrationFileError(str(exc)) from None
+        try:
+            model = Model.from_dict(obj.get("model", {}), where=f"{where}: model")
+        except ModelError as exc:
+            raise CalibrationFileError(str(exc)) from None
+        covariance = None
+        if obj.get("covariance") is not None:
+            try:
+                covariance = ParameterCovariance.from_json(obj["covariance"], len(names), where=f"{where}: covariance")
+            except CovarianceFileError as exc:
+                raise CalibrationFileError(str(exc)) from None
         return cls(
             method=str(obj["method"]),
-            model={**DEFAULT_MODEL, **obj.get("model", {})},
+            model=model,
             camera=camera,
             rms=rms,
             view_names=names,
@@ -233,6 +250,7 @@ class CalibrationResult:
             message=str(obj.get("message", "")),
             cost_history=history,
             dataset=dataset,
+            covariance=covariance,
         )
 
 
