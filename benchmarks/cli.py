@@ -24,6 +24,7 @@ COMMANDS = {
     "study": ("benchmarks.study_cli", "run a study: factors x seeded trials -> results/"),
     "regress": ("benchmarks.regress", "rerun the baseline study, fail on accuracy regressions"),
     "demo": ("benchmarks.demo", "render, detect, calibrate with every calibrator, compare"),
+    "explain": ("benchmarks.lessons.cli", "Zhang's method stage by stage on your numbers; the degeneracy gallery"),
 }
 
 

@@ -162,8 +162,11 @@ def min_views(skew: bool, principal_point_known: bool, aspect: float | None) -> 
     return max(1, -(-(m - 1) // 2))
 
 
-def intrinsics_from_b(b: np.ndarray):
-    """Zhang's Appendix B: ``(fx, fy, skew, cx, cy)`` from ``b``, or ``None`` if B is not positive definite."""
+def intrinsics_from_b(b: np.ndarray, *, with_lambda: bool = False):
+    """Zhang's Appendix B: ``(fx, fy, skew, cx, cy)`` from ``b``, or ``None`` if B is not positive definite.
+
+    With ``with_lambda``, ``(fx, fy, skew, cx, cy, lambda)``: also the scale of ``B = lambda K^-T K^-1``.
+    """
     B11, B12, B22, B13, B23, B33 = b
     den = B11 * B22 - B12 * B12
     if not (B11 > 0 and den > 0):
@@ -176,6 +179,8 @@ def intrinsics_from_b(b: np.ndarray):
     beta = np.sqrt(lam * B11 / den)
     gamma = -B12 * alpha * alpha * beta / lam
     u0 = gamma * v0 / beta - B13 * alpha * alpha / lam
+    if with_lambda:
+        return alpha, beta, gamma, u0, v0, lam
     return alpha, beta, gamma, u0, v0
 
 

@@ -27,7 +27,7 @@ def nearest_rotation(Q: np.ndarray) -> np.ndarray:
     return U @ Wt
 
 
-def poses_from_homographies(K: np.ndarray, H: np.ndarray):
+def poses_from_homographies(K: np.ndarray, H: np.ndarray, *, return_unorthonormal: bool = False):
     """Board-to-camera pose of every view from the intrinsics and its homography.
 
     Parameters
@@ -35,6 +35,9 @@ def poses_from_homographies(K: np.ndarray, H: np.ndarray):
     K : (3, 3) ndarray, pixels
     H : (V, 3, 3) ndarray
         Board -> pixel homographies.
+    return_unorthonormal : bool
+        Also return ``Q = [r1 r2 r1 x r2]`` of each view, before the nearest
+        rotation (for teaching: how far from a rotation the noise left it).
 
     Returns
     -------
@@ -42,6 +45,8 @@ def poses_from_homographies(K: np.ndarray, H: np.ndarray):
     rvecs : (V, 3) ndarray, radians
     t_cam_board : (V, 3) ndarray
         In the unit of the board points.
+    Q : (V, 3, 3) ndarray
+        Only with ``return_unorthonormal``.
     """
     A = np.linalg.solve(K, H)  # K^-1 H, (V, 3, 3)
     lam = 1.0 / np.linalg.norm(A[:, :, 0], axis=1)
@@ -54,6 +59,8 @@ def poses_from_homographies(K: np.ndarray, H: np.ndarray):
     Q[:, :, 1] = r2
     Q[:, :, 2] = np.einsum("ijk,vj,vk->vi", LEVI_CIVITA, r1, r2)  # r1 x r2
     R = nearest_rotation(Q)
+    if return_unorthonormal:
+        return R, rotation_vectors(R), t, Q
     return R, rotation_vectors(R), t
 
 

@@ -1,0 +1,226 @@
+"""The walk-through of :func:`benchmarks.lessons.walk.walk` as text, in one language of the catalogue.
+
+:func:`sections` turns the numbers into sections (a title, the equations it
+cites, a sentence, then paragraphs and preformatted blocks); :func:`render`
+prints them for a terminal, :mod:`benchmarks.lessons.lesson` as Markdown and
+HTML. Numbers are formatted here, once, the same way for every language.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from benchmarks.lessons.messages import Messages
+
+VALUE_NAMES = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
+
+
+def num(x) -> str:
+    """One number, as every output prints it (10 significant digits)."""
+    if x is None:
+        return "-"
+    x = float(x)
+    if not math.isfinite(x):
+        return "inf" if x > 0 else ("-inf" if x < 0 else "nan")
+    return f"{x:.10g}"
+
+
+def matrix(M, indent: str = "  ") -> list[str]:
+    """A matrix (or a vector, as one row) as aligned lines."""
+    M = np.atleast_2d(np.asarray(M, float))
+    cells = [[num(v) for v in row] for row in M]
+    width = max(len(c) for row in cells for c in row)
+    return [indent + "[" + "  ".join(c.rjust(width) for c in row) + "]" for row in cells]
+
+
+@dataclasses.dataclass
+class Section:
+    """One stage: ``blocks`` are ``("para", str)`` or ``("pre", [lines])``."""
+
+    title: str
+    cite: str = ""
+    text: str = ""
+    blocks: list = dataclasses.field(default_factory=list)
+    key: str = ""
+
+    def para(self, s: str) -> None:
+        self.blocks.append(("para", s))
+
+    def pre(self, lines) -> None:
+        self.blocks.append(("pre", list(lines)))
+
+
+def _table(names, rows, header) -> list[str]:
+    """Rows of (name, *cells) as aligned columns."""
+    out = [[""] + list(header)] + [[n] + list(r) for n, r in zip(names, rows)]
+    widths = [max(len(str(r[i])) for r in out) for i in range(len(out[0]))]
+    return ["  " + "  ".join(str(c).rjust(w) if j else str(c).ljust(w) for j, (c, w) in enumerate(zip(r, widths)))
+            for r in out]
+
+
+def _values_table(T, values: dict, names, truth=None, error=None, stddev=None, fixed_ok=False) -> list[str]:
+    header = [T("col_value")]
+    if stddev is not None:
+        header.append(T("col_stddev"))
+    if truth is not None:
+        header += [T("col_truth"), T("col_error")]
+    rows = []
+    for n in names:
+        r = [num(values.get(n))]
+        if stddev is not None:
+            r.append(num(stddev[n]) if n in stddev else T("fixed"))
+        if truth is not None:
+            r += [num(truth.get(n)), num((error or {}).get(n))]
+        rows.append(r)
+    return _table(names, rows, header)
+
+
+def _refusal(T, sec: Section, refused: dict) -> None:
+    sec.para(T("reason", reason=T(f"reason_{refused['reason']}")))
+    sec.para(T("detail", message=refused["message"]))
+
+
+def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
+    """The walk-through as sections in ``lang``."""
+    T = Messages(lang)
+    st = walked["stages"]
+    view = walked["view"]
+    model = ", ".join(f"{k}={v}" for k, v in walked["model"].items())
+    head = Section(T("title", source=source or "-"), key="head")
+    head.para(T("input", n_views=walked["n_views"], n_points=walked["n_points"], width=walked["image_size"][0],
+                height=walked["image_size"][1], model=model))
+    hom = st["homographies"]
+    has_truth = "truth" in hom[0]
+    if has_truth or "truth" in st.get("closed_form", {}):
+        head.para(T("truth_known"))
+    head.para(T("view_chosen", view=view))
+    out = [head]
+
+    # 1
+    s = Section(T("s1_title"), T("s1_cite"), T("s1_text"), key="homographies")
+    hv = next(h for h in hom if h["view"] == view)
+    s.para(T("s1_norm", view=view))
+    s.pre(["T_board ="] + matrix(hv["T_board"]) + ["T_image ="] + matrix(hv["T_image"]))
+    s.para(T("s1_sv", view=view))
+    s.pre(matrix(hv["dlt_singular_values"]))
+    s.para(T("s1_H", view=view))
+    s.pre(matrix(hv["H"]))
+    if "truth" in hv:
+        s.para(T("s1_H_truth"))
+        s.pre(matrix(hv["truth"]["H"]))
+        s.para(T("s1_H_err", err=num(hv["error"]["H_rel"])))
+    s.para(T("s1_rms", view=view, rms_dlt=num(hv["rms_dlt_px"]), rms=num(hv["rms_px"])))
+    s.para(T("s1_all"))
+    s.pre(_table([h["view"] for h in hom], [[num(h["rms_dlt_px"]), num(h["rms_px"])] for h in hom],
+                 ["DLT", "H"]))
+    s.para(T("seed_typo"))
+    out.append(s)
+
+    # 2
+    c = st["closed_form"]
+    s = Section(T("s2_title"), T("s2_cite"), T("s2_text"), key="closed_form")
+    if "N" in c:
+        s.para(T("s2_N"))
+        s.pre(matrix(c["N"]))
+    s.para(T("s2_rows", view=view))
+    s.pre(["v_12        ="] + matrix(c["v12"]) + ["v_11 - v_22 ="] + matrix(c["v11_minus_v22"]))
+    s.para(T("s2_V", rows=len(c["V"])))
+    s.pre(matrix(c["V"]))
+    s.para(T("s2_sv"))
+    s.pre(matrix(c["V_singular_values"]))
+    s.para(T("s2_unknowns", unknowns=", ".join(c["unknowns"])))
+    s.pre(matrix(c["VP_singular_values"]))
+    s.para(T("s2_cond", cond=num(c["condition_number"]), smallest=num(c["VP_singular_values"][-1])))
+    if "refused" in c:
+        s.para(T("s2_refused"))
+        _refusal(T, s, c["refused"])
+        out.append(s)
+        return out
+    s.para(T("s2_b"))
+    s.pre(_table(["B11", "B12", "B22", "B13", "B23", "B33"], [[num(v)] for v in c["b"]], [T("col_value")]))
+    s.para(T("s2_B"))
+    s.pre(matrix(c["B"]))
+    ab = c["appendix_b"]
+    s.para(T("s2_appB"))
+    s.pre([
+        f"  v0     = (B12 B13 - B11 B23) / (B11 B22 - B12^2)       = {num(ab['v0'])}",
+        f"  lambda = B33 - (B13^2 + v0 (B12 B13 - B11 B23)) / B11 = {num(ab['lambda'])}",
+        f"  alpha  = sqrt(lambda / B11)                          = {num(ab['alpha'])}",
+        f"  beta   = sqrt(lambda B11 / (B11 B22 - B12^2))        = {num(ab['beta'])}",
+        f"  gamma  = -B12 alpha^2 beta / lambda                  = {num(ab['gamma'])}",
+        f"  u0     = gamma v0 / beta - B13 alpha^2 / lambda      = {num(ab['u0'])}",
+    ])
+    s.para(T("s2_back"))
+    s.pre(_values_table(T, c, ("fx", "fy", "cx", "cy", "skew"), c.get("truth"), c.get("error")))
+    s.para(T("s2_rms", rms=num(c.get("rms_px"))))
+    if "proj_rms_px" in c:
+        s.para(T("s2_proj", proj=num(c["proj_rms_px"])))
+    out.append(s)
+
+    # 3
+    ext = st["extrinsics"]
+    s = Section(T("s3_title"), T("s3_cite"), T("s3_text"), key="extrinsics")
+    ev = next(e for e in ext if e["view"] == view)
+    s.para(T("s3_Q", view=view))
+    s.pre(["Q ="] + matrix(ev["Q"]) + ["R ="] + matrix(ev["R"]))
+    s.para(T("s3_table"))
+    s.pre(_table([e["view"] for e in ext],
+                 [[num(e["orthonormality_error"]), num(e["orthonormality_error_after"]),
+                   " ".join(num(v) for v in e["rvec"]), " ".join(num(v) for v in e["tvec"])] for e in ext],
+                 ["|Q^T Q - I|", "|R^T R - I|", "rvec", "t"]))
+    if "error" in ext[0]:
+        s.para(T("s3_truth"))
+        s.pre(_table([e["view"] for e in ext],
+                     [[num(e["error"]["rotation_deg"]), num(e["error"]["translation"])] for e in ext],
+                     ["deg", "|dt|"]))
+    out.append(s)
+
+    # 4
+    d = st["distortion_init"]
+    s = Section(T("s4_title"), T("s4_cite"), T("s4_text"), key="distortion_init")
+    s.pre(_values_table(T, d, ("k1", "k2"), d.get("truth"), d.get("error")))
+    s.para(T("s4_rms", rms=num(d["rms_px"])))
+    if "proj_rms_px" in d:
+        s.para(T("s4_proj", proj=num(d["proj_rms_px"])))
+    out.append(s)
+
+    # 5
+    s = Section(T("s5_title"), T("s5_cite"), T("s5_text"), key="refined")
+    r = st.get("refined")
+    if r is None:
+        s.para(T("s5_refused"))
+        _refusal(T, s, walked["refused"])
+        out.append(s)
+        return out
+    s.para(T("s5_cost"))
+    s.pre([f"  {i:3d}  {num(cst)}" for i, cst in enumerate(r["cost_history"])])
+    s.para(T("s5_stop", iterations=r["iterations"], status=T("converged") if r["converged"] else T("not_converged"),
+             message=r["message"]))
+    s.para(T("s5_final"))
+    s.pre(_values_table(T, r, VALUE_NAMES, r.get("truth"), r.get("error"), stddev=r["stddev"]))
+    s.para(T("s5_rms", rms=num(r["rms_px"])))
+    if "proj_rms_px" in r:
+        s.para(T("s5_true", rms_true=num(r.get("rms_true_px")), proj=num(r["proj_rms_px"]),
+                 pmax=num(r["proj_max_px"])))
+    s.para(T("agree", agree=T("yes") if walked.get("pipeline_agrees") else T("no")))
+    out.append(s)
+    return out
+
+
+def render(secs: list[Section]) -> str:
+    """Sections as terminal text."""
+    lines = []
+    for s in secs:
+        lines.append(s.title)
+        lines.append("=" * min(78, max(len(s.title), 8)))
+        if s.cite:
+            lines.append(s.cite)
+        if s.text:
+            lines.append(s.text)
+        for kind, body in s.blocks:
+            lines.extend(body if kind == "pre" else [body])
+        lines.append("")
+    return "\n".join(lines)
