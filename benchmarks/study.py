@@ -10,10 +10,15 @@ A study spec is a TOML file (``benchmarks/studies/*.toml``)::
     calibrators = ["zhang", "opencv", "mrcal"]
     detectors = ["oracle"]           # "oracle" (true corners + noise, no rendering), "sb", "classic"
     oracle_sigma_px = 0.2            # oracle corner noise when it is not swept, pixels
-    truth = "spec"                   # "spec": poses from the dataset spec; "zhang1999": the paper's planes
+    truth = "spec"                   # "spec": poses from the dataset spec; "zhang1999": the paper's planes;
+                                     # "degenerate": a case of the degeneracy gallery (factor "case")
 
     [model]                          # calibration model flags (calib.result.DEFAULT_MODEL)
     skew = false
+
+    [[cell_model]]                   # per-cell model overrides: cells whose factors match "when"
+    when = { views = 2 }             # calibrate with [model] updated by "model" (later entries win)
+    model = { skew = false }
 
     [overrides]                      # fixed changes to the base spec, same keys as a dataset spec
     poses = { views = 20 }
@@ -39,6 +44,9 @@ Factors (each value is checked by building the cell's dataset spec):
     Multiplies the base camera's ``dist`` (0 = no distortion).
 ``plane_angle_deg``
     ``truth = "zhang1999"`` only: the angle of the three planes to the image plane.
+``case``
+    ``truth = "degenerate"`` only: a case name of :mod:`benchmarks.lessons.degenerate`
+    (its poses and its noise; the base spec is not used for the views).
 ``read_noise_e``, ``exposure``, ``full_well_e``, ``spp``
     Shorthands for ``sensor.*`` and ``render.spp``.
 ``<section>.<key>``
@@ -72,19 +80,20 @@ from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
 STUDIES = Path(__file__).resolve().parent / "studies"
 DETECTORS = ("oracle", "sb", "classic")
 KNOWN_CALIBRATORS = ("zhang", "opencv", "mrcal")
-TRUTHS = ("spec", "zhang1999")
+TRUTHS = ("spec", "zhang1999", "degenerate")
 SHORTHANDS = {
     "read_noise_e": ("sensor", "read_noise_e"),
     "exposure": ("sensor", "exposure"),
     "full_well_e": ("sensor", "full_well_e"),
     "spp": ("render", "spp"),
 }
-NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distortion_scale", "plane_angle_deg") + tuple(
+NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distortion_scale", "plane_angle_deg",
+                 "case") + tuple(
     SHORTHANDS
 )
 TOP_KEYS = {
     "name", "description", "base", "seed", "trials", "calibrators", "detectors", "oracle_sigma_px",
-    "truth", "model", "overrides", "factors", "plot", "field_cols",
+    "truth", "model", "overrides", "factors", "plot", "field_cols", "cell_model",
 }
 DEFAULT_METRICS = ("proj_rms_px", "proj_aligned_rms_px", "abs_fx_err", "abs_cx_err", "rot_err_deg", "rms_true_px")
 
@@ -160,6 +169,15 @@ class Study:
     plot: dict
     field_cols: int
     raw: dict
+    cell_model: tuple = ()
+
+    def model_for(self, cell: dict) -> dict:
+        """The model flags of one cell: ``[model]`` updated by every ``[[cell_model]]`` whose ``when`` matches."""
+        model = dict(self.model)
+        for entry in self.cell_model:
+            if all(cell.get(k) == v for k, v in entry["when"].items()):
+                model.update(entry["model"])
+        return model
 
     def content_hash(self) -> str:
         """SHA-256 of what decides the trials: a results store belongs to exactly one of these.
@@ -223,7 +241,7 @@ class Study:
                             truth=self.truth,
                             plane_angle_deg=None if angle is None else float(angle),
                             calibrators=tuple(self.calibrators),
-                            model=dict(self.model),
+                            model=self.model_for(cell),
                             field_cols=self.field_cols,
                         )
                     )
@@ -307,6 +325,9 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     truth = data.get("truth", "spec")
     if truth not in TRUTHS:
         raise StudyError(f"{where}: 'truth' must be one of {list(TRUTHS)}, got {truth!r}")
+    if truth == "degenerate" and (detectors != ["oracle"] or "case" not in data.get("factors", {})):
+        raise StudyError(f"{where}: truth = 'degenerate' needs detectors = ['oracle'] and a factor 'case' "
+                         "(the gallery's oracle corners)")
     if truth == "zhang1999" and detectors != ["oracle"]:
         raise StudyError(f"{where}: truth = 'zhang1999' has no images; 'detectors' must be ['oracle'], got {detectors}")
 
@@ -320,6 +341,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         if type(v) is not type(DEFAULT_MODEL[k]):
             raise StudyError(f"{where}: model.{k} must be a {type(DEFAULT_MODEL[k]).__name__}, got {v!r}")
     model = {**DEFAULT_MODEL, **model}
+    cell_model = _cell_models(data.get("cell_model", []), where, data.get("factors", {}))
 
     overrides = data.get("overrides", {})
     if not isinstance(overrides, dict):
@@ -364,6 +386,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         plot=plot,
         field_cols=field_cols,
         raw=data,
+        cell_model=cell_model,
     )
     # Build every cell's dataset spec now, so a bad value fails before any trial runs.
     study.base_spec()
@@ -389,6 +412,14 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
         for v in values:
             if not _is_number(v) or not 0 <= v < 90:
                 raise StudyError(f"{where}: {key}: {v!r} is not an angle in [0, 90) degrees")
+    elif name == "case":
+        if truth != "degenerate":
+            raise StudyError(f"{where}: {key} needs truth = 'degenerate'")
+        from benchmarks.lessons.degenerate import case_names  # noqa: PLC0415
+
+        bad = [v for v in values if v not in case_names()]
+        if bad:
+            raise StudyError(f"{where}: {key}: {bad[0]!r} is not a degeneracy case (cases: {', '.join(case_names())})")
     elif name == "views":
         for v in values:
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -415,7 +446,7 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
 
 def _apply_factor(d: dict, name: str, value: Any) -> None:
     """Set one factor's value in a spec dict (``DatasetSpec.to_dict()`` layout)."""
-    if name in ("oracle_sigma_px", "plane_angle_deg"):
+    if name in ("oracle_sigma_px", "plane_angle_deg", "case"):
         return
     if name == "views":
         d["poses"]["views"] = value
@@ -464,6 +495,30 @@ def _merge(dst: dict, src: dict) -> None:
             _merge(dst[k], v)
         else:
             dst[k] = v
+
+
+def _cell_models(entries: Any, where: str, factors: dict) -> tuple:
+    """Validate ``[[cell_model]]``: each ``{when = {factor = value}, model = {flag = value}}``."""
+    if not isinstance(entries, list):
+        raise StudyError(f"{where}: cell_model must be an array of tables [[cell_model]], got {entries!r}")
+    out = []
+    for i, e in enumerate(entries):
+        w = f"{where}: cell_model[{i}]"
+        if not isinstance(e, dict) or sorted(e) != ["model", "when"]:
+            raise StudyError(f"{w}: needs exactly 'when' (factor values) and 'model' (flags), got {e!r}")
+        if not isinstance(e["when"], dict) or not e["when"]:
+            raise StudyError(f"{w}: 'when' must be a non-empty table of factor values")
+        for k, v in e["when"].items():
+            if k not in factors or v not in factors[k]:
+                raise StudyError(f"{w}: when.{k} = {v!r} matches no cell (factors: {factors})")
+        if not isinstance(e["model"], dict):
+            raise StudyError(f"{w}: 'model' must be a table of model flags")
+        for k, v in e["model"].items():
+            if k not in DEFAULT_MODEL or type(v) is not type(DEFAULT_MODEL[k]):
+                raise StudyError(f"{w}: model.{k} = {v!r} is not a model flag of the right type "
+                                 f"(flags: {', '.join(DEFAULT_MODEL)})")
+        out.append({"when": dict(e["when"]), "model": dict(e["model"])})
+    return tuple(out)
 
 
 def _is_number(v: Any) -> bool:

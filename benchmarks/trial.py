@@ -43,6 +43,12 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
     from scenes.spec import parse_spec, rng_for  # noqa: PLC0415
 
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
+    if trial.truth == "degenerate":  # a case of the degeneracy gallery: its own poses and noise
+        from benchmarks.lessons import degenerate  # noqa: PLC0415
+
+        name = trial.factors["case"]
+        truth = degenerate.case_truth(name, rng_for(trial.seed, "degenerate", name))
+        return truth, degenerate.observations(truth, degenerate.get_case(name).sigma_px, rng_for(trial.seed, "oracle"))
     if trial.detector == "oracle":
         if trial.truth == "zhang1999":
             from benchmarks.zhang1999 import paper_ground_truth  # noqa: PLC0415

@@ -145,21 +145,31 @@ EN = {
              "singular values {sv}.",
     "deg_J_dir": "Weakest direction of J^T J (intrinsic part, largest first): {direction} ({share} of the "
                  "direction lies in the intrinsics).",
+    "deg_J_second": "Next weakest intrinsic direction: {direction}.",
+    "deg_J_edge": "The direction the projection at the image's edges depends on most, per unit of "
+                  "information: {direction}.",
+    "deg_J_null": "Dimension of the intrinsics' null space (poses eliminated): {dim}.",
+    "deg_bias": "Share of the systematic bias that the parameters absorb (its part in the span of J): {share}; "
+                "what is absorbed never shows in the residuals.",
     "deg_verdict": "Unobservable (or nearly so): {names}.",
-    "deg_sweep_row": "noise {sigma} px: reported RMS {rms} px, projection error RMS {proj} px, fx error {fx_err} px",
+    "deg_verdict_edge": "The projection at the edges is least determined along: {names}.",
+    "deg_bias_dir": "The intrinsics that absorb it (normalised, largest first): {direction}.",
+    "deg_sweep_row": "noise {sigma} px, bias {bias} px: reported RMS {rms} px, projection error RMS {proj} px, fx error {fx_err} px",
     "case_one_view": "One view: two equations on B, far too few.",
     "case_two_views_skew": "Two views with the skew estimated: four equations for the five unknowns of K.",
     "case_fronto_parallel": "Boards nearly parallel to the image: the closed form's B is not positive definite "
                             "or V is rank deficient; OpenCV may still return a focal length off by percent "
                             "without a warning.",
-    "case_one_axis": "All boards tilted about one axis (the image's vertical axis): the focal length along "
-                     "the other axis is not determined.",
+    "case_one_axis": "All boards tilted by the same angle about one axis (the image's vertical axis): fx and fy "
+                     "trade against each other, only one combination of the focal lengths is determined.",
     "case_centre_only": "Boards only near the image centre: the distortion is extrapolated to the edges, "
                         "where the projection error grows although the reported RMS is small.",
     "case_far_small": "One small board far away: the principal point trades against the focal length and "
                       "the pose.",
-    "case_noise_growing": "Noise growing: the error grows with it while the reported RMS follows only the noise: "
-                          "the reprojection RMS is not the accuracy.",
+    "case_noise_growing": "Noise and bias growing: white noise raises the error and the reported RMS together, "
+                          "but a smooth systematic bias (every board's corners pulled toward its centre, as a "
+                          "wrong square size or a biased detector on blurred images does) raises the error while "
+                          "the reported RMS hardly moves: the reprojection RMS is not the accuracy.",
 }
 
 ZH = {
@@ -269,15 +279,23 @@ ZH = {
     "deg_V_dir": "V 在 b 中的零空间方向:{direction}。",
     "deg_J": "真值处的 J^T J({cols} 个参数,列已归一化):秩 {rank} / {cols};最小的奇异值 {sv}。",
     "deg_J_dir": "J^T J 最弱的方向(内参部分,由大到小):{direction}(该方向有 {share} 落在内参上)。",
+    "deg_J_second": "次弱的内参方向:{direction}。",
+    "deg_J_edge": "单位信息下,图像边缘处的投影最依赖的方向:{direction}。",
+    "deg_J_null": "内参零空间的维数(已消去位姿):{dim}。",
+    "deg_bias": "系统偏差中被参数吸收的比例(落在 J 的列空间中的部分):{share};被吸收的部分永远不会出现在残差里。",
     "deg_verdict": "不可观(或近乎不可观):{names}。",
-    "deg_sweep_row": "噪声 {sigma} 像素:报告的均方根 {rms} 像素,投影误差均方根 {proj} 像素,fx 误差 {fx_err} 像素",
+    "deg_verdict_edge": "边缘处的投影最不确定的方向:{names}。",
+    "deg_bias_dir": "吸收它的内参(已归一化,由大到小):{direction}。",
+    "deg_sweep_row": "噪声 {sigma} 像素,偏差 {bias} 像素:报告的均方根 {rms} 像素,投影误差均方根 {proj} 像素,fx 误差 {fx_err} 像素",
     "case_one_view": "只有一个视图:关于 B 只有两个方程,远远不够。",
     "case_two_views_skew": "两个视图且估计倾斜参数:K 的五个未知量只有四个方程。",
     "case_fronto_parallel": "标定板几乎平行于图像:闭式解的 B 不正定或 V 秩亏;OpenCV 仍可能不加提示地给出偏差达百分之几的焦距。",
-    "case_one_axis": "所有标定板都绕同一根轴(图像的竖直轴)倾斜:另一方向的焦距无法确定。",
+    "case_one_axis": "所有标定板都绕同一根轴(图像的竖直轴)倾斜同样的角度:fx 与 fy 互相替代,两个焦距只能确定一个组合。",
     "case_centre_only": "标定板只在图像中心附近:畸变被外推到边缘,那里的投影误差变大,而报告的均方根仍很小。",
     "case_far_small": "一块又远又小的标定板:主点与焦距、位姿互相替代。",
-    "case_noise_growing": "噪声逐渐增大:误差随之增大,而报告的均方根只反映噪声:重投影均方根并不是精度。",
+    "case_noise_growing": "噪声与偏差逐渐增大:白噪声使误差与报告的均方根一起增大;而平滑的系统偏差(每块标定板的角点都被拉向"
+                          "其中心,方格尺寸有误或模糊图像上有偏的检测器就会这样)使误差增大,报告的均方根却几乎不变:"
+                          "重投影均方根并不是精度。",
 }
 
 CATALOGUE = {"en": EN, "zh": ZH}

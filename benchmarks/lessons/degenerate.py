@@ -1,0 +1,403 @@
+"""The degeneracy gallery: small datasets that each show one classic way calibration fails.
+
+``zhangbench explain --degenerate`` lists the cases, ``--degenerate CASE``
+runs one: it builds the case's ground truth (oracle corners: rendering would
+add nothing to these failures), runs zhang, opencv and mrcal
+(:mod:`calib.registry`) on the same observations, scores them against the
+truth (:func:`benchmarks.score.score_calibration`) and explains the outcome by
+``V`` and ``J^T J`` (:mod:`benchmarks.lessons.observability`): rank, smallest
+singular values, and the weakest direction named in parameters.
+
+Every case is a function of a seeded generator (:func:`case_truth`), so the
+study ``benchmarks/studies/degeneracy.toml`` runs the same cases as Monte
+Carlo trials (``truth = "degenerate"``, factor ``case``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+
+import numpy as np
+
+from scenes.camera import Camera, project
+from scenes.rotation import matrix_to_rvec, rvec_to_matrix
+from scenes.target import Chessboard
+from scenes.truth import GroundTruth, ViewTruth, view_name
+
+#: The gallery's camera: VGA, a little anisotropic, no distortion unless a case needs it.
+CAMERA = Camera((640, 480), 610.0, 600.0, 321.3, 238.7, 0.0, (0.0, 0.0, 0.0, 0.0, 0.0))
+#: A lens with strong barrel distortion (the boards-near-the-centre case).
+DISTORTED = dataclasses.replace(CAMERA, dist=(-0.32, 0.13, 0.0, 0.0, -0.02))
+BOARD = Chessboard(9, 6, 0.03)
+PINHOLE = {"skew": False, "radial": 0, "tangential": False, "fix_aspect": False, "fix_principal_point": False}
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One degeneracy case.
+
+    Attributes
+    ----------
+    name : str
+    model : dict
+        The model flags every calibrator is asked for.
+    sigma_px : float
+        Oracle noise per coordinate, pixels.
+    expect : str
+        ``"refusal"`` (zhang must refuse) or ``"silent"`` (a calibrator returns a large
+        error with a small reported RMS).
+    unobservable : tuple of str
+        Parameters the explanation must name (at least one of them in the direction of ``explained_by``).
+    explained_by : str
+        ``"null"``: the intrinsics' null space or weakest direction of ``J^T J`` (poses eliminated);
+        ``"edge"``: the direction the projection at the image's edges depends on most per unit of
+        information; ``"bias"``: the parameters that absorb a systematic bias.
+    """
+
+    name: str
+    model: dict
+    sigma_px: float
+    expect: str
+    unobservable: tuple
+    explained_by: str = "null"
+
+
+def look(camera: Camera, board: Chessboard, axis_deg: float, tilt_deg: float, centre_frac=(0.5, 0.5),
+         depth_m: float = 0.6, spin_deg: float = 0.0):
+    """A board pose: spun by ``spin_deg`` in its plane, tilted ``tilt_deg`` about the in-image axis at ``axis_deg``
+    (0 = the image's u axis, 90 = its v axis), its centre on the ray of pixel ``centre_frac * (w, h)`` at ``depth_m``.
+
+    Returns
+    -------
+    rvec : (3,) ndarray, radians
+    tvec : (3,) ndarray, metres
+    """
+    a = math.radians(axis_deg)
+    R = rvec_to_matrix(np.array([math.cos(a), math.sin(a), 0.0]) * math.radians(tilt_deg)) @ \
+        rvec_to_matrix(np.array([0.0, 0.0, math.radians(spin_deg)]))
+    w, h = camera.image_size
+    u, v = centre_frac[0] * (w - 1), centre_frac[1] * (h - 1)
+    ray = np.array([(u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy, 1.0])
+    centre = board.object_points().mean(axis=0)
+    return matrix_to_rvec(R), ray * depth_m - R @ centre
+
+
+def _truth(camera: Camera, board: Chessboard, poses) -> GroundTruth:
+    obj = board.object_points()
+    w, h = camera.image_size
+    views = []
+    for i, (r, t) in enumerate(poses):
+        uv = project(obj, r, t, camera)
+        vis = (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+        views.append(ViewTruth(view_name(i), np.asarray(r, float), np.asarray(t, float), obj.copy(), uv, vis))
+    return GroundTruth(camera, board, views)
+
+
+def _jitter(rng, scale):
+    return rng.uniform(-scale, scale)
+
+
+def _one_view(rng):
+    return _truth(CAMERA, BOARD, [look(CAMERA, BOARD, 45 + _jitter(rng, 20), 30 + _jitter(rng, 5))])
+
+
+def _two_views(rng):
+    return _truth(CAMERA, BOARD, [look(CAMERA, BOARD, 0 + _jitter(rng, 10), 30, (0.45, 0.5)),
+                                  look(CAMERA, BOARD, 90 + _jitter(rng, 10), 30, (0.55, 0.5))])
+
+
+def _fronto(rng):
+    poses = []
+    for i in range(5):
+        poses.append(look(CAMERA, BOARD, rng.uniform(0, 360), rng.uniform(0.2, 0.8),
+                          (rng.uniform(0.4, 0.6), rng.uniform(0.4, 0.6)), rng.uniform(0.5, 0.7), rng.uniform(-30, 30)))
+    return _truth(CAMERA, BOARD, poses)
+
+
+#: The one-axis case's tilt: every board at +-35 degrees about the image's v axis.
+ONE_AXIS_TILT_DEG = 35.0
+
+
+def _one_axis(rng):
+    poses = []
+    for i in range(6):
+        tilt = (1 if i % 2 else -1) * ONE_AXIS_TILT_DEG
+        poses.append(look(CAMERA, BOARD, 90.0, tilt, (rng.uniform(0.4, 0.6), rng.uniform(0.4, 0.6)),
+                          rng.uniform(0.5, 0.7), rng.uniform(-20, 20)))
+    return _truth(CAMERA, BOARD, poses)
+
+
+SMALL = Chessboard(9, 6, 0.012)
+
+
+def _centre_only(rng):
+    poses = []
+    for i in range(10):
+        poses.append(look(DISTORTED, SMALL, rng.uniform(0, 360), rng.uniform(20, 40),
+                          (rng.uniform(0.45, 0.55), rng.uniform(0.45, 0.55)), 0.35, rng.uniform(-30, 30)))
+    return _truth(DISTORTED, SMALL, poses)
+
+
+def _far_small(rng):
+    poses = []
+    for i in range(6):
+        poses.append(look(CAMERA, BOARD, rng.uniform(0, 360), rng.uniform(20, 40),
+                          (rng.uniform(0.3, 0.7), rng.uniform(0.3, 0.7)), rng.uniform(3.5, 4.5), rng.uniform(-30, 30)))
+    return _truth(CAMERA, BOARD, poses)
+
+
+def _normal(rng, n=8, camera=CAMERA):
+    poses = []
+    for i in range(n):
+        poses.append(look(camera, BOARD, rng.uniform(0, 360), rng.uniform(20, 45),
+                          (rng.uniform(0.4, 0.6), rng.uniform(0.4, 0.6)), rng.uniform(0.55, 0.75), rng.uniform(-30, 30)))
+    return _truth(camera, BOARD, poses)
+
+
+CASES = {
+    "one_view": (Case("one_view", PINHOLE, 0.2, "refusal", ("fx", "fy", "cx", "cy")), _one_view),
+    "two_views_skew": (Case("two_views_skew", {**PINHOLE, "skew": True}, 0.2, "refusal", ("skew", "cx", "cy", "fx", "fy")),
+                       _two_views),
+    "fronto_parallel": (Case("fronto_parallel", PINHOLE, 0.2, "refusal", ("fx", "fy")), _fronto),
+    "one_axis": (Case("one_axis", PINHOLE, 0.2, "silent", ("fx", "fy")), _one_axis),
+    "centre_only": (Case("centre_only", {**PINHOLE, "radial": 3, "tangential": True}, 0.1, "silent",
+                         ("k1", "k2", "k3"), "edge"), _centre_only),
+    "far_small": (Case("far_small", PINHOLE, 0.2, "silent", ("fx", "fy", "cx", "cy")), _far_small),
+    "noise_growing": (Case("noise_growing", PINHOLE, 0.1, "silent", ("fx", "fy"), "bias"), _normal),
+}
+
+#: The noise_growing case's sweep: (white noise sigma px, blur bias px).
+NOISE_SWEEP = ((0.1, 0.0), (0.5, 0.0), (1.0, 0.0), (0.1, 0.5), (0.1, 1.0), (0.1, 2.0))
+
+
+def case_names() -> list[str]:
+    return list(CASES)
+
+
+def get_case(name: str) -> Case:
+    from scenes.errors import InputError  # noqa: PLC0415
+
+    if name not in CASES:
+        raise InputError(f"unknown degeneracy case {name!r}; the cases are {', '.join(CASES)}")
+    return CASES[name][0]
+
+
+def case_truth(name: str, rng: np.random.Generator) -> GroundTruth:
+    """The ground truth of case ``name`` (poses drawn from ``rng``)."""
+    get_case(name)
+    return CASES[name][1](rng)
+
+
+def blur_bias(truth: GroundTruth, bias_px: float) -> list[np.ndarray]:
+    """Displacements that a defocused, tilted board's detector makes, modelled: every corner moved by
+    ``bias_px`` towards its view's board centre in the image (the dark squares bleed into the light ones
+    more where the board is foreshortened). Smooth across the board, so the model can absorb most of it.
+    """
+    out = []
+    for v in truth.views:
+        uv = np.asarray(v.image_points, float)
+        d = uv.mean(axis=0) - uv
+        r = np.linalg.norm(d, axis=1, keepdims=True)
+        out.append(bias_px * d / np.maximum(r.max(), 1e-12))
+    return out
+
+
+def observations(truth: GroundTruth, sigma_px: float, rng: np.random.Generator, bias_px: float = 0.0):
+    """Oracle corners with noise (and the modelled blur bias) -> Observations."""
+    from calib.detect import oracle_observations  # noqa: PLC0415
+    from calib.observations import Observations, ViewObservation  # noqa: PLC0415
+
+    obs = oracle_observations(truth, sigma_px, rng)
+    if bias_px:
+        bias = blur_bias(truth, bias_px)
+        obs = Observations(obs.image_size, obs.detector + f"+blur_bias({bias_px:g}px)",
+                           [ViewObservation(v.name, v.object_points, v.image_points + b[np.asarray(t.visible)])
+                            for v, b, t in zip(obs.views, bias, truth.views)])
+    return obs
+
+
+def _edge_rms(camera: Camera, truth_camera: Camera, cols: int = 32) -> float:
+    from benchmarks.score import projection_field  # noqa: PLC0415
+
+    f = projection_field(camera, truth_camera, cols)
+    rows, c = f.grid_shape
+    edge = np.zeros(f.grid_shape, bool)
+    edge[0, :] = edge[-1, :] = edge[:, 0] = edge[:, -1] = True
+    n = f.norm_px.reshape(f.grid_shape)[edge & f.valid.reshape(f.grid_shape)]
+    return float(np.sqrt(np.mean(n * n))) if n.size else math.nan
+
+
+def run_calibrators(obs, truth: GroundTruth, model: dict, methods=("zhang", "opencv", "mrcal")) -> dict:
+    """Every calibrator on the observations: ``{method: {"status", "message"|"reason", metrics...}}``."""
+    from benchmarks.score import score_calibration  # noqa: PLC0415
+    from calib.registry import available_methods, calibrate_observations  # noqa: PLC0415
+    from scenes.errors import InputError  # noqa: PLC0415
+
+    avail = available_methods()
+    out = {}
+    for m in methods:
+        if avail.get(m) is not True:
+            out[m] = {"status": "unavailable", "reason": str(avail.get(m, "not registered"))}
+            continue
+        try:
+            res = calibrate_observations(m, obs, model)
+        except InputError as exc:
+            out[m] = {"status": "refused", "message": str(exc),
+                      "reason": getattr(exc, "reason", type(exc).__name__)}
+            continue
+        except Exception as exc:  # noqa: BLE001 - a reference that crashes is reported, the gallery goes on
+            out[m] = {"status": "refused", "message": f"{type(exc).__name__}: {exc}", "reason": "error"}
+            continue
+        s = score_calibration(res, truth, 32)
+        out[m] = {"status": "ok", "fx": res.camera.fx, "fy": res.camera.fy, "cx": res.camera.cx, "cy": res.camera.cy,
+                  "rms_px": float(res.rms), "rms_true_px": s["rms_true_px"], "proj_rms_px": s["proj_rms_px"],
+                  "edge_rms_px": _edge_rms(res.camera, truth.camera), "fx_rel_pct": s["fx_rel_pct"],
+                  "cx_err": s["cx_err"], "converged": bool(res.converged)}
+    return out
+
+
+def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal")) -> dict:
+    """Build, calibrate and explain one case.
+
+    Returns
+    -------
+    dict
+        ``case``, ``model``, ``views``, ``results`` (per method, see :func:`run_calibrators`),
+        ``V`` and ``J`` (:mod:`benchmarks.lessons.observability`, on the noise-free corners and at
+        the truth), ``unobservable`` (the names the weakest directions carry), and for
+        ``noise_growing`` the ``sweep`` rows.
+    """
+    from benchmarks.lessons import observability as obsv  # noqa: PLC0415
+    from scenes.spec import rng_for  # noqa: PLC0415
+
+    case = get_case(name)
+    truth = case_truth(name, rng_for(seed, "degenerate", name))
+    obs = observations(truth, case.sigma_px, rng_for(seed, "oracle"))
+    out = {"case": name, "model": case.model, "views": len(truth.views), "sigma_px": case.sigma_px,
+           "expect": case.expect, "results": run_calibrators(obs, truth, case.model, methods)}
+    vis = [np.asarray(v.visible) for v in truth.views]
+    obj = [np.asarray(v.object_points)[m] for v, m in zip(truth.views, vis)]
+    img = [np.asarray(v.image_points)[m] for v, m in zip(truth.views, vis)]
+    try:
+        out["V"] = obsv.v_analysis(obj, img, truth.camera.image_size, case.model)
+    except Exception as exc:  # noqa: BLE001 - e.g. a homography that does not exist: say so
+        out["V"] = {"error": str(exc)}
+    out["J"] = obsv.j_analysis(truth.camera, [v.rvec for v in truth.views], [v.tvec for v in truth.views], obj,
+                               case.model)
+    out["unobservable"] = out["J"]["unobservable"]
+    out["edge_names"] = out["J"]["edge_weakest"].names()
+    if name == "noise_growing":
+        rows = []
+        for sigma, bias in NOISE_SWEEP:
+            o = observations(truth, sigma, rng_for(seed, "oracle"), bias)
+            r = run_calibrators(o, truth, case.model, ("zhang",))["zhang"]
+            rows.append({"sigma_px": sigma, "bias_px": bias, **r})
+        out["sweep"] = rows
+        J = obsv.jacobian(truth.camera, [v.rvec for v in truth.views], [v.tvec for v in truth.views], obj,
+                          case.model)[0]
+        # how much of the modelled blur bias the parameters can absorb (its part in the span of J)
+        b = np.concatenate([np.concatenate([d[:, 0], d[:, 1]]) for d in
+                            [bb[m] for bb, m in zip(blur_bias(truth, 1.0), vis)]])
+        # J's rows are per view: all u then all v (component-major), like b above
+        coef, *_ = np.linalg.lstsq(J, b, rcond=None)
+        out["bias_absorbed"] = float(1.0 - np.sum((b - J @ coef) ** 2) / np.sum(b * b))
+        # the intrinsics that absorb it, in units of their columns' norms (largest first)
+        n_g = len(out["J"]["intrinsic_names"])
+        col = np.linalg.norm(J[:, :n_g], axis=0)
+        from benchmarks.lessons.observability import _direction  # noqa: PLC0415
+
+        out["bias_direction"] = _direction(coef[:n_g] * col, out["J"]["intrinsic_names"])
+        out["bias_names"] = out["bias_direction"].names()
+    return out
+
+
+# ------------------------------------------------------------------------ text
+
+
+def _fmt(x) -> str:
+    from benchmarks.lessons.text import num  # noqa: PLC0415
+
+    return num(x) if not isinstance(x, float) or math.isfinite(x) else num(x)
+
+
+def render(out: dict, lang: str = "en") -> str:
+    """One case's explanation as text in ``lang``."""
+    from benchmarks.lessons.messages import Messages  # noqa: PLC0415
+
+    T = Messages(lang)
+    g = lambda x: f"{x:.4g}" if isinstance(x, (int, float)) and math.isfinite(x) else str(x)  # noqa: E731
+    lines = [T("deg_title", case=out["case"]), T("case_" + out["case"]),
+             T("deg_setup", views=out["views"], model=", ".join(f"{k}={v}" for k, v in out["model"].items())),
+             T("deg_results")]
+    for m, r in out["results"].items():
+        if r["status"] == "ok":
+            lines.append(f"  {m}: " + T("deg_ok", fx=g(r["fx"]), fy=g(r["fy"]), cx=g(r["cx"]), cy=g(r["cy"]),
+                                       rms=g(r["rms_px"]), rms_true=g(r["rms_true_px"]), proj=g(r["proj_rms_px"]),
+                                       edge=g(r["edge_rms_px"])))
+        elif r["status"] == "refused":
+            lines.append(f"  {m}: " + T("deg_refused", message=r["message"]))
+        else:
+            lines.append(f"  {m}: " + T("deg_unavailable", reason=r["reason"]))
+    for row in out.get("sweep", []):
+        lines.append("  " + T("deg_sweep_row", sigma=g(row["sigma_px"]), bias=g(row["bias_px"]),
+                              rms=g(row.get("rms_px", math.nan)), proj=g(row.get("proj_rms_px", math.nan)),
+                              fx_err=g(row.get("fx_rel_pct", math.nan) * CAMERA.fx / 100.0)))
+    lines.append(T("deg_why"))
+    V = out["V"]
+    if "error" not in V:
+        lines.append("  " + T("deg_V", rows=V["rows"], cols=V["cols"], rank=V["rank"],
+                              sv=", ".join(g(s) for s in V["singular_values"][-3:])))
+        lines.append("  " + T("deg_V_dir", direction=V["null"].text()))
+    J = out["J"]
+    lines.append("  " + T("deg_J", cols=J["cols"], rank=J["rank"], sv=", ".join(g(s) for s in J["singular_values"][-3:])))
+    lines.append("  " + T("deg_J_dir", direction=J["schur_weakest"].text(), share=g(J["intrinsic_share"])))
+    if J.get("schur_second") is not None:
+        lines.append("  " + T("deg_J_second", direction=J["schur_second"].text()))
+    lines.append("  " + T("deg_J_null", dim=J["schur_null_dim"]))
+    lines.append("  " + T("deg_J_edge", direction=J["edge_weakest"].text()))
+    if "bias_absorbed" in out:
+        lines.append("  " + T("deg_bias", share=g(out["bias_absorbed"])))
+        lines.append("  " + T("deg_bias_dir", direction=out["bias_direction"].text()))
+    lines.append(T("deg_verdict", names=", ".join(out["unobservable"])))
+    lines.append(T("deg_verdict_edge", names=", ".join(out["edge_names"])))
+    return "\n".join(lines)
+
+
+def to_json(out: dict) -> dict:
+    def clean(x):
+        if isinstance(x, np.generic):
+            x = x.item()
+        if hasattr(x, "components"):
+            return [[n, c] for n, c in x.components]
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        return x
+
+    return {"format": "zhangbench.degenerate/1", **clean(out)}
+
+
+def run_cli(case: str, lang: str = "en", as_json: bool = False, output=None) -> int:
+    """``zhangbench explain --degenerate [CASE]``."""
+    from benchmarks.lessons.messages import Messages  # noqa: PLC0415
+
+    T = Messages(lang)
+    if not case:
+        print(T("deg_list"))
+        for name in CASES:
+            print(f"  {name:16s} {T('case_' + name)}")
+        return 0
+    get_case(case)
+    out = explain_case(case)
+    if as_json:
+        json.dump(to_json(out), sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        print(render(out, lang))
+    return 0

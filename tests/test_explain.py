@@ -1,0 +1,203 @@
+"""``zhangbench explain``: the stages of calib.zhang on real numbers, in English and Chinese.
+
+Tolerances: on noise-free corners of a distortion-free camera every stage of
+Zhang's method is exact up to rounding, so the closed form must equal the
+truth to 1e-8 relative (the rounding of a 6 x 6 SVD of entries of order 1 is
+about 1e-13; 1e-8 leaves room for the conditioning of V, about 10 here). On
+Zhang's own data the refined values must be his published ones to their last
+printed digit (as tests/test_zhang_real.py asks of calib.zhang itself).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import string
+
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.lessons.messages import CATALOGUE, EN, ZH, placeholders
+from benchmarks.lessons.text import render, sections
+from benchmarks.lessons.walk import Truth, to_json, walk
+from scenes.spec import load_spec, parse_spec
+from scenes.truth import make_ground_truth, write_ground_truth
+
+
+@pytest.fixture(scope="module")
+def pinhole_dataset(tmp_path_factory):
+    """A dataset folder with only ground_truth.json (no images): a distortion-free camera, 6 views."""
+    d = load_spec().to_dict()
+    d["camera"]["dist"] = [0.0] * 5
+    d["camera"]["image_size"] = [640, 480]
+    d["camera"].update(fx=610.0, fy=600.0, cx=321.3, cy=238.7)
+    d["poses"]["views"] = 6
+    spec = parse_spec(d)
+    folder = tmp_path_factory.mktemp("pinhole")
+    gt = make_ground_truth(spec)
+    write_ground_truth(folder / "ground_truth.json", gt)
+    return folder, gt
+
+
+def _run_json(capsys, argv):
+    assert main(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_closed_form_on_noise_free_corners_is_the_truth(capsys, pinhole_dataset):
+    folder, gt = pinhole_dataset
+    doc = _run_json(capsys, ["explain", str(folder), "--detector", "oracle", "--json"])
+    assert doc["format"] == "zhangbench.explain/1"
+    cf = doc["stages"]["closed_form"]
+    cam = gt.camera
+    for name in ("fx", "fy", "cx", "cy"):
+        assert cf[name] == pytest.approx(getattr(cam, name), rel=1e-8), name
+        assert cf["truth"][name] == getattr(cam, name)
+    assert cf["skew"] == 0.0  # the model has no skew: the closed form imposes B12 = 0
+    # every stage stands beside the truth; the homographies and poses are exact too
+    for h in doc["stages"]["homographies"]:
+        assert h["error"]["H_rel"] < 1e-9
+    for e in doc["stages"]["extrinsics"]:
+        assert e["error"]["rotation_deg"] < 1e-7 and e["orthonormality_error"] < 1e-9
+    assert set(doc["stages"]) == {"homographies", "closed_form", "extrinsics", "distortion_init", "refined"}
+    assert doc["pipeline_agrees"] is True
+    r = doc["stages"]["refined"]
+    assert r["cost_history"][-1] <= r["cost_history"][0]
+    assert abs(r["error"]["fx"]) < 1e-6 and r["proj_rms_px"] < 1e-6
+
+
+def _zhang_obs(tmp_path):
+    from calib.observations import Observations, ViewObservation, write_observations
+    from real_data import load_zhang1998
+
+    obj, img, size = load_zhang1998()
+    obs = Observations(size, "zhang1998", [ViewObservation(f"data{i + 1}", o, p) for i, (o, p) in enumerate(zip(obj, img))])
+    path = tmp_path / "zhang.json"
+    write_observations(path, obs)
+    return path
+
+
+def test_refined_values_on_zhangs_data_are_the_published_ones(capsys, tmp_path):
+    from test_zhang_real import ZHANG_PUBLISHED, _half_unit
+
+    path = _zhang_obs(tmp_path)
+    doc = _run_json(capsys, ["explain", str(path), "--skew", "--radial", "2", "--no-tangential", "--json",
+                             "--view", "data3"])
+    r = doc["stages"]["refined"]
+    assert r["converged"]
+    for name, printed in ZHANG_PUBLISHED.items():
+        tol = max(_half_unit(printed), 1e-3 * r["stddev"][name])
+        assert abs(r[name] - float(printed)) <= tol, (name, r[name], printed)
+    assert doc["view"] == "data3"
+    cf = doc["stages"]["closed_form"]
+    assert len(cf["V"]) == 10 and len(cf["V"][0]) == 6 and cf["condition_number"] > 1
+    # the closed form is the paper's first estimate: within a few percent of the final one
+    assert cf["fx"] == pytest.approx(r["fx"], rel=0.1)
+
+
+def _numbers(text: str) -> list[str]:
+    return re.findall(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?", text)
+
+
+def test_english_and_chinese_print_the_same_numbers(tmp_path, pinhole_dataset):
+    from calib.detect import oracle_observations
+    from scenes.spec import rng_for
+
+    folder, gt = pinhole_dataset
+    obs = oracle_observations(gt, 0.3, rng_for(1, "oracle"))
+    walked = walk(obs.object_points, obs.image_points, obs.image_size, {"radial": 2}, view_names=obs.names,
+                  truth=Truth.from_ground_truth(gt))
+    en = render(sections(walked, "en", "x"))
+    zh = render(sections(walked, "zh", "x"))
+    assert en != zh
+    assert "单应矩阵" in zh and "内参矩阵" in zh and "列文伯格-马夸尔特" in zh and "最大似然估计" in zh
+    assert _numbers(en) == _numbers(zh)
+    assert len(_numbers(en)) > 200
+
+
+def test_catalogue_has_every_message_in_both_languages():
+    assert set(CATALOGUE) == {"en", "zh"}
+    assert set(EN) == set(ZH)
+    digits = re.compile(r"\d+")
+    for key in EN:
+        assert placeholders(EN[key]) == placeholders(ZH[key]), key
+        # equation numbers and other literals must be the same in both (numbers are never translated)
+        en_lit = digits.findall(re.sub(r"\{[^}]*\}", "", EN[key]))
+        zh_lit = digits.findall(re.sub(r"\{[^}]*\}", "", ZH[key]))
+        assert en_lit == zh_lit, key
+        list(string.Formatter().parse(ZH[key]))  # well-formed
+    # the standard Chinese terms are used
+    zh_all = "".join(ZH.values())
+    for term in ("单应矩阵", "内参矩阵", "畸变系数", "重投影误差", "最大似然估计", "列文伯格-马夸尔特"):
+        assert term in zh_all, term
+    # every calibrator refusal reason has a message
+    from calib.zhang.errors import REASONS
+
+    for reason in REASONS:
+        assert f"reason_{reason}" in EN
+
+
+def test_every_message_id_used_exists():
+    """Message ids used by the code (T("...")) are all in the catalogue."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "benchmarks" / "lessons"
+    used = set()
+    for p in root.glob("*.py"):
+        used |= set(re.findall(r"\bT\(\s*\"([a-z0-9_]+)\"\s*[,)]", p.read_text(encoding="utf-8")))
+    assert used and used <= set(EN), sorted(used - set(EN))
+    # ids built from a name: one per degeneracy case, per plotted stage
+    from benchmarks.lessons.degenerate import CASES
+    from benchmarks.lessons.lesson import STAGES
+
+    assert {f"case_{c}" for c in CASES} | {f"plot_stage_{s}" for s in STAGES} <= set(EN)
+
+
+def test_lesson_files(tmp_path, pinhole_dataset, capsys):
+    from calib.detect import oracle_observations
+    from calib.observations import write_observations
+    from scenes.spec import rng_for
+
+    folder, gt = pinhole_dataset
+    out = tmp_path / "lesson"
+    assert main(["explain", str(folder), "--detector", "oracle", "--sigma", "0.2", "--radial", "2", "-o", str(out),
+                 "--lang", "zh"]) == 0
+    text = capsys.readouterr().out
+    assert "单应矩阵" in text
+    html = (out / "lesson.html").read_text(encoding="utf-8")
+    md = (out / "lesson.md").read_text(encoding="utf-8")
+    assert html.count("data:image/png;base64,") == 3  # residuals, field (truth known), cost
+    assert "src='residuals.png'" not in html and "(residuals.png)" in md and "(field.png)" in md
+    for f in ("residuals.png", "field.png", "cost.png"):
+        assert (out / f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # without a truth (observations only) there is no field plot
+    obs_path = tmp_path / "obs.json"
+    write_observations(obs_path, oracle_observations(gt, 0.2, rng_for(2, "oracle")))
+    out2 = tmp_path / "lesson2"
+    assert main(["explain", str(obs_path), "-o", str(out2)]) == 0
+    assert not (out2 / "field.png").exists() and (out2 / "residuals.png").exists()
+
+
+def test_refusal_is_shown_not_raised(pinhole_dataset):
+    _, gt = pinhole_dataset
+    v = gt.views[0]
+    walked = walk([v.object_points], [v.image_points], gt.camera.image_size, {})
+    assert walked["refused"]["reason"] == "too_few_views"
+    assert "refined" not in walked["stages"]
+    doc = to_json(walked)
+    assert doc["stages"]["closed_form"]["refused"]["stage"] == "closed_form"
+    text = render(sections(walked, "zh"))
+    assert "视图数少于该模型闭式解所需" in text
+
+
+def test_bad_input_is_one_line(capsys, pinhole_dataset, tmp_path):
+    folder, _ = pinhole_dataset
+    assert main(["explain", str(folder), "--detector", "oracle", "--view", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "nope" in err and err.count("\n") == 1
+    assert main(["explain", str(tmp_path / "missing.json")]) == 2
+    assert main(["explain"]) == 2
+    (tmp_path / "f").write_text("x")
+    assert main(["explain", str(folder), "--detector", "oracle", "-o", str(tmp_path / "f")]) == 2
+    assert (tmp_path / "f").read_text() == "x"
