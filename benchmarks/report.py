@@ -155,6 +155,8 @@ def render_report(study: Study, summary: list[dict], metrics: list[str], figures
         f"| detectors | {', '.join(study.detectors)} |",
         f"| calibrators | {', '.join(study.calibrators)} |",
         f"| model | {', '.join(f'{k}={v}' for k, v in study.model.items())} |",
+        *[f"| model where {', '.join(f'{k} = {v}' for k, v in e['when'].items())} | "
+          f"{', '.join(f'{k}={v}' for k, v in e['model'].items())} |" for e in getattr(study, "cell_model", ())],
         f"| trials per cell | {study.trials} (seed {study.seed}) |",
         f"| trials stored | {n_trials} of {total} |",
         "",
