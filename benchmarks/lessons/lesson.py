@@ -74,7 +74,9 @@ def residual_plot(walked: dict, lang: str = "en") -> bytes | None:
     uv = np.concatenate(pts)
     # one magnification for all panels (from the largest stage's residuals), so the stages compare
     big = max(float(np.percentile(np.linalg.norm(np.concatenate(r), axis=1), 95)) for r in res.values())
-    scale = float(10 ** np.floor(np.log10(0.04 * w / big))) if big > 0 else 1.0
+    target = 0.06 * w / big if big > 0 else 1.0  # the 95th-percentile arrow about 6 % of the image width
+    decade = 10 ** np.floor(np.log10(target))
+    scale = float(max(m * decade for m in (1, 2, 5) if m * decade <= target))
     for ax, (stage, r) in zip(axes, res.items()):
         e = np.concatenate(r)
         ax.quiver(uv[:, 0], uv[:, 1], e[:, 0] * scale, e[:, 1] * scale, angles="xy", scale_units="xy", scale=1,
