@@ -70,6 +70,9 @@ def test_fronto_parallel_zhang_refuses_opencv_is_silently_wrong(outcomes):
     assert out["results"]["zhang"]["reason"] in ("degenerate_views", "not_positive_definite")
     _silent(out["results"]["opencv"], case.sigma_px)
     assert abs(out["results"]["opencv"]["fx_rel_pct"]) > 3
+    # nearly parallel (past the refusal threshold): zhang returns too, the focal length off by percent
+    _silent(out["nearly"]["zhang"], case.sigma_px)
+    assert abs(out["nearly"]["zhang"]["fx_rel_pct"]) > 3
     _names_explanation(out, case)
 
 

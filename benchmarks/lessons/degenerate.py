@@ -109,10 +109,10 @@ def _two_views(rng):
                                   look(CAMERA, BOARD, 90 + _jitter(rng, 10), 30, (0.55, 0.5))])
 
 
-def _fronto(rng):
+def _fronto(rng, tilt_deg=(0.2, 0.8)):
     poses = []
     for i in range(5):
-        poses.append(look(CAMERA, BOARD, rng.uniform(0, 360), rng.uniform(0.2, 0.8),
+        poses.append(look(CAMERA, BOARD, rng.uniform(0, 360), rng.uniform(*tilt_deg),
                           (rng.uniform(0.4, 0.6), rng.uniform(0.4, 0.6)), rng.uniform(0.5, 0.7), rng.uniform(-30, 30)))
     return _truth(CAMERA, BOARD, poses)
 
@@ -169,6 +169,8 @@ CASES = {
     "noise_growing": (Case("noise_growing", PINHOLE, 0.1, "silent", ("fx", "fy"), "bias"), _normal),
 }
 
+#: The fronto_parallel case's second set: nearly parallel boards, tilted this much (degrees).
+NEARLY_PARALLEL_TILT_DEG = (1.5, 3.0)
 #: The noise_growing case's sweep: (white noise sigma px, blur bias px).
 NOISE_SWEEP = ((0.1, 0.0), (0.5, 0.0), (1.0, 0.0), (0.1, 0.5), (0.1, 1.0), (0.1, 2.0))
 
@@ -289,6 +291,11 @@ def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal"))
                                case.model)
     out["unobservable"] = out["J"]["unobservable"]
     out["edge_names"] = out["J"]["edge_weakest"].names()
+    if name == "fronto_parallel":
+        # nearly parallel (1.5-3 degrees): past the refusal threshold, the closed form returns, badly
+        near = _fronto(rng_for(seed, "degenerate", name, "nearly"), NEARLY_PARALLEL_TILT_DEG)
+        out["nearly"] = run_calibrators(observations(near, case.sigma_px, rng_for(seed, "oracle")), near, case.model,
+                                        tuple(m for m in methods if m != "mrcal"))
     if name == "noise_growing":
         rows = []
         for sigma, bias in NOISE_SWEEP:
@@ -341,6 +348,15 @@ def render(out: dict, lang: str = "en") -> str:
             lines.append(f"  {m}: " + T("deg_refused", message=r["message"]))
         else:
             lines.append(f"  {m}: " + T("deg_unavailable", reason=r["reason"]))
+    if "nearly" in out:
+        lines.append(T("deg_nearly", low=g(NEARLY_PARALLEL_TILT_DEG[0]), high=g(NEARLY_PARALLEL_TILT_DEG[1])))
+        for m, r in out["nearly"].items():
+            if r["status"] == "ok":
+                lines.append(f"  {m}: " + T("deg_ok", fx=g(r["fx"]), fy=g(r["fy"]), cx=g(r["cx"]), cy=g(r["cy"]),
+                                           rms=g(r["rms_px"]), rms_true=g(r["rms_true_px"]),
+                                           proj=g(r["proj_rms_px"]), edge=g(r["edge_rms_px"])))
+            else:
+                lines.append(f"  {m}: " + T("deg_refused", message=r.get("message", r.get("reason"))))
     for row in out.get("sweep", []):
         lines.append("  " + T("deg_sweep_row", sigma=g(row["sigma_px"]), bias=g(row["bias_px"]),
                               rms=g(row.get("rms_px", math.nan)), proj=g(row.get("proj_rms_px", math.nan)),

@@ -138,6 +138,8 @@ EN = {
     "deg_unavailable": "unavailable here: {reason}",
     "deg_ok": "fx {fx}, fy {fy}, cx {cx}, cy {cy}; reported RMS {rms} px; RMS to the true corners {rms_true} px; "
               "projection error field RMS {proj} px (edges {edge} px)",
+    "deg_nearly": "The same with the boards nearly parallel ({low}-{high} degrees, past the refusal "
+                  "threshold): the closed form returns, and so do the others, with the focal length off:",
     "deg_why": "Why, in terms of V and J^T J:",
     "deg_V": "V ({rows} x {cols}, columns normalised): rank {rank}; smallest singular values {sv}.",
     "deg_V_dir": "Null direction of V in b: {direction}.",
@@ -274,6 +276,8 @@ ZH = {
     "deg_unavailable": "此处不可用:{reason}",
     "deg_ok": "fx {fx},fy {fy},cx {cx},cy {cy};报告的均方根 {rms} 像素;相对真实角点的均方根 {rms_true} 像素;"
               "投影误差场均方根 {proj} 像素(边缘 {edge} 像素)",
+    "deg_nearly": "同样的设置,但标定板几乎平行({low}-{high} 度,越过了拒绝的阈值):闭式解会返回,其他程序也一样,"
+                  "但焦距有偏差:",
     "deg_why": "原因(用 V 与 J^T J 说明):",
     "deg_V": "V({rows} x {cols},列已归一化):秩 {rank};最小的奇异值 {sv}。",
     "deg_V_dir": "V 在 b 中的零空间方向:{direction}。",
