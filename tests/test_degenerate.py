@@ -124,7 +124,8 @@ def test_every_case_is_tested():
     tested = {n[len("test_"):] for n in globals() if n.startswith("test_")}
     assert len(CASES) == 7 and all(get_case(c).expect in ("refusal", "silent") for c in CASES)
     assert len([t for t in tested if t not in ("every_case_is_tested", "cli_lists_and_explains", "mrcal_runs_or_says_why",
-                                                 "study_runs_the_cases", "cell_model_validation_and_planes_at_two_views")]) == len(CASES)
+                                                 "study_runs_the_cases", "cell_model_validation_and_planes_at_two_views",
+                                                 "gallery_text_same_numbers_in_both_languages")]) == len(CASES)
 
 
 def test_cli_lists_and_explains(capsys):
@@ -187,3 +188,12 @@ def test_cell_model_validation_and_planes_at_two_views():
     truth, obs = prepare(trial, None)
     scores, _ = calibrate_all(trial, truth, obs)
     assert scores["zhang"]["status"] == "ok", scores["zhang"]["error"]
+
+
+def test_gallery_text_same_numbers_in_both_languages(outcomes):
+    import re
+
+    out = _case(outcomes, "noise_growing")
+    en, zh = degenerate.render(out, "en"), degenerate.render(out, "zh")
+    num = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
+    assert en != zh and num.findall(en) == num.findall(zh)
