@@ -30,7 +30,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M", help="with an image folder: e.g. 9x6:0.025")
     parser.add_argument("--detector", choices=["sb", "classic", "oracle"],
                         help="with a dataset: corner detector (default sb if the images exist, else oracle)")
-    parser.add_argument("--sigma", type=float, default=0.0, metavar="PX", help="with --detector oracle: noise, px")
+    parser.add_argument("--sigma", type=float, default=0.0, metavar="PX",
+                        help="with --detector oracle: noise per coordinate, px (default 0)")
     parser.add_argument("--skew", action="store_true", help="estimate the skew K[0, 1]")
     parser.add_argument("--radial", type=int, choices=(0, 1, 2, 3), default=3, help="radial coefficients (default 3)")
     parser.add_argument("--no-tangential", action="store_true", help="hold p1 = p2 = 0")
@@ -56,6 +57,8 @@ def load_input(source: str, board: str | None, detector: str | None, sigma: floa
     from calib.cli import load_source  # noqa: PLC0415
 
     path = Path(source)
+    if sigma and detector != "oracle":
+        raise InputError(f"--sigma is the oracle detector's noise: give --detector oracle with it (got {detector!r})")
     if path.is_dir() and (path / "ground_truth.json").is_file():
         if board is not None:
             raise InputError(f"{path} is a dataset (it has ground_truth.json): --board is for a folder of your own images")

@@ -324,12 +324,6 @@ def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal"))
 # ------------------------------------------------------------------------ text
 
 
-def _fmt(x) -> str:
-    from benchmarks.lessons.text import num  # noqa: PLC0415
-
-    return num(x) if not isinstance(x, float) or math.isfinite(x) else num(x)
-
-
 def render(out: dict, lang: str = "en") -> str:
     """One case's explanation as text in ``lang``."""
     from benchmarks.lessons.messages import Messages  # noqa: PLC0415
@@ -364,9 +358,9 @@ def render(out: dict, lang: str = "en") -> str:
     lines.append(T("deg_why"))
     V = out["V"]
     if "error" not in V:
-        lines.append("  " + T("deg_V", rows=V["rows"], cols=V["cols"], rank=V["rank"],
+        lines.append("  " + T("deg_V", rows=V["rows"], cols=V["cols"], rank=V["rank"], needed=V["needed"],
                               sv=", ".join(g(s) for s in V["singular_values"][-3:])))
-        lines.append("  " + T("deg_V_dir", direction=V["null"].text()))
+        lines.append("  " + T("deg_V_dir", direction=V["weakest"].text()))
     J = out["J"]
     lines.append("  " + T("deg_J", cols=J["cols"], rank=J["rank"], sv=", ".join(g(s) for s in J["singular_values"][-3:])))
     lines.append("  " + T("deg_J_dir", direction=J["schur_weakest"].text(), share=g(J["intrinsic_share"])))

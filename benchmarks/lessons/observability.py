@@ -83,8 +83,9 @@ def v_analysis(object_points, image_points, image_size, model: dict) -> dict:
     Returns
     -------
     dict
-        ``rows``, ``cols``, ``rank``, ``singular_values`` (normalised, descending),
-        ``unknowns`` (names of b's entries), ``null`` (:class:`Direction` of the smallest).
+        ``rows``, ``cols``, ``rank``, ``needed`` (``cols - 1``: b is the one null vector),
+        ``singular_values`` (normalised, descending), ``unknowns`` (names of b's entries),
+        ``solution`` (:class:`Direction` of the smallest: b) and ``weakest`` (the next one).
     """
     views = pack_views(object_points, image_points, image_size)
     H, _ = estimate_homographies(views.board_xy, views.uv_px, views.mask)
@@ -102,8 +103,11 @@ def v_analysis(object_points, image_points, image_size, model: dict) -> dict:
     names = [("B11", "B12", "B22", "B13", "B23", "B33")[int(np.argmax(P[:, j]))] for j in range(P.shape[1])]
     if P[2, 0] != 0 and P[0, 0] != 0:
         names[0] = "B11+a^2 B22"
-    return {"rows": A.shape[0], "cols": A.shape[1], "rank": _rank(sv_full), "singular_values": sv_full.tolist(),
-            "unknowns": names, "null": _direction(Vt[-1], names)}
+    # the last right singular vector is b itself (V b = 0); the one before is the direction in which b is
+    # least determined: a second null vector when the rank is below m - 1
+    return {"rows": A.shape[0], "cols": A.shape[1], "rank": _rank(sv_full), "needed": A.shape[1] - 1,
+            "singular_values": sv_full.tolist(), "unknowns": names, "solution": _direction(Vt[-1], names),
+            "weakest": _direction(Vt[-2], names)}
 
 
 def jacobian(camera, rvecs, tvecs, object_points, model: dict):

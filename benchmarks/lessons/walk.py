@@ -41,6 +41,7 @@ from calib.zhang.errors import CalibrationError
 from calib.zhang.extrinsics import poses_from_homographies
 from calib.zhang.inputs import pack_views
 from scenes.camera import Camera, project
+from scenes.errors import InputError
 from scenes.rotation import rvec_to_matrix
 
 #: Names of ``b``'s entries (Zhang's eq. (6)).
@@ -87,7 +88,7 @@ def residuals(camera: Camera, rvecs, tvecs, object_points, image_points) -> list
 def _camera(image_size, K, dist=(0.0,) * 5) -> Camera | None:
     try:
         return Camera(tuple(image_size), K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], tuple(float(d) for d in dist))
-    except Exception:  # noqa: BLE001 - a closed form that is not a camera is reported, not raised
+    except InputError:  # a stage's K that is not a camera (e.g. a negative focal length): no residuals for it
         return None
 
 
@@ -319,8 +320,7 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
             f = arrays["fields"][key]
             stages[key]["proj_rms_px"] = f.rms_px if f is not None else math.nan
     stages["refined"] = refined
-    arrays["residuals"]["refined"] = [r.reshape(-1, 2) for r in residuals(res.camera, res.rvecs, res.tvecs,
-                                                                         object_points, image_points)]
+    arrays["residuals"]["refined"] = residuals(res.camera, res.rvecs, res.tvecs, object_points, image_points)
     arrays["fields"]["refined"] = _field(res.camera, truth, field_cols)
     arrays["result"] = res
     return out
