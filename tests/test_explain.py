@@ -201,3 +201,21 @@ def test_bad_input_is_one_line(capsys, pinhole_dataset, tmp_path):
     (tmp_path / "f").write_text("x")
     assert main(["explain", str(folder), "--detector", "oracle", "-o", str(tmp_path / "f")]) == 2
     assert (tmp_path / "f").read_text() == "x"
+
+
+@pytest.mark.parametrize("skew,fix_aspect,fix_pp", [(False, False, False), (True, False, False), (False, True, False),
+                                                    (True, True, False), (False, False, True), (True, True, True)])
+def test_explain_shows_the_pipelines_own_stages(skew, fix_aspect, fix_pp):
+    """Whatever the model, the stages shown are the ones calib.zhang.calibrate computed (no second method)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from synthetic import make_views
+
+    sv = make_views(6, noise_px=0.3)
+    w = walk(sv.object_points, sv.image_points, sv.image_size,
+             {"skew": skew, "fix_aspect": fix_aspect, "fix_principal_point": fix_pp, "radial": 2})
+    assert w["refused"] is None and w["pipeline_agrees"] is True
+    res = w["_arrays"]["result"]
+    assert w["stages"]["refined"]["fx"] == res.camera.fx and w["stages"]["refined"]["cost_history"] == res.cost_history

@@ -36,6 +36,33 @@ def matrix(M, indent: str = "  ") -> list[str]:
     return [indent + "[" + "  ".join(c.rjust(width) for c in row) + "]" for row in cells]
 
 
+#: The equations of each stage, in plain text (mathematics: the same in every language).
+EQUATIONS = {
+    "homographies": [
+        "s [u v 1]^T = H [X Y 1]^T,   H = K [r1 r2 t]",
+        "[M^T 1 0 0 0 -u M^T -u; 0 0 0 M^T 1 -v M^T -v] x = 0  ->  L x = 0,  L: 2N x 9",
+        "x = argmin |L x|, |x| = 1  ->  H_n;   H = T_image^-1 H_n T_board",
+    ],
+    "closed_form": [
+        "B = K^-T K^-1,   b = [B11 B12 B22 B13 B23 B33]^T",
+        "h_i^T B h_j = v_ij^T b,   v_ij = [hi1 hj1, hi1 hj2 + hi2 hj1, hi2 hj2, hi3 hj1 + hi1 hj3, hi3 hj2 + hi2 hj3, hi3 hj3]^T",
+        "[v_12^T; (v_11 - v_22)^T] b = 0 per view  ->  V b = 0 (2n x 6),  b = argmin |V b| with |b| = 1",
+    ],
+    "extrinsics": [
+        "lambda = 1 / |K^-1 h1|,  r1 = lambda K^-1 h1,  r2 = lambda K^-1 h2,  r3 = r1 x r2,  t = lambda K^-1 h3",
+        "Q = [r1 r2 r3] = U S W^T  ->  R = U W^T = argmin |R - Q|_F, R^T R = I",
+    ],
+    "distortion_init": [
+        "u_obs = u + (u - u0) (k1 r^2 + k2 r^4),   v_obs = v + (v - v0) (k1 r^2 + k2 r^4),   r^2 = x^2 + y^2",
+        "D [k1 k2]^T = d  ->  k = (D^T D)^-1 D^T d",
+    ],
+    "refined": [
+        "argmin_(K, k, R_i, t_i)  F = sum_i sum_j |m_ij - m^(K, k1, k2, p1, p2, k3, R_i, t_i, M_j)|^2",
+        "(J^T J + lambda diag(J^T J)) d = J^T e,   RMS = sqrt(F / N_points)",
+    ],
+}
+
+
 @dataclasses.dataclass
 class Section:
     """One stage: ``blocks`` are ``("para", str)`` or ``("pre", [lines])``."""
@@ -45,6 +72,10 @@ class Section:
     text: str = ""
     blocks: list = dataclasses.field(default_factory=list)
     key: str = ""
+
+    def __post_init__(self) -> None:
+        if self.key in EQUATIONS and not self.blocks:
+            self.pre(["  " + e for e in EQUATIONS[self.key]])
 
     def para(self, s: str) -> None:
         self.blocks.append(("para", s))
