@@ -137,6 +137,8 @@ def test_cli_lists_and_explains(capsys):
     assert "拒绝" in zh and "不可观" in zh
     assert main(["explain", "--degenerate", "nope"]) == 2
     assert "one_view" in capsys.readouterr().err
+    assert main(["explain", "--degenerate", "one_view", "-o", "somewhere"]) == 2
+    assert "--json" in capsys.readouterr().err
 
 
 def test_mrcal_runs_or_says_why():

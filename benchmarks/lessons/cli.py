@@ -89,6 +89,9 @@ def run(args: argparse.Namespace) -> int:
 
         if args.source:
             raise InputError("--degenerate takes a case name, not a source; e.g. zhangbench explain --degenerate one_axis")
+        if args.output:
+            raise InputError("-o writes the lesson of a walk-through; with --degenerate use --json (or run the study "
+                             "'zhangbench study degeneracy' for a report)")
         return degenerate.run_cli(args.degenerate, lang=args.lang, as_json=args.json, output=args.output)
     if not args.source:
         raise InputError("give OBS.json, a dataset folder or an image folder (or --degenerate to see the gallery)")
