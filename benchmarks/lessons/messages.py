@@ -155,7 +155,7 @@ EN = {
     "deg_J_null": "Dimension of the intrinsics' null space (poses eliminated): {dim}.",
     "deg_bias": "Share of the systematic bias that the parameters absorb (its part in the span of J): {share}; "
                 "what is absorbed never shows in the residuals.",
-    "deg_verdict": "Unobservable (or nearly so): {names}.",
+    "deg_verdict": "Least determined intrinsics (unobservable when the null space above is not empty): {names}.",
     "deg_verdict_edge": "The projection at the edges is least determined along: {names}.",
     "deg_bias_dir": "The intrinsics that absorb it (normalised, largest first): {direction}.",
     "deg_sweep_row": "noise {sigma} px, bias {bias} px: reported RMS {rms} px, projection error RMS {proj} px, fx error {fx_err} px",
@@ -289,7 +289,7 @@ ZH = {
     "deg_J_edge": "单位信息下,图像边缘处的投影最依赖的方向:{direction}。",
     "deg_J_null": "内参零空间的维数(已消去位姿):{dim}。",
     "deg_bias": "系统偏差中被参数吸收的比例(落在 J 的列空间中的部分):{share};被吸收的部分永远不会出现在残差里。",
-    "deg_verdict": "不可观(或近乎不可观):{names}。",
+    "deg_verdict": "最难确定的内参(上面的零空间非空时即不可观):{names}。",
     "deg_verdict_edge": "边缘处的投影最不确定的方向:{names}。",
     "deg_bias_dir": "吸收它的内参(已归一化,由大到小):{direction}。",
     "deg_sweep_row": "噪声 {sigma} 像素,偏差 {bias} 像素:报告的均方根 {rms} 像素,投影误差均方根 {proj} 像素,fx 误差 {fx_err} 像素",
