@@ -51,6 +51,7 @@ def test_one_view(outcomes):
     out = _case(outcomes, "one_view")
     assert out["results"]["zhang"]["status"] == "refused" and out["results"]["zhang"]["reason"] == "too_few_views"
     assert out["V"]["rank"] == 2 and out["V"]["cols"] == 5  # 2 equations for 4 ratios of b
+    assert out["V"]["weakest_singular_value"] < 1e-12
     assert out["J"]["schur_null_dim"] == 2  # one homography: 8 numbers for 6 pose + 4 intrinsics
     _names_explanation(out, get_case("one_view"))
 
@@ -80,6 +81,7 @@ def test_one_axis_focal_lengths_trade(outcomes):
     out = _case(outcomes, "one_axis")
     case = get_case("one_axis")
     assert out["V"]["rank"] == out["V"]["cols"] - 2  # one more null direction than b itself
+    assert out["V"]["residual_of_truth"] < 1e-12 and out["V"]["weakest_singular_value"] < 1e-9
     assert out["J"]["schur_null_dim"] == 1
     _silent(out["results"]["zhang"], case.sigma_px)
     _names_explanation(out, case)
@@ -107,6 +109,7 @@ def test_noise_and_bias_growing(outcomes):
     out = _case(outcomes, "noise_growing")
     case = get_case("noise_growing")
     rows = {(r["sigma_px"], r["bias_px"]): r for r in out["sweep"]}
+    assert out["V"]["weakest_singular_value"] > 0.1  # well posed: b stands apart from every other direction
     base = rows[(0.1, 0.0)]
     # the well-posed reference of the module docstring
     assert abs(base["fx_rel_pct"]) < 0.5 and base["proj_rms_px"] < 4 * base["rms_px"]

@@ -284,7 +284,7 @@ def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal"))
     obj = [np.asarray(v.object_points)[m] for v, m in zip(truth.views, vis)]
     img = [np.asarray(v.image_points)[m] for v, m in zip(truth.views, vis)]
     try:
-        out["V"] = obsv.v_analysis(obj, img, truth.camera.image_size, case.model)
+        out["V"] = obsv.v_analysis(obj, img, truth.camera.image_size, case.model, K_true=truth.camera.K)
     except Exception as exc:  # noqa: BLE001 - e.g. a homography that does not exist: say so
         out["V"] = {"error": str(exc)}
     out["J"] = obsv.j_analysis(truth.camera, [v.rvec for v in truth.views], [v.tvec for v in truth.views], obj,
@@ -360,7 +360,7 @@ def render(out: dict, lang: str = "en") -> str:
     if "error" not in V:
         lines.append("  " + T("deg_V", rows=V["rows"], cols=V["cols"], rank=V["rank"], needed=V["needed"],
                               sv=", ".join(g(s) for s in V["singular_values"][-3:])))
-        lines.append("  " + T("deg_V_dir", direction=V["weakest"].text()))
+        lines.append("  " + T("deg_V_dir", direction=V["weakest"].text(), sv=g(V.get("weakest_singular_value", math.nan))))
     J = out["J"]
     lines.append("  " + T("deg_J", cols=J["cols"], rank=J["rank"], sv=", ".join(g(s) for s in J["singular_values"][-3:])))
     lines.append("  " + T("deg_J_dir", direction=J["schur_weakest"].text(), share=g(J["intrinsic_share"])))

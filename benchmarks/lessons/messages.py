@@ -143,8 +143,8 @@ EN = {
     "deg_why": "Why, in terms of V and J^T J:",
     "deg_V": "V ({rows} x {cols}, columns normalised): rank {rank}, the closed form needs {needed} (b is the one "
              "null vector); smallest singular values {sv}.",
-    "deg_V_dir": "Weakest direction of V besides b itself (a second null vector when the rank is short): "
-                 "{direction}.",
+    "deg_V_dir": "Weakest direction of V orthogonal to the true b (a second null vector when the rank is short): "
+                 "{direction}, singular value {sv}.",
     "deg_J": "J^T J at the truth ({cols} parameters, columns normalised): rank {rank} of {cols}; smallest "
              "singular values {sv}.",
     "deg_J_dir": "Weakest direction of J^T J (intrinsic part, largest first): {direction} ({share} of the "
@@ -282,7 +282,7 @@ ZH = {
                   "但焦距有偏差:",
     "deg_why": "原因(用 V 与 J^T J 说明):",
     "deg_V": "V({rows} x {cols},列已归一化):秩 {rank},闭式解需要 {needed}(b 是唯一的零空间向量);最小的奇异值 {sv}。",
-    "deg_V_dir": "除 b 本身外 V 最弱的方向(秩不足时即第二个零空间向量):{direction}。",
+    "deg_V_dir": "与真实 b 正交的方向中 V 最弱的方向(秩不足时即第二个零空间向量):{direction},奇异值 {sv}。",
     "deg_J": "真值处的 J^T J({cols} 个参数,列已归一化):秩 {rank} / {cols};最小的奇异值 {sv}。",
     "deg_J_dir": "J^T J 最弱的方向(内参部分,由大到小):{direction}(该方向有 {share} 落在内参上)。",
     "deg_J_second": "次弱的内参方向:{direction}。",

@@ -77,7 +77,7 @@ def free_intrinsics(model: dict) -> list[str]:
     return names
 
 
-def v_analysis(object_points, image_points, image_size, model: dict) -> dict:
+def v_analysis(object_points, image_points, image_size, model: dict, K_true=None) -> dict:
     """Rank and null direction of Zhang's ``V`` (columns normalised) for the model's unknowns.
 
     Returns
@@ -96,7 +96,8 @@ def v_analysis(object_points, image_points, image_size, model: dict) -> dict:
     P = cf_mod.unknowns(bool(model.get("skew")), bool(model.get("fix_principal_point")),
                         1.0 if model.get("fix_aspect") else None)
     A = cf_mod.constraint_matrix(N @ H) @ P
-    A = A / np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+    col = np.maximum(np.linalg.norm(A, axis=0), 1e-300)
+    A = A / col
     _, sv, Vt = np.linalg.svd(A, full_matrices=True)
     sv_full = np.zeros(A.shape[1])
     sv_full[: len(sv)] = sv
@@ -105,9 +106,27 @@ def v_analysis(object_points, image_points, image_size, model: dict) -> dict:
         names[0] = "B11+a^2 B22"
     # the last right singular vector is b itself (V b = 0); the one before is the direction in which b is
     # least determined: a second null vector when the rank is below m - 1
-    return {"rows": A.shape[0], "cols": A.shape[1], "rank": _rank(sv_full), "needed": A.shape[1] - 1,
-            "singular_values": sv_full.tolist(), "unknowns": names, "solution": _direction(Vt[-1], names),
-            "weakest": _direction(Vt[-2], names)}
+    out = {"rows": A.shape[0], "cols": A.shape[1], "rank": _rank(sv_full), "needed": A.shape[1] - 1,
+           "singular_values": sv_full.tolist(), "unknowns": names, "solution": _direction(Vt[-1], names),
+           "weakest": _direction(Vt[-2], names)}
+    if K_true is not None:
+        # with the truth known, b_true is known: the weakest direction is the one orthogonal to it (in the
+        # normalised unknowns), exactly; its singular value says how well b_true stands apart
+        Ki = np.linalg.inv(N @ np.asarray(K_true, float))
+        Bt = Ki.T @ Ki
+        bt = np.array([Bt[0, 0], Bt[0, 1], Bt[1, 1], Bt[0, 2], Bt[1, 2], Bt[2, 2]])
+        ct = np.linalg.lstsq(P, bt, rcond=None)[0] * col
+        ct = ct / np.linalg.norm(ct)
+        Q, _ = np.linalg.qr(np.eye(len(ct)) - np.outer(ct, ct))
+        basis = Q[:, :len(ct) - 1]  # an orthonormal basis of the complement of b_true
+        M = A @ basis
+        _, s2, W = np.linalg.svd(M, full_matrices=True)  # full: fewer equations than unknowns leave zeros
+        s_full = np.zeros(M.shape[1])
+        s_full[:len(s2)] = s2
+        out["weakest"] = _direction(basis @ W[-1], names)
+        out["weakest_singular_value"] = float(s_full[-1])
+        out["residual_of_truth"] = float(np.linalg.norm(A @ ct))
+    return out
 
 
 def jacobian(camera, rvecs, tvecs, object_points, model: dict):
