@@ -1,7 +1,13 @@
-"""Chessboard corner detection: OpenCV front ends with a checked corner order, and an oracle.
+"""Target detection: OpenCV front ends with a checked point order, and an oracle.
 
 Detectors
 ---------
+``"charuco"``, ``"circles"``
+    ChArUco boards (``cv2.aruco.CharucoDetector``; partial boards: a view
+    keeps the corners it sees, with their ids) and circle grids
+    (``cv2.findCirclesGrid``, symmetric and asymmetric):
+    :mod:`calib.detect_targets`. ``"auto"`` picks the target's default
+    (``sb``, ``charuco`` or ``circles``, :data:`TARGET_DETECTORS`).
 ``"classic"``
     ``cv2.findChessboardCorners`` then ``cv2.cornerSubPix`` (window sized to
     the squares seen in the image).
@@ -61,8 +67,11 @@ from scenes.errors import InputError
 from scenes.target import Chessboard
 
 #: Detector names accepted by :func:`detect_image` and :func:`detect_dataset`.
-IMAGE_DETECTORS = ("sb", "classic")
+IMAGE_DETECTORS = ("sb", "classic", "charuco", "circles", "auto")
 DETECTORS = IMAGE_DETECTORS + ("oracle",)
+
+#: Target type -> the image detectors that can find it, the default (``"auto"``) first.
+TARGET_DETECTORS = {"chessboard": ("sb", "classic"), "charuco": ("charuco",), "circles": ("circles",)}
 
 #: Image file suffixes read by :func:`detect_image_folder`.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
@@ -334,6 +343,52 @@ def order_corners(corners_px: np.ndarray, gray: np.ndarray, cols: int, rows: int
 # --------------------------------------------------------------------------
 
 
+def resolve_detector(target, detector: str) -> str:
+    """The image detector to run on ``target`` (``"auto"`` resolved); refuses one that cannot find it."""
+    allowed = TARGET_DETECTORS.get(getattr(target, "type", "chessboard"), ())
+    if detector == "auto":
+        return allowed[0]
+    if detector not in IMAGE_DETECTORS:
+        raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
+    if detector not in allowed:
+        raise InputError(f"detector {detector!r} cannot find a {target.type} target; use one of {list(allowed)} or 'auto'")
+    return detector
+
+
+def detect_points(image: np.ndarray, target, detector: str = "auto", *, require_orientation: bool = True):
+    """Detect any target's points in one image.
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, 3) ndarray
+    target : Chessboard, Charuco or CircleGrid
+    detector : str
+        One of :data:`TARGET_DETECTORS` for the target's type, or ``"auto"``.
+
+    Returns
+    -------
+    ids : (M,) int ndarray
+        Indices into ``target.object_points()`` (all of them but for a partial ChArUco view).
+    uv_px : (M, 2) ndarray, pixels (:mod:`scenes.conventions`)
+
+    Raises
+    ------
+    DetectionError
+        With the reason.
+    """
+    detector = resolve_detector(target, detector)
+    if detector in ("sb", "classic"):
+        uv = detect_image(image, target, detector, require_orientation=require_orientation)
+        return np.arange(len(uv)), uv
+    from calib import detect_targets  # noqa: PLC0415
+
+    gray8, _ = _to_gray(image)
+    if detector == "charuco":
+        return detect_targets.charuco_points(gray8, target)
+    uv = detect_targets.circle_points(gray8, target, require_orientation)
+    return np.arange(len(uv)), uv
+
+
 def detect_image(image: np.ndarray, target: Chessboard, detector: str = "sb", *, require_orientation: bool = True) -> np.ndarray:
     """Detect the chessboard's inner corners in one image.
 
@@ -358,6 +413,11 @@ def detect_image(image: np.ndarray, target: Chessboard, detector: str = "sb", *,
     """
     if detector not in IMAGE_DETECTORS:
         raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
+    if getattr(target, "type", "chessboard") != "chessboard" or detector == "auto":
+        ids, uv = detect_points(image, target, detector, require_orientation=require_orientation)
+        if len(ids) != target.n_points:
+            raise DetectionError(f"found {len(ids)} of the {target.n_points} points (a partial view: use detect_points)")
+        return uv
     gray8, gray = _to_gray(image)
     corners = _opencv_corners(gray8, target.cols, target.rows, detector)
     if corners.shape != (target.n_points, 2) or not np.all(np.isfinite(corners)):
@@ -454,6 +514,7 @@ def detect_dataset(
         return DetectedObservations(obs.image_size, obs.detector, obs.views, [], len(gt.views))
 
     items = [(v.name, _image_path(dataset_dir, v.name)) for v in gt.views]
+    detector = resolve_detector(gt.target, detector)
     views, dropped, size = _detect_views(items, gt.target, detector, True, gt.camera.image_size, progress)
     if not views:
         reasons = "; ".join(f"{n}: {r}" for n, r in dropped[:3])
@@ -495,12 +556,12 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
                     "one camera must have the same size"
                 )
             try:
-                uv = detect_image(img, target, detector, require_orientation=require_orientation)
+                ids, uv = detect_points(img, target, detector, require_orientation=require_orientation)
             except DetectionError as exc:
                 dropped.append((name, str(exc)))
                 warnings.warn(f"{path}: view {name!r} dropped: {exc}", DetectionWarning, stacklevel=3)
             else:
-                views.append(ViewObservation(name, target.object_points(), uv))
+                views.append(ViewObservation(name, target.object_points()[ids], uv))
             if bar is not None:
                 bar.update(1)
     finally:

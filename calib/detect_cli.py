@@ -31,8 +31,9 @@ def _sigma(text: str) -> float:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", help="dataset folder (ground_truth.json, images/<view>.png)")
     parser.add_argument(
-        "--detector", choices=["sb", "classic", "oracle"], default="sb",
-        help="sb: findChessboardCornersSB; classic: findChessboardCorners + cornerSubPix; "
+        "--detector", choices=["sb", "classic", "charuco", "circles", "auto", "oracle"], default="sb",
+        help="sb: findChessboardCornersSB; classic: findChessboardCorners + cornerSubPix; charuco: CharucoDetector; "
+        "circles: findCirclesGrid; auto: the target type's default; "
         "oracle: true corners + Gaussian noise (no images). Default: sb",
     )
     parser.add_argument("--sigma", type=_sigma, default=0.0, metavar="PX", help="oracle noise per coordinate, pixels (default 0)")

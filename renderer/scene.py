@@ -1,4 +1,7 @@
-"""Build the Mitsuba scene of a chessboard seen by the Brown-Conrady sensor, and render views.
+"""Build the Mitsuba scene of a target seen by the Brown-Conrady sensor, and render views.
+
+ChArUco boards and circle grids use the analytic textures of
+:mod:`renderer.targets` on the same rectangle; the chessboard's is below.
 
 The world frame is the board frame (:mod:`scenes.conventions`): the board lies in
 ``z = 0`` with its squares where :class:`scenes.target.Chessboard` says, and
@@ -198,13 +201,15 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
     Parameters
     ----------
     camera : scenes.camera.Camera
-    target : scenes.target.Chessboard
+    target : scenes.target.Chessboard, Charuco or CircleGrid
     lighting : scenes.spec.LightingSpec
         ``preset`` in :data:`PRESETS` and ``radiance``.
     render : scenes.spec.RenderSpec
         ``spp``, ``sampler``, ``aperture_radius_m``, ``focus_distance_m``.
     sensor : {"brown_conrady", "perspective"}
     """
+    from renderer.targets import target_texture  # noqa: PLC0415 (it imports board_texture from here)
+
     preset = str(lighting.preset)
     if preset not in PRESETS:
         raise SceneError(f"lighting.preset must be one of {', '.join(PRESETS)}, got {preset!r}")
@@ -219,11 +224,11 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
     board: dict[str, Any] = {"type": "rectangle", "to_world": board_to_world, "flip_normals": True}
     scene: dict[str, Any] = {"type": "scene", "sensor": _sensor(camera, render, sensor)}
     if preset == "emissive":
-        board["emitter"] = {"type": "area", "radiance": board_texture(target, (dark * radiance, light * radiance))}
+        board["emitter"] = {"type": "area", "radiance": target_texture(target, (dark * radiance, light * radiance))}
         board["bsdf"] = {"type": "diffuse", "reflectance": 0.0}
         scene["integrator"] = {"type": "path", "max_depth": 1}
     else:
-        board["bsdf"] = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": board_texture(target, (dark, light))}}
+        board["bsdf"] = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": target_texture(target, (dark, light))}}
         scene["integrator"] = {"type": "path", "max_depth": 2}
         if preset == "uniform":
             scene["environment"] = {"type": "constant", "radiance": radiance}

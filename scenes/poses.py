@@ -14,7 +14,13 @@ Sampling, per view:
    central ``center_fraction`` of the image, at a depth uniform in ``distance_m``.
 
 A pose is kept only if every corner lies in front of the camera, inside the
-image with ``margin_px`` to spare, and inside the lens's one-to-one region.
+image with ``margin_px`` to spare, and inside the lens's one-to-one region
+(every point of ``target.fit_points_m()``: for a circle grid its circles' rims,
+for a ChArUco board also the outer corners of its squares). With
+``min_visible < 1`` (ChArUco boards, whose corners carry ids) the board may
+leave the image: every point must still be in front of the camera, and at
+least ``ceil(min_visible * n_points)`` (and 4) of the board's corners must meet
+the other conditions; the truth's visibility flags say which.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ import numpy as np
 from scenes.camera import Camera, distort, monotonic_radius, normalized_to_pixels, pixel_rays
 from scenes.errors import InputError
 from scenes.rotation import matrix_to_rvec, rvec_to_matrix
-from scenes.target import Chessboard
+from scenes.target import Target
 
 
 class PoseError(InputError):
@@ -73,7 +79,7 @@ ONE_TO_ONE_SAFETY = 0.95
 
 
 def pose_from_angles(
-    target: Chessboard, tilt_rad: float, tilt_azimuth_rad: float, inplane_rad: float, centre_cam_m: np.ndarray
+    target: Target, tilt_rad: float, tilt_azimuth_rad: float, inplane_rad: float, centre_cam_m: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Build ``(rvec, tvec_m)`` that puts the grid centre at ``centre_cam_m`` with the given angles."""
     c, s = math.cos(inplane_rad), math.sin(inplane_rad)
@@ -85,8 +91,13 @@ def pose_from_angles(
     return matrix_to_rvec(R_cam_board), t_cam_board_m
 
 
-def pose_is_valid(camera: Camera, target: Chessboard, rvec, tvec_m, margin_px: float) -> tuple[bool, str]:
+def pose_is_valid(
+    camera: Camera, target: Target, rvec, tvec_m, margin_px: float, min_visible: float = 1.0
+) -> tuple[bool, str]:
     """Whether every corner is in front, inside the image with the margin, and in the one-to-one region.
+
+    With ``min_visible < 1``, whether every point is in front and enough corners
+    meet the other conditions (module docstring).
 
     Returns
     -------
@@ -94,8 +105,10 @@ def pose_is_valid(camera: Camera, target: Chessboard, rvec, tvec_m, margin_px: f
     reason : str
         Empty when ``ok``; otherwise what failed.
     """
+    if min_visible < 1.0:
+        return _partial_pose_is_valid(camera, target, rvec, tvec_m, margin_px, min_visible)
     R = rvec_to_matrix(np.asarray(rvec, float))
-    X_cam = target.object_points() @ R.T + np.asarray(tvec_m, float)
+    X_cam = target.fit_points_m() @ R.T + np.asarray(tvec_m, float)
     if np.any(X_cam[:, 2] <= 1e-6):
         return False, "a corner is behind the camera"
     xy_n = X_cam[:, :2] / X_cam[:, 2:3]
@@ -115,19 +128,71 @@ def pose_is_valid(camera: Camera, target: Chessboard, rvec, tvec_m, margin_px: f
     return True, ""
 
 
+def in_view(camera: Camera, X_cam: np.ndarray, margin_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Which camera-frame points the image shows: in front, in the one-to-one region, no fold-over, inside.
+
+    Parameters
+    ----------
+    X_cam : (N, 3) ndarray, metres, camera frame
+    margin_px : float
+        Distance to keep from the image border, pixels (0: the pixel areas,
+        ``-0.5 <= u <= w - 0.5``, as the truth's ``visible`` flags).
+
+    Returns
+    -------
+    visible : (N,) bool ndarray
+    uv_px : (N, 2) ndarray, pixels (NaN where not in front)
+    """
+    X = np.asarray(X_cam, float)
+    front = X[:, 2] > 1e-6
+    z = np.where(front, X[:, 2], 1.0)
+    xy_n = X[:, :2] / z[:, None]
+    r = np.linalg.norm(xy_n, axis=1)
+    ok = front & (r < ONE_TO_ONE_SAFETY * monotonic_radius(camera.dist_array))
+    xy_d, J, _ = distort(xy_n, camera.dist_array, jacobian=True)
+    ok &= np.linalg.det(J) > 0
+    uv = normalized_to_pixels(xy_d, camera)
+    w, h = camera.image_size
+    lo = margin_px if margin_px > 0 else -0.5
+    hi_u, hi_v = (w - 1 - margin_px, h - 1 - margin_px) if margin_px > 0 else (w - 0.5, h - 0.5)
+    ok &= (uv[:, 0] >= lo) & (uv[:, 0] <= hi_u) & (uv[:, 1] >= lo) & (uv[:, 1] <= hi_v)
+    uv[~front] = np.nan
+    return ok, uv
+
+
+def _partial_pose_is_valid(camera, target, rvec, tvec_m, margin_px, min_visible):
+    R = rvec_to_matrix(np.asarray(rvec, float))
+    t = np.asarray(tvec_m, float)
+    if np.any((target.fit_points_m() @ R.T + t)[:, 2] <= 1e-6):
+        return False, "a point of the board is behind the camera"
+    seen, _ = in_view(camera, target.object_points() @ R.T + t, margin_px)
+    need = max(4, math.ceil(min_visible * target.n_points - 1e-9))
+    if int(seen.sum()) < need:
+        return False, f"only {int(seen.sum())} of {target.n_points} corners are inside the image (need {need})"
+    return True, ""
+
+
 def sample_poses(
-    camera: Camera, target: Chessboard, n_views: int, ranges: PoseRanges, rng: np.random.Generator, max_tries: int = 20000
+    camera: Camera,
+    target: Target,
+    n_views: int,
+    ranges: PoseRanges,
+    rng: np.random.Generator,
+    max_tries: int = 20000,
+    min_visible: float = 1.0,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Draw ``n_views`` valid poses.
 
     Parameters
     ----------
     camera : Camera
-    target : Chessboard
+    target : Chessboard, Charuco or CircleGrid
     n_views : int
     ranges : PoseRanges
     rng : numpy.random.Generator
         Seeded; the same generator state gives the same poses.
+    min_visible : float
+        Fraction of the corners a view must show (< 1: part of the board may be outside the image).
 
     Returns
     -------
@@ -138,7 +203,8 @@ def sample_poses(
     PoseError
         When the board cannot fit at any allowed distance, or no valid pose is found in ``max_tries``.
     """
-    _check_can_fit(camera, target, ranges)
+    if min_visible >= 1.0:
+        _check_can_fit(camera, target, ranges)
     w, h = camera.image_size
     f = ranges.center_fraction
     poses = []
@@ -163,18 +229,17 @@ def sample_poses(
             continue
         centre = np.array([xy_n[0, 0] * depth, xy_n[0, 1] * depth, depth])
         rvec, tvec = pose_from_angles(target, tilt, azimuth, inplane, centre)
-        valid, last_reason = pose_is_valid(camera, target, rvec, tvec, ranges.margin_px)
+        valid, last_reason = pose_is_valid(camera, target, rvec, tvec, ranges.margin_px, min_visible)
         if valid:
             poses.append((rvec, tvec))
     return poses
 
 
-def _check_can_fit(camera: Camera, target: Chessboard, ranges: PoseRanges) -> None:
+def _check_can_fit(camera: Camera, target: Target, ranges: PoseRanges) -> None:
     """Fail early, with the numbers, when even a fronto-parallel board at the far distance is too big."""
     w, h = camera.image_size
     far = ranges.distance_m[1]
-    grid_w = (target.cols - 1) * target.square_m
-    grid_h = (target.rows - 1) * target.square_m
+    grid_w, grid_h = target.extent_m()
     # Projected size ignoring distortion; barrel distortion shrinks it, so allow 30 % slack.
     need_w = camera.fx * grid_w / far * 0.7
     need_h = camera.fy * grid_h / far * 0.7
@@ -182,7 +247,7 @@ def _check_can_fit(camera: Camera, target: Chessboard, ranges: PoseRanges) -> No
     need, avail = sorted((need_w, need_h)), sorted((avail_w, avail_h))
     if need[0] > avail[0] or need[1] > avail[1]:
         raise PoseError(
-            f"the board ({target.cols}x{target.rows} corners, {target.square_m} m squares: "
+            f"the board ({target.describe()}: "
             f"{grid_w:.3f} x {grid_h:.3f} m) cannot fit in the {w}x{h} image at poses.distance_m up to {far} m "
             f"(it spans about {need_w / 0.7:.0f} x {need_h / 0.7:.0f} px); use a smaller board or a larger distance"
         )

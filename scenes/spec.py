@@ -5,7 +5,10 @@ Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
     name, seed
     [camera]   image_size, fx, fy, cx, cy, skew, dist      (scenes.camera.Camera)
     [target]   type = "chessboard", cols, rows, square, border, dark, light
-    [poses]    views, set, distance_m, tilt_deg, inplane_deg, margin_px, center_fraction
+               type = "charuco", squares = [nx, ny], square, marker, dictionary, border, dark, light
+               type = "circles", cols, rows, spacing, diameter, asymmetric, border, dark, light
+    [poses]    views, set, distance_m, tilt_deg, inplane_deg, margin_px, center_fraction,
+               min_visible (ChArUco only: the fraction of corners a view must show)
     [lighting] preset = "emissive" | "uniform" | "area", radiance
     [render]   spp, sampler = "stratified" | "multijitter", aperture_radius_m, focus_distance_m
     [sensor]   noise, exposure, full_well_e, read_noise_e, bits = 8 | 16
@@ -33,7 +36,7 @@ import tomli_w
 from scenes.camera import Camera, CameraError
 from scenes.errors import InputError
 from scenes.poses import POSE_SETS, PoseRanges
-from scenes.target import Chessboard, TargetError
+from scenes.target import TARGET_KEYS, Target, TargetError, target_from_json
 
 LIBRARY = Path(__file__).resolve().parent / "library"
 LIGHTING_PRESETS = ("emissive", "uniform", "area")
@@ -51,6 +54,7 @@ class PoseSpec:
     views: int = 15
     set: str = "random"
     ranges: PoseRanges = PoseRanges()
+    min_visible: float = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -96,7 +100,7 @@ class DatasetSpec:
     name: str
     seed: int
     camera: Camera
-    target: Chessboard
+    target: Target
     poses: PoseSpec = PoseSpec()
     lighting: LightingSpec = LightingSpec()
     render: RenderSpec = RenderSpec()
@@ -111,15 +115,7 @@ class DatasetSpec:
             "name": self.name,
             "seed": self.seed,
             "camera": self.camera.to_json(),
-            "target": {
-                "type": "chessboard",
-                "cols": tgt.cols,
-                "rows": tgt.rows,
-                "square": tgt.square_m,
-                "border": tgt.border_m,
-                "dark": tgt.dark,
-                "light": tgt.light,
-            },
+            "target": tgt.to_spec(),
             "poses": {
                 "views": self.poses.views,
                 "set": self.poses.set,
@@ -128,6 +124,7 @@ class DatasetSpec:
                 "inplane_deg": list(r.inplane_deg),
                 "margin_px": r.margin_px,
                 "center_fraction": r.center_fraction,
+                **({"min_visible": self.poses.min_visible} if self.poses.min_visible != 1.0 else {}),
             },
             "lighting": dataclasses.asdict(self.lighting),
             "render": dataclasses.asdict(self.render),
@@ -169,8 +166,8 @@ class DatasetSpec:
 _SCHEMA = {
     "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor"},
     "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist"},
-    "target": {"type", "cols", "rows", "square", "border", "dark", "light"},
-    "poses": {"views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction"},
+    "target": set().union(*TARGET_KEYS.values()),  # narrowed per type by scenes.target
+    "poses": {"views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction", "min_visible"},
     "lighting": {"preset", "radiance"},
     "render": {"spp", "sampler", "aperture_radius_m", "focus_distance_m"},
     "sensor": {"noise", "exposure", "full_well_e", "read_noise_e", "bits"},
@@ -232,7 +229,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         raise SpecError(f"{where}: {exc}") from None
     tgt = data["target"]
     try:
-        target = Chessboard.from_json({"type": "chessboard", **tgt} if "type" not in tgt else tgt, where="target")
+        target = target_from_json(tgt, where="target")
     except TargetError as exc:
         raise SpecError(f"{where}: {exc}") from None
 
@@ -248,7 +245,16 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         margin_px=_float(p, "margin_px", where, base.margin_px, lo=0.0, section="poses"),
         center_fraction=_float(p, "center_fraction", where, base.center_fraction, lo=0.0, hi=1.0, section="poses"),
     )
-    poses = PoseSpec(views=_int(p, "views", where, 15, minimum=1, section="poses"), set=set_name, ranges=ranges)
+    min_visible = _float(p, "min_visible", where, 1.0, lo=0.0, hi=1.0, section="poses")
+    if min_visible < 1.0 and target.type != "charuco":
+        raise SpecError(
+            f"{where}: poses.min_visible < 1 (views showing part of the board) needs target.type = 'charuco', whose "
+            f"corners carry ids; a {target.type} target must be seen whole"
+        )
+    if min_visible <= 0.0:
+        raise SpecError(f"{where}: poses.min_visible must be in (0, 1], got {min_visible}")
+    poses = PoseSpec(views=_int(p, "views", where, 15, minimum=1, section="poses"), set=set_name, ranges=ranges,
+                     min_visible=min_visible)
 
     lt = data.get("lighting", {})
     preset = lt.get("preset", "emissive")

@@ -4,7 +4,17 @@ Made from the spec alone (pure numpy, no rendering), so oracle-corner studies
 never render. File format ``zhangbench.ground_truth/1`` (``../shared/DESIGN.md``)::
 
     {"format": "zhangbench.ground_truth/1", "camera", "target",
-     "views": [{"name", "rvec", "tvec", "object_points", "image_points", "visible"}]}
+     "views": [{"name", "rvec", "tvec", "object_points", "image_points", "visible", "ids"}]}
+
+The points are the target's ``object_points()`` in id order (``ids`` is
+``0..N-1``: a ChArUco corner's id, a circle's index): a chessboard's inner
+corners, a ChArUco board's inner corners, a circle grid's circle *centres*
+(the truth of a circle is its centre's projection, not the centre of its
+image, which perspective and distortion move; :mod:`scenes.circle_bias`).
+``visible`` says which points the image shows: in front of the camera, in
+the lens's one-to-one region and inside the image's pixel areas
+(:func:`scenes.poses.in_view`); with ``poses.min_visible < 1`` (ChArUco) part
+of the board may be outside.
 """
 
 from __future__ import annotations
@@ -19,9 +29,10 @@ import numpy as np
 from scenes.camera import Camera, CameraError, project
 from scenes.errors import InputError
 from scenes.io import read_json, write_json
-from scenes.poses import sample_poses
+from scenes.rotation import rvec_to_matrix
+from scenes.poses import in_view, sample_poses
 from scenes.spec import DatasetSpec, rng_for
-from scenes.target import Chessboard, TargetError
+from scenes.target import Target, TargetError, target_from_json
 
 FORMAT = "zhangbench.ground_truth/1"
 
@@ -45,7 +56,10 @@ class ViewTruth:
     object_points : (N, 3) ndarray, metres, board frame
     image_points : (N, 2) ndarray, pixels: the exact projection of ``object_points``
     visible : (N,) bool ndarray
-        Whether each corner lies inside the image (pixel areas, ``-0.5 <= u <= w - 0.5``).
+        Whether the image shows each point (:func:`scenes.poses.in_view`: in front, one-to-one,
+        inside the pixel areas ``-0.5 <= u <= w - 0.5``).
+    ids : (N,) int ndarray, optional
+        The points' ids (ChArUco corner ids; ``0..N-1``, the default).
     """
 
     name: str
@@ -54,12 +68,17 @@ class ViewTruth:
     object_points: np.ndarray
     image_points: np.ndarray
     visible: np.ndarray
+    ids: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.ids is None:
+            self.ids = np.arange(len(self.object_points))
 
 
 @dataclasses.dataclass
 class GroundTruth:
     camera: Camera
-    target: Chessboard
+    target: Target
     views: list[ViewTruth]
 
     def view(self, name: str) -> ViewTruth:
@@ -81,6 +100,7 @@ class GroundTruth:
                     "object_points": np.asarray(v.object_points, float).tolist(),
                     "image_points": np.asarray(v.image_points, float).tolist(),
                     "visible": [bool(b) for b in v.visible],
+                    "ids": [int(i) for i in v.ids],
                 }
                 for v in self.views
             ],
@@ -92,7 +112,7 @@ class GroundTruth:
             raise GroundTruthError(f"{where}: field 'format' must be {FORMAT!r}")
         try:
             camera = Camera.from_json(obj.get("camera"), where=f"{where}: camera")
-            target = Chessboard.from_json(obj.get("target"), where=f"{where}: target")
+            target = target_from_json(obj.get("target"), where=f"{where}: target")
         except (CameraError, TargetError) as exc:
             raise GroundTruthError(str(exc)) from None
         views = []
@@ -105,11 +125,12 @@ class GroundTruth:
                     object_points=np.array(v["object_points"], float).reshape(-1, 3),
                     image_points=np.array(v["image_points"], float).reshape(-1, 2),
                     visible=np.array(v["visible"], bool).reshape(-1),
+                    ids=np.array(v["ids"], int).reshape(-1) if "ids" in v else None,
                 )
             except (KeyError, TypeError, ValueError) as exc:
                 raise GroundTruthError(f"{where}: view {i}: bad or missing field ({exc})") from None
-            if not (len(vt.object_points) == len(vt.image_points) == len(vt.visible)):
-                raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): object_points, image_points, visible differ in length")
+            if not (len(vt.object_points) == len(vt.image_points) == len(vt.visible) == len(vt.ids)):
+                raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): object_points, image_points, visible, ids differ in length")
             views.append(vt)
         if not views:
             raise GroundTruthError(f"{where}: 'views' must be a non-empty list")
@@ -123,13 +144,13 @@ def view_name(index: int) -> str:
 def make_ground_truth(spec: DatasetSpec) -> GroundTruth:
     """Sample the spec's poses (seeded by ``rng_for(spec.seed, "poses")``) and project the corners."""
     cam, tgt = spec.camera, spec.target
-    poses = sample_poses(cam, tgt, spec.poses.views, spec.poses.ranges, rng_for(spec.seed, "poses"))
+    poses = sample_poses(cam, tgt, spec.poses.views, spec.poses.ranges, rng_for(spec.seed, "poses"),
+                         min_visible=spec.poses.min_visible)
     obj = tgt.object_points()
-    w, h = cam.image_size
     views = []
     for i, (rvec, tvec) in enumerate(poses):
         uv = project(obj, rvec, tvec, cam)
-        visible = (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+        visible, _ = in_view(cam, obj @ rvec_to_matrix(rvec).T + tvec)
         views.append(ViewTruth(view_name(i), rvec, tvec, obj.copy(), uv, visible))
     return GroundTruth(cam, tgt, views)
 
