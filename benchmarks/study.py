@@ -37,6 +37,10 @@ Factors (each value is checked by building the cell's dataset spec):
     Shorthand for ``tilt_deg = [0, value]``.
 ``distortion_scale``
     Multiplies the base camera's ``dist`` (0 = no distortion).
+``target``
+    The name of a spec in ``scenes/library`` (or a path) whose ``[target]``
+    table replaces the base's, e.g. ``["default", "charuco", "circles"]``; use
+    ``detectors = ["auto"]`` so each cell's images get their target's detector.
 ``plane_angle_deg``
     ``truth = "zhang1999"`` only: the angle of the three planes to the image plane.
 ``read_noise_e``, ``exposure``, ``full_well_e``, ``spp``
@@ -70,7 +74,7 @@ from scenes.errors import InputError
 from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
 
 STUDIES = Path(__file__).resolve().parent / "studies"
-DETECTORS = ("oracle", "sb", "classic")
+DETECTORS = ("oracle", "sb", "classic", "charuco", "circles", "auto")
 KNOWN_CALIBRATORS = ("zhang", "opencv", "mrcal")
 TRUTHS = ("spec", "zhang1999")
 SHORTHANDS = {
@@ -79,7 +83,7 @@ SHORTHANDS = {
     "full_well_e": ("sensor", "full_well_e"),
     "spp": ("render", "spp"),
 }
-NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distortion_scale", "plane_angle_deg") + tuple(
+NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distortion_scale", "plane_angle_deg", "target") + tuple(
     SHORTHANDS
 )
 TOP_KEYS = {
@@ -401,6 +405,14 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
         for v in values:
             if not _is_number(v) or not 0 <= v <= 85:
                 raise StudyError(f"{where}: {key}: {v!r} is not an angle in [0, 85] degrees")
+    elif name == "target":
+        for v in values:
+            if not isinstance(v, str) or not v:
+                raise StudyError(f"{where}: {key}: {v!r} is not the name of a library spec (whose [target] is used)")
+            try:
+                load_spec(v)
+            except SpecError as exc:
+                raise StudyError(f"{where}: {key}: {exc}") from None
     elif name in ("tilt_deg",) or name in SHORTHANDS:
         pass  # checked by the dataset spec's validation of each cell
     elif "." in name:
@@ -425,6 +437,8 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
         d["poses"]["tilt_deg"] = [0.0, float(value)]
     elif name == "distortion_scale":
         d["camera"]["dist"] = [float(value) * k for k in d["camera"]["dist"]]
+    elif name == "target":
+        d["target"] = load_spec(value).target.to_spec()
     elif name in SHORTHANDS:
         section, key = SHORTHANDS[name]
         d[section][key] = value

@@ -134,6 +134,9 @@ def run_trial(trial: Trial, cache_dir: str | None = None) -> dict:
     try:
         truth, obs = prepare(trial, cache_dir)
         det = score.detection_summary(score.detection_errors(obs, truth))
+        from benchmarks.circle_bias import circle_bias_metrics  # noqa: PLC0415
+
+        det.update(circle_bias_metrics(obs, truth, trial.model))  # circle grids only: the bias of circle centres
         det["views_observed"] = len(obs.views)
         det["views_dropped"] = len(getattr(obs, "dropped", []) or [])
         record["metrics"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in det.items()}

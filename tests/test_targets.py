@@ -200,3 +200,13 @@ def test_target_errors_are_target_errors():
         Charuco(5, 4, 0.04, 0.05, "DICT_5X5_100")
     with pytest.raises(TargetError, match="at least 6 circles"):
         CircleGrid(2, 2, 0.03, 0.01)
+
+
+def test_study_target_factor_and_auto_detector():
+    from benchmarks.study import StudyError, load_study, parse_study
+
+    study = load_study("circle_bias")
+    kinds = {study.cell_spec(c).target.type for c in study.cells()}
+    assert kinds == {"chessboard", "charuco", "circles"} and study.detectors == ("auto",)
+    with pytest.raises(StudyError, match="factors.target"):
+        parse_study({"name": "x", "detectors": ["auto"], "factors": {"target": ["no_such_spec"]}})
