@@ -121,3 +121,11 @@ def test_partial_charuco_views_are_sampled_detected_and_calibrate(variant_llvm, 
         sc = score_calibration(r, gt)
         assert abs(sc["fx_err"]) < 2.0 and abs(sc["cx_err"]) < 2.0 and abs(sc["cy_err"]) < 2.0, (m, sc)
     assert abs(results["zhang"].camera.fx - results["opencv"].camera.fx) < 1e-4
+    from calib.mrcal_ref import is_available
+
+    ok, why = is_available()
+    if ok:  # mrcal's corners format marks the unseen corners of each view's grid
+        r = calibrate_observations("mrcal", obs, {})
+        assert abs(r.camera.fx - results["opencv"].camera.fx) < 1e-3 and abs(r.camera.cx - results["opencv"].camera.cx) < 1e-3
+    else:
+        print(f"mrcal not compared: {why}")
