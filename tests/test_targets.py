@@ -210,3 +210,23 @@ def test_study_target_factor_and_auto_detector():
     assert kinds == {"chessboard", "charuco", "circles"} and study.detectors == ("auto",)
     with pytest.raises(StudyError, match="factors.target"):
         parse_study({"name": "x", "detectors": ["auto"], "factors": {"target": ["no_such_spec"]}})
+
+
+def test_partial_pose_sampling_flags_what_the_image_shows():
+    """With poses.min_visible < 1 views may leave the image; the truth's visible flags mark exactly the corners
+    inside the image (pixel areas), and every view shows at least the requested fraction."""
+    from scenes.truth import make_ground_truth
+
+    spec = parse_spec(_spec(CHARUCO, views=12, min_visible=0.3, distance_m=[0.12, 0.2], center_fraction=1.0))
+    gt = make_ground_truth(spec)
+    w, h = spec.camera.image_size
+    n = spec.target.n_points
+    partial = 0
+    for v in gt.views:
+        uv = v.image_points
+        inside = (uv[:, 0] >= -0.5) & (uv[:, 0] <= w - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= h - 0.5)
+        assert np.all(inside[v.visible])  # a visible corner is in the image
+        assert v.visible.sum() >= np.ceil(0.3 * n)
+        np.testing.assert_array_equal(v.ids, np.arange(n))
+        partial += int(not v.visible.all())
+    assert partial >= 6
