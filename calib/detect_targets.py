@@ -31,8 +31,10 @@ the same after a half turn (and a square symmetric grid after a quarter
 turn): no image can tell their corner 0, so by convention point 0 is put
 where the board's x axis points most nearly along +u in the image (true for
 in-plane rotations within +-90 degrees, as the pose sets make them). When the
-x axis is within about 6 degrees of vertical that convention cannot decide
-and the view fails (unless ``require_orientation=False``).
+candidates' x axes point almost equally far along +u (the cosines differ by
+less than 0.2: within about 6 degrees of vertical for a half turn, of the
+diagonal for a square grid's quarter turns) that convention cannot decide and
+the view fails (unless ``require_orientation=False``).
 """
 
 from __future__ import annotations
