@@ -32,8 +32,9 @@ def _sigma(text: str) -> float:
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", help="dataset folder (ground_truth.json, images/<view>.png)")
     parser.add_argument(
-        "--detector", default="sb", metavar="sb|classic|oracle|NAME|cmd:'PROG {image} {output}'",
-        help="sb: findChessboardCornersSB; classic: findChessboardCorners + cornerSubPix; "
+        "--detector", default="sb", metavar="sb|classic|charuco|circles|auto|oracle|NAME|cmd:'PROG {image} {output}'",
+        help="sb: findChessboardCornersSB; classic: findChessboardCorners + cornerSubPix; charuco: CharucoDetector; "
+        "circles: findCirclesGrid; auto: the target type's default; "
         "oracle: true corners + Gaussian noise (no images); an installed zhangbench.detectors entry point; "
         "or an external program writing a zhangbench.corners/1 file. Default: sb",
     )
