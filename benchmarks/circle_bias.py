@@ -31,6 +31,12 @@ import numpy as np
 from scenes.circle_bias import image_centroid_px, perspective_bias_px
 
 
+#: Every metric :func:`circle_bias_metrics` can store (the study parser's list of known metrics uses it).
+METRICS = ("persp_bias_rms_px", "persp_bias_max_px", "centroid_bias_rms_px", "centroid_bias_max_px",
+           "det_minus_centroid_rms_px") + tuple(
+    f"bias_only_{k}" for k in ("fx_err", "cx_err", "cy_err", "proj_rms_px", "proj_aligned_rms_px"))
+
+
 def _rms(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(e**2, axis=1)))) if len(e) else float("nan")
 

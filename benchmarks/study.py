@@ -526,6 +526,11 @@ def known_metrics(calibrators=KNOWN_CALIBRATORS) -> set[str]:
               "rot_err_deg", "rot_err_max_deg", "trans_err_m", "trans_err_max_m", "views_matched",
               "rms_reported_px", "rms_true_px", "iterations", "converged",
               "det_rms_px", "det_points", "views_observed", "views_dropped"}
+    names |= {"proj_std_px", "proj_meanpcam_rms_px", "proj_z2"}  # predicted projection uncertainty, its honesty
+    from benchmarks.circle_bias import METRICS as CIRCLE_METRICS  # noqa: PLC0415
+
+    circle_signed = [m for m in CIRCLE_METRICS if m.endswith("_err")]
+    names |= set(CIRCLE_METRICS) | {f"abs_{m}" for m in circle_signed}
     names |= {f"agree_{c}_px" for c in calibrators}
     return names
 

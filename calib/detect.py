@@ -349,6 +349,10 @@ def resolve_detector(target, detector: str) -> str:
     if detector == "auto":
         return allowed[0]
     if detector not in IMAGE_DETECTORS:
+        from calib.plugins import is_external_detector  # noqa: PLC0415
+
+        if is_external_detector(detector):  # a plug-in says itself which targets it finds
+            return detector
         raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
     if detector not in allowed:
         raise InputError(f"detector {detector!r} cannot find a {target.type} target; use one of {list(allowed)} or 'auto'")

@@ -127,8 +127,12 @@ def calibrate(
     if not (np.isfinite(aspect_ratio) and aspect_ratio > 0):
         raise CalibrationError("bad_option", f"aspect_ratio must be a positive number (fx / fy), got {aspect_ratio!r}")
     views = pack_views(object_points, image_points, image_size, view_names)
-    obj = [np.concatenate([views.board_xy[i, :n], np.zeros((n, 1))], axis=1) for i, n in enumerate(views.counts)]
-    img = [np.ascontiguousarray(views.uv_px[i, :n]) for i, n in enumerate(views.counts)]
+    # OpenCV 4.x accepts only float32 points (its collectCalibrationData asserts CV_32FC3 / CV_32FC2);
+    # OpenCV 5 takes float64, which we keep there so that it sees the same numbers as calib.zhang.
+    dtype = np.float64 if int(cv2.__version__.split(".")[0]) >= 5 else np.float32
+    obj = [np.concatenate([views.board_xy[i, :n], np.zeros((n, 1))], axis=1).astype(dtype)
+           for i, n in enumerate(views.counts)]
+    img = [np.ascontiguousarray(views.uv_px[i, :n], dtype=dtype) for i, n in enumerate(views.counts)]
     size = tuple(views.image_size)
     K0 = np.diag([float(aspect_ratio), 1.0, 1.0])
     guess = False

@@ -334,7 +334,7 @@ def _calibrate_command(method: str, observations, model: dict):
         tmp = Path(tmp)
         obs_path = write_observations(tmp / "observations.json", observations)
         model_path = tmp / "model.json"
-        model_path.write_text(json.dumps(model), encoding="utf-8")
+        model_path.write_text(json.dumps(dict(model)), encoding="utf-8")
         out = tmp / "calibration.json"
         values = {"observations": str(obs_path), "output": str(out), "model": str(model_path), "python": sys.executable}
         obj = run_command(short_name(method), _substitute(argv, values), timeout, out)

@@ -170,7 +170,7 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     if truth is not None:
         missing = [n for n in names if n not in truth.poses]
         true_poses = None if missing else [truth.poses[n] for n in names]
-    out = {"model": model, "view": names[vi], "n_views": len(names), "n_points": views.n_points,
+    out = {"model": dict(model), "view": names[vi], "n_views": len(names), "n_points": views.n_points,
            "image_size": [int(w), int(h)], "stages": {}, "refused": None, "pipeline_agrees": None}
     arrays: dict = {"residuals": {}, "fields": {}, "view_names": names, "image_points": image_points}
     out["_arrays"] = arrays
