@@ -87,6 +87,78 @@ def _transform3(matrix) -> "mi.ScalarTransform3f":
 
 
 def board_texture(target, values: tuple[float, float]) -> dict[str, Any]:
+    """The texture of the target's board model (``target.model``) on the unit ``uv`` square of its rectangle.
+
+    ``exact``: :func:`checker_texture`; ``bilinear``: :func:`bilinear_texture`.
+    """
+    if getattr(target, "model", "exact") == "bilinear":
+        return bilinear_texture(target, values)
+    return checker_texture(target, values)
+
+
+def bilinear_texels(target, values: tuple[float, float]) -> tuple[np.ndarray, float, float]:
+    """The texel grid of the ``bilinear`` board model.
+
+    Texels of side ``d = square_m / texels_per_square`` cover the squares
+    ``[-s, cols s] x [-s, rows s]`` plus one light texel all round; texel ``(a, b)``
+    (column ``a``, row ``b``) is centred at ``(x0 + (a + 1/2) d, y0 + (b + 1/2) d)``
+    with ``x0 = -s - d``, ``y0 = -s - d``. Bilinear interpolation between texel
+    centres (clamped beyond the grid: the light border) then ramps across each
+    square boundary over one texel, and since the two texels next to a boundary
+    sit symmetrically about it, the ramp's midpoint ``(dark + light) / 2`` is
+    exactly on the boundary (at a corner too: the bilinear blend of a 2 x 2
+    checker is the midpoint on both of its centre lines).
+
+    Returns
+    -------
+    texels : (rows_t, cols_t) float32 ndarray
+        Row ``b`` is board ``y`` increasing.
+    x0_m, y0_m : float
+        Board coordinates of the grid's lower corner.
+    """
+    dark, light = (float(v) for v in values)
+    n = int(target.texels_per_square)
+    s = float(target.square_m)
+    d = s / n
+    cols_t = (target.cols + 1) * n + 2
+    rows_t = (target.rows + 1) * n + 2
+    a = np.arange(cols_t)
+    b = np.arange(rows_t)
+    i = (a - 1) // n - 1  # square index of the texel column, -1..cols-1 (pads outside)
+    j = (b - 1) // n - 1
+    inside = ((a >= 1) & (a <= cols_t - 2))[None, :] & ((b >= 1) & (b <= rows_t - 2))[:, None]
+    is_dark = inside & ((i[None, :] + j[:, None]) % 2 == 0)
+    texels = np.where(is_dark, dark, light).astype(np.float32)
+    return texels, -s - d, -s - d
+
+
+def bilinear_texture(target, values: tuple[float, float]) -> dict[str, Any]:
+    """The ``bilinear`` board model as a Mitsuba ``bitmap`` texture (bilinear filter, clamped).
+
+    See :func:`bilinear_texels`. The bitmap's ``to_uv`` maps the rectangle's ``uv``
+    (``((x - x_min) / W_board, (y - y_min) / H_board)``) to the texel grid's
+    ``[0, 1]^2``; Mitsuba's bitmap row 0 is at ``v = 0``, the grid's row 0 at the
+    smallest board ``y`` (checked by ``tests/test_jacobian.py``).
+    """
+    texels, gx0, gy0 = bilinear_texels(target, values)
+    rows_t, cols_t = texels.shape
+    d = float(target.square_m) / int(target.texels_per_square)
+    x_min, y_min, x_max, y_max = (float(v) for v in target.outline_m())
+    wb, hb = x_max - x_min, y_max - y_min
+    gw, gh = cols_t * d, rows_t * d
+    # U = (x - gx0) / gw with x = x_min + u wb
+    to_uv = _transform3([[wb / gw, 0, (x_min - gx0) / gw], [0, hb / gh, (y_min - gy0) / gh], [0, 0, 1]])
+    return {
+        "type": "bitmap",
+        "data": mi.TensorXf(texels[:, :, None]),
+        "raw": True,
+        "filter_type": "bilinear",
+        "wrap_mode": "clamp",
+        "to_uv": to_uv,
+    }
+
+
+def checker_texture(target, values: tuple[float, float]) -> dict[str, Any]:
     """The nested ``checkerboard`` texture of a chessboard on the unit ``uv`` square of its rectangle.
 
     Parameters

@@ -250,6 +250,26 @@ def undistort_dr(xd, yd, k1, k2, p1, p2, k3, r_mono, g=None, steps: int = NEWTON
     return x, y, ok
 
 
+def implicit_undistort_grad(x0, y0, xd, yd, k1, k2, p1, p2, k3):
+    """The converged inverse ``(x0, y0)`` with the implicit-function gradient attached.
+
+    ``x0, y0`` (detached) solve ``distort(x, y) = (xd, yd)``; one Newton step from
+    them, ``x = x0 - J^-1 (distort(x0; k) - (xd, yd))``, has the value ``x0`` (the
+    residual is zero to round-off, so the value is kept exactly with
+    ``dr.replace_grad``) and, to first order, the derivative
+    ``dx = J^-1 (d(xd, yd) - d distort / dk dk)``: the exact derivative of the
+    inverse, whatever start point and step count produced ``x0``.
+    """
+    fx_, fy_, j00, j01, j10, j11 = distort_dr(x0, y0, k1, k2, p1, p2, k3)
+    rx = fx_ - xd
+    ry = fy_ - yd
+    a00, a01, a10, a11 = (dr.detach(j) for j in (j00, j01, j10, j11))
+    inv_det = 1.0 / (a00 * a11 - a01 * a10)
+    x = x0 - (a11 * rx - a01 * ry) * inv_det
+    y = y0 - (a00 * ry - a10 * rx) * inv_det
+    return dr.replace_grad(x0, x), dr.replace_grad(y0, y)
+
+
 class BrownConradySensor(mi.Sensor):
     """Mitsuba sensor: pinhole (or thin lens) with skew and Brown-Conrady distortion.
 
@@ -342,6 +362,23 @@ class BrownConradySensor(mi.Sensor):
         self.c2w_opencv = [[mi.Float(c2w[i, j]) for j in range(4)] for i in range(3)]
         dr.make_opaque(self.to_world, *[c for row in self.c2w_opencv for c in row])
 
+    def attach_pose_grad(self, c2w_grad) -> None:
+        """Attach gradients to the camera-to-world entries (renderer.jacobian).
+
+        Parameters
+        ----------
+        c2w_grad : 3 x 4 nested list of Float
+            Dr.Jit expressions of the OpenCV camera-to-world ``[R^T, -R^T t]`` whose
+            gradients are tracked; the values stay those of ``to_world``
+            (``dr.replace_grad``). Call :meth:`_update_pose` (or ``params.update()``)
+            to drop them.
+        """
+        self.c2w_opencv = [[dr.replace_grad(self.c2w_opencv[i][j], c2w_grad[i][j]) for j in range(4)] for i in range(3)]
+
+    def _tracks_grad(self) -> bool:
+        """Whether an intrinsic is grad-enabled (then the ray carries the exact derivatives)."""
+        return any(dr.grad_enabled(getattr(self, n)) for n in _PARAMS[:10])
+
     def camera(self) -> Camera:
         """The current intrinsics as a :class:`scenes.camera.Camera`."""
         v = {n: float(getattr(self, n)[0]) for n in _PARAMS}
@@ -357,8 +394,20 @@ class BrownConradySensor(mi.Sensor):
         a_y, b_y = self.film_to_yd
         yd = dr.fma(position_sample.y, a_y, b_y)
         xd = dr.fma(position_sample.x, a_x, dr.fma(yd, c_x, b_x))
-        x, y, ok = undistort_dr(xd, yd, self.k1, self.k2, self.p1, self.p2, self.k3, self.r_mono,
-                                g=self.g, steps=self.newton_steps)
+        dist = (self.k1, self.k2, self.p1, self.p2, self.k3)
+        if not self._tracks_grad():
+            x, y, ok = undistort_dr(xd, yd, *dist, self.r_mono, g=self.g, steps=self.newton_steps)
+        else:
+            # Differentiable path (renderer.jacobian): the same values, with the gradients of
+            # the exact expressions attached (dr.replace_grad). K^-1 from fx, fy, cx, cy, skew:
+            w, h = self.film_size.x, self.film_size.y
+            yd_g = (position_sample.y * h - 0.5 - self.cy) / self.fy
+            xd_g = (position_sample.x * w - 0.5 - self.cx - self.skew * yd_g) / self.fx
+            xd = dr.replace_grad(xd, xd_g)
+            yd = dr.replace_grad(yd, yd_g)
+            x0, y0, ok = undistort_dr(dr.detach(xd), dr.detach(yd), *[dr.detach(c) for c in dist], self.r_mono,
+                                      g=self.g, steps=self.newton_steps)
+            x, y = implicit_undistort_grad(x0, y0, xd, yd, *dist)
         x = dr.select(ok, x, 0.0)
         y = dr.select(ok, y, 0.0)
         if self.thin_lens:

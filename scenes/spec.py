@@ -4,7 +4,8 @@ Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
 
     name, seed
     [camera]   image_size, fx, fy, cx, cy, skew, dist      (scenes.camera.Camera)
-    [target]   type = "chessboard", cols, rows, square, border, dark, light
+    [target]   type = "chessboard", cols, rows, square, border, dark, light,
+               model = "exact" | "bilinear", texels_per_square (scenes.target.BOARD_MODELS)
     [poses]    views, set, distance_m, tilt_deg, inplane_deg, margin_px, center_fraction
     [lighting] preset = "emissive" | "uniform" | "area", radiance
     [render]   spp, sampler = "stratified" | "multijitter", aperture_radius_m, focus_distance_m
@@ -119,6 +120,8 @@ class DatasetSpec:
                 "border": tgt.border_m,
                 "dark": tgt.dark,
                 "light": tgt.light,
+                "model": tgt.model,
+                "texels_per_square": tgt.texels_per_square,
             },
             "poses": {
                 "views": self.poses.views,
@@ -169,7 +172,7 @@ class DatasetSpec:
 _SCHEMA = {
     "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor"},
     "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist"},
-    "target": {"type", "cols", "rows", "square", "border", "dark", "light"},
+    "target": {"type", "cols", "rows", "square", "border", "dark", "light", "model", "texels_per_square"},
     "poses": {"views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction"},
     "lighting": {"preset", "radiance"},
     "render": {"spp", "sampler", "aperture_radius_m", "focus_distance_m"},

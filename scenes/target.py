@@ -23,6 +23,15 @@ import numpy as np
 from scenes.errors import InputError
 
 
+#: Board models (how the renderer draws the squares; the truth is the same for both):
+#: ``exact``: piecewise-constant reflectance, edges exactly at the square boundaries;
+#: ``bilinear``: a bitmap of ``texels_per_square`` texels per square side, bilinearly
+#: interpolated (a ramp one texel wide across each edge, its 0.5 level exactly on the
+#: square boundary), so the image is differentiable in the camera and the pose.
+BOARD_MODELS = ("exact", "bilinear")
+MIN_TEXELS_PER_SQUARE = 4
+
+
 class TargetError(InputError):
     """A target description that is not valid; the message names the field."""
 
@@ -49,6 +58,8 @@ class Chessboard:
     border_m: float | None = None
     dark: float = 0.05
     light: float = 0.85
+    model: str = "exact"
+    texels_per_square: int = 8
 
     def __post_init__(self) -> None:
         for name in ("cols", "rows"):
@@ -67,6 +78,11 @@ class Chessboard:
                 raise TargetError(f"target.{name} must be a reflectance in [0, 1], got {v!r}")
         if not self.dark < self.light:
             raise TargetError(f"target.dark ({self.dark}) must be below target.light ({self.light})")
+        if self.model not in BOARD_MODELS:
+            raise TargetError(f"target.model must be one of {list(BOARD_MODELS)}, got {self.model!r}")
+        n = self.texels_per_square
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < MIN_TEXELS_PER_SQUARE:
+            raise TargetError(f"target.texels_per_square must be an integer >= {MIN_TEXELS_PER_SQUARE}, got {n!r}")
 
     @property
     def n_points(self) -> int:
@@ -138,6 +154,8 @@ class Chessboard:
                 obj.get("border"),
                 obj.get("dark", 0.05),
                 obj.get("light", 0.85),
+                obj.get("model", "exact"),
+                obj.get("texels_per_square", 8),
             )
         except TargetError as exc:
             raise TargetError(str(exc).replace("target.", f"{where}.", 1)) from None
