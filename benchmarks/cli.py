@@ -23,6 +23,7 @@ COMMANDS = {
     "score": ("benchmarks.score_cli", "score calibration results against a dataset's truth"),
     "study": ("benchmarks.study_cli", "run a study: factors x seeded trials -> results/"),
     "regress": ("benchmarks.regress", "rerun the baseline study, fail on accuracy regressions"),
+    "bound": ("benchmarks.bound", "the Cramér–Rao bound of a dataset (renders its image Jacobians)"),
     "demo": ("benchmarks.demo", "render, detect, calibrate with every calibrator, compare"),
 }
 

@@ -78,3 +78,60 @@ def encode_srgb(y: np.ndarray, bits: int) -> np.ndarray:
 def simulate(linear: np.ndarray, sensor, rng: np.random.Generator | None) -> np.ndarray:
     """The image a camera would store: :func:`expose` then :func:`encode_srgb` at ``sensor.bits``."""
     return encode_srgb(expose(linear, sensor, rng), int(sensor.bits))
+
+
+def srgb_slope(y: np.ndarray) -> np.ndarray:
+    """Derivative of the sRGB encoding (IEC 61966-2-1, colour-science's curve) at linear ``y`` in [0, 1]."""
+    y = np.clip(np.asarray(y, dtype=np.float64), 0.0, 1.0)
+    with np.errstate(divide="ignore"):
+        power = (1.055 / 2.4) * np.power(np.maximum(y, 1e-12), 1.0 / 2.4 - 1.0)
+    return np.where(y <= 0.0031308, 12.92, power)
+
+
+def linear_variance(linear: np.ndarray, sensor) -> np.ndarray:
+    """Variance of a stored pixel value, expressed in the units of the linear render.
+
+    The chain (:func:`simulate`): ``y = (Poisson(g L) + Normal(0, r)) / F`` with
+    ``g = exposure F`` electrons per unit radiance ``L``, full well ``F`` and read
+    noise ``r`` electrons; ``code = round(q * srgb(y))``, ``q = 2**bits - 1``.
+    To first order (delta method, no clipping)::
+
+        Var(y)    = (g L + r^2) / F^2
+        Var(code) = (q srgb'(y))^2 Var(y) + 1/12          (uniform quantisation)
+        d code / d L = q srgb'(y) exposure
+
+    so the variance of the stored value in radiance units, the Fisher weight
+    of a pixel whose mean moves by ``dL``, is::
+
+        Var_L = Var(code) / (q srgb'(y) exposure)^2
+              = (g L + r^2) / (exposure F)^2 + 1 / (12 (q srgb'(y) exposure)^2)
+
+    Parameters
+    ----------
+    linear : (H, W) or (H, W, C) ndarray
+        Noise-free linear render.
+    sensor : scenes.spec.SensorSpec
+
+    Returns
+    -------
+    (H, W) float64 ndarray, radiance^2
+        With ``sensor.noise`` false only the quantisation term remains.
+    """
+    L = np.maximum(to_mono(linear), 0.0)
+    full = float(sensor.full_well_e)
+    exposure = float(sensor.exposure)
+    y = np.clip(L * exposure, 0.0, 1.0)
+    slope = ((1 << int(sensor.bits)) - 1) * srgb_slope(y) * exposure
+    var = 1.0 / (12.0 * slope**2)
+    if sensor.noise:
+        var = var + (exposure * full * L + float(sensor.read_noise_e) ** 2) / (exposure * full) ** 2
+    return var
+
+
+def code_variance(linear: np.ndarray, sensor) -> np.ndarray:
+    """Variance of the stored codes (:func:`simulate`), code units: :func:`linear_variance` times the slope squared."""
+    L = np.maximum(to_mono(linear), 0.0)
+    exposure = float(sensor.exposure)
+    y = np.clip(L * exposure, 0.0, 1.0)
+    slope = ((1 << int(sensor.bits)) - 1) * srgb_slope(y) * exposure
+    return linear_variance(linear, sensor) * slope**2

@@ -6,7 +6,9 @@ Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
     [camera]   image_size, fx, fy, cx, cy, skew, dist      (scenes.camera.Camera)
     [target]   type = "chessboard", cols, rows, square, border, dark, light,
                model = "exact" | "bilinear", texels_per_square (scenes.target.BOARD_MODELS)
-    [poses]    views, set, distance_m, tilt_deg, inplane_deg, margin_px, center_fraction
+    [poses]    views, set, distance_m, tilt_deg, inplane_deg, margin_px, center_fraction,
+               or list = [{ rvec = [..], tvec = [..] }, ...] (explicit board-to-camera poses, radians and
+               metres; the ranges are then ignored and views is the list's length)
     [lighting] preset = "emissive" | "uniform" | "area", radiance
     [render]   spp, sampler = "stratified" | "multijitter", aperture_radius_m, focus_distance_m
     [sensor]   noise, exposure, full_well_e, read_noise_e, bits = 8 | 16
@@ -52,6 +54,8 @@ class PoseSpec:
     views: int = 15
     set: str = "random"
     ranges: PoseRanges = PoseRanges()
+    #: Explicit board-to-camera poses ``((rvec, tvec), ...)`` (radians, metres), or None to sample.
+    explicit: tuple | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,6 +128,8 @@ class DatasetSpec:
                 "texels_per_square": tgt.texels_per_square,
             },
             "poses": {
+                **({"list": [{"rvec": list(r), "tvec": list(t)} for r, t in self.poses.explicit]}
+                   if self.poses.explicit else {}),
                 "views": self.poses.views,
                 "set": self.poses.set,
                 "distance_m": list(r.distance_m),
@@ -173,7 +179,7 @@ _SCHEMA = {
     "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor"},
     "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist"},
     "target": {"type", "cols", "rows", "square", "border", "dark", "light", "model", "texels_per_square"},
-    "poses": {"views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction"},
+    "poses": {"list", "views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction"},
     "lighting": {"preset", "radiance"},
     "render": {"spp", "sampler", "aperture_radius_m", "focus_distance_m"},
     "sensor": {"noise", "exposure", "full_well_e", "read_noise_e", "bits"},
@@ -251,7 +257,11 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         margin_px=_float(p, "margin_px", where, base.margin_px, lo=0.0, section="poses"),
         center_fraction=_float(p, "center_fraction", where, base.center_fraction, lo=0.0, hi=1.0, section="poses"),
     )
-    poses = PoseSpec(views=_int(p, "views", where, 15, minimum=1, section="poses"), set=set_name, ranges=ranges)
+    explicit = _pose_list(p, where, camera) if "list" in p else None
+    views = _int(p, "views", where, len(explicit) if explicit else 15, minimum=1, section="poses")
+    if explicit and views != len(explicit):
+        raise SpecError(f"{where}: poses.views is {views} but poses.list has {len(explicit)} poses (leave views out)")
+    poses = PoseSpec(views=views, set=set_name, ranges=ranges, explicit=explicit)
 
     lt = data.get("lighting", {})
     preset = lt.get("preset", "emissive")
@@ -307,6 +317,33 @@ def rng_for(seed: int, *keys: str | int) -> np.random.Generator:
 
 
 # -------------------------------------------------------------------- helpers
+def _pose_list(p: dict, where: str, camera: Camera) -> tuple:
+    """``poses.list``: ``[{rvec = [3 radians], tvec = [3 metres]}, ...]``, board to camera, validated."""
+    items = p["list"]
+    if not isinstance(items, list) or not items:
+        raise SpecError(f"{where}: poses.list must be a non-empty array of {{ rvec = [..], tvec = [..] }} tables")
+    out = []
+    for i, item in enumerate(items):
+        name = f"poses.list[{i}]"
+        if not isinstance(item, dict):
+            raise SpecError(f"{where}: {name} must be a table {{ rvec = [..], tvec = [..] }}, got {item!r}")
+        extra = sorted(set(item) - {"rvec", "tvec"})
+        if extra or "rvec" not in item or "tvec" not in item:
+            raise SpecError(f"{where}: {name} must have exactly the keys rvec and tvec, got {sorted(item)}")
+        vecs = []
+        for key in ("rvec", "tvec"):
+            v = item[key]
+            if (not isinstance(v, list) or len(v) != 3
+                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+                raise SpecError(f"{where}: {name}.{key} must be 3 finite numbers, got {v!r}")
+            vecs.append(tuple(float(x) for x in v))
+        rvec, tvec = vecs
+        if not tvec[2] > 0:
+            raise SpecError(f"{where}: {name}.tvec puts the board's origin at z = {tvec[2]} m, not in front of the camera")
+        out.append((rvec, tvec))
+    return tuple(out)
+
+
 def _key(section: str, key: str) -> str:
     return f"{section}.{key}" if section else key
 

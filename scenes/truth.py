@@ -123,7 +123,10 @@ def view_name(index: int) -> str:
 def make_ground_truth(spec: DatasetSpec) -> GroundTruth:
     """Sample the spec's poses (seeded by ``rng_for(spec.seed, "poses")``) and project the corners."""
     cam, tgt = spec.camera, spec.target
-    poses = sample_poses(cam, tgt, spec.poses.views, spec.poses.ranges, rng_for(spec.seed, "poses"))
+    if spec.poses.explicit:  # [poses] list: given, not sampled
+        poses = [(np.array(r, float), np.array(t, float)) for r, t in spec.poses.explicit]
+    else:
+        poses = sample_poses(cam, tgt, spec.poses.views, spec.poses.ranges, rng_for(spec.seed, "poses"))
     obj = tgt.object_points()
     w, h = cam.image_size
     views = []

@@ -1,0 +1,202 @@
+"""``zhangbench bound``: the Cramér–Rao bound of a rendered dataset (renders its Jacobians).
+
+::
+
+    zhangbench bound DATASET [--skew] [--radial N] [--no-tangential] [--fix-aspect]
+                     [--fix-principal-point] [--nuisances] [-o BOUND.json]
+
+Output file ``zhangbench.bound/1``::
+
+    {"format": "zhangbench.bound/1", "dataset", "model", "crlb_std": {free parameters},
+     "field_rms_px", "views", "board_model", "texels_per_square", "spp",
+     "render_error_rel_noise", "nuisances"}
+
+The bound (:mod:`calib.bound`) is for the pixels the board covers completely
+(its outline against the background carries no modelled information) and for
+the ``bilinear`` board model (:mod:`renderer.jacobian`): a dataset rendered
+with the ``exact`` model gets the bound of the bilinear board with its spec's
+``texels_per_square`` (``board_model`` says which).
+
+Rendering error (``render_error_rel_noise``): each view is rendered twice with
+different sample patterns; half the difference's variance is the render's Monte
+Carlo variance, reported as the RMS over the pixels an edge crosses of
+``render error / sensor noise std``. The bound assumes it is zero; it should
+stay below 0.1 (raise ``render.spp`` otherwise).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from scenes.errors import InputError
+
+FORMAT = "zhangbench.bound/1"
+
+
+def board_window(camera, target, rvec, tvec_m, pad_px: int = 2):
+    """``(u0, v0, u1, v1)``: the pixel box of the board's image (outline sampled densely), clipped to the image."""
+    from scenes.camera import project
+
+    x0, y0, x1, y1 = target.outline_m()
+    t = np.linspace(0.0, 1.0, 64)
+    xs = np.concatenate([x0 + (x1 - x0) * t, np.full_like(t, x1), x1 - (x1 - x0) * t, np.full_like(t, x0)])
+    ys = np.concatenate([np.full_like(t, y0), y0 + (y1 - y0) * t, np.full_like(t, y1), y1 - (y1 - y0) * t])
+    uv = project(np.stack([xs, ys, np.zeros_like(xs)], 1), np.asarray(rvec, float), np.asarray(tvec_m, float), camera)
+    w, h = camera.image_size
+    uv = uv[np.all(np.isfinite(uv), axis=1)]
+    if not len(uv):
+        return (0, 0, w, h)
+    u0 = int(np.clip(np.floor(uv[:, 0].min()) - pad_px, 0, w - 1))
+    v0 = int(np.clip(np.floor(uv[:, 1].min()) - pad_px, 0, h - 1))
+    u1 = int(np.clip(np.ceil(uv[:, 0].max()) + pad_px + 1, u0 + 1, w))
+    v1 = int(np.clip(np.ceil(uv[:, 1].max()) + pad_px + 1, v0 + 1, h))
+    return (u0, v0, u1, v1)
+
+
+def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=None, nuisances=(), seed: int = 0,
+                   render_error: bool = True, progress: bool = False, desc: str = "bound"):
+    """The bound of a set of views (renders their Jacobians).
+
+    Parameters
+    ----------
+    camera : scenes.camera.Camera
+        The true camera.
+    target : scenes.target.Chessboard
+        Rendered with the ``bilinear`` model (its ``texels_per_square``) whatever its ``model``.
+    poses : sequence of (rvec, tvec_m)
+    render, lighting, sensor : the spec's sections
+    model : dict, optional
+        Model flags.
+    nuisances : subset of ("black", "white")
+    seed : int
+        Sample pattern of the first render (the second, for the rendering error, uses ``seed + 1``).
+    render_error : bool
+        Measure the rendering error (one more primal render per view).
+
+    Returns
+    -------
+    dict
+        :func:`calib.bound.crlb`'s keys plus ``"render_error_rel_noise"`` (NaN if not measured).
+    """
+    from tqdm import tqdm
+
+    from calib.bound import POSE_PARAMS, crlb, free_intrinsics
+    from calib.result import DEFAULT_MODEL
+    from renderer import noise
+    from renderer.jacobian import render_view_jacobian, render_view_linear
+
+    m = {**DEFAULT_MODEL, **(model or {})}
+    names = free_intrinsics(m)
+    if m["fix_aspect"]:
+        names = ("fx",) + names
+    board = dataclasses.replace(target, model="bilinear")
+    jacs, variances, masks = [], [], []
+    err2 = n_edge = 0.0
+    bar = tqdm(list(poses), desc=desc, unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
+    for i, (rvec, tvec) in enumerate(bar):
+        win = board_window(camera, board, rvec, tvec)
+        vj = render_view_jacobian(camera, board, rvec, tvec, render=render, lighting=lighting,
+                                  params=names + POSE_PARAMS, window=win, seed=seed + 7919 * i)
+        var = noise.linear_variance(vj.image, sensor)
+        mask = vj.coverage >= 1.0
+        jacs.append(vj)
+        variances.append(var)
+        masks.append(mask)
+        if render_error:
+            again = render_view_linear(camera, board, rvec, tvec, render=render, lighting=lighting, window=win,
+                                       seed=seed + 7919 * i + 1)
+            edge = mask & np.any(vj.jacobian != 0, axis=2)
+            e2 = 0.5 * (again - vj.image) ** 2  # variance of one render's error
+            err2 += float(np.sum(e2[edge] / var[edge]))
+            n_edge += float(np.count_nonzero(edge))
+    bar.close()
+    out = crlb(jacs, variances, m, camera=camera, nuisances=nuisances, masks=masks)
+    out["render_error_rel_noise"] = math.sqrt(err2 / n_edge) if render_error and n_edge else math.nan
+    return out
+
+
+def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool = True) -> dict:
+    """The ``zhangbench.bound/1`` object of a dataset folder."""
+    from calib.registry import check_model
+    from scenes.spec import load_spec
+    from scenes.truth import read_ground_truth
+
+    ds = Path(dataset)
+    if not ds.is_dir():
+        raise InputError(f"{ds} is not a dataset folder")
+    for f in ("spec.toml", "ground_truth.json"):
+        if not (ds / f).is_file():
+            raise InputError(f"{ds} is not a dataset folder: it has no {f}")
+    spec = load_spec(ds / "spec.toml")
+    truth = read_ground_truth(ds / "ground_truth.json")
+    m = check_model(model)
+    res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,
+                         lighting=spec.lighting, sensor=spec.sensor, model=m, nuisances=tuple(nuisances),
+                         seed=spec.seed, progress=progress)
+    return {
+        "format": FORMAT,
+        "dataset": str(ds),
+        "model": m,
+        "crlb_std": res["crlb_std"],
+        "field_rms_px": res["field_rms_px"],
+        "views": len(truth.views),
+        "board_model": "bilinear",
+        "dataset_board_model": spec.target.model,
+        "texels_per_square": spec.target.texels_per_square,
+        "spp": spec.render.spp,
+        "render_error_rel_noise": res["render_error_rel_noise"],
+        "nuisances": list(nuisances),
+    }
+
+
+def table(bound: dict, truth_camera=None) -> str:
+    """A readable table: parameter, true value (if given), CRLB std."""
+    lines = [f"Cramér–Rao bound of {bound['dataset']} ({bound['views']} views, board model {bound['board_model']}, "
+             f"{bound['spp']} spp)"]
+    lines.append(f"  {'param':>6}  {'truth':>14}  {'crlb_std':>12}")
+    for name, std in bound["crlb_std"].items():
+        true = ""
+        if truth_camera is not None:
+            from scenes.conventions import DIST_NAMES
+
+            value = truth_camera.dist[DIST_NAMES.index(name)] if name in DIST_NAMES else getattr(truth_camera, name)
+            true = f"{value:14.6f}"
+        lines.append(f"  {name:>6}  {true:>14}  {std:12.4g}")
+    lines.append(f"  projection field RMS std: {bound['field_rms_px']:.4g} px")
+    r = bound["render_error_rel_noise"]
+    flag = "" if not r >= 0.1 else "  (above 0.1: raise render.spp)"
+    lines.append(f"  rendering error / sensor noise (edge pixels, RMS): {r:.3g}{flag}")
+    return "\n".join(lines)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", help="a dataset folder (spec.toml, ground_truth.json)")
+    parser.add_argument("--skew", action="store_true", help="the skew is estimated")
+    parser.add_argument("--radial", type=int, choices=(0, 1, 2, 3), default=3, help="radial coefficients k1..k3 (default 3)")
+    parser.add_argument("--no-tangential", action="store_true", help="p1 = p2 = 0 held")
+    parser.add_argument("--fix-aspect", action="store_true", help="fx / fy held")
+    parser.add_argument("--fix-principal-point", action="store_true", help="cx, cy held")
+    parser.add_argument("--nuisances", action="store_true",
+                        help="per-view black and white levels estimated too (the photometric calibrator's bound)")
+    parser.add_argument("-o", "--output", metavar="BOUND.json", help="write the zhangbench.bound/1 file here")
+
+
+def run(args: argparse.Namespace) -> int:
+    from calib.cli import model_from_args
+    from scenes.io import write_json
+    from scenes.truth import read_ground_truth
+
+    bound = dataset_bound(args.dataset, model_from_args(args), ("black", "white") if args.nuisances else (),
+                          progress=True)
+    truth = read_ground_truth(Path(args.dataset) / "ground_truth.json")
+    print(table(bound, truth.camera))
+    if args.output:
+        write_json(args.output, bound)
+        print(f"wrote {args.output}")
+    return 0

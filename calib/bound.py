@@ -1,0 +1,242 @@
+"""The image-level Cramér–Rao lower bound of a calibration dataset, in numpy over image Jacobians.
+
+Model of the data: pixel ``p`` of view ``v`` is Gaussian with mean
+``mu_vp(theta) = black_v + (white_v - black_v) * L_vp(intrinsics, pose_v)``
+(``L`` the noise-free linear render, :mod:`renderer.jacobian`) and variance
+``sigma_vp^2`` (:func:`renderer.noise.linear_variance`, radiance units), all
+pixels independent. The Fisher information is ``sum_v J_v^T W_v J_v`` with
+``W_v = diag(1 / sigma^2)``: the block structure of the calibration's normal
+equations, the free intrinsics shared by all views, each view's 6 pose
+parameters (and its nuisances) its own::
+
+    [ sum_v A_v   B_1  B_2 ... ]      A_v = Ji^T W Ji, B_v = Ji^T W Jp, C_v = Jp^T W Jp
+    [ B_1^T       C_1          ]
+    [ B_2^T            C_2     ]
+
+The intrinsics' marginal information is the Schur complement
+``S = sum_v (A_v - B_v C_v^-1 B_v^T)`` and the bound on their covariance
+``S^-1``: no unbiased estimator of them has a smaller (co)variance, whatever it
+does with the pose and the nuisances, which it must estimate as well.
+
+Nuisances (``nuisances=("black", "white")``): per-view black and white levels
+at their true values ``black = 0``, ``white = 1``, so ``d mu / d black = 1 - L``,
+``d mu / d white = L``; a calibrator that fits them (the photometric one) is
+compared with the bound that includes them.
+
+Model flags (:data:`calib.result.DEFAULT_MODEL`) choose the free intrinsics as
+the calibrators do: ``skew`` false holds the skew, ``radial = N`` frees k1..kN,
+``tangential`` false holds p1, p2, ``fix_principal_point`` holds cx, cy,
+``fix_aspect`` ties ``fx = (fx/fy)_true fy`` (fy is free, its column is
+``J_fy + (fx/fy) J_fx``, and fx is not reported).
+
+The projection-field bound: for the true ray of each point of
+:func:`benchmarks.score.pixel_grid`, the covariance of its projection is
+``G Sigma G^T`` (``G = d uv / d intrinsics``, analytic); ``field_rms_px`` is the
+RMS over the grid of ``sqrt(trace)``: the expected error length of the score's
+``proj_rms_px`` for an efficient unbiased estimator.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from scenes.camera import Camera
+from scenes.conventions import DIST_NAMES
+from scenes.errors import InputError
+
+INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew") + tuple(DIST_NAMES)
+POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
+NUISANCES = ("black", "white")
+
+
+class BoundError(InputError):
+    """A bound that cannot be computed (singular information, bad inputs); the message says why."""
+
+
+def free_intrinsics(model: Mapping | None) -> tuple[str, ...]:
+    """The intrinsics a calibrator with these model flags estimates, in :data:`INTRINSIC_PARAMS` order."""
+    from calib.result import DEFAULT_MODEL
+
+    m = {**DEFAULT_MODEL, **(model or {})}
+    free = []
+    for name in INTRINSIC_PARAMS:
+        if name == "fx" and m["fix_aspect"]:
+            continue
+        if name in ("cx", "cy") and m["fix_principal_point"]:
+            continue
+        if name == "skew" and not m["skew"]:
+            continue
+        if name in ("k1", "k2", "k3") and int(name[1]) > int(m["radial"]):
+            continue
+        if name in ("p1", "p2") and not m["tangential"]:
+            continue
+        free.append(name)
+    return tuple(free)
+
+
+def _columns(jac, names: Sequence[str], free: Sequence[str], aspect: float | None) -> np.ndarray:
+    """(N, len(free) + 6) design columns of one view: the free intrinsics then the pose."""
+    names = list(names)
+    missing = [p for p in list(free) + list(POSE_PARAMS) if p not in names]
+    if aspect is not None and "fx" not in names:
+        missing.append("fx")
+    if missing:
+        raise BoundError(f"the Jacobian lacks the column(s) {missing}")
+    J = jac.reshape(-1, jac.shape[-1])
+    cols = []
+    for p in free:
+        c = J[:, names.index(p)]
+        if p == "fy" and aspect is not None:
+            c = c + aspect * J[:, names.index("fx")]
+        cols.append(c)
+    cols += [J[:, names.index(p)] for p in POSE_PARAMS]
+    return np.stack(cols, axis=1)
+
+
+def fisher_information(jacobians: Sequence, variance_images: Sequence[np.ndarray], model: Mapping | None = None, *,
+                       nuisances: Sequence[str] = (), aspect: float | None = None, masks: Sequence | None = None):
+    """The Fisher information of a dataset, reduced to the free intrinsics.
+
+    Parameters
+    ----------
+    jacobians : sequence of renderer.jacobian.ViewJacobian
+        One per view (``image`` (H_w, W_w), ``jacobian`` (H_w, W_w, P), ``names``),
+        with the free intrinsics and all six pose parameters among ``names``.
+    variance_images : sequence of (H_w, W_w) ndarray
+        Per-pixel variance of each view's pixel values in the units of ``image``
+        (:func:`renderer.noise.linear_variance`); must be positive.
+    model : dict, optional
+        Model flags (:func:`free_intrinsics`).
+    nuisances : subset of ("black", "white")
+        Per-view photometric levels estimated with the geometry.
+    aspect : float, optional
+        The true ``fx / fy``; needed with ``fix_aspect``.
+    masks : sequence of (H_w, W_w) bool ndarray, optional
+        Pixels to use (e.g. ``coverage == 1``); default all.
+
+    Returns
+    -------
+    info : dict
+        ``"names"`` (free intrinsics), ``"information"`` (P, P) Schur complement
+        ``S``, ``"per_view"`` list of each view's (P, P) contribution.
+    """
+    from calib.result import DEFAULT_MODEL
+
+    m = {**DEFAULT_MODEL, **(model or {})}
+    free = free_intrinsics(m)
+    bad = [n for n in nuisances if n not in NUISANCES]
+    if bad:
+        raise BoundError(f"unknown nuisance(s) {bad}; known: {', '.join(NUISANCES)}")
+    if m["fix_aspect"] and aspect is None:
+        raise BoundError("fix_aspect needs the true aspect fx / fy")
+    if len(jacobians) != len(variance_images) or not jacobians:
+        raise BoundError(f"need one variance image per Jacobian, got {len(jacobians)} and {len(variance_images)}")
+    P = len(free)
+    S = np.zeros((P, P))
+    per_view = []
+    for k, (vj, var) in enumerate(zip(jacobians, variance_images)):
+        var = np.asarray(var, dtype=np.float64)
+        if var.shape != vj.image.shape:
+            raise BoundError(f"view {k}: variance image {var.shape} does not match the Jacobian's {vj.image.shape}")
+        X = _columns(np.asarray(vj.jacobian, np.float64), vj.names, free, aspect if m["fix_aspect"] else None)
+        L = np.asarray(vj.image, np.float64).reshape(-1)
+        extra = [{"black": 1.0 - L, "white": L}[n] for n in nuisances]
+        if extra:
+            X = np.concatenate([X, np.stack(extra, 1)], axis=1)
+        w = 1.0 / var.reshape(-1)
+        keep = np.isfinite(w) & (w > 0)
+        if masks is not None:
+            keep &= np.asarray(masks[k], bool).reshape(-1)
+        X = X[keep]
+        F = (X * w[keep, None]).T @ X
+        A, B, C = F[:P, :P], F[:P, P:], F[P:, P:]
+        try:
+            contrib = A - B @ np.linalg.solve(C, B.T)
+        except np.linalg.LinAlgError:
+            raise BoundError(f"view {k}: the pose (and nuisances) are not determined by its pixels") from None
+        per_view.append(contrib)
+        S += contrib
+    return {"names": free, "information": S, "per_view": per_view}
+
+
+def projection_gradients(camera: Camera, names: Sequence[str], cols: int = 64, aspect_tied: bool = False):
+    """``d uv / d intrinsics`` of the true rays of the score's pixel grid, analytic.
+
+    Returns
+    -------
+    G : (M, 2, len(names)) ndarray over the valid grid points
+    """
+    from benchmarks.score import true_rays
+
+    _, X, ok = true_rays(camera, cols)
+    x, y = X[ok, 0], X[ok, 1]
+    k1, k2, p1, p2, k3 = camera.dist
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    fx, fy, s = camera.fx, camera.fy, camera.skew
+    one, zero = np.ones_like(x), np.zeros_like(x)
+
+    def dist_col(dxd, dyd):
+        return (fx * dxd + s * dyd, fy * dyd)
+
+    table = {
+        "fx": (xd, zero), "fy": (zero, yd), "cx": (one, zero), "cy": (zero, one), "skew": (yd, zero),
+        "k1": dist_col(x * r2, y * r2), "k2": dist_col(x * r2**2, y * r2**2), "k3": dist_col(x * r2**3, y * r2**3),
+        "p1": dist_col(2 * x * y, r2 + 2 * y * y), "p2": dist_col(r2 + 2 * x * x, 2 * x * y),
+    }
+    G = np.zeros((len(x), 2, len(names)))
+    for j, n in enumerate(names):
+        du, dv = table[n]
+        G[:, 0, j], G[:, 1, j] = du, dv
+        if n == "fy" and aspect_tied:
+            G[:, 0, j] += camera.fx / camera.fy * xd
+    return G
+
+
+def crlb(jacobians: Sequence, variance_images: Sequence[np.ndarray], model: Mapping | None = None, *,
+         camera: Camera, nuisances: Sequence[str] = (), masks: Sequence | None = None, field_cols: int = 64) -> dict:
+    """The bound on each free intrinsic's standard deviation and on the projection field.
+
+    Parameters
+    ----------
+    jacobians, variance_images, model, nuisances, masks
+        As for :func:`fisher_information`.
+    camera : scenes.camera.Camera
+        The true camera (the field's rays; the aspect with ``fix_aspect``).
+    field_cols : int
+        The score's grid (:func:`benchmarks.score.pixel_grid`).
+
+    Returns
+    -------
+    dict
+        ``"crlb_std"`` {name: std} (free intrinsics only; pixels or dimensionless),
+        ``"field_rms_px"``, ``"covariance"`` (P, P), ``"names"``, ``"information"``.
+    """
+    from calib.result import DEFAULT_MODEL
+
+    m = {**DEFAULT_MODEL, **(model or {})}
+    info = fisher_information(jacobians, variance_images, m, nuisances=nuisances,
+                              aspect=camera.fx / camera.fy, masks=masks)
+    S, names = info["information"], info["names"]
+    # Scale to unit diagonal before inverting: the columns' units differ by ~1e6.
+    d = np.sqrt(np.diag(S))
+    if not np.all(d > 0):
+        zero = [n for n, v in zip(names, d) if not v > 0]
+        raise BoundError(f"the images carry no information on {zero}")
+    Sn = S / np.outer(d, d)
+    cond = np.linalg.cond(Sn)
+    if not np.isfinite(cond) or cond > 1e14:
+        raise BoundError(f"the Fisher information is singular (condition {cond:.3g}): the views do not determine "
+                         f"all of {list(names)}")
+    cov = np.linalg.inv(Sn) / np.outer(d, d)
+    cov = 0.5 * (cov + cov.T)
+    std = {n: float(math.sqrt(cov[i, i])) for i, n in enumerate(names)}
+    G = projection_gradients(camera, names, field_cols, aspect_tied=bool(m["fix_aspect"]))
+    per_point = np.einsum("mij,jk,mik->m", G, cov, G)
+    field = float(np.sqrt(np.mean(per_point))) if per_point.size else math.nan
+    return {"crlb_std": std, "field_rms_px": field, "covariance": cov, "names": names, "information": S}

@@ -1,0 +1,160 @@
+"""The Cramér–Rao bound: the sensor's variance model and the properties the bound must have."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from scenes.camera import Camera
+from scenes.spec import LightingSpec, RenderSpec, SensorSpec, SpecError, parse_spec
+from scenes.target import Chessboard
+
+from renderer import noise
+
+
+# ----------------------------------------------------------- noise variance
+@pytest.mark.parametrize("bits", [8, 16])
+@pytest.mark.parametrize("level", [0.05, 0.3, 0.85])
+def test_variance_model_matches_noisy_draws(level, bits):
+    sensor = SensorSpec(bits=bits)
+    img = np.full((100, 100), level)
+    rng = np.random.default_rng(5)
+    codes = np.stack([noise.simulate(img, sensor, rng).astype(float) for _ in range(4)])
+    empirical = codes.var()
+    predicted = noise.code_variance(img[:1, :1], sensor)[0, 0]
+    # 40000 draws: the sample variance's relative standard error is sqrt(2 / 40000) = 0.7 %;
+    # the delta method's neglected curvature of the sRGB curve is < 1 % at these levels. 4 %.
+    assert empirical == pytest.approx(predicted, rel=0.04)
+
+
+def test_linear_variance_is_code_variance_over_slope_squared():
+    sensor = SensorSpec()
+    L = np.linspace(0.05, 0.9, 7)[None, :]
+    slope = 255 * noise.srgb_slope(L * sensor.exposure) * sensor.exposure
+    np.testing.assert_allclose(noise.linear_variance(L, sensor) * slope**2, noise.code_variance(L, sensor))
+
+
+# ------------------------------------------------------- explicit pose lists
+BASE = {"camera": {"image_size": [320, 240], "fx": 250.0, "fy": 251.0, "cx": 160.0, "cy": 120.0},
+        "target": {"cols": 9, "rows": 6, "square": 0.025}}
+
+
+def test_pose_list_sets_the_views_and_round_trips():
+    import tomllib
+
+    d = {**BASE, "poses": {"list": [{"rvec": [0.1, 0.2, 0.0], "tvec": [-0.1, -0.06, 0.5]},
+                                    {"rvec": [-0.2, 0.1, 0.1], "tvec": [-0.1, -0.07, 0.55]}]}}
+    spec = parse_spec(d)
+    assert spec.poses.views == 2
+    assert parse_spec(tomllib.loads(spec.to_toml())) == spec
+    from scenes.truth import make_ground_truth
+
+    gt = make_ground_truth(spec)
+    np.testing.assert_array_equal(gt.views[1].tvec, [-0.1, -0.07, 0.55])
+
+
+@pytest.mark.parametrize("poses, message", [
+    ({"list": []}, "poses.list must be a non-empty array"),
+    ({"list": [{"rvec": [0, 0, 0]}]}, "poses.list[0] must have exactly the keys rvec and tvec"),
+    ({"list": [{"rvec": [0, 0], "tvec": [0, 0, 1]}]}, "poses.list[0].rvec must be 3 finite numbers"),
+    ({"list": [{"rvec": [0, 0, 0], "tvec": [0, 0, -1]}]}, "poses.list[0].tvec puts the board's origin at z = -1.0"),
+    ({"list": [{"rvec": [0, 0, 0], "tvec": [0, 0, 1]}], "views": 3}, "poses.views is 3 but poses.list has 1"),
+])
+def test_pose_list_errors_are_one_line(poses, message):
+    with pytest.raises(SpecError, match=None) as exc:
+        parse_spec({**BASE, "poses": poses})
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_board_model_is_validated_and_recorded():
+    spec = parse_spec({**BASE, "target": {**BASE["target"], "model": "bilinear", "texels_per_square": 6}})
+    assert spec.to_dict()["target"]["model"] == "bilinear" and spec.to_dict()["target"]["texels_per_square"] == 6
+    with pytest.raises(SpecError, match="target.texels_per_square must be an integer >= 4"):
+        parse_spec({**BASE, "target": {**BASE["target"], "texels_per_square": 2}})
+    with pytest.raises(SpecError, match="target.model must be one of"):
+        parse_spec({**BASE, "target": {**BASE["target"], "model": "smooth"}})
+
+
+# -------------------------------------------------------- bound properties
+bound_mod = pytest.importorskip("benchmarks.bound", reason="needs Mitsuba's llvm variant")
+
+CAMERA = Camera((200, 150), 160.0, 161.0, 101.3, 74.2, 0.0, (-0.2, 0.05, 0.001, -0.0008, -0.01))
+TARGET = Chessboard(5, 4, 0.02, model="bilinear", texels_per_square=6)
+POSES_A = [((0.25, -0.2, 0.05), (-0.045, -0.03, 0.24)), ((-0.2, 0.3, -0.1), (-0.04, -0.035, 0.26)),
+           ((0.1, 0.35, 0.2), (-0.05, -0.02, 0.25)), ((-0.3, -0.15, -0.05), (-0.035, -0.03, 0.23))]
+RENDER = RenderSpec(spp=16)
+LIGHT = LightingSpec()
+MODEL = {"radial": 2, "tangential": True}
+
+
+def _bound(poses, sensor=SensorSpec(), model=MODEL, nuisances=()):
+    return bound_mod.bound_of_views(CAMERA, TARGET, poses, render=RENDER, lighting=LIGHT, sensor=sensor,
+                                    model=model, nuisances=nuisances, render_error=False)
+
+
+@pytest.fixture(scope="module")
+def base():
+    return _bound(POSES_A)
+
+
+def test_halving_the_noise_variance_shrinks_every_bound_by_sqrt2(base):
+    # Twice the full well with sqrt(2) x the read noise: in radiance units the shot variance
+    # L / (exposure F) and the read variance r^2 / (exposure F)^2 both halve exactly; 16-bit
+    # quantisation (~1e-9 of the variance) keeps the total halved. (Four times the full well
+    # with the read noise halved, at the same exposure, divides the shot variance by 4.)
+    s = SensorSpec(bits=16)
+    a = _bound(POSES_A, sensor=s)
+    b = _bound(POSES_A, sensor=dataclasses.replace(s, full_well_e=2 * s.full_well_e,
+                                                   read_noise_e=s.read_noise_e * math.sqrt(2)))
+    L = np.linspace(0.05, 0.85, 5)[None, :]
+    np.testing.assert_allclose(noise.linear_variance(L, dataclasses.replace(
+        s, full_well_e=2 * s.full_well_e, read_noise_e=s.read_noise_e * math.sqrt(2))),
+        noise.linear_variance(L, s) / 2, rtol=1e-6)
+    for name, std in a["crlb_std"].items():
+        assert std / b["crlb_std"][name] == pytest.approx(math.sqrt(2), rel=0.05), name
+    assert a["field_rms_px"] / b["field_rms_px"] == pytest.approx(math.sqrt(2), rel=0.05)
+
+
+def test_doubling_the_views_shrinks_the_bounds_by_about_sqrt2(base):
+    # The same poses twice (a different sample pattern each time): the information doubles exactly
+    # up to the Jacobians' Monte-Carlo noise (a few %).
+    b = _bound(POSES_A + POSES_A)
+    for name, std in base["crlb_std"].items():
+        assert std / b["crlb_std"][name] == pytest.approx(math.sqrt(2), rel=0.05), name
+
+
+def test_a_fixed_parameter_is_absent_and_the_others_do_not_grow(base):
+    fixed = _bound(POSES_A, model={**MODEL, "fix_principal_point": True})
+    assert set(fixed["crlb_std"]) == set(base["crlb_std"]) - {"cx", "cy"}
+    for name, std in fixed["crlb_std"].items():
+        assert std <= base["crlb_std"][name] * (1 + 1e-9), name
+
+
+def test_nuisances_only_loosen_the_bound(base):
+    b = _bound(POSES_A, nuisances=("black", "white"))
+    for name, std in base["crlb_std"].items():
+        assert b["crlb_std"][name] >= std * (1 - 1e-9), name
+
+
+def test_bound_file_and_cli(tmp_path, capsys):
+    import json
+
+    from benchmarks.cli import main
+    from renderer.dataset import render_dataset
+
+    d = {**{k: dict(v) for k, v in BASE.items()}, "name": "tiny", "seed": 2}
+    d["camera"] = CAMERA.to_json()
+    d["target"] = {"cols": 5, "rows": 4, "square": 0.02, "model": "bilinear", "texels_per_square": 6}
+    d["poses"] = {"list": [{"rvec": list(r), "tvec": list(t)} for r, t in POSES_A]}
+    d["render"] = {"spp": 16}
+    render_dataset(parse_spec(d), tmp_path / "ds", progress=False, exr=False)
+    assert main(["bound", str(tmp_path / "ds"), "--radial", "2", "-o", str(tmp_path / "b.json")]) == 0
+    out = json.loads((tmp_path / "b.json").read_text())
+    assert out["format"] == "zhangbench.bound/1" and out["views"] == 4
+    assert set(out["crlb_std"]) == {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"}
+    assert out["field_rms_px"] > 0 and out["render_error_rel_noise"] > 0
+    assert "crlb_std" in capsys.readouterr().out
+    assert main(["bound", str(tmp_path / "nope")]) == 2
