@@ -5,9 +5,14 @@
     zhangbench calibrate OBSERVATIONS.json --method zhang|opencv|mrcal [--skew] [--radial N]
                          [--no-tangential] [--fix-aspect] [--fix-principal-point] [-o RESULT.json]
     zhangbench calibrate IMAGE_FOLDER --board 9x6:0.025 ...
+    zhangbench calibrate DATASET_FOLDER ...            # its images/ and the target of its spec.toml
 
 With a folder, the chessboard corners are found first
 (:func:`calib.detect.detect_image_folder`, OpenCV's ``findChessboardCornersSB``).
+A dataset folder (``spec.toml`` and ``images/``) is read as a user's folder of
+images whose target (and, for ``--method photometric``, sensor model) the spec
+gives; its ground truth is never read. ``--method photometric`` fits the pixels
+(:mod:`calib.photometric`), so it needs a folder, not an observations file.
 Prints the parameters with their standard deviations, the RMS and per-view RMS,
 and how the optimiser stopped; ``-o`` writes the ``zhangbench.calibration/1`` file.
 """
@@ -51,10 +56,51 @@ def parse_board(text: str) -> tuple[int, int, float]:
     return cols, rows, square
 
 
+def _dataset_spec(path: Path):
+    """The spec of a dataset folder (``spec.toml`` beside ``images/``), or None for any other folder."""
+    if (path / "spec.toml").is_file() and (path / "images").is_dir():
+        from scenes.spec import load_spec  # noqa: PLC0415
+
+        return load_spec(path / "spec.toml")
+    return None
+
+
+def _folder_target(path: Path, board: str | None):
+    """``(image folder, target, spec or None)`` of a dataset folder or a folder of images."""
+    from scenes.target import Chessboard  # noqa: PLC0415
+
+    spec = _dataset_spec(path)
+    if spec is not None and board is None:
+        return path / "images", spec.target, spec
+    if board is None:
+        raise InputError(f"{path} is a folder: give --board COLSxROWS:SQUARE_M to detect the chessboard in its images")
+    cols, rows, square = parse_board(board)
+    return (path / "images" if spec is not None else path), Chessboard(cols, rows, square), spec
+
+
+def image_set(source: str, board: str | None, observations: Observations):
+    """The :class:`calib.registry.ImageSet` of a folder source, for calibrators that need the images."""
+    from calib.detect import IMAGE_SUFFIXES  # noqa: PLC0415
+    from calib.registry import ImageSet  # noqa: PLC0415
+
+    path = Path(source)
+    if not path.is_dir():
+        raise InputError(f"{path} is not a folder: this method fits the images, give a folder of images or a dataset folder")
+    folder, target, spec = _folder_target(path, board)
+    files = {p.stem: p for p in sorted(folder.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES}
+    return ImageSet({n: files[n] for n in observations.names if n in files}, target, spec)
+
+
 def load_source(source: str, board: str | None) -> Observations:
-    """Observations from a file, or detected in a folder of images with ``--board``."""
+    """Observations from a file, or detected in a folder of images (``--board``) or a dataset folder."""
     path = Path(source)
     if path.is_dir():
+        spec = _dataset_spec(path)
+        if spec is not None:
+            folder, target, _ = _folder_target(path, board)
+            from calib.detect import detect_image_folder  # noqa: PLC0415
+
+            return detect_image_folder(folder, target.cols, target.rows, target.square_m, detector="sb", progress=True)
         if board is None:
             raise InputError(f"{path} is a folder: give --board COLSxROWS:SQUARE_M to detect the chessboard in its images")
         cols, rows, square = parse_board(board)
@@ -106,10 +152,14 @@ def summary(result: CalibrationResult, source: str = "") -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``zhangbench calibrate``; returns the exit status."""
-    from calib.registry import calibrate_observations  # noqa: PLC0415
+    from calib.registry import calibrate_observations, needs_images  # noqa: PLC0415
 
+    if needs_images(args.method) and not Path(args.source).is_dir():
+        raise InputError(f"--method {args.method} fits the images themselves: give a folder of images (with --board) "
+                         f"or a dataset folder, not {args.source}")
     obs = load_source(args.source, args.board)
-    result = calibrate_observations(args.method, obs, model_from_args(args))
+    images = image_set(args.source, args.board, obs) if needs_images(args.method) else None
+    result = calibrate_observations(args.method, obs, model_from_args(args), images=images)
     print(summary(result, args.source))
     if args.output:
         write_calibration(args.output, result)

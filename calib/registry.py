@@ -7,6 +7,11 @@ line in :data:`METHODS`, e.g.::
 
     "mrcal": Calibrator("calib.mrcal_ref:calibrate_mrcal", "calib.mrcal_ref:is_available"),
 
+A calibrator that fits the pixels rather than the corners declares
+``needs_images=True``: it is called as ``f(observations, model, images)`` with
+an :class:`ImageSet` (the image file of every view, the target, and the
+dataset spec when there is one), and refuses to run without it.
+
 ``model`` is a dict of the flags of :data:`calib.result.DEFAULT_MODEL`
 (missing keys take their defaults, unknown keys are refused).
 """
@@ -36,10 +41,33 @@ class Calibrator:
         ``"module:function"`` of ``f(observations: Observations, model: dict) -> CalibrationResult``.
     available : str or None
         ``"module:function"`` of ``g() -> (bool, reason)``; None means always available.
+    needs_images : bool
+        Called as ``f(observations, model, images: ImageSet)``.
     """
 
     call: str
     available: str | None = None
+    needs_images: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageSet:
+    """What a calibrator that needs images gets besides the observations.
+
+    Attributes
+    ----------
+    paths : dict of str to Path
+        View name -> image file (the stored image, e.g. ``images/<view>.png``).
+    target : scenes.target.Chessboard
+        The board's geometry.
+    spec : scenes.spec.DatasetSpec or None
+        A dataset's spec when the images are a dataset's (for its sensor
+        model); None for a folder of a user's images. Never a ground truth.
+    """
+
+    paths: dict
+    target: Any
+    spec: Any = None
 
 
 def _resolve(spec: str):
@@ -74,6 +102,7 @@ METHODS: dict[str, Calibrator] = {
     "zhang": Calibrator("calib.registry:_zhang"),
     "opencv": Calibrator("calib.registry:_opencv", "calib.registry:_opencv_available"),
     "mrcal": Calibrator("calib.mrcal_ref:calibrate_mrcal", "calib.mrcal_ref:is_available"),
+    "photometric": Calibrator("calib.photometric:calibrate_photometric", needs_images=True),
 }
 
 
@@ -107,7 +136,13 @@ def check_model(model: dict | None) -> dict:
     return full
 
 
-def calibrate_observations(method: str, observations: Observations, model: dict | None = None) -> CalibrationResult:
+def needs_images(method: str) -> bool:
+    """Whether calibrator ``method`` needs the images (an :class:`ImageSet`) besides the observations."""
+    return method in METHODS and METHODS[method].needs_images
+
+
+def calibrate_observations(method: str, observations: Observations, model: dict | None = None, *,
+                           images: ImageSet | None = None) -> CalibrationResult:
     """Calibrate ``observations`` with the calibrator ``method`` and the model flags ``model``.
 
     Parameters
@@ -117,6 +152,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     observations : Observations
     model : dict, optional
         Flags of :data:`calib.result.DEFAULT_MODEL`.
+    images : ImageSet, optional
+        Required by calibrators with ``needs_images``; ignored by the others.
 
     Returns
     -------
@@ -137,4 +174,9 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         status = available_methods()[method]
         if status is not True:
             raise RegistryError(f"calibration method {method!r} is unavailable here: {status}")
+    if entry.needs_images:
+        if images is None:
+            raise RegistryError(f"calibration method {method!r} fits the images themselves: give a folder of images "
+                                "or a dataset folder, not an observations file")
+        return _resolve(entry.call)(observations, full, images)
     return _resolve(entry.call)(observations, full)

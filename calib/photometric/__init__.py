@@ -1,0 +1,21 @@
+"""The photometric calibrator: the camera fitted to the pixels themselves.
+
+It minimises the weighted sum of squared differences between the observed
+images and renders of the board (:mod:`renderer.jacobian`, the bilinear board
+model) over the intrinsics, the distortion, every view's pose and every view's
+black and white level, by Levenberg-Marquardt with the image Jacobians,
+starting from Zhang's method on detected corners. Modules, one job each:
+
+- :mod:`~calib.photometric.images`: image files -> linear intensities;
+- :mod:`~calib.photometric.region`: the window per view and the mask of
+  pixels whose appearance the squares fix;
+- :mod:`~calib.photometric.model`: the forward model ``black + (white - black) * render``;
+- :mod:`~calib.photometric.variance`: the weights (sensor model or fitted);
+- :mod:`~calib.photometric.lm`: Levenberg-Marquardt with the Schur complement;
+- :mod:`~calib.photometric.calibrate`: the chain of these stages.
+"""
+
+from calib.photometric.calibrate import PhotometricOptions, PhotometricWarning, calibrate_photometric
+from calib.photometric.errors import DivergenceError, PhotometricError
+
+__all__ = ["calibrate_photometric", "PhotometricOptions", "PhotometricWarning", "PhotometricError", "DivergenceError"]

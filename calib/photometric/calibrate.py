@@ -1,0 +1,473 @@
+"""``calibrate_photometric``: fit the camera to the pixels, starting from Zhang on detected corners.
+
+The chain (each stage one module):
+
+1. initial estimate: :func:`calib.zhang.calibrate` on the detected corners
+   (OpenCV's SB detector, :mod:`calib.detect`);
+2. per view, the window around the board and the mask of pixels whose
+   appearance the squares fix (:mod:`calib.photometric.region`), the observed
+   linear intensities there (:mod:`calib.photometric.images`);
+3. per view, the photometric nuisances ``black``, ``white`` by linear least
+   squares on the initial render (:mod:`calib.photometric.model`);
+4. the weights ``1 / var(y)`` (:mod:`calib.photometric.variance`): the
+   dataset's sensor model when its spec is known, else given, else fitted to
+   the residuals of a first, unweighted pass;
+5. Levenberg-Marquardt over the free intrinsics, every pose and every view's
+   nuisances with the Schur complement over the views
+   (:mod:`calib.photometric.lm`), in two passes: the second with the weights
+   and the mask recomputed at the first pass's estimate;
+6. standard deviations from the normal equations of the last pass
+   (residuals in units of their standard deviation, so ``(J^T W J)^-1``
+   itself, not rescaled: with the sensor model this is the inverse Fisher
+   information, comparable with the Cramér-Rao bound of :mod:`calib.bound`).
+
+It reads only the images and the target's geometry (and, for a dataset
+folder, the sensor section of its spec): never a ground truth.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+import warnings
+
+import numpy as np
+
+from calib.photometric import region
+from calib.photometric.errors import DivergenceError, PhotometricError
+from calib.photometric.images import read_linear
+from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
+from calib.photometric.model import (INTRINSIC_PARAMS, RenderSettings, ViewData, ViewModel, camera_from_full,
+                                     fit_levels, predict)
+from calib.photometric.variance import AffineVariance, fit_affine_variance, sensor_variance
+from calib.result import CalibrationResult
+from scenes.camera import CameraError, project
+
+
+class PhotometricWarning(UserWarning):
+    """A view was dropped by the photometric calibrator (its reason is in the message)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PhotometricOptions:
+    """Settings of the photometric calibrator.
+
+    Attributes
+    ----------
+    spp : int
+        Samples per pixel of the residual's render (a perfect square: stratified sampler).
+    jacobian_spp : int
+        Samples per pixel of the Jacobian's render.
+    slack_px : float
+        How far the squares' outline may move from where the mask was made,
+        pixels; part of the mask's margin (:mod:`calib.photometric.region`).
+    max_iter : int
+        Jacobians (differentiable renders of every view) per pass, at most.
+    stop_decrease : float
+        Stopping rule, chi-square units (:mod:`calib.photometric.lm`).
+    min_pixels : int
+        A view with fewer usable pixels is dropped.
+    variance : AffineVariance or None
+        The noise model; None: the spec's sensor model if known, else fitted.
+    max_passes : int
+        Passes at most: a pass ends when the fit converges, or when the board
+        would move more than ``slack_px`` from where its mask was made (the
+        mask and window are then made again at the current estimate).
+    initial : CalibrationResult or None
+        Start from this calibration (camera and poses of the same views)
+        instead of Zhang's method on the corners.
+    progress : bool
+        A progress bar on stderr.
+    """
+
+    spp: int = 256
+    jacobian_spp: int = 16
+    slack_px: float = 1.0
+    max_iter: int = 20
+    stop_decrease: float = 1e-2
+    min_pixels: int = 200
+    variance: AffineVariance | None = None
+    max_passes: int = 4
+    initial: CalibrationResult | None = None
+    progress: bool = False
+
+
+def _render_settings(spec, options: PhotometricOptions) -> RenderSettings:
+    from scenes.spec import LightingSpec, RenderSpec  # noqa: PLC0415
+
+    for name in ("spp", "jacobian_spp"):
+        n = getattr(options, name)
+        if not isinstance(n, int) or n < 1 or math.isqrt(n) ** 2 != n:
+            raise PhotometricError(f"photometric option {name} must be a perfect square >= 1 (stratified sampler), got {n!r}")
+    base = RenderSpec(sampler="stratified")
+    render = dataclasses.replace(base, spp=options.spp, aperture_radius_m=0.0)
+    jac = dataclasses.replace(base, spp=options.jacobian_spp, aperture_radius_m=0.0)
+    return RenderSettings(render, jac, LightingSpec("emissive", 1.0))
+
+
+def _model_target(target):
+    """The board the model renders: the user's squares, drawn with the differentiable bilinear board model."""
+    return dataclasses.replace(target, model="bilinear")
+
+
+def _margin_px(camera, target, rvec, tvec, slack_px: float) -> float:
+    """The mask's margin: footprint + half a texel of the bilinear board (at its largest in this view) + slack."""
+    _, sq_max = region.square_size_px(camera, target, rvec, tvec)
+    return region.FOOTPRINT_PX + 0.5 * sq_max / float(target.texels_per_square) + float(slack_px)
+
+
+def _view_seed(name: str) -> int:
+    import zlib  # noqa: PLC0415
+
+    return zlib.crc32(f"photometric/{name}".encode()) & 0x7FFFFFFF
+
+
+def _prepare_view(name, image, camera, target, rvec, tvec, window, options, where) -> ViewData:
+    """Mask and observed pixels of one view in ``window`` (PhotometricError with the reason if unusable)."""
+    margin = _margin_px(camera, target, rvec, tvec, options.slack_px)
+    mask = region.board_mask(camera, target, rvec, tvec, window, margin)
+    n = int(mask.sum())
+    if n < options.min_pixels:
+        raise PhotometricError(f"{where}: only {n} pixels lie inside the squares by the margin of {margin:.2f} px "
+                               f"(at least {options.min_pixels} needed)")
+    u0, v0, u1, v1 = window
+    obs = image.y[v0:v1, u0:u1][mask]
+    q = np.broadcast_to(image.quantisation_variance(), image.y.shape)[v0:v1, u0:u1][mask]
+    return ViewData(name, window, mask, np.ascontiguousarray(obs), np.ascontiguousarray(q, dtype=float), _view_seed(name))
+
+
+class _Problem:
+    """The views' models, the parameter map and the noise model of one pass: the callables of the LM loop.
+
+    ``linearise`` renders every view's Jacobian at a point and keeps the
+    renders, so ``reweight`` can rebuild the blocks with the weights of that
+    point (``1 / (var(predicted y) + quantisation)``) without rendering again.
+    """
+
+    def __init__(self, models, pmap, image_size, noise, outlines0, slack_px):
+        self.models = models
+        self.pmap = pmap
+        self.image_size = image_size
+        self.noise = noise
+        self.outlines0 = outlines0
+        self.slack_px = slack_px
+        sel = pmap.selection
+        self.rows = list(sel) if sel is not None else list(range(10))
+        self.map = None if sel is not None else pmap.A  # (10, n_g)
+        self.sw = None  # per view (N_v,) 1 / sigma, set by weigh()
+        self.moved_too_far = False  # set by valid(): the mask must be made again
+        self._cache = None  # (g, P, [(R, JR)]) of the last linearisation
+
+    def weigh(self, g, P, renders=None):
+        """Weights from the predictions at ``(g, P)`` (rendering them unless given)."""
+        full = self.pmap.full(g)
+        sw = []
+        for v, vm in enumerate(self.models):
+            R = renders[v] if renders is not None else vm.render(full, P[v])
+            y = predict(R, P[v][6:8])
+            sw.append(1.0 / np.sqrt(self.noise(y) + vm.data.quant_var))
+        self.sw = sw
+
+    def valid(self, g, P):
+        try:
+            cam = camera_from_full(self.image_size, self.pmap.full(g))
+        except CameraError as exc:
+            return f"not a camera ({exc})"
+        for vm, p, o0 in zip(self.models, P, self.outlines0):
+            o = region.outline_px(cam, vm.target, p[:3], p[3:6])
+            shift = float(np.max(np.linalg.norm(o - o0, axis=1))) if np.all(np.isfinite(o)) else np.inf
+            if not shift <= self.slack_px:
+                self.moved_too_far = bool(np.isfinite(shift))
+                return f"view {vm.data.name!r}: the squares' outline moved {shift:.2f} px from where its mask was made (> {self.slack_px:g} px)"
+        return None
+
+    def residual(self, v, R, p):
+        return (self.models[v].data.observed - predict(R, p[6:8])) * self.sw[v]
+
+    def cost(self, g, P) -> float:
+        full = self.pmap.full(g)
+        F = 0.0
+        for v, vm in enumerate(self.models):
+            e = self.residual(v, vm.render(full, P[v]), P[v])
+            F += float(e @ e)
+        return F
+
+    def linearise(self, g, P) -> Blocks:
+        full = self.pmap.full(g)
+        renders = [vm.render_jacobian(full, P[v], self.rows) for v, vm in enumerate(self.models)]
+        self._cache = (np.array(g), np.array(P), renders)
+        if self.sw is None:
+            self.weigh(g, P, [r[0] for r in renders])
+        return self._blocks(g, P, renders)
+
+    def reweight(self) -> Blocks:
+        g, P, renders = self._cache
+        self.weigh(g, P, [r[0] for r in renders])
+        return self._blocks(g, P, renders)
+
+    def _blocks(self, g, P, renders) -> Blocks:
+        ng = len(g)
+        V = len(self.models)
+        U = np.zeros((ng, ng))
+        ga = np.zeros(ng)
+        W = np.zeros((V, ng, 8))
+        Vb = np.zeros((V, 8, 8))
+        gb = np.zeros((V, 8))
+        F = 0.0
+        nr = len(self.rows)
+        for v, (R, JR) in enumerate(renders):
+            p = P[v]
+            e = self.residual(v, R, p)
+            sw = self.sw[v][:, None]
+            contrast = float(p[7] - p[6])
+            Jg = JR[:, :nr] if self.map is None else JR[:, :nr] @ self.map
+            Jg = Jg * (contrast * sw)
+            Jp = np.concatenate([JR[:, nr:] * contrast, (1.0 - R)[:, None], R[:, None]], axis=1) * sw
+            U += Jg.T @ Jg
+            ga += Jg.T @ e
+            W[v] = Jg.T @ Jp
+            Vb[v] = Jp.T @ Jp
+            gb[v] = Jp.T @ e
+            F += float(e @ e)
+        return Blocks(F, U, W, Vb, ga, gb)
+
+    def predictions(self, g, P):
+        full = self.pmap.full(g)
+        return [predict(vm.render(full, P[v]), P[v][6:8]) for v, vm in enumerate(self.models)]
+
+
+def calibrate_photometric(observations, model: dict, images, options: PhotometricOptions | None = None) -> CalibrationResult:
+    """Calibrate from the pixels of the images, starting from Zhang's method on the detected corners.
+
+    Parameters
+    ----------
+    observations : calib.observations.Observations
+        The detected corners (views whose detection failed are absent; a
+        :class:`calib.detect.DetectedObservations` carries them in ``dropped``).
+    model : dict
+        The model flags (:data:`calib.result.DEFAULT_MODEL`).
+    images : calib.registry.ImageSet
+        The image file of every view, the target, and the dataset spec when
+        known (only its sensor section is used).
+    options : PhotometricOptions, optional
+
+    Returns
+    -------
+    CalibrationResult
+        ``method = "photometric"``; ``rms`` and ``per_view_rms`` are the
+        reprojection errors of the detected corners under the photometric
+        estimate (pixels); ``stages["photometric"]`` holds the chi-square per
+        degree of freedom, the levels, the pixels used, the noise model, the
+        dropped views and the time taken.
+
+    Raises
+    ------
+    PhotometricError
+        Bad input (no usable view, unreadable image, a model that cannot be
+        fitted), with the view or file.
+    DivergenceError
+        The fit diverged; nothing is returned.
+    """
+    from calib.zhang import calibrate as zhang  # noqa: PLC0415
+    from calib.zhang.pipeline import ParameterMap  # noqa: PLC0415
+
+    options = options or PhotometricOptions()
+    t_start = time.perf_counter()
+    flags = {k: model[k] for k in ("skew", "radial", "tangential", "fix_aspect", "fix_principal_point")}
+    if options.initial is not None:
+        init = options.initial
+        missing = sorted(set(init.view_names) - set(observations.names))
+        if missing:
+            raise PhotometricError(f"the initial calibration has views {missing} that the observations do not")
+    else:
+        init = zhang(observations.object_points, observations.image_points, observations.image_size,
+                     view_names=observations.names, **flags)
+    image_size = tuple(observations.image_size)
+    w, h = image_size
+    pmap = ParameterMap(**flags, aspect_ratio=1.0, principal_point=(0.5 * (w - 1), 0.5 * (h - 1)))
+    cam0 = init.camera
+    full0 = np.array([cam0.fx, cam0.fy, cam0.cx, cam0.cy, cam0.skew, *cam0.dist])
+    target = _model_target(images.target)
+    settings = _render_settings(images.spec, options)
+
+    dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
+    # Windows around every board (pad: the outline may move by slack_px in each of the two passes),
+    # grown to one size so the Jacobian kernels compile once.
+    found = []
+    for name, rvec, tvec in zip(init.view_names, init.rvecs, init.tvecs):
+        path = images.paths.get(name)
+        where = f"view {name!r}" + (f" ({path})" if path else "")
+        if path is None:
+            raise PhotometricError(f"{where}: no image given for this view")
+        try:
+            win = region.board_window(cam0, target, rvec, tvec, pad_px=2.0 * options.slack_px + 1.0, where=where)
+        except PhotometricError as exc:
+            dropped.append((name, str(exc)))
+            warnings.warn(f"photometric: {exc}; view dropped", PhotometricWarning, stacklevel=2)
+            continue
+        found.append((name, rvec, tvec, path, where, win))
+    windows = region.common_size_windows([f[5] for f in found], image_size) if found else []
+    datas, P0 = [], []
+    for (name, rvec, tvec, path, where, _), win in zip(found, windows):
+        img = read_linear(path)
+        if (img.y.shape[1], img.y.shape[0]) != image_size:
+            raise PhotometricError(f"{path}: image is {img.y.shape[1]}x{img.y.shape[0]}, the observations say {w}x{h}")
+        try:
+            data = _prepare_view(name, img, cam0, target, rvec, tvec, win, options, where)
+        except PhotometricError as exc:
+            dropped.append((name, str(exc)))
+            warnings.warn(f"photometric: {exc}; view dropped", PhotometricWarning, stacklevel=2)
+            continue
+        datas.append(data)
+        P0.append(np.concatenate([rvec, tvec, [0.0, 1.0]]))
+    if len(datas) < 2:
+        raise PhotometricError(f"photometric calibration needs at least 2 usable views, got {len(datas)}"
+                               + (f" (dropped: {'; '.join(f'{n}: {r}' for n, r in dropped[:3])})" if dropped else ""))
+    models = [ViewModel(d, target, settings, image_size) for d in datas]
+    P0 = np.array(P0)
+    g0 = pmap.free(full0)
+
+    # Levels from the initial render, by linear least squares.
+    for v, vm in enumerate(models):
+        R = vm.render(full0, P0[v])
+        P0[v, 6:8] = fit_levels(R, vm.data.observed)
+
+    known = options.variance
+    if known is None and images.spec is not None:
+        known = sensor_variance(images.spec.sensor)
+    bar = None
+    if options.progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=None, desc="photometric", unit="it", file=sys.stderr, dynamic_ncols=True)
+    try:
+        # Pass 1: the known noise model, or unit weights when it is to be fitted. Pass 2 (with the
+        # fitted noise model, or when the board moved more than half the slack, with the mask made
+        # again at pass 1's estimate).
+        g, P = g0, P0
+        history, iterations, passes = [], 0, 0
+        noise = known if known is not None else AffineVariance(1.0, 0.0, "unit weights (first pass)")
+        result_lm = None
+        while True:
+            passes += 1
+            cam = camera_from_full(image_size, pmap.full(g))
+            outlines = [region.outline_px(cam, target, p[:3], p[3:6]) for p in P]
+            prob = _Problem(models, pmap, image_size, noise, outlines, options.slack_px)
+            result_lm = levenberg_marquardt(prob.linearise, g, P, reweight=prob.reweight, max_iter=options.max_iter,
+                                            stop_decrease=options.stop_decrease, valid=prob.valid,
+                                            interrupt=lambda: prob.moved_too_far, progress=bar)
+            g, P = result_lm.g, result_lm.P
+            history += result_lm.cost_history
+            iterations += result_lm.iterations
+            refit_noise = known is None and passes == 1
+            if not (result_lm.interrupted or refit_noise):
+                break
+            if passes >= options.max_passes:
+                raise DivergenceError(f"photometric fit diverged: after {passes} passes the board still moves more "
+                                      f"than {options.slack_px:g} px per pass ({result_lm.message})")
+            if refit_noise:
+                noise = _fitted_noise(prob, models, g, P)
+            cam = camera_from_full(image_size, pmap.full(g))
+            _remask(models, images, cam, target, P, options, image_size)
+    finally:
+        if bar is not None:
+            bar.close()
+    return _result(init, pmap, flags, image_size, g, P, result_lm, history, iterations, models, noise, dropped,
+                   observations, time.perf_counter() - t_start, target)
+
+
+def _remask(models, images, camera, target, P, options, image_size) -> None:
+    """Windows and masks made again at the current estimate (a view that becomes unusable stops the fit)."""
+    wins = [region.board_window(camera, target, p[:3], p[3:6], pad_px=2.0 * options.slack_px + 1.0,
+                                where=f"view {vm.data.name!r}") for vm, p in zip(models, P)]
+    wins = region.common_size_windows(wins, image_size)
+    for vm, p, win in zip(models, P, wins):
+        img = read_linear(images.paths[vm.data.name])
+        try:
+            vm.data = _prepare_view(vm.data.name, img, camera, target, p[:3], p[3:6], win, options,
+                                    f"view {vm.data.name!r}")
+        except PhotometricError as exc:
+            raise DivergenceError(f"photometric fit diverged: {exc} at the current estimate") from None
+
+
+def _fitted_noise(unit: _Problem, models, g, P) -> AffineVariance:
+    """The affine noise model fitted to the residuals of flat pixels (render within 2 % of a plateau)."""
+    full = unit.pmap.full(g)
+    ys, rs, qs, flats = [], [], [], []
+    for v, vm in enumerate(models):
+        R = vm.render(full, P[v])
+        y = predict(R, P[v][6:8])
+        lo, hi = np.percentile(R, [1, 99])
+        tol = 0.02 * (hi - lo)
+        flats.append((np.abs(R - lo) < tol) | (np.abs(R - hi) < tol))
+        ys.append(y)
+        rs.append(vm.data.observed - y)
+        qs.append(vm.data.quant_var)
+    return fit_affine_variance(np.concatenate(ys), np.concatenate(rs), np.concatenate(qs), np.concatenate(flats))
+
+
+def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models, noise, dropped, observations, elapsed_s, target):
+    full = pmap.full(g)
+    try:
+        camera = camera_from_full(image_size, full)
+    except CameraError as exc:
+        raise DivergenceError(f"photometric fit did not end at a valid camera ({exc})") from None
+    try:
+        C_g, C_p = covariance(lm.blocks)
+    except np.linalg.LinAlgError:
+        raise DivergenceError("photometric fit: the normal equations are singular at the optimum "
+                              "(the parameters are not all determined by these views)") from None
+    sd = np.sqrt(np.maximum(np.diag(C_g), 0.0))
+    stddev = {n: float(s) for n, s in zip(pmap.names, sd)}
+    if flags["fix_aspect"]:
+        stddev["fx"] = stddev["fy"]
+    stddev = {n: stddev[n] for n in INTRINSIC_PARAMS if n in stddev}
+
+    names = [vm.data.name for vm in models]
+    by_name = {v.name: v for v in observations.views}
+    per_view, sq, npts = [], 0.0, 0
+    for name, p in zip(names, P):
+        ov = by_name[name]
+        e = project(ov.object_points, p[:3], p[3:6], camera) - ov.image_points
+        s = float(np.sum(e * e))
+        per_view.append(math.sqrt(s / len(e)))
+        sq += s
+        npts += len(e)
+    n_pix = int(sum(len(vm.data.observed) for vm in models))
+    dof = n_pix - (len(g) + 8 * len(models))
+    chi2_dof = lm.blocks.cost / dof
+    message = (f"{lm.message}; chi-square / dof = {chi2_dof:.3f} over {n_pix} pixels in {len(models)} views "
+               f"(noise model: {noise.source})")
+    if dropped:
+        message += f"; dropped {len(dropped)} view(s): " + "; ".join(f"{n}: {r}" for n, r in dropped)
+    stages = {
+        "photometric": {
+            "chi2_dof": chi2_dof,
+            "pixels": n_pix,
+            "levels": {n: [float(p[6]), float(p[7])] for n, p in zip(names, P)},
+            "noise_model": {"read_var": noise.read_var, "gain": noise.gain, "source": noise.source},
+            "dropped": [list(d) for d in dropped],
+            "elapsed_s": elapsed_s,
+            "pose_stddev": np.sqrt(np.maximum(C_p[:, :6], 0.0)),
+            "board_model": f"bilinear, {target.texels_per_square} texels per square",
+        },
+        "initial": init,
+    }
+    return CalibrationResult(
+        method="photometric",
+        model=dict(init.model),
+        camera=camera,
+        rms=math.sqrt(sq / npts),
+        view_names=names,
+        rvecs=[p[:3].copy() for p in P],
+        tvecs=[p[3:6].copy() for p in P],
+        per_view_rms=np.array(per_view),
+        stddev=stddev,
+        iterations=int(iterations),
+        converged=bool(lm.converged),
+        message=message,
+        cost_history=[float(c) for c in history],
+        stages=stages,
+    )

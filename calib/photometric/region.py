@@ -1,0 +1,163 @@
+"""Where a view's board is: the window to render and the pixels whose appearance the board fixes.
+
+Only the chessboard's squares are known: the width and colour of the border
+around them, and whatever lies behind the board, are not (a user's board may
+have any margin, on any background). So the photometric model uses only the
+pixels whose *whole footprint* lies inside the outer edge of the outermost
+squares, by at least a margin:
+
+    margin_px = FOOTPRINT_PX + blur_px + slack_px
+
+- ``FOOTPRINT_PX`` = sqrt(2) / 2: a pixel's box footprint reaches this far
+  from its centre (the render integrates over the box);
+- ``blur_px``: how far the board model's own blur reaches inside the edge
+  (for a bilinear texture, half a texel: the interpolation blends the last
+  square texel with the border's first);
+- ``slack_px``: how far the edge may move during the fit (the initial
+  estimate's error; Zhang on SB corners is within a few tenths of a pixel).
+
+Pixel coordinates follow :mod:`scenes.conventions` (integers at pixel
+centres); a window is ``(u0, v0, u1, v1)``, the index box ``u0 <= u < u1``,
+``v0 <= v < v1``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from calib.photometric.errors import PhotometricError
+from scenes.camera import Camera, pixel_rays, project
+from scenes.rotation import rvec_to_matrix
+
+FOOTPRINT_PX = math.sqrt(2.0) / 2.0
+#: Samples along each side of the squares' outline (enough that the projected polyline is within
+#: a small fraction of a pixel of the curve for any lens the renderer supports).
+OUTLINE_SAMPLES = 256
+
+
+def outline_board_m(target, samples: int = OUTLINE_SAMPLES) -> np.ndarray:
+    """(4 * samples + 1, 3) ndarray, metres: the outer edge of the outermost squares, a closed polyline."""
+    x0, y0, x1, y1 = target.squares_outline_m()
+    t = np.linspace(0.0, 1.0, samples, endpoint=False)
+    sides = [
+        np.stack([x0 + (x1 - x0) * t, np.full_like(t, y0)], axis=1),
+        np.stack([np.full_like(t, x1), y0 + (y1 - y0) * t], axis=1),
+        np.stack([x1 - (x1 - x0) * t, np.full_like(t, y1)], axis=1),
+        np.stack([np.full_like(t, x0), y1 - (y1 - y0) * t], axis=1),
+    ]
+    xy = np.concatenate(sides + [sides[0][:1]], axis=0)
+    return np.concatenate([xy, np.zeros((len(xy), 1))], axis=1)
+
+
+def outline_px(camera: Camera, target, rvec, tvec_m) -> np.ndarray:
+    """(M, 2) ndarray, pixels: the squares' outline projected through the camera and pose."""
+    return project(outline_board_m(target), rvec, tvec_m, camera)
+
+
+def square_size_px(camera: Camera, target, rvec, tvec_m) -> tuple[float, float]:
+    """(smallest, largest) distance between neighbouring inner corners in the image, pixels."""
+    uv = project(target.object_points(), rvec, tvec_m, camera).reshape(target.rows, target.cols, 2)
+    d = np.concatenate([np.linalg.norm(np.diff(uv, axis=a), axis=-1).ravel() for a in (0, 1)])
+    return float(d.min()), float(d.max())
+
+
+def board_window(camera: Camera, target, rvec, tvec_m, pad_px: float, where: str = "view") -> tuple[int, int, int, int]:
+    """The pixel box around the projected squares, widened by ``pad_px`` and clipped to the image.
+
+    Raises
+    ------
+    PhotometricError
+        When the squares project to nothing inside the image.
+    """
+    uv = outline_px(camera, target, rvec, tvec_m)
+    if not np.all(np.isfinite(uv)):
+        raise PhotometricError(f"{where}: the board's outline does not project through this camera")
+    w, h = camera.image_size
+    u0 = max(0, int(math.floor(uv[:, 0].min() - pad_px)))
+    v0 = max(0, int(math.floor(uv[:, 1].min() - pad_px)))
+    u1 = min(w, int(math.ceil(uv[:, 0].max() + pad_px)) + 1)
+    v1 = min(h, int(math.ceil(uv[:, 1].max() + pad_px)) + 1)
+    if u1 - u0 < 2 or v1 - v0 < 2:
+        raise PhotometricError(f"{where}: the board projects outside the image")
+    return (u0, v0, u1, v1)
+
+
+def _board_xy_of_pixels(camera: Camera, rvec, tvec_m, uv_px: np.ndarray):
+    """Board-plane point (metres) seen by each pixel centre, and whether the ray exists and hits the front."""
+    xy_n, ok = pixel_rays(uv_px, camera)
+    R = rvec_to_matrix(np.asarray(rvec, float))
+    t = np.asarray(tvec_m, float).reshape(3)
+    n = R[:, 2]  # board normal in the camera frame
+    ray = np.concatenate([np.nan_to_num(xy_n), np.ones((len(uv_px), 1))], axis=1)
+    denom = ray @ n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (n @ t) / denom
+    X_c = lam[:, None] * ray
+    X_b = (X_c - t) @ R  # R^T (X_c - t)
+    ok = ok & np.isfinite(lam) & (lam > 0)
+    return X_b[:, :2], ok
+
+
+def _distance_to_polyline(p: np.ndarray, poly: np.ndarray, chunk: int = 4096) -> np.ndarray:
+    """(N,) distance from each point of ``p`` (N, 2) to the closed polyline ``poly`` (M, 2), same unit."""
+    a = poly[:-1]
+    ab = poly[1:] - a
+    ab2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
+    out = np.empty(len(p))
+    for s in range(0, len(p), chunk):
+        q = p[s:s + chunk, None, :] - a[None]
+        tt = np.clip(np.sum(q * ab[None], axis=2) / ab2[None], 0.0, 1.0)
+        d = q - tt[..., None] * ab[None]
+        out[s:s + chunk] = np.sqrt(np.min(np.sum(d * d, axis=2), axis=1))
+    return out
+
+
+def board_mask(camera: Camera, target, rvec, tvec_m, window, margin_px: float) -> np.ndarray:
+    """Pixels of ``window`` whose footprint lies inside the squares' outline by at least ``margin_px``.
+
+    Parameters
+    ----------
+    camera : scenes.camera.Camera
+    target : scenes.target.Chessboard
+    rvec, tvec_m : (3,) array_like
+        Board-to-camera pose (radians, metres).
+    window : (u0, v0, u1, v1)
+    margin_px : float
+        Distance from the pixel centre to the projected outline, pixels (see the module docstring).
+
+    Returns
+    -------
+    (v1 - v0, u1 - u0) bool ndarray
+    """
+    u0, v0, u1, v1 = window
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    uv = np.stack([uu.ravel(), vv.ravel()], axis=1).astype(np.float64)
+    xy_b, ok = _board_xy_of_pixels(camera, rvec, tvec_m, uv)
+    bx0, by0, bx1, by1 = target.squares_outline_m()
+    inside = ok & (xy_b[:, 0] > bx0) & (xy_b[:, 0] < bx1) & (xy_b[:, 1] > by0) & (xy_b[:, 1] < by1)
+    idx = np.flatnonzero(inside)
+    keep = np.zeros(len(uv), bool)
+    if len(idx):
+        poly = outline_px(camera, target, rvec, tvec_m)
+        keep[idx] = _distance_to_polyline(uv[idx], poly) >= margin_px
+    return keep.reshape(v1 - v0, u1 - u0)
+
+
+def common_size_windows(windows, image_size) -> list[tuple[int, int, int, int]]:
+    """The windows grown to one common size (the largest width and height), each kept over its board.
+
+    The Jacobian renderer compiles one kernel per window size, so equal sizes
+    compile once for all views. A grown window stays centred on its original
+    one where the image allows, else is shifted inside the image.
+    """
+    w, h = image_size
+    ww = min(w, max(u1 - u0 for u0, _, u1, _ in windows))
+    hh = min(h, max(v1 - v0 for _, v0, _, v1 in windows))
+    out = []
+    for u0, v0, u1, v1 in windows:
+        a = int(min(max(0, (u0 + u1 - ww) // 2), w - ww))
+        b = int(min(max(0, (v0 + v1 - hh) // 2), h - hh))
+        out.append((a, b, a + ww, b + hh))
+    return out
