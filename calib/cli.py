@@ -88,7 +88,7 @@ def image_set(source: str, board: str | None, observations: Observations):
         raise InputError(f"{path} is not a folder: this method fits the images, give a folder of images or a dataset folder")
     folder, target, spec = _folder_target(path, board)
     files = {p.stem: p for p in sorted(folder.iterdir()) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES}
-    return ImageSet({n: files[n] for n in observations.names if n in files}, target, spec)
+    return ImageSet({n: files[n] for n in observations.names if n in files}, target, spec.sensor if spec else None)
 
 
 def load_source(source: str, board: str | None) -> Observations:

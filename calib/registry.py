@@ -10,7 +10,7 @@ line in :data:`METHODS`, e.g.::
 A calibrator that fits the pixels rather than the corners declares
 ``needs_images=True``: it is called as ``f(observations, model, images)`` with
 an :class:`ImageSet` (the image file of every view, the target, and the
-dataset spec when there is one), and refuses to run without it.
+sensor model when it is known), and refuses to run without it.
 
 ``model`` is a dict of the flags of :data:`calib.result.DEFAULT_MODEL`
 (missing keys take their defaults, unknown keys are refused).
@@ -60,14 +60,14 @@ class ImageSet:
         View name -> image file (the stored image, e.g. ``images/<view>.png``).
     target : scenes.target.Chessboard
         The board's geometry.
-    spec : scenes.spec.DatasetSpec or None
-        A dataset's spec when the images are a dataset's (for its sensor
-        model); None for a folder of a user's images. Never a ground truth.
+    sensor : scenes.spec.SensorSpec or None
+        The sensor model when known (a dataset's ``[sensor]``); None for a
+        folder of a user's images. Never a ground truth.
     """
 
     paths: dict
     target: Any
-    spec: Any = None
+    sensor: Any = None
 
 
 def _resolve(spec: str):

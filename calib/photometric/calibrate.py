@@ -23,6 +23,10 @@ The chain (each stage one module):
 
 It reads only the images and the target's geometry (and, for a dataset
 folder, the sensor section of its spec): never a ground truth.
+
+The user's images of a board are taken to show the squares of ``target``
+(dark where :mod:`scenes.target` says); the border around them and the
+background are never used (:mod:`calib.photometric.region`).
 """
 
 from __future__ import annotations
@@ -94,7 +98,7 @@ class PhotometricOptions:
     progress: bool = False
 
 
-def _render_settings(spec, options: PhotometricOptions) -> RenderSettings:
+def _render_settings(options: PhotometricOptions) -> RenderSettings:
     from scenes.spec import LightingSpec, RenderSpec  # noqa: PLC0415
 
     for name in ("spp", "jacobian_spp"):
@@ -249,8 +253,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     model : dict
         The model flags (:data:`calib.result.DEFAULT_MODEL`).
     images : calib.registry.ImageSet
-        The image file of every view, the target, and the dataset spec when
-        known (only its sensor section is used).
+        The image file of every view, the target, and the sensor model when known.
     options : PhotometricOptions, optional
 
     Returns
@@ -290,7 +293,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     cam0 = init.camera
     full0 = np.array([cam0.fx, cam0.fy, cam0.cx, cam0.cy, cam0.skew, *cam0.dist])
     target = _model_target(images.target)
-    settings = _render_settings(images.spec, options)
+    settings = _render_settings(options)
 
     dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
     # Windows around every board (pad: the outline may move by slack_px in each of the two passes),
@@ -335,8 +338,8 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
         P0[v, 6:8] = fit_levels(R, vm.data.observed)
 
     known = options.variance
-    if known is None and images.spec is not None:
-        known = sensor_variance(images.spec.sensor)
+    if known is None and images.sensor is not None:
+        known = sensor_variance(images.sensor)
     bar = None
     if options.progress:
         from tqdm import tqdm  # noqa: PLC0415

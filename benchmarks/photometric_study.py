@@ -1,0 +1,272 @@
+"""The photometric calibrator against the Cramér-Rao bound: run a study and write its report.
+
+::
+
+    python -m benchmarks.photometric_study [STUDY] [--trials N] [--out DIR] [--report-only]
+
+``STUDY`` (default ``photometric_efficiency``, ``benchmarks/studies/``) must give
+the poses explicitly (``[poses] list``), so that every trial of a cell sees the
+same views and only the sensor noise and the render's sample pattern change:
+the bound is then one number per cell, and the spread of each calibrator's
+errors over the trials is compared with it.
+
+Per trial: the dataset is rendered (through the render cache), its corners
+detected with SB, and Zhang, OpenCV and the photometric fit (started from that
+Zhang result) calibrate it; each result's parameter errors and projection
+field (:mod:`benchmarks.score`) are appended to ``DIR/trials.jsonl`` (so a
+killed run resumes; trials run cell-interleaved, so a run cut short is still
+balanced). Per cell, once: the bound (:func:`calib.bound.crlb`) with the black
+and white levels as nuisances, on the pixels the photometric fit uses (its
+mask at the true poses, :mod:`calib.photometric.region`), and for reference
+on every pixel the board covers (:func:`benchmarks.bound.bound_of_views`).
+
+Report (``DIR/report.md``): per parameter and for the projection field, the
+mean squared error over the trials of each calibrator, the ratio to the bound's
+variance (1 = efficient), and its Monte-Carlo uncertainty: a variance
+estimated from ``n`` draws has relative standard error ``sqrt(2 / n)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_STUDY = "photometric_efficiency"
+METHODS = ("zhang", "opencv", "photometric")
+
+
+def _scores(result, truth, field_cols: int) -> dict:
+    from benchmarks.score import aligned_field, parameter_errors, projection_field  # noqa: PLC0415
+
+    errs = parameter_errors(result.camera, truth.camera)
+    return {
+        "errors": {k[:-4]: float(v) for k, v in errs.items() if k.endswith("_err") and not k.startswith("abs_")},
+        "proj_rms_px": float(projection_field(result.camera, truth.camera, field_cols).rms_px),
+        "proj_aligned_rms_px": float(aligned_field(result.camera, truth.camera, field_cols)[0].rms_px),
+        "stddev": {k: float(v) for k, v in result.stddev.items()},
+    }
+
+
+def run_trial(trial, cache_dir=None) -> dict:
+    """One trial: render (cached), detect, calibrate with the three methods, score. Never raises."""
+    from benchmarks.cache import dataset_for  # noqa: PLC0415
+    from calib.detect import detect_dataset  # noqa: PLC0415
+    from calib.photometric import PhotometricOptions, calibrate_photometric  # noqa: PLC0415
+    from calib.registry import ImageSet, calibrate_observations, check_model  # noqa: PLC0415
+    from scenes.spec import parse_spec  # noqa: PLC0415
+    from scenes.truth import read_ground_truth  # noqa: PLC0415
+
+    rec = {"trial_id": trial.trial_id, "cell": trial.cell, "factors": trial.factors, "seed": trial.seed, "methods": {}}
+    t0 = time.perf_counter()
+    try:
+        spec = parse_spec(trial.spec, where=trial.trial_id)
+        folder = dataset_for(spec, cache_dir)
+        rec["render_s"] = time.perf_counter() - t0
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs = detect_dataset(folder, detector="sb")
+        truth = read_ground_truth(folder / "ground_truth.json")
+        rec["views_observed"] = len(obs.views)
+    except Exception as exc:  # noqa: BLE001 (recorded)
+        rec["error"] = f"{type(exc).__name__}: {exc}"
+        return rec
+    model = check_model(trial.model)
+    results = {}
+    for method in METHODS:
+        t = time.perf_counter()
+        try:
+            if method == "photometric":
+                images = ImageSet({v.name: folder / "images" / f"{v.name}.png" for v in obs.views}, spec.target, spec.sensor)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    res = calibrate_photometric(obs, model, images, PhotometricOptions(initial=results.get("zhang")))
+            else:
+                res = calibrate_observations(method, obs, model)
+            results[method] = res
+            out = _scores(res, truth, trial.field_cols)
+            out.update(status="ok", time_s=time.perf_counter() - t, iterations=int(res.iterations),
+                       converged=bool(res.converged))
+            if method == "photometric":
+                out["chi2_dof"] = float(res.stages["photometric"]["chi2_dof"])
+        except Exception as exc:  # noqa: BLE001 (a failing calibrator is a result)
+            out = {"status": "failed", "error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
+                   "time_s": time.perf_counter() - t}
+        rec["methods"][method] = out
+    rec["elapsed_s"] = time.perf_counter() - t0
+    return rec
+
+
+def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
+    """The bound of one cell at its true camera and poses: on the photometric fit's pixels, and on all covered pixels."""
+    from benchmarks.bound import board_window, bound_of_views  # noqa: PLC0415
+    from calib.bound import POSE_PARAMS, crlb, free_intrinsics  # noqa: PLC0415
+    from calib.photometric import region  # noqa: PLC0415
+    from calib.photometric.calibrate import PhotometricOptions, _margin_px  # noqa: PLC0415
+    from calib.registry import check_model  # noqa: PLC0415
+    from renderer import noise  # noqa: PLC0415
+    from renderer.jacobian import render_view_jacobian  # noqa: PLC0415
+    from scenes.spec import LightingSpec  # noqa: PLC0415
+    from scenes.truth import make_ground_truth  # noqa: PLC0415
+
+    cell = study.cells()[cell_index]
+    spec = study.cell_spec(cell, seed=study.seed)
+    truth = make_ground_truth(spec)
+    model = check_model(study.model)
+    board = dataclasses.replace(spec.target, model="bilinear")
+    render = dataclasses.replace(spec.render, spp=spp, aperture_radius_m=0.0)
+    lighting = LightingSpec("emissive", 1.0)
+    names = free_intrinsics(model)
+    opts = PhotometricOptions()
+    jacs, variances, masks = [], [], []
+    for i, v in enumerate(truth.views):
+        win = board_window(truth.camera, board, v.rvec, v.tvec)
+        vj = render_view_jacobian(truth.camera, board, v.rvec, v.tvec, render=render, lighting=lighting,
+                                  params=names + POSE_PARAMS, window=win, seed=9173 + i)
+        margin = _margin_px(truth.camera, board, v.rvec, v.tvec, opts.slack_px)
+        masks.append(region.board_mask(truth.camera, board, v.rvec, v.tvec, win, margin))
+        jacs.append(vj)
+        variances.append(noise.linear_variance(vj.image * spec.lighting.radiance, spec.sensor))
+    used = crlb(jacs, variances, model, camera=truth.camera, nuisances=("black", "white"), masks=masks,
+                field_cols=study.field_cols)
+    full = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=render,
+                          lighting=lighting, sensor=spec.sensor, model=model, nuisances=("black", "white"),
+                          seed=9173, render_error=True)
+    full_field = full["field_rms_px"]
+    return {"cell": cell_index, "factors": cell, "spp": spp,
+            "photometric_pixels": {"crlb_std": used["crlb_std"], "field_rms_px": used["field_rms_px"],
+                                   "pixels": int(sum(int(m.sum()) for m in masks))},
+            "all_covered_pixels": {"crlb_std": full["crlb_std"], "field_rms_px": full_field,
+                                   "render_error_rel_noise": full.get("render_error_rel_noise")}}
+
+
+def _load(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    out = []
+    for line in path.read_text().splitlines():
+        line = line.strip()
+        if line:
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue  # a line cut by a kill
+    return out
+
+
+def report(study, records: list[dict], bounds: dict) -> str:
+    """The report's markdown (see the module docstring)."""
+    from calib.bound import free_intrinsics  # noqa: PLC0415
+
+    names = list(free_intrinsics(study.model))
+    lines = [f"# {study.name}", "", " ".join(study.description.split()), ""]
+    for c, cell in enumerate(study.cells()):
+        recs = [r for r in records if r.get("cell") == c and "methods" in r]
+        b = bounds.get(str(c))
+        lines += [f"## Cell {c}: {', '.join(f'{k} = {v}' for k, v in cell.items())}", ""]
+        if not recs or b is None:
+            lines += ["(no trials yet)", ""]
+            continue
+        ok = {m: [r["methods"][m] for r in recs if r["methods"].get(m, {}).get("status") == "ok"] for m in METHODS}
+        failed = {m: [r["methods"][m].get("error", "") for r in recs if r["methods"].get(m, {}).get("status") == "failed"]
+                  for m in METHODS}
+        n = {m: len(ok[m]) for m in METHODS}
+        bu = b["photometric_pixels"]
+        lines += [f"{len(recs)} trials; succeeded: " + ", ".join(f"{m} {n[m]}" for m in METHODS)
+                  + (f". Failures: " + "; ".join(f"{m}: {e[0]}" for m, e in failed.items() if e) if any(failed.values()) else ""),
+                  "",
+                  f"Bound: {bu['pixels']} pixels inside the squares by the photometric fit's margin, black and white "
+                  f"levels per view as nuisances, Jacobians at {b['spp']} spp. For reference, on every pixel the board "
+                  f"covers (its outer edge and border too) the field bound is {b['all_covered_pixels']['field_rms_px']:.4g} px "
+                  f"against {bu['field_rms_px']:.4g} px here; the rendering error of those Jacobian renders is "
+                  f"{b['all_covered_pixels'].get('render_error_rel_noise', float('nan')):.3g} of the sensor noise.", ""]
+        mc = {m: math.sqrt(2.0 / n[m]) if n[m] else float("nan") for m in METHODS}
+        lines += ["Mean squared error over the trials divided by the bound's variance (1 = efficient; "
+                  "Monte-Carlo relative error sqrt(2/n): " + ", ".join(f"{m} {mc[m]:.2f}" for m in METHODS) + "); "
+                  "bias in units of the bound's standard deviation; last column: the photometric fit's reported standard "
+                  "deviation over the bound's.", ""]
+        lines += ["| parameter | CRLB std | " + " | ".join(f"{m} MSE/CRLB" for m in METHODS)
+                  + " | photometric bias / CRLB std | photometric var/CRLB | reported/CRLB |",
+                  "| --- | --- | " + " | ".join("---" for _ in METHODS) + " | --- | --- | --- |"]
+        for p in names + ["field"]:
+            if p == "field":
+                crlb_var = bu["field_rms_px"] ** 2
+                vals = {m: np.array([o["proj_rms_px"] for o in ok[m]]) for m in METHODS}
+                mse = {m: float(np.mean(vals[m] ** 2)) if n[m] else float("nan") for m in METHODS}
+                label, std_txt = "projection field (px)", f"{bu['field_rms_px']:.4g}"
+                bias_txt = var_txt = rep_txt = ""
+            else:
+                crlb_std = bu["crlb_std"][p]
+                crlb_var = crlb_std**2
+                vals = {m: np.array([o["errors"][p] for o in ok[m]]) for m in METHODS}
+                mse = {m: float(np.mean(vals[m] ** 2)) if n[m] else float("nan") for m in METHODS}
+                label, std_txt = p, f"{crlb_std:.4g}"
+                ph = vals["photometric"]
+                bias_txt = f"{np.mean(ph) / crlb_std:+.2f}" if len(ph) else ""
+                var_txt = f"{np.var(ph, ddof=1) / crlb_var:.2f}" if len(ph) > 1 else ""
+                rep = [o["stddev"].get(p, np.nan) for o in ok["photometric"]]
+                rep_txt = f"{np.nanmean(rep) / crlb_std:.2f}" if rep else ""
+            cells = " | ".join(f"{mse[m] / crlb_var:.3g}" for m in METHODS)
+            lines.append(f"| {label} | {std_txt} | {cells} | {bias_txt} | {var_txt} | {rep_txt} |")
+        lines.append("")
+        ph = ok["photometric"]
+        if ph:
+            times = np.array([o["time_s"] for o in ph])
+            its = np.array([o["iterations"] for o in ph])
+            chi = np.array([o.get("chi2_dof", np.nan) for o in ph])
+            lines += [f"Photometric fit: {np.median(times):.1f} s per calibration (median; min {times.min():.1f}, max "
+                      f"{times.max():.1f}) on this machine, {np.mean(its):.1f} accepted steps on average, chi-square/dof "
+                      f"{np.mean(chi):.3f}; Zhang {np.median([o['time_s'] for o in ok['zhang']]):.3f} s, OpenCV "
+                      f"{np.median([o['time_s'] for o in ok['opencv']]):.3f} s.", ""]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    from benchmarks.study import load_study  # noqa: PLC0415
+    from scenes.io import atomic_write_text, write_json  # noqa: PLC0415
+
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.photometric_study", description=__doc__.splitlines()[0])
+    ap.add_argument("study", nargs="?", default=DEFAULT_STUDY)
+    ap.add_argument("--trials", type=int, help="at most this many trials per cell (default: the study's)")
+    ap.add_argument("--out", help="output folder (default results/<study>)")
+    ap.add_argument("--report-only", action="store_true", help="write the report from the trials done so far")
+    args = ap.parse_args(argv)
+    study = load_study(args.study)
+    out = Path(args.out or Path("results") / study.name)
+    out.mkdir(parents=True, exist_ok=True)
+    trials_path = out / "trials.jsonl"
+    bounds_path = out / "bounds.json"
+    records = _load(trials_path)
+    done = {r["trial_id"] for r in records}
+    bounds = json.loads(bounds_path.read_text()) if bounds_path.is_file() else {}
+    if not args.report_only:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        for c in range(len(study.cells())):
+            if str(c) not in bounds:
+                bounds[str(c)] = cell_bound(study, c)
+                write_json(bounds_path, bounds)
+        n = study.trials if args.trials is None else min(args.trials, study.trials)
+        todo = sorted((t for t in study.trial_list() if t.index < n and t.trial_id not in done),
+                      key=lambda t: (t.index, t.cell))
+        with open(trials_path, "a", encoding="utf-8") as f:
+            for t in tqdm(todo, desc=study.name, unit="trial", file=sys.stderr, dynamic_ncols=True):
+                rec = run_trial(t)
+                f.write(json.dumps(rec) + "\n")
+                f.flush()
+                records.append(rec)
+                atomic_write_text(out / "report.md", report(study, records, bounds))
+    atomic_write_text(out / "report.md", report(study, records, bounds))
+    print(f"wrote {out / 'report.md'} ({len(records)} trials)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
