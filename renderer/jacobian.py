@@ -73,7 +73,7 @@ mi = mitsuba_llvm()
 import drjit as dr  # noqa: E402
 
 from renderer import sensor as bc_sensor  # noqa: E402
-from renderer.scene import BoardScene, SceneError, check_pose  # noqa: E402
+from renderer.scene import BoardScene, SceneError, board_texture, check_pose  # noqa: E402
 
 INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew") + tuple(DIST_NAMES)
 POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
@@ -131,6 +131,12 @@ class _Context:
             pass
         self.preset = preset
         self.radiance = float(lighting.radiance)
+        # the two values a sample takes off the ramps (float32, as the texture returns them)
+        # Both presets' expected radiance is the reflectance times lighting.radiance (emissive:
+        # by definition; uniform: a diffuse board under a constant environment, unoccluded).
+        levels = (float(target.dark) * self.radiance, float(target.light) * self.radiance)
+        self.texture = mi.load_dict(board_texture(target, levels))
+        self.levels = tuple(float(np.float32(v)) for v in levels)
         self.board = BoardScene(camera, target, lighting, render)
         self.scene = self.board.scene
         self.params = self.board.params
@@ -205,61 +211,77 @@ def _opaque(value, cls=None):
     return v
 
 
-def _trace(ctx: _Context, window, spp: int, seed: int, sampler: str):
-    """Per-pixel mean value and coverage (Dr.Jit, lazily) of the current sensor state."""
+def _trace(ctx: _Context, window, spp: int, seed: int, sampler: str, pixels=None, per_sample: bool = False):
+    """Per-pixel mean value, coverage and ramp-sample count (Dr.Jit, lazily) of the current sensor state.
+
+    ``pixels`` (UInt32 indices into the window, row-major) restricts the work to
+    those pixels; every sample keeps the position it has in the whole window
+    (its hash uses the window-wide sample index), so the pattern does not depend on it.
+    """
     u0, v0, u1, v1 = window
     ww, hw = u1 - u0, v1 - v0
-    n = ww * hw * spp
+    n_pix = ww * hw if pixels is None else dr.width(pixels)
+    n = n_pix * spp
     w, h = ctx.camera.image_size
     idx = dr.arange(mi.UInt32, n)
-    pix = idx // spp
-    j = idx - pix * spp
+    slot = idx // spp
+    j = idx - slot * spp
+    pix = slot if pixels is None else dr.gather(mi.UInt32, pixels, slot)
+    gidx = pix * spp + j
     ww_o = _opaque(ww, mi.UInt32)
     py = pix // ww_o
     px = pix - py * ww_o
     side = math.isqrt(spp) if sampler == "stratified" else math.ceil(math.sqrt(spp))
+    rows = side if sampler == "stratified" else math.ceil(spp / side)
     jy = j // side
     jx = j - jy * side
     seed_o = _opaque(seed & 0xFFFFFFFF, mi.UInt32)
-    r0, r1 = mi.sample_tea_32(idx, seed_o, 4)
+    r0, r1 = mi.sample_tea_32(gidx, seed_o, 4)
     scale = 2.0**-32
-    xi_x = (mi.Float(jx) + mi.Float(r0) * scale) / side
-    xi_y = (mi.Float(jy) + mi.Float(r1) * scale) / side
-    if sampler != "stratified":  # the ceil grid has more cells than samples: spread the rows
-        xi_y = (mi.Float(jy) + mi.Float(r1) * scale) / math.ceil(spp / side)
+    xi_x = (mi.Float(jx) + mi.Float(r0) * scale) * (1.0 / side)
+    xi_y = (mi.Float(jy) + mi.Float(r1) * scale) * (1.0 / rows)
     u0_o, v0_o = _opaque(float(u0)), _opaque(float(v0))
     s = (u0_o + mi.Float(px) + xi_x) * (1.0 / w)
     t = (v0_o + mi.Float(py) + xi_y) * (1.0 / h)
     if ctx.thin_lens:
-        a0, a1 = mi.sample_tea_32(idx, seed_o ^ 0x9E3779B9, 4)
+        a0, a1 = mi.sample_tea_32(gidx, seed_o ^ 0x9E3779B9, 4)
         aperture = mi.Point2f(mi.Float(a0) * scale, mi.Float(a1) * scale)
     else:
         aperture = mi.Point2f(0.5, 0.5)
     ray, weight = ctx.sensor.sample_ray(0.0, 0.5, mi.Point2f(s, t), aperture)
     si = ctx.scene.ray_intersect(ray)
     hit = si.is_valid()
-    if ctx.preset == "emissive":
-        value = si.emitter(ctx.scene, hit).eval(si, hit)[0]
-    else:
-        value = si.bsdf().eval_diffuse_reflectance(si, hit)[0] * ctx.radiance
+    # The board's texture evaluated directly (not through the emitter / BSDF virtual call:
+    # that avoids a dispatch and keeps the AD graph re-traversable, see _edge_gradients).
+    value = ctx.texture.eval_1(si, hit)
     wgt = weight[0]
+    ok = hit & (wgt > 0)
+    # a sample off the two texel values lies on a ramp: its value moves with the parameters
+    plain = dr.detach(value)
+    ramp = ok & (plain != ctx.levels[0]) & (plain != ctx.levels[1])
     value = dr.select(hit, value * wgt, 0.0)
-    covered = dr.select(hit & (wgt > 0), 1.0, 0.0)
+    if per_sample:
+        return value, slot
     inv = 1.0 / spp
-    return dr.block_sum(value, spp) * inv, dr.block_sum(covered, spp) * inv
+    return (dr.block_sum(value, spp) * inv, dr.block_sum(dr.select(ok, 1.0, 0.0), spp) * inv,
+            dr.block_sum(dr.select(ramp, 1.0, 0.0), spp))
 
 
-def _pose_c2w(rvec, tvec_m, grad_index: int | None):
-    """OpenCV camera-to-world ``[R^T, -R^T t]`` (3 x 4 nested Float), opaque, one coordinate grad-enabled."""
+def _pose_c2w(rvec, tvec_m, grad_indices=()):
+    """OpenCV camera-to-world ``[R^T, -R^T t]`` (3 x 4 nested Float) and the grad-enabled coordinates.
+
+    The six pose coordinates ``(rvec, tvec_m)`` are opaque Floats; those at
+    ``grad_indices`` are grad-enabled and returned in that order.
+    """
     coords = [_opaque(float(c)) for c in list(rvec) + list(tvec_m)]
-    leaf = None
-    if grad_index is not None:
-        leaf = coords[grad_index]
-        dr.enable_grad(leaf)
+    leaves = []
+    for i in grad_indices:
+        dr.enable_grad(coords[i])
+        leaves.append(coords[i])
     r, tv = coords[:3], coords[3:]
     R = rodrigues_dr(*r)
     c2w = [[R[j][i] for j in range(3)] + [-(R[0][i] * tv[0] + R[1][i] * tv[1] + R[2][i] * tv[2])] for i in range(3)]
-    return c2w, leaf
+    return c2w, leaves
 
 
 def _check_params(params) -> tuple[str, ...]:
@@ -303,7 +325,7 @@ def render_view_linear(camera: Camera, target, rvec, tvec_m, *, render, lighting
     (H_w, W_w) float64 ndarray
     """
     ctx, win = _prepare(camera, target, rvec, tvec_m, render, lighting, window)
-    value, _ = _trace(ctx, win, int(render.spp), int(seed), str(render.sampler))
+    value = _trace(ctx, win, int(render.spp), int(seed), str(render.sampler))[0]
     u0, v0, u1, v1 = win
     return np.array(value, dtype=np.float64).reshape(v1 - v0, u1 - u0)
 
@@ -328,36 +350,58 @@ def render_view_jacobian(camera: Camera, target, rvec, tvec_m, *, render, lighti
     spp, sampler = int(render.spp), str(render.sampler)
     u0, v0, u1, v1 = win
     shape = (v1 - v0, u1 - u0)
-    value, covered = _trace(ctx, win, spp, int(seed), sampler)
-    dr.eval(value, covered)
+    value, covered, ramps = _trace(ctx, win, spp, int(seed), sampler)
+    dr.eval(value, covered, ramps)
     image = np.array(value, dtype=np.float64).reshape(shape)
     coverage = np.array(covered, dtype=np.float64).reshape(shape)
-    jac = np.zeros(shape + (len(names),))
+    # Only pixels with a sample on a ramp have a non-zero derivative (every other sample's
+    # value is a texel value, constant in the parameters): the AD passes trace those alone.
+    edge = np.flatnonzero(np.array(ramps) > 0).astype(np.uint32)
+    jac = np.zeros((shape[0] * shape[1], len(names)))
+    if len(edge):
+        for k, grad in enumerate(_edge_gradients(ctx, names, rvec, tvec_m, win, spp, int(seed), sampler,
+                                                 mi.UInt32(edge))):
+            jac[edge, k] = grad
+    return ViewJacobian(image=image, jacobian=jac.reshape(shape + (len(names),)), names=names, window=win,
+                        coverage=coverage)
+
+
+def _edge_gradients(ctx: _Context, names, rvec, tvec_m, win, spp, seed, sampler, pixels):
+    """``[d value / d name for name in names]`` (numpy, one per name) over ``pixels``, in one kernel.
+
+    One trace per parameter, with only that parameter's leaf grad-enabled and one
+    forward traversal each; the tangents are kept lazy (scatter-added into the
+    pixels) and evaluated together. Dr.Jit's value numbering merges the traces'
+    identical primal operations, so the fused kernel computes the shared primal
+    once beside the tangents. (A single trace traversed once per leaf would be
+    the same, but re-traversing the graph crashes drjit 1.5 here.)
+    """
     sensor = ctx.sensor
     saved_pose = sensor.c2w_opencv
-    for k, name in enumerate(names):
+    n_pix = dr.width(pixels)
+    sums = []
+    for name in names:
         if name in INTRINSIC_PARAMS:
             orig = getattr(sensor, name)
             leaf = mi.Float(orig)
             dr.enable_grad(leaf)
             setattr(sensor, name, leaf)
-            try:
-                value, _ = _trace(ctx, win, spp, int(seed), sampler)
-                dr.forward_from(leaf)
-                grad = dr.grad(value)
-            finally:
-                setattr(sensor, name, orig)
         else:
-            c2w, leaf = _pose_c2w(rvec, tvec_m, POSE_PARAMS.index(name))
+            c2w, (leaf,) = _pose_c2w(rvec, tvec_m, [POSE_PARAMS.index(name)])
             sensor.attach_pose_grad(c2w)
-            try:
-                value, _ = _trace(ctx, win, spp, int(seed), sampler)
-                dr.forward_from(leaf)
-                grad = dr.grad(value)
-            finally:
+        try:
+            value, slot = _trace(ctx, win, spp, seed, sampler, pixels, per_sample=True)
+            dr.forward_from(leaf)
+            total = dr.zeros(mi.Float, n_pix)
+            dr.scatter_reduce(dr.ReduceOp.Add, total, dr.grad(value), slot)
+            sums.append(total)
+        finally:
+            if name in INTRINSIC_PARAMS:
+                setattr(sensor, name, orig)
+            else:
                 sensor.c2w_opencv = saved_pose
-        jac[..., k] = np.array(grad, dtype=np.float64).reshape(shape)
-    return ViewJacobian(image=image, jacobian=jac, names=names, window=win, coverage=coverage)
+    dr.eval(*sums)
+    return [np.array(g, dtype=np.float64) / spp for g in sums]
 
 
 # ------------------------------------------------------- finite differences
