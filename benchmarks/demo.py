@@ -37,6 +37,8 @@ def configure(parser) -> None:
     parser.add_argument("--size", default=None, help="image size WxH (default: the spec's, 1280x960)")
     parser.add_argument("--spp", type=int, default=16, help="samples per pixel (default: 16)")
     parser.add_argument("--detector", default="sb", choices=["sb", "classic"], help="corner detector (default: sb)")
+    parser.add_argument("--bound", action="store_true",
+                        help="also print the Cramér–Rao bound (zhangbench bound; renders image Jacobians, ~1 min)")
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -126,7 +128,17 @@ def run(args) -> int:
     model = ", ".join(f"{k}={v}" for k, v in DEFAULT_MODEL.items())
     print(f"zhangbench demo: {spec.name} spec, {len(d['observations'].views)} of {spec.poses.views} views detected "
           f"with {args.detector}; model {model}")
-    print(comparison_table(d["truth"].camera, d["columns"], d["detection"], d["agreement"]))
+    bound = None
+    if args.bound:
+        from benchmarks.bound import dataset_bound  # noqa: PLC0415
+
+        _log("demo: Cramér–Rao bound (image Jacobians of every view) ...")
+        bound = dataset_bound(d["dataset"], dict(DEFAULT_MODEL))
+    print(comparison_table(d["truth"].camera, d["columns"], d["detection"], d["agreement"], bound=bound))
+    if bound:
+        print(f"crlb_std: the bound on each parameter's std from these images' pixels (board model "
+              f"{bound['board_model']}, {bound['texels_per_square']} texels per square; the dataset's board: "
+              f"{bound['dataset_board_model']}); rendering error / sensor noise {bound['render_error_rel_noise']:.2g}")
     print(f"\n(dataset {d['dataset']}, files in {args.out}; {time.perf_counter() - t0:.1f} s)")
     print(f"score again: zhangbench score {d['dataset']} {args.out}/calibration_*.json "
           f"--observations {args.out}/observations.json")

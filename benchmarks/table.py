@@ -38,7 +38,8 @@ def _num(v, digits: int = 6) -> str:
     return f"{v:.{digits}g}" if a >= 1 else f"{v:.{digits - 1}f}".rstrip("0").rstrip(".") or "0"
 
 
-def comparison_table(truth_camera, columns: list[dict], detection: dict | None = None, agreement: dict | None = None) -> str:
+def comparison_table(truth_camera, columns: list[dict], detection: dict | None = None, agreement: dict | None = None,
+                     bound: dict | None = None) -> str:
     """Text table of every calibrator against the truth.
 
     Parameters
@@ -51,15 +52,18 @@ def comparison_table(truth_camera, columns: list[dict], detection: dict | None =
         :func:`benchmarks.score.detection_summary` of the observations used.
     agreement : dict, optional
         ``{(a, b): rms_px}`` from :func:`benchmarks.score.agreement`.
+    bound : dict, optional
+        A ``zhangbench.bound/1`` object: a ``crlb_std`` column beside the truth
+        (the projection-error row gets ``field_rms_px``).
     """
-    names = ["truth"] + [c["method"] for c in columns]
+    names = ["truth"] + (["crlb_std"] if bound else []) + [c["method"] for c in columns]
     width = max(12, *(len(n) + 2 for n in names))
     label_w = 31
     lines = [f"{'':{label_w}s}" + "".join(f"{n:>{width}s}" for n in names)]
     lines.append("-" * len(lines[0]))
     for key, label in PARAM_ROWS:
         t = getattr(truth_camera, key) if key in ("fx", "fy", "cx", "cy", "skew") else truth_camera.dist[DIST_NAMES.index(key)]
-        cells = [_num(t)]
+        cells = [_num(t)] + ([_num(bound["crlb_std"].get(key), 3)] if bound else [])
         for c in columns:
             if c["status"] != "ok":
                 cells.append(c["status"])
@@ -71,6 +75,8 @@ def comparison_table(truth_camera, columns: list[dict], detection: dict | None =
     lines.append("")
     for key, label, scale in SCORE_ROWS:
         cells = ["0" if key != "views_matched" else "-"]
+        if bound:
+            cells.append(_num(bound["field_rms_px"], 3) if key == "proj_rms_px" else "")
         for c in columns:
             if c["status"] != "ok":
                 cells.append(c["status"])

@@ -158,3 +158,43 @@ def test_bound_file_and_cli(tmp_path, capsys):
     assert out["field_rms_px"] > 0 and out["render_error_rel_noise"] > 0
     assert "crlb_std" in capsys.readouterr().out
     assert main(["bound", str(tmp_path / "nope")]) == 2
+
+
+def test_zhang_on_detected_corners_does_not_beat_the_bound():
+    """Zhang on SB corners of noisy renders: its squared errors over K draws are no smaller
+    than the bound allows, beyond their Monte-Carlo error.
+
+    For any unbiased estimator with error variance >= CRLB variance (and more so with a
+    bias), sum_k e_k^2 / var_CRLB over K independent draws is (for Gaussian errors)
+    at least a chi-square with K degrees of freedom; the test fails only below its
+    0.1 % quantile.
+    """
+    from scipy.stats import chi2
+
+    from calib.detect import DetectionError, detect_image
+    from calib.observations import Observations, ViewObservation
+    from calib.registry import calibrate_observations
+    from renderer.jacobian import render_view_linear
+
+    model = {"radial": 3}
+    sensor = SensorSpec()
+    bound = _bound(POSES_A, sensor=sensor, model=model)
+    linear = [render_view_linear(CAMERA, TARGET, r, t, render=RENDER, lighting=LIGHT, seed=11) for r, t in POSES_A]
+    rng = np.random.default_rng(42)
+    errors = {name: [] for name in ("fx", "fy", "cx", "cy")}
+    K = 6
+    for _ in range(K):
+        views = []
+        for i, img in enumerate(linear):
+            try:
+                uv = detect_image(noise.simulate(img, sensor, rng), TARGET, "sb")
+            except DetectionError:
+                continue
+            views.append(ViewObservation(f"v{i}", TARGET.object_points(), uv))
+        assert len(views) >= 3, "SB did not find the board in enough views"
+        res = calibrate_observations("zhang", Observations(CAMERA.image_size, "sb", views), model)
+        for name in errors:
+            errors[name].append(getattr(res.camera, name) - getattr(CAMERA, name))
+    for name, e in errors.items():
+        stat = float(np.sum(np.square(e))) / bound["crlb_std"][name] ** 2
+        assert stat >= chi2.ppf(1e-3, K), f"{name}: sum e^2 / var_CRLB = {stat:.3g} over {K} draws"
