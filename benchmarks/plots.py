@@ -94,6 +94,11 @@ def plot_metric(summary: list[dict], x: str | None, metric: str, path: str | Pat
         # Distinct line styles and widths: calibrators that agree draw on top of each other and stay visible.
         (line,) = ax.plot(X, med, linestyle=ls, marker=mk, ms=3.5 + lw, linewidth=lw, label=label, alpha=0.9)
         ax.fill_between(X, lo, hi, color=line.get_color(), alpha=0.2, linewidth=0)
+    bound_styles = ["--", ":", "-.", (0, (5, 1, 1, 1))]
+    for k, (others, pts) in enumerate(_bound_points(summary, x, metric, pos).items()):
+        bx, by = zip(*sorted(pts))
+        ax.plot(bx, by, color="black", linestyle=bound_styles[k % len(bound_styles)], linewidth=1.5,
+                label="Cramér–Rao bound (std)" + (f" [{others}]" if others else ""))
     if not numeric:
         ax.set_xticks(range(len(xs_all)), [str(v) for v in xs_all], rotation=30)
     lows = [p[1]["p16"] for pts in series.values() for p in pts]
@@ -112,6 +117,30 @@ def plot_metric(summary: list[dict], x: str | None, metric: str, path: str | Pat
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, Path(path))
+
+
+def _bound_points(summary: list[dict], x: str | None, metric: str, pos: dict) -> dict[str, list]:
+    """``{other factors: [(x, bound), ...]}``: the metric's Cramér–Rao line(s).
+
+    ``crlb_<p>`` for ``abs_<p>_err``, ``crlb_field_rms_px`` for ``proj_rms_px``;
+    one point per cell (the median over its trials, from its first summary row
+    that has it: the bound depends on the cell's images, not on the calibrator).
+    """
+    if metric == "proj_rms_px":
+        key = "crlb_field_rms_px"
+    elif metric.startswith("abs_") and metric.endswith("_err"):
+        key = f"crlb_{metric[4:-4]}"
+    else:
+        return {}
+    lines: dict[str, dict] = {}
+    for s in summary:
+        st = s["metrics"].get(key)
+        xv = s["factors"].get(x) if x else None
+        if not st or not st["n"] or json_key(xv) not in pos:
+            continue
+        others = ", ".join(f"{k}={v}" for k, v in s["factors"].items() if k != x)
+        lines.setdefault(others, {}).setdefault(json_key(xv), (pos[json_key(xv)], st["median"]))
+    return {k: list(v.values()) for k, v in lines.items()}
 
 
 def json_key(v) -> str:

@@ -140,6 +140,40 @@ def honesty_table(summary: list[dict]) -> list[str]:
             "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)] + rows
 
 
+EFFICIENCY_PARAMS = ("fx", "fy", "cx", "cy", "k1", "k2", "field")
+
+
+def efficiency_table(summary: list[dict]) -> list[str]:
+    """Efficiency against the Cramér–Rao bound (studies with ``bound = true``), per cell and calibrator."""
+    rows = []
+    for s in summary:
+        m = s["metrics"]
+        if not any(f"efficiency_{p}" in m for p in EFFICIENCY_PARAMS):
+            continue
+        cells = []
+        for p in EFFICIENCY_PARAMS:
+            st = m.get(f"efficiency_{p}")
+            cells.append("–" if not st else f"{st['median']:.3g}")
+        crlb = m.get("crlb_fx")
+        field = m.get("crlb_field_rms_px")
+        rerr = m.get("render_error_rel_noise")
+        cells += ["–" if not crlb else f"{crlb['median']:.3g}", "–" if not field else f"{field['median']:.3g}",
+                  "–" if not rerr else f"{rerr['median']:.2g}"]
+        rows.append("| " + " | ".join([_factor_text(s["factors"]), s["detector"], s["calibrator"]] + cells) + " |")
+    if not rows:
+        return []
+    head = (["cell", "detector", "calibrator"] + [f"eff `{p}`" for p in EFFICIENCY_PARAMS]
+            + ["CRLB std `fx` [px]", "CRLB field RMS [px]", "render error / noise"])
+    return ["", "## Efficiency against the Cramér–Rao bound", "",
+            "`efficiency_<p>` = mean over the trials of the bound's variance (each trial's own views) divided by "
+            "the mean squared error: 1 is as good as any unbiased estimator can be from these pixels, 0.01 means "
+            "the error's RMS is 10 x the bound's std. `field` compares the projection-field bound with "
+            "`proj_rms_px`. The bound is for the bilinear board model (`benchmarks/bound.py`) and assumes a "
+            "render without Monte-Carlo error; the last column is that error relative to the sensor noise "
+            "(median over trials; it should be below 0.1).", "",
+            "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)] + rows
+
+
 def render_report(study: Study, summary: list[dict], metrics: list[str], figures, notes, n_trials: int) -> str:
     """The Markdown text of ``report.md``."""
     total = len(study.cells()) * len(study.detectors) * study.trials
@@ -171,6 +205,7 @@ def render_report(study: Study, summary: list[dict], metrics: list[str], figures
         row += [_fmt(s["metrics"].get(m)) for m in metrics]
         lines.append("| " + " | ".join(row) + " |")
     lines += honesty_table(summary)
+    lines += efficiency_table(summary)
     failures = [s for s in summary if s["failed"] or s["unavailable"]]
     if failures:
         lines += ["", "## Failures and unavailable calibrators", "",

@@ -39,6 +39,12 @@ Factors (each value is checked by building the cell's dataset spec):
     Multiplies the base camera's ``dist`` (0 = no distortion).
 ``plane_angle_deg``
     ``truth = "zhang1999"`` only: the angle of the three planes to the image plane.
+``image_width``
+    The same lens on a sensor of this width, pixels (aspect kept; :meth:`scenes.camera.Camera.scaled_to`).
+
+``bound = true`` (top level) adds each trial's Cramér–Rao bound (``crlb_<param>``,
+``crlb_field_rms_px``, ``render_error_rel_noise``; :mod:`benchmarks.bound`), and the
+summary an ``efficiency_<param>`` = CRLB variance / mean squared error per cell.
 ``read_noise_e``, ``exposure``, ``full_well_e``, ``spp``
     Shorthands for ``sensor.*`` and ``render.spp``.
 ``<section>.<key>``
@@ -79,12 +85,13 @@ SHORTHANDS = {
     "full_well_e": ("sensor", "full_well_e"),
     "spp": ("render", "spp"),
 }
-NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distortion_scale", "plane_angle_deg") + tuple(
+NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distortion_scale", "plane_angle_deg",
+                 "image_width") + tuple(
     SHORTHANDS
 )
 TOP_KEYS = {
     "name", "description", "base", "seed", "trials", "calibrators", "detectors", "oracle_sigma_px",
-    "truth", "model", "overrides", "factors", "plot", "field_cols",
+    "truth", "model", "overrides", "factors", "plot", "field_cols", "bound",
 }
 DEFAULT_METRICS = ("proj_rms_px", "proj_aligned_rms_px", "abs_fx_err", "abs_cx_err", "rot_err_deg", "rms_true_px")
 
@@ -118,6 +125,8 @@ class Trial:
     calibrators : tuple of str
     model : dict
     field_cols : int
+    bound : bool
+        Also compute the dataset's Cramér–Rao bound (``crlb_*`` metrics; :mod:`benchmarks.bound`).
     """
 
     trial_id: str
@@ -133,6 +142,7 @@ class Trial:
     calibrators: tuple
     model: dict
     field_cols: int
+    bound: bool = False
 
     @property
     def renders(self) -> bool:
@@ -160,6 +170,7 @@ class Study:
     plot: dict
     field_cols: int
     raw: dict
+    bound: bool = False
 
     def content_hash(self) -> str:
         """SHA-256 of what decides the trials: a results store belongs to exactly one of these.
@@ -225,6 +236,7 @@ class Study:
                             calibrators=tuple(self.calibrators),
                             model=dict(self.model),
                             field_cols=self.field_cols,
+                            bound=self.bound,
                         )
                     )
         return out
@@ -290,6 +302,11 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     seed = _int(data, "seed", where, 0, 0)
     trials = _int(data, "trials", where, 10, 1)
     field_cols = _int(data, "field_cols", where, 48, 2)
+    bound = data.get("bound", False)
+    if not isinstance(bound, bool):
+        raise StudyError(f"{where}: 'bound' must be true or false, got {bound!r}")
+    if bound and data.get("truth", "spec") != "spec":
+        raise StudyError(f"{where}: bound = true needs truth = 'spec' (the bound renders the spec's views)")
 
     calibrators = _str_list(data, "calibrators", where, ["zhang"])
     known = _known_methods()
@@ -364,6 +381,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         plot=plot,
         field_cols=field_cols,
         raw=data,
+        bound=bound,
     )
     # Build every cell's dataset spec now, so a bad value fails before any trial runs.
     study.base_spec()
@@ -401,6 +419,10 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
         for v in values:
             if not _is_number(v) or not 0 <= v <= 85:
                 raise StudyError(f"{where}: {key}: {v!r} is not an angle in [0, 85] degrees")
+    elif name == "image_width":
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int) or v < 16:
+                raise StudyError(f"{where}: {key}: {v!r} is not an image width >= 16 (pixels)")
     elif name in ("tilt_deg",) or name in SHORTHANDS:
         pass  # checked by the dataset spec's validation of each cell
     elif "." in name:
@@ -425,6 +447,12 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
         d["poses"]["tilt_deg"] = [0.0, float(value)]
     elif name == "distortion_scale":
         d["camera"]["dist"] = [float(value) * k for k in d["camera"]["dist"]]
+    elif name == "image_width":  # the same lens on a resampled sensor, aspect kept
+        from scenes.camera import Camera  # noqa: PLC0415
+
+        cam = Camera.from_json(d["camera"])
+        w0, h0 = cam.image_size
+        d["camera"] = cam.scaled_to((int(value), max(1, round(int(value) * h0 / w0)))).to_json()
     elif name in SHORTHANDS:
         section, key = SHORTHANDS[name]
         d[section][key] = value

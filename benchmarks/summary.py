@@ -122,9 +122,34 @@ def summarize(rows: list[dict], calibrators: list[str] | None = None) -> list[di
                     "failed": failed,
                     "unavailable": unavailable,
                     "errors": dict(sorted(errors.items(), key=lambda kv: -kv[1])[:5]),
-                    "metrics": {k: stats(v) for k, v in sorted(per_metric.items())},
+                    "metrics": {**{k: stats(v) for k, v in sorted(per_metric.items())}, **efficiencies(per_metric)},
                 }
             )
+    return out
+
+
+def efficiencies(per_metric: dict[str, list[float]]) -> dict[str, dict]:
+    """``efficiency_<p>`` = mean CRLB variance / mean squared error over the trials, where both are known.
+
+    1 is as good as any unbiased estimator can be; bias and a poor detector make it smaller.
+    ``efficiency_field`` compares ``crlb_field_rms_px`` with ``proj_rms_px``. Stored like
+    a statistic (``median = mean =`` the value, percentiles NaN, ``n`` the trials used).
+    """
+    out = {}
+    pairs = [(k[len("crlb_"):], k, f"{k[len('crlb_'):]}_err") for k in per_metric if k.startswith("crlb_")]
+    pairs = [(p, c, e) for p, c, e in pairs if p != "field_rms_px"] + [("field", "crlb_field_rms_px", "proj_rms_px")]
+    for name, crlb_key, err_key in pairs:
+        c = np.asarray(per_metric.get(crlb_key, []), float)
+        e = np.asarray(per_metric.get(err_key, []), float)
+        if c.size == 0 or c.size != e.size:
+            continue
+        ok = np.isfinite(c) & np.isfinite(e)
+        if not ok.any():
+            continue
+        mse = float(np.mean(e[ok] ** 2))
+        value = float(np.mean(c[ok] ** 2)) / mse if mse > 0 else math.nan
+        out[f"efficiency_{name}"] = {"median": value, "p16": math.nan, "p84": math.nan, "mean": value,
+                                     "n": int(ok.sum())}
     return out
 
 

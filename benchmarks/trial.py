@@ -137,6 +137,8 @@ def run_trial(trial: Trial, cache_dir: str | None = None) -> dict:
         det["views_observed"] = len(obs.views)
         det["views_dropped"] = len(getattr(obs, "dropped", []) or [])
         record["metrics"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in det.items()}
+        if trial.bound:
+            record["metrics"].update(bound_metrics(trial, cache_dir))
         record["scores"], _ = calibrate_all(trial, truth, obs)
     except Exception as exc:  # noqa: BLE001 (recorded, the study goes on)
         record["status"] = "failed"
@@ -144,3 +146,35 @@ def run_trial(trial: Trial, cache_dir: str | None = None) -> dict:
     record["elapsed_s"] = time.perf_counter() - t0
     record["metrics"] = {k: v for k, v in record["metrics"].items() if not (isinstance(v, float) and math.isnan(v))}
     return record
+
+
+def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
+    """``crlb_<param>``, ``crlb_field_rms_px``, ``render_error_rel_noise`` of the trial's dataset.
+
+    Cached (JSON in ``<cache_dir>/bounds``, keyed by the dataset spec and the
+    model), so the detectors of a cell, which share the trial's dataset, compute it once.
+    """
+    import hashlib  # noqa: PLC0415
+    import json  # noqa: PLC0415
+    from pathlib import Path  # noqa: PLC0415
+
+    from benchmarks.bound import bound_of_views  # noqa: PLC0415
+    from scenes.io import read_json, write_json  # noqa: PLC0415
+    from scenes.spec import parse_spec  # noqa: PLC0415
+    from scenes.truth import make_ground_truth  # noqa: PLC0415
+
+    spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
+    key = hashlib.sha256(json.dumps([spec.content_hash(), trial.model], sort_keys=True).encode()).hexdigest()[:32]
+    path = Path(cache_dir) / "bounds" / f"{key}.json" if cache_dir else None
+    if path is not None and path.is_file():
+        return read_json(path, "bound cache")
+    truth = make_ground_truth(spec)
+    res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,
+                         lighting=spec.lighting, sensor=spec.sensor, model=trial.model, seed=spec.seed)
+    out = {f"crlb_{k}": float(v) for k, v in res["crlb_std"].items()}
+    out["crlb_field_rms_px"] = float(res["field_rms_px"])
+    out["render_error_rel_noise"] = float(res["render_error_rel_noise"])
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, out)
+    return out
