@@ -124,8 +124,9 @@ class DatasetSpec:
                 "border": tgt.border_m,
                 "dark": tgt.dark,
                 "light": tgt.light,
-                "model": tgt.model,
-                "texels_per_square": tgt.texels_per_square,
+                # the board model: written unless it is the default sharp-edged board, so the
+                # content hash (and every cache and baseline keyed on it) of such specs is unchanged
+                **({"model": tgt.model, "texels_per_square": tgt.texels_per_square} if tgt.model != "exact" else {}),
             },
             "poses": {
                 **({"list": [{"rvec": list(r), "tvec": list(t)} for r, t in self.poses.explicit]}

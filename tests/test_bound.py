@@ -72,6 +72,9 @@ def test_pose_list_errors_are_one_line(poses, message):
 def test_board_model_is_validated_and_recorded():
     spec = parse_spec({**BASE, "target": {**BASE["target"], "model": "bilinear", "texels_per_square": 6}})
     assert spec.to_dict()["target"]["model"] == "bilinear" and spec.to_dict()["target"]["texels_per_square"] == 6
+    assert "model = \"bilinear\"" in spec.to_toml()
+    # the default (exact) board is not written, so the hashes of existing specs do not change
+    assert "model" not in parse_spec(BASE).to_dict()["target"]
     with pytest.raises(SpecError, match="target.texels_per_square must be an integer >= 4"):
         parse_spec({**BASE, "target": {**BASE["target"], "texels_per_square": 2}})
     with pytest.raises(SpecError, match="target.model must be one of"):
