@@ -99,45 +99,83 @@ def _bound(poses, sensor=SensorSpec(), model=MODEL, nuisances=()):
 
 
 @pytest.fixture(scope="module")
-def base():
-    return _bound(POSES_A)
+def views():
+    """The Jacobians of POSES_A (rendered once; the properties below reuse them)."""
+    from calib.bound import POSE_PARAMS, free_intrinsics
+    from renderer.jacobian import render_view_jacobian
+
+    names = free_intrinsics({"radial": 3, "skew": True})
+    out = []
+    for i, (r, t) in enumerate(POSES_A):
+        win = bound_mod.board_window(CAMERA, TARGET, r, t)
+        out.append(render_view_jacobian(CAMERA, TARGET, r, t, render=RENDER, lighting=LIGHT, window=win,
+                                        params=names + POSE_PARAMS, seed=7919 * i))
+    return out
 
 
-def test_halving_the_noise_variance_shrinks_every_bound_by_sqrt2(base):
+def _crlb(views, sensor=SensorSpec(), model=MODEL, nuisances=()):
+    from calib.bound import crlb
+
+    return crlb(views, [noise.linear_variance(v.image, sensor) for v in views], model, camera=CAMERA,
+                nuisances=nuisances, masks=[v.coverage >= 1 for v in views])
+
+
+@pytest.fixture(scope="module")
+def base(views):
+    return _crlb(views)
+
+
+def test_bound_of_views_is_the_bound_of_its_jacobians(base):
+    # bound_of_views renders the same windows with the same seeds as the `views` fixture
+    b = _bound(POSES_A)
+    for name, std in base["crlb_std"].items():
+        assert b["crlb_std"][name] == pytest.approx(std, rel=1e-9), name
+
+
+def test_halving_the_noise_variance_shrinks_every_bound_by_sqrt2(views):
     # Twice the full well with sqrt(2) x the read noise: in radiance units the shot variance
     # L / (exposure F) and the read variance r^2 / (exposure F)^2 both halve exactly; 16-bit
     # quantisation (~1e-9 of the variance) keeps the total halved. (Four times the full well
     # with the read noise halved, at the same exposure, divides the shot variance by 4.)
     s = SensorSpec(bits=16)
-    a = _bound(POSES_A, sensor=s)
-    b = _bound(POSES_A, sensor=dataclasses.replace(s, full_well_e=2 * s.full_well_e,
-                                                   read_noise_e=s.read_noise_e * math.sqrt(2)))
+    half = dataclasses.replace(s, full_well_e=2 * s.full_well_e, read_noise_e=s.read_noise_e * math.sqrt(2))
     L = np.linspace(0.05, 0.85, 5)[None, :]
-    np.testing.assert_allclose(noise.linear_variance(L, dataclasses.replace(
-        s, full_well_e=2 * s.full_well_e, read_noise_e=s.read_noise_e * math.sqrt(2))),
-        noise.linear_variance(L, s) / 2, rtol=1e-6)
+    np.testing.assert_allclose(noise.linear_variance(L, half), noise.linear_variance(L, s) / 2, rtol=1e-6)
+    a, b = _crlb(views, sensor=s), _crlb(views, sensor=half)
     for name, std in a["crlb_std"].items():
         assert std / b["crlb_std"][name] == pytest.approx(math.sqrt(2), rel=0.05), name
     assert a["field_rms_px"] / b["field_rms_px"] == pytest.approx(math.sqrt(2), rel=0.05)
 
 
 def test_doubling_the_views_shrinks_the_bounds_by_about_sqrt2(base):
-    # The same poses twice (a different sample pattern each time): the information doubles exactly
-    # up to the Jacobians' Monte-Carlo noise (a few %).
+    # The same poses twice, rendered with a different sample pattern each time (bound_of_views
+    # seeds each view by its index): the information doubles up to the Jacobians' Monte-Carlo
+    # noise (a few %).
     b = _bound(POSES_A + POSES_A)
     for name, std in base["crlb_std"].items():
         assert std / b["crlb_std"][name] == pytest.approx(math.sqrt(2), rel=0.05), name
 
 
-def test_a_fixed_parameter_is_absent_and_the_others_do_not_grow(base):
-    fixed = _bound(POSES_A, model={**MODEL, "fix_principal_point": True})
-    assert set(fixed["crlb_std"]) == set(base["crlb_std"]) - {"cx", "cy"}
-    for name, std in fixed["crlb_std"].items():
-        assert std <= base["crlb_std"][name] * (1 + 1e-9), name
+def test_a_fixed_parameter_is_absent_and_the_others_do_not_grow(views, base):
+    for flags, gone in (({"fix_principal_point": True}, {"cx", "cy"}), ({"tangential": False}, {"p1", "p2"}),
+                        ({"radial": 1}, {"k2"})):
+        fixed = _crlb(views, model={**MODEL, **flags})
+        assert set(fixed["crlb_std"]) == set(base["crlb_std"]) - gone
+        for name, std in fixed["crlb_std"].items():
+            assert std <= base["crlb_std"][name] * (1 + 1e-9), name
+    free = _crlb(views, model={**MODEL, "skew": True})  # one more free parameter: nothing shrinks
+    assert "skew" in free["crlb_std"]
+    for name, std in base["crlb_std"].items():
+        assert free["crlb_std"][name] >= std * (1 - 1e-9), name
 
 
-def test_nuisances_only_loosen_the_bound(base):
-    b = _bound(POSES_A, nuisances=("black", "white"))
+def test_fix_aspect_ties_fx_to_fy(views, base):
+    tied = _crlb(views, model={**MODEL, "fix_aspect": True})
+    assert "fx" not in tied["crlb_std"] and tied["crlb_std"]["fy"] <= base["crlb_std"]["fy"] * (1 + 1e-9)
+
+
+def test_nuisances_only_loosen_the_bound(views, base):
+    b = _crlb(views, nuisances=("black", "white"))
     for name, std in base["crlb_std"].items():
         assert b["crlb_std"][name] >= std * (1 - 1e-9), name
 
@@ -163,7 +201,7 @@ def test_bound_file_and_cli(tmp_path, capsys):
     assert main(["bound", str(tmp_path / "nope")]) == 2
 
 
-def test_zhang_on_detected_corners_does_not_beat_the_bound():
+def test_zhang_on_detected_corners_does_not_beat_the_bound(views):
     """Zhang on SB corners of noisy renders: its squared errors over K draws are no smaller
     than the bound allows, beyond their Monte-Carlo error.
 
@@ -181,7 +219,7 @@ def test_zhang_on_detected_corners_does_not_beat_the_bound():
 
     model = {"radial": 3}
     sensor = SensorSpec()
-    bound = _bound(POSES_A, sensor=sensor, model=model)
+    bound = _crlb(views, sensor=sensor, model=model)
     linear = [render_view_linear(CAMERA, TARGET, r, t, render=RENDER, lighting=LIGHT, seed=11) for r, t in POSES_A]
     rng = np.random.default_rng(42)
     errors = {name: [] for name in ("fx", "fy", "cx", "cy")}
