@@ -34,6 +34,12 @@ The projection-field bound: for the true ray of each point of
 ``G Sigma G^T`` (``G = d uv / d intrinsics``, analytic); ``field_rms_px`` is the
 RMS over the grid of ``sqrt(trace)``: the expected error length of the score's
 ``proj_rms_px`` for an efficient unbiased estimator.
+
+Caveats, stated where they matter: the Jacobians are Monte-Carlo estimates
+(``spp`` samples per pixel), and ``J^T W J`` of a noisy ``J`` overestimates the
+information by ``E[dJ^T W dJ]`` (the bound comes out slightly optimistic; it
+shrinks like 1/spp); the variance model is first order (no clipping at 0 or at
+the full well; :func:`renderer.noise.linear_variance`).
 """
 
 from __future__ import annotations
