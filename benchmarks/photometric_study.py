@@ -234,7 +234,8 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m benchmarks.photometric_study", description=__doc__.splitlines()[0])
     ap.add_argument("study", nargs="?", default=DEFAULT_STUDY)
-    ap.add_argument("--trials", type=int, help="at most this many trials per cell (default: the study's)")
+    ap.add_argument("--trials", help="at most this many trials per cell (default: the study's); a comma list gives one per cell")
+    ap.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     ap.add_argument("--out", help="output folder (default results/<study>)")
     ap.add_argument("--report-only", action="store_true", help="write the report from the trials done so far")
     args = ap.parse_args(argv)
@@ -253,16 +254,32 @@ def main(argv=None) -> int:
             if str(c) not in bounds:
                 bounds[str(c)] = cell_bound(study, c)
                 write_json(bounds_path, bounds)
-        n = study.trials if args.trials is None else min(args.trials, study.trials)
-        todo = sorted((t for t in study.trial_list() if t.index < n and t.trial_id not in done),
+        ncell = len(study.cells())
+        caps = [study.trials] * ncell
+        if args.trials:
+            given = [int(x) for x in str(args.trials).split(",")]
+            caps = [min(study.trials, given[min(c, len(given) - 1)]) for c in range(ncell)]
+        todo = sorted((t for t in study.trial_list() if t.index < caps[t.cell] and t.trial_id not in done),
                       key=lambda t: (t.index, t.cell))
+        bar = tqdm(total=len(todo), desc=study.name, unit="trial", file=sys.stderr, dynamic_ncols=True)
         with open(trials_path, "a", encoding="utf-8") as f:
-            for t in tqdm(todo, desc=study.name, unit="trial", file=sys.stderr, dynamic_ncols=True):
-                rec = run_trial(t)
+            def keep(rec):
                 f.write(json.dumps(rec) + "\n")
                 f.flush()
                 records.append(rec)
                 atomic_write_text(out / "report.md", report(study, records, bounds))
+                bar.update(1)
+
+            if args.workers > 1:
+                from concurrent.futures import ProcessPoolExecutor, as_completed  # noqa: PLC0415
+
+                with ProcessPoolExecutor(args.workers) as pool:
+                    for fut in as_completed([pool.submit(run_trial, t) for t in todo]):
+                        keep(fut.result())
+            else:
+                for t in todo:
+                    keep(run_trial(t))
+        bar.close()
     atomic_write_text(out / "report.md", report(study, records, bounds))
     print(f"wrote {out / 'report.md'} ({len(records)} trials)")
     return 0

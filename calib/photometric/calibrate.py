@@ -64,6 +64,11 @@ class PhotometricOptions:
         Samples per pixel of the residual's render (a perfect square: stratified sampler).
     jacobian_spp : int
         Samples per pixel of the Jacobian's render.
+    coarse_spp, coarse_jacobian_spp : int
+        The same for a first, coarse stage that brings the fit from the
+        initial estimate (tens of standard deviations off) to within about
+        one standard deviation, stopping at ``coarse_stop_decrease``; the
+        fine stage then needs one or two steps. ``coarse_spp = 0`` skips it.
     slack_px : float
         How far the squares' outline may move from where the mask was made,
         pixels; part of the mask's margin (:mod:`calib.photometric.region`).
@@ -88,26 +93,28 @@ class PhotometricOptions:
 
     spp: int = 256
     jacobian_spp: int = 16
+    coarse_spp: int = 16
+    coarse_jacobian_spp: int = 4
+    coarse_stop_decrease: float = 1.0
     slack_px: float = 1.0
     max_iter: int = 20
     stop_decrease: float = 1e-2
     min_pixels: int = 200
     variance: AffineVariance | None = None
-    max_passes: int = 4
+    max_passes: int = 6
     initial: CalibrationResult | None = None
     progress: bool = False
 
 
-def _render_settings(options: PhotometricOptions) -> RenderSettings:
+def _render_settings(spp: int, jacobian_spp: int) -> RenderSettings:
     from scenes.spec import LightingSpec, RenderSpec  # noqa: PLC0415
 
-    for name in ("spp", "jacobian_spp"):
-        n = getattr(options, name)
+    for name, n in (("spp", spp), ("jacobian_spp", jacobian_spp)):
         if not isinstance(n, int) or n < 1 or math.isqrt(n) ** 2 != n:
             raise PhotometricError(f"photometric option {name} must be a perfect square >= 1 (stratified sampler), got {n!r}")
     base = RenderSpec(sampler="stratified")
-    render = dataclasses.replace(base, spp=options.spp, aperture_radius_m=0.0)
-    jac = dataclasses.replace(base, spp=options.jacobian_spp, aperture_radius_m=0.0)
+    render = dataclasses.replace(base, spp=spp, aperture_radius_m=0.0)
+    jac = dataclasses.replace(base, spp=jacobian_spp, aperture_radius_m=0.0)
     return RenderSettings(render, jac, LightingSpec("emissive", 1.0))
 
 
@@ -293,7 +300,9 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     cam0 = init.camera
     full0 = np.array([cam0.fx, cam0.fy, cam0.cx, cam0.cy, cam0.skew, *cam0.dist])
     target = _model_target(images.target)
-    settings = _render_settings(options)
+    fine = _render_settings(options.spp, options.jacobian_spp)
+    coarse = _render_settings(options.coarse_spp, options.coarse_jacobian_spp) if options.coarse_spp else None
+    settings = coarse or fine
 
     dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
     # Windows around every board (pad: the outline may move by slack_px in each of the two passes),
@@ -346,32 +355,38 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
 
         bar = tqdm(total=None, desc="photometric", unit="it", file=sys.stderr, dynamic_ncols=True)
     try:
-        # Pass 1: the known noise model, or unit weights when it is to be fitted. Pass 2 (with the
-        # fitted noise model, or when the board moved more than half the slack, with the mask made
-        # again at pass 1's estimate).
+        # Stage "coarse" (low spp; unit weights when the noise model is to be fitted), then stage
+        # "fine" (the fitted or known noise model). A pass that the board would leave its mask ends
+        # early; the mask and window are made again and the stage goes on.
         g, P = g0, P0
         history, iterations, passes = [], 0, 0
         noise = known if known is not None else AffineVariance(1.0, 0.0, "unit weights (first pass)")
+        stage = "coarse" if coarse is not None else "fine"
         result_lm = None
         while True:
             passes += 1
+            for vm in models:
+                vm.settings = coarse if stage == "coarse" else fine
             cam = camera_from_full(image_size, pmap.full(g))
             outlines = [region.outline_px(cam, target, p[:3], p[3:6]) for p in P]
             prob = _Problem(models, pmap, image_size, noise, outlines, options.slack_px)
+            stop = options.coarse_stop_decrease if stage == "coarse" else options.stop_decrease
             result_lm = levenberg_marquardt(prob.linearise, g, P, reweight=prob.reweight, max_iter=options.max_iter,
-                                            stop_decrease=options.stop_decrease, valid=prob.valid,
+                                            stop_decrease=stop, valid=prob.valid,
                                             interrupt=lambda: prob.moved_too_far, progress=bar)
             g, P = result_lm.g, result_lm.P
             history += result_lm.cost_history
             iterations += result_lm.iterations
-            refit_noise = known is None and passes == 1
-            if not (result_lm.interrupted or refit_noise):
+            refit_noise = known is None and noise.source.startswith("unit")
+            if not (result_lm.interrupted or stage == "coarse" or refit_noise):
                 break
             if passes >= options.max_passes:
                 raise DivergenceError(f"photometric fit diverged: after {passes} passes the board still moves more "
                                       f"than {options.slack_px:g} px per pass ({result_lm.message})")
-            if refit_noise:
-                noise = _fitted_noise(prob, models, g, P)
+            if not result_lm.interrupted:
+                if refit_noise:
+                    noise = _fitted_noise(prob, models, g, P)
+                stage = "fine"
             cam = camera_from_full(image_size, pmap.full(g))
             _remask(models, images, cam, target, P, options, image_size)
     finally:

@@ -238,7 +238,7 @@ def levenberg_marquardt(
                 progress.update(1)
                 progress.set_postfix(chi2=f"{b.cost:.6g}")
             continue
-        if pred <= stop_decrease:
+        if trial is not None and trial.finite() and pred <= stop_decrease:
             # The model predicts less than the tolerance and the cost does not go down: done.
             return LMResult(g, P, b, it, True, f"no step lowers the cost and the predicted decrease {pred:.3g} "
                             f"<= {stop_decrease:g}", history)

@@ -32,9 +32,9 @@ from scenes.camera import Camera, pixel_rays, project
 from scenes.rotation import rvec_to_matrix
 
 FOOTPRINT_PX = math.sqrt(2.0) / 2.0
-#: Samples along each side of the squares' outline (enough that the projected polyline is within
-#: a small fraction of a pixel of the curve for any lens the renderer supports).
-OUTLINE_SAMPLES = 256
+#: Samples along each side of the squares' outline: segments of a few pixels, along which a
+#: distorted edge departs from its chord by far less than a pixel (sagitta ~ L^2 / 8 r).
+OUTLINE_SAMPLES = 64
 
 
 def outline_board_m(target, samples: int = OUTLINE_SAMPLES) -> np.ndarray:
