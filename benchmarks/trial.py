@@ -65,7 +65,18 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
     return read_ground_truth(folder), obs
 
 
-def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
+def image_set(trial: Trial, cache_dir, obs):
+    """The :class:`calib.registry.ImageSet` of a rendered trial's dataset (for calibrators that fit the images)."""
+    from benchmarks.cache import dataset_for  # noqa: PLC0415
+    from calib.registry import ImageSet  # noqa: PLC0415
+    from scenes.spec import parse_spec  # noqa: PLC0415
+
+    spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
+    folder = dataset_for(spec, cache_dir)  # cached by prepare(): no render
+    return ImageSet({v.name: folder / "images" / f"{v.name}.png" for v in obs.views}, spec.target, spec.sensor)
+
+
+def calibrate_all(trial: Trial, truth, obs, images=None) -> tuple[dict, list]:
     """Every calibrator of the trial on the same observations, each scored.
 
     Returns
@@ -76,7 +87,7 @@ def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
     results : list of CalibrationResult
         The successful ones, in the trial's calibrator order.
     """
-    from calib.registry import available_methods, calibrate_observations  # noqa: PLC0415
+    from calib.registry import available_methods, calibrate_observations, needs_images  # noqa: PLC0415
 
     available = _availability(available_methods())
     out: dict[str, Any] = {}
@@ -87,7 +98,7 @@ def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
             out[method] = {"status": "unavailable", "error": str(reason), "metrics": {}}
             continue
         try:
-            res = calibrate_observations(method, obs, dict(trial.model))
+            res = calibrate_observations(method, obs, dict(trial.model), images=images if needs_images(method) else None)
         except Exception as exc:  # noqa: BLE001 (a failing calibrator is a result, recorded with its error)
             out[method] = {"status": "failed", "error": _error_text(exc), "metrics": {}}
             continue
@@ -139,7 +150,10 @@ def run_trial(trial: Trial, cache_dir: str | None = None) -> dict:
         record["metrics"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in det.items()}
         if trial.bound:
             record["metrics"].update(bound_metrics(trial, cache_dir))
-        record["scores"], _ = calibrate_all(trial, truth, obs)
+        from calib.registry import needs_images  # noqa: PLC0415
+
+        images = image_set(trial, cache_dir, obs) if trial.renders and any(map(needs_images, trial.calibrators)) else None
+        record["scores"], _ = calibrate_all(trial, truth, obs, images)
     except Exception as exc:  # noqa: BLE001 (recorded, the study goes on)
         record["status"] = "failed"
         record["error"] = _error_text(exc)
