@@ -64,12 +64,16 @@ def main(argv=None) -> int:
     fd_s = time.perf_counter() - t
     fd = np.stack(fd, axis=-1)
     u0, v0, u1, v1 = vj.window
-    rel = np.linalg.norm(vj.jacobian - fd) / np.linalg.norm(fd)
+    from scipy.ndimage import binary_erosion
+
+    # as tests/test_jacobian.py: pixels within 2 px of the board outline (a silhouette AD does not see) left out
+    inside = binary_erosion(vj.coverage == 1, iterations=2)
+    rel = np.linalg.norm((vj.jacobian - fd)[inside]) / np.linalg.norm(fd[inside])
     print(f"Jacobian of one view, {w}x{h}, window {u1 - u0}x{v1 - v0} px, {args.spp} spp, {len(J.ALL_PARAMS)} parameters")
     print(f"  AD (forward mode):          {ad_s:8.2f} s")
     print(f"  central differences (33 renders): {fd_s:8.2f} s")
     print(f"  ratio AD / FD:              {ad_s / fd_s:8.3f}  ({'AD faster' if ad_s < fd_s else 'AD SLOWER'})")
-    print(f"  (AD vs FD relative difference over the window, outline pixels included: {rel:.3f})")
+    print(f"  (AD vs FD relative difference, pixels inside the board: {rel:.4f})")
     return 0
 
 
