@@ -30,6 +30,7 @@ COMMANDS = {
     "export": ("calib.export_cli", "write a calibration for OpenCV, ROS, mrcal, COLMAP or Kalibr"),
     "study": ("benchmarks.study_cli", "run a study: factors x seeded trials -> results/"),
     "regress": ("benchmarks.regress", "rerun the baseline study, fail on accuracy regressions"),
+    "bound": ("benchmarks.bound", "the Cramér–Rao bound of a dataset (renders its image Jacobians)"),
     "demo": ("benchmarks.demo", "render, detect, calibrate with every calibrator, compare"),
     "explain": ("benchmarks.lessons.cli", "Zhang's method stage by stage on your numbers; the degeneracy gallery"),
 }

@@ -51,6 +51,12 @@ Factors (each value is checked by building the cell's dataset spec):
 ``case``
     ``truth = "degenerate"`` only: a case name of :mod:`benchmarks.lessons.degenerate`
     (its poses and its noise; the base spec is not used for the views).
+``image_width``
+    The same lens on a sensor of this width, pixels (aspect kept; :meth:`scenes.camera.Camera.scaled_to`).
+
+``bound = true`` (top level) adds each trial's Cramér–Rao bound (``crlb_<param>``,
+``crlb_field_rms_px``, ``render_error_rel_noise``; :mod:`benchmarks.bound`), and the
+summary an ``efficiency_<param>`` = CRLB variance / mean squared error per cell.
 ``read_noise_e``, ``exposure``, ``full_well_e``, ``spp``
     Shorthands for ``sensor.*`` and ``render.spp``.
 ``<section>.<key>``
@@ -93,12 +99,12 @@ SHORTHANDS = {
     "spp": ("render", "spp"),
 }
 NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distortion_scale", "plane_angle_deg",
-                 "case", "target") + tuple(
+                 "case", "target", "image_width") + tuple(
     SHORTHANDS
 )
 TOP_KEYS = {
     "name", "description", "base", "seed", "trials", "calibrators", "detectors", "oracle_sigma_px",
-    "truth", "model", "overrides", "factors", "plot", "field_cols", "cell_model",
+    "truth", "model", "overrides", "factors", "plot", "field_cols", "cell_model", "bound",
 }
 #: A study name is a plain file name: it names the results folder OUT/<name>/.
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
@@ -137,6 +143,8 @@ class Trial:
     calibrators : tuple of str
     model : dict
     field_cols : int
+    bound : bool
+        Also compute the dataset's Cramér–Rao bound (``crlb_*`` metrics; :mod:`benchmarks.bound`).
     """
 
     trial_id: str
@@ -152,6 +160,7 @@ class Trial:
     calibrators: tuple
     model: dict
     field_cols: int
+    bound: bool = False
 
     @property
     def renders(self) -> bool:
@@ -180,6 +189,7 @@ class Study:
     field_cols: int
     raw: dict
     cell_model: tuple = ()
+    bound: bool = False
 
     def model_for(self, cell: dict) -> dict:
         """The model flags of one cell: ``[model]`` updated by every ``[[cell_model]]`` whose ``when`` matches."""
@@ -260,6 +270,7 @@ class Study:
                             calibrators=tuple(self.calibrators),
                             model=self.model_for(cell),
                             field_cols=self.field_cols,
+                            bound=self.bound,
                         )
                     )
 
@@ -329,6 +340,11 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     seed = _int(data, "seed", where, 0, 0)
     trials = _int(data, "trials", where, 10, 1)
     field_cols = _int(data, "field_cols", where, 48, 2)
+    bound = data.get("bound", False)
+    if not isinstance(bound, bool):
+        raise StudyError(f"{where}: 'bound' must be true or false, got {bound!r}")
+    if bound and data.get("truth", "spec") != "spec":
+        raise StudyError(f"{where}: bound = true needs truth = 'spec' (the bound renders the spec's views)")
 
     calibrators = _str_list(data, "calibrators", where, ["zhang"])
     known = _known_methods()
@@ -411,6 +427,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         field_cols=field_cols,
         raw=data,
         cell_model=cell_model,
+        bound=bound,
     )
     if study.n_trials() > MAX_TRIALS:
         raise StudyError(
@@ -478,6 +495,10 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
                 load_spec(v)
             except SpecError as exc:
                 raise StudyError(f"{where}: {key}: {exc}") from None
+    elif name == "image_width":
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, int) or v < 16:
+                raise StudyError(f"{where}: {key}: {v!r} is not an image width >= 16 (pixels)")
     elif name in ("tilt_deg",) or name in SHORTHANDS:
         pass  # checked by the dataset spec's validation of each cell
     elif "." in name:
@@ -504,6 +525,12 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
         d["camera"]["dist"] = [float(value) * k for k in d["camera"]["dist"]]
     elif name == "target":
         d["target"] = load_spec(value).target.to_spec()
+    elif name == "image_width":  # the same lens on a resampled sensor, aspect kept
+        from scenes.camera import Camera  # noqa: PLC0415
+
+        cam = Camera.from_json(d["camera"])
+        w0, h0 = cam.image_size
+        d["camera"] = cam.scaled_to((int(value), max(1, round(int(value) * h0 / w0)))).to_json()
     elif name in SHORTHANDS:
         section, key = SHORTHANDS[name]
         d[section][key] = value

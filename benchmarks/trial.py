@@ -71,7 +71,8 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
     return read_ground_truth(folder), obs
 
 
-def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, available: dict | None = None) -> dict:
+def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, available: dict | None = None,
+                        images=None) -> dict:
     """One calibrator on the observations, scored against the truth: the one path of studies and the demo.
 
     Never raises: a calibrator that is unavailable or fails, or a score that
@@ -88,6 +89,8 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
         Grid columns of the projection scores.
     available : dict, optional
         :func:`calib.registry.available_methods` (asked when not given).
+    images : ImageSet, optional
+        The images, for a calibrator that fits them (:func:`calib.registry.needs_images`).
 
     Returns
     -------
@@ -97,7 +100,7 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
         convergence and each reported stddev with its z-score), ``result``
         (the CalibrationResult, or None) and ``elapsed_s`` (of the calibration).
     """
-    from calib.registry import available_methods, calibrate_observations  # noqa: PLC0415
+    from calib.registry import available_methods, calibrate_observations, needs_images  # noqa: PLC0415
 
     available = _availability(available_methods([method]) if available is None else available)
     out = {"status": "ok", "error": "", "metrics": {}, "result": None, "elapsed_s": 0.0}
@@ -106,7 +109,7 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
         return {**out, "status": "unavailable", "error": str(reason)}
     t0 = time.perf_counter()
     try:
-        res = calibrate_observations(method, obs, model)
+        res = calibrate_observations(method, obs, model, images=images if needs_images(method) else None)
     except Exception as exc:  # noqa: BLE001 (a failing calibrator is a result, recorded with its error)
         return {**out, "status": "failed", "error": _error_text(exc), "elapsed_s": time.perf_counter() - t0}
     elapsed = time.perf_counter() - t0
@@ -125,7 +128,18 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
     return {**out, "metrics": metrics, "result": res, "elapsed_s": elapsed}
 
 
-def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
+def image_set(trial: Trial, cache_dir, obs):
+    """The :class:`calib.registry.ImageSet` of a rendered trial's dataset (for calibrators that fit the images)."""
+    from benchmarks.cache import dataset_for  # noqa: PLC0415
+    from calib.registry import ImageSet  # noqa: PLC0415
+    from scenes.spec import parse_spec  # noqa: PLC0415
+
+    spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
+    folder = dataset_for(spec, cache_dir)  # cached by prepare(): no render
+    return ImageSet({v.name: folder / "images" / f"{v.name}.png" for v in obs.views}, spec.target, spec.sensor)
+
+
+def calibrate_all(trial: Trial, truth, obs, images=None) -> tuple[dict, list]:
     """Every calibrator of the trial on the same observations, each scored (:func:`calibrate_and_score`).
 
     Returns
@@ -142,7 +156,7 @@ def calibrate_all(trial: Trial, truth, obs) -> tuple[dict, list]:
     out: dict[str, Any] = {}
     results = []
     for method in trial.calibrators:
-        o = calibrate_and_score(method, obs, truth, dict(trial.model), trial.field_cols, available)
+        o = calibrate_and_score(method, obs, truth, dict(trial.model), trial.field_cols, available, images)
         out[method] = {"status": o["status"], "error": o["error"], "metrics": o["metrics"]}
         if o["result"] is not None:
             results.append(o["result"])
@@ -187,10 +201,47 @@ def run_trial(trial: Trial, cache_dir: str | None = None) -> dict:
         det["views_observed"] = len(obs.views)
         det["views_dropped"] = len(getattr(obs, "dropped", []) or [])
         record["metrics"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in det.items()}
-        record["scores"], _ = calibrate_all(trial, truth, obs)
+        if trial.bound:
+            record["metrics"].update(bound_metrics(trial, cache_dir))
+        from calib.registry import needs_images  # noqa: PLC0415
+
+        images = image_set(trial, cache_dir, obs) if trial.renders and any(map(needs_images, trial.calibrators)) else None
+        record["scores"], _ = calibrate_all(trial, truth, obs, images)
     except Exception as exc:  # noqa: BLE001 (recorded, the study goes on)
         record["status"] = "failed"
         record["error"] = _error_text(exc)
     record["elapsed_s"] = time.perf_counter() - t0
     record["metrics"] = {k: v for k, v in record["metrics"].items() if not (isinstance(v, float) and math.isnan(v))}
     return record
+
+
+def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
+    """``crlb_<param>``, ``crlb_field_rms_px``, ``render_error_rel_noise`` of the trial's dataset.
+
+    Cached (JSON in ``<cache_dir>/bounds``, keyed by the dataset spec and the
+    model), so the detectors of a cell, which share the trial's dataset, compute it once.
+    """
+    import hashlib  # noqa: PLC0415
+    import json  # noqa: PLC0415
+    from pathlib import Path  # noqa: PLC0415
+
+    from benchmarks.bound import bound_of_views  # noqa: PLC0415
+    from scenes.io import read_json, write_json  # noqa: PLC0415
+    from scenes.spec import parse_spec  # noqa: PLC0415
+    from scenes.truth import make_ground_truth  # noqa: PLC0415
+
+    spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
+    key = hashlib.sha256(json.dumps([spec.content_hash(), trial.model], sort_keys=True).encode()).hexdigest()[:32]
+    path = Path(cache_dir) / "bounds" / f"{key}.json" if cache_dir else None
+    if path is not None and path.is_file():
+        return read_json(path, "bound cache")
+    truth = make_ground_truth(spec)
+    res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,
+                         lighting=spec.lighting, sensor=spec.sensor, model=trial.model, seed=spec.seed)
+    out = {f"crlb_{k}": float(v) for k, v in res["crlb_std"].items()}
+    out["crlb_field_rms_px"] = float(res["field_rms_px"])
+    out["render_error_rel_noise"] = float(res["render_error_rel_noise"])
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, out)
+    return out

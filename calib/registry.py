@@ -13,6 +13,11 @@ so ``**model`` and ``model["radial"]`` work as with a dict); a dict given to
 defaults, unknown keys are refused). A calibrator declares what it can
 estimate (``supports``, a :class:`calib.model.Supports`), and a model it
 cannot estimate is refused before it runs.
+
+A calibrator that fits the pixels rather than the corners declares
+``needs_images=True``: it is called as ``f(observations, model, images)`` with
+an :class:`ImageSet` (the image file of every view, the target, and the
+sensor model when it is known), and refuses to run without it.
 """
 
 from __future__ import annotations
@@ -43,11 +48,34 @@ class Calibrator:
         ``"module:function"`` of ``g() -> (bool, reason)``; None means always available.
     supports : str or None
         ``"module:name"`` of its :class:`calib.model.Supports`; None means every model.
+    needs_images : bool
+        Called as ``f(observations, model, images: ImageSet)``.
     """
 
     call: str
     available: str | None = None
     supports: str | None = None
+    needs_images: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class ImageSet:
+    """What a calibrator that needs images gets besides the observations.
+
+    Attributes
+    ----------
+    paths : dict of str to Path
+        View name -> image file (the stored image, e.g. ``images/<view>.png``).
+    target : scenes.target.Chessboard
+        The board's geometry.
+    sensor : scenes.spec.SensorSpec or None
+        The sensor model when known (a dataset's ``[sensor]``); None for a
+        folder of a user's images. Never a ground truth.
+    """
+
+    paths: dict
+    target: Any
+    sensor: Any = None
 
 
 def _resolve(spec: str):
@@ -98,6 +126,7 @@ METHODS: dict[str, Calibrator] = {
     "zhang": Calibrator("calib.registry:_zhang", supports="calib.zhang.pipeline:SUPPORTS"),
     "opencv": Calibrator("calib.registry:_opencv", "calib.registry:_opencv_available", "calib.opencv_ref:SUPPORTS"),
     "mrcal": Calibrator("calib.registry:_mrcal", "calib.mrcal_ref:is_available", "calib.mrcal_ref:SUPPORTS"),
+    "photometric": Calibrator("calib.photometric:calibrate_photometric", needs_images=True),
 }
 
 
@@ -139,7 +168,13 @@ def supports_of(method: str) -> Supports:
     return Supports() if entry.supports is None else _resolve(entry.supports)
 
 
-def calibrate_observations(method: str, observations: Observations, model: dict | None = None) -> CalibrationResult:
+def needs_images(method: str) -> bool:
+    """Whether calibrator ``method`` needs the images (an :class:`ImageSet`) besides the observations."""
+    return method in METHODS and METHODS[method].needs_images
+
+
+def calibrate_observations(method: str, observations: Observations, model: dict | None = None, *,
+                           images: ImageSet | None = None) -> CalibrationResult:
     """Calibrate ``observations`` with the calibrator ``method`` and the model flags ``model``.
 
     Parameters
@@ -150,6 +185,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     observations : Observations
     model : Model or dict, optional
         The model flags (:class:`calib.model.Model`).
+    images : ImageSet, optional
+        Required by calibrators with ``needs_images``; ignored by the others.
 
     Returns
     -------
@@ -178,7 +215,13 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         status = _status(entry)
         if status is not True:
             raise RegistryError(f"calibration method {method!r} is unavailable here: {status}")
-    result = _resolve(entry.call)(observations, full)
+    if entry.needs_images:
+        if images is None:
+            raise RegistryError(f"calibration method {method!r} fits the images themselves: give a folder of images "
+                                "or a dataset folder, not an observations file")
+        result = _resolve(entry.call)(observations, full, images)
+    else:
+        result = _resolve(entry.call)(observations, full)
     if getattr(result, "dataset", None) is None:  # say where the result came from (issue 11)
         result.dataset = getattr(observations, "dataset", None)
     return result
