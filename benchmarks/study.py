@@ -554,6 +554,10 @@ def known_metrics(calibrators=KNOWN_CALIBRATORS) -> set[str]:
               "rms_reported_px", "rms_true_px", "iterations", "converged",
               "det_rms_px", "det_points", "views_observed", "views_dropped"}
     names |= {"proj_std_px", "proj_meanpcam_rms_px", "proj_z2"}  # predicted projection uncertainty, its honesty
+    # the Cramer-Rao bound of studies with bound = true (benchmarks.bound), and the summary's efficiencies
+    bounded = list(PARAM_NAMES) + ["field_rms_px"]
+    names |= {f"crlb_{p}" for p in bounded} | {"render_error_rel_noise"}
+    names |= {f"efficiency_{p}" for p in PARAM_NAMES} | {"efficiency_field"}
     from benchmarks.circle_bias import METRICS as CIRCLE_METRICS  # noqa: PLC0415
 
     circle_signed = [m for m in CIRCLE_METRICS if m.endswith("_err")]

@@ -249,9 +249,18 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def json_default(obj: Any) -> Any:
+    """``json.dumps``'s ``default``: a read-only mapping (e.g. :class:`calib.model.Model`) is written as its dict."""
+    from collections.abc import Mapping  # noqa: PLC0415
+
+    if isinstance(obj, Mapping):
+        return dict(obj)
+    raise TypeError(f"Object of type {obj.__class__.__name__} is not JSON serializable")
+
+
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
     """Write ``obj`` as indented JSON, atomically. Floats keep full precision (repr)."""
-    return atomic_write_text(path, json.dumps(obj, indent=1, allow_nan=False) + "\n")
+    return atomic_write_text(path, json.dumps(obj, indent=1, allow_nan=False, default=json_default) + "\n")
 
 
 # -------------------------------------------------------------------- reading
