@@ -281,7 +281,8 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
         The fit diverged; nothing is returned.
     """
     from calib.zhang import calibrate as zhang  # noqa: PLC0415
-    from calib.zhang.pipeline import ParameterMap  # noqa: PLC0415
+    from calib.model import Model  # noqa: PLC0415
+    from calib.zhang.problem import ParameterMap  # noqa: PLC0415
 
     options = options or PhotometricOptions()
     t_start = time.perf_counter()
@@ -296,9 +297,9 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
                      view_names=observations.names, **flags)
     image_size = tuple(observations.image_size)
     w, h = image_size
-    pmap = ParameterMap(**flags, aspect_ratio=1.0, principal_point=(0.5 * (w - 1), 0.5 * (h - 1)))
+    pmap = ParameterMap(Model.from_dict(flags), aspect_ratio=1.0, principal_point=(0.5 * (w - 1), 0.5 * (h - 1)))
     cam0 = init.camera
-    full0 = np.array([cam0.fx, cam0.fy, cam0.cx, cam0.cy, cam0.skew, *cam0.dist])
+    full0 = cam0.to_vector()  # scenes.conventions.PARAM_NAMES order
     target = _model_target(images.target)
     fine = _render_settings(options.spp, options.jacobian_spp)
     coarse = _render_settings(options.coarse_spp, options.coarse_jacobian_spp) if options.coarse_spp else None

@@ -15,7 +15,7 @@ pose are ``(white - black) dR/dtheta`` from the renderer's AD.
 
 A view's parameters are ``p_v = (rvec_x, rvec_y, rvec_z, tvec_x_m, tvec_y_m,
 tvec_z_m, black, white)`` (:data:`VIEW_PARAMS`); the shared ones are the free
-intrinsics of the model flags (:class:`calib.zhang.pipeline.ParameterMap`).
+intrinsics of the model flags (:class:`calib.zhang.problem.ParameterMap`).
 The model is rendered only over the view's window and evaluated only at the
 pixels of its mask (:mod:`calib.photometric.region`). Every render of a view
 uses the same sampler seed, so the cost is a deterministic function of the
