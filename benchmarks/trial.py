@@ -47,7 +47,7 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
         from benchmarks.lessons import degenerate  # noqa: PLC0415
 
         name = trial.factors["case"]
-        truth = degenerate.case_truth(name, rng_for(trial.seed, "degenerate", name))
+        truth = degenerate.case_truth(name, degenerate.case_rng(trial.seed, name))
         return truth, degenerate.observations(truth, degenerate.get_case(name).sigma_px, rng_for(trial.seed, "oracle"))
     if trial.detector == "oracle":
         if trial.truth == "zhang1999":

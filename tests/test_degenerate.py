@@ -10,8 +10,11 @@ thresholds say what "the failure" is, with a margin from the noise:
   large: a focal length off by more than 3 percent, or a projection error at
   the image's edges above 20 times the reported RMS. On a well-posed set-up
   of the same camera and noise the focal error is about 0.15 percent and the
-  projection error below 4 times the RMS (the noise_growing case's first row,
+  projection error below 4 times the RMS (the smooth_bias case's first row,
   checked below), so these are failures, not bad luck.
+
+noise_growing renders (it needs Mitsuba's llvm variant, and skips saying so
+without it); its thresholds come from seeds 0-5 (see its test).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ import pytest
 
 from benchmarks.cli import main
 from benchmarks.lessons import degenerate
-from benchmarks.lessons.degenerate import CASES, explain_case, get_case
+from benchmarks.lessons.degenerate import CASES, RENDERED, explain_case, get_case
 
 FAST = ("zhang", "opencv")  # mrcal (a subprocess, ~10 s a case) is exercised once below
 
@@ -105,9 +108,9 @@ def test_far_small_board(outcomes):
     _names_explanation(out, case)
 
 
-def test_noise_and_bias_growing(outcomes):
-    out = _case(outcomes, "noise_growing")
-    case = get_case("noise_growing")
+def test_smooth_bias(outcomes):
+    out = _case(outcomes, "smooth_bias")
+    case = get_case("smooth_bias")
     rows = {(r["sigma_px"], r["bias_px"]): r for r in out["sweep"]}
     assert out["V"]["weakest_singular_value"] > 0.1  # well posed: b stands apart from every other direction
     base = rows[(0.1, 0.0)]
@@ -123,9 +126,40 @@ def test_noise_and_bias_growing(outcomes):
     _names_explanation(out, case)
 
 
+def test_noise_growing(variant_llvm):
+    """Rendered blur: the error grows by pixels, the reported RMS by tenths of a pixel, and stays far below it.
+
+    Measured with seeds 0-5 (zhang, full model; first and most blurred set): the reported RMS grows by
+    0.10-0.23 px, the projection error by 1.3-4.2 px (9 to 32 times more), the projection error at the
+    largest blur is 9.5-23 times the reported RMS, fx is off by +0.4 to +1.6 percent, and 0.32-0.49 of the
+    detector's error lies in the span of J (white noise: 0.06). The thresholds below sit under the worst seed.
+    """
+    out = explain_case("noise_growing", seed=0, methods=FAST)
+    case = get_case("noise_growing")
+    rows = out["blur_sweep"]
+    first, last = rows[0], rows[-1]
+    assert [r["aperture_m"] for r in rows] == list(degenerate.BLUR_APERTURES_M)
+    assert all(r["status"] == "ok" for r in rows) and last["views"] >= 8
+    # the error is there: the blur biases the detector, and the calibration with it
+    assert last["det_rms_px"] > 2 * first["det_rms_px"]
+    assert last["fx_rel_pct"] > 0.3
+    # ... and the reported RMS does not show it: sub-pixel, growing by a fraction of what the error grows
+    assert last["rms_px"] < 0.5
+    b = out["blur_summary"]
+    assert b["proj_delta_px"] > 5 * b["rms_delta_px"] and b["proj_delta_px"] > 1.0
+    assert last["proj_rms_px"] > 5 * last["rms_px"]
+    # why: the detector's error is smooth across each board, far more of it in the span of J than for noise
+    assert all(r["absorbed"] > 3 * r["absorbed_random"] for r in rows)
+    assert out["results"]["zhang"]["status"] == out["results"]["opencv"]["status"] == "ok"
+    assert abs(out["results"]["opencv"]["fx_rel_pct"] - last["fx_rel_pct"]) < 0.1  # the same failure, not zhang's
+    _names_explanation(out, case)
+    text = degenerate.render(out, "en")
+    assert "noise_growing" in text and f"{last['rms_px']:.4g}" in text
+
+
 def test_every_case_is_tested():
     tested = {n[len("test_"):] for n in globals() if n.startswith("test_")}
-    assert len(CASES) == 7 and all(get_case(c).expect in ("refusal", "silent") for c in CASES)
+    assert len(CASES) == 8 and RENDERED == ("noise_growing",) and all(get_case(c).expect in ("refusal", "silent") for c in CASES)
     assert len([t for t in tested if t not in ("every_case_is_tested", "cli_lists_and_explains", "mrcal_runs_or_says_why",
                                                  "study_runs_the_cases", "cell_model_validation_and_planes_at_two_views",
                                                  "gallery_text_same_numbers_in_both_languages")]) == len(CASES)
@@ -162,7 +196,7 @@ def test_study_runs_the_cases():
 
     study = load_study("degeneracy")
     cells = study.cells()
-    assert [c["case"] for c in cells] == list(CASES)
+    assert [c["case"] for c in cells] == [c for c in CASES if c not in RENDERED]
     for cell in cells:
         assert study.model_for(cell) == {**study.model, **get_case(cell["case"]).model}, cell
     planes = load_study("zhang1999_planes")
@@ -198,7 +232,7 @@ def test_cell_model_validation_and_planes_at_two_views():
 def test_gallery_text_same_numbers_in_both_languages(outcomes):
     import re
 
-    out = _case(outcomes, "noise_growing")
+    out = _case(outcomes, "smooth_bias")
     en, zh = degenerate.render(out, "en"), degenerate.render(out, "zh")
     num = re.compile(r"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
     assert en != zh and num.findall(en) == num.findall(zh)

@@ -1,16 +1,19 @@
 """The degeneracy gallery: small datasets that each show one classic way calibration fails.
 
 ``zhangbench explain --degenerate`` lists the cases, ``--degenerate CASE``
-runs one: it builds the case's ground truth (oracle corners: rendering would
-add nothing to these failures), runs zhang, opencv and mrcal
+runs one: it builds the case's ground truth (oracle corners where rendering
+would add nothing to the failure; ``noise_growing`` renders, since blur is
+what it is about), runs zhang, opencv and mrcal
 (:mod:`calib.registry`) on the same observations, scores them against the
 truth (:func:`benchmarks.score.score_calibration`) and explains the outcome by
 ``V`` and ``J^T J`` (:mod:`benchmarks.lessons.observability`): rank, smallest
 singular values, and the weakest direction named in parameters.
 
-Every case is a function of a seeded generator (:func:`case_truth`), so the
-study ``benchmarks/studies/degeneracy.toml`` runs the same cases as Monte
-Carlo trials (``truth = "degenerate"``, factor ``case``).
+Every oracle case is a function of a seeded generator (:func:`case_truth`), so
+the study ``benchmarks/studies/degeneracy.toml`` runs the same cases as Monte
+Carlo trials (``truth = "degenerate"``, factor ``case``). The rendered case
+(:data:`RENDERED`) is not in the study: it renders a sweep of defocus
+(:func:`blur_sweep`) through the render cache (:mod:`benchmarks.cache`).
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ CAMERA = Camera((640, 480), 610.0, 600.0, 321.3, 238.7, 0.0, (0.0, 0.0, 0.0, 0.0
 DISTORTED = dataclasses.replace(CAMERA, dist=(-0.32, 0.13, 0.0, 0.0, -0.02))
 BOARD = Chessboard(9, 6, 0.03)
 PINHOLE = {"skew": False, "radial": 0, "tangential": False, "fix_aspect": False, "fix_principal_point": False}
+#: The usual full model (the rendered case: its camera has the default spec's distortion).
+FULL = {**PINHOLE, "radial": 3, "tangential": True}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +68,7 @@ class Case:
     expect: str
     unobservable: tuple
     explained_by: str = "null"
+    rendered: bool = False
 
 
 def look(camera: Camera, board: Chessboard, axis_deg: float, tilt_deg: float, centre_frac=(0.5, 0.5),
@@ -166,13 +172,28 @@ CASES = {
     "centre_only": (Case("centre_only", {**PINHOLE, "radial": 3, "tangential": True}, 0.1, "silent",
                          ("k1", "k2", "k3"), "edge"), _centre_only),
     "far_small": (Case("far_small", PINHOLE, 0.2, "silent", ("fx", "fy", "cx", "cy")), _far_small),
-    "noise_growing": (Case("noise_growing", PINHOLE, 0.1, "silent", ("fx", "fy"), "bias"), _normal),
+    "smooth_bias": (Case("smooth_bias", PINHOLE, 0.1, "silent", ("fx", "fy"), "bias"), _normal),
+    "noise_growing": (Case("noise_growing", FULL, math.nan, "silent", ("fx", "fy", "cx", "cy"), "bias",
+                                rendered=True), None),
 }
+#: The cases that render (not oracle corners): not runnable as oracle trials of a study.
+RENDERED = tuple(n for n, (c, _) in CASES.items() if c.rendered)
 
 #: The fronto_parallel case's second set: nearly parallel boards, tilted this much (degrees).
 NEARLY_PARALLEL_TILT_DEG = (1.5, 3.0)
-#: The noise_growing case's sweep: (white noise sigma px, blur bias px).
-NOISE_SWEEP = ((0.1, 0.0), (0.5, 0.0), (1.0, 0.0), (0.1, 0.5), (0.1, 1.0), (0.1, 2.0))
+#: The smooth_bias case's sweep: (white noise sigma px, modelled bias px).
+BIAS_SWEEP = ((0.1, 0.0), (0.5, 0.0), (1.0, 0.0), (0.1, 0.5), (0.1, 1.0), (0.1, 2.0))
+#: The noise_growing case's renders: the default spec at 640 x 480 (fx = fy = 500 px, its distortion), 12 views,
+#: 16 spp, the lens focused far away (100 m) so every board is out of focus, with these thin-lens aperture
+#: radii (metres). The blur circle's radius is fx * A / z: at the boards' median depth (0.45 m) 0, 2.2, 4.4
+#: and 6.7 px, against squares about 28 px wide. Measured (seeds 0-5, zhang, full model): the reported RMS
+#: goes from 0.07-0.08 px to 0.17-0.30 px, the projection error field from 0.7-1.0 px to 2.3-4.9 px, fx is
+#: off by +0.4 to +1.6 percent at the largest aperture (views the detector loses: 1-3 of 12).
+BLUR_APERTURES_M = (0.0, 0.002, 0.004, 0.006)
+BLUR_FOCUS_M = 100.0
+BLUR_SIZE = (640, 480)
+BLUR_VIEWS = 12
+BLUR_SPP = 16
 
 
 def case_names() -> list[str]:
@@ -187,9 +208,25 @@ def get_case(name: str) -> Case:
     return CASES[name][0]
 
 
+#: Random streams kept across a rename: smooth_bias was the oracle noise_growing case (same poses, same outcomes).
+_RNG_KEY = {"smooth_bias": "noise_growing"}
+
+
+def case_rng(seed: int, name: str) -> np.random.Generator:
+    """The generator of case ``name``'s poses for ``seed``."""
+    from scenes.spec import rng_for  # noqa: PLC0415
+
+    return rng_for(seed, "degenerate", _RNG_KEY.get(name, name))
+
+
 def case_truth(name: str, rng: np.random.Generator) -> GroundTruth:
     """The ground truth of case ``name`` (poses drawn from ``rng``)."""
+    from scenes.errors import InputError  # noqa: PLC0415
+
     get_case(name)
+    if CASES[name][1] is None:
+        raise InputError(f"degeneracy case {name!r} renders its datasets: it has no oracle truth "
+                         f"(zhangbench explain --degenerate {name})")
     return CASES[name][1](rng)
 
 
@@ -276,7 +313,9 @@ def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal"))
     from scenes.spec import rng_for  # noqa: PLC0415
 
     case = get_case(name)
-    truth = case_truth(name, rng_for(seed, "degenerate", name))
+    if case.rendered:
+        return explain_blur(seed, methods)
+    truth = case_truth(name, case_rng(seed, name))
     obs = observations(truth, case.sigma_px, rng_for(seed, "oracle"))
     out = {"case": name, "model": case.model, "views": len(truth.views), "sigma_px": case.sigma_px,
            "expect": case.expect, "results": run_calibrators(obs, truth, case.model, methods)}
@@ -296,9 +335,9 @@ def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal"))
         near = _fronto(rng_for(seed, "degenerate", name, "nearly"), NEARLY_PARALLEL_TILT_DEG)
         out["nearly"] = run_calibrators(observations(near, case.sigma_px, rng_for(seed, "oracle")), near, case.model,
                                         tuple(m for m in methods if m != "mrcal"))
-    if name == "noise_growing":
+    if name == "smooth_bias":
         rows = []
-        for sigma, bias in NOISE_SWEEP:
+        for sigma, bias in BIAS_SWEEP:
             o = observations(truth, sigma, rng_for(seed, "oracle"), bias)
             r = run_calibrators(o, truth, case.model, ("zhang",))["zhang"]
             rows.append({"sigma_px": sigma, "bias_px": bias, **r})
@@ -318,6 +357,113 @@ def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal"))
 
         out["bias_direction"] = _direction(coef[:n_g] * col, out["J"]["intrinsic_names"])
         out["bias_names"] = out["bias_direction"].names()
+    return out
+
+
+# ------------------------------------------------------------- rendered blur
+
+
+def blur_spec(seed: int, aperture_m: float):
+    """The spec of one noise_growing render: :data:`BLUR_SIZE`, :data:`BLUR_VIEWS` views, the lens at
+    ``aperture_m`` focused at :data:`BLUR_FOCUS_M` (the default spec's camera, board, sensor noise)."""
+    from scenes.spec import load_spec, parse_spec  # noqa: PLC0415
+
+    d = load_spec().with_overrides(views=BLUR_VIEWS, size=BLUR_SIZE, spp=BLUR_SPP, seed=seed).to_dict()
+    d["name"] = "degenerate_noise_growing"
+    d["render"]["aperture_radius_m"] = float(aperture_m)
+    d["render"]["focus_distance_m"] = BLUR_FOCUS_M
+    return parse_spec(d, where="noise_growing")
+
+
+def absorbed_share(truth: GroundTruth, obs, model: dict) -> tuple[float, float, np.ndarray, list]:
+    """How much of the detector's error (detected minus true corners) the parameters can absorb.
+
+    Returns
+    -------
+    share : float
+        ``|P_J e|^2 / |e|^2``, ``P_J`` the projector on the span of ``J`` (all intrinsics and poses, at the
+        truth): the part of ``e`` a calibration takes into its parameters, never seen in its residuals.
+    random_share : float
+        The same for white noise, in expectation: ``n_params / n_residuals``.
+    coef : (n_params,) ndarray
+        The parameter change that absorbs it (intrinsics first, pixels for fx .. cy).
+    names : list of str
+    """
+    from benchmarks.lessons import observability as obsv  # noqa: PLC0415
+    from benchmarks.score import detection_errors  # noqa: PLC0415
+
+    det = detection_errors(obs, truth)
+    tv = {v.name: v for v in truth.views}
+    names = [v.name for v in obs.views]
+    J, pnames, _ = obsv.jacobian(truth.camera, [tv[n].rvec for n in names], [tv[n].tvec for n in names],
+                                 [np.asarray(v.object_points, float) for v in obs.views], model)
+    # J's rows are per view: all u then all v (component-major)
+    e = np.concatenate([np.concatenate([det[n][:, 0], det[n][:, 1]]) for n in names])
+    coef, *_ = np.linalg.lstsq(J, e, rcond=None)
+    share = float(1.0 - np.sum((e - J @ coef) ** 2) / np.sum(e * e))
+    return share, J.shape[1] / len(e), coef, pnames
+
+
+def explain_blur(seed: int = 0, methods=("zhang", "opencv", "mrcal"), progress: bool = False) -> dict:
+    """The noise_growing case: render :data:`BLUR_APERTURES_M` (render cache), detect with ``sb``,
+    calibrate, score against the truth; every calibrator on the most blurred set, zhang on each."""
+    import warnings  # noqa: PLC0415
+
+    from tqdm import tqdm  # noqa: PLC0415
+
+    from benchmarks.cache import dataset_for  # noqa: PLC0415
+    from benchmarks.lessons import observability as obsv  # noqa: PLC0415
+    from calib.detect import detect_dataset  # noqa: PLC0415
+    from scenes.truth import read_ground_truth  # noqa: PLC0415
+
+    case = get_case("noise_growing")
+    rows, out = [], {}
+    for i, a in enumerate(tqdm(BLUR_APERTURES_M, desc="noise_growing: render, detect, calibrate", unit="set",
+                               disable=not progress)):
+        folder = dataset_for(blur_spec(seed, a))
+        truth = read_ground_truth(folder)
+        with warnings.catch_warnings():  # dropped views are counted in the row
+            warnings.simplefilter("ignore")
+            obs = detect_dataset(folder, "sb")
+        last = i == len(BLUR_APERTURES_M) - 1
+        res = run_calibrators(obs, truth, case.model, methods if last else ("zhang",))
+        share, random_share, coef, _ = absorbed_share(truth, obs, case.model)
+        from benchmarks.score import detection_errors, detection_summary  # noqa: PLC0415
+
+        det = detection_summary(detection_errors(obs, truth))
+        depth = float(np.median([v.tvec[2] for v in truth.views]))
+        rows.append({"aperture_m": a, "blur_px": truth.camera.fx * a / depth, "views": len(obs.views),
+                     "views_rendered": len(truth.views), "det_rms_px": det["det_rms_px"], "absorbed": share,
+                     "absorbed_random": random_share, **res["zhang"]})
+        if i == 0:
+            first = truth
+        if last:
+            out["results"] = res
+            n_g = len(obsv.free_intrinsics(case.model))
+            J = obsv.jacobian(truth.camera, [v.rvec for v in truth.views], [v.tvec for v in truth.views],
+                              [np.asarray(v.object_points, float) for v in truth.views], case.model)[0]
+            col = np.linalg.norm(J[:, :n_g], axis=0)
+            out["bias_direction"] = obsv._direction(coef[:n_g] * col, obsv.free_intrinsics(case.model))
+            out["bias_names"] = out["bias_direction"].names()
+            out["det_absorbed"] = (share, random_share)
+    truth = first
+    obj = [np.asarray(v.object_points) for v in truth.views]
+    img = [np.asarray(v.image_points) for v in truth.views]
+    out.update({"case": "noise_growing", "model": case.model, "views": len(truth.views), "sigma_px": case.sigma_px,
+                "expect": case.expect, "blur_sweep": rows})
+    try:
+        out["V"] = obsv.v_analysis(obj, img, truth.camera.image_size, case.model, K_true=truth.camera.K)
+    except Exception as exc:  # noqa: BLE001
+        out["V"] = {"error": str(exc)}
+    out["J"] = obsv.j_analysis(truth.camera, [v.rvec for v in truth.views], [v.tvec for v in truth.views], obj,
+                               case.model)
+    out["unobservable"] = out["J"]["unobservable"]
+    out["edge_names"] = out["J"]["edge_weakest"].names()
+    first_row, last_row = rows[0], rows[-1]
+    out["blur_summary"] = {"rms_ratio": last_row["rms_px"] / first_row["rms_px"],
+                           "rms_delta_px": last_row["rms_px"] - first_row["rms_px"],
+                           "proj_ratio": last_row["proj_rms_px"] / first_row["proj_rms_px"],
+                           "proj_delta_px": last_row["proj_rms_px"] - first_row["proj_rms_px"]}
     return out
 
 
@@ -351,6 +497,16 @@ def render(out: dict, lang: str = "en") -> str:
                                            proj=g(r["proj_rms_px"]), edge=g(r["edge_rms_px"])))
             else:
                 lines.append(f"  {m}: " + T("deg_refused", message=r.get("message", r.get("reason"))))
+    for row in out.get("blur_sweep", []):
+        lines.append("  " + T("deg_blur_row", aperture=g(row["aperture_m"] * 1000.0), blur=f"{row['blur_px']:.1f}",
+                              views=row["views"], rendered=row["views_rendered"], det=g(row["det_rms_px"]),
+                              absorbed=f"{row['absorbed']:.2f}", random=f"{row['absorbed_random']:.2f}",
+                              rms=g(row.get("rms_px", math.nan)), proj=g(row.get("proj_rms_px", math.nan)),
+                              fx_err=g(row.get("fx_rel_pct", math.nan))))
+    if "blur_summary" in out:
+        b = out["blur_summary"]
+        lines.append(T("deg_blur_summary", rms_ratio=f"{b['rms_ratio']:.1f}", rms_delta=f"{b['rms_delta_px']:.2f}",
+                       proj_ratio=f"{b['proj_ratio']:.1f}", proj_delta=f"{b['proj_delta_px']:.2f}"))
     for row in out.get("sweep", []):
         lines.append("  " + T("deg_sweep_row", sigma=g(row["sigma_px"]), bias=g(row["bias_px"]),
                               rms=g(row.get("rms_px", math.nan)), proj=g(row.get("proj_rms_px", math.nan)),
@@ -368,6 +524,10 @@ def render(out: dict, lang: str = "en") -> str:
         lines.append("  " + T("deg_J_second", direction=J["schur_second"].text()))
     lines.append("  " + T("deg_J_null", dim=J["schur_null_dim"]))
     lines.append("  " + T("deg_J_edge", direction=J["edge_weakest"].text()))
+    if "det_absorbed" in out:
+        lines.append("  " + T("deg_blur_absorbed", share=f"{out['det_absorbed'][0]:.2f}",
+                              random=f"{out['det_absorbed'][1]:.2f}"))
+        lines.append("  " + T("deg_bias_dir", direction=out["bias_direction"].text()))
     if "bias_absorbed" in out:
         lines.append("  " + T("deg_bias", share=g(out["bias_absorbed"])))
         lines.append("  " + T("deg_bias_dir", direction=out["bias_direction"].text()))
@@ -403,8 +563,7 @@ def run_cli(case: str, lang: str = "en", as_json: bool = False, output=None) -> 
         for name in CASES:
             print(f"  {name:16s} {T('case_' + name)}")
         return 0
-    get_case(case)
-    out = explain_case(case)
+    out = explain_blur(progress=True) if get_case(case).rendered else explain_case(case)
     if as_json:
         json.dump(to_json(out), sys.stdout, indent=1)
         sys.stdout.write("\n")

@@ -170,10 +170,26 @@ EN = {
                         "where the projection error grows although the reported RMS is small.",
     "case_far_small": "One small board far away: the principal point trades against the focal length and "
                       "the pose.",
-    "case_noise_growing": "Noise and bias growing: white noise raises the error and the reported RMS together, "
-                          "but a smooth systematic bias (every board's corners pulled toward its centre, as a "
-                          "wrong square size or a biased detector on blurred images does) raises the error while "
-                          "the reported RMS hardly moves: the reprojection RMS is not the accuracy.",
+    "case_smooth_bias": "A smooth systematic bias (oracle corners, the bias modelled): every board's corners "
+                        "pulled toward its centre, as a wrong square size or a biased detector does. White noise "
+                        "raises the error and the reported RMS together; the bias raises the error while the "
+                        "reported RMS hardly moves, because the parameters absorb it.",
+    "case_noise_growing": "Noise and blur growing, rendered (640 x 480, the lens focused far away and its aperture "
+                          "opened step by step, corners found by the SB detector): the detector's error grows "
+                          "with the blur, and a large share of it is smooth across each board, so the poses and "
+                          "intrinsics absorb it and it never shows in the residuals. The reported RMS stays "
+                          "sub-pixel and grows by tenths of a pixel; the projection error grows by pixels and fx "
+                          "drifts by up to a percent or two. In ratio both grow by similar factors here: what "
+                          "the RMS hides is that the error is many times larger than it, and grows many times "
+                          "more in pixels. The reprojection RMS is not the accuracy.",
+    "deg_blur_row": "aperture {aperture} mm (blur radius about {blur} px), {views} of {rendered} views detected: "
+                    "detector error {det} px; reported RMS {rms} px, projection error RMS {proj} px, fx error "
+                    "{fx_err} %; share of the detector's error in the span of J {absorbed} (white noise: {random})",
+    "deg_blur_summary": "From the sharpest set to the most blurred: reported RMS x{rms_ratio} ({rms_delta} px more), "
+                        "projection error RMS x{proj_ratio} ({proj_delta} px more).",
+    "deg_blur_absorbed": "Share of the detector's error (detected minus true corners, most blurred set) in the span "
+                         "of J: {share}, against {random} for white noise; that part is taken into the parameters "
+                         "and never shows in the residuals.",
 }
 
 ZH = {
@@ -299,9 +315,21 @@ ZH = {
     "case_one_axis": "所有标定板都绕同一根轴(图像的竖直轴)倾斜同样的角度:fx 与 fy 互相替代,两个焦距只能确定一个组合。",
     "case_centre_only": "标定板只在图像中心附近:畸变被外推到边缘,那里的投影误差变大,而报告的均方根仍很小。",
     "case_far_small": "一块又远又小的标定板:主点与焦距、位姿互相替代。",
-    "case_noise_growing": "噪声与偏差逐渐增大:白噪声使误差与报告的均方根一起增大;而平滑的系统偏差(每块标定板的角点都被拉向"
-                          "其中心,方格尺寸有误或模糊图像上有偏的检测器就会这样)使误差增大,报告的均方根却几乎不变:"
-                          "重投影均方根并不是精度。",
+    "case_smooth_bias": "平滑的系统偏差(理想角点,偏差为模型):每块标定板的角点都被拉向其中心,方格尺寸有误或有偏的检测器"
+                        "就会这样。白噪声使误差与报告的均方根一起增大;而这种偏差使误差增大,报告的均方根却几乎不变,"
+                        "因为参数吸收了它。",
+    "case_noise_growing": "噪声与模糊逐渐增大,真实渲染(640 x 480,镜头对焦在远处,光圈逐步开大,角点由 SB 检测器给出):"
+                          "检测器的误差随模糊增大,其中很大一部分在每块标定板上是平滑的,于是被位姿与内参吸收,永远不会"
+                          "出现在残差里。报告的均方根仍在亚像素级,只增大零点几像素;投影误差却增大数个像素,fx 偏离可达"
+                          "百分之一二。按比例两者在这里增长的倍数相近:均方根掩盖的是误差比它大许多倍,且以像素计增长得"
+                          "多许多倍。重投影均方根并不是精度。",
+    "deg_blur_row": "光圈 {aperture} 毫米(模糊半径约 {blur} 像素),检测到 {views} / {rendered} 个视图:检测误差 {det} 像素;"
+                    "报告的均方根 {rms} 像素,投影误差均方根 {proj} 像素,fx 误差 {fx_err} %;检测误差落在 J 的列空间中的"
+                    "比例 {absorbed}(白噪声:{random})",
+    "deg_blur_summary": "从最清晰的一组到最模糊的一组:报告的均方根 x{rms_ratio}(增加 {rms_delta} 像素),"
+                        "投影误差均方根 x{proj_ratio}(增加 {proj_delta} 像素)。",
+    "deg_blur_absorbed": "检测误差(检测角点减真实角点,最模糊的一组)落在 J 的列空间中的比例:{share},白噪声为 {random};"
+                         "这部分被参数吸收,永远不会出现在残差里。",
 }
 
 CATALOGUE = {"en": EN, "zh": ZH}
