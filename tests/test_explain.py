@@ -219,3 +219,70 @@ def test_explain_shows_the_pipelines_own_stages(skew, fix_aspect, fix_pp):
     assert w["refused"] is None and w["pipeline_agrees"] is True
     res = w["_arrays"]["result"]
     assert w["stages"]["refined"]["fx"] == res.camera.fx and w["stages"]["refined"]["cost_history"] == res.cost_history
+
+
+def test_chinese_lesson_plots_draw_the_catalogue_s_chinese_labels(pinhole_dataset):
+    """With a CJK font (.ci/setup installs fonts-noto-cjk), the zh figures' titles and axis labels are the
+    zh catalogue's strings, drawn with that font and no glyph missing; without one they are English."""
+    import warnings
+
+    from matplotlib import font_manager
+
+    from benchmarks.lessons import lesson
+    from calib.detect import oracle_observations
+    from scenes.spec import rng_for
+
+    family = lesson.cjk_font()
+    if family is None:
+        pytest.skip("no font that draws Chinese is installed (bash .ci/setup as root installs fonts-noto-cjk)")
+    folder, gt = pinhole_dataset
+    obs = oracle_observations(gt, 0.3, rng_for(1, "oracle"))
+    walked = walk(obs.object_points, obs.image_points, obs.image_size, {"radial": 2}, view_names=obs.names,
+                  truth=Truth.from_ground_truth(gt))
+    figs = {"residuals": lesson.residual_figure(walked, "zh"), "field": lesson.field_figure(walked, "zh"),
+            "cost": lesson.cost_figure(walked, "zh")}
+    stage = [ZH[f"plot_stage_{s}"] for s in lesson.STAGES]
+    texts = {}
+    for name, fig in figs.items():
+        assert fig is not None, name
+        texts[name] = [t for t in ([fig._suptitle] if fig._suptitle else []) +
+                       [a.title for a in fig.axes] + [a.xaxis.label for a in fig.axes] + [a.yaxis.label for a in fig.axes]
+                       if t.get_text()]
+    assert texts["residuals"][0].get_text() == ZH["plot_residuals"]
+    assert texts["field"][0].get_text() == ZH["plot_field"]
+    cost = figs["cost"].axes[0]
+    assert cost.get_title() == ZH["plot_cost"] and cost.get_xlabel() == ZH["plot_iteration"]
+    assert cost.get_ylabel() == ZH["plot_cost_axis"]
+    panels = [a.get_title() for a in figs["residuals"].axes]
+    assert [p.split("\n")[0] for p in panels] == stage
+    assert panels[0].split("\n")[1] == ZH["plot_scale"].split("{")[0] + panels[0].split("x")[-1]
+    assert [a.get_title().split(":")[0] for a in figs["field"].axes if a.get_title()] == stage
+    # drawn with the CJK font: the file matplotlib picks for each Chinese label has every glyph of it
+    for name, ts in texts.items():
+        for t in ts:
+            if any(ord(ch) > 127 for ch in t.get_text()):
+                assert t.get_fontfamily()[0] == family, (name, t.get_text())
+                assert lesson._draws(font_manager.findfont(t.get_fontproperties()), t.get_text()), t.get_text()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        for fig in figs.values():
+            png = lesson._fig_png(fig)
+            assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [w for w in caught if "missing from" in str(w.message)], [str(w.message) for w in caught]
+
+
+def test_without_a_cjk_font_the_plots_fall_back_to_english_with_a_note(pinhole_dataset, monkeypatch, capsys):
+    from benchmarks.lessons import lesson
+    from calib.detect import oracle_observations
+    from scenes.spec import rng_for
+
+    monkeypatch.setattr(lesson, "cjk_font", lambda: None)
+    monkeypatch.setattr(lesson, "_NOTED", [])
+    folder, gt = pinhole_dataset
+    obs = oracle_observations(gt, 0.3, rng_for(1, "oracle"))
+    walked = walk(obs.object_points, obs.image_points, obs.image_size, {"radial": 2}, view_names=obs.names)
+    fig = lesson.cost_figure(walked, "zh")
+    assert fig.axes[0].get_title() == EN["plot_cost"] and fig.axes[0].get_xlabel() == EN["plot_iteration"]
+    lesson.residual_figure(walked, "zh")
+    err = capsys.readouterr().err
+    assert err == ZH["plot_no_cjk_font"] + "\n"  # one line, once

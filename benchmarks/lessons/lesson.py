@@ -12,8 +12,10 @@ Every file is written atomically (:mod:`scenes.io`).
 from __future__ import annotations
 
 import base64
+import functools
 import html as html_mod
 import io
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,20 +28,87 @@ from scenes.io import atomic_write_bytes, atomic_write_text
 STAGES = ("closed_form", "distortion_init", "refined")
 
 
-def _figure_lang(lang: str) -> str:
-    """The language of the text inside a figure: ``lang`` if a font can draw it, else English."""
-    if lang == "en":
-        return lang
+#: Font files tried when matplotlib's font list (cached before the font was installed, perhaps) has no CJK
+#: font: Debian's fonts-noto-cjk (installed by .ci/setup), then other common packages.
+CJK_FONT_FILES = ("/usr/share/fonts/opentype/noto/NotoSansCJK-Regular.ttc",
+                  "/usr/share/fonts/truetype/wqy/wqy-zenhei.ttc",
+                  "/usr/share/fonts/truetype/wqy/wqy-microhei.ttc",
+                  "/usr/share/fonts/truetype/droid/DroidSansFallbackFull.ttf",
+                  "/usr/share/fonts/truetype/arphic/uming.ttc")
+#: Family names, preferred first (Simplified Chinese glyph forms first).
+CJK_FAMILIES = ("Noto Sans CJK SC", "Source Han Sans SC", "Noto Sans CJK", "Source Han Sans", "WenQuanYi Zen Hei",
+                "WenQuanYi Micro Hei", "Droid Sans Fallback", "AR PL UMing")
+_NOTED = []
+
+
+def _draws(fname: str, text: str) -> bool:
+    """Whether the font file has a glyph for every non-ASCII character of ``text``."""
     from matplotlib import font_manager  # noqa: PLC0415
 
-    names = {f.name for f in font_manager.fontManager.ttflist}
-    cjk = [n for n in names if any(k in n for k in ("CJK", "WenQuanYi", "Droid Sans Fallback", "AR PL", "Heiti"))]
-    if not cjk:
-        return "en"
-    import matplotlib  # noqa: PLC0415
+    try:
+        font = font_manager.get_font(fname)
+    except (OSError, RuntimeError):
+        return False
+    return all(font.get_char_index(ord(ch)) for ch in set(text) if ord(ch) > 127)
 
-    matplotlib.rcParams["font.sans-serif"] = sorted(cjk) + list(matplotlib.rcParams["font.sans-serif"])
-    return lang
+
+@functools.lru_cache(maxsize=None)
+def cjk_font(sample: str = "单应矩阵残差向量代价") -> str | None:
+    """The family name of a font that draws Chinese, or None.
+
+    Looks in matplotlib's font list; if none is there, adds the files of :data:`CJK_FONT_FILES` that exist
+    (``font_manager.fontManager.addfont``) and looks again. A font counts only if it has every glyph of
+    ``sample``.
+    """
+    from matplotlib import font_manager  # noqa: PLC0415
+
+    def find():
+        by_name = {}
+        for f in font_manager.fontManager.ttflist:
+            by_name.setdefault(f.name, f.fname)
+        for want in CJK_FAMILIES:
+            for name in sorted(by_name):
+                if name.startswith(want) and _draws(by_name[name], sample):
+                    return name
+        return None
+
+    found = find()
+    if found is None:
+        for path in CJK_FONT_FILES:
+            if Path(path).is_file():
+                try:
+                    font_manager.fontManager.addfont(path)
+                except (OSError, RuntimeError, ValueError):
+                    continue
+        found = find()
+    return found
+
+
+def figure_lang(lang: str) -> tuple[str, str | None]:
+    """The language of the text inside a figure, and the font family to draw it with.
+
+    ``(lang, family)`` when ``lang`` is English or a CJK font is installed; else ``("en", None)``, with a
+    one-line note on standard error (once per process) saying which package gives the font.
+    """
+    if lang == "en":
+        return lang, None
+    family = cjk_font()
+    if family is None:
+        if not _NOTED:
+            _NOTED.append(True)
+            print(Messages(lang)("plot_no_cjk_font"), file=sys.stderr)
+        return "en", None
+    return lang, family
+
+
+def _use_font(fig, family: str | None) -> None:
+    """Draw every text of ``fig`` with ``family`` first (matplotlib falls back per glyph to the rest)."""
+    if family is None:
+        return
+    from matplotlib.text import Text  # noqa: PLC0415
+
+    for t in fig.findobj(Text):
+        t.set_fontfamily([family, "DejaVu Sans"])
 
 
 def _fig_png(fig) -> bytes:
@@ -63,7 +132,26 @@ def _axes(n):
 
 def residual_plot(walked: dict, lang: str = "en") -> bytes | None:
     """PNG: residual vectors at the observed points after each stage (one panel per stage)."""
-    T = Messages(_figure_lang(lang))
+    fig = residual_figure(walked, lang)
+    return None if fig is None else _fig_png(fig)
+
+
+def field_plot(walked: dict, lang: str = "en") -> bytes | None:
+    """PNG: the length of the projection error field over the image after each stage (truth known)."""
+    fig = field_figure(walked, lang)
+    return None if fig is None else _fig_png(fig)
+
+
+def cost_plot(walked: dict, lang: str = "en") -> bytes | None:
+    """PNG: the Levenberg-Marquardt cost per iteration (log scale)."""
+    fig = cost_figure(walked, lang)
+    return None if fig is None else _fig_png(fig)
+
+
+def residual_figure(walked: dict, lang: str = "en"):
+    """The figure of :func:`residual_plot` (a matplotlib Figure, or None without residuals)."""
+    flang, family = figure_lang(lang)
+    T = Messages(flang)
     arrays = walked["_arrays"]
     res = {k: v for k, v in arrays["residuals"].items() if v is not None}
     if not res:
@@ -86,12 +174,14 @@ def residual_plot(walked: dict, lang: str = "en") -> bytes | None:
         ax.set_aspect("equal")
         ax.set_title(f"{T('plot_stage_' + stage)}\n{T('plot_scale', scale=f'{scale:g}')}", fontsize=9)
     fig.suptitle(T("plot_residuals"), fontsize=10)
-    return _fig_png(fig)
+    _use_font(fig, family)
+    return fig
 
 
-def field_plot(walked: dict, lang: str = "en") -> bytes | None:
-    """PNG: the length of the projection error field over the image after each stage (truth known)."""
-    T = Messages(_figure_lang(lang))
+def field_figure(walked: dict, lang: str = "en"):
+    """The figure of :func:`field_plot` (None without the truth)."""
+    flang, family = figure_lang(lang)
+    T = Messages(flang)
     fields = {k: f for k, f in walked["_arrays"]["fields"].items() if f is not None}
     if not fields:
         return None
@@ -103,12 +193,14 @@ def field_plot(walked: dict, lang: str = "en") -> bytes | None:
         fig.colorbar(im, ax=ax, shrink=0.8, label="px")
         ax.set_title(f"{T('plot_stage_' + stage)}: RMS {f.rms_px:.3g} px", fontsize=9)
     fig.suptitle(T("plot_field"), fontsize=10)
-    return _fig_png(fig)
+    _use_font(fig, family)
+    return fig
 
 
-def cost_plot(walked: dict, lang: str = "en") -> bytes | None:
-    """PNG: the Levenberg-Marquardt cost per iteration (log scale)."""
-    T = Messages(_figure_lang(lang))
+def cost_figure(walked: dict, lang: str = "en"):
+    """The figure of :func:`cost_plot` (None without the refinement)."""
+    flang, family = figure_lang(lang)
+    T = Messages(flang)
     r = walked["stages"].get("refined")
     if not r:
         return None
@@ -120,7 +212,8 @@ def cost_plot(walked: dict, lang: str = "en") -> bytes | None:
     ax.set_ylabel(T("plot_cost_axis"))
     ax.set_title(T("plot_cost"), fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
-    return _fig_png(fig)
+    _use_font(fig, family)
+    return fig
 
 
 def _md(secs: list[Section], images: list[tuple[str, str]]) -> str:

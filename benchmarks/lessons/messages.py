@@ -129,6 +129,8 @@ EN = {
     "plot_iteration": "iteration",
     "plot_cost_axis": "cost F, px^2",
     "plot_scale": "arrows x{scale}",
+    "plot_no_cjk_font": "zhangbench explain: note: no font that draws Chinese is installed, so the plots' labels "
+                        "are in English (on Debian: apt-get install fonts-noto-cjk, or bash .ci/setup as root)",
     # ------------------------------------------------------------------ degeneracy
     "deg_list": "Degeneracy cases (zhangbench explain --degenerate CASE):",
     "deg_title": "Degeneracy case: {case}",
@@ -286,6 +288,8 @@ ZH = {
     "plot_iteration": "迭代",
     "plot_cost_axis": "代价 F,像素^2",
     "plot_scale": "箭头放大 x{scale}",
+    "plot_no_cjk_font": "zhangbench explain:提示:未安装能显示中文的字体,图中标注改用英文"
+                        "(Debian 上:apt-get install fonts-noto-cjk,或以 root 运行 bash .ci/setup)",
     "deg_list": "退化情形(zhangbench explain --degenerate CASE):",
     "deg_title": "退化情形:{case}",
     "deg_setup": "设置:{views} 个视图;模型:{model}。",
