@@ -130,9 +130,11 @@ def test_noise_growing(variant_llvm):
     """Rendered blur: the error grows by pixels, the reported RMS by tenths of a pixel, and stays far below it.
 
     Measured with seeds 0-5 (zhang, full model; first and most blurred set): the reported RMS grows by
-    0.10-0.23 px, the projection error by 1.3-4.2 px (9 to 32 times more), the projection error at the
-    largest blur is 9.5-23 times the reported RMS, fx is off by +0.4 to +1.6 percent, and 0.32-0.49 of the
-    detector's error lies in the span of J (white noise: 0.06). The thresholds below sit under the worst seed.
+    0.10-0.23 px, the projection error by 0.5-7.1 px (3.4 to 37 times more; seed 4 is the weakest draw),
+    the projection error at the largest blur is 6.3-33 times the reported RMS, fx is off by +0.15 to +1.6
+    percent, and 0.32-0.49 of the detector's error lies in the span of J (white noise: 0.06). The renders
+    are deterministic (seeded poses, noise and samplers), so seed 0 gives the same numbers every run; the
+    thresholds below sit under the worst of the six seeds, so they test the claim, not one draw's luck.
     """
     out = explain_case("noise_growing", seed=0, methods=FAST)
     case = get_case("noise_growing")
@@ -142,11 +144,11 @@ def test_noise_growing(variant_llvm):
     assert all(r["status"] == "ok" for r in rows) and last["views"] >= 8
     # the error is there: the blur biases the detector, and the calibration with it
     assert last["det_rms_px"] > 2 * first["det_rms_px"]
-    assert last["fx_rel_pct"] > 0.3
+    assert last["fx_rel_pct"] > 0.1
     # ... and the reported RMS does not show it: sub-pixel, growing by a fraction of what the error grows
     assert last["rms_px"] < 0.5
     b = out["blur_summary"]
-    assert b["proj_delta_px"] > 5 * b["rms_delta_px"] and b["proj_delta_px"] > 1.0
+    assert b["proj_delta_px"] > 3 * b["rms_delta_px"] and b["proj_delta_px"] > 0.4
     assert last["proj_rms_px"] > 5 * last["rms_px"]
     # why: the detector's error is smooth across each board, far more of it in the span of J than for noise
     assert all(r["absorbed"] > 3 * r["absorbed_random"] for r in rows)

@@ -186,9 +186,11 @@ BIAS_SWEEP = ((0.1, 0.0), (0.5, 0.0), (1.0, 0.0), (0.1, 0.5), (0.1, 1.0), (0.1, 
 #: The noise_growing case's renders: the default spec at 640 x 480 (fx = fy = 500 px, its distortion), 12 views,
 #: 16 spp, the lens focused far away (100 m) so every board is out of focus, with these thin-lens aperture
 #: radii (metres). The blur circle's radius is fx * A / z: at the boards' median depth (0.45 m) 0, 2.2, 4.4
-#: and 6.7 px, against squares about 28 px wide. Measured (seeds 0-5, zhang, full model): the reported RMS
-#: goes from 0.07-0.08 px to 0.17-0.30 px, the projection error field from 0.7-1.0 px to 2.3-4.9 px, fx is
-#: off by +0.4 to +1.6 percent at the largest aperture (views the detector loses: 1-3 of 12).
+#: and 6.7 px, against squares about 28 px wide. Measured (seeds 0-5, zhang, full model, sharpest ->
+#: most blurred): the reported RMS goes from 0.05-0.08 px to 0.17-0.30 px (+0.10 to +0.23 px), the
+#: projection error field from 0.7-1.25 px to 1.3-8.3 px (+0.5 to +7.1 px: 3.4 to 37 times the RMS's
+#: growth, under 10 times only for seeds 0, 3 and 4), fx is off by +0.15 to +1.6 percent at the largest
+#: aperture, and the detector loses 1-3 of the 12 views there.
 BLUR_APERTURES_M = (0.0, 0.002, 0.004, 0.006)
 BLUR_FOCUS_M = 100.0
 BLUR_SIZE = (640, 480)

@@ -180,10 +180,11 @@ EN = {
                           "opened step by step, corners found by the SB detector): the detector's error grows "
                           "with the blur, and a large share of it is smooth across each board, so the poses and "
                           "intrinsics absorb it and it never shows in the residuals. The reported RMS stays "
-                          "sub-pixel and grows by tenths of a pixel; the projection error grows by pixels and fx "
-                          "drifts by up to a percent or two. In ratio both grow by similar factors here: what "
-                          "the RMS hides is that the error is many times larger than it, and grows many times "
-                          "more in pixels. The reprojection RMS is not the accuracy.",
+                          "sub-pixel and grows by tenths of a pixel; in pixels the projection error grows several "
+                          "times more (with some pose draws by several pixels) and fx drifts, by a fraction of a "
+                          "percent to over a percent. In ratio both grow by similar factors here: what the RMS "
+                          "hides is that the error is many times larger than it, and grows many times more in "
+                          "pixels. The reprojection RMS is not the accuracy.",
     "deg_blur_row": "aperture {aperture} mm (blur radius about {blur} px), {views} of {rendered} views detected: "
                     "detector error {det} px; reported RMS {rms} px, projection error RMS {proj} px, fx error "
                     "{fx_err} %; share of the detector's error in the span of J {absorbed} (white noise: {random})",
@@ -324,9 +325,9 @@ ZH = {
                         "因为参数吸收了它。",
     "case_noise_growing": "噪声与模糊逐渐增大,真实渲染(640 x 480,镜头对焦在远处,光圈逐步开大,角点由 SB 检测器给出):"
                           "检测器的误差随模糊增大,其中很大一部分在每块标定板上是平滑的,于是被位姿与内参吸收,永远不会"
-                          "出现在残差里。报告的均方根仍在亚像素级,只增大零点几像素;投影误差却增大数个像素,fx 偏离可达"
-                          "百分之一二。按比例两者在这里增长的倍数相近:均方根掩盖的是误差比它大许多倍,且以像素计增长得"
-                          "多许多倍。重投影均方根并不是精度。",
+                          "出现在残差里。报告的均方根仍在亚像素级,只增大零点几像素;以像素计,投影误差的增长是它的数倍"
+                          "(某些位姿抽样下增大数个像素),fx 也随之偏移,从百分之零点几到超过百分之一。按比例两者在这里"
+                          "增长的倍数相近:均方根掩盖的是误差比它大许多倍,且以像素计增长得多许多倍。重投影均方根并不是精度。",
     "deg_blur_row": "光圈 {aperture} 毫米(模糊半径约 {blur} 像素),检测到 {views} / {rendered} 个视图:检测误差 {det} 像素;"
                     "报告的均方根 {rms} 像素,投影误差均方根 {proj} 像素,fx 误差 {fx_err} %;检测误差落在 J 的列空间中的"
                     "比例 {absorbed}(白噪声:{random})",
