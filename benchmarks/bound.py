@@ -176,12 +176,10 @@ def table(bound: dict, truth_camera=None) -> str:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
+    from calib.cli import add_model_flags  # noqa: PLC0415
+
     parser.add_argument("dataset", help="a dataset folder (spec.toml, ground_truth.json)")
-    parser.add_argument("--skew", action="store_true", help="the skew is estimated")
-    parser.add_argument("--radial", type=int, choices=(0, 1, 2, 3), default=3, help="radial coefficients k1..k3 (default 3)")
-    parser.add_argument("--no-tangential", action="store_true", help="p1 = p2 = 0 held")
-    parser.add_argument("--fix-aspect", action="store_true", help="fx / fy held")
-    parser.add_argument("--fix-principal-point", action="store_true", help="cx, cy held")
+    add_model_flags(parser)  # those of calibrate
     parser.add_argument("--nuisances", action="store_true",
                         help="per-view black and white levels estimated too (the photometric calibrator's bound)")
     parser.add_argument("-o", "--output", metavar="BOUND.json", help="write the zhangbench.bound/1 file here")

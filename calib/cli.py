@@ -37,11 +37,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="zhang", metavar="NAME|cmd:'PROG {observations} {output}'",
                         help=f"calibrator: {', '.join(sorted(METHODS))}, an installed zhangbench.calibrators entry point, "
                         "or an external program (default: zhang)")
-    parser.add_argument("--skew", action="store_true", help="estimate the skew K[0, 1] (not with opencv)")
-    parser.add_argument("--radial", type=int, choices=(0, 1, 2, 3), default=3, help="radial coefficients k1..k3 (default 3)")
-    parser.add_argument("--no-tangential", action="store_true", help="hold p1 = p2 = 0")
-    parser.add_argument("--fix-aspect", action="store_true", help="hold fx / fy = 1")
-    parser.add_argument("--fix-principal-point", action="store_true", help="hold (cx, cy) at the image centre")
+    add_model_flags(parser)
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M",
                         help="with an image folder: inner corners and square size in metres, e.g. 9x6:0.025")
     parser.add_argument("-o", "--output", metavar="RESULT.json",
@@ -115,6 +111,15 @@ def load_source(source: str, board: str | None) -> Observations:
     if board is not None:
         raise InputError(f"--board is for a folder of images, but {path} is not a folder")
     return read_observations(path)
+
+
+def add_model_flags(parser: argparse.ArgumentParser) -> None:
+    """The model flags of ``calibrate`` (also ``bound`` and ``explain``); :func:`model_from_args` reads them."""
+    parser.add_argument("--skew", action="store_true", help="estimate the skew K[0, 1] (not with opencv)")
+    parser.add_argument("--radial", type=int, choices=(0, 1, 2, 3), default=3, help="radial coefficients k1..k3 (default 3)")
+    parser.add_argument("--no-tangential", action="store_true", help="hold p1 = p2 = 0")
+    parser.add_argument("--fix-aspect", action="store_true", help="hold fx / fy = 1")
+    parser.add_argument("--fix-principal-point", action="store_true", help="hold (cx, cy) at the image centre")
 
 
 def model_from_args(args: argparse.Namespace) -> dict:

@@ -26,17 +26,15 @@ from scenes.errors import InputError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
+    from calib.cli import add_model_flags  # noqa: PLC0415
+
     parser.add_argument("source", nargs="?", help="observations JSON, a dataset folder, or a folder of images (--board)")
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M", help="with an image folder: e.g. 9x6:0.025")
     parser.add_argument("--detector", choices=["sb", "classic", "oracle"],
                         help="with a dataset: corner detector (default sb if the images exist, else oracle)")
     parser.add_argument("--sigma", type=float, default=0.0, metavar="PX",
                         help="with --detector oracle: noise per coordinate, px (default 0)")
-    parser.add_argument("--skew", action="store_true", help="estimate the skew K[0, 1]")
-    parser.add_argument("--radial", type=int, choices=(0, 1, 2, 3), default=3, help="radial coefficients (default 3)")
-    parser.add_argument("--no-tangential", action="store_true", help="hold p1 = p2 = 0")
-    parser.add_argument("--fix-aspect", action="store_true", help="hold fx / fy = 1")
-    parser.add_argument("--fix-principal-point", action="store_true", help="hold (cx, cy) at the image centre")
+    add_model_flags(parser)  # those of calibrate
     parser.add_argument("--view", metavar="NAME", help="the view whose homography is shown (default: the first)")
     parser.add_argument("--lang", choices=["en", "zh"], default="en", help="language of the text (default en)")
     parser.add_argument("--json", action="store_true", help="print zhangbench.explain/1 JSON instead of text")
