@@ -187,9 +187,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from calib.cli import model_from_args
-    from scenes.io import write_json
+    from scenes.io import check_output_file, write_json
     from scenes.truth import read_ground_truth
 
+    check_output_file(args.output, "-o")  # before rendering the Jacobians, not after
     bound = dataset_bound(args.dataset, model_from_args(args), ("black", "white") if args.nuisances else (),
                           progress=True)
     truth = read_ground_truth(Path(args.dataset) / "ground_truth.json")

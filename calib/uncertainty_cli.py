@@ -108,6 +108,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--cols must be between 2 and 1024, got {args.cols}")
     if args.distance is not None and not (math.isfinite(args.distance) and args.distance > 0):
         raise InputError(f"--distance must be a positive number of metres, got {args.distance}")
+    from scenes.io import check_output_file  # noqa: PLC0415
+
+    check_output_file(args.output, "-o")  # before the work, not after it
     result = read_calibration(args.result)
     if result.covariance is None:
         raise UncertaintyError(

@@ -242,6 +242,37 @@ def c_render_many_views(t):
     return ["render", "--out", t / "ds", "--views", "1000000"], ["poses.views", "MAX_VIEWS"]
 
 
+# The commands added after the sweep (export, uncertainty, bound, explain) refuse their outputs the same way.
+def c_export_o_dir(t):
+    _, _, res = dataset_with_files(t)
+    (t / "outdir").mkdir()
+    return ["export", res, "--to", "ros", "-o", t / "outdir"], ["outdir", "is a folder"]
+
+
+def c_uncertainty_o_dir(t):
+    _, _, res = dataset_with_files(t)
+    (t / "outdir").mkdir()
+    return ["uncertainty", res, "-o", t / "outdir"], ["outdir", "is a folder"]
+
+
+def c_uncertainty_o_fifo(t):
+    _, _, res = dataset_with_files(t)
+    os.mkfifo(t / "fifo")
+    return ["uncertainty", res, "-o", t / "fifo"], ["fifo", "not a regular file"]
+
+
+def c_bound_o_dir(t):
+    ds = fake_dataset(t / "ds")
+    (t / "outdir").mkdir()
+    return ["bound", ds, "-o", t / "outdir"], ["outdir", "is a folder"]
+
+
+def c_explain_o_file(t):
+    _, obs, _ = dataset_with_files(t)
+    (t / "afile").write_text("x")
+    return ["explain", obs, "-o", t / "afile"], ["afile", "not a folder"]
+
+
 CASES = {name[2:]: f for name, f in sorted(globals().items()) if name.startswith("c_")}
 
 
