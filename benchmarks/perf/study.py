@@ -22,7 +22,14 @@ forkserver's ~0.2 s of imports, is left out of that bound).
 
 Run::
 
-    .venv/bin/python benchmarks/perf/study.py [--trials 40] [--workers N] [--repeat 3] [--mrcal-trials 10]
+    .venv/bin/python benchmarks/perf/study.py [--trials 200] [--workers N] [--repeat 3] [--mrcal-trials 10]
+
+The default is 200 trials, the size of a small study (``views`` has 450):
+with 40 trials a run lasts about 3 s on the pool, and the pool's fixed
+start-up (forkserver, preload, worker forks: about 0.5 s) is a sixth of it.
+Measured on an idle 2-core machine (2026-12-15), medians of two runs: speed-up 1.95x and 2.05x (min 1.81)
+at 200 trials and 1.75x (1.59-1.77) at 40; the code before the resident mrcal
+and the preloading gave 1.83x at 200 (same machine, same day) and 1.59x at 40 (the figure issue 9 quotes).
 """
 
 from __future__ import annotations
@@ -131,7 +138,7 @@ def _spread(values: list[float]) -> str:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--trials", type=int, default=40)
+    p.add_argument("--trials", type=int, default=200, help="trials per run (default 200: see the docstring)")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--repeat", type=int, default=3, help="pairs of (one process, pool) runs (default 3)")
     p.add_argument("--calibrators", default="zhang,opencv", help="comma-separated (default: zhang,opencv)")
