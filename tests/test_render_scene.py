@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from scenes.camera import Camera, project
+from tests._polygon import area_in_box
 from scenes.spec import LightingSpec, RenderSpec
 from scenes.target import Chessboard
 
@@ -76,31 +77,6 @@ def test_views_reuse_one_kernel(variant_llvm):
 # ----------------------------------------------------------------------------------------------
 
 
-def _clip(poly, axis, bound, keep_below):
-    """Sutherland-Hodgman: clip a closed polygon (N, 2) by the half-plane p[axis] <= bound (or >=)."""
-    out = []
-    n = len(poly)
-    for k in range(n):
-        a, b = poly[k], poly[(k + 1) % n]
-        ina = a[axis] <= bound if keep_below else a[axis] >= bound
-        inb = b[axis] <= bound if keep_below else b[axis] >= bound
-        if ina:
-            out.append(a)
-        if ina != inb:
-            s = (bound - a[axis]) / (b[axis] - a[axis])
-            out.append(a + s * (b - a))
-    return np.array(out) if out else np.zeros((0, 2))
-
-
-def _area_in_box(poly, u0, u1, v0, v1):
-    for axis, bound, below in ((0, u0, False), (0, u1, True), (1, v0, False), (1, v1, True)):
-        poly = _clip(poly, axis, bound, below)
-        if len(poly) < 3:
-            return 0.0
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-
-
 def _board_polygon_px(n_per_side=400):
     """The board's outline as projected (curved by the lens), densely sampled, pixels.
 
@@ -146,10 +122,10 @@ def _edge_offsets(image, poly, side_pts, axis):
                 continue
             if axis == 0:
                 measured = cover[k, a0:a1 + 1].sum()
-                true = _area_in_box(poly, a0 - 0.5, a1 + 0.5, k - 0.5, k + 0.5)
+                true = area_in_box(poly, a0 - 0.5, a1 + 0.5, k - 0.5, k + 0.5)
             else:
                 measured = cover[a0:a1 + 1, k].sum()
-                true = _area_in_box(poly, k - 0.5, k + 0.5, a0 - 0.5, a1 + 0.5)
+                true = area_in_box(poly, k - 0.5, k + 0.5, a0 - 0.5, a1 + 0.5)
             # signed so that the value is the edge's displacement towards +u (axis 0) or +v (axis 1):
             # more coverage on the board's +side edge, or less on its -side edge, is a + shift
             centre = poly.mean(axis=0)[across]

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from scenes.camera import Camera, project
+from tests._polygon import area_in_box
 from scenes.spec import LightingSpec, RenderSpec
 from scenes.target import Charuco, CircleGrid
 
@@ -123,30 +124,6 @@ MARKER_CAMERA = Camera((320, 240), 400.0, 396.0, 161.3, 118.6, 0.8, (-0.25, 0.08
 CHARUCO = Charuco(3, 3, 0.06, 0.04, "DICT_4X4_50", border_m=0.01)
 
 
-def _clip(poly, axis, bound, keep_below):
-    out = []
-    n = len(poly)
-    for k in range(n):
-        a, b = poly[k], poly[(k + 1) % n]
-        ina = a[axis] <= bound if keep_below else a[axis] >= bound
-        inb = b[axis] <= bound if keep_below else b[axis] >= bound
-        if ina:
-            out.append(a)
-        if ina != inb:
-            s = (bound - a[axis]) / (b[axis] - a[axis])
-            out.append(a + s * (b - a))
-    return np.array(out) if out else np.zeros((0, 2))
-
-
-def _area_in_box(poly, u0, u1, v0, v1):
-    for axis, bound, below in ((0, u0, False), (0, u1, True), (1, v0, False), (1, v1, True)):
-        poly = _clip(poly, axis, bound, below)
-        if len(poly) < 3:
-            return 0.0
-    x, y = poly[:, 0], poly[:, 1]
-    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
-
-
 def test_rendered_marker_edges_match_projection(variant_llvm):
     """Each marker's outer edges (its dark border against the light square) sit where the projection says.
 
@@ -182,10 +159,10 @@ def test_rendered_marker_edges_match_projection(variant_llvm):
                 assert a0 >= 0 and a1 < (w if across == 0 else h)
                 if across == 0:
                     measured = dark[line, a0:a1 + 1].sum()
-                    true = _area_in_box(poly, a0 - 0.5, a1 + 0.5, line - 0.5, line + 0.5)
+                    true = area_in_box(poly, a0 - 0.5, a1 + 0.5, line - 0.5, line + 0.5)
                 else:
                     measured = dark[a0:a1 + 1, line].sum()
-                    true = _area_in_box(poly, line - 0.5, line + 0.5, a0 - 0.5, a1 + 0.5)
+                    true = area_in_box(poly, line - 0.5, line + 0.5, a0 - 0.5, a1 + 0.5)
                 # displacement outwards from the marker's centre
                 offsets.append(measured - true)
             assert len(offsets) >= 15, len(offsets)
