@@ -135,6 +135,16 @@ def make_dir(path: str | os.PathLike, what: str = "output folder") -> Path:
     return path
 
 
+def _lstat(p: Path):
+    """``os.lstat(p)``, None when nothing is there; any other OS error as an :class:`OutputError` naming ``p``."""
+    try:
+        return os.lstat(p)
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        raise os_error(p, exc) from None
+
+
 def output_target(path: str | os.PathLike, what: str = "output") -> Path:
     """The file a write to ``path`` will replace, checked before any work is done.
 
@@ -151,20 +161,10 @@ def output_target(path: str | os.PathLike, what: str = "output") -> Path:
     p = Path(path)
     if str(path) == "":
         raise OutputError(f"{what}: empty file name")
-    try:
-        st = os.lstat(p)
-    except FileNotFoundError:
-        st = None
-    except OSError as exc:
-        raise os_error(p, exc) from None
-    if st is not None and stat.S_ISLNK(st.st_mode):
+    st = _lstat(p)
+    if st is not None and stat.S_ISLNK(st.st_mode):  # a symbolic link: its target is what gets written
         p = Path(os.path.realpath(p))
-        try:
-            st = os.lstat(p)
-        except FileNotFoundError:
-            st = None
-        except OSError as exc:
-            raise os_error(p, exc) from None
+        st = _lstat(p)
     if st is not None:
         if stat.S_ISDIR(st.st_mode):
             raise OutputError(f"{what} {path} is a folder; give a file name")
