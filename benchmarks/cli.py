@@ -44,6 +44,23 @@ def _on_sigterm(signum, frame):
     raise Terminated()
 
 
+def _interrupt_cause(exc: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt (or :class:`Terminated`) in ``exc``'s chain of causes, if any."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return exc
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return None
+
+
+def _interrupted(command: str, exc: KeyboardInterrupt) -> int:
+    term = isinstance(exc, Terminated)
+    print(f"zhangbench {command}: {'terminated' if term else 'interrupted'}", file=sys.stderr)
+    return 143 if term else 130
+
+
 def build_parser(available: dict[str, object]) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="zhangbench",
@@ -84,9 +101,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"zhangbench {args.command}: error: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
-        term = isinstance(exc, Terminated)
-        print(f"zhangbench {args.command}: {'terminated' if term else 'interrupted'}", file=sys.stderr)
-        return 143 if term else 130
+        return _interrupted(args.command, exc)
+    except RuntimeError as exc:
+        # Dr.Jit re-raises an exception from inside a render (mi.render's custom op) as a RuntimeError
+        # whose cause is the original: Ctrl-C or SIGTERM during a render is still an interruption.
+        cause = _interrupt_cause(exc)
+        if cause is None:
+            raise
+        return _interrupted(args.command, cause)
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -201,6 +201,26 @@ def test_sigterm_during_render_leaves_nothing(variant_llvm, tmp_path):
     assert os.listdir(tmp_path) == []
 
 
+def test_sigterm_inside_a_render_op_is_still_a_termination(monkeypatch, tmp_path, capsys):
+    """Dr.Jit re-raises what a signal handler raises inside mi.render as a RuntimeError caused by it
+    (seen once in CI: exit 1 with a traceback); the CLI must still say "terminated" and exit 143."""
+    import renderer.cli
+    from benchmarks.cli import Terminated, main
+
+    def render_interrupted(args):
+        try:
+            raise Terminated()
+        except Terminated as exc:
+            raise RuntimeError("drjit.custom(<_RenderOp>): error while performing a custom operation") from exc
+
+    monkeypatch.setattr(renderer.cli, "run", render_interrupted)
+    assert main(["render", "--out", str(tmp_path / "ds")]) == 143
+    assert "terminated" in capsys.readouterr().err
+    monkeypatch.setattr(renderer.cli, "run", lambda args: (_ for _ in ()).throw(RuntimeError("a real bug")))
+    with pytest.raises(RuntimeError, match="a real bug"):  # any other RuntimeError is not hidden
+        main(["render", "--out", str(tmp_path / "ds")])
+
+
 # ------------------------------------------------------------------ smaller: the pose sampler's budget
 
 
