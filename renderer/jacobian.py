@@ -211,6 +211,33 @@ def _opaque(value, cls=None):
     return v
 
 
+#: Rounds of the TEA hash that draws the jitter of every sample (:func:`_jitter`): with 8, the mean
+#: jitter of a pixel's 256 samples has the spread of independent uniforms (0.018 of a cell); with 4 it
+#: is 0.060 (tests/test_jacobian.py::test_sample_jitter_is_independent).
+TEA_ROUNDS = 8
+
+
+def _jitter(gidx, j, seed_o, spp: int, sampler: str):
+    """Position in the pixel, ``(xi_x, xi_y)`` in [0, 1)^2, of sample ``j`` of a pixel (window-wide index ``gidx``).
+
+    ``stratified``: the pixel is cut into ``sqrt(spp)^2`` cells, sample ``j`` is
+    uniform in cell ``j`` (row-major); ``multijitter``: the same with a
+    ``ceil(sqrt(spp))``-wide grid. The uniforms come from the TEA hash of
+    ``(gidx, seed)`` with :data:`TEA_ROUNDS` rounds: 4 rounds (Mitsuba's
+    default) leave the jitters of a pixel's consecutive samples correlated, so
+    the centroid of a pixel's samples wanders 3x further than independent
+    jitter would, and a fixed-seed render is off like a random sub-pixel shift
+    of every pixel.
+    """
+    side = math.isqrt(spp) if sampler == "stratified" else math.ceil(math.sqrt(spp))
+    rows = side if sampler == "stratified" else math.ceil(spp / side)
+    jy = j // side
+    jx = j - jy * side
+    r0, r1 = mi.sample_tea_32(gidx, seed_o, TEA_ROUNDS)
+    scale = 2.0**-32
+    return (mi.Float(jx) + mi.Float(r0) * scale) * (1.0 / side), (mi.Float(jy) + mi.Float(r1) * scale) * (1.0 / rows)
+
+
 def _trace(ctx: _Context, window, spp: int, seed: int, sampler: str, pixels=None, per_sample: bool = False):
     """Per-pixel mean value, coverage and ramp-sample count (Dr.Jit, lazily) of the current sensor state.
 
@@ -231,21 +258,14 @@ def _trace(ctx: _Context, window, spp: int, seed: int, sampler: str, pixels=None
     ww_o = _opaque(ww, mi.UInt32)
     py = pix // ww_o
     px = pix - py * ww_o
-    side = math.isqrt(spp) if sampler == "stratified" else math.ceil(math.sqrt(spp))
-    rows = side if sampler == "stratified" else math.ceil(spp / side)
-    jy = j // side
-    jx = j - jy * side
     seed_o = _opaque(seed & 0xFFFFFFFF, mi.UInt32)
-    r0, r1 = mi.sample_tea_32(gidx, seed_o, 4)
-    scale = 2.0**-32
-    xi_x = (mi.Float(jx) + mi.Float(r0) * scale) * (1.0 / side)
-    xi_y = (mi.Float(jy) + mi.Float(r1) * scale) * (1.0 / rows)
+    xi_x, xi_y = _jitter(gidx, j, seed_o, spp, sampler)
     u0_o, v0_o = _opaque(float(u0)), _opaque(float(v0))
     s = (u0_o + mi.Float(px) + xi_x) * (1.0 / w)
     t = (v0_o + mi.Float(py) + xi_y) * (1.0 / h)
     if ctx.thin_lens:
-        a0, a1 = mi.sample_tea_32(gidx, seed_o ^ 0x9E3779B9, 4)
-        aperture = mi.Point2f(mi.Float(a0) * scale, mi.Float(a1) * scale)
+        a0, a1 = mi.sample_tea_32(gidx, seed_o ^ 0x9E3779B9, TEA_ROUNDS)
+        aperture = mi.Point2f(mi.Float(a0) * 2.0**-32, mi.Float(a1) * 2.0**-32)
     else:
         aperture = mi.Point2f(0.5, 0.5)
     ray, weight = ctx.sensor.sample_ray(0.0, 0.5, mi.Point2f(s, t), aperture)

@@ -53,3 +53,26 @@ def test_column_matches_central_differences(view, name):
     corr = np.corrcoef(ad, fd)[0, 1]
     assert rel <= 0.02, f"{name}: relative error {rel:.4f}"
     assert corr >= 0.99, f"{name}: correlation {corr:.5f}"
+
+
+def test_sample_jitter_is_independent():
+    # The jitter of a pixel's samples within their cells must be independent uniforms: then the
+    # mean jitter of a pixel's 256 samples has std sqrt(1/12/256) = 0.018 cell (estimated here from
+    # 4000 pixels to about 1 %). TEA with 4 rounds gives 0.060: a fixed-seed model render is then
+    # off like a random sub-pixel shift of each pixel, which moved the photometric fit's k1, k2
+    # by half the bound's standard deviation. Neighbouring pixels' means must be uncorrelated too
+    # (|r| < 0.05; its standard error is 0.016).
+    mi, dr = J.mi, J.dr
+    spp, npix = 256, 4000
+    side = 16
+    gidx = dr.arange(mi.UInt32, npix * spp)
+    j = gidx % spp
+    for sampler in ("stratified", "multijitter"):
+        xi_x, xi_y = J._jitter(gidx, j, mi.UInt32(12345), spp, sampler)
+        jj = np.arange(npix * spp) % spp
+        for xi, cell in ((np.array(xi_x), jj % side), (np.array(xi_y), jj // side)):
+            off = (xi.astype(np.float64) * side - cell).reshape(npix, spp)
+            assert np.all((off > -1e-5) & (off < 1.0 + 1e-5))  # float32: a jitter near 1 rounds to the edge
+            mean = off.mean(axis=1) - 0.5
+            assert np.std(mean) == pytest.approx(np.sqrt(1.0 / 12.0 / spp), rel=0.15)
+            assert abs(np.corrcoef(mean[:-1], mean[1:])[0, 1]) < 0.05

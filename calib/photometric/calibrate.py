@@ -62,8 +62,15 @@ class PhotometricOptions:
     ----------
     spp : int
         Samples per pixel of the residual's render (a perfect square: stratified sampler).
+        Every render of a view uses the same sample pattern, so its Monte-Carlo
+        error is a fixed misfit that moves the estimate: measured on the
+        ``photometric_efficiency`` views, by at most 0.15 of the bound's
+        standard deviation at 256 spp and 0.04 at 1024 (residual renders are
+        a small part of the cost: 1024 takes about 20 % longer than 256).
     jacobian_spp : int
-        Samples per pixel of the Jacobian's render.
+        Samples per pixel of the Jacobian's render. Its error only slows the
+        steps and widens the estimate's spread: with 16 spp the variance is
+        1.008 times that with exact Jacobians (same measurement).
     coarse_spp, coarse_jacobian_spp : int
         The same for a first, coarse stage that brings the fit from the
         initial estimate (tens of standard deviations off) to within about
@@ -91,7 +98,7 @@ class PhotometricOptions:
         A progress bar on stderr.
     """
 
-    spp: int = 256
+    spp: int = 1024
     jacobian_spp: int = 16
     coarse_spp: int = 16
     coarse_jacobian_spp: int = 4
