@@ -137,6 +137,25 @@ def test_lm_raises_when_the_cost_becomes_non_finite():
         plm.levenberg_marquardt(nan_at_start, np.zeros(1), np.zeros((1, 1)))
 
 
+def test_lm_damps_a_too_long_first_step_instead_of_giving_up():
+    # valid() refuses points more than 0.5 from where the pass started (the photometric fit's
+    # "the board left its mask"), the optimum is 4 away. The undamped first step (length 4) is
+    # refused; the damping must shorten it until one is accepted, and only then may the pass end
+    # "interrupted" (the caller makes its mask again there). Before, the refusal of the first step
+    # ended the pass at its start, so the caller remade the same mask, got the same step refused,
+    # and gave up after max_passes ("the board still moves").
+    def blocks(g, P):
+        e = np.array([4.0 - g[0], -P[0, 0]])
+        return plm.Blocks(float(e @ e), np.eye(1), np.zeros((1, 1, 1)), np.eye(1)[None], np.array([e[0]]), np.array([[e[1]]]))
+
+    def valid(g, P):
+        return None if abs(g[0]) <= 0.5 else "moved too far"
+
+    res = plm.levenberg_marquardt(blocks, np.zeros(1), np.zeros((1, 1)), valid=valid, interrupt=lambda: True)
+    assert res.interrupted and res.iterations >= 1
+    assert 0.0 < res.g[0] <= 0.5
+
+
 # ------------------------------------------------------------------ the calibrator
 
 

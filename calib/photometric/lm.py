@@ -184,8 +184,10 @@ def levenberg_marquardt(
     valid : callable ``(g, P) -> None or reason``, optional
         A trial point for which this returns a reason is refused without rendering.
     interrupt : callable ``() -> bool``, optional
-        Asked after a refused trial point: True returns at once, ``interrupted``
-        (e.g. the caller must make its pixel mask again before going on).
+        Asked after a refused trial point once a step has been accepted: True
+        returns at once, ``interrupted`` (e.g. the caller must make its pixel
+        mask again at the current point before going on). A point refused
+        before any accepted step only raises the damping.
     progress : tqdm-like, optional
         Updated once per accepted step, with the cost as postfix.
 
@@ -223,7 +225,10 @@ def levenberg_marquardt(
         if reason is None:
             trial = linearise(g_new, P_new)
             evaluations += 1
-        elif interrupt is not None and interrupt():
+        elif interrupt is not None and it > 0 and interrupt():
+            # Only after a step was accepted: at the starting point the caller's remedy (make the
+            # mask again here) would change nothing, and the same step would be refused again;
+            # there the step is refused like any other and the damping shortens it.
             return LMResult(g, P, b, it, False, f"interrupted: {reason}", history, interrupted=True)
         if trial is not None and trial.finite() and trial.cost < b.cost:
             rho = (b.cost - trial.cost) / pred if pred > 0 else 1.0
