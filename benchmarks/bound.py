@@ -8,8 +8,8 @@
 Output file ``zhangbench.bound/1``::
 
     {"format": "zhangbench.bound/1", "dataset", "model", "crlb_std": {free parameters},
-     "field_rms_px", "views", "board_model", "texels_per_square", "spp",
-     "render_error_rel_noise", "nuisances"}
+     "field_rms_px", "views", "board_model", "texels_per_square", "spp", "jacobian_spp",
+     "render_error_rel_noise", "render_error_shift_std", "render_error_shift", "nuisances"}
 
 The bound (:mod:`calib.bound`) is for the pixels the board covers completely
 (its outline against the background carries no modelled information) and for
@@ -17,11 +17,25 @@ the ``bilinear`` board model (:mod:`renderer.jacobian`): a dataset rendered
 with the ``exact`` model gets the bound of the bilinear board with its spec's
 ``texels_per_square`` (``board_model`` says which).
 
-Rendering error (``render_error_rel_noise``): each view is rendered twice with
-different sample patterns; half the difference's variance is the render's Monte
-Carlo variance, reported as the RMS over the pixels an edge crosses of
-``render error / sensor noise std``. The bound assumes it is zero; it should
-stay below 0.1 (raise ``render.spp`` otherwise).
+Rendering error: each view is rendered twice more by the dataset's own renderer
+(:class:`renderer.scene.BoardScene`, the dataset's board model, sampler and
+spp) with two other sampler seeds; ``e = (A - B) / sqrt(2)`` has the variance
+of one render's Monte-Carlo error. Two numbers come from it:
+
+``render_error_rel_noise``
+    the RMS over the pixels an edge crosses of ``e / sensor noise std``;
+``render_error_shift_std``
+    the largest over the free intrinsics of the shift that the misfit ``e``
+    causes in an efficient estimate (:func:`calib.bound.crlb` ``shift_std``),
+    in units of the bound's standard deviation (per parameter in
+    ``render_error_shift``).
+
+The bound assumes the render is exact. The second number is the one that says
+whether it matters: the error concentrates on the edge pixels, where the
+Jacobian is, so a small RMS can still move the estimate. (Measured on the
+photometric study's views before the sampler fix of :data:`renderer.jacobian.TEA_ROUNDS`:
+an RMS of 0.09 of the noise moved k1 by 0.4 standard deviations.) Keep both
+below 0.1 (raise ``render.spp`` otherwise); a study that quotes the bound checks them.
 """
 
 from __future__ import annotations
@@ -59,8 +73,14 @@ def board_window(camera, target, rvec, tvec_m, pad_px: int = 2):
     return (u0, v0, u1, v1)
 
 
+#: The Jacobians' samples per pixel, at most: their Monte-Carlo error barely matters (on the photometric
+#: study's views the bound from 16-spp Jacobians is within 0.5 % of that from 1024, from 64 within 0.1 %),
+#: while the rendering error is measured at the dataset's own spp.
+JACOBIAN_SPP = 64
+
+
 def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=None, nuisances=(), seed: int = 0,
-                   render_error: bool = True, progress: bool = False, desc: str = "bound"):
+                   render_error: bool = True, progress: bool = False, desc: str = "bound", jacobian_spp: int | None = None):
     """The bound of a set of views (renders their Jacobians).
 
     Parameters
@@ -75,33 +95,44 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
         Model flags.
     nuisances : subset of ("black", "white")
     seed : int
-        Sample pattern of the first render (the second, for the rendering error, uses ``seed + 1``).
+        Sample pattern of the Jacobians' renders (the rendering error's two renders use other seeds).
     render_error : bool
-        Measure the rendering error (one more primal render per view).
+        Measure the rendering error (two more renders per view by the dataset's renderer, at ``render.spp``).
+    jacobian_spp : int, optional
+        Samples per pixel of the Jacobians' renders (a perfect square for the stratified
+        sampler); default ``render.spp`` up to :data:`JACOBIAN_SPP` (the largest square not above it).
 
     Returns
     -------
     dict
-        :func:`calib.bound.crlb`'s keys plus ``"render_error_rel_noise"`` (NaN if not measured).
+        :func:`calib.bound.crlb`'s keys plus ``"render_error_rel_noise"``, ``"render_error_shift_std"``
+        (NaN if not measured) and ``"render_error_shift"`` {name: shift / std}.
     """
     from tqdm import tqdm
 
     from calib.bound import POSE_PARAMS, crlb, free_intrinsics
     from calib.result import DEFAULT_MODEL
     from renderer import noise
-    from renderer.jacobian import render_view_jacobian, render_view_linear
+    from renderer.jacobian import render_view_jacobian
+    from renderer.scene import BoardScene
 
     m = {**DEFAULT_MODEL, **(model or {})}
     names = free_intrinsics(m)
     if m["fix_aspect"]:
         names = ("fx",) + names
     board = dataclasses.replace(target, model="bilinear")
-    jacs, variances, masks = [], [], []
+    scene = BoardScene(camera, target, lighting, render) if render_error else None
+    if jacobian_spp is None:
+        jacobian_spp = min(int(render.spp), JACOBIAN_SPP)
+        if render.sampler == "stratified":
+            jacobian_spp = math.isqrt(jacobian_spp) ** 2
+    jac_render = dataclasses.replace(render, spp=int(jacobian_spp))
+    jacs, variances, masks, errors = [], [], [], []
     err2 = n_edge = 0.0
     bar = tqdm(list(poses), desc=desc, unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
     for i, (rvec, tvec) in enumerate(bar):
         win = board_window(camera, board, rvec, tvec)
-        vj = render_view_jacobian(camera, board, rvec, tvec, render=render, lighting=lighting,
+        vj = render_view_jacobian(camera, board, rvec, tvec, render=jac_render, lighting=lighting,
                                   params=names + POSE_PARAMS, window=win, seed=seed + 7919 * i)
         var = noise.linear_variance(vj.image, sensor)
         mask = vj.coverage >= 1.0
@@ -109,15 +140,22 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
         variances.append(var)
         masks.append(mask)
         if render_error:
-            again = render_view_linear(camera, board, rvec, tvec, render=render, lighting=lighting, window=win,
-                                       seed=seed + 7919 * i + 1)
+            u0, v0, u1, v1 = win
+            a, b = (noise.to_mono(scene.render_view(rvec, tvec, (seed + 7919 * i + k) & 0x7FFFFFFF))[v0:v1, u0:u1]
+                    for k in (1, 2))
+            e = (a - b) / math.sqrt(2.0)  # the error of one render
+            errors.append(e)
             edge = mask & np.any(vj.jacobian != 0, axis=2)
-            e2 = 0.5 * (again - vj.image) ** 2  # variance of one render's error
-            err2 += float(np.sum(e2[edge] / var[edge]))
+            err2 += float(np.sum(e[edge] ** 2 / var[edge]))
             n_edge += float(np.count_nonzero(edge))
     bar.close()
-    out = crlb(jacs, variances, m, camera=camera, nuisances=nuisances, masks=masks)
+    out = crlb(jacs, variances, m, camera=camera, nuisances=nuisances, masks=masks,
+               residuals=errors if render_error else None)
+    out["jacobian_spp"] = int(jacobian_spp)
     out["render_error_rel_noise"] = math.sqrt(err2 / n_edge) if render_error and n_edge else math.nan
+    shift = out.pop("shift_std", None)
+    out["render_error_shift"] = shift or {}
+    out["render_error_shift_std"] = max(abs(v) for v in shift.values()) if shift else math.nan
     return out
 
 
@@ -150,7 +188,10 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
         "dataset_board_model": spec.target.model,
         "texels_per_square": spec.target.texels_per_square,
         "spp": spec.render.spp,
+        "jacobian_spp": res["jacobian_spp"],
         "render_error_rel_noise": res["render_error_rel_noise"],
+        "render_error_shift_std": res["render_error_shift_std"],
+        "render_error_shift": res["render_error_shift"],
         "nuisances": list(nuisances),
     }
 
@@ -172,6 +213,9 @@ def table(bound: dict, truth_camera=None) -> str:
     r = bound["render_error_rel_noise"]
     flag = "" if not r >= 0.1 else "  (above 0.1: raise render.spp)"
     lines.append(f"  rendering error / sensor noise (edge pixels, RMS): {r:.3g}{flag}")
+    sh = bound.get("render_error_shift_std", math.nan)
+    flag = "" if not sh >= 0.1 else "  (above 0.1: raise render.spp)"
+    lines.append(f"  largest shift of an efficient estimate by the rendering error: {sh:.3g} crlb_std{flag}")
     return "\n".join(lines)
 
 

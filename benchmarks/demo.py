@@ -138,7 +138,8 @@ def run(args) -> int:
     if bound:
         print(f"crlb_std: the bound on each parameter's std from these images' pixels (board model "
               f"{bound['board_model']}, {bound['texels_per_square']} texels per square; the dataset's board: "
-              f"{bound['dataset_board_model']}); rendering error / sensor noise {bound['render_error_rel_noise']:.2g}")
+              f"{bound['dataset_board_model']}); rendering error / sensor noise {bound['render_error_rel_noise']:.2g}, "
+              f"moving an efficient estimate by up to {bound['render_error_shift_std']:.2g} crlb_std")
     print(f"\n(dataset {d['dataset']}, files in {args.out}; {time.perf_counter() - t0:.1f} s)")
     print(f"score again: zhangbench score {d['dataset']} {args.out}/calibration_*.json "
           f"--observations {args.out}/observations.json")

@@ -105,14 +105,24 @@ def run_trial(trial, cache_dir=None) -> dict:
 
 
 def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
-    """The bound of one cell at its true camera and poses: on the photometric fit's pixels, and on all covered pixels."""
-    from benchmarks.bound import board_window, bound_of_views  # noqa: PLC0415
+    """The bound of one cell at its true camera and poses, and what the datasets' render error does to it.
+
+    The bound (Jacobians at ``spp``) on the photometric fit's pixels (its mask at the
+    true poses) and, for reference, on every pixel the board covers; both with the
+    black and white levels as nuisances. The rendering error is that of the cell's
+    own renderer at its own spp (:func:`benchmarks.bound.bound_of_views` explains
+    the two numbers), on the fit's pixels.
+    """
+    import math  # noqa: PLC0415
+
+    from benchmarks.bound import board_window  # noqa: PLC0415
     from calib.bound import POSE_PARAMS, crlb, free_intrinsics  # noqa: PLC0415
     from calib.photometric import region  # noqa: PLC0415
     from calib.photometric.calibrate import PhotometricOptions, _margin_px  # noqa: PLC0415
     from calib.registry import check_model  # noqa: PLC0415
     from renderer import noise  # noqa: PLC0415
     from renderer.jacobian import render_view_jacobian  # noqa: PLC0415
+    from renderer.scene import BoardScene  # noqa: PLC0415
     from scenes.spec import LightingSpec  # noqa: PLC0415
     from scenes.truth import make_ground_truth  # noqa: PLC0415
 
@@ -125,26 +135,38 @@ def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
     lighting = LightingSpec("emissive", 1.0)
     names = free_intrinsics(model)
     opts = PhotometricOptions()
-    jacs, variances, masks = [], [], []
+    scene = BoardScene(spec.camera, spec.target, spec.lighting, spec.render)  # the datasets' own renderer
+    jacs, variances, masks, covered, errors = [], [], [], [], []
+    err2 = n_edge = 0.0
     for i, v in enumerate(truth.views):
         win = board_window(truth.camera, board, v.rvec, v.tvec)
         vj = render_view_jacobian(truth.camera, board, v.rvec, v.tvec, render=render, lighting=lighting,
                                   params=names + POSE_PARAMS, window=win, seed=9173 + i)
         margin = _margin_px(truth.camera, board, v.rvec, v.tvec, opts.slack_px)
-        masks.append(region.board_mask(truth.camera, board, v.rvec, v.tvec, win, margin))
+        mask = region.board_mask(truth.camera, board, v.rvec, v.tvec, win, margin)
+        var = noise.linear_variance(vj.image * spec.lighting.radiance, spec.sensor)
+        u0, v0, u1, v1 = win
+        a, b = (noise.to_mono(scene.render_view(v.rvec, v.tvec, 5501 + 2 * i + k))[v0:v1, u0:u1] for k in (0, 1))
+        e = (a - b) / math.sqrt(2.0)  # one render's Monte-Carlo error, radiance units
+        edge = mask & np.any(vj.jacobian != 0, axis=2)
+        err2 += float(np.sum(e[edge] ** 2 / var[edge]))
+        n_edge += float(np.count_nonzero(edge))
+        # crlb works in the units of the Jacobian's image (unit radiance): scale the error to them
+        errors.append(e / spec.lighting.radiance)
+        masks.append(mask)
+        covered.append(vj.coverage >= 1.0)
         jacs.append(vj)
-        variances.append(noise.linear_variance(vj.image * spec.lighting.radiance, spec.sensor))
+        variances.append(var / spec.lighting.radiance**2)
     used = crlb(jacs, variances, model, camera=truth.camera, nuisances=("black", "white"), masks=masks,
+                field_cols=study.field_cols, residuals=errors)
+    full = crlb(jacs, variances, model, camera=truth.camera, nuisances=("black", "white"), masks=covered,
                 field_cols=study.field_cols)
-    full = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=render,
-                          lighting=lighting, sensor=spec.sensor, model=model, nuisances=("black", "white"),
-                          seed=9173, render_error=True)
-    full_field = full["field_rms_px"]
-    return {"cell": cell_index, "factors": cell, "spp": spp,
+    return {"cell": cell_index, "factors": cell, "spp": spp, "dataset_spp": spec.render.spp,
             "photometric_pixels": {"crlb_std": used["crlb_std"], "field_rms_px": used["field_rms_px"],
                                    "pixels": int(sum(int(m.sum()) for m in masks))},
-            "all_covered_pixels": {"crlb_std": full["crlb_std"], "field_rms_px": full_field,
-                                   "render_error_rel_noise": full.get("render_error_rel_noise")}}
+            "all_covered_pixels": {"crlb_std": full["crlb_std"], "field_rms_px": full["field_rms_px"]},
+            "render_error_rel_noise": math.sqrt(err2 / n_edge) if n_edge else math.nan,
+            "render_error_shift": used["shift_std"]}
 
 
 def _load(path: Path) -> list[dict]:
@@ -159,6 +181,19 @@ def _load(path: Path) -> list[dict]:
             except json.JSONDecodeError:
                 continue  # a line cut by a kill
     return out
+
+
+def _render_error_text(b: dict) -> str:
+    """What the datasets' own render error does, from :func:`cell_bound`'s numbers."""
+    shift = b.get("render_error_shift")
+    if not shift:
+        return "(rendering error not measured)"
+    worst = max(shift, key=lambda k: abs(shift[k]))
+    return (f"Rendering error of the datasets ({b.get('dataset_spp', '?')} spp, two renders with other seeds): "
+            f"{b['render_error_rel_noise']:.3g} of the sensor noise (RMS over the edge pixels); one render's error "
+            f"moves an efficient estimate by up to {abs(shift[worst]):.2g} of the bound's std ({worst}), a shift "
+            f"that changes from trial to trial (each trial renders with its own seed), so it adds about "
+            f"{max(abs(v) for v in shift.values()) ** 2:.2g} to a variance ratio, at most.")
 
 
 def report(study, records: list[dict], bounds: dict) -> str:
@@ -185,8 +220,8 @@ def report(study, records: list[dict], bounds: dict) -> str:
                   f"Bound: {bu['pixels']} pixels inside the squares by the photometric fit's margin, black and white "
                   f"levels per view as nuisances, Jacobians at {b['spp']} spp. For reference, on every pixel the board "
                   f"covers (its outer edge and border too) the field bound is {b['all_covered_pixels']['field_rms_px']:.4g} px "
-                  f"against {bu['field_rms_px']:.4g} px here; the rendering error of those Jacobian renders is "
-                  f"{b['all_covered_pixels'].get('render_error_rel_noise', float('nan')):.3g} of the sensor noise.", ""]
+                  f"against {bu['field_rms_px']:.4g} px here.", "",
+                  _render_error_text(b), ""]
         mc = {m: math.sqrt(2.0 / n[m]) if n[m] else float("nan") for m in METHODS}
         lines += ["Mean squared error over the trials divided by the bound's variance (1 = efficient; "
                   "Monte-Carlo relative error sqrt(2/n): " + ", ".join(f"{m} {mc[m]:.2f}" for m in METHODS) + "); "

@@ -190,20 +190,22 @@ def efficiency_table(summary: list[dict]) -> list[str]:
         crlb = m.get("crlb_fx")
         field = m.get("crlb_field_rms_px")
         rerr = m.get("render_error_rel_noise")
+        rshift = m.get("render_error_shift_std")
         cells += ["–" if not crlb else f"{crlb['median']:.3g}", "–" if not field else f"{field['median']:.3g}",
-                  "–" if not rerr else f"{rerr['median']:.2g}"]
+                  "–" if not rerr else f"{rerr['median']:.2g}", "–" if not rshift else f"{rshift['median']:.2g}"]
         rows.append("| " + " | ".join([_factor_text(s["factors"]), s["detector"], s["calibrator"]] + cells) + " |")
     if not rows:
         return []
     head = (["cell", "detector", "calibrator"] + [f"eff `{p}`" for p in EFFICIENCY_PARAMS]
-            + ["CRLB std `fx` [px]", "CRLB field RMS [px]", "render error / noise"])
+            + ["CRLB std `fx` [px]", "CRLB field RMS [px]", "render error / noise", "render shift / CRLB std"])
     return ["", "## Efficiency against the Cramér–Rao bound", "",
             "`efficiency_<p>` = mean over the trials of the bound's variance (each trial's own views) divided by "
             "the mean squared error: 1 is as good as any unbiased estimator can be from these pixels, 0.01 means "
             "the error's RMS is 10 x the bound's std. `field` compares the projection-field bound with "
             "`proj_rms_px`. The bound is for the bilinear board model (`benchmarks/bound.py`) and assumes a "
-            "render without Monte-Carlo error; the last column is that error relative to the sensor noise "
-            "(median over trials; it should be below 0.1).", "",
+            "render without Monte-Carlo error; the last two columns are that error relative to the sensor noise "
+            "on the edge pixels, and the largest shift over the parameters it causes in an efficient estimate, in "
+            "units of the bound's std (medians over trials; both should be below 0.1).", "",
             "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)] + rows
 
 

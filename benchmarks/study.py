@@ -55,7 +55,7 @@ Factors (each value is checked by building the cell's dataset spec):
     The same lens on a sensor of this width, pixels (aspect kept; :meth:`scenes.camera.Camera.scaled_to`).
 
 ``bound = true`` (top level) adds each trial's Cramér–Rao bound (``crlb_<param>``,
-``crlb_field_rms_px``, ``render_error_rel_noise``; :mod:`benchmarks.bound`), and the
+``crlb_field_rms_px``, ``render_error_rel_noise``, ``render_error_shift_std``; :mod:`benchmarks.bound`), and the
 summary an ``efficiency_<param>`` = CRLB variance / mean squared error per cell.
 ``read_noise_e``, ``exposure``, ``full_well_e``, ``spp``
     Shorthands for ``sensor.*`` and ``render.spp``.
@@ -556,7 +556,7 @@ def known_metrics(calibrators=KNOWN_CALIBRATORS) -> set[str]:
     names |= {"proj_std_px", "proj_meanpcam_rms_px", "proj_z2"}  # predicted projection uncertainty, its honesty
     # the Cramer-Rao bound of studies with bound = true (benchmarks.bound), and the summary's efficiencies
     bounded = list(PARAM_NAMES) + ["field_rms_px"]
-    names |= {f"crlb_{p}" for p in bounded} | {"render_error_rel_noise"}
+    names |= {f"crlb_{p}" for p in bounded} | {"render_error_rel_noise", "render_error_shift_std"}
     names |= {f"efficiency_{p}" for p in PARAM_NAMES} | {"efficiency_field"}
     from benchmarks.circle_bias import METRICS as CIRCLE_METRICS  # noqa: PLC0415
 

@@ -216,7 +216,7 @@ def run_trial(trial: Trial, cache_dir: str | None = None) -> dict:
 
 
 def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
-    """``crlb_<param>``, ``crlb_field_rms_px``, ``render_error_rel_noise`` of the trial's dataset.
+    """``crlb_<param>``, ``crlb_field_rms_px``, ``render_error_rel_noise``, ``render_error_shift_std`` of the trial's dataset.
 
     Cached (JSON in ``<cache_dir>/bounds``, keyed by the dataset spec and the
     model), so the detectors of a cell, which share the trial's dataset, compute it once.
@@ -241,6 +241,7 @@ def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
     out = {f"crlb_{k}": float(v) for k, v in res["crlb_std"].items()}
     out["crlb_field_rms_px"] = float(res["field_rms_px"])
     out["render_error_rel_noise"] = float(res["render_error_rel_noise"])
+    out["render_error_shift_std"] = float(res["render_error_shift_std"])
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_json(path, out)

@@ -103,7 +103,8 @@ def _columns(jac, names: Sequence[str], free: Sequence[str], aspect: float | Non
 
 
 def fisher_information(jacobians: Sequence, variance_images: Sequence[np.ndarray], model: Mapping | None = None, *,
-                       nuisances: Sequence[str] = (), aspect: float | None = None, masks: Sequence | None = None):
+                       nuisances: Sequence[str] = (), aspect: float | None = None, masks: Sequence | None = None,
+                       residuals: Sequence | None = None):
     """The Fisher information of a dataset, reduced to the free intrinsics.
 
     Parameters
@@ -122,12 +123,18 @@ def fisher_information(jacobians: Sequence, variance_images: Sequence[np.ndarray
         The true ``fx / fy``; needed with ``fix_aspect``.
     masks : sequence of (H_w, W_w) bool ndarray, optional
         Pixels to use (e.g. ``coverage == 1``); default all.
+    residuals : sequence of (H_w, W_w) ndarray, optional
+        A misfit of the pixel values per view (units of ``image``), e.g. a
+        render's Monte-Carlo error: its reduced gradient is returned too.
 
     Returns
     -------
     info : dict
         ``"names"`` (free intrinsics), ``"information"`` (P, P) Schur complement
-        ``S``, ``"per_view"`` list of each view's (P, P) contribution.
+        ``S``, ``"per_view"`` list of each view's (P, P) contribution, and with
+        ``residuals`` ``"gradient"`` (P,): ``sum_v (X_g^T W e - B C^-1 X_p^T W e)``,
+        so that ``S^-1 gradient`` is the first-order shift of a maximum-likelihood
+        estimate of the intrinsics that the misfit ``e`` causes (poses and nuisances refitted).
     """
     from calib.result import DEFAULT_MODEL
 
@@ -140,8 +147,11 @@ def fisher_information(jacobians: Sequence, variance_images: Sequence[np.ndarray
         raise BoundError("fix_aspect needs the true aspect fx / fy")
     if len(jacobians) != len(variance_images) or not jacobians:
         raise BoundError(f"need one variance image per Jacobian, got {len(jacobians)} and {len(variance_images)}")
+    if residuals is not None and len(residuals) != len(jacobians):
+        raise BoundError(f"need one residual image per Jacobian, got {len(jacobians)} and {len(residuals)}")
     P = len(free)
     S = np.zeros((P, P))
+    grad = np.zeros(P)
     per_view = []
     for k, (vj, var) in enumerate(zip(jacobians, variance_images)):
         var = np.asarray(var, dtype=np.float64)
@@ -161,11 +171,20 @@ def fisher_information(jacobians: Sequence, variance_images: Sequence[np.ndarray
         A, B, C = F[:P, :P], F[:P, P:], F[P:, P:]
         try:
             contrib = A - B @ np.linalg.solve(C, B.T)
+            if residuals is not None:
+                e = np.asarray(residuals[k], np.float64)
+                if e.shape != vj.image.shape:
+                    raise BoundError(f"view {k}: residual image {e.shape} does not match the Jacobian's {vj.image.shape}")
+                b = X.T @ (w[keep] * e.reshape(-1)[keep])
+                grad += b[:P] - B @ np.linalg.solve(C, b[P:])
         except np.linalg.LinAlgError:
             raise BoundError(f"view {k}: the pose (and nuisances) are not determined by its pixels") from None
         per_view.append(contrib)
         S += contrib
-    return {"names": free, "information": S, "per_view": per_view}
+    out = {"names": free, "information": S, "per_view": per_view}
+    if residuals is not None:
+        out["gradient"] = grad
+    return out
 
 
 def projection_gradients(camera: Camera, names: Sequence[str], cols: int = 64, aspect_tied: bool = False):
@@ -205,12 +224,13 @@ def projection_gradients(camera: Camera, names: Sequence[str], cols: int = 64, a
 
 
 def crlb(jacobians: Sequence, variance_images: Sequence[np.ndarray], model: Mapping | None = None, *,
-         camera: Camera, nuisances: Sequence[str] = (), masks: Sequence | None = None, field_cols: int = 64) -> dict:
+         camera: Camera, nuisances: Sequence[str] = (), masks: Sequence | None = None, field_cols: int = 64,
+         residuals: Sequence | None = None) -> dict:
     """The bound on each free intrinsic's standard deviation and on the projection field.
 
     Parameters
     ----------
-    jacobians, variance_images, model, nuisances, masks
+    jacobians, variance_images, model, nuisances, masks, residuals
         As for :func:`fisher_information`.
     camera : scenes.camera.Camera
         The true camera (the field's rays; the aspect with ``fix_aspect``).
@@ -221,13 +241,16 @@ def crlb(jacobians: Sequence, variance_images: Sequence[np.ndarray], model: Mapp
     -------
     dict
         ``"crlb_std"`` {name: std} (free intrinsics only; pixels or dimensionless),
-        ``"field_rms_px"``, ``"covariance"`` (P, P), ``"names"``, ``"information"``.
+        ``"field_rms_px"``, ``"covariance"`` (P, P), ``"names"``, ``"information"``;
+        with ``residuals`` also ``"shift_std"`` {name: shift / std}, the shift of
+        an efficient estimate that the misfit causes, in units of the bound's
+        standard deviation (:func:`fisher_information`).
     """
     from calib.result import DEFAULT_MODEL
 
     m = {**DEFAULT_MODEL, **(model or {})}
     info = fisher_information(jacobians, variance_images, m, nuisances=nuisances,
-                              aspect=camera.fx / camera.fy, masks=masks)
+                              aspect=camera.fx / camera.fy, masks=masks, residuals=residuals)
     S, names = info["information"], info["names"]
     # Scale to unit diagonal before inverting: the columns' units differ by ~1e6.
     d = np.sqrt(np.diag(S))
@@ -245,4 +268,8 @@ def crlb(jacobians: Sequence, variance_images: Sequence[np.ndarray], model: Mapp
     G = projection_gradients(camera, names, field_cols, aspect_tied=bool(m["fix_aspect"]))
     per_point = np.einsum("mij,jk,mik->m", G, cov, G)
     field = float(np.sqrt(np.mean(per_point))) if per_point.size else math.nan
-    return {"crlb_std": std, "field_rms_px": field, "covariance": cov, "names": names, "information": S}
+    out = {"crlb_std": std, "field_rms_px": field, "covariance": cov, "names": names, "information": S}
+    if residuals is not None:
+        shift = cov @ info["gradient"]
+        out["shift_std"] = {n: float(shift[i] / math.sqrt(cov[i, i])) for i, n in enumerate(names)}
+    return out

@@ -180,6 +180,43 @@ def test_nuisances_only_loosen_the_bound(views, base):
         assert b["crlb_std"][name] >= std * (1 - 1e-9), name
 
 
+def test_misfit_shift_is_the_estimate_that_misfit_moves_to(views):
+    """``shift_std`` of a misfit ``e = J_p delta`` (the pixels of a camera moved by ``delta`` in one
+    parameter) is ``delta / std`` in that parameter and 0 in the others: the linearised estimate
+    moves exactly there. A misfit that a pose change explains moves no intrinsic."""
+    from calib.bound import POSE_PARAMS, crlb
+
+    sensor = SensorSpec()
+    var = [noise.linear_variance(v.image, sensor) for v in views]
+    masks = [v.coverage >= 1 for v in views]
+
+    def run(residuals):
+        return crlb(views, var, MODEL, camera=CAMERA, masks=masks, residuals=residuals)
+
+    for name, delta in (("fx", 0.02), ("k1", 3e-5), ("p2", -4e-6)):
+        out = run([delta * v.jacobian[..., list(v.names).index(name)] for v in views])
+        for p, s in out["shift_std"].items():
+            expect = delta / out["crlb_std"][name] if p == name else 0.0
+            assert s == pytest.approx(expect, abs=1e-6 * max(1.0, abs(expect))), (name, p)
+    k = list(views[0].names).index(POSE_PARAMS[2])
+    out = run([(0.01 if i == 1 else 0.0) * v.jacobian[..., k] for i, v in enumerate(views)])
+    assert max(abs(s) for s in out["shift_std"].values()) < 1e-6
+
+
+def test_render_error_is_measured_with_the_datasets_renderer():
+    # two renders of the dataset's own renderer (its exact board here, not the bilinear one the
+    # Jacobians use): an exact board's edges are discontinuous, so its render error is larger
+    exact = dataclasses.replace(TARGET, model="exact")
+    rb = bound_mod.bound_of_views(CAMERA, TARGET, POSES_A[:2], render=RENDER, lighting=LIGHT, sensor=SensorSpec(),
+                                  model=MODEL)
+    re = bound_mod.bound_of_views(CAMERA, exact, POSES_A[:2], render=RENDER, lighting=LIGHT, sensor=SensorSpec(),
+                                  model=MODEL)
+    assert rb["crlb_std"] == re["crlb_std"]  # the bound itself is the bilinear board's
+    assert 0 < rb["render_error_rel_noise"] < re["render_error_rel_noise"]
+    assert set(rb["render_error_shift"]) == set(rb["crlb_std"])
+    assert rb["render_error_shift_std"] == max(abs(v) for v in rb["render_error_shift"].values()) > 0
+
+
 def test_bound_file_and_cli(tmp_path, capsys):
     import json
 
@@ -196,7 +233,7 @@ def test_bound_file_and_cli(tmp_path, capsys):
     out = json.loads((tmp_path / "b.json").read_text())
     assert out["format"] == "zhangbench.bound/1" and out["views"] == 4
     assert set(out["crlb_std"]) == {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"}
-    assert out["field_rms_px"] > 0 and out["render_error_rel_noise"] > 0
+    assert out["field_rms_px"] > 0 and out["render_error_rel_noise"] > 0 and out["render_error_shift_std"] > 0
     assert "crlb_std" in capsys.readouterr().out
     assert main(["bound", str(tmp_path / "nope")]) == 2
 
