@@ -1,0 +1,102 @@
+"""benchmarks.photometric_study: the bound of a cell and the report's arithmetic (the study itself is long)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from benchmarks import photometric_study as ps
+from benchmarks.study import load_study
+
+TINY = """
+name = "tiny_photometric"
+description = "two fixed views of a 4 x 3 board, for the tests"
+base = "default"
+seed = 5
+trials = 2
+calibrators = ["zhang", "opencv", "photometric"]
+detectors = ["sb"]
+
+[model]
+radial = 2
+
+[overrides.camera]
+image_size = [200, 150]
+fx = 160.0
+fy = 161.0
+cx = 101.3
+cy = 74.2
+dist = [-0.2, 0.05, 0.001, -0.0008, 0.0]
+
+[overrides.target]
+cols = 5
+rows = 4
+square = 0.02
+border = 0.01
+model = "bilinear"
+texels_per_square = 6
+
+[overrides.poses]
+views = 3
+list = [
+  { rvec = [0.25, -0.2, 0.05], tvec = [-0.045, -0.03, 0.24] },
+  { rvec = [-0.2, 0.3, -0.1], tvec = [-0.04, -0.035, 0.26] },
+  { rvec = [0.1, 0.35, 0.2], tvec = [-0.05, -0.02, 0.25] },
+]
+
+[overrides.render]
+spp = 16
+
+[factors]
+"target.model" = ["bilinear", "exact"]
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    path = tmp_path_factory.mktemp("study") / "tiny_photometric.toml"
+    path.write_text(TINY)
+    return load_study(path)
+
+
+def test_cell_bound_on_the_fits_pixels_and_the_render_error(tiny, variant_llvm):
+    b0, b1 = ps.cell_bound(tiny, 0, spp=16), ps.cell_bound(tiny, 1, spp=16)
+    names = {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"}
+    for b in (b0, b1):
+        used, full = b["photometric_pixels"], b["all_covered_pixels"]
+        assert set(used["crlb_std"]) == names == set(b["render_error_shift"])
+        # the fit's pixels are a subset of the covered ones: less information, a larger bound
+        for n in names:
+            assert used["crlb_std"][n] >= full["crlb_std"][n] * (1 - 1e-9), n
+        assert used["field_rms_px"] >= full["field_rms_px"] and used["pixels"] > 500
+        assert b["dataset_spp"] == 16 and b["render_error_rel_noise"] > 0
+    # the bound is the bilinear board's in both cells; the exact board's render error (discontinuous
+    # edges, 16 spp) is larger than the bilinear one's
+    assert b0["photometric_pixels"]["crlb_std"] == b1["photometric_pixels"]["crlb_std"]
+    assert b1["render_error_rel_noise"] > b0["render_error_rel_noise"]
+    assert "moves an efficient estimate by up to" in ps._render_error_text(b1)
+
+
+def _record(cell, i, errs, proj):
+    out = {"errors": errs, "proj_rms_px": proj, "proj_aligned_rms_px": proj, "stddev": {k: 2.0 for k in errs},
+           "status": "ok", "time_s": 1.0, "iterations": 3, "converged": True, "chi2_dof": 1.0}
+    return {"trial_id": f"{cell:04d}/sb/{i:05d}", "cell": cell, "methods": {m: dict(out) for m in ps.METHODS}}
+
+
+def test_report_divides_mean_squared_error_by_the_bounds_variance(tiny):
+    names = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]
+    # errors of fx: +1, -1, +3, -3 with a bound std of 2: MSE 5, / 4 = 1.25; bias 0; var (ddof 1) 20/3 / 4
+    recs = [_record(0, i, {n: (e if n == "fx" else 0.5) for n in names}, 0.3) for i, e in enumerate([1, -1, 3, -3])]
+    std = {n: 2.0 if n == "fx" else 1.0 for n in names}
+    bounds = {"0": {"spp": 16, "dataset_spp": 16, "photometric_pixels": {"crlb_std": std, "field_rms_px": 0.1, "pixels": 1000},
+                    "all_covered_pixels": {"crlb_std": std, "field_rms_px": 0.08},
+                    "render_error_rel_noise": 0.05, "render_error_shift": {n: 0.01 for n in names}}}
+    text = ps.report(tiny, recs, bounds)
+    assert "| fx | 2 | 1.25 | 1.25 | 1.25 | +0.00 | 1.67 | 1.00 |" in text
+    # a constant error of 0.5 with std 1: MSE / var = 0.25, bias +0.50, zero variance
+    assert "| k1 | 1 | 0.25 | 0.25 | 0.25 | +0.50 | 0.00 | 2.00 |" in text
+    # the field: mean of 0.3^2 over 0.1^2
+    assert f"| projection field (px) | 0.1 | {0.09 / 0.01:.3g} |" in text
+    assert "Monte-Carlo relative error sqrt(2/n): zhang " + f"{math.sqrt(2 / 4):.2f}" in text
+    assert "## Cell 1" in text and "(no trials yet)" in text
