@@ -131,6 +131,7 @@ def run(args) -> int:
     bound = None
     if args.bound:
         from benchmarks.bound import dataset_bound  # noqa: PLC0415
+        from calib.result import DEFAULT_MODEL  # noqa: PLC0415
 
         _log("demo: Cramér–Rao bound (image Jacobians of every view) ...")
         bound = dataset_bound(d["dataset"], dict(DEFAULT_MODEL))

@@ -44,6 +44,17 @@ def test_demo_reports_an_unavailable_calibrator(demo_out, capsys, monkeypatch):
     assert "unavailable" in next(line for line in text.splitlines() if line.startswith("fx [px]"))
 
 
+def test_demo_bound_prints_the_bound_as_a_column(demo_out, capsys):
+    assert main(["demo", "--out", str(demo_out), "--bound"] + TINY) == 0  # the render is cached by now
+    text = capsys.readouterr().out
+    header = next(line for line in text.splitlines() if "truth" in line)
+    assert header.split()[:2] == ["truth", "crlb_std"]
+    crlb_fx = float(next(line for line in text.splitlines() if line.startswith("fx [px]")).split()[3])
+    assert 0 < crlb_fx < 1.0  # a bound on fx of 5 views at 250 px: hundredths of a pixel
+    assert re.search(r"rendering error / sensor noise [0-9.e+-]+, moving an efficient estimate by up to "
+                     r"[0-9.e+-]+ crlb_std", text)
+
+
 def test_demo_bad_size(capsys):
     assert main(["demo", "--size", "big"]) == 2
     assert "--size must be WxH" in capsys.readouterr().err
