@@ -225,11 +225,13 @@ def report(study, records: list[dict], bounds: dict) -> str:
         mc = {m: math.sqrt(2.0 / n[m]) if n[m] else float("nan") for m in METHODS}
         lines += ["Mean squared error over the trials divided by the bound's variance (1 = efficient; "
                   "Monte-Carlo relative error sqrt(2/n): " + ", ".join(f"{m} {mc[m]:.2f}" for m in METHODS) + "); "
-                  "bias in units of the bound's standard deviation; last column: the photometric fit's reported standard "
-                  "deviation over the bound's.", ""]
+                  "bias in units of the bound's standard deviation; then the photometric fit's reported standard "
+                  "deviation over the bound's, and how many times smaller its mean squared error is than Zhang's and "
+                  "OpenCV's on SB corners.", ""]
         lines += ["| parameter | CRLB std | " + " | ".join(f"{m} MSE/CRLB" for m in METHODS)
-                  + " | photometric bias / CRLB std | photometric var/CRLB | reported/CRLB |",
-                  "| --- | --- | " + " | ".join("---" for _ in METHODS) + " | --- | --- | --- |"]
+                  + " | photometric bias / CRLB std | photometric var/CRLB | reported/CRLB | zhang MSE / photometric MSE"
+                  " | opencv MSE / photometric MSE |",
+                  "| --- | --- | " + " | ".join("---" for _ in METHODS) + " | --- | --- | --- | --- | --- |"]
         for p in names + ["field"]:
             if p == "field":
                 crlb_var = bu["field_rms_px"] ** 2
@@ -249,7 +251,9 @@ def report(study, records: list[dict], bounds: dict) -> str:
                 rep = [o["stddev"].get(p, np.nan) for o in ok["photometric"]]
                 rep_txt = f"{np.nanmean(rep) / crlb_std:.2f}" if rep else ""
             cells = " | ".join(f"{mse[m] / crlb_var:.3g}" for m in METHODS)
-            lines.append(f"| {label} | {std_txt} | {cells} | {bias_txt} | {var_txt} | {rep_txt} |")
+            gain = " | ".join(f"{mse[m] / mse['photometric']:.3g}" if mse["photometric"] > 0 else "–"
+                              for m in ("zhang", "opencv"))
+            lines.append(f"| {label} | {std_txt} | {cells} | {bias_txt} | {var_txt} | {rep_txt} | {gain} |")
         lines.append("")
         ph = ok["photometric"]
         if ph:

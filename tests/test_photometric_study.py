@@ -88,15 +88,17 @@ def test_report_divides_mean_squared_error_by_the_bounds_variance(tiny):
     names = ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]
     # errors of fx: +1, -1, +3, -3 with a bound std of 2: MSE 5, / 4 = 1.25; bias 0; var (ddof 1) 20/3 / 4
     recs = [_record(0, i, {n: (e if n == "fx" else 0.5) for n in names}, 0.3) for i, e in enumerate([1, -1, 3, -3])]
+    for r in recs:  # zhang's errors 10 times the photometric fit's: 100 times its MSE
+        r["methods"]["zhang"] = {**r["methods"]["zhang"], "errors": {k: 10 * v for k, v in r["methods"]["zhang"]["errors"].items()}}
     std = {n: 2.0 if n == "fx" else 1.0 for n in names}
     bounds = {"0": {"spp": 16, "dataset_spp": 16, "photometric_pixels": {"crlb_std": std, "field_rms_px": 0.1, "pixels": 1000},
                     "all_covered_pixels": {"crlb_std": std, "field_rms_px": 0.08},
                     "render_error_rel_noise": 0.05, "render_error_shift": {n: 0.01 for n in names}}}
     text = ps.report(tiny, recs, bounds)
-    assert "| fx | 2 | 1.25 | 1.25 | 1.25 | +0.00 | 1.67 | 1.00 |" in text
+    assert "| fx | 2 | 125 | 1.25 | 1.25 | +0.00 | 1.67 | 1.00 | 100 | 1 |" in text
     # a constant error of 0.5 with std 1: MSE / var = 0.25, bias +0.50, zero variance
-    assert "| k1 | 1 | 0.25 | 0.25 | 0.25 | +0.50 | 0.00 | 2.00 |" in text
+    assert "| k1 | 1 | 25 | 0.25 | 0.25 | +0.50 | 0.00 | 2.00 | 100 | 1 |" in text
     # the field: mean of 0.3^2 over 0.1^2
-    assert f"| projection field (px) | 0.1 | {0.09 / 0.01:.3g} |" in text
+    assert f"| projection field (px) | 0.1 | {0.09 / 0.01:.3g} | {0.09 / 0.01:.3g} |" in text
     assert "Monte-Carlo relative error sqrt(2/n): zhang " + f"{math.sqrt(2 / 4):.2f}" in text
     assert "## Cell 1" in text and "(no trials yet)" in text
