@@ -103,8 +103,11 @@ def plot_metric(summary: list[dict], x: str | None, metric: str, path: str | Pat
                 label="Cramér–Rao bound (std)" + (f" [{others}]" if others else ""))
     if not numeric:
         ax.set_xticks(range(len(xs_all)), [str(v) for v in xs_all], rotation=30)
-    lows = [p[1]["p16"] for pts in series.values() for p in pts]
-    highs = [p[1]["p84"] for pts in series.values() for p in pts]
+    # per-cell statistics (efficiency_*) have no percentiles: their median is the value
+    lows = [p[1]["p16"] if finite(p[1]["p16"]) else p[1]["median"] for pts in series.values() for p in pts]
+    highs = [p[1]["p84"] if finite(p[1]["p84"]) else p[1]["median"] for pts in series.values() for p in pts]
+    lows = [v for v in lows if finite(v)] or [math.nan]
+    highs = [v for v in highs if finite(v)] or [math.nan]
     xs = [pos[json_key(v)] for v in xs_all]
     x_log_ok = numeric and min(xs) > 0 and max(xs) > 10 * min(xs)
     if log is None:
