@@ -73,6 +73,40 @@ def board_window(camera, target, rvec, tvec_m, pad_px: int = 2):
     return (u0, v0, u1, v1)
 
 
+def render_error_image(scene, rvec, tvec_m, window, seed: int) -> np.ndarray:
+    """One render's Monte-Carlo error over ``window``: ``(A - B) / sqrt(2)`` of two renders by ``scene``.
+
+    Parameters
+    ----------
+    scene : renderer.scene.BoardScene
+        The dataset's own renderer (its board model, sampler and spp).
+    rvec, tvec_m : (3,) array-like
+    window : (u0, v0, u1, v1)
+    seed : int
+        The two renders use ``seed`` and ``seed + 1``.
+
+    Returns
+    -------
+    (H_w, W_w) float64 ndarray
+        Radiance units; its variance is that of one render's error.
+    """
+    from renderer.noise import to_mono  # noqa: PLC0415
+
+    u0, v0, u1, v1 = window
+    a, b = (to_mono(scene.render_view(rvec, tvec_m, (int(seed) + k) & 0x7FFFFFFF))[v0:v1, u0:u1] for k in (0, 1))
+    return (a - b) / math.sqrt(2.0)
+
+
+def error_rel_noise(errors, jacobians, variances, masks) -> float:
+    """RMS of ``error / noise std`` over the pixels of ``masks`` that an edge crosses (a non-zero Jacobian)."""
+    err2 = n_edge = 0.0
+    for e, vj, var, mask in zip(errors, jacobians, variances, masks):
+        edge = mask & np.any(vj.jacobian != 0, axis=2)
+        err2 += float(np.sum(e[edge] ** 2 / var[edge]))
+        n_edge += float(np.count_nonzero(edge))
+    return math.sqrt(err2 / n_edge) if n_edge else math.nan
+
+
 #: The Jacobians' samples per pixel, at most: their Monte-Carlo error barely matters (on the photometric
 #: study's views the bound from 16-spp Jacobians is within 0.5 % of that from 1024, from 64 within 0.1 %),
 #: while the rendering error is measured at the dataset's own spp.
@@ -128,7 +162,6 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
             jacobian_spp = math.isqrt(jacobian_spp) ** 2
     jac_render = dataclasses.replace(render, spp=int(jacobian_spp))
     jacs, variances, masks, errors = [], [], [], []
-    err2 = n_edge = 0.0
     bar = tqdm(list(poses), desc=desc, unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
     for i, (rvec, tvec) in enumerate(bar):
         win = board_window(camera, board, rvec, tvec)
@@ -140,19 +173,12 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
         variances.append(var)
         masks.append(mask)
         if render_error:
-            u0, v0, u1, v1 = win
-            a, b = (noise.to_mono(scene.render_view(rvec, tvec, (seed + 7919 * i + k) & 0x7FFFFFFF))[v0:v1, u0:u1]
-                    for k in (1, 2))
-            e = (a - b) / math.sqrt(2.0)  # the error of one render
-            errors.append(e)
-            edge = mask & np.any(vj.jacobian != 0, axis=2)
-            err2 += float(np.sum(e[edge] ** 2 / var[edge]))
-            n_edge += float(np.count_nonzero(edge))
+            errors.append(render_error_image(scene, rvec, tvec, win, seed + 7919 * i + 1))
     bar.close()
     out = crlb(jacs, variances, m, camera=camera, nuisances=nuisances, masks=masks,
                residuals=errors if render_error else None)
     out["jacobian_spp"] = int(jacobian_spp)
-    out["render_error_rel_noise"] = math.sqrt(err2 / n_edge) if render_error and n_edge else math.nan
+    out["render_error_rel_noise"] = error_rel_noise(errors, jacs, variances, masks) if render_error else math.nan
     shift = out.pop("shift_std", None)
     out["render_error_shift"] = shift or {}
     out["render_error_shift_std"] = max(abs(v) for v in shift.values()) if shift else math.nan

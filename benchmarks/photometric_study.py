@@ -113,9 +113,7 @@ def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
     own renderer at its own spp (:func:`benchmarks.bound.bound_of_views` explains
     the two numbers), on the fit's pixels.
     """
-    import math  # noqa: PLC0415
-
-    from benchmarks.bound import board_window  # noqa: PLC0415
+    from benchmarks.bound import board_window, error_rel_noise, render_error_image  # noqa: PLC0415
     from calib.bound import POSE_PARAMS, crlb, free_intrinsics  # noqa: PLC0415
     from calib.photometric import region  # noqa: PLC0415
     from calib.photometric.calibrate import PhotometricOptions, _margin_px  # noqa: PLC0415
@@ -137,26 +135,18 @@ def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
     opts = PhotometricOptions()
     scene = BoardScene(spec.camera, spec.target, spec.lighting, spec.render)  # the datasets' own renderer
     jacs, variances, masks, covered, errors = [], [], [], [], []
-    err2 = n_edge = 0.0
     for i, v in enumerate(truth.views):
         win = board_window(truth.camera, board, v.rvec, v.tvec)
         vj = render_view_jacobian(truth.camera, board, v.rvec, v.tvec, render=render, lighting=lighting,
                                   params=names + POSE_PARAMS, window=win, seed=9173 + i)
         margin = _margin_px(truth.camera, board, v.rvec, v.tvec, opts.slack_px)
         mask = region.board_mask(truth.camera, board, v.rvec, v.tvec, win, margin)
-        var = noise.linear_variance(vj.image * spec.lighting.radiance, spec.sensor)
-        u0, v0, u1, v1 = win
-        a, b = (noise.to_mono(scene.render_view(v.rvec, v.tvec, 5501 + 2 * i + k))[v0:v1, u0:u1] for k in (0, 1))
-        e = (a - b) / math.sqrt(2.0)  # one render's Monte-Carlo error, radiance units
-        edge = mask & np.any(vj.jacobian != 0, axis=2)
-        err2 += float(np.sum(e[edge] ** 2 / var[edge]))
-        n_edge += float(np.count_nonzero(edge))
-        # crlb works in the units of the Jacobian's image (unit radiance): scale the error to them
-        errors.append(e / spec.lighting.radiance)
+        # in the units of the Jacobian's image (unit radiance), as crlb wants them
+        variances.append(noise.linear_variance(vj.image * spec.lighting.radiance, spec.sensor) / spec.lighting.radiance**2)
+        errors.append(render_error_image(scene, v.rvec, v.tvec, win, 5501 + 2 * i) / spec.lighting.radiance)
         masks.append(mask)
         covered.append(vj.coverage >= 1.0)
         jacs.append(vj)
-        variances.append(var / spec.lighting.radiance**2)
     used = crlb(jacs, variances, model, camera=truth.camera, nuisances=("black", "white"), masks=masks,
                 field_cols=study.field_cols, residuals=errors)
     full = crlb(jacs, variances, model, camera=truth.camera, nuisances=("black", "white"), masks=covered,
@@ -165,7 +155,7 @@ def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
             "photometric_pixels": {"crlb_std": used["crlb_std"], "field_rms_px": used["field_rms_px"],
                                    "pixels": int(sum(int(m.sum()) for m in masks))},
             "all_covered_pixels": {"crlb_std": full["crlb_std"], "field_rms_px": full["field_rms_px"]},
-            "render_error_rel_noise": math.sqrt(err2 / n_edge) if n_edge else math.nan,
+            "render_error_rel_noise": error_rel_noise(errors, jacs, variances, masks),
             "render_error_shift": used["shift_std"]}
 
 
