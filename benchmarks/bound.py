@@ -188,6 +188,7 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
 def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool = True) -> dict:
     """The ``zhangbench.bound/1`` object of a dataset folder."""
     from calib.registry import check_model
+    from renderer.dataset import check_render_budget  # no Mitsuba import
     from scenes.spec import load_spec
     from scenes.truth import read_ground_truth
 
@@ -198,6 +199,7 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
         if not (ds / f).is_file():
             raise InputError(f"{ds} is not a dataset folder: it has no {f}")
     spec = load_spec(ds / "spec.toml")
+    check_render_budget(spec, bilinear=True)  # the Jacobians are rendered with the bitmap board: memory first
     truth = read_ground_truth(ds / "ground_truth.json")
     m = check_model(model)
     res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,
@@ -258,9 +260,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from calib.cli import model_from_args
     from scenes.io import check_output_file, write_json
-    from scenes.truth import read_ground_truth
+    from scenes.truth import dataset_inputs, read_ground_truth
 
-    check_output_file(args.output, "-o")  # before rendering the Jacobians, not after
+    check_output_file(args.output, "-o", inputs=dataset_inputs(args.dataset))  # before rendering the Jacobians
     bound = dataset_bound(args.dataset, model_from_args(args), ("black", "white") if args.nuisances else (),
                           progress=True)
     truth = read_ground_truth(Path(args.dataset) / "ground_truth.json")

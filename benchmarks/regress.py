@@ -43,7 +43,7 @@ import tempfile
 from pathlib import Path
 
 from scenes.errors import InputError
-from scenes.io import check_output_file, make_dir, read_json, write_json
+from scenes.io import check_output_file, make_dir, number, read_json, write_json
 
 from benchmarks.study import load_study
 from benchmarks.summary import summarize
@@ -213,7 +213,12 @@ class BaselineError(InputError):
 
 
 def _is_number(v) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    """A finite JSON number (:func:`scenes.io.number`: a 400-digit integer is not one)."""
+    try:
+        number(v, "")
+    except InputError:
+        return False
+    return True
 
 
 def read_baseline(path: str | Path) -> dict:

@@ -107,6 +107,12 @@ class ProjectionField:
         return float(np.max(n)) if n.size else math.nan
 
 
+#: The densest projection-error grid a study may ask for (``field_cols``), as ``uncertainty --cols``: 1024
+#: columns sample a 640-px image every 0.6 px, finer than any lens varies; the field's arrays then take
+#: ~0.2 GB (about 200 B per grid point at 1024 x 768). 100000 asked for 56 GiB and failed every trial.
+MAX_FIELD_COLS = 1024
+
+
 def pixel_grid(image_size: tuple[int, int], cols: int = 64) -> tuple[tuple[int, int], np.ndarray]:
     """A regular grid of pixel centres covering the whole image, corners included.
 

@@ -24,7 +24,7 @@ from calib.formats import read_calibration_any
 from scenes.errors import InputError
 from scenes.io import STDOUT, check_output_file, write_json
 from scenes.spec import dataset_record
-from scenes.truth import read_ground_truth
+from scenes.truth import dataset_inputs, read_ground_truth
 
 from benchmarks import score
 from benchmarks.table import comparison_table
@@ -99,7 +99,8 @@ def score_files(dataset: str | Path, results: list, observations: str | Path | N
 
 
 def run(args) -> int:
-    check_output_file(args.json, "--json")  # before the work, not after it
+    inputs = [*dataset_inputs(args.dataset), *args.results, args.observations]
+    check_output_file(args.json, "--json", inputs=inputs)  # before the work, not after it
     s = score_files(args.dataset, args.results, args.observations, force=args.force)
     print(comparison_table(s["truth"].camera, s["columns"], s["detection"], s["agreement"]),
           file=sys.stderr if args.json == STDOUT else sys.stdout)

@@ -84,8 +84,10 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.score import MAX_FIELD_COLS
 from calib.model import Model, ModelError
 from scenes.errors import InputError
+from scenes.io import load_toml
 from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
 
 STUDIES = Path(__file__).resolve().parent / "studies"
@@ -309,7 +311,9 @@ def load_study(name_or_path: str | os.PathLike) -> Study:
     """Read and validate a study spec (a path or a name in ``benchmarks/studies``)."""
     path = resolve_study_path(name_or_path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = load_toml(path.read_text(encoding="utf-8"), str(path))
+    except InputError as exc:  # nested too deeply for the parser
+        raise StudyError(str(exc)) from None
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{path}: not valid TOML ({exc})") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -339,7 +343,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         raise StudyError(f"{where}: 'base' must be a spec name or path, got {base!r}")
     seed = _int(data, "seed", where, 0, 0)
     trials = _int(data, "trials", where, 10, 1)
-    field_cols = _int(data, "field_cols", where, 48, 2)
+    field_cols = _int(data, "field_cols", where, 48, 2, MAX_FIELD_COLS)
     bound = data.get("bound", False)
     if not isinstance(bound, bool):
         raise StudyError(f"{where}: 'bound' must be true or false, got {bound!r}")
@@ -640,10 +644,11 @@ def _is_number(v: Any) -> bool:
     return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
 
 
-def _int(data, key, where, default, minimum):
+def _int(data, key, where, default, minimum, maximum=None):
     v = data.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-        raise StudyError(f"{where}: '{key}' must be an integer >= {minimum}, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, int) or v < minimum or (maximum is not None and v > maximum):
+        most = "" if maximum is None else f" and <= {maximum}"
+        raise StudyError(f"{where}: '{key}' must be an integer >= {minimum}{most}, got {v!r:.40}")
     return v
 
 

@@ -226,7 +226,8 @@ def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
     from pathlib import Path  # noqa: PLC0415
 
     from benchmarks.bound import bound_of_views  # noqa: PLC0415
-    from scenes.io import read_json, write_json  # noqa: PLC0415
+    from scenes.errors import InputError  # noqa: PLC0415
+    from scenes.io import number, read_json, write_json  # noqa: PLC0415
     from scenes.spec import parse_spec  # noqa: PLC0415
     from scenes.truth import make_ground_truth  # noqa: PLC0415
 
@@ -234,7 +235,11 @@ def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
     key = hashlib.sha256(json.dumps([spec.content_hash(), trial.model], sort_keys=True).encode()).hexdigest()[:32]
     path = Path(cache_dir) / "bounds" / f"{key}.json" if cache_dir else None
     if path is not None and path.is_file():
-        return read_json(path, "bound cache")
+        try:  # ours, but a file on disk: every value is checked; a bad one is computed afresh
+            cached = read_json(path, "bound cache")
+            return {str(k): number(v, f"{path}: {k}") for k, v in cached.items()}
+        except (InputError, AttributeError):
+            pass
     truth = make_ground_truth(spec)
     res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,
                          lighting=spec.lighting, sensor=spec.sensor, model=trial.model, seed=spec.seed)

@@ -163,8 +163,9 @@ def run(args: argparse.Namespace) -> int:
     """Run ``zhangbench calibrate``; returns the exit status."""
     from calib.registry import calibrate_observations, needs_images  # noqa: PLC0415
     from scenes.io import STDOUT, check_output_file  # noqa: PLC0415
+    from scenes.truth import source_inputs  # noqa: PLC0415
 
-    check_output_file(args.output, "-o")  # before the work, not after it
+    check_output_file(args.output, "-o", inputs=source_inputs(args.source))  # before the work, not after it
     if needs_images(args.method) and not Path(args.source).is_dir():
         raise InputError(f"--method {args.method} fits the images themselves: give a folder of images (with --board) "
                          f"or a dataset folder, not {args.source}")

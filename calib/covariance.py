@@ -49,6 +49,7 @@ import numpy as np
 
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
+from scenes.io import integer, number, numbers
 
 #: How sigma is estimated from the residuals.
 SIGMA_RULES = ("unbiased", "mrcal")
@@ -119,6 +120,8 @@ class ParameterCovariance:
         from calib.zhang.lm import arrow_inverse  # noqa: PLC0415 (calib.zhang imports this module)
 
         C, G, Vinv = arrow_inverse(U, W, Vb)
+        C = 0.5 * (C + C.T)  # inv() leaves round-off asymmetry (measured up to 2e-9 of the correlations)
+        Vinv = 0.5 * (Vinv + Vinv.transpose(0, 2, 1))
         s2 = float(sigma_px) ** 2
         A = np.asarray(A, float)
         sel = _selection(A)
@@ -214,7 +217,9 @@ class ParameterCovariance:
         Raises
         ------
         CovarianceFileError
-            A missing field or an array of the wrong shape, naming it.
+            A missing field, an array of the wrong shape or a number of the wrong type or
+            range, or a covariance block that is not symmetric positive semi-definite
+            (:func:`check_covariance`), naming it.
         """
         if not isinstance(obj, dict):
             raise CovarianceFileError(f"{where} must be an object, got {type(obj).__name__}")
@@ -223,31 +228,86 @@ class ParameterCovariance:
                 raise CovarianceFileError(f"{where}: missing field {key!r}")
         if list(obj.get("params", PARAM_NAMES)) != list(PARAM_NAMES):
             raise CovarianceFileError(f"{where}.params must be {list(PARAM_NAMES)}, got {obj.get('params')!r}")
-        arrays = {}
-        for key, shape in (("intrinsics", (10, 10)), ("poses", (n_views, 6, 6)), ("pose_gain", (n_views, 6, 10))):
-            try:
-                a = np.array(obj[key], dtype=float)
-            except (TypeError, ValueError):
-                raise CovarianceFileError(f"{where}.{key} must be an array of numbers") from None
-            if a.shape != shape:
-                raise CovarianceFileError(f"{where}.{key} must have shape {list(shape)}, got {list(a.shape)}")
-            if not np.all(np.isfinite(a)):
-                raise CovarianceFileError(f"{where}.{key} has non-finite entries")
-            arrays[key] = a
-        try:
-            sigma, dof = float(obj["sigma_px"]), int(obj["dof"])
-        except (TypeError, ValueError):
-            raise CovarianceFileError(f"{where}: sigma_px and dof must be numbers") from None
-        rule = str(obj.get("sigma_rule", "unbiased"))
+        arrays = {key: numbers(obj[key], f"{where}.{key}", shape, error=CovarianceFileError)
+                  for key, shape in (("intrinsics", (10, 10)), ("poses", (n_views, 6, 6)),
+                                     ("pose_gain", (n_views, 6, 10)))}
+        check_covariance(arrays["intrinsics"], f"{where}.intrinsics", PARAM_NAMES)
+        for v, P in enumerate(arrays["poses"]):
+            check_covariance(P, f"{where}.poses[{v}]", POSE_NAMES)
+        # Symmetric to round-off (checked): use the symmetric part. Every P_v and C PSD make the whole
+        # covariance PSD (its Schur complement in the pose blocks is block-diagonal P).
+        arrays["intrinsics"] = 0.5 * (arrays["intrinsics"] + arrays["intrinsics"].T)
+        arrays["poses"] = 0.5 * (arrays["poses"] + arrays["poses"].transpose(0, 2, 1))
+        sigma = number(obj["sigma_px"], f"{where}.sigma_px", lo=0.0, error=CovarianceFileError)
+        dof = integer(obj["dof"], f"{where}.dof", lo=1, error=CovarianceFileError)
+        rule = obj.get("sigma_rule", "unbiased")
         if rule not in SIGMA_RULES:
-            raise CovarianceFileError(f"{where}.sigma_rule must be one of {list(SIGMA_RULES)}, got {rule!r}")
+            raise CovarianceFileError(f"{where}.sigma_rule must be one of {list(SIGMA_RULES)}, got {rule!r:.40}")
         observed = None
         if obj.get("observed_px") is not None:
-            try:
-                observed = np.array(obj["observed_px"], dtype=float).reshape(-1, 2)
-            except (TypeError, ValueError):
-                raise CovarianceFileError(f"{where}.observed_px must be a list of [u, v] pixels") from None
+            observed = numbers(obj["observed_px"], f"{where}.observed_px", (None, 2), error=CovarianceFileError)
         return cls(sigma, dof, arrays["intrinsics"], arrays["poses"], arrays["pose_gain"], rule, observed)
+
+
+#: The names of a pose's parameters, in the order of :attr:`ParameterCovariance.poses`.
+POSE_NAMES = ("rx", "ry", "rz", "tx", "ty", "tz")
+
+#: A stored covariance is symmetric positive semi-definite to round-off: checked on its correlation
+#: matrix R = D^-1/2 C D^-1/2 (unitless, so fx's px^2 and k3's tiny variance weigh alike), asymmetry
+#: |R - R^T| and negative eigenvalues of (R + R^T)/2 at most this. Why 1e-6: we write the symmetric
+#: part of sigma^2 (J^T J)^-1 in full precision (repr), so what we write is symmetric to ~1e-16; files of
+#: older versions carried inv()'s round-off, measured at up to 2e-9 (OpenCV's calib1 with skew, cond(R)
+#: 3e4); a rank-deficient covariance (fix_aspect: fx and fy correlated exactly) has eigenvalues of
+#: +-1e-16. A hand-edited or corrupted matrix is off by the size of its entries (a negated block: -1;
+#: one entry made +1000: hundreds).
+PSD_TOLERANCE = 1e-6
+
+
+def check_covariance(C: np.ndarray, where: str, names) -> None:
+    """Refuse a covariance block that is not symmetric positive semi-definite to round-off (:data:`PSD_TOLERANCE`).
+
+    Parameters
+    ----------
+    C : (n, n) ndarray
+        A covariance, any units; rows and columns of fixed parameters are all zero.
+    where : str
+        Names the block in the message (file and key).
+    names : sequence of str
+        The parameters' names, for the message.
+
+    Raises
+    ------
+    CovarianceFileError
+        A negative variance, a fixed parameter (zero variance) with a non-zero covariance, an
+        asymmetry or a negative eigenvalue beyond round-off; the message names the entries.
+    """
+    d = np.diag(C)
+    if np.any(d < 0):
+        i = int(np.argmin(d))
+        raise CovarianceFileError(f"{where}: the variance of {names[i]} is negative ({d[i]:.4g}); a covariance "
+                                  "has none (not positive semi-definite)")
+    free = d > 0
+    off = np.abs(C[~free]).max(initial=0.0)
+    if off > 0:
+        i = int(np.argmax(np.abs(C[~free]).max(axis=1)))
+        raise CovarianceFileError(f"{where}: {names[int(np.flatnonzero(~free)[i])]} has variance 0 but a non-zero "
+                                  "covariance with another parameter (not positive semi-definite)")
+    s = np.sqrt(d[free])
+    R = C[np.ix_(free, free)] / np.outer(s, s)
+    idx = np.flatnonzero(free)
+    asym = np.abs(R - R.T)
+    if asym.max(initial=0.0) > PSD_TOLERANCE:
+        i, j = np.unravel_index(int(np.argmax(asym)), asym.shape)
+        a, b = names[idx[i]], names[idx[j]]
+        raise CovarianceFileError(
+            f"{where} is not symmetric: [{a}, {b}] = {C[idx[i], idx[j]]:.6g} but [{b}, {a}] = {C[idx[j], idx[i]]:.6g}")
+    if R.size:
+        lam = np.linalg.eigvalsh(0.5 * (R + R.T))
+        if lam[0] < -PSD_TOLERANCE:
+            raise CovarianceFileError(
+                f"{where} is not positive semi-definite: its correlation matrix has the eigenvalue {lam[0]:.4g} "
+                f"(a covariance has none below 0; |correlation| <= 1 fails too: the largest is "
+                f"{np.abs(R - np.diag(np.diag(R))).max(initial=0.0):.4g})")
 
 
 def _selection(A: np.ndarray):

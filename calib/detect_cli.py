@@ -59,7 +59,9 @@ def run(args: argparse.Namespace) -> int:
     label = args.detector if re.fullmatch(r"[\w.-]+", args.detector) else "cmd"  # cmd: programs: no path in a file name
     out = args.output if args.output == STDOUT else (
         Path(args.output) if args.output else dataset / f"observations_{label}.json")
-    check_output_file(out, "-o")  # before the work, not after it
+    from scenes.truth import dataset_inputs
+
+    check_output_file(out, "-o", inputs=dataset_inputs(dataset))  # before the work, not after it
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DetectionWarning)  # reported below, once per view

@@ -2,7 +2,9 @@
 
 Writes the calibration in the file format another tool reads
 (:mod:`calib.formats`): to ``-o FILE`` through the atomic writer, or to
-standard output without ``-o`` (or with ``-o -``).
+standard output without ``-o`` (or with ``-o -``). ``-o`` is checked before
+anything is read (:func:`scenes.io.output_target`): a folder, a FIFO, a
+device, a socket or the result itself is refused.
 """
 
 from __future__ import annotations
@@ -24,41 +26,17 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from calib.formats import export_text, read_calibration_any  # noqa: PLC0415
+    from scenes.io import STDOUT, atomic_write_text, check_output_file  # noqa: PLC0415
+
+    # Before the work: a folder, a FIFO (it would block with no reader), a device, a name too long, or
+    # the result itself is refused here, by the check every writer uses.
+    check_output_file(args.output, "-o", inputs=[args.result])
     result = read_calibration_any(args.result)
     text = export_text(result, args.to, drop_skew=args.drop_skew, camera_name=args.camera_name, where=args.result)
-    if args.output == "-":
+    if args.output == STDOUT:
         sys.stdout.write(text)
         sys.stdout.flush()
     else:
-        write_output(args.output, text)
+        atomic_write_text(args.output, text)
         print(f"wrote {args.output} ({args.to})", file=sys.stderr)
     return 0
-
-
-def write_output(path: str, text: str) -> None:
-    """Write ``text`` to ``path``: atomically for a regular file (or a new one), in place for a FIFO or device.
-
-    Never renames over something that is not a regular file (a FIFO, a device,
-    a folder); a symlink is followed and its target replaced.
-    """
-    import os  # noqa: PLC0415
-    import stat  # noqa: PLC0415
-    from pathlib import Path  # noqa: PLC0415
-
-    from scenes.errors import InputError  # noqa: PLC0415
-    from scenes.io import atomic_write_text  # noqa: PLC0415
-
-    target = Path(path)
-    try:
-        mode = os.stat(target).st_mode
-    except FileNotFoundError:
-        mode = None
-    if mode is not None and stat.S_ISDIR(mode):
-        raise InputError(f"-o {path}: is a folder; give a file name")
-    if mode is not None and (stat.S_ISFIFO(mode) or stat.S_ISCHR(mode)):
-        with open(target, "w", encoding="utf-8") as f:
-            f.write(text)
-        return
-    if mode is not None and not stat.S_ISREG(mode):
-        raise InputError(f"-o {path}: not a regular file, a FIFO or a character device; refusing to replace it")
-    atomic_write_text(target.resolve() if target.is_symlink() else target, text)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from scenes.errors import InputError
-from scenes.io import read_json, write_json
+from scenes.io import numbers, read_json, write_json
 from scenes.spec import check_dataset_record
 
 FORMAT = "zhangbench.observations/1"
@@ -152,18 +152,7 @@ def _points(value: Any, dim: int, where: str) -> np.ndarray:
             isinstance(x, (int, float)) and not isinstance(x, bool) for x in p
         ):
             raise ObservationsError(f"{where}: point {i} must be {dim} numbers, got {p!r}")
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ObservationsError(f"{where}: every point must be {dim} numbers") from None
-    if arr.size == 0:
-        arr = arr.reshape(0, dim)
-    if arr.ndim != 2 or arr.shape[1] != dim:
-        raise ObservationsError(f"{where}: every point must be {dim} numbers, got shape {list(arr.shape)}")
-    if not np.all(np.isfinite(arr)):
-        bad = int(np.argwhere(~np.isfinite(arr))[0, 0])
-        raise ObservationsError(f"{where}: point {bad} is not finite ({value[bad]})")
-    return arr
+    return numbers(value, where, (None, dim), error=ObservationsError)  # also refuses 1e999 and 400-digit integers
 
 
 def _check_inside(uv_px: np.ndarray, size, where: str) -> None:

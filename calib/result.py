@@ -31,7 +31,7 @@ from scenes.errors import InputError
 from calib.covariance import CovarianceFileError, ParameterCovariance
 from calib.model import Model, ModelError
 from scenes.camera import Camera, CameraError
-from scenes.io import read_json, write_json
+from scenes.io import flag, integer, number, numbers, read_json, write_json
 from scenes.spec import check_dataset_record
 
 FORMAT = "zhangbench.calibration/1"
@@ -235,8 +235,13 @@ class CalibrationResult:
                 covariance = ParameterCovariance.from_json(obj["covariance"], len(names), where=f"{where}: covariance")
             except CovarianceFileError as exc:
                 raise CalibrationFileError(str(exc)) from None
+        if not isinstance(obj["method"], str) or not obj["method"]:
+            raise CalibrationFileError(f"{where}: 'method' must be a non-empty string, got {obj['method']!r:.40}")
+        message = obj.get("message", "")
+        if not isinstance(message, str):
+            raise CalibrationFileError(f"{where}: 'message' must be a string, got {type(message).__name__}")
         return cls(
-            method=str(obj["method"]),
+            method=obj["method"],
             model=model,
             camera=camera,
             rms=rms,
@@ -245,9 +250,9 @@ class CalibrationResult:
             tvecs=tvecs,
             per_view_rms=per_view,
             stddev=stddev,
-            iterations=int(obj.get("iterations", 0)),
-            converged=bool(obj.get("converged", True)),
-            message=str(obj.get("message", "")),
+            iterations=integer(obj.get("iterations", 0), f"{where}: 'iterations'", lo=0, error=CalibrationFileError),
+            converged=flag(obj.get("converged", True), f"{where}: 'converged'", error=CalibrationFileError),
+            message=message,
             cost_history=history,
             dataset=dataset,
             covariance=covariance,
@@ -255,17 +260,11 @@ class CalibrationResult:
 
 
 def _finite_number(value: Any, where: str, lo: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise CalibrationFileError(f"{where} must be a finite number, got {value!r}")
-    if lo is not None and value < lo:
-        raise CalibrationFileError(f"{where} must be >= {lo:g}, got {value!r}")
-    return float(value)
+    return number(value, where, lo=lo, error=CalibrationFileError)
 
 
 def _finite_vector(value: Any, n: int, where: str) -> np.ndarray:
-    if not isinstance(value, list) or len(value) != n:
-        raise CalibrationFileError(f"{where} must be {n} finite numbers, got {value!r}")
-    return np.array([_finite_number(x, where) for x in value], float)
+    return numbers(value, where, (n,), error=CalibrationFileError)
 
 
 def write_calibration(path: str | os.PathLike, result: CalibrationResult) -> Path:

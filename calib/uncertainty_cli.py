@@ -27,6 +27,11 @@ from scenes.errors import InputError
 from scenes.io import atomic_write_bytes
 
 
+#: The nearest --distance taken, metres: no camera lens focuses closer than a millimetre, and far below it
+#: the propagation overflows (1e-300 m gave inf, reported as "no pixel has a ray").
+MIN_DISTANCE_M = 1e-3
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("result", help="calibration result (zhangbench.calibration/1 JSON) with a covariance")
     parser.add_argument("--distance", type=float, default=None, metavar="M",
@@ -83,9 +88,10 @@ def plot_map(result, grid_shape, uv, stdev, path, *, distance_m=None, method="me
         norm = LogNorm(vmin=lo, vmax=hi) if hi > 3 * lo > 0 else None
         im = ax.pcolormesh(U, Vv, Z, shading="gouraud", cmap="viridis", norm=norm)
         fig.colorbar(im, ax=ax, label="worst-direction standard deviation [px]", shrink=0.85)
-        levels = np.geomspace(lo, hi, 8)[1:-1] if norm is not None else np.linspace(lo, hi, 8)[1:-1]
-        cs = ax.contour(U, Vv, Z, levels=levels, colors="white", linewidths=0.6)
-        ax.clabel(cs, fmt=lambda v: f"{v:.2g}", fontsize=7)
+        if hi > lo:  # a constant map (noise-free data: 0 px everywhere) has no contours to draw
+            levels = np.geomspace(lo, hi, 8)[1:-1] if norm is not None else np.linspace(lo, hi, 8)[1:-1]
+            cs = ax.contour(U, Vv, Z, levels=levels, colors="white", linewidths=0.6)
+            ax.clabel(cs, fmt=lambda v: f"{v:.2g}", fontsize=7)
     obs = result.covariance.observed_px
     if obs is not None and len(obs):
         ax.plot(obs[:, 0], obs[:, 1], ".", color="red", markersize=1.5, alpha=0.6, label="observed corners")
@@ -106,11 +112,12 @@ def plot_map(result, grid_shape, uv, stdev, path, *, distance_m=None, method="me
 def run(args: argparse.Namespace) -> int:
     if args.cols < 2 or args.cols > 1024:
         raise InputError(f"--cols must be between 2 and 1024, got {args.cols}")
-    if args.distance is not None and not (math.isfinite(args.distance) and args.distance > 0):
-        raise InputError(f"--distance must be a positive number of metres, got {args.distance}")
+    if args.distance is not None and not (math.isfinite(args.distance) and args.distance >= MIN_DISTANCE_M):
+        raise InputError(f"--distance must be a number of metres >= {MIN_DISTANCE_M:g} (no lens focuses closer; "
+                         f"far ones tend to the default, infinity), got {args.distance:g}")
     from scenes.io import check_output_file  # noqa: PLC0415
 
-    check_output_file(args.output, "-o")  # before the work, not after it
+    check_output_file(args.output, "-o", inputs=[args.result])  # before the work, not after it
     result = read_calibration(args.result)
     if result.covariance is None:
         raise UncertaintyError(

@@ -78,14 +78,32 @@ def available_memory_bytes() -> float | None:
     return None
 
 
-def render_memory_bytes(image_size: tuple[int, int]) -> float:
-    """Estimated peak memory of rendering one view of ``image_size`` (:data:`BYTES_PER_PIXEL`), bytes."""
+#: Peak bytes per texel of the ``bilinear`` board's bitmap (:func:`renderer.scene.bilinear_texels`): numpy's
+#: int64 square indices and float64 ``where`` before the float32 cast (~20 B), Mitsuba's float32 tensor and
+#: its texture copy (8 B); rounded up.
+BYTES_PER_TEXEL = 32.0
+
+
+def texel_count(target) -> int:
+    """Texels of ``target``'s ``bilinear`` bitmap (0 for a target without one), as :func:`renderer.scene.bilinear_texels`."""
+    n = getattr(target, "texels_per_square", None)
+    if n is None or not hasattr(target, "cols"):
+        return 0
+    return ((target.cols + 1) * int(n) + 2) * ((target.rows + 1) * int(n) + 2)
+
+
+def render_memory_bytes(image_size: tuple[int, int], texels: int = 0) -> float:
+    """Estimated peak memory of rendering one view of ``image_size`` (:data:`BYTES_PER_PIXEL`) with a
+    bitmap board of ``texels`` texels (:data:`BYTES_PER_TEXEL`), bytes."""
     w, h = image_size
-    return BASE_BYTES + BYTES_PER_PIXEL * float(w) * float(h)
+    return BASE_BYTES + BYTES_PER_PIXEL * float(w) * float(h) + BYTES_PER_TEXEL * float(texels)
 
 
-def check_render_budget(spec: DatasetSpec) -> None:
+def check_render_budget(spec: DatasetSpec, bilinear: bool | None = None) -> None:
     """Refuse, before anything is rendered, an image or sample count past the stated limits.
+
+    ``bilinear``: whether the board is drawn as its texel bitmap (default: when
+    ``target.model`` is ``bilinear``; the image-level bound always is).
 
     Raises
     ------
@@ -110,12 +128,17 @@ def check_render_budget(spec: DatasetSpec) -> None:
             f"render.spp = {spp} at {w}x{h} is {pixels * spp:,} samples per image, more than Mitsuba renders "
             f"in one pass (2^32); use spp {hint}, or a smaller image"
         )
-    need = render_memory_bytes((w, h))
+    bilinear = getattr(spec.target, "model", "exact") == "bilinear" if bilinear is None else bilinear
+    texels = texel_count(spec.target) if bilinear else 0
+    need = render_memory_bytes((w, h), texels)
     have = available_memory_bytes()
     if have is not None and need > have:
+        what = f"camera.image_size {w}x{h}" + (
+            f" with target.texels_per_square = {spec.target.texels_per_square} ({texels:,} texels)" if texels else "")
         raise RenderBudgetError(
-            f"camera.image_size {w}x{h} needs about {need / 1e9:.1f} GB to render, and only {have / 1e9:.1f} GB "
-            "of memory is available; render a smaller image or free memory"
+            f"{what} needs about {need / 1e9:.1f} GB to render, and only {have / 1e9:.1f} GB "
+            "of memory is available; render a smaller image" + (" or use fewer texels" if texels else "")
+            + " or free memory"
         )
 
 

@@ -151,9 +151,10 @@ class StagedFolder:
         The staging folder to write into.
     """
 
-    def __init__(self, target: str | os.PathLike):
+    def __init__(self, target: str | os.PathLike, not_ours=None, kind: str = "a dataset of ours"):
         self.target = Path(os.path.abspath(target))
-        check_output_folder(self.target)
+        self._rule = {"not_ours": not_ours, "kind": kind}  # which non-empty folder may be replaced
+        check_output_folder(self.target, **self._rule)
         self.path: Path | None = None
 
     def __enter__(self) -> "StagedFolder":
@@ -182,7 +183,7 @@ class StagedFolder:
             return
         old = None
         try:
-            check_output_folder(self.target)  # the user may have put files there while we rendered
+            check_output_folder(self.target, **self._rule)  # the user may have put files there while we rendered
             if os.path.lexists(self.target):
                 old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{owner_tag()}.", suffix=".old",
                                             dir=self.path.parent))
@@ -200,15 +201,17 @@ class StagedFolder:
             shutil.rmtree(old, ignore_errors=True)
 
 
-def check_output_folder(target: str | os.PathLike) -> None:
+def check_output_folder(target: str | os.PathLike, not_ours=None, kind: str = "a dataset of ours") -> None:
     """Refuse an output folder whose replacement could lose anything of the user's.
 
     Accepted: a path that does not exist (its parent creatable), an empty
-    folder, or a folder that is provably a complete dataset of ours
-    (:func:`not_our_dataset`). Refused, with the reason: a file, a symbolic
-    link, the current folder or one holding it, a file-system root, or a
-    folder holding anything else.
+    folder, or a folder that is provably ours: ``not_ours(folder)`` returns
+    ``""`` (default :func:`not_our_dataset`; ``explain -o`` passes its lesson
+    rule); ``kind`` names what ours is in the message. Refused, with the
+    reason: a file, a symbolic link, the current folder or one holding it, a
+    file-system root, or a folder holding anything else.
     """
+    not_ours = not_our_dataset if not_ours is None else not_ours
     given = target
     target = Path(os.path.abspath(target))
     if target.parent == target:
@@ -233,9 +236,9 @@ def check_output_folder(target: str | os.PathLike) -> None:
         raise os_error(target, exc, "list") from None
     if empty:
         return
-    why = not_our_dataset(target)
+    why = not_ours(target)
     if why:
         raise OutputError(
-            f"output folder {given} is not empty and is not a dataset of ours with nothing else in it ({why}); "
-            "refusing to replace it: choose another --out, or move its contents away"
+            f"output folder {given} is not empty and is not {kind} with nothing else in it ({why}); "
+            "refusing to replace it: choose another output folder, or move its contents away"
         )

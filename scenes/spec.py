@@ -38,6 +38,7 @@ import tomli_w
 
 from scenes.camera import Camera, CameraError
 from scenes.errors import InputError
+from scenes.io import load_toml
 from scenes.poses import POSE_SETS, PoseRanges
 from scenes.target import TARGET_KEYS, Target, TargetError, target_from_json
 
@@ -221,7 +222,9 @@ def load_spec(path: str | os.PathLike | None = None) -> DatasetSpec:
     """Read and validate a spec file; ``None`` is the embedded default."""
     p = default_spec_path() if path is None else resolve_spec_path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
+        data = load_toml(p.read_text(encoding="utf-8"), str(p))
+    except InputError as exc:  # nested too deeply for the parser
+        raise SpecError(str(exc)) from None
     except tomllib.TOMLDecodeError as exc:
         raise SpecError(f"{p}: not valid TOML ({exc})") from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -66,6 +66,10 @@ from scenes.errors import InputError
 #: square boundary), so the image is differentiable in the camera and the pose.
 BOARD_MODELS = ("exact", "bilinear")
 MIN_TEXELS_PER_SQUARE = 4
+#: At most this many texels per square side: the ramp across an edge is one texel, 1/1024 of a square, below
+#: a pixel for any square imaged narrower than 1024 px (a 9 x 6 board then needs ~75 million texels, ~2 GB
+#: to build; :func:`renderer.dataset.check_render_budget` checks what is free). 50000 asked numpy for 163 GiB.
+MAX_TEXELS_PER_SQUARE = 1024
 
 
 class TargetError(InputError):
@@ -119,8 +123,10 @@ class Chessboard:
         if self.model not in BOARD_MODELS:
             raise TargetError(f"target.model must be one of {list(BOARD_MODELS)}, got {self.model!r}")
         n = self.texels_per_square
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < MIN_TEXELS_PER_SQUARE:
-            raise TargetError(f"target.texels_per_square must be an integer >= {MIN_TEXELS_PER_SQUARE}, got {n!r}")
+        if (isinstance(n, bool) or not isinstance(n, (int, np.integer))
+                or not MIN_TEXELS_PER_SQUARE <= n <= MAX_TEXELS_PER_SQUARE):
+            raise TargetError(f"target.texels_per_square must be an integer from {MIN_TEXELS_PER_SQUARE} to "
+                              f"{MAX_TEXELS_PER_SQUARE} (MAX_TEXELS_PER_SQUARE), got {n!r}")
 
     @property
     def n_points(self) -> int:

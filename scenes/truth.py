@@ -28,7 +28,7 @@ import numpy as np
 
 from scenes.camera import Camera, CameraError, project
 from scenes.errors import InputError
-from scenes.io import read_json, write_json
+from scenes.io import integer, numbers, read_json, write_json
 from scenes.rotation import rvec_to_matrix
 from scenes.poses import in_view, sample_poses
 from scenes.spec import DatasetSpec, rng_for
@@ -116,25 +116,46 @@ class GroundTruth:
         except (CameraError, TargetError) as exc:
             raise GroundTruthError(str(exc)) from None
         views = []
+        if not isinstance(obj.get("views") or [], list):
+            raise GroundTruthError(f"{where}: 'views' must be a non-empty list")
         for i, v in enumerate(obj.get("views") or []):
-            try:
-                vt = ViewTruth(
-                    name=str(v["name"]),
-                    rvec=np.array(v["rvec"], float).reshape(3),
-                    tvec=np.array(v["tvec"], float).reshape(3),
-                    object_points=np.array(v["object_points"], float).reshape(-1, 3),
-                    image_points=np.array(v["image_points"], float).reshape(-1, 2),
-                    visible=np.array(v["visible"], bool).reshape(-1),
-                    ids=np.array(v["ids"], int).reshape(-1) if "ids" in v else None,
-                )
-            except (KeyError, TypeError, ValueError) as exc:
-                raise GroundTruthError(f"{where}: view {i}: bad or missing field ({exc})") from None
+            vt = _view_from_json(v, f"{where}: view {i}")
             if not (len(vt.object_points) == len(vt.image_points) == len(vt.visible) == len(vt.ids)):
                 raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): object_points, image_points, visible, ids differ in length")
             views.append(vt)
         if not views:
             raise GroundTruthError(f"{where}: 'views' must be a non-empty list")
         return cls(camera, target, views)
+
+
+def _view_from_json(v: Any, where: str) -> ViewTruth:
+    """One view of ``ground_truth.json``, every number checked (:func:`scenes.io.numbers`), naming the field."""
+    if not isinstance(v, dict):
+        raise GroundTruthError(f"{where}: expected an object")
+    missing = [k for k in ("name", "rvec", "tvec", "object_points", "image_points", "visible") if k not in v]
+    if missing:
+        raise GroundTruthError(f"{where}: missing field {missing[0]!r}")
+    if not isinstance(v["name"], str) or not v["name"]:
+        raise GroundTruthError(f"{where}: 'name' must be a non-empty string")
+    where = f"{where} ({v['name']!r})"
+    visible = v["visible"]
+    if not isinstance(visible, list) or not all(isinstance(b, bool) for b in visible):
+        raise GroundTruthError(f"{where}: 'visible' must be a list of true/false")
+    ids = None
+    if "ids" in v:
+        if not isinstance(v["ids"], list):
+            raise GroundTruthError(f"{where}: 'ids' must be a list of integers")
+        ids = np.array([integer(x, f"{where}: ids[{k}]", lo=0, error=GroundTruthError) for k, x in enumerate(v["ids"])],
+                       int).reshape(-1)
+    return ViewTruth(
+        name=v["name"],
+        rvec=numbers(v["rvec"], f"{where}: 'rvec'", (3,), error=GroundTruthError),
+        tvec=numbers(v["tvec"], f"{where}: 'tvec'", (3,), error=GroundTruthError),
+        object_points=numbers(v["object_points"], f"{where}: 'object_points'", (None, 3), error=GroundTruthError),
+        image_points=numbers(v["image_points"], f"{where}: 'image_points'", (None, 2), error=GroundTruthError),
+        visible=np.array(visible, bool).reshape(-1),
+        ids=ids,
+    )
 
 
 def view_name(index: int) -> str:
@@ -161,6 +182,21 @@ def make_ground_truth(spec: DatasetSpec) -> GroundTruth:
 def write_ground_truth(path: str | os.PathLike, gt: GroundTruth) -> Path:
     """Write ``ground_truth.json`` atomically."""
     return write_json(path, gt.to_json())
+
+
+def dataset_inputs(folder: str | os.PathLike) -> list[Path]:
+    """What a command reading the dataset ``folder`` reads (``spec.toml``, ``ground_truth.json``, ``images/``).
+
+    For :func:`scenes.io.check_output_file`'s ``inputs``: an output may not replace any of them.
+    """
+    folder = Path(folder)
+    return [folder / "spec.toml", folder / "ground_truth.json", folder / "images"]
+
+
+def source_inputs(path: str | os.PathLike) -> list[Path]:
+    """The inputs of a command reading ``path``: a dataset's (:func:`dataset_inputs`), else ``path`` itself."""
+    path = Path(path)
+    return dataset_inputs(path) if (path / "ground_truth.json").is_file() else [path]
 
 
 def read_ground_truth(path: str | os.PathLike) -> GroundTruth:

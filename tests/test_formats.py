@@ -17,6 +17,8 @@ import dataclasses
 import json
 import os
 import subprocess
+import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -376,19 +378,20 @@ def test_export_to_stdout_by_default_and_with_dash(tmp_path, truth, capsys):
     assert capsys.readouterr().out == first and " FULL_OPENCV 1280 960 " in first
 
 
-def test_export_writes_into_a_fifo_without_replacing_it(tmp_path, truth):
-    import threading
+def test_export_refuses_a_fifo_before_reading_the_result(tmp_path, truth):
+    """Issue 21 item 4: a FIFO without a reader blocked export forever; it is refused like every writer's.
 
+    Run as a subprocess with a time limit, so a regression fails instead of hanging the suite.
+    """
     src = tmp_path / "result.json"
     write_calibration(src, _result(truth))
     fifo = tmp_path / "pipe"
     os.mkfifo(fifo)
-    got = {}
-    reader = threading.Thread(target=lambda: got.setdefault("text", fifo.read_text()))
-    reader.start()
-    assert main(["export", str(src), "--to", "mrcal", "-o", str(fifo)]) == 0
-    reader.join(timeout=30)
-    assert "'lensmodel':  'LENSMODEL_OPENCV5'" in got["text"]
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.cli", "export", str(src), "--to", "mrcal", "-o", str(fifo)],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert proc.returncode == 2, proc.stderr
+    assert "pipe is not a regular file" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert fifo.is_fifo()
 
 

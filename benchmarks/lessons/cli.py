@@ -93,6 +93,10 @@ def run(args: argparse.Namespace) -> int:
         return degenerate.run_cli(args.degenerate, lang=args.lang, as_json=args.json, output=args.output)
     if not args.source:
         raise InputError("give OBS.json, a dataset folder or an image folder (or --degenerate to see the gallery)")
+    if args.output:
+        from benchmarks.lessons.lesson import check_lesson_folder  # noqa: PLC0415
+
+        check_lesson_folder(args.output)  # before the work: a new folder, an empty one or a lesson of ours
     obs, truth = load_input(args.source, args.board, args.detector, args.sigma)
     walked = walk(obs.object_points, obs.image_points, obs.image_size, model_from_args(args),
                   view_names=obs.names, view=args.view, truth=truth)

@@ -15,6 +15,7 @@ import base64
 import functools
 import html as html_mod
 import io
+import os
 import sys
 from pathlib import Path
 
@@ -22,8 +23,6 @@ import numpy as np
 
 from benchmarks.lessons.messages import Messages
 from benchmarks.lessons.text import Section, sections
-from scenes.errors import InputError
-from scenes.io import atomic_write_bytes, atomic_write_text
 
 STAGES = ("closed_form", "distortion_init", "refined")
 
@@ -248,12 +247,63 @@ def _html(secs: list[Section], images: list[tuple[str, bytes]], lang: str) -> st
     style = ("body{font-family:sans-serif;max-width:60em;margin:auto;padding:1em;line-height:1.4}"
              "pre{background:#f4f4f4;padding:.5em;overflow-x:auto}.cite{color:#555;font-style:italic}"
              "img{max-width:100%}")
-    return (f"<!DOCTYPE html>\n<html lang='{lang}'><head><meta charset='utf-8'><title>{e(secs[0].title)}</title>"
+    return (f"<!DOCTYPE html>\n{LESSON_MARK}\n<html lang='{lang}'><head><meta charset='utf-8'><title>{e(secs[0].title)}</title>"
             f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")
 
 
+#: The first line of every lesson.md and a comment in every lesson.html we write: how a folder is told to be ours.
+LESSON_MARK = "<!-- written by zhangbench explain -->"
+#: Every file a lesson folder may hold (the plots are there only when they could be drawn).
+LESSON_FILES = ("lesson.md", "lesson.html", "residuals.png", "field.png", "cost.png")
+
+
+def not_our_lesson(folder) -> str:
+    """Why ``folder`` is not provably a lesson written by :func:`write_lesson`; ``""`` when it is.
+
+    Provably ours: only :data:`LESSON_FILES`, all regular files (no symbolic
+    links), with ``lesson.md`` and ``lesson.html`` both there and both carrying
+    :data:`LESSON_MARK`. Anything else (a user's ``notes.txt``, their own
+    ``field.png`` next to no lesson) makes it not ours to replace.
+    """
+    folder = Path(folder)
+    try:
+        names = sorted(os.listdir(folder))
+    except OSError as exc:
+        return f"cannot list it ({exc.strerror or exc})"
+    extra = [n for n in names if n not in LESSON_FILES or (folder / n).is_symlink() or not (folder / n).is_file()]
+    if extra:
+        more = f" and {len(extra) - 3} more" if len(extra) > 3 else ""
+        return f"it holds {', '.join(extra[:3])}{more}, which a lesson does not"
+    for name in ("lesson.md", "lesson.html"):
+        if name not in names:
+            return f"it has no {name}"
+        try:
+            with open(folder / name, encoding="utf-8", errors="replace") as f:
+                head = f.read(4096)
+        except OSError as exc:
+            return f"cannot read its {name} ({exc.strerror or exc})"
+        if LESSON_MARK not in head:
+            return f"its {name} was not written by zhangbench explain"
+    return ""
+
+
+def check_lesson_folder(folder) -> None:
+    """Refuse, before the work, a lesson folder whose replacement could lose a file of the user's.
+
+    Accepted: a new folder, an empty one, or a lesson of ours (:func:`not_our_lesson`); the rule of
+    ``render --out`` (:func:`renderer.writers.check_output_folder`).
+    """
+    from renderer.writers import check_output_folder  # noqa: PLC0415 (renderer.writers imports OpenCV)
+
+    check_output_folder(folder, not_ours=not_our_lesson, kind="a lesson of ours")
+
+
 def write_lesson(folder, walked: dict, lang: str = "en", source: str = "") -> tuple[Path, Path]:
-    """Write ``lesson.md``, its PNGs and ``lesson.html`` into ``folder`` (created if missing).
+    """Write ``lesson.md``, its PNGs and ``lesson.html`` as the folder ``folder``.
+
+    The folder is built beside ``folder`` and moved into place at the end
+    (:class:`renderer.writers.StagedFolder`): it must be new, empty or a lesson of
+    ours (:func:`check_lesson_folder`), which is replaced whole.
 
     Returns
     -------
@@ -261,21 +311,21 @@ def write_lesson(folder, walked: dict, lang: str = "en", source: str = "") -> tu
 
     Raises
     ------
-    InputError
-        ``folder`` exists and is not a folder.
+    OutputError
+        ``folder`` is a file, or a folder holding anything but a lesson of ours.
     """
+    from renderer.writers import StagedFolder  # noqa: PLC0415
+
     folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise InputError(f"-o {folder}: exists and is not a folder")
-    folder.mkdir(parents=True, exist_ok=True)
     T = Messages(lang)
     secs = sections(walked, lang, source)
     plots = [("plot_residuals", "residuals.png", residual_plot(walked, lang)),
              ("plot_field", "field.png", field_plot(walked, lang)),
              ("plot_cost", "cost.png", cost_plot(walked, lang))]
     plots = [(T(k), f, png) for k, f, png in plots if png is not None]
-    for _, fname, png in plots:
-        atomic_write_bytes(folder / fname, png)
-    md = atomic_write_text(folder / "lesson.md", _md(secs, [(t, f) for t, f, _ in plots]))
-    html = atomic_write_text(folder / "lesson.html", _html(secs, [(t, p) for t, _, p in plots], lang))
-    return md, html
+    with StagedFolder(folder, not_ours=not_our_lesson, kind="a lesson of ours") as stage:
+        for _, fname, png in plots:
+            stage.write_bytes(fname, png)
+        stage.write_text("lesson.md", LESSON_MARK + "\n" + _md(secs, [(t, f) for t, f, _ in plots]))
+        stage.write_text("lesson.html", _html(secs, [(t, p) for t, _, p in plots], lang))
+    return folder / "lesson.md", folder / "lesson.html"

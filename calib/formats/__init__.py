@@ -28,6 +28,8 @@ from pathlib import Path
 from calib.formats import colmap, kalibr, mrcal, opencv, ros
 from calib.formats.common import FormatError, camera_for_export
 from calib.result import CalibrationResult, read_calibration
+from scenes.errors import InputError
+from scenes.io import load_yaml
 
 #: ``--to`` name -> module
 FORMATS = {m.NAME: m for m in (opencv, ros, mrcal, colmap, kalibr)}
@@ -103,7 +105,9 @@ def read_calibration_any(path: str | os.PathLike) -> CalibrationResult:
     import yaml  # noqa: PLC0415
 
     try:
-        obj = yaml.safe_load(text)
+        obj = load_yaml(text, where)
+    except InputError as exc:
+        raise FormatError(str(exc)) from None
     except yaml.YAMLError as exc:
         raise FormatError(f"{path}: not JSON, a .cameramodel, a COLMAP camera line or YAML ({str(exc).splitlines()[0]})") from None
     if ros.looks_like(obj):

@@ -15,6 +15,8 @@ Reading converts back, and also takes COLMAP's ``SIMPLE_PINHOLE``,
 
 from __future__ import annotations
 
+import math
+
 from calib.formats.common import FormatError, imported_result, make_camera
 from calib.result import CalibrationResult
 from scenes.camera import Camera
@@ -86,7 +88,10 @@ def loads(text: str, where: str, method: str) -> CalibrationResult:
         w, h = int(fields[2]), int(fields[3])
         params = [float(v) for v in fields[4:]]
     except ValueError as exc:
-        raise FormatError(f"{where}: {line!r}: {exc}") from None
+        raise FormatError(f"{where}: {line[:80]!r}: {exc}") from None
+    bad = [v for v, x in zip(fields[4:], params) if not math.isfinite(x)]
+    if bad:
+        raise FormatError(f"{where}: COLMAP parameter {bad[0][:40]!r} is not a finite number")
     if len(params) != n:
         raise FormatError(f"{where}: COLMAP model {model} has {n} parameters, got {len(params)}")
     if model == "FULL_OPENCV" and any(params[9:]):

@@ -10,6 +10,7 @@ import numpy as np
 from calib.result import DEFAULT_MODEL, CalibrationResult
 from scenes.camera import Camera, CameraError
 from scenes.errors import InputError
+from scenes.io import integer, number, numbers
 
 
 class FormatError(InputError):
@@ -58,7 +59,8 @@ def yaml_list(values) -> str:
 
 def dist5(dist, fmt: str, where: str) -> tuple[float, ...]:
     """``(k1, k2, p1, p2, k3)`` from a format's coefficient list: 4 or 5 terms, more only if they are zero."""
-    d = [float(v) for v in dist]
+    d = numbers(np.asarray(dist, float).tolist() if isinstance(dist, np.ndarray) else list(dist), f"{where}: {fmt} distortion",
+                (None,), error=FormatError).tolist()
     if len(d) < 4:
         raise FormatError(f"{where}: {fmt} distortion needs at least 4 coefficients (k1 k2 p1 p2), got {len(d)}")
     extra = d[5:]
@@ -78,8 +80,12 @@ def imported_result(camera: Camera, method: str, *, rms: float = math.nan, names
     The model flags say what the file's coefficients allow (k3 absent or zero:
     ``radial = 2``); poses are kept when the file has them.
     """
-    rvecs = [np.asarray(r, float).reshape(3) for r in (rvecs or [])]
-    tvecs = [np.asarray(t, float).reshape(3) for t in (tvecs or [])]
+    rvecs = [numbers(np.asarray(r, float).reshape(-1).tolist(), f"{method}: view {i} rvec", (3,), error=FormatError)
+             for i, r in enumerate(rvecs or [])]
+    tvecs = [numbers(np.asarray(t, float).reshape(-1).tolist(), f"{method}: view {i} tvec", (3,), error=FormatError)
+             for i, t in enumerate(tvecs or [])]
+    if rms is not None and not math.isnan(rms):
+        rms = number(rms, f"{method}: RMS reprojection error", lo=0.0, error=FormatError)
     names = list(names) if names is not None else [str(i) for i in range(len(rvecs))]
     per_view = np.asarray(per_view if per_view is not None else [math.nan] * len(rvecs), float)
     model = {**DEFAULT_MODEL, "skew": camera.skew != 0.0, "radial": 3 if camera.dist[4] != 0.0 else 2}
@@ -88,8 +94,14 @@ def imported_result(camera: Camera, method: str, *, rms: float = math.nan, names
 
 
 def make_camera(where: str, image_size, fx, fy, cx, cy, skew=0.0, dist=(0.0,) * 5) -> Camera:
+    """The camera a format's file describes, every number checked (:func:`scenes.io.number`), naming the field."""
+    size = numbers(list(image_size), f"{where}: image size", (2,), error=FormatError)
+    w, h = (integer(float(v), f"{where}: image size", lo=1, error=FormatError) for v in size)
+    vals = {k: number(v, f"{where}: {k}", error=FormatError)
+            for k, v in (("fx", fx), ("fy", fy), ("cx", cx), ("cy", cy), ("skew", skew))}
+    d = numbers([float(v) if isinstance(v, np.floating) else v for v in dist], f"{where}: distortion",
+                (len(dist),), error=FormatError)
     try:
-        return Camera((int(image_size[0]), int(image_size[1])), float(fx), float(fy), float(cx), float(cy),
-                      float(skew), tuple(float(d) for d in dist))
+        return Camera((w, h), vals["fx"], vals["fy"], vals["cx"], vals["cy"], vals["skew"], tuple(float(x) for x in d))
     except (CameraError, TypeError, ValueError) as exc:
         raise FormatError(f"{where}: {exc}") from None

@@ -20,6 +20,7 @@ from __future__ import annotations
 from calib.formats.common import FormatError, imported_result, make_camera, yaml_list
 from calib.result import CalibrationResult
 from scenes.camera import Camera
+from scenes.io import integer, numbers
 
 NAME = "kalibr"
 SUFFIX = ".yaml"
@@ -58,14 +59,13 @@ def loads(obj: dict, where: str, method: str) -> CalibrationResult:
     if cam.get("distortion_model") not in ("radtan", "none"):
         raise FormatError(f"{where}: {key}.distortion_model {cam.get('distortion_model')!r} is not supported; "
                           "zhangbench reads 'radtan'")
-    try:
-        fu, fv, pu, pv = [float(v) for v in cam["intrinsics"]]
-        d = [float(v) for v in cam.get("distortion_coeffs", [0, 0, 0, 0])]
-        w, h = [int(v) for v in cam["resolution"]]
-    except (KeyError, TypeError, ValueError) as exc:
+    if "intrinsics" not in cam or "resolution" not in cam:
         raise FormatError(f"{where}: {key} needs intrinsics [fu, fv, pu, pv], distortion_coeffs [k1, k2, r1, r2] "
-                          f"and resolution [w, h] ({exc})") from None
-    if len(d) != 4:
-        raise FormatError(f"{where}: {key}.distortion_coeffs must be 4 numbers (k1 k2 r1 r2), got {len(d)}")
+                          "and resolution [w, h]")
+    fu, fv, pu, pv = numbers(cam["intrinsics"], f"{where}: {key}.intrinsics", (4,), error=FormatError)
+    d = list(numbers(cam.get("distortion_coeffs", [0, 0, 0, 0]), f"{where}: {key}.distortion_coeffs (k1 k2 r1 r2)",
+                     (4,), error=FormatError))
+    w, h = (integer(v, f"{where}: {key}.resolution", lo=1, error=FormatError)
+            for v in numbers(cam["resolution"], f"{where}: {key}.resolution", (2,), error=FormatError))
     camera = make_camera(where, (w, h), fu, fv, pu, pv, 0.0, (*d, 0.0))
     return imported_result(camera, method, message=f"imported from Kalibr camchain {where} ({key})")

@@ -28,6 +28,7 @@ import numpy as np
 from calib.formats.common import FormatError, imported_result, make_camera
 from calib.result import CalibrationResult
 from scenes.camera import Camera
+from scenes.io import integer, numbers
 
 NAME = "mrcal"
 SUFFIX = ".cameramodel"
@@ -68,7 +69,7 @@ def loads(text: str, where: str, method: str) -> CalibrationResult:
     body = "\n".join(line for line in text.splitlines() if not line.lstrip().startswith("#"))
     try:
         obj = ast.literal_eval(body)
-    except (ValueError, SyntaxError) as exc:
+    except (ValueError, SyntaxError, RecursionError, MemoryError) as exc:
         raise FormatError(f"{where}: not a .cameramodel (a Python-literal dict): {exc}") from None
     if not isinstance(obj, dict):
         raise FormatError(f"{where}: a .cameramodel is a dict")
@@ -77,15 +78,13 @@ def loads(text: str, where: str, method: str) -> CalibrationResult:
     if n_dist is None:
         raise FormatError(f"{where}: lensmodel {lensmodel!r} is not supported; zhangbench reads LENSMODEL_PINHOLE, "
                           "LENSMODEL_OPENCV4 and LENSMODEL_OPENCV5")
-    try:
-        intr = [float(v) for v in obj["intrinsics"]]
-        size = [int(v) for v in obj["imagersize"]]
-    except (KeyError, TypeError, ValueError) as exc:
-        raise FormatError(f"{where}: needs numeric 'intrinsics' and 'imagersize' ({exc})") from None
-    if len(intr) != 4 + n_dist:
-        raise FormatError(f"{where}: {lensmodel} has {4 + n_dist} intrinsics, got {len(intr)}")
+    if "intrinsics" not in obj or "imagersize" not in obj:
+        raise FormatError(f"{where}: needs numeric 'intrinsics' and 'imagersize'")
+    intr = numbers(obj["intrinsics"], f"{where}: intrinsics ({lensmodel})", (4 + n_dist,), error=FormatError).tolist()
+    size = [integer(v, f"{where}: imagersize", lo=1, error=FormatError)
+            for v in numbers(obj["imagersize"], f"{where}: imagersize", (2,), error=FormatError)]
     ext = obj.get("extrinsics")
-    if ext is not None and np.any(np.asarray(ext, float) != 0):
+    if ext is not None and np.any(numbers(ext, f"{where}: extrinsics", (None,), error=FormatError) != 0):
         note = "; its extrinsics (rt_cam_ref) are not zero, and are ignored (zhangbench scores one camera)"
     else:
         note = ""

@@ -26,6 +26,7 @@ import numpy as np
 from calib.formats.common import FormatError, dist5, imported_result, make_camera, yaml_list
 from calib.result import CalibrationResult
 from scenes.camera import Camera
+from scenes.io import integer, numbers
 
 NAME = "ros"
 SUFFIX = ".yaml"
@@ -67,11 +68,9 @@ def _read_matrix(obj: dict, key: str, where: str, shape: tuple[int, int] | None)
     m = obj.get(key)
     if not isinstance(m, dict) or not {"rows", "cols", "data"} <= set(m):
         raise FormatError(f"{where}: field {key!r} must have rows, cols and data")
-    try:
-        rows, cols = int(m["rows"]), int(m["cols"])
-        data = np.array([float(v) for v in m["data"]])
-    except (TypeError, ValueError) as exc:
-        raise FormatError(f"{where}: field {key!r}: {exc}") from None
+    rows = integer(m["rows"], f"{where}: {key}.rows", lo=1, hi=16, error=FormatError)
+    cols = integer(m["cols"], f"{where}: {key}.cols", lo=1, hi=16, error=FormatError)
+    data = numbers(m["data"], f"{where}: {key}.data", (None,), error=FormatError)
     if data.size != rows * cols or (shape is not None and (rows, cols) != shape):
         raise FormatError(f"{where}: field {key!r} is {rows} x {cols} with {data.size} values"
                           + (f"; expected {shape[0]} x {shape[1]}" if shape else ""))
@@ -89,9 +88,6 @@ def loads(obj: dict, where: str, method: str) -> CalibrationResult:
     if R is not None and not np.allclose(_read_matrix(obj, "rectification_matrix", where, (3, 3)), np.eye(3), atol=0):
         raise FormatError(f"{where}: rectification_matrix is not the identity (a stereo camera's); only monocular "
                           "calibrations are read")
-    try:
-        size = (int(obj["image_width"]), int(obj["image_height"]))
-    except (KeyError, TypeError, ValueError):
-        raise FormatError(f"{where}: image_width and image_height must be integers") from None
+    size = tuple(integer(obj.get(k), f"{where}: {k}", lo=1, error=FormatError) for k in ("image_width", "image_height"))
     camera = make_camera(where, size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], dist5(D, "plumb_bob", where))
     return imported_result(camera, method, message=f"imported from ROS camera_info YAML {where}")
