@@ -87,7 +87,7 @@ import numpy as np
 from benchmarks.score import MAX_FIELD_COLS
 from calib.model import Model, ModelError
 from scenes.errors import InputError
-from scenes.io import load_toml
+from scenes.io import is_finite_number, load_toml
 from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
 
 STUDIES = Path(__file__).resolve().parent / "studies"
@@ -641,7 +641,7 @@ def _cell_models(entries: Any, where: str, factors: dict) -> tuple:
 
 
 def _is_number(v: Any) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    return is_finite_number(v)
 
 
 def _int(data, key, where, default, minimum, maximum=None):

@@ -15,6 +15,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from scenes.errors import InputError
+from scenes.io import is_finite_number, short_repr
 
 from scenes.conventions import DIST_NAMES, PARAM_NAMES
 from scenes.rotation import rvec_to_matrix
@@ -52,21 +53,19 @@ class Camera:
 
     def __post_init__(self) -> None:
         w, h = self.image_size
-        if any(isinstance(s, bool) or not isinstance(s, (int, float, np.integer, np.floating)) for s in (w, h)) or (
-            not all(math.isfinite(s) for s in (w, h)) or int(w) != w or int(h) != h or w <= 0 or h <= 0
-        ):
-            raise CameraError(f"camera.image_size must be two positive integers, got {list(self.image_size)}")
+        if not all(is_finite_number(s) for s in (w, h)) or int(w) != w or int(h) != h or w <= 0 or h <= 0:
+            raise CameraError(f"camera.image_size must be two positive integers, got {short_repr(list(self.image_size))}")
         object.__setattr__(self, "image_size", (int(w), int(h)))
         for name in ("fx", "fy", "cx", "cy", "skew"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not math.isfinite(value):
-                raise CameraError(f"camera.{name} must be a finite number, got {value!r}")
+            if not is_finite_number(value):
+                raise CameraError(f"camera.{name} must be a finite number, got {short_repr(value)}")
             object.__setattr__(self, name, float(value))
         for name in ("fx", "fy"):
             if getattr(self, name) <= 0:
                 raise CameraError(f"camera.{name} must be positive (pixels), got {getattr(self, name)}")
-        if any(isinstance(d, bool) or not isinstance(d, (int, float, np.floating, np.integer)) for d in self.dist):
-            raise CameraError(f"camera.dist must be 5 finite numbers {list(DIST_NAMES)}, got {list(self.dist)}")
+        if not all(is_finite_number(d) for d in self.dist):
+            raise CameraError(f"camera.dist must be 5 finite numbers {list(DIST_NAMES)}, got {short_repr(list(self.dist))}")
         dist = tuple(float(d) for d in self.dist)
         if len(dist) != 5 or not all(math.isfinite(d) for d in dist):
             raise CameraError(f"camera.dist must be 5 finite numbers {list(DIST_NAMES)}, got {list(self.dist)}")

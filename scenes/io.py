@@ -368,7 +368,7 @@ def parse_json(text: str, where: str) -> Any:
     except RecursionError:
         raise InputError(f"{where}: not valid JSON (nested too deeply: {_NESTED}") from None
     except ValueError as exc:  # also json.JSONDecodeError
-        raise InputError(f"{where}: not valid JSON ({_short(exc, 200)})") from None
+        raise InputError(f"{where}: not valid JSON ({short_repr(exc, 200)})") from None
 
 
 def load_yaml(text: str, where: str) -> Any:
@@ -410,7 +410,7 @@ def _no_constant(name: str):
 # (true as 1, "2" as 2, 1e999 as inf, a 400-digit integer as an OverflowError later) and name the key.
 
 
-def _short(value: Any, n: int = 40) -> str:
+def short_repr(value: Any, n: int = 40) -> str:
     """``repr(value)`` cut to about ``n`` characters (a 5,000-digit number is not printed whole)."""
     try:
         text = repr(value)
@@ -420,7 +420,17 @@ def _short(value: Any, n: int = 40) -> str:
 
 
 def _is_real(value: Any) -> bool:
-    return isinstance(value, _numbers.Real) and not isinstance(value, bool)
+    return isinstance(value, _numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def is_finite_number(value: Any) -> bool:
+    """Whether ``value`` is a number :func:`number` takes (not a bool, not too large for a float, finite)."""
+    if not _is_real(value):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
 
 
 def number(value: Any, where: str, *, lo: float | None = None, hi: float | None = None, above: float | None = None,
@@ -435,19 +445,19 @@ def number(value: Any, where: str, *, lo: float | None = None, hi: float | None 
         Exclusive lower bound (``above=0``: positive).
     """
     if not _is_real(value):
-        raise error(f"{where} must be a finite number, got {_short(value)}")
+        raise error(f"{where} must be a finite number, got {short_repr(value)}")
     try:
         x = float(value)
     except OverflowError:
-        raise error(f"{where} must be a finite number, got {_short(value)} (too large)") from None
+        raise error(f"{where} must be a finite number, got {short_repr(value)} (too large)") from None
     if not math.isfinite(x):
-        raise error(f"{where} must be a finite number, got {_short(value)}")
+        raise error(f"{where} must be a finite number, got {short_repr(value)}")
     if lo is not None and x < lo:
-        raise error(f"{where} must be >= {lo:g}, got {_short(value)}")
+        raise error(f"{where} must be >= {lo:g}, got {short_repr(value)}")
     if hi is not None and x > hi:
-        raise error(f"{where} must be <= {hi:g}, got {_short(value)}")
+        raise error(f"{where} must be <= {hi:g}, got {short_repr(value)}")
     if above is not None and not x > above:
-        raise error(f"{where} must be > {above:g}, got {_short(value)}")
+        raise error(f"{where} must be > {above:g}, got {short_repr(value)}")
     return x
 
 
@@ -457,19 +467,19 @@ def integer(value: Any, where: str, *, lo: int | None = None, hi: int | None = N
     if isinstance(value, float) and math.isfinite(value) and value.is_integer():
         value = int(value)
     if isinstance(value, bool) or not isinstance(value, _numbers.Integral):
-        raise error(f"{where} must be an integer, got {_short(value)}")
+        raise error(f"{where} must be an integer, got {short_repr(value)}")
     n = int(value)
     if lo is not None and n < lo:
-        raise error(f"{where} must be >= {lo}, got {_short(value)}")
+        raise error(f"{where} must be >= {lo}, got {short_repr(value)}")
     if hi is not None and n > hi:
-        raise error(f"{where} must be <= {hi}, got {_short(value)}")
+        raise error(f"{where} must be <= {hi}, got {short_repr(value)}")
     return n
 
 
 def flag(value: Any, where: str, *, error: type[InputError] = InputError) -> bool:
     """``value`` as a bool (JSON ``true``/``false`` only: the string ``"false"`` is not false)."""
     if not isinstance(value, (bool, np.bool_)):
-        raise error(f"{where} must be true or false, got {_short(value)}")
+        raise error(f"{where} must be true or false, got {short_repr(value)}")
     return bool(value)
 
 
@@ -483,14 +493,14 @@ def numbers(value: Any, where: str, shape: tuple, *, error: type[InputError] = I
     def walk(v, dims, index):
         if not dims:
             if not _is_real(v):
-                raise error(f"{where} must be a finite number at {index}, got {_short(v)}")
+                raise error(f"{where} must be a finite number at {index}, got {short_repr(v)}")
             return
         n = dims[0]
         if isinstance(v, np.ndarray):
             v = v.tolist()
         if not isinstance(v, (list, tuple)):
             raise error(f"{where}{index} must be a list" + (f" of {n}" if n is not None else "")
-                        + f", got {_short(v)}")
+                        + f", got {short_repr(v)}")
         if n is not None and len(v) != n:
             raise error(f"{where}{index} must have {n} entries, got {len(v)}")
         for i, x in enumerate(v):

@@ -38,7 +38,7 @@ import tomli_w
 
 from scenes.camera import Camera, CameraError
 from scenes.errors import InputError
-from scenes.io import load_toml
+from scenes.io import is_finite_number, load_toml, short_repr
 from scenes.poses import POSE_SETS, PoseRanges
 from scenes.target import TARGET_KEYS, Target, TargetError, target_from_json
 
@@ -443,8 +443,8 @@ def _pose_list(p: dict, where: str, camera: Camera) -> tuple:
         for key in ("rvec", "tvec"):
             v = item[key]
             if (not isinstance(v, list) or len(v) != 3
-                    or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
-                raise SpecError(f"{where}: {name}.{key} must be 3 finite numbers, got {v!r}")
+                    or not all(is_finite_number(x) for x in v)):
+                raise SpecError(f"{where}: {name}.{key} must be 3 finite numbers, got {short_repr(v)}")
             vecs.append(tuple(float(x) for x in v))
         rvec, tvec = vecs
         if not tvec[2] > 0:
@@ -459,8 +459,8 @@ def _key(section: str, key: str) -> str:
 
 def _number(table: dict, key: str, where: str, section: str):
     v = table[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise SpecError(f"{where}: {_key(section, key)} must be a finite number, got {v!r}")
+    if not is_finite_number(v):
+        raise SpecError(f"{where}: {_key(section, key)} must be a finite number, got {short_repr(v)}")
     return v
 
 

@@ -57,6 +57,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from scenes.errors import InputError
+from scenes.io import is_finite_number, short_repr
 
 
 #: Board models (how the renderer draws the squares; the truth is the same for both):
@@ -70,6 +71,10 @@ MIN_TEXELS_PER_SQUARE = 4
 #: a pixel for any square imaged narrower than 1024 px (a 9 x 6 board then needs ~75 million texels, ~2 GB
 #: to build; :func:`renderer.dataset.check_render_budget` checks what is free). 50000 asked numpy for 163 GiB.
 MAX_TEXELS_PER_SQUARE = 1024
+#: At most this many corners, squares or circles along a side of a target: the largest render is 8192 px wide
+#: (renderer.dataset's default pixel limit), where 2048 squares are 4 px each, about the least a corner
+#: detector resolves. A 400-digit count overflowed float arithmetic.
+MAX_PER_SIDE = 2048
 
 
 class TargetError(InputError):
@@ -106,8 +111,9 @@ class Chessboard:
     def __post_init__(self) -> None:
         for name in ("cols", "rows"):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
-                raise TargetError(f"target.{name} must be an integer >= 2 (inner corners), got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 2 <= v <= MAX_PER_SIDE:
+                raise TargetError(f"target.{name} must be an integer >= 2 and <= {MAX_PER_SIDE} (inner corners), "
+                                  f"got {short_repr(v)}")
         if not _finite(self.square_m) or self.square_m <= 0:
             raise TargetError(f"target.square must be a positive length in metres, got {self.square_m!r}")
         if self.border_m is None:
@@ -125,7 +131,7 @@ class Chessboard:
         n = self.texels_per_square
         if (isinstance(n, bool) or not isinstance(n, (int, np.integer))
                 or not MIN_TEXELS_PER_SQUARE <= n <= MAX_TEXELS_PER_SQUARE):
-            raise TargetError(f"target.texels_per_square must be an integer from {MIN_TEXELS_PER_SQUARE} to "
+            raise TargetError(f"target.texels_per_square must be an integer >= {MIN_TEXELS_PER_SQUARE} and <= "
                               f"{MAX_TEXELS_PER_SQUARE} (MAX_TEXELS_PER_SQUARE), got {n!r}")
 
     @property
@@ -226,7 +232,7 @@ class Chessboard:
 
 
 def _finite(x: Any) -> bool:
-    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, bool) and math.isfinite(x)
+    return is_finite_number(x)
 
 
 #: OpenCV's predefined ArUco dictionaries: name -> (bits per side, number of markers).
@@ -286,8 +292,9 @@ class Charuco:
 
     def __post_init__(self) -> None:
         for name, v in (("squares", self.squares_x), ("squares", self.squares_y)):
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 2:
-                raise TargetError(f"target.{name} must be [nx, ny], integers >= 2 (squares), got {[self.squares_x, self.squares_y]!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not 2 <= v <= MAX_PER_SIDE:
+                raise TargetError(f"target.{name} must be [nx, ny], integers >= 2 and <= {MAX_PER_SIDE} (squares), "
+                                  f"got {short_repr([self.squares_x, self.squares_y])}")
         _check_length("square", self.square_m)
         _check_length("marker", self.marker_m)
         if not self.marker_m < self.square_m:
@@ -470,8 +477,9 @@ class CircleGrid:
     def __post_init__(self) -> None:
         for name, lo in (("cols", 2), ("rows", 2)):
             v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
-                raise TargetError(f"target.{name} must be an integer >= {lo} (circles), got {v!r}")
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or not lo <= v <= MAX_PER_SIDE:
+                raise TargetError(f"target.{name} must be an integer >= {lo} and <= {MAX_PER_SIDE} (circles), "
+                                  f"got {short_repr(v)}")
         if self.cols * self.rows < 6:
             raise TargetError(f"target: a {self.cols}x{self.rows} circle grid is too small for findCirclesGrid; use at least 6 circles")
         if not isinstance(self.asymmetric, bool):

@@ -236,6 +236,18 @@ def c_export_ros_yaml_string_number(t):
     return ["export", t / "cam.yaml", "--to", "opencv"], ["cam.yaml", "camera_matrix.data", "'320'"]
 
 
+def c_render_spec_fx_400_digits(t):
+    return ["render", spec_file(t, **{"camera.fx": 10**400}), "--out", t / "ds"], ["camera.fx", "finite number"]
+
+
+def c_render_spec_cols_400_digits(t):
+    return ["render", spec_file(t, **{"target.cols": 10**400}), "--out", t / "ds"], ["target.cols", "2048"]
+
+
+def c_study_factor_400_digits(t):
+    return ["study", study_file(t, factors={"oracle_sigma_px": [10**400]}), "--out", t / "r"], ["oracle_sigma_px"]
+
+
 # ---------------------------------------------------------------- item 7: deep nesting
 def c_export_deep_result(t):
     (t / "deep.json").write_text(DEEP)
