@@ -11,7 +11,7 @@ Output file ``zhangbench.bound/1``::
      "field_rms_px", "views", "board_model", "texels_per_square", "spp", "jacobian_spp",
      "render_error_rel_noise", "render_error_shift_std", "render_error_shift", "nuisances"}
 
-The bound (:mod:`calib.bound`) is for the pixels the board covers completely
+The bound (:mod:`calib.uncertainty.bound`) is for the pixels the board covers completely
 (its outline against the background carries no modelled information) and for
 the ``bilinear`` board model (:mod:`renderer.jacobian`): a dataset rendered
 with the ``exact`` model gets the bound of the bilinear board with its spec's
@@ -26,7 +26,7 @@ of one render's Monte-Carlo error. Two numbers come from it:
     the RMS over the pixels an edge crosses of ``e / sensor noise std``;
 ``render_error_shift_std``
     the largest over the free intrinsics of the shift that the misfit ``e``
-    causes in an efficient estimate (:func:`calib.bound.crlb` ``shift_std``),
+    causes in an efficient estimate (:func:`calib.uncertainty.bound.crlb` ``shift_std``),
     in units of the bound's standard deviation (per parameter in
     ``render_error_shift``).
 
@@ -139,12 +139,12 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     Returns
     -------
     dict
-        :func:`calib.bound.crlb`'s keys plus ``"render_error_rel_noise"``, ``"render_error_shift_std"``
+        :func:`calib.uncertainty.bound.crlb`'s keys plus ``"render_error_rel_noise"``, ``"render_error_shift_std"``
         (NaN if not measured) and ``"render_error_shift"`` {name: shift / std}.
     """
     from tqdm import tqdm
 
-    from calib.bound import POSE_PARAMS, crlb, free_intrinsics
+    from calib.uncertainty.bound import POSE_PARAMS, crlb, free_intrinsics
     from calib.result import DEFAULT_MODEL
     from renderer import noise
     from renderer.jacobian import render_view_jacobian
@@ -187,7 +187,7 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
 
 def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool = True) -> dict:
     """The ``zhangbench.bound/1`` object of a dataset folder."""
-    from calib.registry import check_model
+    from calib.calibrators.registry import check_model
     from scenes.spec import load_spec
     from scenes.truth import read_ground_truth
 

@@ -83,7 +83,7 @@ def _bias_only(observations, views, truth, model: dict) -> dict[str, float]:
     """Calibrate the noise-free centroids (``bias_only_*`` of the module docstring); {} if that fails."""
     from benchmarks.score import score_calibration  # noqa: PLC0415
     from calib.observations import Observations  # noqa: PLC0415
-    from calib.registry import calibrate_observations  # noqa: PLC0415
+    from calib.calibrators.registry import calibrate_observations  # noqa: PLC0415
 
     try:
         res = calibrate_observations("zhang", Observations(observations.image_size, "centroids", views), dict(model))

@@ -23,11 +23,11 @@ from scenes.errors import InputError
 #: subcommand -> (module, one-line help)
 COMMANDS = {
     "render": ("renderer.cli", "render a dataset (images + ground truth) from a TOML spec"),
-    "detect": ("calib.detect_cli", "detect corners in a dataset's images, write observations"),
+    "detect": ("calib.detection.cli", "detect corners in a dataset's images, write observations"),
     "calibrate": ("calib.cli", "calibrate from observations (or a folder of images)"),
-    "uncertainty": ("calib.uncertainty_cli", "projection uncertainty of a calibration over the image (heat map)"),
+    "uncertainty": ("calib.uncertainty.cli", "projection uncertainty of a calibration over the image (heat map)"),
     "score": ("benchmarks.score_cli", "score calibration results against a dataset's truth"),
-    "export": ("calib.export_cli", "write a calibration for OpenCV, ROS, mrcal, COLMAP or Kalibr"),
+    "export": ("calib.formats.cli", "write a calibration for OpenCV, ROS, mrcal, COLMAP or Kalibr"),
     "study": ("benchmarks.study_cli", "run a study: factors x seeded trials -> results/"),
     "regress": ("benchmarks.regress", "rerun the baseline study, fail on accuracy regressions"),
     "bound": ("benchmarks.bound", "the Cramér–Rao bound of a dataset (renders its image Jacobians)"),

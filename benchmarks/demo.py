@@ -67,10 +67,10 @@ def run_demo(spec, out: Path, detector: str = "sb", calibrators=CALIBRATORS) -> 
         ``dataset`` (folder), ``truth``, ``observations``, ``columns`` (see
         :func:`benchmarks.table.comparison_table`), ``detection``, ``agreement``.
     """
-    from calib.detect import detect_dataset  # noqa: PLC0415
+    from calib.detection.detect import detect_dataset  # noqa: PLC0415
     from calib.observations import write_observations  # noqa: PLC0415
     from calib.model import Model  # noqa: PLC0415
-    from calib.registry import available_methods  # noqa: PLC0415
+    from calib.calibrators.registry import available_methods  # noqa: PLC0415
     from calib.result import write_calibration  # noqa: PLC0415
     from scenes.truth import read_ground_truth  # noqa: PLC0415
 

@@ -15,7 +15,7 @@ detected with SB, and Zhang, OpenCV and the photometric fit (started from that
 Zhang result) calibrate it; each result's parameter errors and projection
 field (:mod:`benchmarks.score`) are appended to ``DIR/trials.jsonl`` (so a
 killed run resumes; trials run cell-interleaved, so a run cut short is still
-balanced). Per cell, once: the bound (:func:`calib.bound.crlb`) with the black
+balanced). Per cell, once: the bound (:func:`calib.uncertainty.bound.crlb`) with the black
 and white levels as nuisances, on the pixels the photometric fit uses (its
 mask at the true poses, :mod:`calib.photometric.region`), and for reference
 on every pixel the board covers (:func:`benchmarks.bound.bound_of_views`).
@@ -58,9 +58,9 @@ def _scores(result, truth, field_cols: int) -> dict:
 def run_trial(trial, cache_dir=None) -> dict:
     """One trial: render (cached), detect, calibrate with the three methods, score. Never raises."""
     from benchmarks.cache import dataset_for  # noqa: PLC0415
-    from calib.detect import detect_dataset  # noqa: PLC0415
+    from calib.detection.detect import detect_dataset  # noqa: PLC0415
     from calib.photometric import PhotometricOptions, calibrate_photometric  # noqa: PLC0415
-    from calib.registry import ImageSet, calibrate_observations, check_model  # noqa: PLC0415
+    from calib.calibrators.registry import ImageSet, calibrate_observations, check_model  # noqa: PLC0415
     from scenes.spec import parse_spec  # noqa: PLC0415
     from scenes.truth import read_ground_truth  # noqa: PLC0415
 
@@ -114,10 +114,10 @@ def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
     the two numbers), on the fit's pixels.
     """
     from benchmarks.bound import board_window, error_rel_noise, render_error_image  # noqa: PLC0415
-    from calib.bound import POSE_PARAMS, crlb, free_intrinsics  # noqa: PLC0415
+    from calib.uncertainty.bound import POSE_PARAMS, crlb, free_intrinsics  # noqa: PLC0415
     from calib.photometric import region  # noqa: PLC0415
     from calib.photometric.calibrate import PhotometricOptions, _margin_px  # noqa: PLC0415
-    from calib.registry import check_model  # noqa: PLC0415
+    from calib.calibrators.registry import check_model  # noqa: PLC0415
     from renderer import noise  # noqa: PLC0415
     from renderer.jacobian import render_view_jacobian  # noqa: PLC0415
     from renderer.scene import BoardScene  # noqa: PLC0415
@@ -188,7 +188,7 @@ def _render_error_text(b: dict) -> str:
 
 def report(study, records: list[dict], bounds: dict) -> str:
     """The report's markdown (see the module docstring)."""
-    from calib.bound import free_intrinsics  # noqa: PLC0415
+    from calib.uncertainty.bound import free_intrinsics  # noqa: PLC0415
 
     names = list(free_intrinsics(study.model))
     lines = [f"# {study.name}", "", " ".join(study.description.split()), ""]

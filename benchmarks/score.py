@@ -30,7 +30,8 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from scenes.camera import Camera, pixel_rays, project, project_points
+from scenes.camera import Camera, pixel_rays, project, project_points  # noqa: F401 (pixel_rays: re-exported)
+from scenes.grid import pixel_grid, true_rays  # noqa: F401 (re-exported: callers of benchmarks.score)
 from scenes.conventions import PARAM_NAMES
 from scenes.rotation import rotation_angle_deg, rvec_to_matrix
 
@@ -107,47 +108,6 @@ class ProjectionField:
         return float(np.max(n)) if n.size else math.nan
 
 
-def pixel_grid(image_size: tuple[int, int], cols: int = 64) -> tuple[tuple[int, int], np.ndarray]:
-    """A regular grid of pixel centres covering the whole image, corners included.
-
-    Parameters
-    ----------
-    image_size : (int, int)
-        ``(width, height)``, pixels.
-    cols : int
-        Grid points along ``u``; the rows follow the aspect ratio.
-
-    Returns
-    -------
-    grid_shape : (rows, cols)
-    uv_px : (rows * cols, 2) ndarray, pixels, row-major (``u`` fastest)
-    """
-    w, h = image_size
-    cols = max(2, int(cols))
-    rows = max(2, int(round(cols * h / w)))
-    u = np.linspace(0.0, w - 1.0, cols)
-    v = np.linspace(0.0, h - 1.0, rows)
-    uu, vv = np.meshgrid(u, v)
-    return (rows, cols), np.stack([uu.ravel(), vv.ravel()], axis=1)
-
-
-def true_rays(true: Camera, cols: int = 64):
-    """The true model's rays through a pixel grid.
-
-    Returns
-    -------
-    grid_shape : (rows, cols)
-    X_cam : (rows * cols, 3) ndarray
-        Ray directions ``(x, y, 1)`` in the camera frame; NaN where invalid.
-    valid : (rows * cols,) bool ndarray
-        Inside the true lens's one-to-one region.
-    """
-    shape, uv = pixel_grid(true.image_size, cols)
-    xy_n, ok = pixel_rays(uv, true)
-    X = np.concatenate([xy_n, np.ones((len(xy_n), 1))], axis=1)
-    return shape, X, ok
-
-
 def projection_field(estimated: Camera, true: Camera, cols: int = 64) -> ProjectionField:
     """The projection error field: true rays of a pixel grid, projected by both models.
 
@@ -222,7 +182,7 @@ def aligned_field(estimated: Camera, true: Camera, cols: int = 64, iterations: i
 def mean_pcam_field(result, truth, cols: int = 64) -> ProjectionField:
     """The projection error of points at infinity fixed in the board frames (mrcal's mean-pcam), over a pixel grid.
 
-    What :func:`calib.uncertainty.projection_stdev` predicts at infinity,
+    What :func:`calib.uncertainty.projection.projection_stdev` predicts at infinity,
     measured: a true ray ``d`` (true camera frame) is carried into every
     view's board frame by the true pose, back by the estimated pose, averaged
     over the views (``d' = (1/V) sum_v R_est,v R_true,v^T d``) and projected
@@ -250,10 +210,10 @@ def predicted_projection_std(result, cols: int = 64) -> float:
     """The predicted RMS projection error at infinity (mean-pcam) over the grid, pixels; NaN without a covariance.
 
     ``sqrt(mean trace Cov(q))`` over the pixel grid
-    (:func:`calib.uncertainty.projection_covariance`): the expected RMS of
+    (:func:`calib.uncertainty.projection.projection_covariance`): the expected RMS of
     :func:`mean_pcam_field` when the calibration's covariance is honest.
     """
-    from calib.uncertainty import projection_covariance, rms_stdev  # noqa: PLC0415
+    from calib.uncertainty.projection import projection_covariance, rms_stdev  # noqa: PLC0415
 
     if getattr(result, "covariance", None) is None:
         return math.nan

@@ -570,7 +570,7 @@ def _known_methods() -> set[str]:
     """The calibrators a study may name (available or not: an unavailable one is reported per trial)."""
     known = set(KNOWN_CALIBRATORS)
     try:
-        from calib import registry  # noqa: PLC0415
+        from calib.calibrators import registry  # noqa: PLC0415
     except ImportError:
         return known
     names = getattr(registry, "METHODS", None)
@@ -582,6 +582,8 @@ def _known_methods() -> set[str]:
 def _plugin(name: str, kind: str, where: str) -> bool:
     """Whether ``name`` is a plug-in calibrator/detector (:mod:`calib.plugins`); a malformed cmd: raises."""
     from calib import plugins  # noqa: PLC0415
+    from calib.calibrators.plugins import calibrator_names  # noqa: PLC0415
+    from calib.detection.plugins import detector_names  # noqa: PLC0415
 
     if plugins.is_command(name):
         ph, req = ((plugins.CALIBRATOR_PLACEHOLDERS, ("observations", "output")) if kind == "calibrator"
@@ -591,7 +593,7 @@ def _plugin(name: str, kind: str, where: str) -> bool:
         except plugins.PluginError as exc:
             raise StudyError(f"{where}: {kind}s: {exc}") from None
         return True
-    names = plugins.calibrator_names() if kind == "calibrator" else plugins.detector_names()
+    names = calibrator_names() if kind == "calibrator" else detector_names()
     return name in names
 
 

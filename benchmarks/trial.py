@@ -6,10 +6,10 @@ a failure is returned with its error and the study goes on.
 
 - ``detector = "oracle"``: the truth comes from the spec alone
   (:func:`scenes.truth.make_ground_truth`, or the paper's planes for
-  ``truth = "zhang1999"``) and :func:`calib.detect.oracle_observations` adds
+  ``truth = "zhang1999"``) and :func:`calib.detection.detect.oracle_observations` adds
   seeded Gaussian noise: nothing is rendered.
 - any other detector: the dataset is rendered through the cache
-  (:mod:`benchmarks.cache`) and detected with :func:`calib.detect.detect_dataset`.
+  (:mod:`benchmarks.cache`) and detected with :func:`calib.detection.detect.detect_dataset`.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
     truth : GroundTruth
     observations : Observations
     """
-    from calib.detect import oracle_observations  # noqa: PLC0415
+    from calib.detection.detect import oracle_observations  # noqa: PLC0415
     from scenes.spec import parse_spec, rng_for  # noqa: PLC0415
 
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
@@ -61,7 +61,7 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
         obs = oracle_observations(truth, trial.oracle_sigma_px, rng_for(trial.seed, "oracle"))
         return truth, obs
     from benchmarks.cache import dataset_for  # noqa: PLC0415
-    from calib.detect import detect_dataset  # noqa: PLC0415
+    from calib.detection.detect import detect_dataset  # noqa: PLC0415
     from scenes.truth import read_ground_truth  # noqa: PLC0415
 
     folder = dataset_for(spec, cache_dir)
@@ -88,9 +88,9 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
     field_cols : int
         Grid columns of the projection scores.
     available : dict, optional
-        :func:`calib.registry.available_methods` (asked when not given).
+        :func:`calib.calibrators.registry.available_methods` (asked when not given).
     images : ImageSet, optional
-        The images, for a calibrator that fits them (:func:`calib.registry.needs_images`).
+        The images, for a calibrator that fits them (:func:`calib.calibrators.registry.needs_images`).
 
     Returns
     -------
@@ -100,7 +100,7 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
         convergence and each reported stddev with its z-score), ``result``
         (the CalibrationResult, or None) and ``elapsed_s`` (of the calibration).
     """
-    from calib.registry import available_methods, calibrate_observations, needs_images  # noqa: PLC0415
+    from calib.calibrators.registry import available_methods, calibrate_observations, needs_images  # noqa: PLC0415
 
     available = _availability(available_methods([method]) if available is None else available)
     out = {"status": "ok", "error": "", "metrics": {}, "result": None, "elapsed_s": 0.0}
@@ -129,9 +129,9 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
 
 
 def image_set(trial: Trial, cache_dir, obs):
-    """The :class:`calib.registry.ImageSet` of a rendered trial's dataset (for calibrators that fit the images)."""
+    """The :class:`calib.calibrators.registry.ImageSet` of a rendered trial's dataset (for calibrators that fit the images)."""
     from benchmarks.cache import dataset_for  # noqa: PLC0415
-    from calib.registry import ImageSet  # noqa: PLC0415
+    from calib.calibrators.registry import ImageSet  # noqa: PLC0415
     from scenes.spec import parse_spec  # noqa: PLC0415
 
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
@@ -150,7 +150,7 @@ def calibrate_all(trial: Trial, truth, obs, images=None) -> tuple[dict, list]:
     results : list of CalibrationResult
         The successful ones, in the trial's calibrator order.
     """
-    from calib.registry import available_methods  # noqa: PLC0415
+    from calib.calibrators.registry import available_methods  # noqa: PLC0415
 
     available = available_methods(trial.calibrators)  # probe only these: mrcal's probe starts a server
     out: dict[str, Any] = {}
@@ -168,7 +168,7 @@ def calibrate_all(trial: Trial, truth, obs, images=None) -> tuple[dict, list]:
 
 def _plugin_status(method: str):
     """True for a plug-in calibrator (entry point or cmd:, :mod:`calib.plugins`), else why it cannot run."""
-    from calib.plugins import is_external_calibrator  # noqa: PLC0415
+    from calib.calibrators.plugins import is_external_calibrator  # noqa: PLC0415
 
     return True if is_external_calibrator(method) else f"calibrator {method!r} is not registered"
 
@@ -203,7 +203,7 @@ def run_trial(trial: Trial, cache_dir: str | None = None) -> dict:
         record["metrics"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in det.items()}
         if trial.bound:
             record["metrics"].update(bound_metrics(trial, cache_dir))
-        from calib.registry import needs_images  # noqa: PLC0415
+        from calib.calibrators.registry import needs_images  # noqa: PLC0415
 
         images = image_set(trial, cache_dir, obs) if trial.renders and any(map(needs_images, trial.calibrators)) else None
         record["scores"], _ = calibrate_all(trial, truth, obs, images)

@@ -8,7 +8,7 @@
     zhangbench calibrate DATASET_FOLDER ...            # its images/ and the target of its spec.toml
 
 With a folder, the chessboard corners are found first
-(:func:`calib.detect.detect_image_folder`, OpenCV's ``findChessboardCornersSB``).
+(:func:`calib.detection.detect.detect_image_folder`, OpenCV's ``findChessboardCornersSB``).
 A dataset folder (``spec.toml`` and ``images/``) is read as a user's folder of
 images whose target (and, for ``--method photometric``, sensor model) the spec
 gives; its ground truth is never read. ``--method photometric`` fits the pixels
@@ -31,7 +31,7 @@ from scenes.errors import InputError
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the ``calibrate`` arguments to ``parser``."""
-    from calib.registry import METHODS  # noqa: PLC0415
+    from calib.calibrators.registry import METHODS  # noqa: PLC0415
 
     parser.add_argument("source", help="observations file (zhangbench.observations/1 JSON) or a folder of images")
     parser.add_argument("--method", default="zhang", metavar="NAME|cmd:'PROG {observations} {output}'",
@@ -78,9 +78,9 @@ def _folder_target(path: Path, board: str | None):
 
 
 def image_set(source: str, board: str | None, observations: Observations):
-    """The :class:`calib.registry.ImageSet` of a folder source, for calibrators that need the images."""
-    from calib.detect import IMAGE_SUFFIXES  # noqa: PLC0415
-    from calib.registry import ImageSet  # noqa: PLC0415
+    """The :class:`calib.calibrators.registry.ImageSet` of a folder source, for calibrators that need the images."""
+    from calib.detection.detect import IMAGE_SUFFIXES  # noqa: PLC0415
+    from calib.calibrators.registry import ImageSet  # noqa: PLC0415
 
     path = Path(source)
     if not path.is_dir():
@@ -97,16 +97,16 @@ def load_source(source: str, board: str | None) -> Observations:
         spec = _dataset_spec(path)
         if spec is not None:
             folder, target, _ = _folder_target(path, board)
-            from calib.detect import detect_image_folder  # noqa: PLC0415
+            from calib.detection.detect import detect_image_folder  # noqa: PLC0415
 
             return detect_image_folder(folder, target.cols, target.rows, target.square_m, detector="sb", progress=True)
         if board is None:
             raise InputError(f"{path} is a folder: give --board COLSxROWS:SQUARE_M to detect the chessboard in its images")
         cols, rows, square = parse_board(board)
         try:
-            from calib.detect import detect_image_folder  # noqa: PLC0415
+            from calib.detection.detect import detect_image_folder  # noqa: PLC0415
         except ImportError as exc:
-            raise InputError(f"cannot detect corners in {path}: the detector (calib.detect) is unavailable ({exc})") from None
+            raise InputError(f"cannot detect corners in {path}: the detector (calib.detection.detect) is unavailable ({exc})") from None
         return detect_image_folder(path, cols, rows, square, detector="sb", progress=True)
     if board is not None:
         raise InputError(f"--board is for a folder of images, but {path} is not a folder")
@@ -161,7 +161,7 @@ def summary(result: CalibrationResult, source: str = "") -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``zhangbench calibrate``; returns the exit status."""
-    from calib.registry import calibrate_observations, needs_images  # noqa: PLC0415
+    from calib.calibrators.registry import calibrate_observations, needs_images  # noqa: PLC0415
     from scenes.io import STDOUT, check_output_file  # noqa: PLC0415
 
     check_output_file(args.output, "-o")  # before the work, not after it

@@ -14,8 +14,8 @@ is also a read-only mapping of the flags, so ``dict(model)``, ``**model`` and
 ``model["radial"]`` work where a plain dict of flags used to be passed.
 
 Each calibrator declares what it can estimate with a :class:`Supports`
-(``calib.zhang.SUPPORTS``, ``calib.opencv_ref.SUPPORTS``,
-``calib.mrcal_ref.SUPPORTS``); :meth:`Supports.check` refuses the rest with
+(``calib.zhang.SUPPORTS``, ``calib.calibrators.opencv.SUPPORTS``,
+``calib.calibrators.mrcal.client.SUPPORTS``); :meth:`Supports.check` refuses the rest with
 a message naming the flag and why.
 """
 
@@ -30,19 +30,12 @@ import numpy as np
 
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
+from calib.errors import ModelError, UnsupportedModel  # noqa: F401 (defined with every error class)
 
 __all__ = ["Model", "ModelError", "PARAM_NAMES", "Supports", "UnsupportedModel"]
 
 #: The flags, in the order they are printed and stored.
 FLAGS = ("skew", "radial", "tangential", "fix_aspect", "fix_principal_point")
-
-
-class ModelError(InputError):
-    """Model flags that are not a model: an unknown flag or a value of the wrong kind."""
-
-
-class UnsupportedModel(InputError):
-    """A valid model that a calibrator cannot estimate; the message names the flag and the calibrator."""
 
 
 @dataclasses.dataclass(frozen=True)

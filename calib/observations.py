@@ -26,6 +26,7 @@ import numpy as np
 from scenes.errors import InputError
 from scenes.io import read_json, write_json
 from scenes.spec import check_dataset_record
+from calib.errors import ObservationsError  # noqa: F401 (defined with every error class)
 
 FORMAT = "zhangbench.observations/1"
 
@@ -33,10 +34,6 @@ FORMAT = "zhangbench.observations/1"
 #: the image's larger side (64 px for 640 x 480): a detector reports points inside the image, oracle noise
 #: moves them by a few sigma; farther out, the image_size or the points are wrong.
 OUTSIDE_MARGIN_FRACTION = 0.1
-
-
-class ObservationsError(InputError):
-    """An observations file or object that is not valid; the message names the file, view and field."""
 
 
 @dataclasses.dataclass

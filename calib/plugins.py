@@ -13,16 +13,16 @@ Python entry points
 
     and ``mycal`` / ``mydet`` are then accepted wherever a calibrator or
     detector name is (``--method``, ``--detector``, a study's lists). The
-    calibrator's signature is the built-ins' (:data:`calib.registry.METHODS`):
+    calibrator's signature is the built-ins' (:data:`calib.calibrators.registry.METHODS`):
     it receives :class:`calib.observations.Observations` and the model flags
     (a dict of :data:`calib.result.DEFAULT_MODEL`) and returns a
     :class:`calib.result.CalibrationResult` (or the ``zhangbench.calibration/1``
-    JSON object as a dict). The detector's is :func:`calib.detect.detect_image`'s
+    JSON object as a dict). The detector's is :func:`calib.detection.detect.detect_image`'s
     without the detector name: ``(image (H, W[, 3]) ndarray, target
     scenes.target.Chessboard)`` returning the image points, pixels, in the
     board's object-point order (or ``(uv (M, 2), ids (M,))`` for the corners
     it saw, ids indexing ``target.object_points()``); it raises
-    :class:`calib.detect.DetectionError` when the board is not in the image.
+    :class:`calib.detection.detect.DetectionError` when the board is not in the image.
 
 External programs (``cmd:``)
     ``cmd:PROGRAM ARGS...`` with placeholders, split with :func:`shlex.split`
@@ -53,6 +53,9 @@ External programs (``cmd:``)
     a path in a fresh temporary folder; the program must write it. The time
     limit is :data:`DEFAULT_TIMEOUT_S`, or ``cmd[timeout=SECONDS]:...``.
 
+The calibrator side is :mod:`calib.calibrators.plugins`, the detector side
+:mod:`calib.detection.plugins`; this module holds what they share.
+
 A broken plug-in (it cannot be imported, exits non-zero, runs out of time,
 writes no file or a wrong one, or puts NaN in it) raises :class:`PluginError`
 with the reason, which a study records as that trial's failure.
@@ -77,6 +80,7 @@ from typing import Any, Callable
 import numpy as np
 
 from scenes.errors import InputError
+from calib.errors import PluginError  # noqa: F401 (defined with every error class)
 
 CALIBRATOR_GROUP = "zhangbench.calibrators"
 DETECTOR_GROUP = "zhangbench.detectors"
@@ -92,10 +96,6 @@ DETECTOR_PLACEHOLDERS = ("image", "output", "target", "cols", "rows", "square", 
 #: ``{name}``; other braces (a JSON argument, Python code) are left as they are.
 _PLACEHOLDER = re.compile(r"\{([A-Za-z_]\w*)\}")
 _CMD = re.compile(r"cmd(?:\[timeout=(?P<timeout>[0-9.eE+-]+)\])?:(?P<command>.*)", re.S)
-
-
-class PluginError(InputError):
-    """A plug-in that cannot be loaded, fails, or returns something that is not valid; the message says which and why."""
 
 
 # ----------------------------------------------------------------- entry points
@@ -227,231 +227,3 @@ def run_command(name: str, argv: list[str], timeout_s: float, output: Path) -> A
         return json.loads(output.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise PluginError(f"{name}: the output file is not valid JSON ({exc})") from None
-
-
-# ------------------------------------------------------------------ validation
-
-
-def check_result(result: Any, name: str, n_views: int | None = None):
-    """A :class:`CalibrationResult` from whatever a plug-in returned, checked for finiteness.
-
-    Raises
-    ------
-    PluginError
-        Not a result (or its JSON), a field missing or not finite (NaN, inf).
-    """
-    from calib.result import CalibrationFileError, CalibrationResult  # noqa: PLC0415
-
-    if isinstance(result, dict):
-        try:
-            result = CalibrationResult.from_json(_no_nan_constants(result, name), where=f"{name}: output")
-        except CalibrationFileError as exc:
-            raise PluginError(str(exc)) from None
-    if not isinstance(result, CalibrationResult):
-        raise PluginError(f"{name}: returned {type(result).__name__}, expected a CalibrationResult (or its JSON)")
-    if not math.isfinite(float(result.rms)):
-        raise PluginError(f"{name}: rms_px is not finite ({result.rms})")
-    for i, (r, t) in enumerate(zip(result.rvecs, result.tvecs)):
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
-            raise PluginError(f"{name}: view {i} ({result.view_names[i]!r}): rvec/tvec not finite")
-    if n_views is not None and len(result.view_names) != n_views:
-        raise PluginError(f"{name}: returned {len(result.view_names)} views, the observations have {n_views}")
-    return result
-
-
-def _named(result, method: str):
-    """``result`` under the name it was called by (scores and agreements key on it); its own name goes to ``message``."""
-    if result.method != method:
-        result.message = f"[{result.method}] {result.message}".strip()
-        result.method = method
-    return result
-
-
-def _no_nan_constants(obj: Any, name: str) -> Any:
-    """``obj`` unchanged; raises when a number in it is NaN or infinite (JSON's ``NaN`` extension)."""
-    def walk(x, path):
-        if isinstance(x, float) and not math.isfinite(x):
-            raise PluginError(f"{name}: output field {path} is {x} (not a finite number)")
-        if isinstance(x, dict):
-            for k, v in x.items():
-                walk(v, f"{path}.{k}" if path else str(k))
-        elif isinstance(x, list):
-            for i, v in enumerate(x):
-                walk(v, f"{path}[{i}]")
-    walk(obj, "")
-    return obj
-
-
-# ----------------------------------------------------------------- calibrators
-
-
-def calibrator_names() -> list[str]:
-    """Names of the calibrators installed as entry points."""
-    try:
-        return sorted(entry_points(CALIBRATOR_GROUP))
-    except Exception:  # noqa: BLE001 (broken metadata must not break the built-ins)
-        return []
-
-
-def is_external_calibrator(method: str) -> bool:
-    return is_command(method) or method in calibrator_names()
-
-
-def calibrate_external(method: str, observations, model: dict):
-    """Calibrate with an entry-point calibrator or a ``cmd:`` program.
-
-    Parameters
-    ----------
-    method : str
-        An entry-point name of :data:`CALIBRATOR_GROUP`, or ``cmd:...``.
-    observations : calib.observations.Observations
-    model : dict
-        Complete model flags (:func:`calib.registry.check_model`).
-
-    Returns
-    -------
-    CalibrationResult
-        Checked by :func:`check_result`; its ``method`` is ``method`` (the
-        plug-in's own name, if another, starts ``message``).
-    """
-    if is_command(method):
-        return _calibrate_command(method, observations, model)
-    fn = load_entry_point(CALIBRATOR_GROUP, method)
-    try:
-        result = fn(observations, dict(model))
-    except InputError:
-        raise
-    except Exception as exc:  # noqa: BLE001
-        raise PluginError(f"calibrator {method!r} raised {type(exc).__name__}: {exc}") from None
-    return _named(check_result(result, f"calibrator {method!r}", len(observations.views)), method)
-
-
-def _calibrate_command(method: str, observations, model: dict):
-    from calib.observations import write_observations  # noqa: PLC0415
-
-    argv, timeout = parse_command(method, CALIBRATOR_PLACEHOLDERS, ("observations", "output"))
-    with tempfile.TemporaryDirectory(prefix="zhangbench-cmd-") as tmp:
-        tmp = Path(tmp)
-        obs_path = write_observations(tmp / "observations.json", observations)
-        model_path = tmp / "model.json"
-        model_path.write_text(json.dumps(dict(model)), encoding="utf-8")
-        out = tmp / "calibration.json"
-        values = {"observations": str(obs_path), "output": str(out), "model": str(model_path), "python": sys.executable}
-        obj = run_command(short_name(method), _substitute(argv, values), timeout, out)
-    return _named(check_result(obj, short_name(method), len(observations.views)), method)
-
-
-# ------------------------------------------------------------------- detectors
-
-
-def detector_names() -> list[str]:
-    """Names of the detectors installed as entry points."""
-    try:
-        return sorted(entry_points(DETECTOR_GROUP))
-    except Exception:  # noqa: BLE001
-        return []
-
-
-def is_external_detector(name: str) -> bool:
-    return is_command(name) or name in detector_names()
-
-
-def external_detector(name: str) -> Callable:
-    """A function ``detect(image_path, image, target) -> (uv (M, 2), ids (M,))`` for an external detector.
-
-    The returned function raises :class:`calib.detect.DetectionError` for a
-    view without the board (a dropped view) and :class:`PluginError` for a
-    broken detector (which fails the whole detection).
-    """
-    if is_command(name):
-        argv, timeout = parse_command(name, DETECTOR_PLACEHOLDERS, ("image", "output"))
-
-        def detect(path, image, target):
-            with tempfile.TemporaryDirectory(prefix="zhangbench-cmd-") as tmp:
-                tmp = Path(tmp)
-                target_path = tmp / "target.json"
-                target_path.write_text(json.dumps(_target_json(target)), encoding="utf-8")
-                out = tmp / "corners.json"
-                values = {"image": str(Path(path).resolve()), "output": str(out), "target": str(target_path),
-                          "cols": str(target.cols), "rows": str(target.rows), "square": repr(float(target.square_m)),
-                          "python": sys.executable}
-                obj = run_command(f"{short_name(name)} on {Path(path).name}", _substitute(argv, values), timeout, out)
-            return read_corners(obj, target, f"{short_name(name)} on {Path(path).name}")
-
-        return detect
-
-    fn = load_entry_point(DETECTOR_GROUP, name)
-
-    def detect(path, image, target):
-        from calib.detect import DetectionError  # noqa: PLC0415
-
-        try:
-            out = fn(image, target)
-        except DetectionError:
-            raise
-        except Exception as exc:  # noqa: BLE001
-            raise PluginError(f"detector {name!r} raised {type(exc).__name__}: {exc}") from None
-        if isinstance(out, tuple) and len(out) == 2:
-            obj = {"format": CORNERS_FORMAT, "image_points": np.asarray(out[0], float).tolist(),
-                   "ids": np.asarray(out[1]).tolist()}
-        else:
-            obj = {"format": CORNERS_FORMAT, "image_points": np.asarray(out, float).tolist()}
-        return read_corners(obj, target, f"detector {name!r}: {Path(path).name}")
-
-    return detect
-
-
-def _target_json(target) -> dict:
-    if hasattr(target, "to_json"):
-        return target.to_json()
-    return {"type": "chessboard", "cols": target.cols, "rows": target.rows, "square": target.square_m}
-
-
-def read_corners(obj: Any, target, where: str) -> tuple[np.ndarray, np.ndarray]:
-    """Validate a corners object (:data:`CORNERS_FORMAT`).
-
-    Returns
-    -------
-    uv : (M, 2) ndarray, pixels
-    ids : (M,) ndarray of int
-        Indices into ``target.object_points()``.
-
-    Raises
-    ------
-    calib.detect.DetectionError
-        ``"found": false`` (the view is dropped, with the program's reason).
-    PluginError
-        Anything else that is not a valid corners object.
-    """
-    from calib.detect import DetectionError  # noqa: PLC0415
-
-    if not isinstance(obj, dict) or obj.get("format") != CORNERS_FORMAT:
-        got = obj.get("format") if isinstance(obj, dict) else type(obj).__name__
-        raise PluginError(f"{where}: output must be a JSON object with \"format\": {CORNERS_FORMAT!r}, got {got!r}")
-    if obj.get("found", True) is False:
-        raise DetectionError(f"{where}: board not found ({obj.get('reason', 'no reason given')})")
-    pts = obj.get("image_points")
-    try:
-        uv = np.array(pts, dtype=float)
-    except (TypeError, ValueError):
-        raise PluginError(f"{where}: 'image_points' must be a list of [u, v] pairs") from None
-    if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) == 0:
-        raise PluginError(f"{where}: 'image_points' must be a non-empty list of [u, v] pairs, got shape {list(uv.shape)}")
-    if not np.all(np.isfinite(uv)):
-        bad = int(np.argwhere(~np.isfinite(uv))[0, 0])
-        raise PluginError(f"{where}: image point {bad} is not finite ({uv[bad].tolist()})")
-    n = int(target.n_points)
-    if "ids" in obj:
-        try:
-            ids = np.array(obj["ids"])
-        except (TypeError, ValueError):
-            ids = np.array([None])
-        if ids.ndim != 1 or len(ids) != len(uv) or not np.issubdtype(ids.dtype, np.integer):
-            raise PluginError(f"{where}: 'ids' must be one integer per image point")
-        if ids.min() < 0 or ids.max() >= n or len(set(ids.tolist())) != len(ids):
-            raise PluginError(f"{where}: 'ids' must be distinct indices in 0..{n - 1}")
-    else:
-        if len(uv) != n:
-            raise PluginError(f"{where}: {len(uv)} image points, the board has {n} (give 'ids' for a partial board)")
-        ids = np.arange(n)
-    return uv, ids.astype(int)

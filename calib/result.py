@@ -33,15 +33,12 @@ from calib.model import Model, ModelError
 from scenes.camera import Camera, CameraError
 from scenes.io import read_json, write_json
 from scenes.spec import check_dataset_record
+from calib.errors import CalibrationFileError  # noqa: F401 (defined with every error class)
 
 FORMAT = "zhangbench.calibration/1"
 
 #: The model flags with their defaults (OpenCV's default model), as a plain dict: ``Model().to_dict()``.
 DEFAULT_MODEL = Model().to_dict()
-
-
-class CalibrationFileError(InputError):
-    """A calibration file that is not valid; the message names the file and field."""
 
 
 #: A view is suspect when its RMS exceeds SUSPECT_RATIO x the median per-view RMS *and* SUSPECT_FLOOR_PX.

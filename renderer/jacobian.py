@@ -1,6 +1,6 @@
 """Image Jacobians: the derivative of a noise-free render w.r.t. the camera and the pose, by Dr.Jit AD.
 
-API (shared with :mod:`calib.photometric` and :mod:`calib.bound`)::
+API (shared with :mod:`calib.photometric` and :mod:`calib.uncertainty.bound`)::
 
     INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
     POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")   # board -> camera

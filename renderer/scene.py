@@ -49,10 +49,12 @@ import numpy as np
 
 from renderer.llvm import mitsuba_llvm
 from renderer import sensor as bc_sensor
+from renderer.targets import charuco_texture, circles_texture
 from scenes.camera import Camera
 from scenes.conventions import MITSUBA_FILM_OFFSET_PX
 from scenes.errors import InputError
 from scenes.rotation import rvec_to_matrix
+from scenes.target import Charuco, Chessboard, CircleGrid
 
 mi = mitsuba_llvm()
 import drjit as dr  # noqa: E402
@@ -98,6 +100,17 @@ def board_texture(target, values: tuple[float, float]) -> dict[str, Any]:
     if getattr(target, "model", "exact") == "bilinear":
         return bilinear_texture(target, values)
     return checker_texture(target, values)
+
+
+def target_texture(target, values: tuple[float, float]) -> dict[str, Any]:
+    """The texture of any target on the unit ``uv`` square of its rectangle (module docstring)."""
+    if isinstance(target, Charuco):
+        return charuco_texture(target, values)
+    if isinstance(target, CircleGrid):
+        return circles_texture(target, values)
+    if isinstance(target, Chessboard):
+        return board_texture(target, values)
+    raise TypeError(f"no texture for target {target!r}")
 
 
 def bilinear_texels(target, values: tuple[float, float]) -> tuple[np.ndarray, float, float]:
@@ -281,8 +294,6 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
         ``spp``, ``sampler``, ``aperture_radius_m``, ``focus_distance_m``.
     sensor : {"brown_conrady", "perspective"}
     """
-    from renderer.targets import target_texture  # noqa: PLC0415 (it imports board_texture from here)
-
     preset = str(lighting.preset)
     if preset not in PRESETS:
         raise SceneError(f"lighting.preset must be one of {', '.join(PRESETS)}, got {preset!r}")

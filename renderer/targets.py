@@ -1,6 +1,6 @@
 """Mitsuba textures of the targets: one function per target type, exact edges, no filtering.
 
-:func:`target_texture` gives the texture of any target on the unit ``uv``
+:func:`renderer.scene.target_texture` gives the texture of any target on the unit ``uv``
 square of its board rectangle (``uv = ((x - x_min) / W, (y - y_min) / H)`` in
 board metres, :mod:`renderer.scene`).
 
@@ -217,16 +217,3 @@ def circles_texture(target: CircleGrid, values: tuple[float, float]) -> dict[str
         "radius": float(target.radius_m),
         "asymmetric": bool(target.asymmetric),
     }
-
-
-def target_texture(target, values: tuple[float, float]) -> dict[str, Any]:
-    """The texture of any target on the unit ``uv`` square of its rectangle (module docstring)."""
-    if isinstance(target, Charuco):
-        return charuco_texture(target, values)
-    if isinstance(target, CircleGrid):
-        return circles_texture(target, values)
-    if isinstance(target, Chessboard):
-        from renderer.scene import board_texture  # noqa: PLC0415
-
-        return board_texture(target, values)
-    raise TypeError(f"no texture for target {target!r}")

@@ -101,7 +101,7 @@ def _bound(poses, sensor=SensorSpec(), model=MODEL, nuisances=()):
 @pytest.fixture(scope="module")
 def views():
     """The Jacobians of POSES_A (rendered once; the properties below reuse them)."""
-    from calib.bound import POSE_PARAMS, free_intrinsics
+    from calib.uncertainty.bound import POSE_PARAMS, free_intrinsics
     from renderer.jacobian import render_view_jacobian
 
     names = free_intrinsics({"radial": 3, "skew": True})
@@ -114,7 +114,7 @@ def views():
 
 
 def _crlb(views, sensor=SensorSpec(), model=MODEL, nuisances=()):
-    from calib.bound import crlb
+    from calib.uncertainty.bound import crlb
 
     return crlb(views, [noise.linear_variance(v.image, sensor) for v in views], model, camera=CAMERA,
                 nuisances=nuisances, masks=[v.coverage >= 1 for v in views])
@@ -184,7 +184,7 @@ def test_misfit_shift_is_the_estimate_that_misfit_moves_to(views):
     """``shift_std`` of a misfit ``e = J_p delta`` (the pixels of a camera moved by ``delta`` in one
     parameter) is ``delta / std`` in that parameter and 0 in the others: the linearised estimate
     moves exactly there. A misfit that a pose change explains moves no intrinsic."""
-    from calib.bound import POSE_PARAMS, crlb
+    from calib.uncertainty.bound import POSE_PARAMS, crlb
 
     sensor = SensorSpec()
     var = [noise.linear_variance(v.image, sensor) for v in views]
@@ -249,9 +249,9 @@ def test_zhang_on_detected_corners_does_not_beat_the_bound(views):
     """
     from scipy.stats import chi2
 
-    from calib.detect import DetectionError, detect_image
+    from calib.detection.detect import DetectionError, detect_image
     from calib.observations import Observations, ViewObservation
-    from calib.registry import calibrate_observations
+    from calib.calibrators.registry import calibrate_observations
     from renderer.jacobian import render_view_linear
 
     model = {"radial": 3}

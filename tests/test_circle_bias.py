@@ -56,7 +56,7 @@ def test_distortion_adds_to_the_centroid_bias():
 
 def test_trial_metrics_only_for_circle_grids():
     from benchmarks.circle_bias import circle_bias_metrics
-    from calib.detect import oracle_observations
+    from calib.detection.detect import oracle_observations
     from scenes.spec import load_spec
     from scenes.truth import make_ground_truth
 

@@ -181,7 +181,7 @@ def test_cli_lists_and_explains(capsys):
 
 
 def test_mrcal_runs_or_says_why():
-    from calib.registry import available_methods
+    from calib.calibrators.registry import available_methods
 
     out = explain_case("fronto_parallel", seed=0, methods=("mrcal",))
     r = out["results"]["mrcal"]

@@ -33,10 +33,10 @@ def test_demo_prints_one_table_for_every_calibrator(demo_out, capsys):
 
 
 def test_demo_reports_an_unavailable_calibrator(demo_out, capsys, monkeypatch):
-    import calib.registry
+    import calib.calibrators.registry
 
-    real = calib.registry.available_methods
-    monkeypatch.setattr(calib.registry, "available_methods",
+    real = calib.calibrators.registry.available_methods
+    monkeypatch.setattr(calib.calibrators.registry, "available_methods",
                         lambda: {**real(), "mrcal": "mrcal-calibrate-cameras not found (test)"})
     assert main(["demo", "--out", str(demo_out)] + TINY) == 0  # the render is cached by now
     text = capsys.readouterr().out

@@ -1,4 +1,4 @@
-"""Corner detection (calib/detect.py) on chessboards rasterised in numpy (tests/_synthetic_board.py).
+"""Corner detection (calib/detection/detect.py) on chessboards rasterised in numpy (tests/_synthetic_board.py).
 
 Accuracy tolerances: on these noise-free, box-filtered 640 x 480 images both
 OpenCV detectors land within ~0.05 px RMS (max ~0.12 px) of the true corners
@@ -21,7 +21,7 @@ import pytest
 sys.path.insert(0, os.path.dirname(__file__))
 from _synthetic_board import render_board  # noqa: E402
 
-from calib import detect as D  # noqa: E402
+from calib.detection import detect as D  # noqa: E402
 from scenes.camera import Camera, project  # noqa: E402
 from scenes.errors import InputError  # noqa: E402
 from scenes.poses import pose_from_angles  # noqa: E402

@@ -1,4 +1,4 @@
-"""``zhangbench detect`` (calib/detect_cli.py), on numpy-rasterised datasets and one small Mitsuba render."""
+"""``zhangbench detect`` (calib/detection/cli.py), on numpy-rasterised datasets and one small Mitsuba render."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 from _synthetic_board import render_board  # noqa: E402
 
 from benchmarks.cli import main  # noqa: E402
-from calib.detect import oracle_observations  # noqa: E402
+from calib.detection.detect import oracle_observations  # noqa: E402
 from calib.observations import read_observations  # noqa: E402
 from scenes.camera import Camera, project  # noqa: E402
 from scenes.poses import pose_from_angles  # noqa: E402

@@ -56,7 +56,7 @@ def datasets(variant_llvm, tmp_path_factory):
 @pytest.mark.parametrize("name", list(TARGETS))
 def test_detection_matches_the_truth(datasets, name):
     from benchmarks.score import detection_errors, detection_summary
-    from calib.detect import detect_dataset
+    from calib.detection.detect import detect_dataset
     from scenes.truth import read_ground_truth
 
     with warnings.catch_warnings():
@@ -75,7 +75,7 @@ def test_detection_matches_the_truth(datasets, name):
 
 
 def test_wrong_detector_for_the_target_is_refused(datasets):
-    from calib.detect import detect_dataset
+    from calib.detection.detect import detect_dataset
     from scenes.errors import InputError
 
     with pytest.raises(InputError, match="detector 'sb' cannot find a charuco target"):
@@ -95,8 +95,8 @@ def test_partial_charuco_views_are_sampled_detected_and_calibrate(variant_llvm, 
     agree to 1e-4 px since they solve the same least-squares problem.
     """
     from benchmarks.score import detection_errors, score_calibration
-    from calib.detect import detect_dataset
-    from calib.registry import calibrate_observations
+    from calib.detection.detect import detect_dataset
+    from calib.calibrators.registry import calibrate_observations
     from renderer.dataset import render_dataset
     from scenes.truth import read_ground_truth
 
@@ -121,7 +121,7 @@ def test_partial_charuco_views_are_sampled_detected_and_calibrate(variant_llvm, 
         sc = score_calibration(r, gt)
         assert abs(sc["fx_err"]) < 2.0 and abs(sc["cx_err"]) < 2.0 and abs(sc["cy_err"]) < 2.0, (m, sc)
     assert abs(results["zhang"].camera.fx - results["opencv"].camera.fx) < 1e-4
-    from calib.mrcal_ref import is_available
+    from calib.calibrators.mrcal.client import is_available
 
     ok, why = is_available()
     if ok:  # mrcal's corners format marks the unseen corners of each view's grid

@@ -101,7 +101,7 @@ def _numbers(text: str) -> list[str]:
 
 
 def test_english_and_chinese_print_the_same_numbers(tmp_path, pinhole_dataset):
-    from calib.detect import oracle_observations
+    from calib.detection.detect import oracle_observations
     from scenes.spec import rng_for
 
     folder, gt = pinhole_dataset
@@ -132,7 +132,7 @@ def test_catalogue_has_every_message_in_both_languages():
     for term in ("单应矩阵", "内参矩阵", "畸变系数", "重投影误差", "最大似然估计", "列文伯格-马夸尔特"):
         assert term in zh_all, term
     # every calibrator refusal reason has a message
-    from calib.zhang.errors import REASONS
+    from calib.errors import REASONS
 
     for reason in REASONS:
         assert f"reason_{reason}" in EN
@@ -155,7 +155,7 @@ def test_every_message_id_used_exists():
 
 
 def test_lesson_files(tmp_path, pinhole_dataset, capsys):
-    from calib.detect import oracle_observations
+    from calib.detection.detect import oracle_observations
     from calib.observations import write_observations
     from scenes.spec import rng_for
 
@@ -229,7 +229,7 @@ def test_chinese_lesson_plots_draw_the_catalogue_s_chinese_labels(pinhole_datase
     from matplotlib import font_manager
 
     from benchmarks.lessons import lesson
-    from calib.detect import oracle_observations
+    from calib.detection.detect import oracle_observations
     from scenes.spec import rng_for
 
     family = lesson.cjk_font()
@@ -273,7 +273,7 @@ def test_chinese_lesson_plots_draw_the_catalogue_s_chinese_labels(pinhole_datase
 
 def test_without_a_cjk_font_the_plots_fall_back_to_english_with_a_note(pinhole_dataset, monkeypatch, capsys):
     from benchmarks.lessons import lesson
-    from calib.detect import oracle_observations
+    from calib.detection.detect import oracle_observations
     from scenes.spec import rng_for
 
     monkeypatch.setattr(lesson, "cjk_font", lambda: None)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from calib.model import Model, ModelError, Supports, UnsupportedModel
-from calib.registry import METHODS, check_model, supports_of
+from calib.calibrators.registry import METHODS, check_model, supports_of
 from calib.result import DEFAULT_MODEL
 
 
@@ -61,7 +61,7 @@ def test_supports_names_the_first_unsupported_flag():
 
 
 def test_registry_refuses_an_unsupported_model_before_running(monkeypatch):
-    import calib.registry as registry
+    import calib.calibrators.registry as registry
     from calib.observations import Observations, ViewObservation
 
     called = []

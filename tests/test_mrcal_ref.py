@@ -1,4 +1,4 @@
-"""mrcal as a reference calibrator (calib/mrcal_ref.py).
+"""mrcal as a reference calibrator (calib/calibrators/mrcal/client.py).
 
 The tests that run mrcal skip, saying why, when Debian's mrcal is not
 installed (``.ci/setup`` installs it in CI); the mapping of models and
@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
-from calib import mrcal_ref
+from calib.calibrators.mrcal import client as mrcal_ref
 from calib.observations import Observations, ViewObservation
 from real_data import load_opencv_calib1
 from scenes.camera import Camera, project
@@ -229,7 +229,7 @@ def test_noisy_observations_agree_with_opencv(truth, model, flags):
     # The full covariance (intrinsics and poses) that calib.covariance computes at mrcal's
     # solution with our Jacobians and mrcal's sigma: its diagonal is mrcal's own propagation
     # (the same J^T J at the same point; 1e-6 relative covers both solvers' stopping points).
-    from calib.covariance import covariance_at
+    from calib.uncertainty.parameters import covariance_at
 
     cov = covariance_at(res, obs, sigma_rule="mrcal")
     ours = cov.stddev()
@@ -294,7 +294,7 @@ def test_mrcal_failure_is_reported_not_hidden(truth):
 
 @needs_mrcal
 def test_registry_runs_mrcal(truth):
-    from calib.registry import available_methods, calibrate_observations
+    from calib.calibrators.registry import available_methods, calibrate_observations
 
     assert available_methods()["mrcal"] is True
     res = calibrate_observations("mrcal", _obs(truth), {"radial": 2})
@@ -319,7 +319,7 @@ def test_real_corners_agree_with_opencv():
 
 
 # --------------------------------------------------------------------------
-# The resident server (calib/mrcal_server.py, calib/mrcal_resident.py)
+# The resident server (calib/calibrators/mrcal/server.py, calib/calibrators/mrcal/resident.py)
 # --------------------------------------------------------------------------
 
 
@@ -353,7 +353,7 @@ def test_resident_server_gives_the_subprocess_solution(truth, model):
 
 @needs_mrcal
 def test_resident_server_is_restarted_when_it_dies(truth):
-    from calib import mrcal_resident
+    from calib.calibrators.mrcal import resident as mrcal_resident
 
     obs = _obs(truth, noise_px=0.5, seed=2)
     first = mrcal_ref.calibrate_mrcal(obs, {})
@@ -369,7 +369,7 @@ def test_resident_server_is_restarted_when_it_dies(truth):
 
 @needs_mrcal
 def test_resident_server_timeout_kills_it_and_the_next_call_works(truth):
-    from calib import mrcal_resident
+    from calib.calibrators.mrcal import resident as mrcal_resident
 
     mrcal_resident.shutdown()
     # 0.01 s is far below the server's start-up (Python + numpy + mrcal, ~0.3 s).
@@ -382,7 +382,7 @@ def test_resident_server_timeout_kills_it_and_the_next_call_works(truth):
 
 @needs_mrcal
 def test_resident_server_reports_a_bad_request_and_keeps_serving():
-    from calib import mrcal_resident
+    from calib.calibrators.mrcal import resident as mrcal_resident
 
     _, _, _, python = mrcal_ref._probe()
     server = mrcal_resident.get_server(python, mrcal_ref.clean_env())
@@ -405,7 +405,7 @@ def test_an_interpreter_that_cannot_serve_makes_mrcal_unavailable(monkeypatch):
         assert not ok and "/bin/false cannot run mrcal" in why and "died twice" in why
     finally:
         mrcal_ref._probe.cache_clear()
-        from calib import mrcal_resident
+        from calib.calibrators.mrcal import resident as mrcal_resident
 
         mrcal_resident.shutdown()
 
@@ -416,7 +416,7 @@ sys.path[:0] = sys.argv[1:3]
 from test_mrcal_ref import _obs
 from scenes.spec import load_spec
 from scenes.truth import make_ground_truth
-from calib import mrcal_ref, mrcal_resident
+from calib.calibrators.mrcal import client as mrcal_ref, resident as mrcal_resident
 import concurrent.futures as cf, multiprocessing
 
 def pid_in_worker():
@@ -493,15 +493,15 @@ def test_threads_share_the_resident_server_safely(truth):
             np.testing.assert_array_equal(a, b)
 @needs_mrcal
 def test_projection_uncertainty_is_mrcals_own(truth, tmp_path):
-    # calib.uncertainty's mean-pcam on mrcal's result (covariance computed at mrcal's solution
+    # calib.uncertainty.projection's mean-pcam on mrcal's result (covariance computed at mrcal's solution
     # with our Jacobians and mrcal's sigma) against mrcal.projection_uncertainty on mrcal's own
     # .cameramodel, at four pixels, at infinity and at 1 m. The same J^T J at the same point and
     # the same propagation: equal to the solvers' stopping accuracy (measured 1e-7 relative).
     import json
     import subprocess
 
-    from calib.covariance import covariance_at
-    from calib.uncertainty import projection_stdev
+    from calib.uncertainty.parameters import covariance_at
+    from calib.uncertainty.projection import projection_stdev
 
     obs = _obs(truth, noise_px=0.5, seed=1)
     res = mrcal_ref.calibrate_mrcal(obs, {}, keep_dir=tmp_path)

@@ -1,4 +1,4 @@
-"""calib.opencv_ref (cv2.calibrateCameraExtended behind our call) and calib.registry."""
+"""calib.calibrators.opencv (cv2.calibrateCameraExtended behind our call) and calib.calibrators.registry."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from calib.observations import Observations, ViewObservation
-from calib.opencv_ref import calibrate as calibrate_opencv
-from calib.opencv_ref import flags_for
-from calib.registry import METHODS, RegistryError, available_methods, calibrate_observations
+from calib.calibrators.opencv import calibrate as calibrate_opencv
+from calib.calibrators.opencv import flags_for
+from calib.calibrators.registry import METHODS, RegistryError, available_methods, calibrate_observations
 from calib.zhang import CalibrationError
 from scenes.errors import InputError
 from synthetic import make_views

@@ -69,7 +69,7 @@ def _truth(ds):
 def _detect(folder, target):
     import warnings
 
-    from calib.detect import detect_image_folder
+    from calib.detection.detect import detect_image_folder
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -161,7 +161,7 @@ def test_lm_damps_a_too_long_first_step_instead_of_giving_up():
 
 def test_registry_line_and_images_required(tmp_path):
     from calib.observations import Observations, ViewObservation
-    from calib.registry import METHODS, RegistryError, calibrate_observations, needs_images
+    from calib.calibrators.registry import METHODS, RegistryError, calibrate_observations, needs_images
 
     assert METHODS["photometric"].call == "calib.photometric:calibrate_photometric"
     assert needs_images("photometric") and not needs_images("zhang")
@@ -179,7 +179,7 @@ def test_recovers_the_truth_on_noise_free_renders_from_a_perturbed_start(clean_d
     error is not exactly white, hence 5 and not 3), and the start is tens of
     them away.
     """
-    from calib.registry import ImageSet
+    from calib.calibrators.registry import ImageSet
     from calib.result import CalibrationResult
 
     truth = _truth(clean_dataset)

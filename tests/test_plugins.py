@@ -23,8 +23,10 @@ sys.path.insert(0, os.path.dirname(__file__))
 from _synthetic_board import render_board  # noqa: E402
 
 from calib import plugins  # noqa: E402
-from calib.detect import DetectionWarning, detect_dataset  # noqa: E402
-from calib.registry import calibrate_observations  # noqa: E402
+from calib.calibrators.plugins import calibrator_names  # noqa: E402
+from calib.detection.plugins import detector_names  # noqa: E402
+from calib.detection.detect import DetectionWarning, detect_dataset  # noqa: E402
+from calib.calibrators.registry import calibrate_observations  # noqa: E402
 from calib.result import CalibrationResult  # noqa: E402
 from scenes.camera import Camera, project  # noqa: E402
 from scenes.errors import InputError  # noqa: E402
@@ -52,7 +54,7 @@ def py_cmd(code: str, kind: str = "calibrator", timeout: float | None = None) ->
 
 @pytest.fixture(scope="module")
 def observations():
-    from calib.detect import oracle_observations
+    from calib.detection.detect import oracle_observations
 
     spec = load_spec("default")
     truth = make_ground_truth(spec)
@@ -239,7 +241,7 @@ def test_real_entry_point_lookup_uses_the_group_names(tmp_path, monkeypatch, obs
     # importlib.metadata finds it only under the documented group names.
     _, obs = observations
     (tmp_path / "zb_fake_plugin.py").write_text(textwrap.dedent("""
-        from calib.registry import calibrate_observations
+        from calib.calibrators.registry import calibrate_observations
         def calibrate(observations, model):
             return calibrate_observations("zhang", observations, model)
         def detect(image, target):
@@ -254,8 +256,8 @@ def test_real_entry_point_lookup_uses_the_group_names(tmp_path, monkeypatch, obs
     monkeypatch.syspath_prepend(str(tmp_path))
     importlib.invalidate_caches()
     assert plugins.CALIBRATOR_GROUP == "zhangbench.calibrators" and plugins.DETECTOR_GROUP == "zhangbench.detectors"
-    assert "fakecal" in plugins.calibrator_names() and "fakedet" in plugins.detector_names()
-    assert "fakecal" not in plugins.detector_names()
+    assert "fakecal" in calibrator_names() and "fakedet" in detector_names()
+    assert "fakecal" not in detector_names()
     res = calibrate_observations("fakecal", obs)
     assert res.method == "fakecal" and len(res.view_names) == len(obs.views)
 
@@ -322,7 +324,7 @@ def test_broken_cmd_detector_fails_the_detection_with_the_reason(dataset, bad, r
 
 
 def test_entry_point_detector(monkeypatch, dataset):
-    from calib.detect import detect_image
+    from calib.detection.detect import detect_image
 
     root, _ = dataset
 

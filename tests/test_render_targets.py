@@ -44,7 +44,8 @@ def _tvec_centring(target, z_m):
 def test_textures_match_the_layout(variant_llvm, rng, target):
     """The analytic textures equal the targets' numpy reflectance at random board points."""
     import drjit as dr
-    from renderer.targets import marker_cells, target_texture
+    from renderer.scene import target_texture
+    from renderer.targets import marker_cells
 
     mi = variant_llvm
     tex = mi.load_dict(target_texture(target, (target.dark, target.light)))

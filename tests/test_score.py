@@ -224,8 +224,8 @@ def test_predicted_projection_uncertainty_is_honest_over_oracle_trials(truth):
     standard errors below and 5.7 above; an overconfidence by a factor 1.5 (z2 = 2.25), or a
     missing pose term (a factor of ~4 here at the centre), fails.
     """
-    from calib.detect import oracle_observations
-    from calib.registry import calibrate_observations
+    from calib.detection.detect import oracle_observations
+    from calib.calibrators.registry import calibrate_observations
     from benchmarks.report import projection_honesty_table
     from benchmarks.summary import stats
 

@@ -156,7 +156,7 @@ def _draw_circles(target, px_per_m, offset_px, size):
 )
 def test_circle_object_points_are_what_findcirclesgrid_reports(target):
     """On an upright image findCirclesGrid's own order is our object-point order, with the same layout."""
-    from calib.detect_targets import blob_detector, order_circles
+    from calib.detection.targets import blob_detector, order_circles
 
     px_per_m, off = 2000.0, 40.0
     x0, y0, x1, y1 = target.centres_outline_m()
@@ -176,8 +176,8 @@ def test_circle_object_points_are_what_findcirclesgrid_reports(target):
 def test_circle_order_repairs_a_half_turn_and_checks_the_layout():
     """A half-turned grid is put back; a grid seen from behind is relabelled to a front view (a symmetric
     grid looks the same from both sides); an order that is no symmetry of the layout is refused."""
-    from calib.detect import DetectionError
-    from calib.detect_targets import _affine, grid_symmetries, order_circles
+    from calib.detection.detect import DetectionError
+    from calib.detection.targets import _affine, grid_symmetries, order_circles
 
     t = CircleGrid(7, 5, 0.03, 0.015)
     uv = 100 + t.object_points()[:, :2] * 3000 + np.array([[0.3, -0.2]])

@@ -1,4 +1,4 @@
-"""Projection uncertainty (calib.uncertainty) against the spread of many noisy re-solves, as mrcal's own test does.
+"""Projection uncertainty (calib.uncertainty.projection) against the spread of many noisy re-solves, as mrcal's own test does.
 
 mrcal's ``test/test-projection-uncertainty.py``: solve one synthetic problem
 many times with fresh pixel noise; project a point fixed in the board frames
@@ -16,7 +16,7 @@ import pytest
 
 from calib.covariance import ParameterCovariance
 from calib.result import CalibrationResult, read_calibration, write_calibration
-from calib.uncertainty import UncertaintyError, projection_jacobians, projection_stdev, worst_direction_stdev
+from calib.uncertainty.projection import UncertaintyError, projection_jacobians, projection_stdev, worst_direction_stdev
 from calib.zhang import calibrate
 from scenes.camera import pixel_rays, project_points
 from scenes.rotation import rvec_to_matrix
@@ -188,7 +188,7 @@ def test_uncertainty_command_prints_the_summary_and_writes_the_map(tmp_path, cap
     path = write_calibration(tmp_path / "r.json", res)
     assert main(["uncertainty", str(path), "--distance", "1.5", "-o", str(tmp_path / "map.png")]) == 0
     out = capsys.readouterr().out
-    shape_uv = __import__("calib.uncertainty", fromlist=["pixel_grid"]).pixel_grid(views.image_size, 64)[1]
+    shape_uv = __import__("calib.uncertainty.projection", fromlist=["pixel_grid"]).pixel_grid(views.image_size, 64)[1]
     sd, _ = projection_stdev(res, shape_uv, distance_m=1.5)
     assert f"median {np.nanmedian(sd):.4g} px, max {np.nanmax(sd):.4g} px" in out
     assert (tmp_path / "map.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

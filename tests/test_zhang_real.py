@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from calib.opencv_ref import calibrate as calibrate_opencv
+from calib.calibrators.opencv import calibrate as calibrate_opencv
 from calib.zhang import calibrate
 from real_data import load_opencv_calib1 as load_calib1
 from real_data import load_zhang1998 as load_zhang

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
-from calib.opencv_ref import flags_for
+from calib.calibrators.opencv import flags_for
 from calib.zhang import calibrate
 from synthetic import make_views
 

@@ -60,7 +60,7 @@ def load_input(source: str, board: str | None, detector: str | None, sigma: floa
     if path.is_dir() and (path / "ground_truth.json").is_file():
         if board is not None:
             raise InputError(f"{path} is a dataset (it has ground_truth.json): --board is for a folder of your own images")
-        from calib.detect import DetectionWarning, detect_dataset  # noqa: PLC0415
+        from calib.detection.detect import DetectionWarning, detect_dataset  # noqa: PLC0415
         from scenes.truth import read_ground_truth  # noqa: PLC0415
 
         gt = read_ground_truth(path)

@@ -4,7 +4,7 @@
 runs one: it builds the case's ground truth (oracle corners where rendering
 would add nothing to the failure; ``noise_growing`` renders, since blur is
 what it is about), runs zhang, opencv and mrcal
-(:mod:`calib.registry`) on the same observations, scores them against the
+(:mod:`calib.calibrators.registry`) on the same observations, scores them against the
 truth (:func:`benchmarks.score.score_calibration`) and explains the outcome by
 ``V`` and ``J^T J`` (:mod:`benchmarks.lessons.observability`): rank, smallest
 singular values, and the weakest direction named in parameters.
@@ -248,7 +248,7 @@ def blur_bias(truth: GroundTruth, bias_px: float) -> list[np.ndarray]:
 
 def observations(truth: GroundTruth, sigma_px: float, rng: np.random.Generator, bias_px: float = 0.0):
     """Oracle corners with noise (and the modelled blur bias) -> Observations."""
-    from calib.detect import oracle_observations  # noqa: PLC0415
+    from calib.detection.detect import oracle_observations  # noqa: PLC0415
     from calib.observations import Observations, ViewObservation  # noqa: PLC0415
 
     obs = oracle_observations(truth, sigma_px, rng)
@@ -274,7 +274,7 @@ def _edge_rms(camera: Camera, truth_camera: Camera, cols: int = 32) -> float:
 def run_calibrators(obs, truth: GroundTruth, model: dict, methods=("zhang", "opencv", "mrcal")) -> dict:
     """Every calibrator on the observations: ``{method: {"status", "message"|"reason", metrics...}}``."""
     from benchmarks.score import score_calibration  # noqa: PLC0415
-    from calib.registry import available_methods, calibrate_observations  # noqa: PLC0415
+    from calib.calibrators.registry import available_methods, calibrate_observations  # noqa: PLC0415
     from scenes.errors import InputError  # noqa: PLC0415
 
     avail = available_methods()
@@ -415,7 +415,7 @@ def explain_blur(seed: int = 0, methods=("zhang", "opencv", "mrcal"), progress: 
 
     from benchmarks.cache import dataset_for  # noqa: PLC0415
     from benchmarks.lessons import observability as obsv  # noqa: PLC0415
-    from calib.detect import detect_dataset  # noqa: PLC0415
+    from calib.detection.detect import detect_dataset  # noqa: PLC0415
     from scenes.truth import read_ground_truth  # noqa: PLC0415
 
     case = get_case("noise_growing")

@@ -173,7 +173,7 @@ def edge_sensitivity(camera, model: dict, cols: int = 16) -> np.ndarray:
     The rays are fixed (those of ``camera`` through a ring of border pixels), so this is how the
     projection at the edges of the image moves when the intrinsics move.
     """
-    from benchmarks.score import pixel_grid  # noqa: PLC0415
+    from scenes.grid import pixel_grid  # noqa: PLC0415
     from scenes.camera import pixel_rays  # noqa: PLC0415
 
     shape, uv = pixel_grid(camera.image_size, cols)

@@ -37,7 +37,7 @@ import numpy as np
 from calib.zhang import closed_form as cf_mod
 from calib.zhang import homography as h_mod
 from calib.zhang.distortion_init import initial_radial
-from calib.zhang.errors import CalibrationError
+from calib.errors import CalibrationError
 from calib.zhang.extrinsics import poses_from_homographies
 from calib.zhang.inputs import pack_views
 from scenes.camera import Camera, project
@@ -150,7 +150,7 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     CalibrationError
         Input that :func:`calib.zhang.inputs.pack_views` refuses (bad shapes, too few points...).
     """
-    from calib.registry import check_model  # noqa: PLC0415
+    from calib.calibrators.registry import check_model  # noqa: PLC0415
 
     model = check_model(model)
     object_points = [np.asarray(p, float) for p in object_points]

@@ -41,7 +41,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     args = ap.parse_args()
-    from calib.registry import available_methods  # noqa: PLC0415
+    from calib.calibrators.registry import available_methods  # noqa: PLC0415
 
     base = load_study("regress_oracle")
     n = len(base.trial_list())

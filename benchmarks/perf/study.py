@@ -117,7 +117,7 @@ def mrcal_solve_ratio(n: int) -> tuple[float, float, float]:
     one-off cost, counted in the trials-per-second figures above).
     """
     from benchmarks.trial import prepare  # noqa: PLC0415
-    from calib.registry import calibrate_observations  # noqa: PLC0415
+    from calib.calibrators.registry import calibrate_observations  # noqa: PLC0415
 
     trials = make_study(n + 1, ["mrcal"]).trial_list()
     obs = [prepare(t, None)[1] for t in trials]
@@ -169,7 +169,7 @@ def main(argv=None) -> int:
           f"CPU-bound speed-up {args.workers * c1 / cw:.2f}x (= workers x CPU(one) / CPU(pool))")
 
     if args.mrcal_trials > 0:
-        from calib.mrcal_ref import is_available  # noqa: PLC0415
+        from calib.calibrators.mrcal.client import is_available  # noqa: PLC0415
 
         ok, why = is_available()
         if not ok:

@@ -10,10 +10,7 @@ import numpy as np
 from calib.result import DEFAULT_MODEL, CalibrationResult
 from scenes.camera import Camera, CameraError
 from scenes.errors import InputError
-
-
-class FormatError(InputError):
-    """A calibration that a format cannot hold, or a file in a format that cannot be read; names the file and field."""
+from calib.errors import FormatError  # noqa: F401 (defined with every error class)
 
 
 def camera_for_export(camera: Camera, fmt: str, drop_skew: bool, where: str) -> Camera:

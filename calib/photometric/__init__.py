@@ -16,6 +16,6 @@ starting from Zhang's method on detected corners. Modules, one job each:
 """
 
 from calib.photometric.calibrate import PhotometricOptions, PhotometricWarning, calibrate_photometric
-from calib.photometric.errors import DivergenceError, PhotometricError
+from calib.errors import DivergenceError, PhotometricError
 
 __all__ = ["calibrate_photometric", "PhotometricOptions", "PhotometricWarning", "PhotometricError", "DivergenceError"]

@@ -3,7 +3,7 @@
 The chain (each stage one module):
 
 1. initial estimate: :func:`calib.zhang.calibrate` on the detected corners
-   (OpenCV's SB detector, :mod:`calib.detect`);
+   (OpenCV's SB detector, :mod:`calib.detection.detect`);
 2. per view, the window around the board and the mask of pixels whose
    appearance the squares fix (:mod:`calib.photometric.region`), the observed
    linear intensities there (:mod:`calib.photometric.images`);
@@ -19,7 +19,7 @@ The chain (each stage one module):
 6. standard deviations from the normal equations of the last pass
    (residuals in units of their standard deviation, so ``(J^T W J)^-1``
    itself, not rescaled: with the sensor model this is the inverse Fisher
-   information, comparable with the Cramér-Rao bound of :mod:`calib.bound`).
+   information, comparable with the Cramér-Rao bound of :mod:`calib.uncertainty.bound`).
 
 It reads only the images and the target's geometry (and, for a dataset
 folder, the sensor section of its spec): never a ground truth.
@@ -40,7 +40,7 @@ import warnings
 import numpy as np
 
 from calib.photometric import region
-from calib.photometric.errors import DivergenceError, PhotometricError
+from calib.errors import DivergenceError, PhotometricError
 from calib.photometric.images import read_linear
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
 from calib.photometric.model import (INTRINSIC_PARAMS, RenderSettings, ViewData, ViewModel, camera_from_full,
@@ -48,10 +48,7 @@ from calib.photometric.model import (INTRINSIC_PARAMS, RenderSettings, ViewData,
 from calib.photometric.variance import AffineVariance, fit_affine_variance, sensor_variance
 from calib.result import CalibrationResult
 from scenes.camera import CameraError, project
-
-
-class PhotometricWarning(UserWarning):
-    """A view was dropped by the photometric calibrator (its reason is in the message)."""
+from calib.errors import PhotometricWarning  # noqa: F401 (defined with every error class)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -263,10 +260,10 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     ----------
     observations : calib.observations.Observations
         The detected corners (views whose detection failed are absent; a
-        :class:`calib.detect.DetectedObservations` carries them in ``dropped``).
+        :class:`calib.detection.detect.DetectedObservations` carries them in ``dropped``).
     model : dict
         The model flags (:data:`calib.result.DEFAULT_MODEL`).
-    images : calib.registry.ImageSet
+    images : calib.calibrators.registry.ImageSet
         The image file of every view, the target, and the sensor model when known.
     options : PhotometricOptions, optional
 

@@ -36,7 +36,7 @@ Weights. The pixel variance depends on the predicted intensity, so the
 weights are recomputed at every accepted point (``reweight``); a trial
 point's cost is compared with the current one under the same weights.
 
-Divergence (raised as :class:`~calib.photometric.errors.DivergenceError`,
+Divergence (raised as :class:`~calib.errors.DivergenceError`,
 nothing returned): a non-finite cost or Jacobian at an accepted point, or no
 step lowering the cost (``lambda > 1e12``) while the predicted decrease is
 still large.
@@ -49,7 +49,7 @@ from typing import Callable
 
 import numpy as np
 
-from calib.photometric.errors import DivergenceError
+from calib.errors import DivergenceError
 
 LAMBDA0 = 1e-4
 LAMBDA_MAX = 1e12

@@ -28,7 +28,7 @@ import dataclasses
 
 import numpy as np
 
-from calib.photometric.errors import PhotometricError
+from calib.errors import PhotometricError
 from scenes.camera import Camera, CameraError
 
 #: The full intrinsic vector, in the renderer's and calib.zhang's order.

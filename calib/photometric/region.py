@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from calib.photometric.errors import PhotometricError
+from calib.errors import PhotometricError
 from scenes.camera import Camera, pixel_rays, project
 from scenes.rotation import rvec_to_matrix
 

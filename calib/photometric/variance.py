@@ -25,7 +25,7 @@ import dataclasses
 
 import numpy as np
 
-from calib.photometric.errors import PhotometricError
+from calib.errors import PhotometricError
 
 
 @dataclasses.dataclass(frozen=True)

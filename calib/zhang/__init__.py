@@ -15,6 +15,6 @@ Conventions (pixels, frames, distortion order): :mod:`scenes.conventions`.
 """
 
 from calib.zhang.pipeline import SUPPORTS, calibrate
-from calib.zhang.errors import CalibrationError
+from calib.errors import CalibrationError
 
 __all__ = ["calibrate", "CalibrationError", "SUPPORTS"]

@@ -64,7 +64,7 @@ import functools
 
 import numpy as np
 
-from calib.zhang.errors import CalibrationError
+from calib.errors import CalibrationError
 
 #: Below this ratio of the second-smallest to the largest singular value of V P,
 #: the null space of the constraints is more than one-dimensional.

@@ -13,7 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
-from calib.zhang.errors import CalibrationError
+from calib.errors import CalibrationError
 
 #: |z| of an object point, relative to the board's extent, above which the board is not planar.
 PLANAR_TOL = 1e-9

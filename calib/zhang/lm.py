@@ -89,6 +89,8 @@ from typing import Protocol
 
 import numpy as np
 
+from calib.solve.arrow import arrow_inverse, prepare, scaled_step  # noqa: F401 (arrow_inverse: its old home)
+
 LAMBDA0 = 1e-7
 LAMBDA_MIN = 1e-15
 LAMBDA_MAX = 1e16
@@ -167,111 +169,6 @@ class LMResult:
     blocks: NormalBlocks | None = None
 
 
-@dataclasses.dataclass
-class _Prepared:
-    """The Jacobi-scaled normal equations of one point, ready for steps with any damping."""
-
-    sg: np.ndarray  # (n_g,) scale factors diag(J^T J)^-1/2 of the intrinsics
-    sp: np.ndarray  # (V, 6) and of the poses
-    Us: np.ndarray  # (n_g, n_g) scaled U
-    Vs: np.ndarray  # (V, 6, 6) scaled V_v
-    B: np.ndarray  # (V, 6, n_g + 1): [W_v^T, J_pv^T e], scaled
-    Ws_flat: np.ndarray  # (n_g, 6 V): the scaled W_v side by side
-    gas: np.ndarray  # (n_g,) scaled J_g^T e
-    gbs: np.ndarray  # (V, 6) scaled J_p^T e
-
-
-def _prepare(U, W, Vb, ga, gb) -> _Prepared:
-    """Jacobi scaling (module docstring) and the parts of the Schur solve that do not depend on lambda.
-
-    Raises
-    ------
-    numpy.linalg.LinAlgError
-        If a parameter changes no residual (a zero diagonal entry).
-    """
-    # Jacobi scaling: with s = diag(J^T J)^-1/2 the scaled matrix has a unit diagonal, which keeps
-    # the solve accurate when parameters differ by orders of magnitude in scale (pixels, metres,
-    # distortion coefficients); Marquardt's lambda diag(J^T J) becomes lambda I.
-    sg, sp, Us, Ws, Vs = _scaled(U, W, Vb)
-    V, ng = len(Vs), len(Us)
-    gbs = gb * sp
-    B = np.empty((V, 6, ng + 1))
-    B[:, :, :ng] = Ws.transpose(0, 2, 1)
-    B[:, :, ng] = gbs
-    return _Prepared(sg, sp, Us, Vs, B, Ws.transpose(1, 0, 2).reshape(ng, 6 * V), ga * sg, gbs)
-
-
-def _scaled_step(prep: _Prepared, lam: float):
-    """The damped step in scaled units, ``(dg / sg, dp / sp)``, by the Schur complement.
-
-    ``S = Us + lam I - sum_v W_v V_v*^-1 W_v^T``: one batched solve per view gives both
-    ``V_v*^-1 W_v^T`` and ``V_v*^-1 J_pv^T e``, and the sum over views is one matrix product.
-    """
-    V, ng = len(prep.Vs), len(prep.Us)
-    i6 = np.arange(6)
-    Vd = prep.Vs.copy()
-    Vd[:, i6, i6] += lam
-    X = np.linalg.solve(Vd, prep.B)  # (V, 6, n_g + 1)
-    SR = prep.Ws_flat @ X.reshape(6 * V, ng + 1)
-    S = prep.Us - SR[:, :ng]
-    ig = np.arange(ng)
-    S[ig, ig] += lam
-    dgs = np.linalg.solve(S, prep.gas - SR[:, ng])
-    dps = X[:, :, ng] - X[:, :, :ng] @ dgs
-    return dgs, dps
-
-
-def _scaled(U, W, Vb):
-    """Jacobi scale factors and the scaled blocks (copies): ``s_i = (J^T J)_ii^-1/2``."""
-    dU = U.diagonal()
-    dV = Vb.diagonal(0, 1, 2)
-    if not (dU.min() > 0 and dV.min() > 0):
-        raise np.linalg.LinAlgError("a parameter does not change any residual (zero Jacobian column)")
-    sg = 1.0 / np.sqrt(dU)
-    sp = 1.0 / np.sqrt(dV)  # (V, 6)
-    Us = U * sg[:, None] * sg[None, :]
-    Ws = W * sg[None, :, None] * sp[:, None, :]
-    Vs = Vb * sp[:, :, None] * sp[:, None, :]
-    return sg, sp, Us, Ws, Vs
-
-
-def arrow_inverse(U, W, Vb):
-    """``(J^T J)^-1`` of the arrow matrix, factored: its global block, the pose gains and the pose blocks' inverses.
-
-    With ``S = U - sum_v W_v V_v^-1 W_v^T`` (the undamped Schur complement)
-    and ``G_v = V_v^-1 W_v^T``, the inverse is::
-
-        [ C          -C G_v^T                    ]     C = S^-1
-        [ -G_v C     delta_vw V_v^-1 + G_v C G_w^T ]
-
-    Multiply ``C`` and ``V_v^-1`` by ``sigma^2`` for the covariance
-    (:class:`calib.covariance.ParameterCovariance`). Computed on the
-    Jacobi-scaled (unit-diagonal) matrix, then unscaled.
-
-    Returns
-    -------
-    C : (n_g, n_g) ndarray
-    G : (V, 6, n_g) ndarray
-    V_inv : (V, 6, 6) ndarray
-
-    Raises
-    ------
-    numpy.linalg.LinAlgError
-        A singular block or Schur complement.
-    """
-    sg, sp, Us, Ws, Vs = _scaled(U, W, Vb)
-    Vinv = np.linalg.inv(Vs)  # (V, 6, 6), scaled
-    Y = Vinv @ Ws.transpose(0, 2, 1)  # (V, 6, n_g): V_v^-1 W_v^T, scaled
-    S = Us - np.einsum("vki,vkj->ij", Ws.transpose(0, 2, 1), Y)
-    C_s = np.linalg.inv(S)
-    if not (np.all(np.isfinite(C_s)) and np.all(np.isfinite(Vinv))):
-        raise np.linalg.LinAlgError("J^T J is singular")
-    C = C_s * sg[:, None] * sg[None, :]
-    G = Y * sp[:, :, None] / sg[None, None, :]
-    V_inv = Vinv * sp[:, :, None] * sp[:, None, :]
-    return C, G, V_inv
-
-
 def levenberg_marquardt(
     problem: Problem,
     g0: np.ndarray,
@@ -323,7 +220,7 @@ def levenberg_marquardt(
             converged, message = True, "zero residuals"
             break
         try:
-            prep = _prepare(U, W, Vb, ga, gb)
+            prep = prepare(U, W, Vb, ga, gb)
             # |J_i^T e| / |J_i| is the scaled gradient
             cosine = max(np.abs(prep.gas).max(), np.abs(prep.gbs).max()) / np.sqrt(F)
         except np.linalg.LinAlgError:  # a zero Jacobian column: no step can be solved for
@@ -347,7 +244,7 @@ def levenberg_marquardt(
             try:
                 if prep is None:
                     raise np.linalg.LinAlgError("a parameter does not change any residual")
-                dgs, dps = _scaled_step(prep, lam)
+                dgs, dps = scaled_step(prep, lam)
                 dg, dp = dgs * prep.sg, dps * prep.sp
                 dps = dps.ravel()
                 norm = np.sqrt(np.dot(dg, dg) + np.dot(dp.ravel(), dp.ravel()))

@@ -31,11 +31,11 @@ at the optimum. OpenCV computes exactly this (``calibrateCameraInternal``:
 ``sigma2 = norm(allErrors)^2 / (2 * total - nparams_nz)`` and the inverse of
 ``J^T J`` restricted to the free parameters, extrinsics included; Hartley &
 Zisserman 2004, Section 5.1.3). The intrinsic block of ``(J^T J)^-1`` is the
-inverse of the Schur complement (:func:`calib.zhang.lm.arrow_inverse`). With
+inverse of the Schur complement (:func:`calib.solve.arrow.arrow_inverse`). With
 ``fix_aspect``, ``fx = a fy`` and its standard deviation is ``a`` times that of ``fy``.
 The whole covariance (intrinsics and all poses, factored in ``O(V)``
 numbers) is ``result.covariance`` (:class:`calib.covariance.ParameterCovariance`):
-what :func:`calib.uncertainty.projection_stdev` propagates to pixels.
+what :func:`calib.uncertainty.projection.projection_stdev` propagates to pixels.
 
 Model options
 -------------
@@ -58,7 +58,7 @@ from calib.model import Model, ModelError, Supports
 from calib.result import CalibrationResult
 from calib.zhang.closed_form import closed_form_intrinsics
 from calib.zhang.distortion_init import initial_radial
-from calib.zhang.errors import CalibrationError
+from calib.errors import CalibrationError
 from calib.zhang.extrinsics import poses_from_homographies
 from calib.zhang.homography import estimate_homographies
 from calib.zhang.inputs import PackedViews, pack_views
@@ -135,7 +135,7 @@ def calibrate(
     Raises
     ------
     CalibrationError
-        Bad input, with the reason (:data:`calib.zhang.errors.REASONS`) and the view.
+        Bad input, with the reason (:data:`calib.errors.REASONS`) and the view.
     """
     model = _model(skew, radial, tangential, fix_aspect, fix_principal_point)
     _check_options(aspect_ratio, max_iter)

@@ -23,7 +23,7 @@ def main():
     p.add_argument("--partial", type=int, default=0)
     p.add_argument("--bad", default="")
     a = p.parse_args()
-    from calib.detect import DetectionError, detect_image
+    from calib.detection.detect import DetectionError, detect_image
     from scenes.target import Chessboard
 
     if a.bad == "exit":

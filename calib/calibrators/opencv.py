@@ -22,7 +22,7 @@ computes the same quantity. OpenCV does not report its iteration count.
 
 OpenCV does not return its covariance matrix (only the diagonal, and only per
 block), so ``result.covariance`` is computed at OpenCV's solution with our own
-Jacobians (:func:`calib.covariance.covariance_of_views`: the same
+Jacobians (:func:`calib.uncertainty.parameters.covariance_of_views`: the same
 ``sigma^2 (J^T J)^-1`` over intrinsics and poses, the same ``sigma``); its
 diagonal is OpenCV's ``stdDeviationsIntrinsics`` squared, to the precision of
 OpenCV's stopping point.
@@ -34,10 +34,10 @@ from typing import Sequence
 
 import numpy as np
 
-from calib.covariance import covariance_of_views
+from calib.uncertainty.parameters import covariance_of_views
 from calib.model import Model, ModelError, Supports
 from calib.result import CalibrationResult
-from calib.zhang.errors import CalibrationError
+from calib.errors import CalibrationError
 from calib.zhang.inputs import pack_views
 from scenes.camera import Camera
 from scenes.conventions import PARAM_NAMES

@@ -52,14 +52,12 @@ import numpy as np
 from scenes.camera import Camera
 from scenes.conventions import DIST_NAMES
 from scenes.errors import InputError
+from scenes.grid import true_rays
+from calib.errors import BoundError  # noqa: F401 (defined with every error class)
 
 INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew") + tuple(DIST_NAMES)
 POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
 NUISANCES = ("black", "white")
-
-
-class BoundError(InputError):
-    """A bound that cannot be computed (singular information, bad inputs); the message says why."""
 
 
 def free_intrinsics(model: Mapping | None) -> tuple[str, ...]:
@@ -194,8 +192,6 @@ def projection_gradients(camera: Camera, names: Sequence[str], cols: int = 64, a
     -------
     G : (M, 2, len(names)) ndarray over the valid grid points
     """
-    from benchmarks.score import true_rays
-
     _, X, ok = true_rays(camera, cols)
     x, y = X[ok, 0], X[ok, 1]
     k1, k2, p1, p2, k3 = camera.dist

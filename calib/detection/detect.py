@@ -6,7 +6,7 @@ Detectors
     ChArUco boards (``cv2.aruco.CharucoDetector``; partial boards: a view
     keeps the corners it sees, with their ids) and circle grids
     (``cv2.findCirclesGrid``, symmetric and asymmetric):
-    :mod:`calib.detect_targets`. ``"auto"`` picks the target's default
+    :mod:`calib.detection.targets`. ``"auto"`` picks the target's default
     (``sb``, ``charuco`` or ``circles``, :data:`TARGET_DETECTORS`).
 ``"classic"``
     ``cv2.findChessboardCorners`` then ``cv2.cornerSubPix`` (window sized to
@@ -65,6 +65,7 @@ import numpy as np
 from calib.observations import Observations, ViewObservation
 from scenes.errors import InputError
 from scenes.target import Chessboard
+from calib.errors import DetectionError, DetectionWarning  # noqa: F401 (defined with every error class)
 
 #: Detector names accepted by :func:`detect_image` and :func:`detect_dataset`.
 IMAGE_DETECTORS = ("sb", "classic", "charuco", "circles", "auto")
@@ -80,14 +81,6 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".pp
 MIN_AGREEMENT = 0.8
 #: ...and this much more than any other ordering (a half-turn-symmetric board gets a margin of 0).
 MIN_MARGIN = 0.5
-
-
-class DetectionError(InputError):
-    """Corners could not be detected (or ordered) in one image; the message says why."""
-
-
-class DetectionWarning(UserWarning):
-    """A view was dropped because detection failed in it."""
 
 
 @dataclasses.dataclass
@@ -349,7 +342,7 @@ def resolve_detector(target, detector: str) -> str:
     if detector == "auto":
         return allowed[0]
     if detector not in IMAGE_DETECTORS:
-        from calib.plugins import is_external_detector  # noqa: PLC0415
+        from calib.detection.plugins import is_external_detector  # noqa: PLC0415
 
         if is_external_detector(detector):  # a plug-in says itself which targets it finds
             return detector
@@ -384,7 +377,7 @@ def detect_points(image: np.ndarray, target, detector: str = "auto", *, require_
     if detector in ("sb", "classic"):
         uv = detect_image(image, target, detector, require_orientation=require_orientation)
         return np.arange(len(uv)), uv
-    from calib import detect_targets  # noqa: PLC0415
+    from calib.detection import targets as detect_targets  # noqa: PLC0415
 
     gray8, _ = _to_gray(image)
     if detector == "charuco":
@@ -530,7 +523,7 @@ def detect_dataset(
 
 def _check_detector(detector: str, builtin: tuple) -> None:
     """Refuse a detector that is neither built in nor a plug-in (:mod:`calib.plugins`)."""
-    from calib.plugins import is_external_detector  # noqa: PLC0415
+    from calib.detection.plugins import is_external_detector  # noqa: PLC0415
 
     if detector not in builtin and not is_external_detector(detector):
         raise InputError(f"detector must be one of {list(builtin)}, an installed zhangbench.detectors entry point "
@@ -556,7 +549,7 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
     bar = None
     external = None
     if detector not in DETECTORS:  # a plug-in (calib.plugins): entry point or cmd: program
-        from calib.plugins import external_detector  # noqa: PLC0415
+        from calib.detection.plugins import external_detector  # noqa: PLC0415
 
         external = external_detector(detector)
     if progress:

@@ -1,4 +1,4 @@
-"""mrcal's side of :mod:`calib.mrcal_ref`: run by the *system* Python, never imported by zhangbench.
+"""mrcal's side of :mod:`calib.calibrators.mrcal.client`: run by the *system* Python, never imported by zhangbench.
 
 Debian's ``mrcal`` (2.2) lives in ``/usr/lib/python3/dist-packages`` and needs
 Debian's numpy, so this file is run as a script by ``/usr/bin/python3 -I``
@@ -9,7 +9,7 @@ mrcal. It has two jobs:
 ``mrcal_server.py extract MODEL.cameramodel``
     Print one JSON object describing a ``.cameramodel`` written by
     ``mrcal-calibrate-cameras`` (the subprocess path of
-    :func:`calib.mrcal_ref.calibrate_mrcal`): intrinsics, board poses,
+    :func:`calib.calibrators.mrcal.client.calibrate_mrcal`): intrinsics, board poses,
     residual sigma, the Gauss-Newton step left at the optimum and the
     intrinsics covariance (:func:`analyse`).
 

@@ -5,7 +5,7 @@ callable ``f(observations, model) -> CalibrationResult`` and, optionally,
 an availability probe ``g() -> (bool, reason)``. Adding a calibrator is one
 line in :data:`METHODS`, e.g.::
 
-    "mrcal": Calibrator("calib.mrcal_ref:calibrate_mrcal", "calib.mrcal_ref:is_available"),
+    "mrcal": Calibrator("calib.calibrators.mrcal.client:calibrate_mrcal", "calib.calibrators.mrcal.client:is_available"),
 
 ``model`` is a :class:`calib.model.Model` (a read-only mapping of the flags,
 so ``**model`` and ``model["radial"]`` work as with a dict); a dict given to
@@ -30,10 +30,7 @@ from calib.observations import Observations
 from calib.model import Model, ModelError, Supports
 from calib.result import CalibrationResult
 from scenes.errors import InputError
-
-
-class RegistryError(InputError):
-    """An unknown method, an unavailable calibrator or a bad model dict."""
+from calib.errors import RegistryError  # noqa: F401 (defined with every error class)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -91,7 +88,7 @@ def _zhang(observations: Observations, model: Model) -> CalibrationResult:
 
 
 def _opencv(observations: Observations, model: Model) -> CalibrationResult:
-    from calib.opencv_ref import calibrate  # noqa: PLC0415
+    from calib.calibrators.opencv import calibrate  # noqa: PLC0415
 
     return calibrate(observations.object_points, observations.image_points, observations.image_size,
                      view_names=observations.names, **model)
@@ -103,8 +100,8 @@ def _mrcal(observations: Observations, model: Model) -> CalibrationResult:
 
     import numpy as np  # noqa: PLC0415
 
-    from calib.covariance import covariance_at  # noqa: PLC0415
-    from calib.mrcal_ref import calibrate_mrcal  # noqa: PLC0415
+    from calib.uncertainty.parameters import covariance_at  # noqa: PLC0415
+    from calib.calibrators.mrcal.client import calibrate_mrcal  # noqa: PLC0415
 
     result = calibrate_mrcal(observations, model)
     try:
@@ -123,9 +120,9 @@ def _opencv_available() -> tuple[bool, str]:
 
 #: name -> Calibrator. One line per calibrator.
 METHODS: dict[str, Calibrator] = {
-    "zhang": Calibrator("calib.registry:_zhang", supports="calib.zhang.pipeline:SUPPORTS"),
-    "opencv": Calibrator("calib.registry:_opencv", "calib.registry:_opencv_available", "calib.opencv_ref:SUPPORTS"),
-    "mrcal": Calibrator("calib.registry:_mrcal", "calib.mrcal_ref:is_available", "calib.mrcal_ref:SUPPORTS"),
+    "zhang": Calibrator("calib.calibrators.registry:_zhang", supports="calib.zhang.pipeline:SUPPORTS"),
+    "opencv": Calibrator("calib.calibrators.registry:_opencv", "calib.calibrators.registry:_opencv_available", "calib.calibrators.opencv:SUPPORTS"),
+    "mrcal": Calibrator("calib.calibrators.registry:_mrcal", "calib.calibrators.mrcal.client:is_available", "calib.calibrators.mrcal.client:SUPPORTS"),
     "photometric": Calibrator("calib.photometric:calibrate_photometric", needs_images=True),
 }
 
@@ -202,7 +199,7 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         Whatever the calibrator refuses (e.g. :class:`calib.zhang.CalibrationError`).
     """
     if method not in METHODS:
-        from calib import plugins  # noqa: PLC0415 (entry points and cmd: programs)
+        from calib.calibrators import plugins  # noqa: PLC0415 (entry points and cmd: programs)
 
         if plugins.is_external_calibrator(method):
             return plugins.calibrate_external(method, observations, check_model(model))

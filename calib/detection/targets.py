@@ -41,12 +41,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from calib.errors import DetectionError
 from scenes.target import Charuco, CircleGrid
 
 
 def _detection_error(message: str):
-    from calib.detect import DetectionError  # noqa: PLC0415 (detect imports this module)
-
     return DetectionError(message)
 
 

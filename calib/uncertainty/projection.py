@@ -37,13 +37,11 @@ import numpy as np
 
 from scenes.camera import distort, pixel_rays
 from scenes.errors import InputError
+from scenes.grid import pixel_grid  # noqa: F401 (re-exported: the CLI's grid)
+from calib.errors import UncertaintyError  # noqa: F401 (defined with every error class)
 
 #: The ways a point is held fixed while the parameters vary.
 METHODS = ("mean-pcam", "intrinsics")
-
-
-class UncertaintyError(InputError):
-    """A result that has no covariance, or a request that cannot be answered; the message says why."""
 
 
 def worst_direction_stdev(cov: np.ndarray) -> np.ndarray:
@@ -99,7 +97,7 @@ def projection_covariance(result, uv_px, *, distance_m: float | None = None, met
     if cov_x is None:
         raise UncertaintyError(
             f"the {result.method} result has no parameter covariance (intrinsics and poses), so its projection "
-            "uncertainty cannot be computed; calibrate with zhang, or compute one with calib.covariance.covariance_at")
+            "uncertainty cannot be computed; calibrate with zhang, or compute one with calib.uncertainty.parameters.covariance_at")
     if distance_m is not None and not (np.isfinite(distance_m) and distance_m > 0):
         raise UncertaintyError(f"distance_m must be a positive distance (or None for infinity), got {distance_m!r}")
     uv = np.asarray(uv_px, float).reshape(-1, 2)
@@ -139,7 +137,7 @@ def projection_stdev(result, uv_px, *, distance_m: float | None = None, method: 
     result : CalibrationResult
         With a ``covariance`` (:class:`calib.covariance.ParameterCovariance`): every
         result of :func:`calib.zhang.calibrate`, or one filled by
-        :func:`calib.covariance.covariance_at`.
+        :func:`calib.uncertainty.parameters.covariance_at`.
     uv_px : (N, 2) array_like, pixels
     distance_m : float or None
         Distance of the point from the camera centre along the pixel's ray, in
@@ -163,15 +161,6 @@ def projection_stdev(result, uv_px, *, distance_m: float | None = None, method: 
     """
     cov = projection_covariance(result, uv_px, distance_m=distance_m, method=method)
     return worst_direction_stdev(cov), cov
-
-
-def pixel_grid(image_size, cols: int = 64):
-    """A regular grid of pixel centres over the whole image, corners included: ``(rows, cols)``, (rows * cols, 2)."""
-    w, h = image_size
-    cols = max(2, int(cols))
-    rows = max(2, int(round(cols * h / w)))
-    uu, vv = np.meshgrid(np.linspace(0.0, w - 1.0, cols), np.linspace(0.0, h - 1.0, rows))
-    return (rows, cols), np.stack([uu.ravel(), vv.ravel()], axis=1)
 
 
 def rms_stdev(cov: np.ndarray) -> float:

@@ -1,14 +1,14 @@
-"""One resident mrcal process per worker: the client of ``calib/mrcal_server.py serve``.
+"""One resident mrcal process per worker: the client of ``calib/calibrators/mrcal/server.py serve``.
 
 Starting ``mrcal-calibrate-cameras`` costs about a second (the system
 Python, numpy, scipy and mrcal imported twice: once by the CLI, once to read
 its model back), far more than the solve. So each process that calibrates
-with mrcal keeps one server (``/usr/bin/python3 -I calib/mrcal_server.py
+with mrcal keeps one server (``/usr/bin/python3 -I calib/calibrators/mrcal/server.py
 serve``) and sends it problems over a pipe, framed as an 8-byte little-endian
-length and UTF-8 JSON (:mod:`calib.mrcal_server` describes the messages).
+length and UTF-8 JSON (:mod:`calib.calibrators.mrcal.server` describes the messages).
 
 - started on the first request, in the environment of
-  :func:`calib.mrcal_ref.clean_env` (so it never sees this virtual environment);
+  :func:`calib.calibrators.mrcal.client.clean_env` (so it never sees this virtual environment);
 - restarted when it has died (one retry per request; a second death is an error
   quoting the server's stderr);
 - killed when a request outruns its time limit (the next request starts a new one);
@@ -33,19 +33,12 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from calib.errors import ServerDied, ServerTimeout  # noqa: F401 (defined with every error class)
 
 #: The server program (run by the system Python; never imported here).
-SERVER_SCRIPT = Path(__file__).with_name("mrcal_server.py")
+SERVER_SCRIPT = Path(__file__).with_name("server.py")
 
 _HEADER = struct.Struct("<Q")
-
-
-class ServerDied(RuntimeError):
-    """The server process ended (or its pipe broke) before answering; the message quotes its stderr."""
-
-
-class ServerTimeout(RuntimeError):
-    """The server did not answer within the time limit (it has been killed)."""
 
 
 class ResidentServer:

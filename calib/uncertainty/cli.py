@@ -6,7 +6,7 @@
 
 Reads a calibration result with a covariance (every ``zhang`` result has one;
 :mod:`calib.covariance`), computes the worst-direction standard deviation of
-the projection (:func:`calib.uncertainty.projection_stdev`) on a grid of
+the projection (:func:`calib.uncertainty.projection.projection_stdev`) on a grid of
 pixels over the image, prints a one-line summary (median and max) and, with
 ``-o``, writes a heat map with the observed corners drawn, like
 ``mrcal-show-projection-uncertainty``.
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from calib.result import read_calibration
-from calib.uncertainty import METHODS, UncertaintyError, pixel_grid, projection_stdev
+from calib.uncertainty.projection import METHODS, UncertaintyError, pixel_grid, projection_stdev
 from scenes.errors import InputError
 from scenes.io import atomic_write_bytes
 

@@ -47,7 +47,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib.detect import DetectionWarning, detect_dataset
+    from calib.detection.detect import DetectionWarning, detect_dataset
     from scenes.errors import InputError
     from scenes.io import write_json
 

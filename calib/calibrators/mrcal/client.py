@@ -7,8 +7,8 @@ zhangbench: Debian's package ``mrcal`` (2.2) installs the tool
 virtual environment. Two ways to run it, with the same solution:
 
 - ``backend="resident"`` (the default): each process keeps one server,
-  ``/usr/bin/python3 -I calib/mrcal_server.py serve``
-  (:mod:`calib.mrcal_resident` starts, restarts and stops it), and sends it
+  ``/usr/bin/python3 -I calib/calibrators/mrcal/server.py serve``
+  (:mod:`calib.calibrators.mrcal.resident` starts, restarts and stops it), and sends it
   the corners over a pipe; the server repeats the solves
   ``mrcal-calibrate-cameras`` makes, with the same settings, by calling
   ``mrcal.optimize`` directly, so a calibration costs its solve and not the
@@ -21,7 +21,7 @@ virtual environment. Two ways to run it, with the same solution:
   2. run ``mrcal-calibrate-cameras`` on it with the lens model matching the
      requested model, in an environment cleaned of this virtual environment
      (no ``PYTHONPATH``, ``PYTHONHOME``, ``VIRTUAL_ENV``, venv ``bin`` on ``PATH``),
-  3. read the ``.cameramodel`` back with ``calib/mrcal_server.py extract``, run
+  3. read the ``.cameramodel`` back with ``calib/calibrators/mrcal/server.py extract``, run
      by the same system interpreter.
 
 Either way the answer holds the intrinsics in full precision, per-view board
@@ -104,6 +104,7 @@ from scenes.camera import Camera, project
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 from scenes.rotation import matrix_to_rvec, rvec_to_matrix
+from calib.errors import MrcalUnavailable, MrcalUnsupportedModel, MrcalInputError, MrcalFailed  # noqa: F401 (defined with every error class)
 
 #: The CLI we drive; found on a PATH cleaned of the virtual environment.
 MRCAL_TOOL = "mrcal-calibrate-cameras"
@@ -118,32 +119,12 @@ _GRID_TOL = 1e-6
 DEFAULT_TIMEOUT_S = 600.0
 
 #: The program run by mrcal's interpreter (``extract`` for the subprocess path, ``serve`` for the resident one).
-SERVER_SCRIPT = Path(__file__).with_name("mrcal_server.py")
+SERVER_SCRIPT = Path(__file__).with_name("server.py")
 
 #: How ``calibrate_mrcal`` runs mrcal by default: one resident server per process. The
 #: environment variable ``ZHANGBENCH_MRCAL_BACKEND=subprocess`` selects the CLI instead
 #: (``benchmarks/perf/study.py`` times both).
 DEFAULT_BACKEND = "resident"
-
-
-class MrcalUnavailable(RuntimeError):
-    """mrcal is not installed (or not runnable); the message says why and how to install it."""
-
-
-class MrcalUnsupportedModel(UnsupportedModel):
-    """The requested model has no mrcal lens model; the message says which flag and why."""
-
-
-class MrcalInputError(InputError):
-    """Observations that mrcal's corners format cannot express (not a regular grid, ...)."""
-
-
-class MrcalFailed(InputError):
-    """``mrcal-calibrate-cameras`` (or reading its result) failed on these observations.
-
-    Like :class:`calib.zhang.CalibrationError`, a calibrator failing with a
-    reason: the one-line message quotes the tail of mrcal's output.
-    """
 
 
 # --------------------------------------------------------------------------
@@ -208,7 +189,7 @@ def _probe() -> tuple[bool, str, str | None, str | None]:
     python = _interpreter_of(tool)
     # Start this process's resident server and ask it for mrcal's version: that it answers
     # is the proof that the interpreter imports mrcal, and the server is then ready.
-    from calib import mrcal_resident  # noqa: PLC0415
+    from calib.calibrators.mrcal import resident as mrcal_resident  # noqa: PLC0415
 
     try:
         answer = mrcal_resident.get_server(python, env).request({"op": "ping"}, timeout_s=120)
@@ -456,7 +437,7 @@ def calibrate_mrcal(
     backend : {"resident", "subprocess"}, optional
         Default: ``$ZHANGBENCH_MRCAL_BACKEND``, else :data:`DEFAULT_BACKEND`.
         ``"resident"``: this process's
-        resident server (:mod:`calib.mrcal_resident`), which repeats the CLI's
+        resident server (:mod:`calib.calibrators.mrcal.resident`), which repeats the CLI's
         solves without its start-up cost; ``"subprocess"``: one run of
         ``mrcal-calibrate-cameras`` per call. Both give the same solution
         (``tests/test_mrcal_ref.py``).
@@ -504,8 +485,8 @@ def calibrate_mrcal(
 
 
 def _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s) -> dict:
-    """The problem sent to this process's resident server (:mod:`calib.mrcal_server`); its answer."""
-    from calib import mrcal_resident  # noqa: PLC0415
+    """The problem sent to this process's resident server (:mod:`calib.calibrators.mrcal.server`); its answer."""
+    from calib.calibrators.mrcal import resident as mrcal_resident  # noqa: PLC0415
 
     width_n, height_n, spacing_m, _, cells = layout
     w, h = observations.image_size
