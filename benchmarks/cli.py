@@ -102,9 +102,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt as exc:
         return _interrupted(args.command, exc)
-    except RuntimeError as exc:
+    except Exception as exc:
         # Dr.Jit re-raises an exception from inside a render (mi.render's custom op) as a RuntimeError
-        # whose cause is the original: Ctrl-C or SIGTERM during a render is still an interruption.
+        # whose cause is the original, and an extension module interrupted while it initialises raises
+        # ImportError from it: Ctrl-C or SIGTERM caught in such a chain is still an interruption.
         cause = _interrupt_cause(exc)
         if cause is None:
             raise

@@ -221,6 +221,26 @@ def test_sigterm_inside_a_render_op_is_still_a_termination(monkeypatch, tmp_path
         main(["render", "--out", str(tmp_path / "ds")])
 
 
+def test_sigterm_while_an_extension_initialises_is_still_a_termination(monkeypatch, tmp_path, capsys):
+    """SIGTERM during the render's first `import OpenEXR` surfaced as "ImportError: initialization failed"
+    caused by Terminated (seen in a loaded CI run: exit 1 with a traceback); it is still exit 143."""
+    import renderer.cli
+    from benchmarks.cli import Terminated, main
+
+    def import_interrupted(args):
+        try:
+            raise Terminated()
+        except Terminated as exc:
+            raise ImportError("initialization failed") from exc
+
+    monkeypatch.setattr(renderer.cli, "run", import_interrupted)
+    assert main(["render", "--out", str(tmp_path / "ds")]) == 143
+    assert "terminated" in capsys.readouterr().err
+    monkeypatch.setattr(renderer.cli, "run", lambda args: (_ for _ in ()).throw(ImportError("a real one")))
+    with pytest.raises(ImportError, match="a real one"):  # an import error of its own is not hidden
+        main(["render", "--out", str(tmp_path / "ds")])
+
+
 # ------------------------------------------------------------------ smaller: the pose sampler's budget
 
 
