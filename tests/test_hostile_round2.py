@@ -407,7 +407,7 @@ def test_the_covariances_we_write_pass_the_check(tmp_path):
     """Item 1's check must not refuse honest covariances: zhang's on real data (Zhang's five views), also
     rank-deficient ones (fix_aspect ties fx to fy: correlation 1, an eigenvalue 0 to round-off)."""
     from calib.observations import Observations, ViewObservation
-    from calib.registry import calibrate_observations
+    from calib.calibrators.registry import calibrate_observations
     from tests.real_data import load_zhang1998
 
     try:
