@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from scenes.errors import InputError, OutputError  # noqa: F401 (OutputError lived here: still importable)
-from scenes.io import atomic_write_bytes, atomic_write_text, make_dir, os_error, owner_tag, sweep_stale
+from scenes.io import atomic_write_bytes, atomic_write_text, make_dir, os_error, owner_tag, sweep_stale, temp_prefix
 
 
 def exr_bytes(linear: np.ndarray) -> bytes:
@@ -160,10 +160,10 @@ class StagedFolder:
     def __enter__(self) -> "StagedFolder":
         parent = self.target.parent
         make_dir(parent)
-        sweep_stale(parent, f".{self.target.name}.", PARTIAL_SUFFIX)
+        prefix = temp_prefix(self.target.name, parent, PARTIAL_SUFFIX)  # cut to fit beside a 255-byte name
+        sweep_stale(parent, prefix[:-len(owner_tag()) - 1], PARTIAL_SUFFIX)
         try:
-            self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{owner_tag()}.", suffix=PARTIAL_SUFFIX,
-                                              dir=parent))
+            self.path = Path(tempfile.mkdtemp(prefix=prefix, suffix=PARTIAL_SUFFIX, dir=parent))
         except OSError as exc:
             raise os_error(self.target, exc, "create a folder beside") from None
         umask = os.umask(0)
@@ -185,8 +185,8 @@ class StagedFolder:
         try:
             check_output_folder(self.target, **self._rule)  # the user may have put files there while we rendered
             if os.path.lexists(self.target):
-                old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{owner_tag()}.", suffix=".old",
-                                            dir=self.path.parent))
+                old = Path(tempfile.mkdtemp(prefix=temp_prefix(self.target.name, self.path.parent, ".old"),
+                                            suffix=".old", dir=self.path.parent))
                 os.rmdir(old)
                 os.replace(self.target, old)
             os.replace(self.path, self.target)

@@ -216,14 +216,14 @@ def _name_max(folder: Path) -> int:
     return 255
 
 
-def temp_prefix(name: str, folder: str | os.PathLike = ".") -> str:
-    """The prefix of the temporary file written beside ``name``, short enough for the file system.
+def temp_prefix(name: str, folder: str | os.PathLike = ".", suffix: str = ".tmp") -> str:
+    """The prefix of the temporary file (or folder) written beside ``name``, short enough for the file system.
 
     ``.<name>.<owner_tag>.``, with ``name`` cut (at a character boundary) so that the whole
-    temporary name (prefix, mkstemp's 8 random characters and ``.tmp``) fits ``PC_NAME_MAX``.
+    temporary name (prefix, mkstemp's 8 random characters and ``suffix``) fits ``PC_NAME_MAX``.
     """
     tag = owner_tag()
-    room = _name_max(Path(folder)) - len(os.fsencode(f"..{tag}.")) - 8 - len(".tmp")
+    room = _name_max(Path(folder)) - len(os.fsencode(f"..{tag}.")) - 8 - len(os.fsencode(suffix))
     cut = name
     while len(os.fsencode(cut)) > room and cut:
         cut = cut[:-1]

@@ -380,6 +380,15 @@ def test_atomic_write_of_a_long_name_in_unicode(tmp_path):
     assert (tmp_path / name).read_text() == "x" and len(os.listdir(tmp_path)) == 1
 
 
+def test_explain_writes_a_lesson_folder_with_a_255_byte_name(tmp_path, monkeypatch, capsys):
+    """Item 15's cause in the staged folders (render --out, explain -o): the staging name is cut to fit too."""
+    monkeypatch.chdir(tmp_path)
+    _, obs, _ = dataset_with_files(tmp_path)
+    name = "L" * 255
+    assert main(["explain", str(obs), "-o", name]) == 0
+    assert "lesson.md" in os.listdir(tmp_path / name)
+
+
 def test_explain_replaces_a_lesson_of_its_own(tmp_path, monkeypatch, capsys):
     """Item 2: a folder that is provably a lesson of ours is replaced whole (a stale plot goes with it)."""
     monkeypatch.chdir(tmp_path)
