@@ -23,8 +23,9 @@ from typing import Any
 
 import numpy as np
 
+from scenes.camera import MAX_IMAGE_SIDE_PX
 from scenes.errors import InputError
-from scenes.io import numbers, read_json, write_json
+from scenes.io import numbers, read_json, short_repr, write_json
 from scenes.spec import check_dataset_record
 from calib.errors import ObservationsError  # noqa: F401 (defined with every error class)
 
@@ -108,9 +109,12 @@ class Observations:
         if (
             not isinstance(size, list)
             or len(size) != 2
-            or not all(isinstance(s, int) and not isinstance(s, bool) and s > 0 for s in size)
+            or not all(isinstance(s, int) and not isinstance(s, bool) and 0 < s <= MAX_IMAGE_SIDE_PX for s in size)
         ):
-            raise ObservationsError(f"{where}: 'image_size' must be [width, height] in pixels, got {size!r}")
+            raise ObservationsError(f"{where}: 'image_size' must be [width, height] in pixels (each at most "
+                                    f"{MAX_IMAGE_SIDE_PX}), got {short_repr(size)}")
+        if not isinstance(obj["detector"], str):
+            raise ObservationsError(f"{where}: 'detector' must be a string, got {short_repr(obj['detector'])}")
         if not isinstance(obj["views"], list) or not obj["views"]:
             raise ObservationsError(f"{where}: 'views' must be a non-empty list")
         views = []

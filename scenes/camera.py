@@ -25,6 +25,12 @@ class CameraError(InputError):
     """A camera description that is not a valid camera; the message names the field."""
 
 
+#: The widest or tallest image a camera object (and an observations file) may have, pixels: 64 times the
+#: largest sensors made (~16k px), so no real camera is refused, while 2^62 or a 400-digit size (whose
+#: pixel grids and margins overflow) is.
+MAX_IMAGE_SIDE_PX = 2**20
+
+
 @dataclasses.dataclass(frozen=True)
 class Camera:
     """A pinhole camera with skew and Brown-Conrady distortion.
@@ -53,8 +59,10 @@ class Camera:
 
     def __post_init__(self) -> None:
         w, h = self.image_size
-        if not all(is_finite_number(s) for s in (w, h)) or int(w) != w or int(h) != h or w <= 0 or h <= 0:
-            raise CameraError(f"camera.image_size must be two positive integers, got {short_repr(list(self.image_size))}")
+        if (not all(is_finite_number(s) for s in (w, h)) or int(w) != w or int(h) != h or w <= 0 or h <= 0
+                or max(w, h) > MAX_IMAGE_SIDE_PX):
+            raise CameraError(f"camera.image_size must be two positive integers (at most {MAX_IMAGE_SIDE_PX} px: "
+                              f"MAX_IMAGE_SIDE_PX), got {short_repr(list(self.image_size))}")
         object.__setattr__(self, "image_size", (int(w), int(h)))
         for name in ("fx", "fy", "cx", "cy", "skew"):
             value = getattr(self, name)

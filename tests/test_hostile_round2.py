@@ -228,6 +228,24 @@ def c_calibrate_observations_400_digits(t):
     return ["calibrate", bad], ["o.json", "'object_points'", "too large"]
 
 
+def c_calibrate_observations_huge_image(t):
+    _, obs, _ = dataset_with_files(t)
+    bad = edited_json(obs, t / "o.json", lambda o: o.__setitem__("image_size", [10**400, 240]))
+    return ["calibrate", bad], ["o.json", "'image_size'", "at most"]
+
+
+def c_uncertainty_camera_huge_image(t):
+    _, _, res = dataset_with_files(t)
+    bad = edited_json(res, t / "r.json", lambda o: o["camera"].__setitem__("image_size", [2**62, 2**62]))
+    return ["uncertainty", bad], ["r.json", "camera.image_size", "MAX_IMAGE_SIDE_PX"]
+
+
+def c_calibrate_observations_detector_list(t):
+    _, obs, _ = dataset_with_files(t)
+    bad = edited_json(obs, t / "o.json", lambda o: o.__setitem__("detector", [1]))
+    return ["calibrate", bad], ["o.json", "'detector' must be a string"]
+
+
 def c_export_ros_yaml_string_number(t):
     (t / "cam.yaml").write_text(
         "image_width: 640\nimage_height: 480\ncamera_name: c\ndistortion_model: plumb_bob\n"
@@ -257,6 +275,11 @@ def c_export_deep_result(t):
 def c_export_deep_result_object(t):
     (t / "deep.json").write_text('{"format": ' + DEEP)
     return ["export", t / "deep.json", "--to", "ros"], ["deep.json", "nested too deeply"]
+
+
+def c_export_deep_cameramodel(t):
+    (t / "deep.cameramodel").write_text("{'lensmodel': 'LENSMODEL_OPENCV5', 'intrinsics': " + DEEP)
+    return ["export", t / "deep.cameramodel", "--to", "ros"], ["deep.cameramodel"]
 
 
 def c_calibrate_deep_observations(t):
@@ -378,6 +401,24 @@ def test_atomic_write_of_a_long_name_in_unicode(tmp_path):
     name = "é" * 127  # 254 bytes: cutting the temporary name must not split a character
     atomic_write_text(tmp_path / name, "x")
     assert (tmp_path / name).read_text() == "x" and len(os.listdir(tmp_path)) == 1
+
+
+def test_uncertainty_maps_a_zero_covariance(tmp_path, monkeypatch, capsys):
+    """Item 1's traceback had a second cause: a constant map (noise-free data, sigma 0: 0 px everywhere) made
+    matplotlib refuse the contour levels. A zero covariance is positive semi-definite and is drawn."""
+    monkeypatch.chdir(tmp_path)
+    _, _, res = dataset_with_files(tmp_path)
+
+    def zero(obj):
+        c = obj["covariance"]
+        c["sigma_px"] = 0.0
+        for key in ("intrinsics", "poses"):
+            c[key] = (0.0 * np.array(c[key])).tolist()
+    bad = edited_json(res, tmp_path / "zero.json", zero)
+    capsys.readouterr()
+    assert main(["uncertainty", str(bad), "-o", str(tmp_path / "u.png")]) == 0
+    assert "median 0 px, max 0 px" in capsys.readouterr().out
+    assert (tmp_path / "u.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_explain_writes_a_lesson_folder_with_a_255_byte_name(tmp_path, monkeypatch, capsys):
