@@ -13,7 +13,8 @@ checked before anything is written; the folder is then built in a hidden
 staging folder and renamed into place at the end, so a failure leaves nothing
 half-written.
 
-Seeds: the poses come from ``rng_for(seed, "poses")`` (scenes.truth), each
+Seeds: the poses come from ``rng_for(seed, "poses")`` (scenes.truth), a moving board's velocities
+from ``rng_for(seed, "motion")`` (scenes.motion), each
 view's Mitsuba sampler seed from ``rng_for(seed, "render", view)`` and its
 sensor noise from ``rng_for(seed, "noise", view)``.
 """
@@ -204,12 +205,14 @@ def render_dataset(
     render_s = first_s = 0.0
     # The (hidden) staging folder first: an output the OS refuses fails before Mitsuba builds the scene.
     with StagedFolder(out_dir) as stage:
-        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor)
+        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor, motion=spec.motion)
         setup_s = time.perf_counter() - t0
         stage.write_text("spec.toml", spec.to_toml())
         bar = tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
         for i, v in enumerate(bar):
             t = time.perf_counter()
+            if v.motion is not None:
+                board.set_motion(v.motion.velocity_mps, v.motion.angular_velocity_radps)
             linear = board.render_view(v.rvec, v.tvec, render_seed(spec, v.name))
             dt = time.perf_counter() - t
             render_s += dt

@@ -236,11 +236,15 @@ def _sampler(render) -> dict[str, Any]:
     return {"type": name, "sample_count": spp}
 
 
-def _sensor(camera: Camera, render, kind: str) -> dict[str, Any]:
+def _sensor(camera: Camera, render, kind: str, motion=None) -> dict[str, Any]:
     base = {"film": _film(camera), "sampler": _sampler(render), "to_world": mi.ScalarTransform4f()}
+    if motion is not None and motion.active and kind != "brown_conrady":
+        raise SceneError(f"a moving board ([motion]) needs the brown_conrady sensor, not {kind!r}")
     if kind == "brown_conrady":
         bc_sensor.register()
         props = dict(type=bc_sensor.PLUGIN_NAME, **bc_sensor.camera_properties(camera), **base)
+        if motion is not None and motion.active:
+            props.update(bc_sensor.motion_properties(motion.exposure_s, motion.rolling_shutter_s))
         aperture = float(getattr(render, "aperture_radius_m", 0.0) or 0.0)
         if aperture < 0:
             raise SceneError(f"render.aperture_radius_m must be >= 0, got {aperture}")
@@ -268,7 +272,7 @@ def _sensor(camera: Camera, render, kind: str) -> dict[str, Any]:
     raise SceneError(f"unknown sensor {kind!r}; expected one of {', '.join(SENSORS)}")
 
 
-def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_conrady") -> dict[str, Any]:
+def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_conrady", motion=None) -> dict[str, Any]:
     """The Mitsuba scene dictionary (camera at the identity pose; move it with :meth:`BoardScene.set_pose`).
 
     Parameters
@@ -280,6 +284,9 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
     render : scenes.spec.RenderSpec
         ``spp``, ``sampler``, ``aperture_radius_m``, ``focus_distance_m``.
     sensor : {"brown_conrady", "perspective"}
+    motion : scenes.motion.MotionSpec, optional
+        A moving board (``exposure_s``, ``rolling_shutter_s``; the velocities are set per view with
+        :meth:`BoardScene.set_motion`). None or inactive: a still board.
     """
     from renderer.targets import target_texture  # noqa: PLC0415 (it imports board_texture from here)
 
@@ -295,7 +302,7 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
         [(x_max - x_min) / 2, (y_max - y_min) / 2, 1.0]
     )
     board: dict[str, Any] = {"type": "rectangle", "to_world": board_to_world, "flip_normals": True}
-    scene: dict[str, Any] = {"type": "scene", "sensor": _sensor(camera, render, sensor)}
+    scene: dict[str, Any] = {"type": "scene", "sensor": _sensor(camera, render, sensor, motion)}
     if preset == "emissive":
         board["emitter"] = {"type": "area", "radiance": target_texture(target, (dark * radiance, light * radiance))}
         board["bsdf"] = {"type": "diffuse", "reflectance": 0.0}
@@ -341,7 +348,7 @@ class BoardScene:
 
     Parameters
     ----------
-    camera, target, lighting, render, sensor
+    camera, target, lighting, render, sensor, motion
         As for :func:`scene_dict`.
 
     Attributes
@@ -351,11 +358,12 @@ class BoardScene:
     spp : int
     """
 
-    def __init__(self, camera: Camera, target, lighting, render, sensor: str = "brown_conrady"):
+    def __init__(self, camera: Camera, target, lighting, render, sensor: str = "brown_conrady", motion=None):
         self.camera = camera
         self.spp = int(render.spp)
+        self.moving = motion is not None and motion.active
         try:
-            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor))
+            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor, motion))
         except RuntimeError as exc:  # a Mitsuba parser error: say which scene, keep it one line
             raise SceneError(f"Mitsuba could not build the scene: {str(exc).splitlines()[0]}") from None
         self.params = mi.traverse(self.scene)
@@ -372,6 +380,25 @@ class BoardScene:
         R, t = check_pose(rvec, tvec_m)
         matrix = bc_sensor.to_world_matrix(R, t)
         self.params[self._key] = mi.Transform4f(mi.Matrix4f(matrix.astype(np.float32)))
+        self.params.update()
+
+    def set_motion(self, velocity_mps, angular_velocity_radps) -> None:
+        """Set the board's velocities for the next renders (camera frame; opaque update: no recompilation).
+
+        Parameters
+        ----------
+        velocity_mps : (3,) array-like, metres per second
+        angular_velocity_radps : (3,) array-like, radians per second
+
+        Raises
+        ------
+        SceneError
+            When the scene was built without ``motion``.
+        """
+        if not self.moving:
+            raise SceneError("set_motion needs a scene built with an active motion ([motion])")
+        for key, value in (("velocity_mps", velocity_mps), ("angular_velocity_radps", angular_velocity_radps)):
+            self.params[f"sensor.{key}"] = mi.Vector3f(*[float(x) for x in np.asarray(value, float).reshape(3)])
         self.params.update()
 
     def render(self, seed: int) -> np.ndarray:

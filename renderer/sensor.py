@@ -22,7 +22,13 @@ Per film sample (all in Dr.Jit, traced once into the render kernel):
    :data:`NEWTON_STEP_TOL` (not converged) give a zero-weight ray.
 5. Optional thin lens: origin on a disk of ``aperture_radius`` (metres) in the
    lens plane, aimed at the pinhole ray's point on the plane ``Z = focus_distance``.
-6. The ray is built in OpenCV's camera frame (x right, y down, z forward),
+6. Optional motion (``motion = True``, spec ``[motion]``, :mod:`scenes.motion`):
+   the sample's time is its row's time from its film position plus a uniform
+   offset within the exposure (:func:`sample_time_s`, from Mitsuba's time
+   sample), and the ray is carried from the camera frame at that time into the
+   camera frame of ``t = 0`` (:func:`rest_frame_ray`), where the board has the
+   view's pose: the board moves in the scene, the image is never warped.
+7. The ray is built in OpenCV's camera frame (x right, y down, z forward),
    flipped to Mitsuba's camera frame (x left, y up: ``diag(-1, -1, 1)``), then
    mapped by ``to_world``. ``to_world`` follows Mitsuba's convention, the same
    as the built-in ``perspective`` sensor: ``to_world = C2W_opencv @ diag(-1, -1, 1)``
@@ -75,6 +81,10 @@ CHORD = True
 
 #: Intrinsic parameters (traversed, opaque).
 _PARAMS = PARAM_NAMES + ("aperture_radius", "focus_distance")
+#: Motion parameters (traversed, opaque; with ``motion = True`` only): seconds, and the board's
+#: velocities in the camera frame (metres and radians per second, ``mi.Vector3f``).
+_MOTION_TIMES = ("exposure_s", "rolling_shutter_s")
+_MOTION_VECTORS = ("velocity_mps", "angular_velocity_radps")
 
 
 def distort_dr(x, y, k1, k2, p1, p2, k3):
@@ -271,6 +281,70 @@ def implicit_undistort_grad(x0, y0, xd, yd, k1, k2, p1, p2, k3):
     return dr.replace_grad(x0, x), dr.replace_grad(y0, y)
 
 
+def sample_time_s(film_y, time_sample, height, rolling_shutter_s, exposure_s):
+    """A film sample's time (:mod:`scenes.motion`): its row's time plus a uniform offset within the exposure.
+
+    Parameters
+    ----------
+    film_y : Float
+        Mitsuba's film position ``t`` in ``[0, 1]``; the row is ``v = t H - 0.5`` (OpenCV pixels).
+    time_sample : Float
+        Uniform in ``[0, 1)`` (Mitsuba's time sample; 0 when ``exposure_s`` is 0).
+    height : float, pixels
+    rolling_shutter_s, exposure_s : Float, seconds
+
+    Returns
+    -------
+    t_s : Float, seconds: ``rolling_shutter_s v / (H - 1) + exposure_s (time_sample - 1/2)``
+    """
+    v_px = film_y * height - OFFSET_PX
+    return rolling_shutter_s * v_px / max(height - 1.0, 1.0) + exposure_s * (time_sample - 0.5)
+
+
+def _sinc(theta, theta2):
+    """``sin(theta) / theta``, by its series below 1e-4 (Dr.Jit)."""
+    return dr.select(theta < 1e-4, 1.0 - theta2 / 6.0, dr.sin(theta) / theta)
+
+
+def rotate_back(a, x):
+    """``exp(-[a]x) x`` by Rodrigues' formula, for 3-lists of Dr.Jit Floats (``a``: angle times axis, radians)."""
+    theta2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2]
+    theta = dr.sqrt(theta2)
+    c = dr.cos(theta)
+    s_over = _sinc(theta, theta2)
+    half = _sinc(0.5 * theta, 0.25 * theta2)
+    c_over = 0.5 * half * half  # (1 - cos theta) / theta^2
+    cross = [a[1] * x[2] - a[2] * x[1], a[2] * x[0] - a[0] * x[2], a[0] * x[1] - a[1] * x[0]]
+    dot = a[0] * x[0] + a[1] * x[1] + a[2] * x[2]
+    return [c * x[i] - s_over * cross[i] + c_over * dot * a[i] for i in range(3)]
+
+
+def rest_frame_ray(o, d, t_s, t0_m, velocity_mps, angular_velocity_radps):
+    """Carry a ray from the camera frame at time ``t`` into the camera frame of ``t = 0``.
+
+    The board's pose at ``t`` is ``R(t) = exp([w]x t) R0``, ``T(t) = T0 + vel t``
+    (:func:`scenes.motion.pose_at`), so a camera point ``p`` at time ``t`` is the
+    board point that the pose of ``t = 0`` puts at
+    ``p' = exp(-[w]x t) (p - T0 - vel t) + T0``; directions turn by ``exp(-[w]x t)``.
+
+    Parameters
+    ----------
+    o, d : 3-lists of Float
+        Ray origin (metres) and direction in the OpenCV camera frame at time ``t``.
+    t_s : Float, seconds
+    t0_m : 3-list of Float, metres: ``T0``
+    velocity_mps, angular_velocity_radps : 3-lists of Float, camera frame
+
+    Returns
+    -------
+    o0, d0 : 3-lists of Float, the same ray in the camera frame of ``t = 0``
+    """
+    a = [w * t_s for w in angular_velocity_radps]
+    rel = [o[i] - t0_m[i] - velocity_mps[i] * t_s for i in range(3)]
+    o0 = [p + t0 for p, t0 in zip(rotate_back(a, rel), t0_m)]
+    return o0, rotate_back(a, d)
+
+
 class BrownConradySensor(mi.Sensor):
     """Mitsuba sensor: pinhole (or thin lens) with skew and Brown-Conrady distortion.
 
@@ -295,6 +369,11 @@ class BrownConradySensor(mi.Sensor):
     ``newton_steps``
         Newton steps (int; static: changes the kernel). :func:`camera_properties`
         sets it from :func:`newton_steps_for`.
+    ``motion``
+        Whether the board moves (bool; static). Then ``exposure_s``,
+        ``rolling_shutter_s`` (seconds), ``velocity_mps`` and
+        ``angular_velocity_radps`` (camera frame) are parameters too, and
+        ``shutter_open = 0``, ``shutter_close = 1`` make Mitsuba draw a time sample.
 
     Parameters exposed to ``mi.traverse``: ``to_world`` and each of the floats
     above (except the clip distances). After ``params.update()`` the derived
@@ -314,6 +393,12 @@ class BrownConradySensor(mi.Sensor):
         self.newton_steps = int(props.get("newton_steps", NEWTON_STEPS))
         for name, value in values.items():
             setattr(self, name, mi.Float(value))
+        self.motion = bool(props.get("motion", False))
+        if self.motion:
+            for name in _MOTION_TIMES:
+                setattr(self, name, mi.Float(float(props.get(name, 0.0))))
+            for name in _MOTION_VECTORS:
+                setattr(self, name, mi.Vector3f(0.0))
         self.near_clip = float(props.get("near_clip", 1e-3))
         self.far_clip = float(props.get("far_clip", 1e4))
         size = self.film().size()
@@ -328,7 +413,7 @@ class BrownConradySensor(mi.Sensor):
     # -- mi.traverse support -------------------------------------------------
     def traverse(self, callback):
         callback.put("to_world", self.to_world, mi.ParamFlags.NonDifferentiable)
-        for name in _PARAMS:
+        for name in _PARAMS + (_MOTION_TIMES + _MOTION_VECTORS if self.motion else ()):
             callback.put(name, getattr(self, name), mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys):
@@ -339,6 +424,8 @@ class BrownConradySensor(mi.Sensor):
                 setattr(self, name, mi.Float(float(value)))
         if not isinstance(self.to_world, mi.Transform4f):
             self.to_world = _transform(self.to_world)
+        if self.motion:
+            self._update_motion()
         # Derived per-camera constants (numpy, from the current values), so the per-sample
         # code does no divisions by them and the start point follows the coefficients.
         camera = self.camera()
@@ -362,6 +449,21 @@ class BrownConradySensor(mi.Sensor):
         c2w = np.array(self.to_world.matrix, dtype=np.float64).reshape(4, 4) @ np.diag([-1.0, -1.0, 1.0, 1.0])
         self.c2w_opencv = [[mi.Float(c2w[i, j]) for j in range(4)] for i in range(3)]
         dr.make_opaque(self.to_world, *[c for row in self.c2w_opencv for c in row])
+        # T0 = t_cam_board = -R c2w[:3, 3], with R = c2w[:3, :3]^T: the motion's centre of rotation
+        self.t0_m = [mi.Float(x) for x in -c2w[:3, :3].T @ c2w[:3, 3]]
+        dr.make_opaque(*self.t0_m)
+
+    def _update_motion(self):
+        """The motion parameters as opaque Dr.Jit values (plain numbers assigned through SceneParameters too)."""
+        for name in _MOTION_TIMES:
+            value = getattr(self, name)
+            if not isinstance(value, mi.Float):
+                setattr(self, name, mi.Float(float(value)))
+        for name in _MOTION_VECTORS:
+            value = getattr(self, name)
+            if not isinstance(value, mi.Vector3f):
+                setattr(self, name, mi.Vector3f(*[float(x) for x in np.asarray(value, float).reshape(3)]))
+        dr.make_opaque(*[getattr(self, n) for n in _MOTION_TIMES + _MOTION_VECTORS])
 
     def attach_pose_grad(self, c2w_grad) -> None:
         """Attach gradients to the camera-to-world entries (renderer.jacobian).
@@ -431,10 +533,14 @@ class BrownConradySensor(mi.Sensor):
             dr.zeros(mi.SurfaceInteraction3f), wavelength_sample, active
         )
         o_cv, d_cv, inv_dz, ok = self._camera_ray(position_sample, aperture_sample)
+        if self.motion:
+            o_cv, d_cv = self._moving_ray(o_cv, d_cv, position_sample, time)
         # OpenCV camera frame -> world: C2W_opencv = to_world @ diag(-1, -1, 1) (see parameters_changed)
         m = self.c2w_opencv
         d = mi.Vector3f(*[m[i][0] * d_cv[0] + m[i][1] * d_cv[1] + m[i][2] * d_cv[2] for i in range(3)])
-        if o_cv is None:
+        if self.motion:
+            o = mi.Point3f(*[m[i][0] * o_cv[0] + m[i][1] * o_cv[1] + m[i][2] * o_cv[2] + m[i][3] for i in range(3)])
+        elif o_cv is None:
             o = mi.Point3f(m[0][3], m[1][3], m[2][3])
         else:
             o = mi.Point3f(*[m[i][0] * o_cv[0] + m[i][1] * o_cv[1] + m[i][3] for i in range(3)])
@@ -442,6 +548,14 @@ class BrownConradySensor(mi.Sensor):
         ray = mi.Ray3f(o + d * near_t, d, (self.far_clip - self.near_clip) * inv_dz, time, wavelengths)
         weight = dr.select(ok & active, wav_weight, 0.0)
         return ray, weight
+
+    def _moving_ray(self, o_cv, d_cv, position_sample, time_sample):
+        """The camera-frame ray of a moving board's sample, carried to the frame of ``t = 0`` (3-lists)."""
+        t_s = sample_time_s(position_sample.y, time_sample, self.film_size.y, self.rolling_shutter_s, self.exposure_s)
+        o = [mi.Float(0.0)] * 3 if o_cv is None else [o_cv[0], o_cv[1], mi.Float(0.0)]
+        vel = [self.velocity_mps.x, self.velocity_mps.y, self.velocity_mps.z]
+        omega = [self.angular_velocity_radps.x, self.angular_velocity_radps.y, self.angular_velocity_radps.z]
+        return rest_frame_ray(o, d_cv, t_s, self.t0_m, vel, omega)
 
     def sample_ray_differential(self, time, wavelength_sample, position_sample, aperture_sample, active=True):
         ray, weight = self.sample_ray(time, wavelength_sample, position_sample, aperture_sample, active)
@@ -533,6 +647,17 @@ def camera_properties(camera: Camera) -> dict:
         "p2": p2,
         "k3": k3,
     }
+
+
+def motion_properties(exposure_s: float, rolling_shutter_s: float) -> dict:
+    """The plugin's properties of a moving board (velocities are set per view: ``velocity_mps`` and
+    ``angular_velocity_radps`` through ``mi.traverse``). With an exposure, Mitsuba draws a time
+    sample in ``[0, 1)`` (``shutter_open = 0``, ``shutter_close = 1``), which :func:`sample_time_s`
+    scales to the exposure."""
+    props = {"motion": True, "exposure_s": float(exposure_s), "rolling_shutter_s": float(rolling_shutter_s)}
+    if exposure_s > 0:
+        props.update(shutter_open=0.0, shutter_close=1.0)
+    return props
 
 
 def to_world_matrix(R_cam_board: np.ndarray, t_cam_board_m: np.ndarray) -> np.ndarray:

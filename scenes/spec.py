@@ -15,6 +15,9 @@ Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
     [lighting] preset = "emissive" | "uniform" | "area", radiance
     [render]   spp, sampler = "stratified" | "multijitter", aperture_radius_m, focus_distance_m
     [sensor]   noise, exposure, full_well_e, read_noise_e, bits = 8 | 16
+    [motion]   velocity_mps, angular_velocity_radps (each component a number or [low, high]: a seeded
+               draw per view), exposure_s, rolling_shutter_s, frame_time_s (scenes.motion; off by default,
+               and left out of the resolved spec when nothing moves)
 
 Validation errors name the key and the bad value. The resolved spec (every
 default filled in) is what a dataset folder stores as ``spec.toml`` and what
@@ -38,6 +41,7 @@ import tomli_w
 
 from scenes.camera import Camera, CameraError
 from scenes.errors import InputError
+from scenes.motion import DEFAULT_FRAME_TIME_S, MotionSpec
 from scenes.poses import POSE_SETS, PoseRanges
 from scenes.target import TARGET_KEYS, Target, TargetError, target_from_json
 
@@ -127,6 +131,7 @@ class DatasetSpec:
     lighting: LightingSpec = LightingSpec()
     render: RenderSpec = RenderSpec()
     sensor: SensorSpec = SensorSpec()
+    motion: MotionSpec = MotionSpec()
 
     # ------------------------------------------------------------------ output
     def to_dict(self) -> dict[str, Any]:
@@ -153,6 +158,8 @@ class DatasetSpec:
             "lighting": dataclasses.asdict(self.lighting),
             "render": dataclasses.asdict(self.render),
             "sensor": dataclasses.asdict(self.sensor),
+            # only when something moves: the specs (and hashes) without motion stay as they were
+            **({"motion": self.motion.to_dict()} if self.motion.active else {}),
         }
 
     def to_toml(self) -> str:
@@ -188,7 +195,7 @@ class DatasetSpec:
 
 # ---------------------------------------------------------------------- input
 _SCHEMA = {
-    "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor"},
+    "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor", "motion"},
     "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist"},
     "target": set().union(*TARGET_KEYS.values()),  # narrowed per type by scenes.target
     "poses": {"list", "views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction",
@@ -196,6 +203,7 @@ _SCHEMA = {
     "lighting": {"preset", "radiance"},
     "render": {"spp", "sampler", "aperture_radius_m", "focus_distance_m"},
     "sensor": {"noise", "exposure", "full_well_e", "read_noise_e", "bits"},
+    "motion": {"velocity_mps", "angular_velocity_radps", "exposure_s", "rolling_shutter_s", "frame_time_s"},
 }
 
 
@@ -343,7 +351,8 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
             f"the noise model's limit of {MAX_SIGNAL_E:g} (numpy's Poisson draws means up to 9.2e18); lower "
             "sensor.exposure or sensor.full_well_e"
         )
-    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor)
+    motion = _motion(data.get("motion", {}), where)
+    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor, motion)
 
 
 def dataset_record(folder: str | os.PathLike) -> dict | None:
@@ -447,6 +456,46 @@ def _pose_list(p: dict, where: str, camera: Camera) -> tuple:
         if not tvec[2] > 0:
             raise SpecError(f"{where}: {name}.tvec puts the board's origin at z = {tvec[2]} m, not in front of the camera")
         out.append((rvec, tvec))
+    return tuple(out)
+
+
+def _motion(table: dict, where: str) -> MotionSpec:
+    """``[motion]`` (:mod:`scenes.motion`): velocities as 3 numbers or ``[low, high]`` ranges, times in seconds.
+
+    The frame-time rule: ``exposure_s`` and ``rolling_shutter_s`` are each at most ``frame_time_s``
+    (a row is exposed and read once per frame).
+    """
+    vectors = {key: _vector_ranges(table, key, where) for key in ("velocity_mps", "angular_velocity_radps")}
+    times = {key: _float(table, key, where, 0.0, lo=0.0, section="motion") for key in ("exposure_s", "rolling_shutter_s")}
+    frame = _float(table, "frame_time_s", where, DEFAULT_FRAME_TIME_S, section="motion")
+    if not frame > 0:
+        raise SpecError(f"{where}: motion.frame_time_s must be positive, got {frame}")
+    for key, value in times.items():
+        if value > frame:
+            default = ", 30 fps, the default" if "frame_time_s" not in table else ""
+            raise SpecError(
+                f"{where}: motion.{key} = {value:g} s is longer than the frame (motion.frame_time_s = {frame:g} s"
+                f"{default}); a row is exposed and read once per frame, so exposure_s and rolling_shutter_s must "
+                "each be at most frame_time_s"
+            )
+    return MotionSpec(frame_time_s=frame, **vectors, **times)
+
+
+def _vector_ranges(table: dict, key: str, where: str) -> tuple:
+    """``motion.<key> = [x, y, z]``, each a number or ``[low, high]``: three ``(low, high)`` pairs."""
+    if key not in table:
+        return ((0.0, 0.0),) * 3
+    v = table[key]
+    name = f"motion.{key}"
+    if not isinstance(v, list) or len(v) != 3:
+        raise SpecError(f"{where}: {name} must be [x, y, z] (each a number or [low, high]), got {v!r}")
+    out = []
+    for c in v:
+        if isinstance(c, list):
+            out.append(_range({key: c}, key, where, None, section="motion"))
+        else:
+            x = float(_number({key: c}, key, where, "motion"))
+            out.append((x, x))
     return tuple(out)
 
 

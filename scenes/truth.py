@@ -6,6 +6,12 @@ never render. File format ``zhangbench.ground_truth/1`` (``../shared/DESIGN.md``
     {"format": "zhangbench.ground_truth/1", "camera", "target",
      "views": [{"name", "rvec", "tvec", "object_points", "image_points", "visible", "ids"}]}
 
+With ``[motion]`` (:mod:`scenes.motion`) the file adds ``"motion": {"exposure_s",
+"rolling_shutter_s"}`` and each view its drawn ``velocity_mps``,
+``angular_velocity_radps`` and ``times_s`` (when each point is imaged); ``rvec``
+and ``tvec`` are the pose at ``t = 0`` and ``image_points`` is where each point
+is at the time of the row it falls on.
+
 The points are the target's ``object_points()`` in id order (``ids`` is
 ``0..N-1``: a ChArUco corner's id, a circle's index): a chessboard's inner
 corners, a ChArUco board's inner corners, a circle grid's circle *centres*
@@ -28,6 +34,7 @@ import numpy as np
 
 from scenes.camera import Camera, CameraError, project
 from scenes.errors import InputError
+from scenes.motion import ViewMotion, check_in_front, points_cam_at, rolling_shutter_points
 from scenes.io import read_json, write_json
 from scenes.rotation import rvec_to_matrix
 from scenes.poses import in_view, sample_poses
@@ -60,6 +67,10 @@ class ViewTruth:
         inside the pixel areas ``-0.5 <= u <= w - 0.5``).
     ids : (N,) int ndarray, optional
         The points' ids (ChArUco corner ids; ``0..N-1``, the default).
+    motion : scenes.motion.ViewMotion, optional
+        The view's velocities and shutter times (None: a still board).
+    times_s : (N,) ndarray, seconds, optional
+        When each point is imaged (with ``motion``).
     """
 
     name: str
@@ -69,6 +80,8 @@ class ViewTruth:
     image_points: np.ndarray
     visible: np.ndarray
     ids: np.ndarray | None = None
+    motion: ViewMotion | None = None
+    times_s: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.ids is None:
@@ -101,9 +114,11 @@ class GroundTruth:
                     "image_points": np.asarray(v.image_points, float).tolist(),
                     "visible": [bool(b) for b in v.visible],
                     "ids": [int(i) for i in v.ids],
+                    **_motion_json(v),
                 }
                 for v in self.views
             ],
+            **({"motion": _shutter_json(self.views[0].motion)} if self.views and self.views[0].motion else {}),
         }
 
     @classmethod
@@ -126,11 +141,14 @@ class GroundTruth:
                     image_points=np.array(v["image_points"], float).reshape(-1, 2),
                     visible=np.array(v["visible"], bool).reshape(-1),
                     ids=np.array(v["ids"], int).reshape(-1) if "ids" in v else None,
+                    **_motion_from_json(v, obj.get("motion")),
                 )
             except (KeyError, TypeError, ValueError) as exc:
                 raise GroundTruthError(f"{where}: view {i}: bad or missing field ({exc})") from None
             if not (len(vt.object_points) == len(vt.image_points) == len(vt.visible) == len(vt.ids)):
                 raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): object_points, image_points, visible, ids differ in length")
+            if vt.times_s is not None and len(vt.times_s) != len(vt.object_points):
+                raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): times_s and object_points differ in length")
             views.append(vt)
         if not views:
             raise GroundTruthError(f"{where}: 'views' must be a non-empty list")
@@ -150,12 +168,65 @@ def make_ground_truth(spec: DatasetSpec) -> GroundTruth:
         poses = sample_poses(cam, tgt, spec.poses.views, spec.poses.ranges, rng_for(spec.seed, "poses"),
                              min_visible=spec.poses.min_visible)
     obj = tgt.object_points()
+    if spec.motion.active:
+        return GroundTruth(cam, tgt, _moving_views(spec, poses, obj))
     views = []
     for i, (rvec, tvec) in enumerate(poses):
         uv = project(obj, rvec, tvec, cam)
         visible, _ = in_view(cam, obj @ rvec_to_matrix(rvec).T + tvec)
         views.append(ViewTruth(view_name(i), rvec, tvec, obj.copy(), uv, visible))
     return GroundTruth(cam, tgt, views)
+
+
+def _moving_views(spec: DatasetSpec, poses, obj: np.ndarray) -> list[ViewTruth]:
+    """Views of a moving board: velocities drawn by ``rng_for(spec.seed, "motion")``, each point where it is
+    at the time of its row (:func:`scenes.motion.rolling_shutter_points`).
+
+    Raises
+    ------
+    scenes.motion.MotionError
+        A motion that puts the board behind the camera within the exposure and readout, or whose
+        rolling-shutter image cannot be solved.
+    """
+    cam, tgt = spec.camera, spec.target
+    motions = spec.motion.draw(len(poses), rng_for(spec.seed, "motion"))
+    views = []
+    for i, ((rvec, tvec), motion) in enumerate(zip(poses, motions)):
+        name = view_name(i)
+        check_in_front(tgt.fit_points_m(), rvec, tvec, motion, cam.image_size[1], where=name)
+        uv, times = rolling_shutter_points(obj, rvec, tvec, motion, cam, where=name)
+        visible, _ = in_view(cam, points_cam_at(obj, rvec, tvec, motion, times))
+        views.append(ViewTruth(name, rvec, tvec, obj.copy(), uv, visible, motion=motion, times_s=times))
+    return views
+
+
+def _shutter_json(motion: ViewMotion) -> dict:
+    return {"exposure_s": float(motion.exposure_s), "rolling_shutter_s": float(motion.rolling_shutter_s)}
+
+
+def _motion_json(v: ViewTruth) -> dict:
+    if v.motion is None:
+        return {}
+    return {
+        "velocity_mps": np.asarray(v.motion.velocity_mps, float).tolist(),
+        "angular_velocity_radps": np.asarray(v.motion.angular_velocity_radps, float).tolist(),
+        "times_s": np.asarray(v.times_s, float).tolist(),
+    }
+
+
+def _motion_from_json(v: dict, shutter) -> dict:
+    """The ``motion`` and ``times_s`` of a view read from a file (none when it has no velocities)."""
+    if "velocity_mps" not in v:
+        return {}
+    shutter = shutter if isinstance(shutter, dict) else {}
+    motion = ViewMotion(
+        np.array(v["velocity_mps"], float).reshape(3),
+        np.array(v["angular_velocity_radps"], float).reshape(3),
+        float(shutter.get("exposure_s", 0.0)),
+        float(shutter.get("rolling_shutter_s", 0.0)),
+    )
+    times = np.array(v["times_s"], float).reshape(-1) if "times_s" in v else None
+    return {"motion": motion, "times_s": times}
 
 
 def write_ground_truth(path: str | os.PathLike, gt: GroundTruth) -> Path:
