@@ -13,7 +13,7 @@ import tomli_w
 
 from benchmarks.cli import main
 from scenes.camera import project
-from scenes.motion import ViewMotion, pose_at, rolling_shutter_points
+from scenes.motion import MotionError, ViewMotion, pose_at, rolling_shutter_points
 from scenes.spec import SpecError, load_spec, parse_spec
 from scenes.truth import GroundTruth, make_ground_truth
 from tests._fake_dataset import snapshot
@@ -142,7 +142,7 @@ def test_a_shutter_too_slow_for_the_motion_is_refused_with_the_reason():
     v = gt.views[0]
     # the board falls down the image faster than the shutter scans the rows (g' >= 1)
     motion = ViewMotion(np.array([0.0, 30.0, 0.0]), np.zeros(3), 0.0, 0.033)
-    with pytest.raises(Exception, match="times as fast as motion.rolling_shutter_s scans them"):
+    with pytest.raises(MotionError, match="times as fast as motion.rolling_shutter_s scans them"):
         rolling_shutter_points(v.object_points, v.rvec, v.tvec, motion, gt.camera)
 
 

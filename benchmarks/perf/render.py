@@ -8,9 +8,14 @@ from other processes hits both alike. Each timer is read after
 so it is the cost floor a pinhole ray generator sets; the target is that ours
 costs at most 15% more.
 
+``--motion``: instead, a moving board (a 30 ms rolling shutter with a 10 ms
+exposure, :data:`MOTION`) against the plain render of the same views at the
+same spp, both with our sensor; the target is at most 3x.
+
 Usage::
 
     .venv/bin/python benchmarks/perf/render.py [--spec SPEC] [--size WxH] [--spp N] [--repeats N] [--lighting PRESET]
+    .venv/bin/python benchmarks/perf/render.py --motion [--size WxH] [--spp N] [--repeats N]
 """
 
 from __future__ import annotations
@@ -22,6 +27,60 @@ import sys
 import time
 
 
+#: The moving board of ``--motion``: a hand-held board's speeds, a webcam's readout and exposure.
+MOTION = {"velocity_mps": [0.1, -0.05, 0.02], "angular_velocity_radps": [0.3, -0.2, 0.1], "exposure_s": 0.01,
+          "rolling_shutter_s": 0.03}
+#: ``--motion``'s target: a moving board renders in at most this many times the plain render's time.
+MOTION_TARGET = 3.0
+
+
+def time_motion(spec, lighting, repeats: int) -> float:
+    """Seconds per image of the moving board (:data:`MOTION`) and of the still one, same views and spp.
+
+    Each scene renders a warm-up view (kernel compilation), then every view is rendered still and moving
+    back to back. Prints the timings and returns the median ratio of the pairs.
+    """
+    from scenes.spec import parse_spec
+    from scenes.truth import make_ground_truth
+    from renderer.scene import BoardScene, mi, dr
+
+    moving_spec = parse_spec({**spec.to_dict(), "motion": MOTION})
+    truth = make_ground_truth(moving_spec)  # the poses are the still spec's (motion has its own stream)
+    scenes = {
+        "still": BoardScene(spec.camera, spec.target, lighting, spec.render),
+        "moving": BoardScene(spec.camera, spec.target, lighting, spec.render, motion=moving_spec.motion),
+    }
+
+    def timed(kind, view, seed):
+        scene = scenes[kind]
+        if kind == "moving":
+            scene.set_motion(view.motion.velocity_mps, view.motion.angular_velocity_radps)
+        scene.set_pose(view.rvec, view.tvec)
+        dr.sync_thread()
+        t0 = time.perf_counter()
+        image = mi.render(scene.scene, spp=scene.spp, seed=seed)
+        dr.eval(image)
+        dr.sync_thread()
+        return time.perf_counter() - t0
+
+    warm = {kind: timed(kind, truth.views[0], 0) for kind in scenes}
+    times = {kind: [] for kind in scenes}
+    for i, view in enumerate(truth.views[1:], start=1):
+        for kind in scenes:
+            times[kind].append(timed(kind, view, i))
+    w, h = spec.camera.image_size
+    print(f"motion benchmark: {w}x{h}, {spec.render.spp} spp ({spec.render.sampler}), lighting {lighting.preset}, "
+          f"{repeats} views, motion {MOTION}")
+    for kind, t in times.items():
+        print(f"  {kind:7s} first (compile) {warm[kind]:.3f} s   median {statistics.median(t):.4f} s/image   "
+              f"min {min(t):.4f}")
+    ratio = statistics.median([a / b for a, b in zip(times["moving"], times["still"])])
+    verdict = "within" if ratio <= MOTION_TARGET else "ABOVE"
+    print(f"  ratio moving / still: {ratio:.3f} (median of {len(times['still'])} back-to-back pairs), "
+          f"{verdict} the {MOTION_TARGET:g} target")
+    return ratio
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--spec", default=None, help="dataset spec (default: the embedded default)")
@@ -29,6 +88,8 @@ def main(argv=None) -> int:
     parser.add_argument("--spp", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=9, help="timed views per sensor")
     parser.add_argument("--lighting", default=None, choices=("emissive", "uniform", "area"))
+    parser.add_argument("--motion", action="store_true", help="time a moving board (rolling shutter + motion blur) "
+                        "against the still render instead")
     args = parser.parse_args(argv)
 
     from scenes.spec import load_spec
@@ -38,6 +99,9 @@ def main(argv=None) -> int:
     size = tuple(int(s) for s in args.size.lower().split("x")) if args.size else None
     spec = spec.with_overrides(views=args.repeats + 1, size=size, spp=args.spp)
     lighting = dataclasses.replace(spec.lighting, preset=args.lighting) if args.lighting else spec.lighting
+    if args.motion:
+        time_motion(spec, lighting, args.repeats)
+        return 0
 
     from renderer.scene import BoardScene, mi, dr
 
