@@ -168,19 +168,26 @@ def make_ground_truth(spec: DatasetSpec) -> GroundTruth:
         poses = sample_poses(cam, tgt, spec.poses.views, spec.poses.ranges, rng_for(spec.seed, "poses"),
                              min_visible=spec.poses.min_visible)
     obj = tgt.object_points()
-    if spec.motion.active:
-        return GroundTruth(cam, tgt, _moving_views(spec, poses, obj))
+    motions = spec.motion.draw(len(poses), rng_for(spec.seed, "motion")) if spec.motion.active else None
     views = []
     for i, (rvec, tvec) in enumerate(poses):
+        if motions is not None:  # a moving board: scenes.motion
+            views.append(_moving_view(spec, view_name(i), obj, obj, rvec, tvec, motions[i]))
+            continue
         uv = project(obj, rvec, tvec, cam)
         visible, _ = in_view(cam, obj @ rvec_to_matrix(rvec).T + tvec)
         views.append(ViewTruth(view_name(i), rvec, tvec, obj.copy(), uv, visible))
     return GroundTruth(cam, tgt, views)
 
 
-def _moving_views(spec: DatasetSpec, poses, obj: np.ndarray) -> list[ViewTruth]:
-    """Views of a moving board: velocities drawn by ``rng_for(spec.seed, "motion")``, each point where it is
+def _moving_view(spec: DatasetSpec, name: str, object_points, points_m, rvec, tvec, motion: ViewMotion) -> ViewTruth:
+    """A view of a moving board (velocities drawn by ``rng_for(spec.seed, "motion")``): each point where it is
     at the time of its row (:func:`scenes.motion.rolling_shutter_points`).
+
+    Parameters
+    ----------
+    object_points : (N, 3) ndarray, metres: the design, what the view's ``object_points`` carry
+    points_m : (N, 3) ndarray, metres, board frame: the points imaged
 
     Raises
     ------
@@ -188,16 +195,11 @@ def _moving_views(spec: DatasetSpec, poses, obj: np.ndarray) -> list[ViewTruth]:
         A motion that puts the board behind the camera within the exposure and readout, or whose
         rolling-shutter image cannot be solved.
     """
-    cam, tgt = spec.camera, spec.target
-    motions = spec.motion.draw(len(poses), rng_for(spec.seed, "motion"))
-    views = []
-    for i, ((rvec, tvec), motion) in enumerate(zip(poses, motions)):
-        name = view_name(i)
-        check_in_front(tgt.fit_points_m(), rvec, tvec, motion, cam.image_size[1], where=name)
-        uv, times = rolling_shutter_points(obj, rvec, tvec, motion, cam, where=name)
-        visible, _ = in_view(cam, points_cam_at(obj, rvec, tvec, motion, times))
-        views.append(ViewTruth(name, rvec, tvec, obj.copy(), uv, visible, motion=motion, times_s=times))
-    return views
+    cam = spec.camera
+    check_in_front(spec.target.fit_points_m(), rvec, tvec, motion, cam.image_size[1], where=name)
+    uv, times = rolling_shutter_points(points_m, rvec, tvec, motion, cam, where=name)
+    visible, _ = in_view(cam, points_cam_at(points_m, rvec, tvec, motion, times))
+    return ViewTruth(name, rvec, tvec, np.array(object_points, float), uv, visible, motion=motion, times_s=times)
 
 
 def _shutter_json(motion: ViewMotion) -> dict:
