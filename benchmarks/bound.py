@@ -198,6 +198,9 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
         if not (ds / f).is_file():
             raise InputError(f"{ds} is not a dataset folder: it has no {f}")
     spec = load_spec(ds / "spec.toml")
+    if spec.motion.active:
+        raise InputError(f"{ds}: the bound models a still board, and this dataset's spec has [motion] (a moving "
+                         "board, its blur and rolling shutter are not in the image Jacobians)")
     truth = read_ground_truth(ds / "ground_truth.json")
     m = check_model(model)
     res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,

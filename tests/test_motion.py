@@ -333,3 +333,21 @@ def test_motion_blur_widens_edges_along_the_motion_only(variant_llvm):
     # Along the motion nothing changes: the horizontal edges' spread is the still render's (noise-free
     # edges along rows: every sample of a row sees the same edge at every time).
     assert abs(np.mean(var["moving"][1]) - np.mean(var["still"][1])) < 0.02
+
+
+def test_a_moving_dataset_end_to_end_and_the_bound_refuses_it(variant_llvm, tmp_path, capsys):
+    """`zhangbench render` writes the motion into spec.toml and ground_truth.json; the bound (a still
+    board's image Jacobians) refuses the dataset instead of bounding another experiment."""
+    from scenes.truth import read_ground_truth
+
+    spec = motion_spec_file(tmp_path, MOVING)
+    ds = tmp_path / "ds"
+    assert main(["render", str(spec), "--out", str(ds), "--views", "2", "--size", "320x240", "--spp", "4",
+                 "--quiet", "--no-exr"]) == 0
+    assert load_spec(ds / "spec.toml").motion == load_spec(spec).motion
+    gt = read_ground_truth(ds)
+    assert all(v.motion is not None and v.motion.rolling_shutter_s == 0.03 for v in gt.views)
+    capsys.readouterr()
+    assert main(["bound", str(ds)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "[motion]" in err[0], err
