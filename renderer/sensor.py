@@ -529,12 +529,15 @@ class BrownConradySensor(mi.Sensor):
         return o, d, inv_dz, ok
 
     def sample_ray(self, time, wavelength_sample, position_sample, aperture_sample, active=True):
+        # A moving board: the sample's time is that of the row recording it, the film position as given
+        # (before anything moves the position its ray is shot through).
+        t_s = self._sample_time(position_sample, time) if self.motion else None
         wavelengths, wav_weight = self.sample_wavelengths(
             dr.zeros(mi.SurfaceInteraction3f), wavelength_sample, active
         )
         o_cv, d_cv, inv_dz, ok = self._camera_ray(position_sample, aperture_sample)
         if self.motion:
-            o_cv, d_cv = self._moving_ray(o_cv, d_cv, position_sample, time)
+            o_cv, d_cv = self._moving_ray(o_cv, d_cv, t_s)
         # OpenCV camera frame -> world: C2W_opencv = to_world @ diag(-1, -1, 1) (see parameters_changed)
         m = self.c2w_opencv
         d = mi.Vector3f(*[m[i][0] * d_cv[0] + m[i][1] * d_cv[1] + m[i][2] * d_cv[2] for i in range(3)])
@@ -549,9 +552,12 @@ class BrownConradySensor(mi.Sensor):
         weight = dr.select(ok & active, wav_weight, 0.0)
         return ray, weight
 
-    def _moving_ray(self, o_cv, d_cv, position_sample, time_sample):
-        """The camera-frame ray of a moving board's sample, carried to the frame of ``t = 0`` (3-lists)."""
-        t_s = sample_time_s(position_sample.y, time_sample, self.film_size.y, self.rolling_shutter_s, self.exposure_s)
+    def _sample_time(self, position_sample, time_sample):
+        """:func:`sample_time_s` of a film sample with this sensor's shutter (seconds)."""
+        return sample_time_s(position_sample.y, time_sample, self.film_size.y, self.rolling_shutter_s, self.exposure_s)
+
+    def _moving_ray(self, o_cv, d_cv, t_s):
+        """The camera-frame ray of a moving board's sample at time ``t_s``, carried to the frame of ``t = 0``."""
         o = [mi.Float(0.0)] * 3 if o_cv is None else [o_cv[0], o_cv[1], mi.Float(0.0)]
         vel = [self.velocity_mps.x, self.velocity_mps.y, self.velocity_mps.z]
         omega = [self.angular_velocity_radps.x, self.angular_velocity_radps.y, self.angular_velocity_radps.z]
