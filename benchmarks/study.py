@@ -503,7 +503,7 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
         pass  # checked by the dataset spec's validation of each cell
     elif "." in name:
         section, _, sub = name.partition(".")
-        if section not in ("camera", "target", "poses", "lighting", "render", "sensor") or not sub:
+        if section not in ("camera", "target", "poses", "lighting", "render", "sensor", "motion") or not sub:
             raise StudyError(f"{where}: {key}: not a dataset spec key '<section>.<key>'")
     else:
         raise StudyError(

@@ -351,3 +351,13 @@ def test_a_moving_dataset_end_to_end_and_the_bound_refuses_it(variant_llvm, tmp_
     assert main(["bound", str(ds)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "[motion]" in err[0], err
+
+
+def test_a_study_sweeps_motion_keys():
+    from benchmarks.study import parse_study
+
+    s = parse_study({"name": "t", "trials": 1, "calibrators": ["zhang"], "detectors": ["oracle"],
+                     "factors": {"motion.rolling_shutter_s": [0.0, 0.03]}})
+    still, moving = (s.cell_spec(c) for c in s.cells())
+    assert not still.motion.active and still.content_hash() == s.base_spec().content_hash()
+    assert moving.motion.rolling_shutter_s == 0.03
