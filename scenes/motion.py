@@ -274,8 +274,8 @@ def check_in_front(points_m, rvec, tvec_m, motion: ViewMotion, height: int, wher
     :func:`renderer.scene.check_pose`). Checked at :data:`CHECK_TIMES` times
     ``dt`` apart; between them a depth changes by at most ``L dt / 2`` below the
     smaller neighbour, with ``L = |w| max|X| + |vel|`` (a point's speed), and the
-    camera centre's board z by at most ``L_c dt / 2`` with
-    ``L_c = |w| max|T(t)| + |vel|``, so the margins are required at the samples.
+    camera centre's board z (``-R(t)^T T(t)``, whose rate is ``R^T ([w]x T - vel)``) by at most
+    ``L_c dt / 2`` with ``L_c = |w| max|T(t)| + |vel|``, so the margins are required at the samples.
 
     Raises
     ------
@@ -292,7 +292,8 @@ def check_in_front(points_m, rvec, tvec_m, motion: ViewMotion, height: int, wher
     R, T = pose_at(rvec, tvec_m, motion, times)
     depth = np.einsum("kj,nj->kn", R[:, 2, :], X) + T[:, 2:3]  # (times, points)
     centre_z = -np.einsum("kji,kj->ki", R, T)[:, 2]  # camera centre in the board frame, -R^T T
-    centre_margin = (speed_w * float(np.max(np.linalg.norm(T, axis=1))) + speed_v) * dt / 2
+    t_max_m = float(np.max(np.linalg.norm(T, axis=1))) + speed_v * dt / 2  # |T(t)| between the samples too
+    centre_margin = (speed_w * t_max_m + speed_v) * dt / 2
     keys = "motion.velocity_mps / motion.angular_velocity_radps"
     bad = np.flatnonzero(np.min(depth, axis=1) <= MIN_DEPTH_M + depth_margin)
     if len(bad):

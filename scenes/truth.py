@@ -26,6 +26,7 @@ of the board may be outside.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -147,8 +148,8 @@ class GroundTruth:
                 raise GroundTruthError(f"{where}: view {i}: bad or missing field ({exc})") from None
             if not (len(vt.object_points) == len(vt.image_points) == len(vt.visible) == len(vt.ids)):
                 raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): object_points, image_points, visible, ids differ in length")
-            if vt.times_s is not None and len(vt.times_s) != len(vt.object_points):
-                raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): times_s and object_points differ in length")
+            if vt.motion is not None:
+                _check_motion(vt, f"{where}: view {i} ({vt.name!r})")
             views.append(vt)
         if not views:
             raise GroundTruthError(f"{where}: 'views' must be a non-empty list")
@@ -214,6 +215,17 @@ def _motion_json(v: ViewTruth) -> dict:
         "angular_velocity_radps": np.asarray(v.motion.angular_velocity_radps, float).tolist(),
         "times_s": np.asarray(v.times_s, float).tolist(),
     }
+
+
+def _check_motion(vt: ViewTruth, where: str) -> None:
+    """A view's motion read from a file: finite velocities, shutter times >= 0, one finite time per point."""
+    m = vt.motion
+    if not (np.all(np.isfinite(m.velocity_mps)) and np.all(np.isfinite(m.angular_velocity_radps))):
+        raise GroundTruthError(f"{where}: velocity_mps and angular_velocity_radps must be finite")
+    if not (m.exposure_s >= 0 and m.rolling_shutter_s >= 0 and math.isfinite(m.exposure_s + m.rolling_shutter_s)):
+        raise GroundTruthError(f"{where}: motion.exposure_s and motion.rolling_shutter_s must be finite and >= 0")
+    if vt.times_s is not None and (len(vt.times_s) != len(vt.object_points) or not np.all(np.isfinite(vt.times_s))):
+        raise GroundTruthError(f"{where}: times_s must be one finite time per object point")
 
 
 def _motion_from_json(v: dict, shutter) -> dict:

@@ -361,3 +361,21 @@ def test_a_study_sweeps_motion_keys():
     still, moving = (s.cell_spec(c) for c in s.cells())
     assert not still.motion.active and still.content_hash() == s.base_spec().content_hash()
     assert moving.motion.rolling_shutter_s == 0.03
+
+
+@pytest.mark.parametrize("field,value,needle", [
+    ("velocity_mps", [0.0, float("nan"), 0.0], "velocity_mps"),
+    ("times_s", [0.0], "times_s"),
+    ("angular_velocity_radps", [0.0, 1.0], "bad or missing field"),
+])
+def test_a_truth_file_with_bad_motion_is_refused(field, value, needle):
+    from scenes.truth import GroundTruthError
+
+    obj = make_ground_truth(small_spec(MOVING, views=1)).to_json()
+    obj["views"][0][field] = value
+    with pytest.raises(GroundTruthError, match=needle):
+        GroundTruth.from_json(obj)
+    obj = make_ground_truth(small_spec(MOVING, views=1)).to_json()
+    obj["motion"]["rolling_shutter_s"] = -1.0
+    with pytest.raises(GroundTruthError, match="rolling_shutter_s"):
+        GroundTruth.from_json(obj)
