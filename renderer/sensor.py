@@ -23,8 +23,8 @@ Per film sample (all in Dr.Jit, traced once into the render kernel):
 5. Optional thin lens: origin on a disk of ``aperture_radius`` (metres) in the
    lens plane, aimed at the pinhole ray's point on the plane ``Z = focus_distance``.
 6. Optional motion (``motion = True``, spec ``[motion]``, :mod:`scenes.motion`):
-   the sample's time is its row's time from its film position plus a uniform
-   offset within the exposure (:func:`sample_time_s`, from Mitsuba's time
+   the sample's time is the time of the pixel row its film position lies in
+   plus a uniform offset within the exposure (:func:`sample_time_s`, from Mitsuba's time
    sample), and the ray is carried from the camera frame at that time into the
    camera frame of ``t = 0`` (:func:`rest_frame_ray`), where the board has the
    view's pose: the board moves in the scene, the image is never warped.
@@ -282,12 +282,15 @@ def implicit_undistort_grad(x0, y0, xd, yd, k1, k2, p1, p2, k3):
 
 
 def sample_time_s(film_y, time_sample, height, rolling_shutter_s, exposure_s):
-    """A film sample's time (:mod:`scenes.motion`): its row's time plus a uniform offset within the exposure.
+    """A film sample's time (:mod:`scenes.motion`): its pixel row's time plus a uniform offset within the exposure.
+
+    The rows are discrete, as a sensor's: every sample of pixel row ``j`` (OpenCV ``v = j`` at its centre,
+    film ``t`` in ``[j / H, (j + 1) / H)``) is exposed around ``rolling_shutter_s j / (H - 1)``.
 
     Parameters
     ----------
     film_y : Float
-        Mitsuba's film position ``t`` in ``[0, 1]``; the row is ``v = t H - 0.5`` (OpenCV pixels).
+        Mitsuba's film position ``t`` in ``[0, 1)``.
     time_sample : Float
         Uniform in ``[0, 1)`` (Mitsuba's time sample; 0 when ``exposure_s`` is 0).
     height : float, pixels
@@ -295,10 +298,10 @@ def sample_time_s(film_y, time_sample, height, rolling_shutter_s, exposure_s):
 
     Returns
     -------
-    t_s : Float, seconds: ``rolling_shutter_s v / (H - 1) + exposure_s (time_sample - 1/2)``
+    t_s : Float, seconds: ``rolling_shutter_s j / (H - 1) + exposure_s (time_sample - 1/2)``
     """
-    v_px = film_y * height - OFFSET_PX
-    return rolling_shutter_s * v_px / max(height - 1.0, 1.0) + exposure_s * (time_sample - 0.5)
+    row = dr.clip(dr.floor(film_y * height), 0.0, height - 1.0)
+    return rolling_shutter_s * row / max(height - 1.0, 1.0) + exposure_s * (time_sample - 0.5)
 
 
 def _sinc(theta, theta2):

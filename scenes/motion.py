@@ -7,8 +7,8 @@ Time
     pixels: centres at integers, :mod:`scenes.conventions`) is exposed during
     ``t_row(v) +- exposure_s / 2`` with ``t_row(v) = rolling_shutter_s * v / (H - 1)``
     (:func:`row_time_s`); ``rolling_shutter_s = 0`` is a global shutter. The
-    renderer gives each film sample the row time of its own film position
-    (continuous ``v``), so the image is the image of exactly this scan.
+    renderer exposes each pixel row ``j`` as a sensor does: every sample in it
+    at ``t_row(j)`` plus its offset within the exposure.
 Pose at t
     ``R(t) = exp([w]x t) R0``, ``T(t) = T0 + vel t`` (:func:`pose_at`): the
     board turns about its own origin, with ``vel`` (``velocity_mps``) and ``w``
@@ -22,7 +22,12 @@ Truth
     A corner's ``image_points`` is where the corner is at the time of the row
     it falls on, the fixed point ``v = proj_v(pose(t_row(v)))``
     (:func:`rolling_shutter_points`, solved by Newton to :data:`FIXED_POINT_TOL_PX`);
-    with a global shutter that is the pose at ``t = 0``.
+    with a global shutter that is the pose at ``t = 0``. At a row's centre this
+    is exactly what the rendered row shows; between row centres the rows are
+    discrete, and a corner's image in its row is off the fixed point by at
+    most its image speed times half a row's time, ``|dq/dt| rs / (2 (H - 1))``
+    (0.03 px for a corner crossing the image at 1000 px/s with a 30 ms readout
+    over 480 rows).
 
 Each velocity component is a number or a range ``[low, high]``; a range gives
 each view its own draw from the dataset's ``rng_for(seed, "motion")`` stream
@@ -150,10 +155,9 @@ def row_time_s(v_px, rolling_shutter_s: float, height: int):
 
 
 def time_span_s(motion: ViewMotion, height: int) -> tuple[float, float]:
-    """First to last instant any film position is exposed (film ``v`` from -0.5 to ``H - 0.5``), seconds."""
-    t_first = float(row_time_s(-0.5, motion.rolling_shutter_s, height))
-    t_last = float(row_time_s(height - 0.5, motion.rolling_shutter_s, height))
-    return t_first - motion.exposure_s / 2.0, t_last + motion.exposure_s / 2.0
+    """First to last instant any row is exposed (rows 0 .. H - 1), seconds."""
+    t_last = float(row_time_s(height - 1, motion.rolling_shutter_s, height))
+    return -motion.exposure_s / 2.0, t_last + motion.exposure_s / 2.0
 
 
 def pose_at(rvec, tvec_m, motion: ViewMotion, t_s) -> tuple[np.ndarray, np.ndarray]:

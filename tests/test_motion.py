@@ -223,7 +223,7 @@ def test_moving_rays_follow_the_board_pose_at_their_time(variant_llvm, rng):
     o0, d0 = rest_frame_ray([mi.Float(c) for c in o.T], [mi.Float(c) for c in d.T], t,
                             [mi.Float(c) for c in tvec], [mi.Float(c) for c in m.velocity_mps],
                             [mi.Float(c) for c in m.angular_velocity_radps])
-    t_np = 0.03 * (film_y * 480 - 0.5) / 479 + 0.01 * (u - 0.5)
+    t_np = 0.03 * np.floor(film_y * 480) / 479 + 0.01 * (u - 0.5)  # pixel row j = floor(t H), exposed at j / (H - 1)
     np.testing.assert_allclose(np.array(t), t_np, rtol=0, atol=1e-8)
     o0, d0 = np.array([np.array(c) for c in o0]).T, np.array([np.array(c) for c in d0]).T
     R0 = cv2.Rodrigues(rvec)[0]
