@@ -200,6 +200,9 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
             raise InputError(f"{ds} is not a dataset folder: it has no {f}")
     spec = load_spec(ds / "spec.toml")
     check_render_budget(spec, bilinear=True)  # the Jacobians are rendered with the bitmap board: memory first
+    if spec.motion.active:
+        raise InputError(f"{ds}: the bound models a still board, and this dataset's spec has [motion] (a moving "
+                         "board, its blur and rolling shutter are not in the image Jacobians)")
     truth = read_ground_truth(ds / "ground_truth.json")
     m = check_model(model)
     res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,
