@@ -24,6 +24,7 @@ import dataclasses
 
 import numpy as np
 
+from calib.solve.arrow import schur_complement
 from calib.zhang import closed_form as cf_mod
 from calib.zhang.homography import estimate_homographies
 from calib.zhang.inputs import pack_views
@@ -205,12 +206,10 @@ def j_analysis(camera, rvecs, tvecs, object_points, model: dict) -> dict:
     _, sv, Vt = np.linalg.svd(Jn, full_matrices=False)
     weakest = Vt[-1]
     G = Jn.T @ Jn
-    U = G[:n_g, :n_g]
-    S = U.copy()
-    for v in range((len(names) - n_g) // 6):
-        sl = slice(n_g + 6 * v, n_g + 6 * v + 6)
-        W = G[:n_g, sl]
-        S -= W @ np.linalg.pinv(G[sl, sl]) @ W.T
+    V = (len(names) - n_g) // 6
+    W = G[:n_g, n_g:].reshape(n_g, V, 6).transpose(1, 0, 2)  # (V, n_g, 6)
+    Vb = np.stack([G[n_g + 6 * v:n_g + 6 * v + 6, n_g + 6 * v:n_g + 6 * v + 6] for v in range(V)])
+    S = schur_complement(G[:n_g, :n_g], W, Vb, pinv=True)  # a degenerate view's pose block may be singular
     ev, evec = np.linalg.eigh(0.5 * (S + S.T))
     # the intrinsic null space (eigenvalues numerically zero): its projector's diagonal says how much of
     # each parameter lies in it; with no null space, the weakest eigenvector stands for it

@@ -50,6 +50,7 @@ from typing import Callable
 import numpy as np
 
 from calib.errors import DivergenceError
+from calib.solve.arrow import arrow_inverse, predicted_decrease, prepare, scaled_step
 
 LAMBDA0 = 1e-4
 LAMBDA_MAX = 1e12
@@ -98,7 +99,7 @@ class LMResult:
 
 
 def damped_step(b: Blocks, lam: float):
-    """Solve the damped normal equations by the Schur complement.
+    """Solve the damped normal equations by the Schur complement (:func:`calib.solve.arrow.scaled_step`).
 
     Returns
     -------
@@ -107,49 +108,24 @@ def damped_step(b: Blocks, lam: float):
     predicted : float
         Predicted decrease of ``F``: ``d^T (J^T e) + lambda d^T D d``.
     """
-    ng = b.U.shape[0]
-    V, m = b.gb.shape
-    dU = np.diag(b.U).copy()
-    dV = np.diagonal(b.Vb, axis1=1, axis2=2).copy()
-    if np.any(dU <= 0) or np.any(dV <= 0):
-        raise np.linalg.LinAlgError("a parameter does not change any pixel (zero column in the Jacobian)")
-    sg = 1.0 / np.sqrt(dU)
-    sp = 1.0 / np.sqrt(dV)  # (V, m)
-    Us = b.U * sg[:, None] * sg[None, :]
-    Ws = b.W * sg[None, :, None] * sp[:, None, :]
-    Vs = b.Vb * sp[:, :, None] * sp[:, None, :]
-    gas = b.ga * sg
-    gbs = b.gb * sp
-    im = np.arange(m)
-    Vd = Vs.copy()
-    Vd[:, im, im] += lam
-    rhs = np.concatenate([Ws.transpose(0, 2, 1), gbs[:, :, None]], axis=2)  # (V, m, n_g + 1)
-    X = np.linalg.solve(Vd, rhs)
-    SR = np.einsum("vgm,vmk->gk", Ws, X)  # sum_v W_v V_v*^-1 [W_v^T, g_pv]
-    S = Us - SR[:, :ng]
-    S[np.arange(ng), np.arange(ng)] += lam
-    r = gas - SR[:, ng]
-    dgs = np.linalg.solve(S, r)
-    dPs = X[:, :, ng] - X[:, :, :ng] @ dgs
-    predicted = float(dgs @ gas + np.sum(dPs * gbs) + lam * (dgs @ dgs + np.sum(dPs * dPs)))
-    return dgs * sg, dPs * sp, predicted
+    prep = prepare(b.U, b.W, b.Vb, b.ga, b.gb)
+    dgs, dPs = scaled_step(prep, lam)
+    return dgs * prep.sg, dPs * prep.sp, predicted_decrease(prep, dgs, dPs, lam)
 
 
 def covariance(b: Blocks):
     """Covariance of the globals, ``(U - sum W V^-1 W^T)^-1``, and the per-view diagonal variances.
 
     With residuals in units of their standard deviations this is the inverse
-    Fisher information of the model at the point (no rescaling).
+    Fisher information of the model at the point (no rescaling);
+    :func:`calib.solve.arrow.arrow_inverse`.
 
     Returns
     -------
     C_g : (n_g, n_g) ndarray
     C_p_diag : (V, m) ndarray
     """
-    Vinv = np.linalg.inv(b.Vb)
-    S = b.U - np.einsum("vgm,vmn,vhn->gh", b.W, Vinv, b.W)
-    C_g = np.linalg.inv(S)
-    Y = Vinv @ b.W.transpose(0, 2, 1)  # (V, m, n_g)
+    C_g, Y, Vinv = arrow_inverse(b.U, b.W, b.Vb)  # Y = V_v^-1 W_v^T, (V, m, n_g)
     C_p = np.diagonal(Vinv, axis1=1, axis2=2) + np.einsum("vmg,gh,vmh->vm", Y, C_g, Y)
     return C_g, C_p
 

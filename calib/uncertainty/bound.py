@@ -49,6 +49,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from calib.solve.arrow import schur_complement
 from scenes.camera import Camera
 from scenes.conventions import DIST_NAMES
 from scenes.errors import InputError
@@ -168,13 +169,13 @@ def fisher_information(jacobians: Sequence, variance_images: Sequence[np.ndarray
         F = (X * w[keep, None]).T @ X
         A, B, C = F[:P, :P], F[:P, P:], F[P:, P:]
         try:
-            contrib = A - B @ np.linalg.solve(C, B.T)
+            contrib = schur_complement(A, B[None], C[None])  # this view's pose (and nuisances) eliminated
             if residuals is not None:
                 e = np.asarray(residuals[k], np.float64)
                 if e.shape != vj.image.shape:
                     raise BoundError(f"view {k}: residual image {e.shape} does not match the Jacobian's {vj.image.shape}")
                 b = X.T @ (w[keep] * e.reshape(-1)[keep])
-                grad += b[:P] - B @ np.linalg.solve(C, b[P:])
+                grad += schur_complement(A, B[None], C[None], b[:P], b[P:][None])[1]
         except np.linalg.LinAlgError:
             raise BoundError(f"view {k}: the pose (and nuisances) are not determined by its pixels") from None
         per_view.append(contrib)
