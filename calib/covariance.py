@@ -183,11 +183,15 @@ class ParameterCovariance:
         """
         A_g = np.asarray(A_intrinsics, float)
         A_p = np.asarray(A_poses, float)
-        b = A_g - np.einsum("...kvi,vij->...kj", A_p, self.pose_gain)
-        out = b @ self.intrinsics @ np.swapaxes(b, -1, -2)
-        AP = np.einsum("...kvi,vij->...kvj", A_p, self.poses)
-        out += np.einsum("...kvj,...lvj->...kl", AP, A_p)
-        return out
+        shape, (k, V) = A_g.shape, A_p.shape[-3:-1]
+        # the sums over (v, i) as matrix products over the flattened V * 6 axis, rows (..., k)
+        A_flat = A_p.reshape(-1, V * 6)
+        b = A_g.reshape(-1, shape[-1]) - A_flat @ self.pose_gain.reshape(V * 6, -1)
+        bC = (b @ self.intrinsics).reshape(-1, k, shape[-1])
+        out = np.einsum("nki,nli->nkl", bC, b.reshape(-1, k, shape[-1]))  # b C b^T
+        AP = (A_flat.reshape(-1, V, 6).transpose(1, 0, 2) @ self.poses).transpose(1, 0, 2)  # A_v P_v, per view
+        out += np.einsum("nkj,nlj->nkl", AP.reshape(-1, k, V * 6), A_flat.reshape(-1, k, V * 6))  # sum_v A_v P_v A_v^T
+        return out.reshape(shape[:-1] + (k,))
 
     # -- files -----------------------------------------------------------------------------------------
     def to_json(self) -> dict[str, Any]:

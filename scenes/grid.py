@@ -7,9 +7,17 @@ corner (:mod:`scenes.conventions`: integer pixel coordinates at pixel centres).
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+
 import numpy as np
 
 from scenes.camera import Camera, pixel_rays
+
+#: How many cameras' true rays :func:`true_rays` keeps.
+RAYS_CACHED = 8
+_RAYS: OrderedDict = OrderedDict()
+_RAYS_LOCK = threading.Lock()
 
 
 def pixel_grid(image_size: tuple[int, int], cols: int = 64) -> tuple[tuple[int, int], np.ndarray]:
@@ -46,8 +54,31 @@ def true_rays(true: Camera, cols: int = 64):
         Ray directions ``(x, y, 1)`` in the camera frame; NaN where invalid.
     valid : (rows * cols,) bool ndarray
         Inside the true lens's one-to-one region.
+
+    Notes
+    -----
+    A trial scores every calibrator against the same truth on the same grid,
+    so the last :data:`RAYS_CACHED` answers are kept (keyed by the camera's
+    every field); the arrays are read-only for that reason.
     """
+    key = (repr(true), int(cols))  # a dataclass's repr: every field, floats exactly
+    with _RAYS_LOCK:
+        hit = _RAYS.get(key)
+        if hit is not None:
+            _RAYS.move_to_end(key)
+            return hit
+    hit = _compute_true_rays(true, cols)
+    with _RAYS_LOCK:
+        _RAYS[key] = hit
+        if len(_RAYS) > RAYS_CACHED:
+            _RAYS.popitem(last=False)
+    return hit
+
+
+def _compute_true_rays(true: Camera, cols: int):
     shape, uv = pixel_grid(true.image_size, cols)
     xy_n, ok = pixel_rays(uv, true)
     X = np.concatenate([xy_n, np.ones((len(xy_n), 1))], axis=1)
+    X.setflags(write=False)
+    ok.setflags(write=False)
     return shape, X, ok

@@ -16,8 +16,10 @@ import pytest
 
 from calib.covariance import ParameterCovariance
 from calib.result import CalibrationResult, read_calibration, write_calibration
-from calib.uncertainty.projection import UncertaintyError, projection_jacobians, projection_stdev, worst_direction_stdev
+from calib.uncertainty.projection import (UncertaintyError, projection_covariance, projection_jacobians, projection_stdev,
+                                         worst_direction_stdev)
 from calib.zhang import calibrate
+from calib.zhang.jacobians import rodrigues_jacobian
 from scenes.camera import pixel_rays, project_points
 from scenes.rotation import rvec_to_matrix
 from synthetic import DEFAULT_CAMERA, covering_views, make_views
@@ -135,6 +137,37 @@ def test_covariance_propagate_is_the_dense_product():
         np.testing.assert_allclose(cov.pose(v), dense[10 + 6 * v:16 + 6 * v, 10 + 6 * v:16 + 6 * v], rtol=1e-12)
     # the tied fx = a fy: fx's row is a times fy's (a = 1 here), fixed cx... none; skew free
     np.testing.assert_allclose(dense[0], dense[1], rtol=1e-12, atol=1e-300)
+
+
+@pytest.mark.parametrize("distance_m", [None, 0.7])
+def test_mean_pcam_is_the_dense_propagation(distance_m):
+    """projection_covariance (at infinity: the sums over views taken once) against A Cov(x) A^T with the dense Cov.
+
+    ``A`` is built here from the definition (module docstring of
+    calib.uncertainty.projection), view by view. Both are exact formulas for the
+    same matrix, so they agree to round-off: the dense covariance has entries
+    over ~8 orders of magnitude, hence rtol 1e-9 (a missing term is O(1)).
+    """
+    views = make_views(12, noise_px=0.3, seed=5)
+    res = calibrate(views.object_points, views.image_points, views.image_size)
+    uv = np.array([[3.0, 5.0], [320.0, 240.0], [600.0, 90.0], [100.0, 400.0], [639.0, 479.0]])
+    d = _unit_rays(res.camera, uv)
+    p = d if distance_m is None else d * distance_m
+    _, dq_dp, dq_di = projection_jacobians(res.camera, p)
+    R, dR = rodrigues_jacobian(np.array(res.rvecs))
+    t = np.array(res.tvecs)
+    V = len(R)
+    A = np.zeros((len(p), 2, 10 + 6 * V))
+    A[:, :, :10] = dq_di
+    for v in range(V):
+        p_b = (p if distance_m is None else p - t[v]) @ R[v]  # R_v^T (p - t_v), row vectors
+        for k in range(3):
+            A[:, :, 10 + 6 * v + k] = np.einsum("nij,nj->ni", dq_dp, p_b @ dR[v, k].T) / V
+        if distance_m is not None:
+            A[:, :, 10 + 6 * v + 3:10 + 6 * v + 6] = dq_dp / V
+    want = A @ res.covariance.dense() @ A.transpose(0, 2, 1)
+    got = projection_covariance(res, uv, distance_m=distance_m)
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * np.abs(want).max())
 
 
 def test_projection_jacobians_match_finite_differences():

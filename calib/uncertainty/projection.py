@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from calib.zhang.jacobians import rodrigues_jacobian
 from scenes.camera import distort, pixel_rays
 from scenes.errors import InputError
 from scenes.grid import pixel_grid  # noqa: F401 (re-exported: the CLI's grid)
@@ -110,23 +111,68 @@ def projection_covariance(result, uv_px, *, distance_m: float | None = None, met
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     p = d if distance_m is None else d * float(distance_m)
     _, dq_dp, dq_di = projection_jacobians(camera, p)
+    if method == "mean-pcam" and distance_m is None:
+        out[ok] = _mean_pcam_at_infinity(result, cov_x, d, dq_dp, dq_di)
+        return out
     V = cov_x.n_views
     A_pose = np.zeros((len(p), 2, V, 6))
     if method == "mean-pcam":
-        from calib.zhang.jacobians import rodrigues_jacobian  # noqa: PLC0415
-
-        R, dR = rodrigues_jacobian(np.asarray(result.rvecs, float).reshape(-1, 3))
-        t = np.asarray(result.tvecs, float).reshape(-1, 3)
-        # the point in every board frame: p_b[n, v] = R_v^T (p_n - t_v), or R_v^T d_n at infinity
-        rel = p[:, None, :] if distance_m is None else p[:, None, :] - t[None]
-        p_b = np.einsum("vji,nvj->nvi", R, np.broadcast_to(rel, (len(p), V, 3)))
-        dp = np.zeros((len(p), V, 3, 6))
-        dp[..., :3] = np.einsum("vkjl,nvl->nvjk", dR, p_b) / V  # d p' / d rvec_v[k] = dR_v[k] p_b / V
-        if distance_m is not None:
-            dp[..., 3:] = np.eye(3) / V
-        A_pose = np.einsum("nij,nvjk->nivk", dq_dp, dp)
+        A_pose = _mean_pcam_pose_jacobian(result, p, dq_dp, distance_m is None)
     out[ok] = cov_x.propagate(dq_di, A_pose)
     return out
+
+
+def _mean_pcam_at_infinity(result, cov_x, d: np.ndarray, dq_dp: np.ndarray, dq_di: np.ndarray) -> np.ndarray:
+    """mean-pcam at infinity, (N, 2, 2): the sums over the views done once for the whole grid.
+
+    ``dR_v[k] R_v^T`` is skew-symmetric, ``[w_v,k]_x``, so the direction's
+    derivative is ``dp'/d rvec_v[k] = w_v,k x d / V = -[d]_x w_v,k / V``, and with
+    ``Om_v = [w_v,0 w_v,1 w_v,2]`` and ``E_n = dq/dp' [d_n]_x`` (rows ``dq_i/dp' x d_n``)
+    the propagation of :meth:`calib.covariance.ParameterCovariance.propagate` becomes::
+
+        b_n   = dq/di_n + E_n H / V,            H = sum_v Om_v G_v[:3]         (3, n_i)
+        Cov_n = b_n C b_n^T + E_n Q E_n^T / V^2,  Q = sum_v Om_v P_v[:3, :3] Om_v^T   (3, 3)
+
+    (the translations do not move a direction). ``H`` and ``Q`` are formed once,
+    so the cost per grid point no longer grows with the number of views; the
+    same numbers as the general path to round-off (``tests/test_uncertainty.py``).
+    """
+    R, dR = rodrigues_jacobian(np.asarray(result.rvecs, float).reshape(-1, 3))
+    V = len(R)
+    M = dR @ R.transpose(0, 2, 1)[:, None]  # (V, 3, 3, 3): [w_v,k]_x
+    Om = np.stack([M[..., 2, 1], M[..., 0, 2], M[..., 1, 0]], axis=-1).transpose(0, 2, 1)  # (V, 3, 3): columns w_v,k
+    H = np.einsum("vjk,vki->ji", Om, cov_x.pose_gain[:, :3, :])
+    Q = np.einsum("vjk,vkl,vml->jm", Om, cov_x.poses[:, :3, :3], Om)
+    E = np.cross(dq_dp, d[:, None, :])  # (N, 2, 3): E[n, i] = dq_i/dp' x d_n = (dq_i/dp')^T [d_n]_x
+    b = dq_di + (E @ H) / V
+    out = np.einsum("nki,ij,nlj->nkl", b, cov_x.intrinsics, b)
+    out += np.einsum("nki,ij,nlj->nkl", E, Q, E) / (V * V)
+    return out
+
+
+def _mean_pcam_pose_jacobian(result, p: np.ndarray, dq_dp: np.ndarray, at_infinity: bool) -> np.ndarray:
+    """``dq / d pose_v`` of mean-pcam (module docstring), (N, 2, V, 6): every view's ``(rvec, t)``.
+
+    With ``p_b,v = R_v^T (p - t_v)`` (``R_v^T d`` at infinity),
+    ``dp'/d rvec_v[k] = dR_v[k] R_v^T (p - t_v) / V``: the (3, 3) matrices
+    ``M_v,k = dR_v[k] R_v^T`` are formed once per view, and every product is
+    one matrix multiplication over all points (no (N, V, 3) board-frame points).
+    """
+    R, dR = rodrigues_jacobian(np.asarray(result.rvecs, float).reshape(-1, 3))
+    V, n = len(R), len(p)
+    # M[v, k] = dR_v[k] R_v^T for the rotation columns k < 3; zero for the translations (k >= 3), so that
+    # one product gives A in its final (N, 2, V * 6) layout
+    M = np.zeros((V, 6, 3, 3))
+    M[:, :3] = dR @ R.transpose(0, 2, 1)[:, None]
+    Mp = (p @ M.reshape(V * 18, 3).T).reshape(n, V * 6, 3)  # [n, (v, k), j] = (M_v,k p_n)_j
+    if not at_infinity:
+        t = np.asarray(result.tvecs, float).reshape(-1, 3)
+        Mp -= np.einsum("vkjl,vl->vkj", M, t).reshape(1, V * 6, 3)
+    A = (dq_dp @ Mp.transpose(0, 2, 1)).reshape(n, 2, V, 6)
+    A /= V
+    if not at_infinity:
+        A[..., 3:] = dq_dp[:, :, None, :] / V  # dp'/d t_v = I / V
+    return A
 
 
 def projection_stdev(result, uv_px, *, distance_m: float | None = None, method: str = "mean-pcam"):
