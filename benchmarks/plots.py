@@ -17,32 +17,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from benchmarks.metrics import axis_label  # noqa: E402
 from scenes.io import atomic_write_bytes  # noqa: E402
-
-#: What the metric names mean, for axis labels.
-LABELS = {
-    "proj_rms_px": "projection error field RMS [px]",
-    "proj_max_px": "projection error field max [px]",
-    "proj_aligned_rms_px": "projection error field RMS, frame rotation removed [px]",
-    "frame_rot_deg": "camera-frame rotation absorbed by the poses [deg]",
-    "proj_std_px": "predicted projection uncertainty RMS (mean-pcam, infinity) [px]",
-    "proj_meanpcam_rms_px": "projection error of board-fixed points at infinity, RMS [px]",
-    "rms_true_px": "RMS to the true corners [px]",
-    "rms_reported_px": "reported RMS [px]",
-    "rot_err_deg": "rotation error (RMS over views) [deg]",
-    "trans_err_m": "translation error (RMS over views) [m]",
-    "abs_fx_err": "|fx error| [px]",
-    "abs_fy_err": "|fy error| [px]",
-    "abs_cx_err": "|cx error| [px]",
-    "abs_cy_err": "|cy error| [px]",
-    "abs_skew_err": "|skew error| [px]",
-    "abs_k1_err": "|k1 error|",
-    "abs_k2_err": "|k2 error|",
-    "abs_fx_rel_pct": "|fx (alpha) relative error| [%]",
-    "abs_fy_rel_pct": "|fy (beta) relative error| [%]",
-    "det_rms_px": "detection error RMS [px]",
-}
-
 
 def _save(fig, path: Path) -> Path:
     import io  # noqa: PLC0415
@@ -117,7 +93,7 @@ def plot_metric(summary: list[dict], x: str | None, metric: str, path: str | Pat
         if x_log_ok:
             ax.set_xscale("log")
     ax.set_xlabel(x or "")
-    ax.set_ylabel(LABELS.get(metric, metric))
+    ax.set_ylabel(axis_label(metric))
     ax.set_title(title or f"{metric} (median, band: 16-84 percentiles)", fontsize=10)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)

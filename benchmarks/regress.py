@@ -45,6 +45,7 @@ from pathlib import Path
 from scenes.errors import InputError
 from scenes.io import check_output_file, make_dir, read_json, write_json
 
+from benchmarks.metrics import metric
 from benchmarks.study import load_study
 from benchmarks.summary import summarize
 
@@ -177,15 +178,26 @@ def checks(study: str, base_rows: list[dict], new_rows: list[dict], tol: dict, u
             if nv is None or (isinstance(nv, float) and math.isnan(nv)):
                 rec(where, m, "fail", f"{m} missing (baseline {bv:.6g})", bv)
                 continue
-            limit = bv * (1.0 + tol["rel"]) + tol["abs"]
-            if nv > limit:
-                rec(where, m, "fail", f"{m} got worse: {bv:.6g} -> {nv:.6g} (limit {limit:.6g} = baseline x "
-                    f"{1 + tol['rel']:g} + {tol['abs']:g})", bv, nv, limit)
-            elif nv < bv * (1.0 - tol["rel"]) - tol["abs"]:
+            upper, lower = bv * (1.0 + tol["rel"]) + tol["abs"], bv * (1.0 - tol["rel"]) - tol["abs"]
+            if _better(m) == "higher":  # an efficiency: worse is lower
+                limit, worse, better = lower, nv < lower, nv > upper
+                rule = f"baseline x {1 - tol['rel']:g} - {tol['abs']:g}"
+            else:
+                limit, worse, better = upper, nv > upper, nv < lower
+                rule = f"baseline x {1 + tol['rel']:g} + {tol['abs']:g}"
+            if worse:
+                rec(where, m, "fail", f"{m} got worse: {bv:.6g} -> {nv:.6g} (limit {limit:.6g} = {rule})", bv, nv, limit)
+            elif better:
                 rec(where, m, "improved", f"{m} improved: {bv:.6g} -> {nv:.6g} (consider --update)", bv, nv, limit)
             else:
                 rec(where, m, "pass", f"{m}: {bv:.6g} -> {nv:.6g} (limit {limit:.6g})", bv, nv, limit)
     return out
+
+
+def _better(name: str) -> str:
+    """Which way a compared median improves (:mod:`benchmarks.metrics`); an unregistered name counts as an error."""
+    m = metric(name)
+    return m.better if m is not None else "lower"
 
 
 def _first_error(row: dict) -> str:

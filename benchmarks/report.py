@@ -17,6 +17,7 @@ from pathlib import Path
 from scenes.io import atomic_write_text
 
 from benchmarks import plots, score
+from benchmarks.metrics import axis_label
 from benchmarks.store import Store, export_csv
 from benchmarks.study import Study, Trial
 from benchmarks.summary import summarize, write_summary
@@ -89,9 +90,9 @@ def write_results(study: Study, out_dir: str | Path, cache_dir=None, with_plots:
     if with_plots:
         for m in metrics:
             p = plots.plot_metric(summary, x, m, out_dir / "plots" / f"{m}.png",
-                                  title=f"{study.name}: {plots.LABELS.get(m, m)}", log=study.plot.get("log"))
+                                  title=f"{study.name}: {axis_label(m)}", log=study.plot.get("log"))
             if p is not None:
-                figures.append((f"{plots.LABELS.get(m, m)} against {x or 'the cell'}: median, band 16-84 percentiles", p.name))
+                figures.append((f"{axis_label(m)} against {x or 'the cell'}: median, band 16-84 percentiles", p.name))
         rep = representative_trial(study)
         try:
             d = trial_details(rep, cache_dir)

@@ -84,13 +84,13 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.metrics import KNOWN_CALIBRATORS, known_metrics  # noqa: F401 (known_metrics: the parser's list)
 from calib.model import Model, ModelError
 from scenes.errors import InputError
 from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
 
 STUDIES = Path(__file__).resolve().parent / "studies"
 DETECTORS = ("oracle", "sb", "classic", "charuco", "circles", "auto")
-KNOWN_CALIBRATORS = ("zhang", "opencv", "mrcal")
 TRUTHS = ("spec", "zhang1999", "degenerate")
 SHORTHANDS = {
     "read_noise_e": ("sensor", "read_noise_e"),
@@ -540,30 +540,6 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
 
 
 # -------------------------------------------------------------------- helpers
-
-
-def known_metrics(calibrators=KNOWN_CALIBRATORS) -> set[str]:
-    """Every metric name a trial stores (benchmarks.trial, benchmarks.score), with the summary's ``abs_`` twins."""
-    from benchmarks.score import PARAM_NAMES  # noqa: PLC0415
-
-    signed = [f"{p}_err" for p in PARAM_NAMES] + ["fx_rel_pct", "fy_rel_pct", "det_bias_u_px", "det_bias_v_px"]
-    names = set(signed) | {f"abs_{m}" for m in signed}
-    names |= {f"{p}_{kind}" for p in PARAM_NAMES for kind in ("std", "z")}
-    names |= {"proj_rms_px", "proj_max_px", "proj_aligned_rms_px", "proj_aligned_max_px", "frame_rot_deg",
-              "rot_err_deg", "rot_err_max_deg", "trans_err_m", "trans_err_max_m", "views_matched",
-              "rms_reported_px", "rms_true_px", "iterations", "converged",
-              "det_rms_px", "det_points", "views_observed", "views_dropped"}
-    names |= {"proj_std_px", "proj_meanpcam_rms_px", "proj_z2"}  # predicted projection uncertainty, its honesty
-    # the Cramer-Rao bound of studies with bound = true (benchmarks.bound), and the summary's efficiencies
-    bounded = list(PARAM_NAMES) + ["field_rms_px"]
-    names |= {f"crlb_{p}" for p in bounded} | {"render_error_rel_noise", "render_error_shift_std"}
-    names |= {f"efficiency_{p}" for p in PARAM_NAMES} | {"efficiency_field"}
-    from benchmarks.circle_bias import METRICS as CIRCLE_METRICS  # noqa: PLC0415
-
-    circle_signed = [m for m in CIRCLE_METRICS if m.endswith("_err")]
-    names |= set(CIRCLE_METRICS) | {f"abs_{m}" for m in circle_signed}
-    names |= {f"agree_{c}_px" for c in calibrators}
-    return names
 
 
 def _known_methods() -> set[str]:

@@ -8,23 +8,41 @@ from __future__ import annotations
 
 import math
 
+from benchmarks.metrics import metric
 from scenes.conventions import DIST_NAMES, PARAM_NAMES
 
 PARAM_ROWS = [("fx", "fx [px]"), ("fy", "fy [px]"), ("cx", "cx [px]"), ("cy", "cy [px]"), ("skew", "skew [px]")] + [
     (d, d) for d in DIST_NAMES
 ]
-SCORE_ROWS = [
-    ("proj_rms_px", "projection error RMS [px]", 1.0),
-    ("proj_max_px", "projection error max [px]", 1.0),
-    ("proj_aligned_rms_px", "  frame rotation removed [px]", 1.0),
-    ("proj_meanpcam_rms_px", "  board-fixed points, infinity [px]", 1.0),
-    ("proj_std_px", "  predicted (covariance) [px]", 1.0),
-    ("rms_reported_px", "reported RMS [px]", 1.0),
-    ("rms_true_px", "RMS to true corners [px]", 1.0),
-    ("rot_err_deg", "rotation error RMS [deg]", 1.0),
-    ("trans_err_m", "translation error RMS [mm]", 1000.0),
-    ("views_matched", "views", 1.0),
+#: The score rows: (metric, row text[, unit shown]); the unit is the metric's (:mod:`benchmarks.metrics`)
+#: unless another is given, which the value is converted to (:data:`_CONVERT`).
+_SCORE_ROWS = [
+    ("proj_rms_px", "projection error RMS"),
+    ("proj_max_px", "projection error max"),
+    ("proj_aligned_rms_px", "  frame rotation removed"),
+    ("proj_meanpcam_rms_px", "  board-fixed points, infinity"),
+    ("proj_std_px", "  predicted (covariance)"),
+    ("rms_reported_px", "reported RMS"),
+    ("rms_true_px", "RMS to true corners"),
+    ("rot_err_deg", "rotation error RMS"),
+    ("trans_err_m", "translation error RMS", "mm"),
+    ("views_matched", "views"),
 ]
+_CONVERT = {("m", "mm"): 1000.0}
+
+
+def _score_rows() -> list[tuple[str, str, float]]:
+    """``(metric, label with unit, scale)`` of every score row."""
+    out = []
+    for name, text, *shown in _SCORE_ROWS:
+        unit = metric(name).unit
+        show = shown[0] if shown else unit
+        scale = 1.0 if show == unit else _CONVERT[(unit, show)]
+        out.append((name, f"{text} [{show}]" if show else text, scale))
+    return out
+
+
+SCORE_ROWS = _score_rows()
 
 
 def _num(v, digits: int = 6) -> str:
