@@ -30,11 +30,24 @@ def test_variance_model_matches_noisy_draws(level, bits):
     assert empirical == pytest.approx(predicted, rel=0.04)
 
 
-def test_linear_variance_is_code_variance_over_slope_squared():
-    sensor = SensorSpec()
-    L = np.linspace(0.05, 0.9, 7)[None, :]
-    slope = 255 * noise.srgb_slope(L * sensor.exposure) * sensor.exposure
-    np.testing.assert_allclose(noise.linear_variance(L, sensor) * slope**2, noise.code_variance(L, sensor))
+@pytest.mark.parametrize("bits", [8, 16])
+@pytest.mark.parametrize("level", [0.05, 0.3, 0.85])
+def test_linear_variance_matches_decoded_draws(level, bits):
+    """The Fisher weight's variance, in radiance units, against noisy codes decoded back to radiance.
+
+    Decoding (the sRGB curve's inverse, colour-science, then / exposure) is independent of
+    linear_variance's delta-method formula. 40000 draws: the sample variance's relative standard
+    error is sqrt(2 / 40000) = 0.7 %; the neglected curvature of the curve is < 1 % at these
+    levels (as in the test above). 4 %.
+    """
+    import colour
+
+    sensor = SensorSpec(bits=bits)
+    img = np.full((100, 100), level)
+    rng = np.random.default_rng(6)
+    codes = np.stack([noise.simulate(img, sensor, rng).astype(float) for _ in range(4)])
+    decoded = np.asarray(colour.cctf_decoding(codes / ((1 << bits) - 1), function="sRGB")) / sensor.exposure
+    assert decoded.var() == pytest.approx(noise.linear_variance(img[:1, :1], sensor)[0, 0], rel=0.04)
 
 
 # ------------------------------------------------------- explicit pose lists
