@@ -135,7 +135,7 @@ def _mean_pcam_at_infinity(result, cov_x, d: np.ndarray, dq_dp: np.ndarray, dq_d
 
     (the translations do not move a direction). ``H`` and ``Q`` are formed once,
     so the cost per grid point no longer grows with the number of views; the
-    same numbers as the general path to round-off (``tests/test_uncertainty.py``).
+    same numbers as the general path to round-off (``tests/test_uncertainty_projection.py``).
     """
     R, dR = rodrigues_jacobian(np.asarray(result.rvecs, float).reshape(-1, 3))
     V = len(R)

@@ -45,7 +45,7 @@ for mrcal to solve the *same* problem:
   regularisation and then re-solves without it, so the answer is the plain
   least-squares (maximum-likelihood under i.i.d. Gaussian pixel noise) optimum,
   the same one ``cv2.calibrateCamera`` seeks. ``calibrate_mrcal(...,
-  regularization=True)`` keeps mrcal's default; ``tests/test_mrcal_ref.py``
+  regularization=True)`` keeps mrcal's default; ``tests/test_calibrators_mrcal.py``
   measures the shift it causes.
 
 Pixel convention
@@ -440,7 +440,7 @@ def calibrate_mrcal(
         resident server (:mod:`calib.calibrators.mrcal.resident`), which repeats the CLI's
         solves without its start-up cost; ``"subprocess"``: one run of
         ``mrcal-calibrate-cameras`` per call. Both give the same solution
-        (``tests/test_mrcal_ref.py``).
+        (``tests/test_calibrators_mrcal.py``).
 
     Returns
     -------

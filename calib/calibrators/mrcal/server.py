@@ -23,7 +23,7 @@ mrcal. It has two jobs:
     does (Debian's ``/usr/bin/mrcal-calibrate-cameras``, functions
     ``solve_initial`` and the final-solve block), then :func:`analyse` on the
     same ``optimization_inputs`` the CLI would have written, so both paths give
-    the same numbers (``tests/test_mrcal_ref.py`` checks it to 1e-9).
+    the same numbers (``tests/test_calibrators_mrcal.py`` checks it to 1e-9).
 
 Request ``{"op": "solve", "lensmodel", "focal_px", "imagersize": [w, h],
 "spacing_m", "width_n", "height_n", "regularization": bool, "imagepaths":

@@ -57,7 +57,7 @@ def test_detect_writes_observations_and_reports(dataset, detector, capsys):
     assert "detect (" in err  # the progress bar
     obs = read_observations(path)
     assert obs.detector == detector and obs.names == ["view_000", "view_001", "view_002"]
-    # Noise-free rasterised images: OpenCV's corners are within ~0.1 px (see tests/test_detect.py);
+    # Noise-free rasterised images: OpenCV's corners are within ~0.1 px (see tests/test_detection_detect.py);
     # a wrong order would be off by whole squares.
     for o in obs.views:
         assert np.abs(o.image_points - gt.view(o.name).image_points).max() < 0.3

@@ -413,7 +413,7 @@ def test_an_interpreter_that_cannot_serve_makes_mrcal_unavailable(monkeypatch):
 _CHILD = r"""
 import sys
 sys.path[:0] = sys.argv[1:3]
-from test_mrcal_ref import _obs
+from test_calibrators_mrcal import _obs
 from scenes.spec import load_spec
 from scenes.truth import make_ground_truth
 from calib.calibrators.mrcal import client as mrcal_ref, resident as mrcal_resident
