@@ -214,21 +214,11 @@ def levenberg_marquardt(
     converged, message = False, ""
     dF_prev = 0.0
     while True:
-        U, W, Vb, ga, gb = blocks.U, blocks.W, blocks.Vb, blocks.ga, blocks.gb
         # Rule 1: gradient (cosine of the residual and each Jacobian column).
         if F == 0.0:
             converged, message = True, "zero residuals"
             break
-        try:
-            prep = prepare(U, W, Vb, ga, gb)
-            # |J_i^T e| / |J_i| is the scaled gradient
-            cosine = max(np.abs(prep.gas).max(), np.abs(prep.gbs).max()) / np.sqrt(F)
-        except np.linalg.LinAlgError:  # a zero Jacobian column: no step can be solved for
-            prep = None
-            dU = np.diag(U)
-            dV = np.diagonal(Vb, axis1=1, axis2=2)
-            cosine = max(np.max(np.abs(ga) / np.sqrt(np.maximum(dU, 1e-300))),
-                         np.max(np.abs(gb) / np.sqrt(np.maximum(dV, 1e-300)))) / np.sqrt(F)
+        prep, cosine = _gradient_cosine(blocks, F)
         if cosine <= gtol:
             converged, message = True, f"gradient: max |J_i^T e| / (|J_i| |e|) = {cosine:.3g} <= gtol = {gtol:g}"
             break
@@ -238,63 +228,15 @@ def levenberg_marquardt(
         iterations += 1
         x_norm = np.sqrt(np.dot(g, g) + np.dot(P.ravel(), P.ravel()))
         x_tol = xtol * (xtol + x_norm)
-        accepted = False
-        step_norm, predicted = np.inf, np.inf
-        while lam <= LAMBDA_MAX:
-            try:
-                if prep is None:
-                    raise np.linalg.LinAlgError("a parameter does not change any residual")
-                dgs, dps = scaled_step(prep, lam)
-                dg, dp = dgs * prep.sg, dps * prep.sp
-                dps = dps.ravel()
-                norm = np.sqrt(np.dot(dg, dg) + np.dot(dp.ravel(), dp.ravel()))
-                # Predicted decrease of the linear model: 2 d^T g - d^T J^T J d = d^T g + lambda d^T D d
-                # (in scaled units D = I).
-                pred = np.dot(dgs, prep.gas) + np.dot(dps, prep.gbs.ravel()) + lam * (np.dot(dgs, dgs) + np.dot(dps, dps))
-                if not (np.isfinite(norm) and np.isfinite(pred)):
-                    raise np.linalg.LinAlgError("non-finite step")
-            except np.linalg.LinAlgError:
-                lam, nu = lam * nu, 2.0 * nu
-                continue
-            step_norm, predicted = norm, pred
-            if 0.0 <= predicted <= ftol * F and lam <= 1e-3:
-                break  # rule 2, predicted: the (nearly Gauss-Newton) step cannot lower F by more than ftol F
-            g_new, P_new = g - dg, P - dp
-            # The Jacobian is evaluated with the trial residuals: steps are nearly always accepted.
-            e_new, blocks_new = problem.evaluate(g_new, P_new)
-            evaluations += 1
-            F_new = float(np.dot(e_new.ravel(), e_new.ravel()))
-            if np.isfinite(F_new) and F_new < F:
-                rho = (F - F_new) / predicted if predicted > 0 else 1.0
-                # Nielsen's update: less damping after a step the linear model predicted well.
-                lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), LAMBDA_MIN)
-                nu = 2.0
-                accepted = True
-                break
-            if step_norm <= x_tol or 0.0 <= predicted <= ftol * F:
-                break
-            lam, nu = lam * nu, 2.0 * nu
-        if not accepted:
-            if 0.0 <= predicted <= ftol * F and lam <= 1e-3:
-                converged, message = True, (
-                    f"cost: predicted decrease {predicted:.3g} <= ftol * F = {ftol * F:.3g}"
-                )
-            elif 0.0 <= predicted <= ftol * F:
-                converged, message = True, (
-                    f"cost: a step predicted to lower F by only {predicted:.3g} <= ftol * F = {ftol * F:.3g} "
-                    "does not lower it: the cost is at its minimum to rounding"
-                )
-            elif lam <= LAMBDA_MAX:
-                converged, message = True, (
-                    f"step: no step lowers the cost and |dx| = {step_norm:.3g} <= xtol (xtol + |x|) = {x_tol:.3g}"
-                )
-            else:
-                converged, message = False, "no step lowers the cost (lambda > 1e16) and the gradient is not zero"
+        trial = _damped_trials(problem, prep, g, P, F, lam, nu, x_tol, ftol)
+        lam, nu, evaluations = trial.lam, trial.nu, evaluations + trial.evaluations
+        if not trial.accepted:
+            converged, message = _refused(trial, F, ftol, lam, x_tol)
             history.append(F)
             break
-        dF = F - F_new
+        dF = F - trial.F
         F_old = F
-        g, P, e, blocks, F = g_new, P_new, e_new, blocks_new, F_new
+        g, P, e, blocks, F = trial.g, trial.P, trial.e, trial.blocks, trial.F
         history.append(F)
         if dF <= ftol * F_old:
             converged, message = True, f"cost: F_old - F_new = {dF:.3g} <= ftol * F_old = {ftol * F_old:.3g}"
@@ -308,7 +250,90 @@ def levenberg_marquardt(
             )
             break
         dF_prev = dF
-        if step_norm <= x_tol:
-            converged, message = True, f"step: |dx| = {step_norm:.3g} <= xtol (xtol + |x|) = {x_tol:.3g}"
+        if trial.step_norm <= x_tol:
+            converged, message = True, f"step: |dx| = {trial.step_norm:.3g} <= xtol (xtol + |x|) = {x_tol:.3g}"
             break
     return LMResult(g, P, F, e, iterations, evaluations, converged, message, history, blocks)
+
+
+def _gradient_cosine(blocks: NormalBlocks, F: float):
+    """The scaled normal equations (None with a zero Jacobian column) and rule 1's ``max |J_i^T e| / (|J_i| |e|)``."""
+    U, W, Vb, ga, gb = blocks.U, blocks.W, blocks.Vb, blocks.ga, blocks.gb
+    try:
+        prep = prepare(U, W, Vb, ga, gb)
+        # |J_i^T e| / |J_i| is the scaled gradient
+        return prep, max(np.abs(prep.gas).max(), np.abs(prep.gbs).max()) / np.sqrt(F)
+    except np.linalg.LinAlgError:  # a zero Jacobian column: no step can be solved for
+        dU = np.diag(U)
+        dV = np.diagonal(Vb, axis1=1, axis2=2)
+        return None, max(np.max(np.abs(ga) / np.sqrt(np.maximum(dU, 1e-300))),
+                         np.max(np.abs(gb) / np.sqrt(np.maximum(dV, 1e-300)))) / np.sqrt(F)
+
+
+@dataclasses.dataclass
+class _Trial:
+    """How one iteration's damped trials ended: the damping after them and, if accepted, the new point."""
+
+    accepted: bool
+    lam: float
+    nu: float
+    evaluations: int
+    step_norm: float
+    predicted: float
+    g: np.ndarray | None = None
+    P: np.ndarray | None = None
+    e: np.ndarray | None = None
+    blocks: NormalBlocks | None = None
+    F: float = np.inf
+
+
+def _damped_trials(problem, prep, g, P, F, lam, nu, x_tol, ftol) -> _Trial:
+    """One iteration's trial steps with more and more damping (same Jacobian), until one lowers F (module docstring)."""
+    evaluations = 0
+    step_norm, predicted = np.inf, np.inf
+    while lam <= LAMBDA_MAX:
+        try:
+            if prep is None:
+                raise np.linalg.LinAlgError("a parameter does not change any residual")
+            dgs, dps = scaled_step(prep, lam)
+            dg, dp = dgs * prep.sg, dps * prep.sp
+            dps = dps.ravel()
+            norm = np.sqrt(np.dot(dg, dg) + np.dot(dp.ravel(), dp.ravel()))
+            # Predicted decrease of the linear model: 2 d^T g - d^T J^T J d = d^T g + lambda d^T D d
+            # (in scaled units D = I).
+            pred = np.dot(dgs, prep.gas) + np.dot(dps, prep.gbs.ravel()) + lam * (np.dot(dgs, dgs) + np.dot(dps, dps))
+            if not (np.isfinite(norm) and np.isfinite(pred)):
+                raise np.linalg.LinAlgError("non-finite step")
+        except np.linalg.LinAlgError:
+            lam, nu = lam * nu, 2.0 * nu
+            continue
+        step_norm, predicted = norm, pred
+        if 0.0 <= predicted <= ftol * F and lam <= 1e-3:
+            break  # rule 2, predicted: the (nearly Gauss-Newton) step cannot lower F by more than ftol F
+        g_new, P_new = g - dg, P - dp
+        # The Jacobian is evaluated with the trial residuals: steps are nearly always accepted.
+        e_new, blocks_new = problem.evaluate(g_new, P_new)
+        evaluations += 1
+        F_new = float(np.dot(e_new.ravel(), e_new.ravel()))
+        if np.isfinite(F_new) and F_new < F:
+            rho = (F - F_new) / predicted if predicted > 0 else 1.0
+            # Nielsen's update: less damping after a step the linear model predicted well.
+            lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), LAMBDA_MIN)
+            return _Trial(True, lam, 2.0, evaluations, step_norm, predicted, g_new, P_new, e_new, blocks_new, F_new)
+        if step_norm <= x_tol or 0.0 <= predicted <= ftol * F:
+            break
+        lam, nu = lam * nu, 2.0 * nu
+    return _Trial(False, lam, nu, evaluations, step_norm, predicted)
+
+
+def _refused(trial: _Trial, F: float, ftol: float, lam: float, x_tol: float) -> tuple[bool, str]:
+    """``(converged, message)`` when no trial step of an iteration lowered the cost (rules 2, 3 and 5)."""
+    predicted = trial.predicted
+    if 0.0 <= predicted <= ftol * F and lam <= 1e-3:
+        return True, f"cost: predicted decrease {predicted:.3g} <= ftol * F = {ftol * F:.3g}"
+    if 0.0 <= predicted <= ftol * F:
+        return True, (f"cost: a step predicted to lower F by only {predicted:.3g} <= ftol * F = {ftol * F:.3g} "
+                      "does not lower it: the cost is at its minimum to rounding")
+    if lam <= LAMBDA_MAX:
+        return True, f"step: no step lowers the cost and |dx| = {trial.step_norm:.3g} <= xtol (xtol + |x|) = {x_tol:.3g}"
+    return False, "no step lowers the cost (lambda > 1e16) and the gradient is not zero"
