@@ -20,19 +20,25 @@ and how the optimiser stopped; ``-o`` writes the ``zhangbench.calibration/1`` fi
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 import re
 import sys
-from pathlib import Path
 
+from calib.calibrators.registry import ImageSet
+from calib.calibrators.registry import METHODS
+from calib.calibrators.registry import calibrate_observations, needs_images
+from calib.detection.detect import IMAGE_SUFFIXES
+from calib.detection.detect import detect_image_folder
 from calib.observations import Observations, read_observations
 from calib.result import CalibrationResult, write_calibration
 from scenes.errors import InputError
+from scenes.io import STDOUT, check_output_file
+from scenes.spec import load_spec
+from scenes.target import Chessboard
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the ``calibrate`` arguments to ``parser``."""
-    from calib.calibrators.registry import METHODS  # noqa: PLC0415
-
     parser.add_argument("source", help="observations file (zhangbench.observations/1 JSON) or a folder of images")
     parser.add_argument("--method", default="zhang", metavar="NAME|cmd:'PROG {observations} {output}'",
                         help=f"calibrator: {', '.join(sorted(METHODS))}, an installed zhangbench.calibrators entry point, "
@@ -58,16 +64,12 @@ def parse_board(text: str) -> tuple[int, int, float]:
 def _dataset_spec(path: Path):
     """The spec of a dataset folder (``spec.toml`` beside ``images/``), or None for any other folder."""
     if (path / "spec.toml").is_file() and (path / "images").is_dir():
-        from scenes.spec import load_spec  # noqa: PLC0415
-
         return load_spec(path / "spec.toml")
     return None
 
 
 def _folder_target(path: Path, board: str | None):
     """``(image folder, target, spec or None)`` of a dataset folder or a folder of images."""
-    from scenes.target import Chessboard  # noqa: PLC0415
-
     spec = _dataset_spec(path)
     if spec is not None and board is None:
         return path / "images", spec.target, spec
@@ -79,9 +81,6 @@ def _folder_target(path: Path, board: str | None):
 
 def image_set(source: str, board: str | None, observations: Observations):
     """The :class:`calib.calibrators.registry.ImageSet` of a folder source, for calibrators that need the images."""
-    from calib.detection.detect import IMAGE_SUFFIXES  # noqa: PLC0415
-    from calib.calibrators.registry import ImageSet  # noqa: PLC0415
-
     path = Path(source)
     if not path.is_dir():
         raise InputError(f"{path} is not a folder: this method fits the images, give a folder of images or a dataset folder")
@@ -97,17 +96,14 @@ def load_source(source: str, board: str | None) -> Observations:
         spec = _dataset_spec(path)
         if spec is not None:
             folder, target, _ = _folder_target(path, board)
-            from calib.detection.detect import detect_image_folder  # noqa: PLC0415
-
             return detect_image_folder(folder, target.cols, target.rows, target.square_m, detector="sb", progress=True)
         if board is None:
             raise InputError(f"{path} is a folder: give --board COLSxROWS:SQUARE_M to detect the chessboard in its images")
         cols, rows, square = parse_board(board)
         try:
-            from calib.detection.detect import detect_image_folder  # noqa: PLC0415
-        except ImportError as exc:
+            return detect_image_folder(path, cols, rows, square, detector="sb", progress=True)
+        except ImportError as exc:  # OpenCV, imported by the detector when it runs
             raise InputError(f"cannot detect corners in {path}: the detector (calib.detection.detect) is unavailable ({exc})") from None
-        return detect_image_folder(path, cols, rows, square, detector="sb", progress=True)
     if board is not None:
         raise InputError(f"--board is for a folder of images, but {path} is not a folder")
     return read_observations(path)
@@ -161,9 +157,6 @@ def summary(result: CalibrationResult, source: str = "") -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``zhangbench calibrate``; returns the exit status."""
-    from calib.calibrators.registry import calibrate_observations, needs_images  # noqa: PLC0415
-    from scenes.io import STDOUT, check_output_file  # noqa: PLC0415
-
     check_output_file(args.output, "-o")  # before the work, not after it
     if needs_images(args.method) and not Path(args.source).is_dir():
         raise InputError(f"--method {args.method} fits the images themselves: give a folder of images (with --board) "

@@ -59,7 +59,7 @@ SUPPORTS = Supports(
 def flags_for(*, radial: int = 3, tangential: bool = True, fix_aspect: bool = False,
               fix_principal_point: bool = False, use_intrinsic_guess: bool = False) -> int:
     """The ``cv2.CALIB_*`` flags of a model."""
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     flags = 0
     if radial < 3:
@@ -115,7 +115,7 @@ def calibrate(
         bad-input checks as :func:`calib.zhang.calibrate`; an OpenCV error is
         turned into one line naming the OpenCV function.
     """
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     try:
         model = Model(skew=skew, radial=radial, tangential=tangential, fix_aspect=fix_aspect,

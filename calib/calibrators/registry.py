@@ -26,11 +26,18 @@ import dataclasses
 import importlib
 from typing import Any
 
-from calib.observations import Observations
-from calib.model import Model, ModelError, Supports
-from calib.result import CalibrationResult
-from scenes.errors import InputError
+import numpy as np
+
+from calib.calibrators import plugins
+from calib.calibrators.mrcal.client import calibrate_mrcal
+from calib.calibrators.opencv import calibrate as calibrate_opencv
 from calib.errors import RegistryError  # noqa: F401 (defined with every error class)
+from calib.model import Model, ModelError, Supports
+from calib.observations import Observations
+from calib.result import CalibrationResult
+from calib.uncertainty.parameters import covariance_at
+from calib.zhang import calibrate as calibrate_zhang
+from scenes.errors import InputError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,28 +88,17 @@ def _resolve(spec: str):
 
 
 def _zhang(observations: Observations, model: Model) -> CalibrationResult:
-    from calib.zhang import calibrate  # noqa: PLC0415
-
-    return calibrate(observations.object_points, observations.image_points, observations.image_size,
+    return calibrate_zhang(observations.object_points, observations.image_points, observations.image_size,
                      view_names=observations.names, **model)
 
 
 def _opencv(observations: Observations, model: Model) -> CalibrationResult:
-    from calib.calibrators.opencv import calibrate  # noqa: PLC0415
-
-    return calibrate(observations.object_points, observations.image_points, observations.image_size,
+    return calibrate_opencv(observations.object_points, observations.image_points, observations.image_size,
                      view_names=observations.names, **model)
 
 
 def _mrcal(observations: Observations, model: Model) -> CalibrationResult:
     """mrcal, with the covariance of all its parameters computed at its solution (mrcal's own sigma)."""
-    import dataclasses  # noqa: PLC0415
-
-    import numpy as np  # noqa: PLC0415
-
-    from calib.uncertainty.parameters import covariance_at  # noqa: PLC0415
-    from calib.calibrators.mrcal.client import calibrate_mrcal  # noqa: PLC0415
-
     result = calibrate_mrcal(observations, model)
     try:
         return dataclasses.replace(result, covariance=covariance_at(result, observations, sigma_rule="mrcal"))
@@ -112,7 +108,7 @@ def _mrcal(observations: Observations, model: Model) -> CalibrationResult:
 
 def _opencv_available() -> tuple[bool, str]:
     try:
-        import cv2  # noqa: PLC0415
+        import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
     except ImportError as exc:
         return False, f"OpenCV (cv2) is not installed: {exc}"
     return True, f"OpenCV {cv2.__version__}"
@@ -199,8 +195,6 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         Whatever the calibrator refuses (e.g. :class:`calib.zhang.CalibrationError`).
     """
     if method not in METHODS:
-        from calib.calibrators import plugins  # noqa: PLC0415 (entry points and cmd: programs)
-
         if plugins.is_external_calibrator(method):
             return plugins.calibrate_external(method, observations, check_model(model))
         raise RegistryError(f"unknown calibration method {method!r}; known: {', '.join(METHODS)}, installed "

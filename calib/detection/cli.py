@@ -12,11 +12,16 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 import re
 import sys
 import time
 import warnings
-from pathlib import Path
+
+from calib.detection.detect import DetectionWarning, detect_dataset
+from scenes.errors import InputError
+from scenes.io import STDOUT, check_output_file
+from scenes.io import write_json
 
 
 def _sigma(text: str) -> float:
@@ -47,13 +52,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib.detection.detect import DetectionWarning, detect_dataset
-    from scenes.errors import InputError
-    from scenes.io import write_json
-
     if args.detector != "oracle" and args.sigma:
         raise InputError(f"--sigma applies to --detector oracle only (got --detector {args.detector})")
-    from scenes.io import STDOUT, check_output_file
 
     dataset = Path(args.dataset)
     label = args.detector if re.fullmatch(r"[\w.-]+", args.detector) else "cmd"  # cmd: programs: no path in a file name

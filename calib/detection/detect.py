@@ -56,16 +56,22 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from pathlib import Path
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 
+from calib.detection import targets as detect_targets
+from calib.detection.plugins import external_detector
+from calib.detection.plugins import is_external_detector
+from calib.errors import DetectionError, DetectionWarning  # noqa: F401 (defined with every error class)
 from calib.observations import Observations, ViewObservation
 from scenes.errors import InputError
+from scenes.spec import dataset_record, rng_for
 from scenes.target import Chessboard
-from calib.errors import DetectionError, DetectionWarning  # noqa: F401 (defined with every error class)
+from scenes.truth import read_ground_truth
+
 
 #: Detector names accepted by :func:`detect_image` and :func:`detect_dataset`.
 IMAGE_DETECTORS = ("sb", "classic", "charuco", "circles", "auto")
@@ -111,7 +117,7 @@ class DetectedObservations(Observations):
 
 def _to_gray(image: np.ndarray, where: str = "image") -> tuple[np.ndarray, np.ndarray]:
     """(H, W[, C]) image -> (8-bit gray for OpenCV, float gray in [0, 1] for sampling)."""
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
@@ -140,7 +146,7 @@ def _to_gray(image: np.ndarray, where: str = "image") -> tuple[np.ndarray, np.nd
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image file as stored (8/16 bit, gray or BGR); an unreadable file raises naming it."""
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     path = Path(path)
     if not path.is_file():
@@ -163,7 +169,7 @@ def _min_spacing_px(grid: np.ndarray) -> float:
 
 
 def _opencv_corners(gray8: np.ndarray, cols: int, rows: int, detector: str) -> np.ndarray:
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     if detector == "sb":
         # No CALIB_CB_NORMALIZE_IMAGE: on renders with a dark background its histogram
@@ -342,8 +348,6 @@ def resolve_detector(target, detector: str) -> str:
     if detector == "auto":
         return allowed[0]
     if detector not in IMAGE_DETECTORS:
-        from calib.detection.plugins import is_external_detector  # noqa: PLC0415
-
         if is_external_detector(detector):  # a plug-in says itself which targets it finds
             return detector
         raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
@@ -377,7 +381,6 @@ def detect_points(image: np.ndarray, target, detector: str = "auto", *, require_
     if detector in ("sb", "classic"):
         uv = detect_image(image, target, detector, require_orientation=require_orientation)
         return np.arange(len(uv)), uv
-    from calib.detection import targets as detect_targets  # noqa: PLC0415
 
     gray8, _ = _to_gray(image)
     if detector == "charuco":
@@ -495,9 +498,6 @@ def detect_dataset(
         Missing dataset or ground truth, unreadable or wrongly sized image
         (naming the file), unknown detector, or no view detected at all.
     """
-    from scenes.spec import dataset_record, rng_for
-    from scenes.truth import read_ground_truth
-
     dataset_dir = Path(dataset_dir)
     _check_detector(detector, DETECTORS)
     if not dataset_dir.is_dir():
@@ -523,8 +523,6 @@ def detect_dataset(
 
 def _check_detector(detector: str, builtin: tuple) -> None:
     """Refuse a detector that is neither built in nor a plug-in (:mod:`calib.plugins`)."""
-    from calib.detection.plugins import is_external_detector  # noqa: PLC0415
-
     if detector not in builtin and not is_external_detector(detector):
         raise InputError(f"detector must be one of {list(builtin)}, an installed zhangbench.detectors entry point "
                          f"or cmd:'PROGRAM {{image}} {{output}}', got {detector!r}")
@@ -549,11 +547,10 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
     bar = None
     external = None
     if detector not in DETECTORS:  # a plug-in (calib.plugins): entry point or cmd: program
-        from calib.detection.plugins import external_detector  # noqa: PLC0415
 
         external = external_detector(detector)
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # noqa: PLC0415 (measured cost: ~0.3 s to import; only for a progress bar)
 
         bar = tqdm(total=len(items), desc=f"detect ({detector})", unit="view", file=sys.stderr)
     try:

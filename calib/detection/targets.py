@@ -56,7 +56,7 @@ def _detection_error(message: str):
 
 def opencv_board(target: Charuco):
     """``cv2.aruco.CharucoBoard`` of the target (non-legacy layout, OpenCV >= 4.7)."""
-    import cv2  # noqa: PLC0415
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, target.dictionary))
     board = cv2.aruco.CharucoBoard((target.squares_x, target.squares_y), target.square_m, target.marker_m, d)
@@ -80,7 +80,7 @@ def charuco_points(gray8: np.ndarray, target: Charuco, min_corners: int = 4) -> 
         Corner ids, increasing (indices into ``target.object_points()``).
     uv_px : (M, 2) ndarray, pixels (:mod:`scenes.conventions`)
     """
-    import cv2  # noqa: PLC0415
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     detector = cv2.aruco.CharucoDetector(opencv_board(target))
     corners, ids, _, marker_ids = detector.detectBoard(gray8)
@@ -111,7 +111,7 @@ def blob_detector(image_shape: tuple[int, int]):
     circle seen at 75 degrees (inertia ratio ~ cos^2 = 0.07), and convexity 0.85
     tolerates the pixel staircase of small blobs.
     """
-    import cv2  # noqa: PLC0415
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     p = cv2.SimpleBlobDetector_Params()
     p.filterByColor = True
@@ -220,7 +220,7 @@ def order_circles(centres_px: np.ndarray, target: CircleGrid, require_orientatio
 
 def circle_points(gray8: np.ndarray, target: CircleGrid, require_orientation: bool = True) -> np.ndarray:
     """Detect every circle of the grid; (N, 2) ndarray of centres, pixels, in object-point order."""
-    import cv2  # noqa: PLC0415
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     flags = cv2.CALIB_CB_ASYMMETRIC_GRID if target.asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
     blobs = blob_detector(gray8.shape)

@@ -100,7 +100,7 @@ def read_calibration_any(path: str | os.PathLike) -> CalibrationResult:
         return mrcal.loads(text, where, method)
     if colmap.looks_like(text):
         return colmap.loads(text, where, method)
-    import yaml  # noqa: PLC0415
+    import yaml  # noqa: PLC0415 (measured cost: ~0.1 s to import; only ROS and Kalibr files)
 
     try:
         obj = yaml.safe_load(text)

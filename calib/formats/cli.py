@@ -8,12 +8,18 @@ standard output without ``-o`` (or with ``-o -``).
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
+import stat
 import sys
+
+from calib.formats import FORMATS
+from calib.formats import export_text, read_calibration_any
+from scenes.errors import InputError
+from scenes.io import atomic_write_text
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from calib.formats import FORMATS  # noqa: PLC0415
-
     parser.add_argument("result", help="calibration result (zhangbench.calibration/1 JSON, or any format export reads)")
     parser.add_argument("--to", required=True, choices=sorted(FORMATS), help="the format to write")
     parser.add_argument("-o", "--output", metavar="FILE", default="-", help="write here (default, or '-': standard output)")
@@ -23,7 +29,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib.formats import export_text, read_calibration_any  # noqa: PLC0415
     result = read_calibration_any(args.result)
     text = export_text(result, args.to, drop_skew=args.drop_skew, camera_name=args.camera_name, where=args.result)
     if args.output == "-":
@@ -41,13 +46,6 @@ def write_output(path: str, text: str) -> None:
     Never renames over something that is not a regular file (a FIFO, a device,
     a folder); a symlink is followed and its target replaced.
     """
-    import os  # noqa: PLC0415
-    import stat  # noqa: PLC0415
-    from pathlib import Path  # noqa: PLC0415
-
-    from scenes.errors import InputError  # noqa: PLC0415
-    from scenes.io import atomic_write_text  # noqa: PLC0415
-
     target = Path(path)
     try:
         mode = os.stat(target).st_mode

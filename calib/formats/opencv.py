@@ -29,7 +29,7 @@ SUFFIX = ".yaml"
 
 def opencv_flags(model: dict) -> tuple[int, list[str]]:
     """OpenCV's ``calibrateCamera`` flags for our model flags, and their names."""
-    import cv2  # noqa: PLC0415
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     names = []
     if model.get("fix_aspect"):
@@ -48,7 +48,7 @@ def opencv_flags(model: dict) -> tuple[int, list[str]]:
 
 def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
     """The FileStorage YAML text of ``result`` with ``camera`` (skew already handled; no camera name in this format)."""
-    import cv2  # noqa: PLC0415
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     fs = cv2.FileStorage("calibration.yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY | cv2.FILE_STORAGE_FORMAT_YAML)
     n = len(result.view_names)
@@ -81,7 +81,7 @@ def looks_like(text: str) -> bool:
 
 def loads(text: str, where: str, method: str) -> CalibrationResult:
     """A calibration from FileStorage text (OpenCV's sample, or our export)."""
-    import cv2  # noqa: PLC0415
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     try:
         fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)

@@ -21,11 +21,14 @@ new camera matrix; both are valid CameraInfo).
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 
 from calib.formats.common import FormatError, dist5, imported_result, make_camera, yaml_list
 from calib.result import CalibrationResult
 from scenes.camera import Camera
+
 
 NAME = "ros"
 SUFFIX = ".yaml"
@@ -52,8 +55,6 @@ def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
 
 
 def _name(name: str) -> str:
-    import re  # noqa: PLC0415
-
     if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_/]*", name):
         raise FormatError(f"camera name {name!r}: ROS names are letters, digits, '_' and '/', starting with a letter or '_'")
     return name

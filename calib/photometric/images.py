@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.detection.detect import read_image
 from calib.errors import PhotometricError
 
 
@@ -98,7 +99,5 @@ def decode(image: np.ndarray, where: str = "image") -> LinearImage:
 
 def read_linear(path: str | os.PathLike) -> LinearImage:
     """Read and decode an image file; errors name the file."""
-    from calib.detection.detect import read_image  # noqa: PLC0415  (OpenCV, with its file checks)
-
     path = Path(path)
     return decode(read_image(path), where=str(path))

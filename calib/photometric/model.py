@@ -100,7 +100,7 @@ class ViewModel:
 
     def render(self, full: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """(N,) render ``R`` at the masked pixels."""
-        from renderer.jacobian import render_view_linear  # noqa: PLC0415
+        from renderer.jacobian import render_view_linear  # noqa: PLC0415 (measured cost: Mitsuba and drjit load, ~0.4 s and LLVM)
 
         cam = camera_from_full(self.image_size, full)
         img = render_view_linear(cam, self.target, pose[:3], pose[3:6], render=self.settings.render,
@@ -109,7 +109,7 @@ class ViewModel:
 
     def render_jacobian(self, full: np.ndarray, pose: np.ndarray, intrinsic_rows):
         """``R`` (N,) and ``dR/d(intrinsics[rows], pose)`` (N, len(rows) + 6) at the masked pixels."""
-        from renderer.jacobian import render_view_jacobian, render_view_linear  # noqa: PLC0415
+        from renderer.jacobian import render_view_jacobian, render_view_linear  # noqa: PLC0415 (measured cost: Mitsuba and drjit load, ~0.4 s and LLVM)
 
         cam = camera_from_full(self.image_size, full)
         names = tuple(INTRINSIC_PARAMS[i] for i in intrinsic_rows) + POSE_PARAMS

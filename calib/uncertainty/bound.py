@@ -49,12 +49,14 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from calib.errors import BoundError  # noqa: F401 (defined with every error class)
+from calib.result import DEFAULT_MODEL
 from calib.solve.arrow import schur_complement
 from scenes.camera import Camera
 from scenes.conventions import DIST_NAMES
 from scenes.errors import InputError
 from scenes.grid import true_rays
-from calib.errors import BoundError  # noqa: F401 (defined with every error class)
+
 
 INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew") + tuple(DIST_NAMES)
 POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
@@ -63,8 +65,6 @@ NUISANCES = ("black", "white")
 
 def free_intrinsics(model: Mapping | None) -> tuple[str, ...]:
     """The intrinsics a calibrator with these model flags estimates, in :data:`INTRINSIC_PARAMS` order."""
-    from calib.result import DEFAULT_MODEL
-
     m = {**DEFAULT_MODEL, **(model or {})}
     free = []
     for name in INTRINSIC_PARAMS:
@@ -135,8 +135,6 @@ def fisher_information(jacobians: Sequence, variance_images: Sequence[np.ndarray
         so that ``S^-1 gradient`` is the first-order shift of a maximum-likelihood
         estimate of the intrinsics that the misfit ``e`` causes (poses and nuisances refitted).
     """
-    from calib.result import DEFAULT_MODEL
-
     m = {**DEFAULT_MODEL, **(model or {})}
     free = free_intrinsics(m)
     bad = [n for n in nuisances if n not in NUISANCES]
@@ -243,8 +241,6 @@ def crlb(jacobians: Sequence, variance_images: Sequence[np.ndarray], model: Mapp
         an efficient estimate that the misfit causes, in units of the bound's
         standard deviation (:func:`fisher_information`).
     """
-    from calib.result import DEFAULT_MODEL
-
     m = {**DEFAULT_MODEL, **(model or {})}
     info = fisher_information(jacobians, variance_images, m, nuisances=nuisances,
                               aspect=camera.fx / camera.fy, masks=masks, residuals=residuals)

@@ -88,23 +88,25 @@ import functools
 import json
 import math
 import os
+from pathlib import Path
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
-from calib.observations import Observations
+from calib.calibrators.mrcal import resident as mrcal_resident
+from calib.errors import MrcalUnavailable, MrcalUnsupportedModel, MrcalInputError, MrcalFailed  # noqa: F401 (defined with every error class)
 from calib.model import Model, ModelError, Supports, UnsupportedModel
+from calib.observations import Observations
 from calib.result import CalibrationResult
 from scenes.camera import Camera, project
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 from scenes.rotation import matrix_to_rvec, rvec_to_matrix
-from calib.errors import MrcalUnavailable, MrcalUnsupportedModel, MrcalInputError, MrcalFailed  # noqa: F401 (defined with every error class)
+
 
 #: The CLI we drive; found on a PATH cleaned of the virtual environment.
 MRCAL_TOOL = "mrcal-calibrate-cameras"
@@ -189,8 +191,6 @@ def _probe() -> tuple[bool, str, str | None, str | None]:
     python = _interpreter_of(tool)
     # Start this process's resident server and ask it for mrcal's version: that it answers
     # is the proof that the interpreter imports mrcal, and the server is then ready.
-    from calib.calibrators.mrcal import resident as mrcal_resident  # noqa: PLC0415
-
     try:
         answer = mrcal_resident.get_server(python, env).request({"op": "ping"}, timeout_s=120)
     except (mrcal_resident.ServerDied, mrcal_resident.ServerTimeout) as exc:
@@ -366,7 +366,7 @@ def _focal_seed(obs: Observations) -> float:
     """A rough focal length (pixels) for mrcal's seed, from OpenCV's closed-form homography estimate."""
     w, h = obs.image_size
     try:
-        import cv2
+        import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
         K = cv2.initCameraMatrix2D(
             [np.asarray(v.object_points, np.float32).reshape(-1, 1, 3) for v in obs.views],
@@ -486,8 +486,6 @@ def calibrate_mrcal(
 
 def _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s) -> dict:
     """The problem sent to this process's resident server (:mod:`calib.calibrators.mrcal.server`); its answer."""
-    from calib.calibrators.mrcal import resident as mrcal_resident  # noqa: PLC0415
-
     width_n, height_n, spacing_m, _, cells = layout
     w, h = observations.image_size
     message = {

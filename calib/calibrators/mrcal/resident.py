@@ -25,15 +25,18 @@ from __future__ import annotations
 
 import atexit
 import json
+from multiprocessing import util
 import os
+from pathlib import Path
 import selectors
 import struct
 import subprocess
 import tempfile
 import threading
 import time
-from pathlib import Path
+
 from calib.errors import ServerDied, ServerTimeout  # noqa: F401 (defined with every error class)
+
 
 #: The server program (run by the system Python; never imported here).
 SERVER_SCRIPT = Path(__file__).with_name("server.py")
@@ -202,8 +205,6 @@ def get_server(python: str, env: dict[str, str]) -> ResidentServer:
         if not _hooks_installed:
             atexit.register(shutdown)
             try:
-                from multiprocessing import util  # noqa: PLC0415
-
                 util.Finalize(None, shutdown, exitpriority=100)  # pool workers skip atexit, not this
             except ImportError:
                 pass
