@@ -34,8 +34,6 @@ from typing import Sequence
 
 import numpy as np
 
-from calib.calibrators.registry import check_model
-from calib.zhang import calibrate
 from calib.zhang import closed_form as cf_mod
 from calib.zhang import homography as h_mod
 from calib.zhang.distortion_init import initial_radial
@@ -152,6 +150,8 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     CalibrationError
         Input that :func:`calib.zhang.inputs.pack_views` refuses (bad shapes, too few points...).
     """
+    from calib.calibrators.registry import check_model  # noqa: PLC0415
+
     model = check_model(model)
     object_points = [np.asarray(p, float) for p in object_points]
     image_points = [np.asarray(p, float) for p in image_points]
@@ -178,61 +178,6 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     true_values = _camera_values(truth.camera) if truth is not None else None
 
     # ---- 1. homographies (Section 2.2, Appendix A)
-    hom, H = _homographies(views, names, vi, truth, true_poses)
-    stages["homographies"] = hom
-
-    # ---- 2. closed form (Sections 2.3, 3.1, Appendix B)
-    closed_form = _closed_form(views, names, vi, model, pp, aspect, H, truth, true_values)
-    if "refused" in closed_form[0]:
-        stages["closed_form"], arrays["V"] = closed_form[0], closed_form[1]
-        out["refused"] = closed_form[0]["refused"]
-        return out
-    closed, arrays["V"], cf, K0 = closed_form
-    stages["closed_form"] = closed
-
-    # ---- 3. extrinsics (Section 3.1, Appendix C)
-    stages["extrinsics"], R, rvecs, t = _extrinsics(K0, H, names, vi, true_poses)
-    cam_cf = _camera(views.image_size, K0)
-    res_cf = residuals(cam_cf, rvecs, t, object_points, image_points) if cam_cf is not None else None
-    arrays["residuals"]["closed_form"] = res_cf
-    arrays["fields"]["closed_form"] = _field(cam_cf, truth, field_cols)
-    closed["rms_px"] = _rms(res_cf) if res_cf is not None else math.nan
-
-    # ---- 4. linear radial distortion (Section 3.3)
-    dinit, dist0 = _distortion_init(views, model, K0, R, t, true_values)
-    cam_di = _camera(views.image_size, K0, dist0)
-    res_di = residuals(cam_di, rvecs, t, object_points, image_points) if cam_di is not None else None
-    dinit["rms_px"] = _rms(res_di) if res_di is not None else math.nan
-    stages["distortion_init"] = dinit
-    arrays["residuals"]["distortion_init"] = res_di
-    arrays["fields"]["distortion_init"] = _field(cam_di, truth, field_cols)
-
-    # ---- 5. maximum likelihood (Sections 3.2, 3.3): the pipeline itself
-    try:
-        res = calibrate(object_points, image_points, views.image_size, view_names=names, **model)
-    except CalibrationError as exc:
-        out["refused"] = {"stage": "refined", "reason": exc.reason, "message": str(exc)}
-        return out
-    st = res.stages
-    out["pipeline_agrees"] = bool(
-        np.allclose(st["K_closed_form"], cf.K, rtol=1e-12, atol=0)
-        and np.allclose(st["K_initial"], K0, rtol=1e-12, atol=0)
-        and np.allclose(st["dist_initial"][:2], dist0[:2], rtol=1e-9, atol=1e-15)
-        and np.allclose(np.asarray(st["homographies"]) / np.asarray(st["homographies"])[:, 2:3, 2:3],
-                        H / H[:, 2:3, 2:3], rtol=1e-12, atol=1e-12))
-    stages["refined"] = _refined(res, object_points, truth, true_values, true_poses, field_cols)
-    if truth is not None:
-        for key in ("closed_form", "distortion_init"):
-            f = arrays["fields"][key]
-            stages[key]["proj_rms_px"] = f.rms_px if f is not None else math.nan
-    arrays["residuals"]["refined"] = residuals(res.camera, res.rvecs, res.tvecs, object_points, image_points)
-    arrays["fields"]["refined"] = _field(res.camera, truth, field_cols)
-    arrays["result"] = res
-    return out
-
-
-def _homographies(views, names, vi, truth, true_poses):
-    """Stage 1: every view's ``H`` (normalised DLT, then refined), its fit and, with a truth, the true ``H``."""
     Hn, T_board, T_image, dlt_sv = h_mod.dlt(views.board_xy, views.uv_px, views.mask)
     H, _ = h_mod.estimate_homographies(views.board_xy, views.uv_px, views.mask)
     H_dlt = np.linalg.inv(T_image) @ Hn @ T_board
@@ -260,27 +205,24 @@ def _homographies(views, names, vi, truth, true_poses):
             entry["truth"] = {"H": Ht.tolist()}
             entry["error"] = {"H_rel": _f(np.linalg.norm(H[i] / H[i, 2, 2] - Ht) / np.linalg.norm(Ht))}
         hom.append(entry)
-    return hom, H
+    stages["homographies"] = hom
 
-
-def _closed_form(views, names, vi, model, pp, aspect, H, truth, true_values):
-    """Stage 2: ``V``, ``b``, Appendix B's terms and ``K``; or, refused, ``({"refused": ..., V's block}, V)``.
-
-    Returns ``(closed, V, cf, K0)``: ``K0`` is ``K`` as the pipeline puts it on the model.
-    """
-    w, h = views.image_size
+    # ---- 2. closed form (Sections 2.3, 3.1, Appendix B)
     P = cf_mod.unknowns(model["skew"], pp is not None, aspect)
     try:
         cf = cf_mod.closed_form_intrinsics(H, views.image_size, skew=model["skew"], principal_point=pp,
                                            aspect=aspect, names=names)
     except CalibrationError as exc:
-        refused = {"stage": "closed_form", "reason": exc.reason, "message": str(exc)}
+        out["refused"] = {"stage": "closed_form", "reason": exc.reason, "message": str(exc)}
         N = np.diag([2.0 / (w + h)] * 2 + [1.0])
         N[:2, 2] = -N[0, 0] * np.array(pp if pp is not None else (0.5 * (w - 1), 0.5 * (h - 1)))
         Vm = cf_mod.constraint_matrix(N @ H)
         sv_p = np.linalg.svd(Vm @ P, compute_uv=False)
-        return {"refused": refused, **_v_block(Vm, P, sv_p, vi, len(names))}, Vm
+        stages["closed_form"] = {"refused": out["refused"], **_v_block(Vm, P, sv_p, vi, len(names))}
+        out["_arrays"]["V"] = Vm
+        return out
     Vm = cf_mod.constraint_matrix(cf.N @ H)
+    arrays["V"] = Vm
     terms = cf_mod.intrinsics_from_b(cf.b, with_lambda=True)
     alpha, beta, gamma, u0, v0, lam = terms
     b = cf.b
@@ -300,11 +242,9 @@ def _closed_form(views, names, vi, model, pp, aspect, H, truth, true_values):
         closed["truth"] = tv
         closed["error"] = _errors(_intrinsics(cf.K), tv)
         closed["error_rel"] = {k: _f((closed[k] - tv[k]) / tv[k]) for k in ("fx", "fy", "cx", "cy")}
-    return closed, Vm, cf, K0
+    stages["closed_form"] = closed
 
-
-def _extrinsics(K0, H, names, vi, true_poses):
-    """Stage 3: every view's pose, ``[r1 r2 r1 x r2]`` before and after the nearest rotation."""
+    # ---- 3. extrinsics (Section 3.1, Appendix C)
     R, rvecs, t, Q = poses_from_homographies(K0, H, return_unorthonormal=True)
     I3 = np.eye(3)
     ext = []
@@ -321,24 +261,44 @@ def _extrinsics(K0, H, names, vi, true_poses):
             e["error"] = {"rotation_deg": _rotation_error_deg(rvecs[i], r_t),
                           "translation": _f(np.linalg.norm(t[i] - np.asarray(t_t)))}
         ext.append(e)
-    return ext, R, rvecs, t
+    stages["extrinsics"] = ext
+    cam_cf = _camera(views.image_size, K0)
+    res_cf = residuals(cam_cf, rvecs, t, object_points, image_points) if cam_cf is not None else None
+    arrays["residuals"]["closed_form"] = res_cf
+    arrays["fields"]["closed_form"] = _field(cam_cf, truth, field_cols)
+    closed["rms_px"] = _rms(res_cf) if res_cf is not None else math.nan
 
-
-def _distortion_init(views, model, K0, R, t, true_values):
-    """Stage 4: the linear least-squares ``k1, k2`` (``(entry, dist (5,))``)."""
+    # ---- 4. linear radial distortion (Section 3.3)
     n_rad = min(int(model["radial"]), 2)
     k = initial_radial(K0, R, t, views.board_xy, views.uv_px, views.mask, n_rad)
     dist0 = np.zeros(5)
     dist0[:n_rad] = k
     dinit = {"k1": _f(dist0[0]), "k2": _f(dist0[1]), "n_radial": n_rad}
-    if true_values is not None:
+    cam_di = _camera(views.image_size, K0, dist0)
+    res_di = residuals(cam_di, rvecs, t, object_points, image_points) if cam_di is not None else None
+    dinit["rms_px"] = _rms(res_di) if res_di is not None else math.nan
+    if truth is not None:
         dinit["truth"] = {"k1": true_values["k1"], "k2": true_values["k2"]}
         dinit["error"] = {"k1": _f(dist0[0] - true_values["k1"]), "k2": _f(dist0[1] - true_values["k2"])}
-    return dinit, dist0
+    stages["distortion_init"] = dinit
+    arrays["residuals"]["distortion_init"] = res_di
+    arrays["fields"]["distortion_init"] = _field(cam_di, truth, field_cols)
 
+    # ---- 5. maximum likelihood (Sections 3.2, 3.3): the pipeline itself
+    from calib.zhang import calibrate  # noqa: PLC0415
 
-def _refined(res, object_points, truth, true_values, true_poses, field_cols) -> dict:
-    """Stage 5: the pipeline's result, its cost per iteration and, with a truth, its errors."""
+    try:
+        res = calibrate(object_points, image_points, views.image_size, view_names=names, **model)
+    except CalibrationError as exc:
+        out["refused"] = {"stage": "refined", "reason": exc.reason, "message": str(exc)}
+        return out
+    st = res.stages
+    out["pipeline_agrees"] = bool(
+        np.allclose(st["K_closed_form"], cf.K, rtol=1e-12, atol=0)
+        and np.allclose(st["K_initial"], K0, rtol=1e-12, atol=0)
+        and np.allclose(st["dist_initial"][:2], dist0[:2], rtol=1e-9, atol=1e-15)
+        and np.allclose(np.asarray(st["homographies"]) / np.asarray(st["homographies"])[:, 2:3, 2:3],
+                        H / H[:, 2:3, 2:3], rtol=1e-12, atol=1e-12))
     vals = _camera_values(res.camera)
     refined = {**vals, "stddev": dict(res.stddev), "cost_history": [float(c) for c in res.cost_history],
                "rms_px": float(res.rms), "iterations": int(res.iterations), "converged": bool(res.converged),
@@ -356,7 +316,14 @@ def _refined(res, object_points, truth, true_values, true_poses, field_cols) -> 
         fld = _field(res.camera, truth, field_cols)
         refined["proj_rms_px"] = fld.rms_px
         refined["proj_max_px"] = fld.max_px
-    return refined
+        for key, cam in (("closed_form", cam_cf), ("distortion_init", cam_di)):
+            f = arrays["fields"][key]
+            stages[key]["proj_rms_px"] = f.rms_px if f is not None else math.nan
+    stages["refined"] = refined
+    arrays["residuals"]["refined"] = residuals(res.camera, res.rvecs, res.tvecs, object_points, image_points)
+    arrays["fields"]["refined"] = _field(res.camera, truth, field_cols)
+    arrays["result"] = res
+    return out
 
 
 def _v_block(Vm: np.ndarray, P: np.ndarray, sv_p: np.ndarray, vi: int, n_views: int) -> dict:
