@@ -18,14 +18,25 @@ so the same files can go through ``zhangbench score`` again.
 
 from __future__ import annotations
 
+from pathlib import Path
 import sys
 import time
 import warnings
-from pathlib import Path
 
 from benchmarks import score
+from benchmarks.bound import dataset_bound
 from benchmarks.cache import dataset_for
 from benchmarks.table import comparison_table
+from benchmarks.trial import calibrate_and_score
+from calib.calibrators import registry
+from calib.detection.detect import detect_dataset
+from calib.model import Model
+from calib.observations import write_observations
+from calib.result import DEFAULT_MODEL, write_calibration
+from scenes.io import make_dir
+from scenes.spec import SpecError, load_spec
+from scenes.truth import read_ground_truth
+
 
 #: Every calibrator the demo runs, available or not.
 CALIBRATORS = ("zhang", "opencv", "mrcal")
@@ -43,8 +54,6 @@ def configure(parser) -> None:
 
 
 def _parse_size(text: str) -> tuple[int, int]:
-    from scenes.spec import SpecError  # noqa: PLC0415
-
     try:
         w, h = (int(x) for x in text.lower().split("x"))
     except ValueError:
@@ -67,17 +76,6 @@ def run_demo(spec, out: Path, detector: str = "sb", calibrators=CALIBRATORS) -> 
         ``dataset`` (folder), ``truth``, ``observations``, ``columns`` (see
         :func:`benchmarks.table.comparison_table`), ``detection``, ``agreement``.
     """
-    from calib.detection.detect import detect_dataset  # noqa: PLC0415
-    from calib.observations import write_observations  # noqa: PLC0415
-    from calib.model import Model  # noqa: PLC0415
-    from calib.calibrators.registry import available_methods  # noqa: PLC0415
-    from calib.result import write_calibration  # noqa: PLC0415
-    from scenes.truth import read_ground_truth  # noqa: PLC0415
-
-    from benchmarks.trial import calibrate_and_score  # noqa: PLC0415
-
-    from scenes.io import make_dir  # noqa: PLC0415
-
     make_dir(out, "--out")
     t0 = time.perf_counter()
     _log(f"demo: rendering {spec.poses.views} views at {spec.camera.image_size[0]}x{spec.camera.image_size[1]}, "
@@ -92,7 +90,7 @@ def run_demo(spec, out: Path, detector: str = "sb", calibrators=CALIBRATORS) -> 
         _log(f"demo: {w.message}")
     write_observations(out / "observations.json", obs)
     _log(f"demo: detected {len(obs.views)} of {len(truth.views)} views ({detector})")
-    available = available_methods()
+    available = registry.available_methods()
     columns, results = [], []
     for method in calibrators:
         o = calibrate_and_score(method, obs, truth, Model(), available=available)
@@ -115,24 +113,18 @@ def run_demo(spec, out: Path, detector: str = "sb", calibrators=CALIBRATORS) -> 
 
 
 def run(args) -> int:
-    from scenes.spec import SpecError, load_spec  # noqa: PLC0415
-
     if args.views < 1 or args.spp < 1:
         raise SpecError("--views and --spp must be >= 1")
     size = _parse_size(args.size) if args.size else None
     spec = load_spec(args.spec).with_overrides(views=args.views, size=size, spp=args.spp)
     t0 = time.perf_counter()
     d = run_demo(spec, Path(args.out), detector=args.detector)
-    from calib.model import Model  # noqa: PLC0415
 
     model = Model().text()
     print(f"zhangbench demo: {spec.name} spec, {len(d['observations'].views)} of {spec.poses.views} views detected "
           f"with {args.detector}; model {model}")
     bound = None
     if args.bound:
-        from benchmarks.bound import dataset_bound  # noqa: PLC0415
-        from calib.result import DEFAULT_MODEL  # noqa: PLC0415
-
         _log("demo: Cramér–Rao bound (image Jacobians of every view) ...")
         bound = dataset_bound(d["dataset"], dict(DEFAULT_MODEL))
     print(comparison_table(d["truth"].camera, d["columns"], d["detection"], d["agreement"], bound=bound))

@@ -25,10 +25,21 @@ import sys
 
 import numpy as np
 
+from benchmarks.cache import dataset_for
+from benchmarks.lessons import observability as obsv
+from benchmarks.lessons.messages import Messages
+from benchmarks.lessons.observability import _direction
+from benchmarks.score import detection_errors, detection_summary, projection_field, score_calibration
+from calib.calibrators.registry import available_methods, calibrate_observations
+from calib.detection.detect import detect_dataset, oracle_observations
+from calib.observations import Observations, ViewObservation
 from scenes.camera import Camera, project
+from scenes.errors import InputError
 from scenes.rotation import matrix_to_rvec, rvec_to_matrix
+from scenes.spec import load_spec, parse_spec, rng_for
 from scenes.target import Chessboard
-from scenes.truth import GroundTruth, ViewTruth, view_name
+from scenes.truth import GroundTruth, ViewTruth, read_ground_truth, view_name
+
 
 #: The gallery's camera: VGA, a little anisotropic, no distortion unless a case needs it.
 CAMERA = Camera((640, 480), 610.0, 600.0, 321.3, 238.7, 0.0, (0.0, 0.0, 0.0, 0.0, 0.0))
@@ -203,8 +214,6 @@ def case_names() -> list[str]:
 
 
 def get_case(name: str) -> Case:
-    from scenes.errors import InputError  # noqa: PLC0415
-
     if name not in CASES:
         raise InputError(f"unknown degeneracy case {name!r}; the cases are {', '.join(CASES)}")
     return CASES[name][0]
@@ -216,15 +225,11 @@ _RNG_KEY = {"smooth_bias": "noise_growing"}
 
 def case_rng(seed: int, name: str) -> np.random.Generator:
     """The generator of case ``name``'s poses for ``seed``."""
-    from scenes.spec import rng_for  # noqa: PLC0415
-
     return rng_for(seed, "degenerate", _RNG_KEY.get(name, name))
 
 
 def case_truth(name: str, rng: np.random.Generator) -> GroundTruth:
     """The ground truth of case ``name`` (poses drawn from ``rng``)."""
-    from scenes.errors import InputError  # noqa: PLC0415
-
     get_case(name)
     if CASES[name][1] is None:
         raise InputError(f"degeneracy case {name!r} renders its datasets: it has no oracle truth "
@@ -248,9 +253,6 @@ def blur_bias(truth: GroundTruth, bias_px: float) -> list[np.ndarray]:
 
 def observations(truth: GroundTruth, sigma_px: float, rng: np.random.Generator, bias_px: float = 0.0):
     """Oracle corners with noise (and the modelled blur bias) -> Observations."""
-    from calib.detection.detect import oracle_observations  # noqa: PLC0415
-    from calib.observations import Observations, ViewObservation  # noqa: PLC0415
-
     obs = oracle_observations(truth, sigma_px, rng)
     if bias_px:
         bias = blur_bias(truth, bias_px)
@@ -261,8 +263,6 @@ def observations(truth: GroundTruth, sigma_px: float, rng: np.random.Generator, 
 
 
 def _edge_rms(camera: Camera, truth_camera: Camera, cols: int = 32) -> float:
-    from benchmarks.score import projection_field  # noqa: PLC0415
-
     f = projection_field(camera, truth_camera, cols)
     rows, c = f.grid_shape
     edge = np.zeros(f.grid_shape, bool)
@@ -273,10 +273,6 @@ def _edge_rms(camera: Camera, truth_camera: Camera, cols: int = 32) -> float:
 
 def run_calibrators(obs, truth: GroundTruth, model: dict, methods=("zhang", "opencv", "mrcal")) -> dict:
     """Every calibrator on the observations: ``{method: {"status", "message"|"reason", metrics...}}``."""
-    from benchmarks.score import score_calibration  # noqa: PLC0415
-    from calib.calibrators.registry import available_methods, calibrate_observations  # noqa: PLC0415
-    from scenes.errors import InputError  # noqa: PLC0415
-
     avail = available_methods()
     out = {}
     for m in methods:
@@ -311,9 +307,6 @@ def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal"))
         the truth), ``unobservable`` (the names the weakest directions carry), and for
         ``noise_growing`` the ``sweep`` rows.
     """
-    from benchmarks.lessons import observability as obsv  # noqa: PLC0415
-    from scenes.spec import rng_for  # noqa: PLC0415
-
     case = get_case(name)
     if case.rendered:
         return explain_blur(seed, methods)
@@ -355,7 +348,6 @@ def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal"))
         # the intrinsics that absorb it, in units of their columns' norms (largest first)
         n_g = len(out["J"]["intrinsic_names"])
         col = np.linalg.norm(J[:, :n_g], axis=0)
-        from benchmarks.lessons.observability import _direction  # noqa: PLC0415
 
         out["bias_direction"] = _direction(coef[:n_g] * col, out["J"]["intrinsic_names"])
         out["bias_names"] = out["bias_direction"].names()
@@ -368,8 +360,6 @@ def explain_case(name: str, seed: int = 0, methods=("zhang", "opencv", "mrcal"))
 def blur_spec(seed: int, aperture_m: float):
     """The spec of one noise_growing render: :data:`BLUR_SIZE`, :data:`BLUR_VIEWS` views, the lens at
     ``aperture_m`` focused at :data:`BLUR_FOCUS_M` (the default spec's camera, board, sensor noise)."""
-    from scenes.spec import load_spec, parse_spec  # noqa: PLC0415
-
     d = load_spec().with_overrides(views=BLUR_VIEWS, size=BLUR_SIZE, spp=BLUR_SPP, seed=seed).to_dict()
     d["name"] = "degenerate_noise_growing"
     d["render"]["aperture_radius_m"] = float(aperture_m)
@@ -391,9 +381,6 @@ def absorbed_share(truth: GroundTruth, obs, model: dict) -> tuple[float, float, 
         The parameter change that absorbs it (intrinsics first, pixels for fx .. cy).
     names : list of str
     """
-    from benchmarks.lessons import observability as obsv  # noqa: PLC0415
-    from benchmarks.score import detection_errors  # noqa: PLC0415
-
     det = detection_errors(obs, truth)
     tv = {v.name: v for v in truth.views}
     names = [v.name for v in obs.views]
@@ -413,11 +400,6 @@ def explain_blur(seed: int = 0, methods=("zhang", "opencv", "mrcal"), progress: 
 
     from tqdm import tqdm  # noqa: PLC0415
 
-    from benchmarks.cache import dataset_for  # noqa: PLC0415
-    from benchmarks.lessons import observability as obsv  # noqa: PLC0415
-    from calib.detection.detect import detect_dataset  # noqa: PLC0415
-    from scenes.truth import read_ground_truth  # noqa: PLC0415
-
     case = get_case("noise_growing")
     rows, out = [], {}
     for i, a in enumerate(tqdm(BLUR_APERTURES_M, desc="noise_growing: render, detect, calibrate", unit="set",
@@ -430,7 +412,6 @@ def explain_blur(seed: int = 0, methods=("zhang", "opencv", "mrcal"), progress: 
         last = i == len(BLUR_APERTURES_M) - 1
         res = run_calibrators(obs, truth, case.model, methods if last else ("zhang",))
         share, random_share, coef, _ = absorbed_share(truth, obs, case.model)
-        from benchmarks.score import detection_errors, detection_summary  # noqa: PLC0415
 
         det = detection_summary(detection_errors(obs, truth))
         depth = float(np.median([v.tvec[2] for v in truth.views]))
@@ -474,8 +455,6 @@ def explain_blur(seed: int = 0, methods=("zhang", "opencv", "mrcal"), progress: 
 
 def render(out: dict, lang: str = "en") -> str:
     """One case's explanation as text in ``lang``."""
-    from benchmarks.lessons.messages import Messages  # noqa: PLC0415
-
     T = Messages(lang)
     g = lambda x: f"{x:.4g}" if isinstance(x, (int, float)) and math.isfinite(x) else str(x)  # noqa: E731
     lines = [T("deg_title", case=out["case"]), T("case_" + out["case"]),
@@ -557,8 +536,6 @@ def to_json(out: dict) -> dict:
 
 def run_cli(case: str, lang: str = "en", as_json: bool = False, output=None) -> int:
     """``zhangbench explain --degenerate [CASE]``."""
-    from benchmarks.lessons.messages import Messages  # noqa: PLC0415
-
     T = Messages(lang)
     if not case:
         print(T("deg_list"))
