@@ -62,7 +62,7 @@ def run_trial(trial, cache_dir=None) -> dict:
     from calib.photometric import PhotometricOptions, calibrate_photometric  # noqa: PLC0415
     from calib.registry import ImageSet, calibrate_observations, check_model  # noqa: PLC0415
     from scenes.spec import parse_spec  # noqa: PLC0415
-    from scenes.truth import read_ground_truth  # noqa: PLC0415
+    from scenes.truth import read_ground_truth, view_image_path  # noqa: PLC0415
 
     rec = {"trial_id": trial.trial_id, "cell": trial.cell, "factors": trial.factors, "seed": trial.seed, "methods": {}}
     t0 = time.perf_counter()
@@ -84,7 +84,7 @@ def run_trial(trial, cache_dir=None) -> dict:
         t = time.perf_counter()
         try:
             if method == "photometric":
-                images = ImageSet({v.name: folder / "images" / f"{v.name}.png" for v in obs.views}, spec.target, spec.sensor)
+                images = ImageSet({v.name: view_image_path(folder, v.name) for v in obs.views}, spec.target, spec.sensor)
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     res = calibrate_photometric(obs, model, images, PhotometricOptions(initial=results.get("zhang")))

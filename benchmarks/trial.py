@@ -133,10 +133,11 @@ def image_set(trial: Trial, cache_dir, obs):
     from benchmarks.cache import dataset_for  # noqa: PLC0415
     from calib.registry import ImageSet  # noqa: PLC0415
     from scenes.spec import parse_spec  # noqa: PLC0415
+    from scenes.truth import view_image_path  # noqa: PLC0415
 
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
     folder = dataset_for(spec, cache_dir)  # cached by prepare(): no render
-    return ImageSet({v.name: folder / "images" / f"{v.name}.png" for v in obs.views}, spec.target, spec.sensor)
+    return ImageSet({v.name: view_image_path(folder, v.name) for v in obs.views}, spec.target, spec.sensor)
 
 
 def calibrate_all(trial: Trial, truth, obs, images=None) -> tuple[dict, list]:

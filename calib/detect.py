@@ -465,7 +465,9 @@ def oracle_observations(ground_truth, sigma_px: float, rng: np.random.Generator)
 
 
 def _image_path(dataset_dir: Path, name: str) -> Path:
-    return dataset_dir / "images" / f"{name}.png"
+    from scenes.truth import view_image_path  # noqa: PLC0415
+
+    return view_image_path(dataset_dir, name)
 
 
 def detect_dataset(

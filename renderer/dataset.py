@@ -4,7 +4,8 @@ A dataset folder (``../shared/DESIGN.md``)::
 
     spec.toml            the resolved spec
     ground_truth.json    scenes.truth format zhangbench.ground_truth/1
-    images/<view>.png    sRGB, 8 or 16 bit, after the sensor simulation (renderer.noise)
+    images/<view>.png    sRGB, 8 or 16 bit, after the sensor simulation (renderer.noise, renderer.pipeline);
+                         images/<view>.jpg instead with sensor.jpeg_quality
     images/<view>.exr    the linear render (float32, one Y channel)
 
 Everything that can be wrong with the input (the spec, poses that cannot fit,
@@ -191,9 +192,9 @@ def render_dataset(
     check_render_budget(spec)
     truth: GroundTruth = make_ground_truth(spec)
 
-    from renderer import noise
+    from renderer import noise, pipeline
     from renderer.scene import BoardScene, check_pose
-    from renderer.writers import exr_bytes, png_bytes
+    from renderer.writers import exr_bytes
 
     for v in truth.views:
         check_pose(v.rvec, v.tvec, where=v.name)
@@ -204,7 +205,7 @@ def render_dataset(
     render_s = first_s = 0.0
     # The (hidden) staging folder first: an output the OS refuses fails before Mitsuba builds the scene.
     with StagedFolder(out_dir) as stage:
-        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor)
+        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor, optics=spec.optics)
         setup_s = time.perf_counter() - t0
         stage.write_text("spec.toml", spec.to_toml())
         bar = tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
@@ -215,8 +216,9 @@ def render_dataset(
             render_s += dt
             if i == 0:
                 first_s = dt
-            image = noise.simulate(linear, spec.sensor, rng_for(spec.seed, "noise", v.name))
-            stage.write_bytes(f"images/{v.name}.png", png_bytes(image))
+            image = pipeline.simulate_view(linear, spec.sensor, rng_for(spec.seed, "noise", v.name))
+            suffix, data = pipeline.encode_view(image, spec.sensor)
+            stage.write_bytes(f"images/{v.name}{suffix}", data)
             if exr:
                 stage.write_bytes(f"images/{v.name}.exr", exr_bytes(noise.to_mono(linear)))
         bar.close()

@@ -38,6 +38,14 @@ Lighting presets:
     the cameras), its radiance scaled so that the board centre receives the same
     irradiance as under ``uniform`` (pi x ``radiance``): the board's radiance is
     about ``reflectance x radiance`` at its centre and falls off smoothly.
+``point``, ``spot``
+    A board lit by one lamp (Mitsuba's ``point`` or ``spot`` emitter, radiant
+    intensity ``intensity_w_sr`` in W/sr) at ``position_m`` in the camera frame:
+    :meth:`BoardScene.set_pose` moves it with the camera (:func:`lamp_world`).
+
+``lighting.roughness > 0`` replaces the diffuse board by Mitsuba's
+``roughplastic`` (``alpha = roughness``, the board's reflectance as its diffuse
+part), so a lamp's glare shows on the board where it would.
 """
 
 from __future__ import annotations
@@ -57,7 +65,7 @@ from scenes.rotation import rvec_to_matrix
 mi = mitsuba_llvm()
 import drjit as dr  # noqa: E402
 
-PRESETS = ("emissive", "uniform", "area")
+PRESETS = ("emissive", "uniform", "area", "point", "spot")
 SAMPLERS = ("stratified", "multijitter")
 SENSORS = ("brown_conrady", "perspective")
 
@@ -236,11 +244,12 @@ def _sampler(render) -> dict[str, Any]:
     return {"type": name, "sample_count": spp}
 
 
-def _sensor(camera: Camera, render, kind: str) -> dict[str, Any]:
+def _sensor(camera: Camera, render, kind: str, optics=None) -> dict[str, Any]:
     base = {"film": _film(camera), "sampler": _sampler(render), "to_world": mi.ScalarTransform4f()}
     if kind == "brown_conrady":
         bc_sensor.register()
-        props = dict(type=bc_sensor.PLUGIN_NAME, **bc_sensor.camera_properties(camera), **base)
+        props = dict(type=bc_sensor.PLUGIN_NAME, **bc_sensor.camera_properties(camera),
+                     **bc_sensor.optics_properties(optics), **base)
         aperture = float(getattr(render, "aperture_radius_m", 0.0) or 0.0)
         if aperture < 0:
             raise SceneError(f"render.aperture_radius_m must be >= 0, got {aperture}")
@@ -251,6 +260,8 @@ def _sensor(camera: Camera, render, kind: str) -> dict[str, Any]:
             props["aperture_radius"] = aperture
             props["focus_distance"] = focus
         return props
+    if optics is not None and optics.active:
+        raise SceneError(f"[optics] needs the brown_conrady sensor, not {kind!r}")
     if kind == "perspective":
         # Mitsuba's built-in pinhole with the same horizontal field of view and principal point
         # (no skew, no distortion): the performance reference.
@@ -268,7 +279,45 @@ def _sensor(camera: Camera, render, kind: str) -> dict[str, Any]:
     raise SceneError(f"unknown sensor {kind!r}; expected one of {', '.join(SENSORS)}")
 
 
-def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_conrady") -> dict[str, Any]:
+def board_bsdf(reflectance, lighting) -> dict[str, Any]:
+    """The lit board's two-sided BSDF: diffuse, or ``roughplastic`` when ``lighting.roughness > 0``."""
+    roughness = float(getattr(lighting, "roughness", 0.0) or 0.0)
+    if roughness > 0:
+        inner = {"type": "roughplastic", "distribution": "beckmann", "alpha": roughness,
+                 "diffuse_reflectance": reflectance}
+    else:
+        inner = {"type": "diffuse", "reflectance": reflectance}
+    return {"type": "twosided", "bsdf": inner}
+
+
+def lamp_world(lighting, R_cam_board: np.ndarray, t_cam_board_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The lamp's position and the spot's target in the board (world) frame, metres.
+
+    ``position_m`` and ``target_m`` are in the camera frame (OpenCV's axes):
+    ``X_board = R^T (X_cam - t)``.
+    """
+    R = np.asarray(R_cam_board, dtype=float)
+    t = np.asarray(t_cam_board_m, dtype=float)
+    to_board = lambda p: R.T @ (np.asarray(p, dtype=float) - t)  # noqa: E731
+    return to_board(lighting.position_m), to_board(lighting.target_m)
+
+
+def _lamp(lighting, position_w, target_w) -> dict[str, Any]:
+    """Mitsuba's ``point`` or ``spot`` emitter of ``lighting`` at world ``position_w`` (aimed at ``target_w``)."""
+    if lighting.preset == "point":
+        return {"type": "point", "position": [float(c) for c in position_w], "intensity": float(lighting.intensity_w_sr)}
+    return {"type": "spot", "to_world": _look_at(position_w, target_w), "intensity": float(lighting.intensity_w_sr),
+            "cutoff_angle": float(lighting.cutoff_deg), "beam_width": float(lighting.beam_width_deg)}
+
+
+def _look_at(origin, target) -> "mi.ScalarTransform4f":
+    """Mitsuba's look-at frame (z towards ``target``), with an up vector not parallel to it."""
+    d = np.asarray(target, dtype=float) - np.asarray(origin, dtype=float)
+    up = [0.0, 1.0, 0.0] if abs(d[1]) < 0.9 * np.linalg.norm(d) else [1.0, 0.0, 0.0]
+    return mi.ScalarTransform4f().look_at(origin=[float(c) for c in origin], target=[float(c) for c in target], up=up)
+
+
+def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_conrady", optics=None) -> dict[str, Any]:
     """The Mitsuba scene dictionary (camera at the identity pose; move it with :meth:`BoardScene.set_pose`).
 
     Parameters
@@ -280,6 +329,8 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
     render : scenes.spec.RenderSpec
         ``spp``, ``sampler``, ``aperture_radius_m``, ``focus_distance_m``.
     sensor : {"brown_conrady", "perspective"}
+    optics : scenes.spec.OpticsSpec or None
+        PSF and vignetting (:func:`renderer.sensor.film_response`); brown_conrady only.
     """
     from renderer.targets import target_texture  # noqa: PLC0415 (it imports board_texture from here)
 
@@ -295,15 +346,18 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
         [(x_max - x_min) / 2, (y_max - y_min) / 2, 1.0]
     )
     board: dict[str, Any] = {"type": "rectangle", "to_world": board_to_world, "flip_normals": True}
-    scene: dict[str, Any] = {"type": "scene", "sensor": _sensor(camera, render, sensor)}
+    scene: dict[str, Any] = {"type": "scene", "sensor": _sensor(camera, render, sensor, optics)}
     if preset == "emissive":
         board["emitter"] = {"type": "area", "radiance": target_texture(target, (dark * radiance, light * radiance))}
         board["bsdf"] = {"type": "diffuse", "reflectance": 0.0}
         scene["integrator"] = {"type": "path", "max_depth": 1}
     else:
-        board["bsdf"] = {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": target_texture(target, (dark, light))}}
+        board["bsdf"] = board_bsdf(target_texture(target, (dark, light)), lighting)
         scene["integrator"] = {"type": "path", "max_depth": 2}
-        if preset == "uniform":
+        if preset in ("point", "spot"):
+            # placed at the identity camera pose; BoardScene.set_pose moves it with the camera
+            scene["lamp"] = _lamp(lighting, *lamp_world(lighting, np.eye(3), np.zeros(3)))
+        elif preset == "uniform":
             scene["environment"] = {"type": "constant", "radiance": radiance}
         else:
             centre = np.array([(x_min + x_max) / 2, (y_min + y_max) / 2, 0.0])
@@ -351,11 +405,12 @@ class BoardScene:
     spp : int
     """
 
-    def __init__(self, camera: Camera, target, lighting, render, sensor: str = "brown_conrady"):
+    def __init__(self, camera: Camera, target, lighting, render, sensor: str = "brown_conrady", optics=None):
         self.camera = camera
         self.spp = int(render.spp)
+        self.lighting = lighting
         try:
-            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor))
+            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor, optics))
         except RuntimeError as exc:  # a Mitsuba parser error: say which scene, keep it one line
             raise SceneError(f"Mitsuba could not build the scene: {str(exc).splitlines()[0]}") from None
         self.params = mi.traverse(self.scene)
@@ -372,7 +427,19 @@ class BoardScene:
         R, t = check_pose(rvec, tvec_m)
         matrix = bc_sensor.to_world_matrix(R, t)
         self.params[self._key] = mi.Transform4f(mi.Matrix4f(matrix.astype(np.float32)))
+        self._move_lamp(R, t)
         self.params.update()
+
+    def _move_lamp(self, R: np.ndarray, t: np.ndarray) -> None:
+        """Put a ``point`` or ``spot`` lamp where the camera frame says, for this pose (:func:`lamp_world`)."""
+        preset = getattr(self.lighting, "preset", "")
+        if preset not in ("point", "spot"):
+            return
+        position_w, target_w = lamp_world(self.lighting, R, t)
+        if preset == "point":
+            self.params["lamp.position"] = mi.Point3f(*[float(c) for c in position_w])
+        else:
+            self.params["lamp.to_world"] = _look_at(position_w, target_w)
 
     def render(self, seed: int) -> np.ndarray:
         """Render the current view.

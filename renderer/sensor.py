@@ -20,9 +20,12 @@ Per film sample (all in Dr.Jit, traced once into the render kernel):
 4. Reject fold-over: a non-positive Jacobian determinant, a radius at or beyond
    :func:`scenes.camera.monotonic_radius`, or a last Newton step above
    :data:`NEWTON_STEP_TOL` (not converged) give a zero-weight ray.
-5. Optional thin lens: origin on a disk of ``aperture_radius`` (metres) in the
+5. Optional optics (:func:`film_response`, ``[optics]`` of the spec): the film position
+   is first moved by a Gaussian point-spread function of the local sigma, and the
+   sample weighted by the relative illumination (vignetting).
+6. Optional thin lens: origin on a disk of ``aperture_radius`` (metres) in the
    lens plane, aimed at the pinhole ray's point on the plane ``Z = focus_distance``.
-6. The ray is built in OpenCV's camera frame (x right, y down, z forward),
+7. The ray is built in OpenCV's camera frame (x right, y down, z forward),
    flipped to Mitsuba's camera frame (x left, y up: ``diag(-1, -1, 1)``), then
    mapped by ``to_world``. ``to_world`` follows Mitsuba's convention, the same
    as the built-in ``perspective`` sensor: ``to_world = C2W_opencv @ diag(-1, -1, 1)``
@@ -75,6 +78,78 @@ CHORD = True
 
 #: Intrinsic parameters (traversed, opaque).
 _PARAMS = PARAM_NAMES + ("aperture_radius", "focus_distance")
+
+#: Optics properties (:func:`film_response`; opaque, not traversed): the PSF's sigma at the principal point
+#: and at rho = 1 (pixels), and the relative illumination's coefficients.
+OPTICS_PROPS = ("psf_sigma_px", "psf_sigma_corner_px", "vignetting_a2", "vignetting_a4", "vignetting_a6")
+
+
+def film_response(s, t, psf_sample, film_w, film_h, cx, cy, inv_half_diag2, psf, vignetting):
+    """Where a film sample's light comes from, and its weight: the PSF and vignetting of ``[optics]``.
+
+    A point-spread function is the distribution of where the light of one
+    direction lands on the film; sampling it per film sample (the ray of the
+    sample's position plus a Gaussian offset) makes each pixel integrate the
+    scene over its area convolved with the PSF, as a real sensor does. With
+    ``rho^2 = ((u - cx)^2 + (v - cy)^2) / (half diagonal)^2`` at the sample's
+    OpenCV pixel ``(u, v)``::
+
+        sigma  = sigma_0 + (sigma_1 - sigma_0) rho^2            (pixels)
+        (u, v) -> (u, v) + sigma (n_x, n_y),   n ~ N(0, I)      (Box-Muller of psf_sample)
+        weight = 1 + a2 rho^2 + a4 rho^4 + a6 rho^6             (relative illumination)
+
+    Parameters
+    ----------
+    s, t : Float
+        Mitsuba film position in [0, 1] (``u = s W - 0.5``).
+    psf_sample : Point2f or None
+        Uniform 2-D sample for the Gaussian (None: no PSF).
+    film_w, film_h : float
+        Film size, pixels.
+    cx, cy : Float
+        Principal point, OpenCV pixels.
+    inv_half_diag2 : float
+        ``4 / (W^2 + H^2)``, 1 / px^2.
+    psf : (sigma_0, sigma_1) or None
+        Pixels.
+    vignetting : (a2, a4, a6) or None
+
+    Returns
+    -------
+    s, t : Float
+        The film position to shoot the ray through.
+    weight : Float or None
+        Relative illumination (None without vignetting).
+    """
+    du = s * film_w - OFFSET_PX - cx
+    dv = t * film_h - OFFSET_PX - cy
+    rho2 = (du * du + dv * dv) * inv_half_diag2
+    weight = None
+    if vignetting is not None:
+        a2, a4, a6 = vignetting
+        weight = 1.0 + rho2 * (a2 + rho2 * (a4 + rho2 * a6))
+    if psf is not None and psf_sample is not None:
+        sigma0, sigma1 = psf
+        sigma = sigma0 + (sigma1 - sigma0) * rho2
+        n = mi.warp.square_to_std_normal(psf_sample)
+        s = s + sigma * n.x / film_w
+        t = t + sigma * n.y / film_h
+    return s, t, weight
+
+
+def psf_sample_of(position_sample, aperture_sample, thin_lens: bool):
+    """The PSF's uniform 2-D sample: the sampler's aperture sample, or a hash when the thin lens takes it.
+
+    Without a thin lens the aperture sample is free and stratified (the sensor asks the
+    sampler for it). A thin lens needs it for the lens position; the PSF then takes two
+    TEA-hashed uniforms of the sample's own film position and lens sample bits
+    (independent of both, not stratified), so the lens and the PSF offsets are uncorrelated.
+    """
+    if not thin_lens:
+        return aperture_sample
+    bits = [dr.reinterpret_array(mi.UInt32, c) for c in (position_sample.x, position_sample.y,
+                                                          aperture_sample.x, aperture_sample.y)]
+    return mi.Point2f(mi.sample_tea_float32(bits[0] ^ bits[2], bits[1]), mi.sample_tea_float32(bits[1] ^ bits[3], bits[0]))
 
 
 def distort_dr(x, y, k1, k2, p1, p2, k3):
@@ -310,7 +385,12 @@ class BrownConradySensor(mi.Sensor):
         values = {name: float(props.get(name, 0.0)) for name in _PARAMS}
         # Static choices (they change the kernel): thin lens or pinhole, Newton steps.
         self.thin_lens = values["aperture_radius"] > 0.0
-        self.m_needs_sample_3 = self.thin_lens
+        optics = {name: float(props.get(name, 0.0)) for name in OPTICS_PROPS}
+        self.has_psf = optics["psf_sigma_px"] > 0.0 or optics["psf_sigma_corner_px"] > 0.0
+        self.has_vignetting = any(optics[n] != 0.0 for n in OPTICS_PROPS[2:])
+        self.optics = {name: mi.Float(v) for name, v in optics.items()}
+        dr.make_opaque(*self.optics.values())
+        self.m_needs_sample_3 = self.thin_lens or self.has_psf
         self.newton_steps = int(props.get("newton_steps", NEWTON_STEPS))
         for name, value in values.items():
             setattr(self, name, mi.Float(value))
@@ -388,6 +468,19 @@ class BrownConradySensor(mi.Sensor):
         return Camera(size, v["fx"], v["fy"], v["cx"], v["cy"], v["skew"], dist)
 
     # -- rays ----------------------------------------------------------------
+    def _film_response(self, position_sample, aperture_sample):
+        """:func:`film_response` with this sensor's optics: the film position to use and the weight (or None)."""
+        if not (self.has_psf or self.has_vignetting):
+            return position_sample, None
+        o = self.optics
+        w, h = self.film_size.x, self.film_size.y
+        s, t, weight = film_response(
+            position_sample.x, position_sample.y, psf_sample_of(position_sample, aperture_sample, self.thin_lens),
+            w, h, self.cx, self.cy, 4.0 / (w * w + h * h),
+            (o["psf_sigma_px"], o["psf_sigma_corner_px"]) if self.has_psf else None,
+            (o["vignetting_a2"], o["vignetting_a4"], o["vignetting_a6"]) if self.has_vignetting else None)
+        return mi.Point2f(s, t), weight
+
     def _camera_ray(self, position_sample, aperture_sample):
         """Ray in OpenCV's camera frame: origin, unit direction, ``1 / d_z`` and the validity mask."""
         # u = s W - 0.5, v = t H - 0.5 (OpenCV pixels), then K^-1 (see parameters_changed)
@@ -430,6 +523,7 @@ class BrownConradySensor(mi.Sensor):
         wavelengths, wav_weight = self.sample_wavelengths(
             dr.zeros(mi.SurfaceInteraction3f), wavelength_sample, active
         )
+        position_sample, optics_weight = self._film_response(position_sample, aperture_sample)
         o_cv, d_cv, inv_dz, ok = self._camera_ray(position_sample, aperture_sample)
         # OpenCV camera frame -> world: C2W_opencv = to_world @ diag(-1, -1, 1) (see parameters_changed)
         m = self.c2w_opencv
@@ -441,6 +535,8 @@ class BrownConradySensor(mi.Sensor):
         near_t = self.near_clip * inv_dz
         ray = mi.Ray3f(o + d * near_t, d, (self.far_clip - self.near_clip) * inv_dz, time, wavelengths)
         weight = dr.select(ok & active, wav_weight, 0.0)
+        if optics_weight is not None:
+            weight = weight * optics_weight
         return ray, weight
 
     def sample_ray_differential(self, time, wavelength_sample, position_sample, aperture_sample, active=True):
@@ -448,7 +544,7 @@ class BrownConradySensor(mi.Sensor):
         return mi.RayDifferential3f(ray), weight
 
     def to_string(self):
-        return f"BrownConradySensor[thin_lens={self.thin_lens}]"
+        return f"BrownConradySensor[thin_lens={self.thin_lens}, psf={self.has_psf}, vignetting={self.has_vignetting}]"
 
 
 _REGISTERED = False
@@ -515,6 +611,15 @@ def newton_steps_for(camera: Camera, max_steps: int = 12, spacing_px: float = 0.
             if np.all(ok):
                 return steps
     return max_steps
+
+
+def optics_properties(optics) -> dict:
+    """The plugin's optics properties (:data:`OPTICS_PROPS`) for a :class:`scenes.spec.OpticsSpec` (None: none)."""
+    if optics is None or not optics.active:
+        return {}
+    a2, a4, a6 = optics.vignetting
+    return {"psf_sigma_px": optics.psf_sigma_px, "psf_sigma_corner_px": optics.psf_sigma_corner_px,
+            "vignetting_a2": a2, "vignetting_a4": a4, "vignetting_a6": a6}
 
 
 def camera_properties(camera: Camera) -> dict:

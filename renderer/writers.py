@@ -85,8 +85,10 @@ def write_png(path: str | os.PathLike, image: np.ndarray) -> Path:
 #: What the dataset writer puts at the top of a dataset folder (renderer.dataset).
 DATASET_FILES = ("spec.toml", "ground_truth.json")
 DATASET_IMAGES = "images"
-#: What it puts in ``images/`` for each view of the ground truth (the ``.exr`` is optional).
-IMAGE_SUFFIXES = (".png", ".exr")
+#: What it puts in ``images/`` for each view of the ground truth: the stored image (``.png``, or ``.jpg``
+#: with ``sensor.jpeg_quality``) and optionally the ``.exr``.
+IMAGE_SUFFIXES = (".png", ".jpg", ".exr")
+STORED_SUFFIXES = (".png", ".jpg")
 PARTIAL_SUFFIX = ".partial"
 
 
@@ -95,7 +97,7 @@ def not_our_dataset(folder: str | os.PathLike) -> str:
 
     Provably ours means: exactly ``spec.toml``, ``ground_truth.json`` (readable)
     and ``images/``, all regular files and folders (no symbolic links), and in
-    ``images/`` exactly one ``<view>.png`` (and at most one ``<view>.exr``) for
+    ``images/`` exactly one ``<view>.png`` or ``<view>.jpg`` (and at most one ``<view>.exr``) for
     every view of the ground truth, nothing else. Anything more (an
     ``observations_*.json`` that ``zhangbench detect`` wrote, a user's notes)
     makes it not ours to replace.
@@ -128,9 +130,13 @@ def not_our_dataset(folder: str | os.PathLike) -> str:
     if extra:
         more = f" and {len(extra) - 3} more" if len(extra) > 3 else ""
         return f"{DATASET_IMAGES}/ holds {', '.join(extra[:3])}{more}, which are not images of its views"
-    missing = [v for v in views if f"{v}.png" not in entries]
+    stored = {v: [s for s in STORED_SUFFIXES if f"{v}{s}" in entries] for v in views}
+    missing = [v for v in views if not stored[v]]
     if missing:
         return f"{DATASET_IMAGES}/ lacks {missing[0]}.png"
+    both = [v for v in views if len(stored[v]) > 1]
+    if both:
+        return f"{DATASET_IMAGES}/ holds both {both[0]}.png and {both[0]}.jpg, which a dataset does not"
     return ""
 
 

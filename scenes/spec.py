@@ -12,9 +12,18 @@ Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
                min_visible (ChArUco only: the fraction of corners a view must show),
                or list = [{ rvec = [..], tvec = [..] }, ...] (explicit board-to-camera poses, radians and
                metres; the ranges are then ignored and views is the list's length)
-    [lighting] preset = "emissive" | "uniform" | "area", radiance
+    [lighting] preset = "emissive" | "uniform" | "area" | "point" | "spot", radiance,
+               position_m, intensity_w_sr (point, spot), target_m, cutoff_deg, beam_width_deg (spot),
+               roughness (a glossy board: Mitsuba's roughplastic; 0 = diffuse)
     [render]   spp, sampler = "stratified" | "multijitter", aperture_radius_m, focus_distance_m
-    [sensor]   noise, exposure, full_well_e, read_noise_e, bits = 8 | 16
+    [optics]   psf_sigma_px, psf_sigma_corner_px, vignetting = [a2, a4, a6]
+    [sensor]   noise, exposure, full_well_e, read_noise_e, bits = 8 | 16,
+               bayer = "RGGB" | "BGGR" | "GRBG" | "GBRG", demosaic = "bilinear" | "vng" | "ea",
+               channel_response = [r, g, b], jpeg_quality = 1..100
+
+The error-source keys (``[optics]``, the point and spot lights, ``roughness``,
+``bayer`` and ``jpeg_quality``) are off by default and appear in the resolved
+spec only when on, so a spec that does not use them keeps its hash.
 
 Validation errors name the key and the bad value. The resolved spec (every
 default filled in) is what a dataset folder stores as ``spec.toml`` and what
@@ -59,7 +68,13 @@ MAX_VIEWS = 10000
 #: draws means up to 9.2e18 (renderer.noise.POISSON_LAM_MAX), and lit pixels can be brighter than
 #: the radiance; a real sensor's well holds fewer than 1e6.
 MAX_SIGNAL_E = 1e15
-LIGHTING_PRESETS = ("emissive", "uniform", "area")
+LIGHTING_PRESETS = ("emissive", "uniform", "area", "point", "spot")
+#: The presets with a lamp at ``lighting.position_m`` (camera frame: it moves with the camera).
+LAMP_PRESETS = ("point", "spot")
+#: Colour filter arrays: the colours of the 2 x 2 tile, row by row, from pixel (0, 0).
+BAYER_PATTERNS = ("RGGB", "BGGR", "GRBG", "GBRG")
+#: OpenCV's demosaicing algorithms (cv2.COLOR_Bayer*2BGR, *_VNG, *_EA).
+DEMOSAIC_METHODS = ("bilinear", "vng", "ea")
 SAMPLERS = ("stratified", "multijitter")
 
 
@@ -83,10 +98,38 @@ class PoseSpec:
 class LightingSpec:
     """``emissive``: the board emits its reflectance times ``radiance`` (noise-free truth);
     ``uniform``: a diffuse board under a constant environment of ``radiance``;
-    ``area``: a diffuse board under an area light behind the camera."""
+    ``area``: a diffuse board under an area light behind the camera;
+    ``point``, ``spot``: a board lit by one lamp at ``position_m`` in the camera
+    frame (OpenCV's axes, metres; it moves with the camera, like a lamp beside a
+    fixed camera), of radiant intensity ``intensity_w_sr`` (watts per steradian,
+    Mitsuba's unit; ``radiance`` is not used). A ``spot`` aims at ``target_m``
+    (camera frame, metres), full intensity within ``beam_width_deg`` of its axis,
+    falling smoothly to zero at ``cutoff_deg`` (Mitsuba's ``spot``).
+    ``roughness > 0`` makes the board glossy: Mitsuba's ``roughplastic`` with
+    ``alpha = roughness`` (Beckmann, polypropylene's index 1.49) over the
+    board's reflectance, so the lamp's glare shows where it would.
+    """
 
     preset: str = "emissive"
     radiance: float = 1.0
+    position_m: tuple[float, float, float] = (0.15, -0.15, 0.0)
+    #: pi / 4 W/sr: a board facing the lamp at 0.5 m receives pi W/m^2, as under ``uniform`` at radiance 1.
+    intensity_w_sr: float = math.pi / 4
+    target_m: tuple[float, float, float] = (0.0, 0.0, 0.45)
+    cutoff_deg: float = 40.0
+    beam_width_deg: float = 30.0
+    roughness: float = 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """Resolved keys: the lamp's only for a lamp preset, ``roughness`` only when glossy (hashes stay)."""
+        d: dict[str, Any] = {"preset": self.preset, "radiance": self.radiance}
+        if self.preset in LAMP_PRESETS:
+            d.update(position_m=list(self.position_m), intensity_w_sr=self.intensity_w_sr)
+        if self.preset == "spot":
+            d.update(target_m=list(self.target_m), cutoff_deg=self.cutoff_deg, beam_width_deg=self.beam_width_deg)
+        if self.roughness > 0:
+            d["roughness"] = self.roughness
+        return d
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +149,13 @@ class SensorSpec:
     ``exposure`` maps linear radiance 1.0 to this fraction of the full well;
     shot noise is Poisson in electrons, read noise Gaussian with ``read_noise_e``
     electrons RMS; the result is quantised to ``bits``.
+
+    With ``bayer`` the sensor is a colour mosaic: each pixel sees one channel of
+    the (RGB) render times ``channel_response`` (electrons per unit radiance
+    relative to ``exposure``), then noise, a 12-bit raw, OpenCV's ``demosaic``,
+    white balance and sRGB (:mod:`renderer.pipeline`); the image is stored in
+    colour and readers convert it to grey. ``jpeg_quality`` stores the view as
+    ``images/<view>.jpg`` (OpenCV, standard IJG tables at that quality).
     """
 
     noise: bool = True
@@ -113,6 +163,51 @@ class SensorSpec:
     full_well_e: float = 10000.0
     read_noise_e: float = 5.0
     bits: int = 8
+    bayer: str | None = None
+    demosaic: str = "bilinear"
+    #: Relative response of the R, G, B pixels to the (achromatic) scene: a sensor's raw under white light.
+    channel_response: tuple[float, float, float] = (0.55, 1.0, 0.7)
+    jpeg_quality: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Resolved keys: the colour and JPEG keys only when on (hashes of other specs stay)."""
+        d: dict[str, Any] = {k: getattr(self, k) for k in ("noise", "exposure", "full_well_e", "read_noise_e", "bits")}
+        if self.bayer is not None:
+            d.update(bayer=self.bayer, demosaic=self.demosaic, channel_response=list(self.channel_response))
+        if self.jpeg_quality is not None:
+            d["jpeg_quality"] = self.jpeg_quality
+        return d
+
+    @property
+    def image_suffix(self) -> str:
+        """The stored image's suffix: ``.jpg`` with ``jpeg_quality``, else ``.png``."""
+        return ".png" if self.jpeg_quality is None else ".jpg"
+
+
+@dataclasses.dataclass(frozen=True)
+class OpticsSpec:
+    """The lens's blur and relative illumination, in the sensor (:mod:`renderer.sensor`).
+
+    ``rho`` is the distance from the principal point over the image's half
+    diagonal ``sqrt(W^2 + H^2) / 2`` (pixels). Each film sample's position is
+    moved by a Gaussian of standard deviation
+    ``psf_sigma_px + (psf_sigma_corner_px - psf_sigma_px) rho^2`` pixels before its
+    ray is made (on top of the pixel's own area: the edge-spread variance is
+    ``sigma^2 + 1/12`` px^2), and its weight is the relative illumination
+    ``1 + a2 rho^2 + a4 rho^4 + a6 rho^6`` (``vignetting = [a2, a4, a6]``).
+    """
+
+    psf_sigma_px: float = 0.0
+    psf_sigma_corner_px: float = 0.0
+    vignetting: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def active(self) -> bool:
+        return self != OpticsSpec()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"psf_sigma_px": self.psf_sigma_px, "psf_sigma_corner_px": self.psf_sigma_corner_px,
+                "vignetting": list(self.vignetting)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,6 +222,7 @@ class DatasetSpec:
     lighting: LightingSpec = LightingSpec()
     render: RenderSpec = RenderSpec()
     sensor: SensorSpec = SensorSpec()
+    optics: OpticsSpec = OpticsSpec()
 
     # ------------------------------------------------------------------ output
     def to_dict(self) -> dict[str, Any]:
@@ -150,9 +246,10 @@ class DatasetSpec:
                 "center_fraction": r.center_fraction,
                 **({"min_visible": self.poses.min_visible} if self.poses.min_visible != 1.0 else {}),
             },
-            "lighting": dataclasses.asdict(self.lighting),
+            "lighting": self.lighting.to_dict(),
             "render": dataclasses.asdict(self.render),
-            "sensor": dataclasses.asdict(self.sensor),
+            "sensor": self.sensor.to_dict(),
+            **({"optics": self.optics.to_dict()} if self.optics.active else {}),
         }
 
     def to_toml(self) -> str:
@@ -188,14 +285,17 @@ class DatasetSpec:
 
 # ---------------------------------------------------------------------- input
 _SCHEMA = {
-    "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor"},
+    "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor", "optics"},
     "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist"},
     "target": set().union(*TARGET_KEYS.values()),  # narrowed per type by scenes.target
     "poses": {"list", "views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction",
               "min_visible"},
-    "lighting": {"preset", "radiance"},
+    "lighting": {"preset", "radiance", "position_m", "intensity_w_sr", "target_m", "cutoff_deg", "beam_width_deg",
+                 "roughness"},
     "render": {"spp", "sampler", "aperture_radius_m", "focus_distance_m"},
-    "sensor": {"noise", "exposure", "full_well_e", "read_noise_e", "bits"},
+    "sensor": {"noise", "exposure", "full_well_e", "read_noise_e", "bits", "bayer", "demosaic", "channel_response",
+               "jpeg_quality"},
+    "optics": {"psf_sigma_px", "psf_sigma_corner_px", "vignetting"},
 }
 
 
@@ -296,7 +396,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
     preset = lt.get("preset", "emissive")
     if preset not in LIGHTING_PRESETS:
         raise SpecError(f"{where}: lighting.preset must be one of {list(LIGHTING_PRESETS)}, got {preset!r}")
-    lighting = LightingSpec(preset, _float(lt, "radiance", where, 1.0, lo=1e-9, section="lighting"))
+    lighting = _lighting(lt, preset, where)
 
     rd = data.get("render", {})
     sampler = rd.get("sampler", "stratified")
@@ -335,6 +435,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         full_well_e=_float(sn, "full_well_e", where, 10000.0, lo=1.0, section="sensor"),
         read_noise_e=_float(sn, "read_noise_e", where, 5.0, lo=0.0, section="sensor"),
         bits=bits,
+        **_pipeline(sn, bits, where),
     )
     signal_e = sensor.exposure * sensor.full_well_e * lighting.radiance
     if signal_e > MAX_SIGNAL_E:
@@ -343,7 +444,8 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
             f"the noise model's limit of {MAX_SIGNAL_E:g} (numpy's Poisson draws means up to 9.2e18); lower "
             "sensor.exposure or sensor.full_well_e"
         )
-    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor)
+    optics = _optics(data.get("optics", {}), camera, where)
+    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor, optics)
 
 
 def dataset_record(folder: str | os.PathLike) -> dict | None:
@@ -494,3 +596,102 @@ def _range(table, key, where, default, lo=None, hi=None, section=""):
     if (lo is not None and a < lo) or (hi is not None and b > hi):
         raise SpecError(f"{where}: {name} must lie in [{lo}, {hi if hi is not None else 'inf'}], got {v}")
     return (float(a), float(b))
+
+
+# ------------------------------------------------- error sources (issue 16)
+def _vector(table, key, where, default, n, section, lo=None):
+    """``n`` finite numbers (a list), each >= ``lo`` when given."""
+    if key not in table:
+        return tuple(float(x) for x in default)
+    v = table[key]
+    name = _key(section, key)
+    if (not isinstance(v, list) or len(v) != n
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)):
+        raise SpecError(f"{where}: {name} must be {n} finite numbers, got {v!r}")
+    if lo is not None and min(v) < lo:
+        raise SpecError(f"{where}: {name} must have every entry >= {lo}, got {v!r}")
+    return tuple(float(x) for x in v)
+
+
+def _lighting(lt: dict, preset: str, where: str) -> LightingSpec:
+    """``[lighting]``: the preset's keys; a lamp's keys only with a lamp preset (:data:`LAMP_PRESETS`)."""
+    base = LightingSpec()
+    radiance = _float(lt, "radiance", where, 1.0, lo=1e-9, section="lighting")
+    lamp_keys = {"position_m", "intensity_w_sr"} | ({"target_m", "cutoff_deg", "beam_width_deg"} if preset == "spot" else set())
+    stray = sorted(k for k in ("position_m", "intensity_w_sr", "target_m", "cutoff_deg", "beam_width_deg")
+                   if k in lt and k not in lamp_keys)
+    if stray:
+        raise SpecError(f"{where}: lighting.{stray[0]} applies to preset {'spot' if stray[0] in ('target_m', 'cutoff_deg', 'beam_width_deg') else 'point or spot'}, not {preset!r}")
+    position = _vector(lt, "position_m", where, base.position_m, 3, "lighting")
+    intensity = _float(lt, "intensity_w_sr", where, base.intensity_w_sr, lo=1e-12, section="lighting")
+    target = _vector(lt, "target_m", where, base.target_m, 3, "lighting")
+    cutoff = _float(lt, "cutoff_deg", where, base.cutoff_deg, lo=1e-3, hi=90.0, section="lighting")
+    beam = _float(lt, "beam_width_deg", where, min(base.beam_width_deg, cutoff), lo=0.0, section="lighting")
+    if beam > cutoff:
+        raise SpecError(f"{where}: lighting.beam_width_deg = {beam} is wider than lighting.cutoff_deg = {cutoff}")
+    if preset == "spot" and math.dist(position, target) < 1e-6:
+        raise SpecError(f"{where}: lighting.target_m equals lighting.position_m; a spot needs a direction to aim in")
+    roughness = _float(lt, "roughness", where, 0.0, lo=0.0, hi=1.0, section="lighting")
+    if roughness > 0 and preset == "emissive":
+        raise SpecError(f"{where}: lighting.roughness needs a light to reflect; preset 'emissive' has none "
+                        "(use uniform, area, point or spot)")
+    return LightingSpec(preset, radiance, position, intensity, target, cutoff, beam, roughness)
+
+
+def _pipeline(sn: dict, bits: int, where: str) -> dict[str, Any]:
+    """``[sensor]`` colour mosaic and JPEG keys, validated (see :class:`SensorSpec`)."""
+    bayer = sn.get("bayer")
+    if bayer is not None and bayer not in BAYER_PATTERNS:
+        raise SpecError(f"{where}: sensor.bayer must be one of {list(BAYER_PATTERNS)}, got {bayer!r}")
+    for key in ("demosaic", "channel_response"):
+        if key in sn and bayer is None:
+            raise SpecError(f"{where}: sensor.{key} applies to a colour sensor only; set sensor.bayer too")
+    demosaic = sn.get("demosaic", "bilinear")
+    if demosaic not in DEMOSAIC_METHODS:
+        raise SpecError(f"{where}: sensor.demosaic must be one of {list(DEMOSAIC_METHODS)}, got {demosaic!r}")
+    response = _vector(sn, "channel_response", where, SensorSpec.channel_response, 3, "sensor", lo=0.0)
+    if min(response) <= 0:
+        raise SpecError(f"{where}: sensor.channel_response must be positive (a channel with no response cannot be "
+                        f"white-balanced), got {list(response)}")
+    quality = None
+    if "jpeg_quality" in sn:
+        quality = _int(sn, "jpeg_quality", where, 0, section="sensor")
+        if not 1 <= quality <= 100:
+            raise SpecError(f"{where}: sensor.jpeg_quality must be an integer in 1..100, got {quality}")
+        if bits != 8:
+            raise SpecError(f"{where}: sensor.jpeg_quality needs sensor.bits = 8 (a JPEG holds 8 bits), got {bits}")
+    return {"bayer": bayer, "demosaic": demosaic, "channel_response": response, "jpeg_quality": quality}
+
+
+def relative_illumination(rho2: np.ndarray, vignetting) -> np.ndarray:
+    """``1 + a2 rho^2 + a4 rho^4 + a6 rho^6`` at ``rho2 = rho^2`` (:class:`OpticsSpec`)."""
+    a2, a4, a6 = vignetting
+    rho2 = np.asarray(rho2, dtype=float)
+    return 1.0 + rho2 * (a2 + rho2 * (a4 + rho2 * a6))
+
+
+def max_rho2(camera: Camera) -> float:
+    """``rho^2`` of the film corner farthest from the principal point (pixel areas reach -0.5 .. W - 0.5)."""
+    w, h = camera.image_size
+    half_diag2 = (w * w + h * h) / 4.0
+    du = max(camera.cx + 0.5, w - 0.5 - camera.cx)
+    dv = max(camera.cy + 0.5, h - 0.5 - camera.cy)
+    return (du * du + dv * dv) / half_diag2
+
+
+def _optics(op: Any, camera: Camera, where: str) -> OpticsSpec:
+    """``[optics]``, validated: sigmas >= 0, a relative illumination positive over the whole image."""
+    sigma = _float(op, "psf_sigma_px", where, 0.0, lo=0.0, section="optics")
+    corner = _float(op, "psf_sigma_corner_px", where, sigma, lo=0.0, section="optics")
+    vignetting = _vector(op, "vignetting", where, (0.0, 0.0, 0.0), 3, "optics")
+    t_max = max_rho2(camera)
+    # a cubic in t = rho^2: its minimum on [0, t_max] is at an end or where its derivative a2 + 2 a4 t + 3 a6 t^2 is 0
+    a2, a4, a6 = vignetting
+    crit = [float(r.real) for r in np.roots([3 * a6, 2 * a4, a2]) if abs(r.imag) < 1e-12] if any(vignetting) else []
+    ts = np.array([0.0, t_max] + [t for t in crit if 0.0 < t < t_max])
+    illum = relative_illumination(ts, vignetting)
+    if not illum.min() > 0:
+        at = float(np.sqrt(ts[int(np.argmin(illum))]))
+        raise SpecError(f"{where}: optics.vignetting = {list(vignetting)} makes the relative illumination "
+                        f"{illum.min():.3g} <= 0 inside the image (at rho = {at:.3g} of the half diagonal)")
+    return OpticsSpec(sigma, corner, vignetting)

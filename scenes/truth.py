@@ -173,3 +173,19 @@ def read_ground_truth(path: str | os.PathLike) -> GroundTruth:
     except (FileNotFoundError, ValueError) as exc:
         raise GroundTruthError(str(exc)) from None
     return GroundTruth.from_json(obj, where=str(path))
+
+
+#: The stored image of a dataset's view, in the order readers look for it: ``.png``, or ``.jpg`` when the
+#: spec set ``sensor.jpeg_quality`` (renderer.pipeline).
+VIEW_IMAGE_SUFFIXES = (".png", ".jpg")
+
+
+def view_image_path(dataset_dir: str | os.PathLike, name: str) -> Path:
+    """``images/<name>.png`` or ``images/<name>.jpg``, whichever the dataset holds (the ``.png`` path when neither:
+    the reader then names the missing file)."""
+    images = Path(dataset_dir) / "images"
+    for suffix in VIEW_IMAGE_SUFFIXES:
+        path = images / f"{name}{suffix}"
+        if path.is_file():
+            return path
+    return images / f"{name}.png"

@@ -61,11 +61,11 @@ def load_input(source: str, board: str | None, detector: str | None, sigma: floa
         if board is not None:
             raise InputError(f"{path} is a dataset (it has ground_truth.json): --board is for a folder of your own images")
         from calib.detect import DetectionWarning, detect_dataset  # noqa: PLC0415
-        from scenes.truth import read_ground_truth  # noqa: PLC0415
+        from scenes.truth import read_ground_truth, view_image_path  # noqa: PLC0415
 
         gt = read_ground_truth(path)
         if detector is None:
-            detector = "sb" if all((path / "images" / f"{v.name}.png").is_file() for v in gt.views) else "oracle"
+            detector = "sb" if all(view_image_path(path, v.name).is_file() for v in gt.views) else "oracle"
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DetectionWarning)
             obs = detect_dataset(path, detector, sigma_px=sigma if detector == "oracle" else 0.0, progress=True)
