@@ -113,8 +113,9 @@ class LightingSpec:
     preset: str = "emissive"
     radiance: float = 1.0
     position_m: tuple[float, float, float] = (0.15, -0.15, 0.0)
-    #: pi / 4 W/sr: a board facing the lamp at 0.5 m receives pi W/m^2, as under ``uniform`` at radiance 1.
-    intensity_w_sr: float = math.pi / 4
+    #: 0.09 pi W/sr: a board facing the lamp at 0.3 m (the default poses' nearest) receives pi W/m^2, as under
+    #: ``uniform`` at radiance 1, so its light squares reach the default exposure's white without clipping.
+    intensity_w_sr: float = 0.09 * math.pi
     target_m: tuple[float, float, float] = (0.0, 0.0, 0.45)
     cutoff_deg: float = 40.0
     beam_width_deg: float = 30.0
