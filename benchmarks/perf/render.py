@@ -8,9 +8,18 @@ from other processes hits both alike. Each timer is read after
 so it is the cost floor a pinhole ray generator sets; the target is that ours
 costs at most 15% more.
 
+``--error-sources`` times issue 16's image sources instead, each against the
+plain dataset view of the same poses, spp and sensor noise (alternating, so load
+hits both alike): ``bayer_jpeg`` (render, RGGB mosaic, noise, OpenCV's EA
+demosaic, white balance, sRGB, JPEG at quality 75) against the plain view
+(render, grey noise, sRGB, PNG), target at most 1.5x; ``psf`` (the sensor's
+PSF, 1 px at the centre and 2 px in the corners, plus vignetting) against the
+plain render.
+
 Usage::
 
     .venv/bin/python benchmarks/perf/render.py [--spec SPEC] [--size WxH] [--spp N] [--repeats N] [--lighting PRESET]
+    .venv/bin/python benchmarks/perf/render.py --error-sources [--size WxH] [--spp N] [--repeats N]
 """
 
 from __future__ import annotations
@@ -29,7 +38,10 @@ def main(argv=None) -> int:
     parser.add_argument("--spp", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=9, help="timed views per sensor")
     parser.add_argument("--lighting", default=None, choices=("emissive", "uniform", "area"))
+    parser.add_argument("--error-sources", action="store_true", help="time Bayer + JPEG and the PSF (issue 16)")
     args = parser.parse_args(argv)
+    if args.error_sources:
+        return error_sources(args)
 
     from scenes.spec import load_spec
     from scenes.truth import make_ground_truth
@@ -97,6 +109,59 @@ def main(argv=None) -> int:
     verdict = "within" if ratio <= 1.15 else "ABOVE"
     print(f"  ratio brown_conrady / perspective: {ratio:.3f} (median of {len(pair)} back-to-back pairs; "
           f"ratio of minima {ratio_min:.3f}), {verdict} the 1.15 target")
+    return 0
+
+
+#: Issue 16's cases: name -> (changes to the spec, what is timed: "view" = render + sensor + encoding, "render").
+ERROR_SOURCE_CASES = {
+    "bayer_jpeg": ({"sensor": {"bayer": "RGGB", "demosaic": "ea", "jpeg_quality": 75}}, "view", 1.5),
+    "psf": ({"optics": {"psf_sigma_px": 1.0, "psf_sigma_corner_px": 2.0, "vignetting": [-0.3, 0.0, 0.0]}}, "render",
+            None),
+}
+
+
+def error_sources(args) -> int:
+    """Seconds per view of each error source against the plain view of the same poses (median of pairs)."""
+    from scenes.spec import load_spec, parse_spec, rng_for
+    from scenes.truth import make_ground_truth
+
+    base = load_spec(args.spec)
+    size = tuple(int(s) for s in args.size.lower().split("x")) if args.size else None
+    base = base.with_overrides(views=args.repeats + 1, size=size, spp=args.spp)
+
+    from renderer import pipeline
+    from renderer.scene import BoardScene, dr
+
+    truth = make_ground_truth(base)
+    w, h = base.camera.image_size
+    print(f"error-source benchmark: {w}x{h}, {base.render.spp} spp, {args.repeats} views per case")
+    for name, (changes, what, target) in ERROR_SOURCE_CASES.items():
+        d = base.to_dict()
+        for section, keys in changes.items():
+            d[section] = {**d.get(section, {}), **keys}
+        specs = {"plain": base, name: parse_spec(d, where=name)}
+        scenes = {k: BoardScene(s.camera, s.target, s.lighting, s.render, optics=s.optics) for k, s in specs.items()}
+
+        def timed(kind, view, seed):
+            spec, scene = specs[kind], scenes[kind]
+            dr.sync_thread()
+            t0 = time.perf_counter()
+            linear = scene.render_view(view.rvec, view.tvec, seed)
+            if what == "view":
+                image = pipeline.simulate_view(linear, spec.sensor, rng_for(spec.seed, "noise", view.name))
+                pipeline.encode_view(image, spec.sensor)
+            return time.perf_counter() - t0
+
+        for kind in specs:
+            timed(kind, truth.views[0], 0)  # compile
+        times = {kind: [] for kind in specs}
+        for i, view in enumerate(truth.views[1:], start=1):
+            for kind in specs:
+                times[kind].append(timed(kind, view, i))
+        ratio = statistics.median(a / b for a, b in zip(times[name], times["plain"]))
+        verdict = "" if target is None else f", {'within' if ratio <= target else 'ABOVE'} the {target}x target"
+        print(f"  {name:11s} ({what}) median {statistics.median(times[name]):.4f} s against plain "
+              f"{statistics.median(times['plain']):.4f} s: ratio {ratio:.3f}{verdict}")
     return 0
 
 
