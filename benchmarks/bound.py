@@ -188,7 +188,7 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
 def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool = True) -> dict:
     """The ``zhangbench.bound/1`` object of a dataset folder."""
     from calib.registry import check_model
-    from scenes.spec import load_spec
+    from scenes.spec import image_source_keys, load_spec
     from scenes.truth import read_ground_truth
 
     ds = Path(dataset)
@@ -198,6 +198,10 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
         if not (ds / f).is_file():
             raise InputError(f"{ds} is not a dataset folder: it has no {f}")
     spec = load_spec(ds / "spec.toml")
+    unmodelled = image_source_keys(spec)
+    if unmodelled:
+        raise InputError(f"{ds}/spec.toml sets {', '.join(unmodelled)}: the bound models a grey sensor's PNG of a "
+                         "sharp, evenly lit diffuse board (no PSF, vignetting, gloss, mosaic or JPEG)")
     truth = read_ground_truth(ds / "ground_truth.json")
     m = check_model(model)
     res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,

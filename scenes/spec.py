@@ -664,6 +664,18 @@ def _pipeline(sn: dict, bits: int, where: str) -> dict[str, Any]:
     return {"bayer": bayer, "demosaic": demosaic, "channel_response": response, "jpeg_quality": quality}
 
 
+def image_source_keys(spec: DatasetSpec) -> list[str]:
+    """The optics, glossy-board and sensor-pipeline keys a spec turns on (``optics.psf_sigma_px``, ``sensor.bayer``...).
+
+    For the consumers that model a plain image (the Cramér–Rao bound's noise model and Jacobians), which refuse them.
+    """
+    keys = [f"optics.{k}" for k, v in spec.optics.to_dict().items() if v != OpticsSpec().to_dict()[k]]
+    if spec.lighting.roughness > 0:
+        keys.append("lighting.roughness")
+    keys += [f"sensor.{k}" for k in ("bayer", "jpeg_quality") if getattr(spec.sensor, k) is not None]
+    return keys
+
+
 def relative_illumination(rho2: np.ndarray, vignetting) -> np.ndarray:
     """``1 + a2 rho^2 + a4 rho^4 + a6 rho^6`` at ``rho2 = rho^2`` (:class:`OpticsSpec`)."""
     a2, a4, a6 = vignetting

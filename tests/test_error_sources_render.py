@@ -158,3 +158,16 @@ def test_sb_corners_stay_near_the_truth_with_each_source(variant_llvm, tmp_path)
         lamp = "lamp" in name or "spot" in name
         assert m < (0.15 if lamp else 0.1), f"{name}: SB median error {m:.3f} px"
         assert m - medians["clean"] < (0.1 if lamp else 0.06), f"{name}: {m:.3f} px against {medians['clean']:.3f} px clean"
+
+
+def test_the_bound_refuses_a_dataset_with_image_sources_it_does_not_model(tmp_path, capsys):
+    """The Cramér–Rao bound models a grey PNG of a sharp, evenly lit board: a PSF or a JPEG is named and refused."""
+    from scenes.truth import make_ground_truth, write_ground_truth
+
+    spec = parse_spec(spec_with({"optics": {"psf_sigma_px": 1.0}, "sensor": {"jpeg_quality": 90}}, views=1))
+    (tmp_path / "spec.toml").write_text(spec.to_toml())
+    write_ground_truth(tmp_path / "ground_truth.json", make_ground_truth(spec))
+    code = main(["bound", str(tmp_path), "-o", str(tmp_path / "bound.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "optics.psf_sigma_px" in err[0] and "sensor.jpeg_quality" in err[0], err
+    assert not (tmp_path / "bound.json").exists()
