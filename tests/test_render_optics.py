@@ -41,10 +41,11 @@ KEEP_OFF_PX = 9.0
 PATCHES = {"centre": ((159.5, 119.5), 40.0), "top-left": ((22.0, 22.0), 22.0), "bottom-right": ((297.0, 217.0), 22.0)}
 
 
-def render_linear(optics: OpticsSpec, seed: int = 3) -> np.ndarray:
+def render_linear(optics: OpticsSpec, seed: int = 3, render: RenderSpec | None = None) -> np.ndarray:
     from renderer.scene import BoardScene
 
-    scene = BoardScene(CAMERA, TARGET, LightingSpec("emissive", 1.0), RenderSpec(spp=SPP), optics=optics)
+    render = render or RenderSpec(spp=SPP)
+    scene = BoardScene(CAMERA, TARGET, LightingSpec("emissive", 1.0), render, optics=optics)
     return scene.render_view(RVEC, TVEC_M, seed).mean(axis=2)
 
 
@@ -135,6 +136,18 @@ def test_psf_edge_spread_grows_as_the_psf_says(variant_llvm):
         lam = gaussian_width(d, p, sigma)
         print(f"{name}: plain-Gaussian ESF variance / (psf^2 + 1/12) = {lam ** 2:.4f}")
         assert abs(lam ** 2 - 1.0) < 0.05, f"{name}: ESF variance is {lam ** 2:.3f} x psf^2 + 1/12"
+
+
+def test_psf_beside_a_thin_lens_in_focus(variant_llvm):
+    """With a thin lens focused on the (frontal) board the lens adds no blur, so the edge spread is the PSF's
+    alone: this checks the PSF's hashed sample (the lens takes the sampler's aperture sample; its independence
+    from the lens sample is test_psf_sample_is_uniform's). Same 3 % bound as above."""
+    optics = OpticsSpec(1.5, 1.5)
+    image = render_linear(optics, render=RenderSpec(spp=SPP, aperture_radius_m=0.004, focus_distance_m=Z_M))
+    d, p, (u, v) = edge_samples(image, *PATCHES["centre"])
+    (kappa, d0), (kappa_std, _), _ = fit_sigma_scale(d, p, local_sigma(optics, u, v))
+    print(f"thin lens + psf: kappa {kappa:.4f} +- {kappa_std:.4f}")
+    assert kappa_std < 0.006 and abs(kappa - 1.0) < 0.03 and abs(d0) < 0.05
 
 
 def test_no_psf_is_the_pixel_box_alone(variant_llvm):
