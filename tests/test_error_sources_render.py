@@ -121,7 +121,7 @@ def test_the_truth_does_not_depend_on_these_sources():
 
 def sb_errors(tmp_path, name, changes):
     """SB corners minus the truth (px) on a noise-free 640 x 480 render of 3 views; (N, 2) per view concatenated."""
-    from calib.detect import detect_dataset
+    from calib.detection.detect import detect_dataset
     from renderer.dataset import render_dataset
     from scenes.truth import read_ground_truth
 

@@ -115,7 +115,7 @@ def test_jpeg_uses_the_standard_ijg_tables(quality, colour):
 def test_a_jpeg_dataset_is_written_detected_and_replaced(variant_llvm, tmp_path):
     """sensor.jpeg_quality: images/<view>.jpg (no .png), bit for bit reproducible, read by detect, and the folder
     is recognised as ours (a second render replaces it); the truth's EXR stays."""
-    from calib.detect import detect_dataset
+    from calib.detection.detect import detect_dataset
     from renderer.dataset import render_dataset
     from renderer.writers import not_our_dataset
     from scenes.spec import load_spec, parse_spec
