@@ -86,7 +86,7 @@ import numpy as np
 
 from calib.model import Model, ModelError
 from scenes.errors import InputError
-from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
+from scenes.spec import DatasetSpec, SpecError, image_source_keys, load_spec, parse_spec
 
 STUDIES = Path(__file__).resolve().parent / "studies"
 DETECTORS = ("oracle", "sb", "classic", "charuco", "circles", "auto")
@@ -440,6 +440,10 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     renders = any(d != "oracle" for d in detectors)
     for cell in study.cells():
         spec = study.cell_spec(cell)
+        unmodelled = image_source_keys(spec) if bound else []
+        if unmodelled:
+            raise StudyError(f"{where}: cell {cell}: bound = true, but the spec sets {', '.join(unmodelled)}, which the "
+                             "bound does not model (benchmarks.bound: a grey PNG of a sharp, evenly lit diffuse board)")
         if renders:  # a render past the renderer's limits fails here, not in every trial
             from renderer.dataset import check_render_budget  # noqa: PLC0415 (no Mitsuba import)
 

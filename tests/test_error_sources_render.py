@@ -171,3 +171,18 @@ def test_the_bound_refuses_a_dataset_with_image_sources_it_does_not_model(tmp_pa
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "optics.psf_sigma_px" in err[0] and "sensor.jpeg_quality" in err[0], err
     assert not (tmp_path / "bound.json").exists()
+
+
+def test_a_study_with_the_bound_refuses_image_sources():
+    """A study's bound = true with a PSF in its overrides fails when the study is read, naming the key."""
+    import tomllib
+    from pathlib import Path
+
+    from benchmarks.study import StudyError, parse_study
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "studies" / "detector_efficiency.toml"
+    data = tomllib.loads(path.read_text())
+    parse_study(copy.deepcopy(data), path)  # as shipped: fine
+    data["overrides"]["optics"] = {"psf_sigma_px": 0.7}
+    with pytest.raises(StudyError, match="optics.psf_sigma_px"):
+        parse_study(data, path)
