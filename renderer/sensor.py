@@ -98,6 +98,9 @@ def film_response(s, t, psf_sample, film_w, film_h, cx, cy, inv_half_diag2, psf,
         (u, v) -> (u, v) + sigma (n_x, n_y),   n ~ N(0, I)      (Box-Muller of psf_sample)
         weight = 1 + a2 rho^2 + a4 rho^4 + a6 rho^6             (relative illumination)
 
+    ``rho`` (so the weight and the local sigma) is that of the sample's own
+    position, the pixel the light is recorded in, not of the moved position.
+
     Parameters
     ----------
     s, t : Float
@@ -149,7 +152,8 @@ def psf_sample_of(position_sample, aperture_sample, thin_lens: bool):
         return aperture_sample
     bits = [dr.reinterpret_array(mi.UInt32, c) for c in (position_sample.x, position_sample.y,
                                                           aperture_sample.x, aperture_sample.y)]
-    return mi.Point2f(mi.sample_tea_float32(bits[0] ^ bits[2], bits[1]), mi.sample_tea_float32(bits[1] ^ bits[3], bits[0]))
+    return mi.Point2f(mi.sample_tea_float32(bits[0] ^ bits[2], bits[1]),
+                      mi.sample_tea_float32(bits[1] ^ bits[3], bits[0]))
 
 
 def distort_dr(x, y, k1, k2, p1, p2, k3):

@@ -618,11 +618,13 @@ def _lighting(lt: dict, preset: str, where: str) -> LightingSpec:
     """``[lighting]``: the preset's keys; a lamp's keys only with a lamp preset (:data:`LAMP_PRESETS`)."""
     base = LightingSpec()
     radiance = _float(lt, "radiance", where, 1.0, lo=1e-9, section="lighting")
-    lamp_keys = {"position_m", "intensity_w_sr"} | ({"target_m", "cutoff_deg", "beam_width_deg"} if preset == "spot" else set())
-    stray = sorted(k for k in ("position_m", "intensity_w_sr", "target_m", "cutoff_deg", "beam_width_deg")
-                   if k in lt and k not in lamp_keys)
+    spot_keys = ("target_m", "cutoff_deg", "beam_width_deg")
+    allowed = (("position_m", "intensity_w_sr") if preset in LAMP_PRESETS else ())
+    allowed += spot_keys if preset == "spot" else ()
+    stray = sorted(k for k in ("position_m", "intensity_w_sr") + spot_keys if k in lt and k not in allowed)
     if stray:
-        raise SpecError(f"{where}: lighting.{stray[0]} applies to preset {'spot' if stray[0] in ('target_m', 'cutoff_deg', 'beam_width_deg') else 'point or spot'}, not {preset!r}")
+        owner = "spot" if stray[0] in spot_keys else "point or spot"
+        raise SpecError(f"{where}: lighting.{stray[0]} applies to preset {owner}, not {preset!r}")
     position = _vector(lt, "position_m", where, base.position_m, 3, "lighting")
     intensity = _float(lt, "intensity_w_sr", where, base.intensity_w_sr, lo=1e-12, section="lighting")
     target = _vector(lt, "target_m", where, base.target_m, 3, "lighting")

@@ -88,6 +88,7 @@ BAD = [
     ("lighting", {"preset": "point", "position_m": [0.1, 0.2]}, "lighting.position_m"),
     ("lighting", {"preset": "spot", "cutoff_deg": 10.0, "beam_width_deg": 20.0}, "lighting.beam_width_deg"),
     ("lighting", {"preset": "area", "cutoff_deg": 10.0}, "lighting.cutoff_deg"),
+    ("lighting", {"preset": "uniform", "position_m": [0.0, 0.0, 0.0]}, "lighting.position_m"),
     ("lighting", {"roughness": 0.1}, "lighting.roughness"),
     ("lighting", {"preset": "uniform", "roughness": 1.5}, "lighting.roughness"),
 ]
