@@ -74,6 +74,7 @@ BAD = [
     ("optics", {"psf_sigma_corner_px": -1.0}, "optics.psf_sigma_corner_px"),
     ("optics", {"vignetting": [-1.2, 0.0, 0.0]}, "optics.vignetting"),
     ("optics", {"vignetting": [0.1, 0.2]}, "optics.vignetting"),
+    ("optics", {"vignetting": [-4.0, 4.0, 0.0]}, "optics.vignetting"),  # positive at both ends, 0 at rho^2 = 1/2
     ("optics", {"blur": 1.0}, "optics.blur"),
     ("sensor", {"jpeg_quality": 0}, "sensor.jpeg_quality"),
     ("sensor", {"jpeg_quality": 101}, "sensor.jpeg_quality"),
