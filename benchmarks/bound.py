@@ -198,6 +198,9 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
         if not (ds / f).is_file():
             raise InputError(f"{ds} is not a dataset folder: it has no {f}")
     spec = load_spec(ds / "spec.toml")
+    if spec.motion.active:
+        raise InputError(f"{ds}: the bound models a still board, and this dataset's spec has [motion] (a moving "
+                         "board, its blur and rolling shutter are not in the image Jacobians)")
     unmodelled = image_source_keys(spec)
     if unmodelled:
         raise InputError(f"{ds}/spec.toml sets {', '.join(unmodelled)}: the bound models a grey sensor's PNG of a "

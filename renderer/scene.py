@@ -257,12 +257,16 @@ def _sampler(render) -> dict[str, Any]:
     return {"type": name, "sample_count": spp}
 
 
-def _sensor(camera: Camera, render, kind: str, optics=None) -> dict[str, Any]:
+def _sensor(camera: Camera, render, kind: str, motion=None, optics=None) -> dict[str, Any]:
     base = {"film": _film(camera), "sampler": _sampler(render), "to_world": mi.ScalarTransform4f()}
+    if motion is not None and motion.active and kind != "brown_conrady":
+        raise SceneError(f"a moving board ([motion]) needs the brown_conrady sensor, not {kind!r}")
     if kind == "brown_conrady":
         bc_sensor.register()
         props = dict(type=bc_sensor.PLUGIN_NAME, **bc_sensor.camera_properties(camera),
                      **bc_sensor.optics_properties(optics), **base)
+        if motion is not None and motion.active:
+            props.update(bc_sensor.motion_properties(motion.exposure_s, motion.rolling_shutter_s))
         aperture = float(getattr(render, "aperture_radius_m", 0.0) or 0.0)
         if aperture < 0:
             raise SceneError(f"render.aperture_radius_m must be >= 0, got {aperture}")
@@ -330,7 +334,8 @@ def _look_at(origin, target) -> "mi.ScalarTransform4f":
     return mi.ScalarTransform4f().look_at(origin=[float(c) for c in origin], target=[float(c) for c in target], up=up)
 
 
-def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_conrady", optics=None) -> dict[str, Any]:
+def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_conrady", motion=None,
+               optics=None) -> dict[str, Any]:
     """The Mitsuba scene dictionary (camera at the identity pose; move it with :meth:`BoardScene.set_pose`).
 
     Parameters
@@ -342,6 +347,9 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
     render : scenes.spec.RenderSpec
         ``spp``, ``sampler``, ``aperture_radius_m``, ``focus_distance_m``.
     sensor : {"brown_conrady", "perspective"}
+    motion : scenes.motion.MotionSpec, optional
+        A moving board (``exposure_s``, ``rolling_shutter_s``; the velocities are set per view with
+        :meth:`BoardScene.set_motion`). None or inactive: a still board.
     optics : scenes.spec.OpticsSpec or None
         PSF and vignetting (:func:`renderer.sensor.film_response`); brown_conrady only.
     """
@@ -357,7 +365,7 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
         [(x_max - x_min) / 2, (y_max - y_min) / 2, 1.0]
     )
     board: dict[str, Any] = {"type": "rectangle", "to_world": board_to_world, "flip_normals": True}
-    scene: dict[str, Any] = {"type": "scene", "sensor": _sensor(camera, render, sensor, optics)}
+    scene: dict[str, Any] = {"type": "scene", "sensor": _sensor(camera, render, sensor, motion, optics)}
     if preset == "emissive":
         board["emitter"] = {"type": "area", "radiance": target_texture(target, (dark * radiance, light * radiance))}
         board["bsdf"] = {"type": "diffuse", "reflectance": 0.0}
@@ -406,7 +414,7 @@ class BoardScene:
 
     Parameters
     ----------
-    camera, target, lighting, render, sensor
+    camera, target, lighting, render, sensor, motion
         As for :func:`scene_dict`.
 
     Attributes
@@ -416,12 +424,14 @@ class BoardScene:
     spp : int
     """
 
-    def __init__(self, camera: Camera, target, lighting, render, sensor: str = "brown_conrady", optics=None):
+    def __init__(self, camera: Camera, target, lighting, render, sensor: str = "brown_conrady", motion=None,
+                 optics=None):
         self.camera = camera
         self.spp = int(render.spp)
         self.lighting = lighting
+        self.moving = motion is not None and motion.active
         try:
-            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor, optics))
+            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor, motion, optics))
         except RuntimeError as exc:  # a Mitsuba parser error: say which scene, keep it one line
             raise SceneError(f"Mitsuba could not build the scene: {str(exc).splitlines()[0]}") from None
         self.params = mi.traverse(self.scene)
@@ -451,6 +461,25 @@ class BoardScene:
             self.params["lamp.position"] = mi.Point3f(*[float(c) for c in position_w])
         else:
             self.params["lamp.to_world"] = _look_at(position_w, target_w)
+
+    def set_motion(self, velocity_mps, angular_velocity_radps) -> None:
+        """Set the board's velocities for the next renders (camera frame; opaque update: no recompilation).
+
+        Parameters
+        ----------
+        velocity_mps : (3,) array-like, metres per second
+        angular_velocity_radps : (3,) array-like, radians per second
+
+        Raises
+        ------
+        SceneError
+            When the scene was built without ``motion``.
+        """
+        if not self.moving:
+            raise SceneError("set_motion needs a scene built with an active motion ([motion])")
+        for key, value in (("velocity_mps", velocity_mps), ("angular_velocity_radps", angular_velocity_radps)):
+            self.params[f"sensor.{key}"] = mi.Vector3f(*[float(x) for x in np.asarray(value, float).reshape(3)])
+        self.params.update()
 
     def render(self, seed: int) -> np.ndarray:
         """Render the current view.

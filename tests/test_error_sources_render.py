@@ -188,3 +188,15 @@ def test_a_study_with_the_bound_refuses_image_sources():
     data["overrides"]["optics"] = {"psf_sigma_px": 0.7}
     with pytest.raises(StudyError, match="optics.psf_sigma_px"):
         parse_study(data, path)
+
+
+def test_optics_and_motion_together(variant_llvm, tmp_path):
+    """A PSF, vignetting, a Bayer JPEG and a moving board with a rolling shutter in one spec: the sensor's two
+    separable pieces (film_response, then the sample's time) compose, and SB's corners stay near the moving
+    board's truth (median below 0.15 px, the lamp-free bound above plus the motion's own detector bias)."""
+    changes = {**SOURCES["psf"], "sensor": {"bayer": "RGGB", "jpeg_quality": 90},
+               "motion": {"velocity_mps": [0.05, -0.03, 0.0], "exposure_s": 0.004, "rolling_shutter_s": 0.02}}
+    errors = sb_errors(tmp_path, "together", changes)
+    median = float(np.median(np.linalg.norm(np.concatenate(list(errors.values())), axis=1)))
+    print("psf + bayer jpeg + motion: SB median", round(median, 4))
+    assert median < 0.15
