@@ -60,6 +60,7 @@ with the reason, which a study records as that trial's failure.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.metadata
 import json
@@ -71,6 +72,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -85,6 +87,12 @@ CORNERS_FORMAT = "zhangbench.corners/1"
 DEFAULT_TIMEOUT_S = 120.0
 #: Lines of the program's stderr quoted in an error.
 STDERR_LINES = 12
+#: Characters of those lines quoted at most (the middle of a longer quote is cut, saying how much).
+STDERR_CHARS = 1200
+#: Bytes read from the end of the program's stderr (the rest is never held in memory).
+STDERR_BYTES = 64 * 1024
+#: Environment variable marking every process a plug-in run started (:func:`_kill_descendants`).
+_RUN_TOKEN = "ZHANGBENCH_PLUGIN_RUN"
 
 CALIBRATOR_PLACEHOLDERS = ("observations", "output", "model", "python")
 DETECTOR_PLACEHOLDERS = ("image", "output", "target", "cols", "rows", "square", "python")
@@ -171,12 +179,28 @@ def _substitute(argv: list[str], values: dict[str, str]) -> list[str]:
 
 
 def _stderr_tail(text: str) -> str:
-    lines = [ln for ln in (text or "").strip().splitlines() if ln.strip()]
+    """The last :data:`STDERR_LINES` non-empty lines of ``text`` on one line, cut to :data:`STDERR_CHARS` characters.
+
+    A cut says how many characters it left out, so a 10 MB line of output
+    stays a readable error and still tells the reader that there was more.
+    """
+    lines = [ln.strip() for ln in (text or "").strip().splitlines() if ln.strip()]
     if not lines:
         return "(no stderr)"
-    tail = lines[-STDERR_LINES:]
-    return "stderr: " + " | ".join(tail)
+    tail = " | ".join(lines[-STDERR_LINES:])
+    if len(tail) <= STDERR_CHARS:
+        return "stderr: " + tail
+    cut = len(tail) - STDERR_CHARS
+    half = STDERR_CHARS // 2
+    return f"stderr: {tail[:half]} [... {cut:,} characters cut ...] {tail[-half:]}"
 
+
+def _read_tail(f, limit: int) -> str:
+    """The last ``limit`` bytes of the open binary file ``f`` as text (its start, if cut, marked with the size)."""
+    size = f.seek(0, os.SEEK_END)
+    f.seek(max(0, size - limit))
+    text = f.read().decode("utf-8", errors="replace")
+    return text if size <= limit else f"[... {size - limit:,} characters cut ...] " + text
 
 def short_name(name: str, width: int = 72) -> str:
     """``name`` cut to ``width`` characters for messages (a cmd: line can be long)."""
@@ -187,46 +211,101 @@ def short_name(name: str, width: int = 72) -> str:
 def run_command(name: str, argv: list[str], timeout_s: float, output: Path) -> Any:
     """Run an external program (no shell) and read the JSON it wrote to ``output``.
 
+    The program runs in its own session with its stderr in an anonymous file,
+    never a pipe: the time limit bounds the wait for the program itself, and a
+    child it leaves behind holding the file open (even one that escaped into a
+    session of its own with ``setsid``) cannot keep the command waiting. When
+    the program ends or its time is up, its whole process group is killed, and
+    so is every process carrying this run's token in its environment
+    (:func:`_kill_descendants`), which is how an escaped child is found.
+
     Raises
     ------
     PluginError
-        The program is not found, exits non-zero or is killed, exceeds
+        The program cannot be started, exits non-zero or is killed, exceeds
         ``timeout_s``, writes nothing or no valid JSON; the message quotes the
-        end of its stderr.
+        end of its stderr, cut (:func:`_stderr_tail`).
     """
-    try:
-        # Its own session, so a time-out kills whatever the program started too.
-        proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True, errors="replace", start_new_session=True)
-    except FileNotFoundError:
-        raise PluginError(f"{name}: program not found: {argv[0]!r}") from None
-    except PermissionError:
-        raise PluginError(f"{name}: program is not executable: {argv[0]!r}") from None
-    try:
-        _, err = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
+    token = f"{os.getpid()}-{os.urandom(8).hex()}"
+    env = {**os.environ, _RUN_TOKEN: token}
+    with tempfile.TemporaryFile() as err_file:
         try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        _, err = proc.communicate()
-        raise PluginError(f"{name}: timed out after {timeout_s:g} s (killed); {_stderr_tail(err)}") from None
-    except BaseException:
+            proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err_file,
+                                    env=env, start_new_session=True)
+        except FileNotFoundError:
+            raise PluginError(f"{name}: program not found: {argv[0]!r}") from None
+        except PermissionError:
+            raise PluginError(f"{name}: program is not executable: {argv[0]!r}") from None
+        except OSError as exc:  # E2BIG (argument list too long), ENOEXEC (not a program) ...
+            raise PluginError(f"{name}: cannot start {argv[0]!r}: {exc.strerror or exc}") from None
         try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass
-        proc.wait()
-        raise
+            timed_out = not _wait_unreaped(proc.pid, timeout_s)
+        finally:  # also on Ctrl-C: nothing the program started outlives the command
+            _kill_descendants(proc, token)
+        err = _read_tail(err_file, STDERR_BYTES)
+    if timed_out:
+        raise PluginError(f"{name}: timed out after {timeout_s:g} s (killed); {_stderr_tail(err)}")
     if proc.returncode != 0:
         how = f"killed by signal {-proc.returncode}" if proc.returncode < 0 else f"exit status {proc.returncode}"
         raise PluginError(f"{name}: failed ({how}); {_stderr_tail(err)}")
     if not output.is_file():
         raise PluginError(f"{name}: exited 0 but wrote no output file ({{output}}); {_stderr_tail(err)}")
+    return read_output_json(output, name)
+
+
+def read_output_json(path: Path, name: str) -> Any:
+    """The JSON object a plug-in wrote to ``path``; anything unreadable raises :class:`PluginError` with the reason.
+
+    Python's own limits are reasons like any other: an integer of more than
+    4,300 digits (ValueError) and nesting deeper than the interpreter's stack
+    (RecursionError).
+    """
     try:
-        return json.loads(output.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise PluginError(f"{name}: the output file is not valid JSON ({exc})") from None
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:  # JSONDecodeError is a ValueError, so is the digit limit
+        raise PluginError(f"{name}: the output file is not valid JSON ({_cut(str(exc))})") from None
+    except RecursionError:
+        raise PluginError(f"{name}: the output file is not valid JSON (nested too deeply to read)") from None
+    except OSError as exc:
+        raise PluginError(f"{name}: cannot read the output file: {exc.strerror or exc}") from None
+
+
+def _cut(text: str, width: int = 200) -> str:
+    return text if len(text) <= width else text[:width] + f" [... {len(text) - width:,} characters cut]"
+
+
+def _wait_unreaped(pid: int, timeout_s: float) -> bool:
+    """Wait up to ``timeout_s`` for the child ``pid`` to end, leaving it a zombie; whether it ended.
+
+    Not reaping keeps its process-group id from being reused by another
+    program before :func:`_kill_descendants` signals the group.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None:
+            return True
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return False
+        time.sleep(min(0.02, left))
+
+
+def _kill_descendants(proc: subprocess.Popen, token: str) -> None:
+    """SIGKILL ``proc``'s process group and every process whose environment carries ``token``; reap ``proc``.
+
+    A child that called ``setsid`` left the group, but not the environment it
+    inherited; ``/proc/PID/environ`` is readable for our own processes (Linux).
+    """
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    needle = f"{_RUN_TOKEN}={token}".encode()
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            if needle in (entry / "environ").read_bytes().split(b"\0"):
+                os.kill(int(entry.name), signal.SIGKILL)
+        except (OSError, ValueError):  # gone, not ours, or not a process
+            continue
+    proc.wait()
 
 
 # ------------------------------------------------------------------ validation
@@ -247,9 +326,16 @@ def check_result(result: Any, name: str, n_views: int | None = None):
             result = CalibrationResult.from_json(_no_nan_constants(result, name), where=f"{name}: output")
         except CalibrationFileError as exc:
             raise PluginError(str(exc)) from None
+        except (ValueError, TypeError, OverflowError, KeyError, IndexError, AttributeError, RecursionError) as exc:
+            # The reader names the field when it knows it; whatever else it trips over is still this output's fault.
+            raise PluginError(f"{name}: output is not a valid calibration ({type(exc).__name__}: {_cut(str(exc))})") from None
     if not isinstance(result, CalibrationResult):
         raise PluginError(f"{name}: returned {type(result).__name__}, expected a CalibrationResult (or its JSON)")
-    if not math.isfinite(float(result.rms)):
+    try:
+        rms = float(result.rms)
+    except (TypeError, ValueError, OverflowError):
+        raise PluginError(f"{name}: rms_px is not a number ({_cut(repr(result.rms))})") from None
+    if not math.isfinite(rms):
         raise PluginError(f"{name}: rms_px is not finite ({result.rms})")
     for i, (r, t) in enumerate(zip(result.rvecs, result.tvecs)):
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import os
+import re
 import shlex
 import sys
 import textwrap
@@ -131,6 +132,87 @@ def test_program_that_hangs_is_killed_at_its_time_limit(observations):
         calibrate_observations(py_cmd("import sys, time; print('started', file=sys.stderr, flush=True); time.sleep(60)",
                                       timeout=0.5), obs)
     assert time.perf_counter() - t0 < 20
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").read_text().split(") ")[-1][0] != "Z"  # a zombie is dead
+
+
+@pytest.mark.parametrize("then", ["exit", "hang"])
+def test_detached_child_neither_holds_the_command_past_its_limit_nor_survives(tmp_path, observations, then):
+    """Issue 21 item 5: a child in its own session (``setsid``) keeps the plug-in's stderr open.
+
+    Before the fix the command waited on that pipe for the child's 25 s and then
+    said "timed out"; it must end at the program's own end (``exit``) or at its
+    limit (``hang``), and the escaped child must be killed too.
+    """
+    import time
+
+    _, obs = observations
+    pid_file = tmp_path / "child.pid"
+    code = f"""
+        import subprocess, sys, time
+        child = subprocess.Popen(["setsid", "sleep", "25"])  # inherits stdout and stderr
+        open({str(pid_file)!r}, "w").write(str(child.pid))
+        print("spawned", file=sys.stderr, flush=True)
+        if {then!r} == "hang":
+            time.sleep(60)
+    """
+    t0 = time.perf_counter()
+    reason = r"wrote no output file.*spawned" if then == "exit" else r"timed out after 2 s.*spawned"
+    with pytest.raises(plugins.PluginError, match=reason):
+        calibrate_observations(py_cmd(code, timeout=2), obs)
+    assert time.perf_counter() - t0 < 15  # a hang would be the child's 25 s (or the program's 60 s)
+    child = int(pid_file.read_text())
+    for _ in range(50):  # SIGKILL is delivered asynchronously
+        if not _alive(child):
+            break
+        time.sleep(0.1)
+    assert not _alive(child), "the plug-in's detached child outlived the plug-in"
+
+
+def test_huge_one_line_stderr_is_cut_and_says_how_much(observations):
+    """Issue 21 item 14: 10 MB of stderr on one line must not become a 10 MB error line."""
+    _, obs = observations
+    code = "import sys; sys.stderr.write('x' * 10_000_000 + ' the end'); sys.exit(1)"
+    with pytest.raises(plugins.PluginError, match=r"exit status 1") as err:
+        calibrate_observations(py_cmd(code), obs)
+    msg = str(err.value)
+    assert len(msg) < 2000 and "\n" not in msg
+    cut = re.search(r"([\d,]+) characters? cut", msg)
+    assert cut, msg
+    assert int(cut.group(1).replace(",", "")) > 9_000_000 and msg.rstrip().endswith("the end")
+
+
+_BIG_RESULT = """
+    import sys, json
+    obs = json.load(open(sys.argv[1]))
+    cam = {{"image_size": obs["image_size"], "fx": 300.0, "fy": 300.0, "cx": 160.0, "cy": 120.0}}
+    views = [{{"name": v["name"], "rvec": [0, 0, 0], "tvec": [0, 0, 1]}} for v in obs["views"]]
+    text = json.dumps({{"format": "zhangbench.calibration/1", "method": "m", "camera": cam, "rms_px": 0.5,
+                       "views": views}})
+    open(sys.argv[2], "w").write(text.replace({old!r}, {new}))
+"""
+
+
+@pytest.mark.parametrize(
+    "old, new, reason",
+    [
+        ('"rms_px": 0.5', '\'"rms_px": \' + "9" * 5000', r"not valid JSON.*digits"),
+        ('"rms_px": 0.5', '\'"rms_px": \' + "9" * 400', r"rms_px|not a valid calibration"),
+        ('"fx": 300.0', '\'"fx": \' + "[" * 100_000 + "]" * 100_000', r"not valid JSON.*nest"),
+    ],
+    ids=["5000-digits", "400-digits", "deep-nesting"],
+)
+def test_unreadable_program_output_is_a_plugin_error_with_the_reason(observations, old, new, reason):
+    """Issue 21 item 9: every failure to read a plug-in's output is a PluginError (that trial's failure)."""
+    _, obs = observations
+    with pytest.raises(plugins.PluginError, match=reason):
+        calibrate_observations(py_cmd(_BIG_RESULT.format(old=old, new=new)), obs)
 
 
 @pytest.mark.parametrize(
