@@ -449,19 +449,25 @@ def oracle_observations(ground_truth, sigma_px: float, rng: np.random.Generator)
 
     Returns
     -------
-    Observations
+    DetectedObservations
         Only the corners marked visible; ``detector`` is ``"oracle(sigma=...px)"``.
+        A view with no visible corner is dropped with the reason, as a
+        detector drops a view without the board.
     """
     sigma_px = float(sigma_px)
     if not math.isfinite(sigma_px) or sigma_px < 0:
         raise InputError(f"sigma_px must be a finite number >= 0 (pixels), got {sigma_px!r}")
-    views = []
+    views, dropped = [], []
     for v in ground_truth.views:
         vis = np.asarray(v.visible, bool)
         uv = np.asarray(v.image_points, float)[vis]
         noise = rng.normal(0.0, 1.0, uv.shape) * sigma_px  # always drawn: same stream for every sigma
+        if not len(uv):
+            dropped.append((v.name, f"no corner of the board is visible (0 of the {len(vis)})"))
+            continue
         views.append(ViewObservation(v.name, np.asarray(v.object_points, float)[vis].copy(), uv + noise))
-    return Observations(tuple(ground_truth.camera.image_size), detector_label("oracle", sigma_px), views)
+    return DetectedObservations(tuple(ground_truth.camera.image_size), detector_label("oracle", sigma_px), views,
+                                dropped=dropped, total_views=len(ground_truth.views))
 
 
 def _image_path(dataset_dir: Path, name: str) -> Path:
@@ -515,7 +521,11 @@ def detect_dataset(
     dataset = dataset_record(dataset_dir)
     if detector == "oracle":
         obs = oracle_observations(gt, sigma_px, rng_for(seed, "oracle"))
-        return DetectedObservations(obs.image_size, obs.detector, obs.views, dataset=dataset, dropped=[],
+        for name, reason in obs.dropped:
+            warnings.warn(f"{dataset_dir}: view {name!r} dropped: {reason}", DetectionWarning, stacklevel=2)
+        if not obs.views:
+            raise DetectionError(f"{dataset_dir}: no corner is visible in any of the {len(gt.views)} views")
+        return DetectedObservations(obs.image_size, obs.detector, obs.views, dataset=dataset, dropped=obs.dropped,
                                     total_views=len(gt.views))
 
     items = [(v.name, _image_path(dataset_dir, v.name)) for v in gt.views]

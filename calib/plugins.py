@@ -91,6 +91,9 @@ STDERR_LINES = 12
 STDERR_CHARS = 1200
 #: Bytes read from the end of the program's stderr (the rest is never held in memory).
 STDERR_BYTES = 64 * 1024
+#: How far outside the image a detector plug-in's point may lie, pixels: a sub-pixel estimate of a corner
+#: on the last pixel may stray past its edge by a fraction of a pixel; further out nothing was measured.
+OUTSIDE_MARGIN_PX = 2.0
 #: Environment variable marking every process a plug-in run started (:func:`_kill_descendants`).
 _RUN_TOKEN = "ZHANGBENCH_PLUGIN_RUN"
 
@@ -462,7 +465,7 @@ def external_detector(name: str) -> Callable:
                           "cols": str(target.cols), "rows": str(target.rows), "square": repr(float(target.square_m)),
                           "python": sys.executable}
                 obj = run_command(f"{short_name(name)} on {Path(path).name}", _substitute(argv, values), timeout, out)
-            return read_corners(obj, target, f"{short_name(name)} on {Path(path).name}")
+            return read_corners(obj, target, f"{short_name(name)} on {Path(path).name}", _size_of(image))
 
         return detect
 
@@ -477,14 +480,21 @@ def external_detector(name: str) -> Callable:
             raise
         except Exception as exc:  # noqa: BLE001
             raise PluginError(f"detector {name!r} raised {type(exc).__name__}: {exc}") from None
+        # tolist() keeps the element types (a bool stays a bool), so read_corners sees what the plug-in returned.
         if isinstance(out, tuple) and len(out) == 2:
-            obj = {"format": CORNERS_FORMAT, "image_points": np.asarray(out[0], float).tolist(),
+            obj = {"format": CORNERS_FORMAT, "image_points": np.asarray(out[0]).tolist(),
                    "ids": np.asarray(out[1]).tolist()}
         else:
-            obj = {"format": CORNERS_FORMAT, "image_points": np.asarray(out, float).tolist()}
-        return read_corners(obj, target, f"detector {name!r}: {Path(path).name}")
+            obj = {"format": CORNERS_FORMAT, "image_points": np.asarray(out).tolist()}
+        return read_corners(obj, target, f"detector {name!r}: {Path(path).name}", _size_of(image))
 
     return detect
+
+
+def _size_of(image) -> tuple[int, int] | None:
+    """``(w, h)`` of an image array (None for anything else)."""
+    shape = getattr(image, "shape", None)
+    return (int(shape[1]), int(shape[0])) if shape is not None and len(shape) >= 2 else None
 
 
 def _target_json(target) -> dict:
@@ -493,8 +503,12 @@ def _target_json(target) -> dict:
     return {"type": "chessboard", "cols": target.cols, "rows": target.rows, "square": target.square_m}
 
 
-def read_corners(obj: Any, target, where: str) -> tuple[np.ndarray, np.ndarray]:
+def read_corners(obj: Any, target, where: str, image_size: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Validate a corners object (:data:`CORNERS_FORMAT`).
+
+    Every coordinate must be a JSON number (not a boolean, not a string),
+    finite, and, given ``image_size`` ``(w, h)``, inside the image to within
+    :data:`OUTSIDE_MARGIN_PX`.
 
     Returns
     -------
@@ -516,16 +530,9 @@ def read_corners(obj: Any, target, where: str) -> tuple[np.ndarray, np.ndarray]:
         raise PluginError(f"{where}: output must be a JSON object with \"format\": {CORNERS_FORMAT!r}, got {got!r}")
     if obj.get("found", True) is False:
         raise DetectionError(f"{where}: board not found ({obj.get('reason', 'no reason given')})")
-    pts = obj.get("image_points")
-    try:
-        uv = np.array(pts, dtype=float)
-    except (TypeError, ValueError):
-        raise PluginError(f"{where}: 'image_points' must be a list of [u, v] pairs") from None
-    if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) == 0:
-        raise PluginError(f"{where}: 'image_points' must be a non-empty list of [u, v] pairs, got shape {list(uv.shape)}")
-    if not np.all(np.isfinite(uv)):
-        bad = int(np.argwhere(~np.isfinite(uv))[0, 0])
-        raise PluginError(f"{where}: image point {bad} is not finite ({uv[bad].tolist()})")
+    uv = _image_points(obj.get("image_points"), where)
+    if image_size is not None:
+        _check_inside(uv, image_size, where)
     n = int(target.n_points)
     if "ids" in obj:
         try:
@@ -541,3 +548,35 @@ def read_corners(obj: Any, target, where: str) -> tuple[np.ndarray, np.ndarray]:
             raise PluginError(f"{where}: {len(uv)} image points, the board has {n} (give 'ids' for a partial board)")
         ids = np.arange(n)
     return uv, ids.astype(int)
+
+
+def _image_points(pts: Any, where: str) -> np.ndarray:
+    """``image_points`` of a corners object as an (M, 2) float array; anything but pairs of numbers raises."""
+    if not isinstance(pts, list) or not pts:
+        raise PluginError(f"{where}: 'image_points' must be a non-empty list of [u, v] pairs")
+    for i, p in enumerate(pts):
+        if not isinstance(p, list) or len(p) != 2:
+            raise PluginError(f"{where}: image point {i} must be a [u, v] pair, got {_cut(json.dumps(p), 60)}")
+        for x in p:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise PluginError(f"{where}: image point {i}: {_cut(json.dumps(x), 40)} is not a number "
+                                  f"(coordinates are pixels)")
+    try:
+        uv = np.array(pts, dtype=float)
+    except OverflowError:  # an integer beyond float's range
+        uv = np.array([[float("inf") if abs(x) > 1e308 else x for x in p] for p in pts], dtype=float)
+    if not np.all(np.isfinite(uv)):
+        bad = int(np.argwhere(~np.isfinite(uv))[0, 0])
+        raise PluginError(f"{where}: image point {bad} is not finite ({_cut(str(uv[bad].tolist()), 60)})")
+    return uv
+
+
+def _check_inside(uv: np.ndarray, image_size: tuple[int, int], where: str) -> None:
+    """Refuse a point outside the ``(w, h)`` image (pixels cover [-0.5, w - 0.5]) by more than :data:`OUTSIDE_MARGIN_PX`."""
+    w, h = int(image_size[0]), int(image_size[1])
+    lo, hi = -0.5 - OUTSIDE_MARGIN_PX, np.array([w - 0.5, h - 0.5]) + OUTSIDE_MARGIN_PX
+    out = np.flatnonzero(np.any((uv < lo) | (uv > hi), axis=1))
+    if len(out):
+        i = int(out[0])
+        raise PluginError(f"{where}: image point {i} ({uv[i, 0]:g}, {uv[i, 1]:g}) is outside the {w} x {h} image "
+                          f"({len(out)} such point{'s' if len(out) > 1 else ''}; a detected corner lies on a pixel)")

@@ -211,6 +211,21 @@ def test_oracle_zero_sigma_is_the_truth_and_keeps_only_visible_corners():
         D.oracle_observations(gt, -1.0, rng_for(0, "oracle"))
 
 
+def test_oracle_drops_a_view_with_no_visible_corner_and_says_so(tmp_path):
+    """Issue 21 item 17: a view without one visible corner is dropped, not kept empty (and counted as seen)."""
+    gt = _truth(3)
+    gt.views[1].visible[:] = False
+    obs = D.oracle_observations(gt, 0.2, rng_for(4, "oracle"))
+    assert obs.names == ["view_000", "view_002"] and obs.total_views == 3
+    assert [n for n, _ in obs.dropped] == ["view_001"] and "0 of the 54" in obs.dropped[0][1]
+    full = D.oracle_observations(_truth(3), 0.2, rng_for(4, "oracle"))  # the views before it are unchanged
+    np.testing.assert_array_equal(obs.views[0].image_points, full.views[0].image_points)
+    write_ground_truth(tmp_path / "ground_truth.json", gt)
+    with pytest.warns(D.DetectionWarning, match="view_001.*dropped.*0 of the 54"):
+        det = D.detect_dataset(tmp_path, "oracle", sigma_px=0.2, seed=4)
+    assert det.names == ["view_000", "view_002"] and det.total_views == 3 and det.to_json()["dropped"][0]["name"] == "view_001"
+
+
 # --------------------------------------------------------------------------
 # Datasets and folders
 # --------------------------------------------------------------------------

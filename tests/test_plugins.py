@@ -396,7 +396,12 @@ def test_cmd_detector_partial_board_keeps_its_ids(dataset):
 
 
 @pytest.mark.parametrize("bad, reason", [("exit", "exit status 4.*camera driver"), ("nan", "image point 3 is not finite"),
-                                         ("format", "zhangbench.corners/1"), ("count", "53 image points, the board has 54")])
+                                         ("format", "zhangbench.corners/1"), ("count", "53 image points, the board has 54"),
+                                         # Issue 21 item 17: JSON booleans and strings are not coordinates, and a
+                                         # corner 1e9 px away is not in the 320 x 240 image.
+                                         ("bool", r"image point 2: true is not a number"),
+                                         ("str", r'image point 4: "12.5" is not a number'),
+                                         ("far", r"image point 5 \(1e\+09, 100\) is outside the 320 x 240 image")])
 def test_broken_cmd_detector_fails_the_detection_with_the_reason(dataset, bad, reason):
     root, _ = dataset
     with pytest.raises(plugins.PluginError, match=reason):
@@ -415,7 +420,11 @@ def test_entry_point_detector(monkeypatch, dataset):
     def nan_det(image, target):
         return np.full((target.n_points, 2), np.nan)
 
-    _fake_entry_points(monkeypatch, {"zhangbench.detectors": [_EP("mydet", "p:d", mydet), _EP("nandet", "p:n", nan_det)]})
+    def bool_det(image, target):
+        return np.ones((target.n_points, 2), bool)
+
+    _fake_entry_points(monkeypatch, {"zhangbench.detectors": [_EP("mydet", "p:d", mydet), _EP("nandet", "p:n", nan_det),
+                                                                 _EP("booldet", "p:b", bool_det)]})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DetectionWarning)
         obs = detect_dataset(root, "mydet")
@@ -423,6 +432,8 @@ def test_entry_point_detector(monkeypatch, dataset):
     assert "found no 9x6 chessboard" in obs.dropped[0][1]  # a DetectionError from the plug-in drops the view
     with pytest.raises(plugins.PluginError, match="not finite"):
         detect_dataset(root, "nandet")
+    with pytest.raises(plugins.PluginError, match="image point 0.*not a number"):
+        detect_dataset(root, "booldet")
     with pytest.raises(InputError, match="detector must be one of"):
         detect_dataset(root, "nosuchdet")
 

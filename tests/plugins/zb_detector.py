@@ -4,7 +4,7 @@
 Uses zhangbench's own SB detector on the image and writes a ``zhangbench.corners/1``
 file, so a test can compare the protocol's result with the built-in detector's.
 ``--partial N`` keeps only the first N corners (with ``ids``); ``--bad`` writes a
-broken file (``nan``, ``format``, ``count``) or exits non-zero (``exit``).
+broken file (``nan``, ``format``, ``count``, ``bool``, ``str``, ``far``) or exits non-zero (``exit``).
 """
 
 import argparse
@@ -44,6 +44,12 @@ def main():
             obj["format"] = "corners"
         elif a.bad == "count":
             obj["image_points"] = uv[:-1]
+        elif a.bad == "bool":
+            obj["image_points"][2] = [True, False]
+        elif a.bad == "str":
+            obj["image_points"][4][1] = "12.5"
+        elif a.bad == "far":
+            obj["image_points"][5] = [1e9, 100.0]
     with open(a.output, "w") as f:
         json.dump(obj, f)
     return 0
