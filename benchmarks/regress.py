@@ -39,6 +39,7 @@ import dataclasses
 import math
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -240,6 +241,11 @@ def read_baseline(path: str | Path) -> dict:
             keys = ("cell", "factors", "detector", "calibrator", "ok", "median")
             if not isinstance(r, dict) or any(k not in r for k in keys):
                 raise BaselineError(f"{where}.rows[{i}] must be an object with {', '.join(keys)}")
+            if isinstance(r["cell"], bool) or not isinstance(r["cell"], int) or r["cell"] < 0:
+                raise BaselineError(f"{where}.rows[{i}].cell must be a cell index (an integer >= 0), got {r['cell']!r}")
+            for k in ("detector", "calibrator"):
+                if not isinstance(r[k], str) or not r[k]:
+                    raise BaselineError(f"{where}.rows[{i}].{k} must be a name (a string), got {r[k]!r}")
             if not isinstance(r["median"], dict) or not all(v is None or _is_number(v) for v in r["median"].values()):
                 raise BaselineError(f"{where}.rows[{i}].median must map metric names to numbers")
             if not isinstance(r["factors"], dict) or isinstance(r["ok"], bool) or not isinstance(r["ok"], int):
@@ -264,22 +270,44 @@ def run_regression(out_root: Path, workers=None, cache_dir=None, only=None, prog
     return out
 
 
+def check_targets(baseline: Path, update: bool, junit=None, summary=None, out=None, cache=None) -> None:
+    """Refuse, before any study runs, every file and folder the run would write but could not.
+
+    ``--baseline`` when it is to be written (``update``), ``--junit``,
+    ``--summary`` (and the plot beside it, :func:`benchmarks.regress_report.write_summary`),
+    ``--out`` and ``--cache``; two of them naming the same file, or a report
+    naming the baseline it is checked against, are refused too.
+    """
+    targets = [("--baseline", baseline)] if update else []
+    targets += [(flag, Path(p)) for flag, p in (("--junit", junit), ("--summary", summary)) if p]
+    if summary:
+        targets.append(("--summary's plot", Path(summary).with_suffix(".png")))
+    for flag, p in targets:
+        check_output_file(p, flag)
+    seen = {os.path.realpath(baseline): "--baseline"}
+    for flag, p in targets[1 if update else 0:]:
+        real = os.path.realpath(p)
+        if real in seen:
+            raise InputError(f"{flag} {p} is the file {seen[real]} names; give each its own file")
+        seen[real] = flag
+    if out:
+        make_dir(out, "--out")
+    if cache:
+        from benchmarks.cache import check_cache_dir  # noqa: PLC0415
+
+        check_cache_dir(cache)
+
+
 def _run_own(args) -> int:
     """``zhangbench regress`` without ``--calibrator``: zhangbench's calibrators against the committed baseline."""
     path = Path(args.baseline)
     base = None
-    # check the baseline, --out and --cache before spending a minute on the studies
+    # check the baseline, the reports, --out and --cache before spending a minute on the studies
+    check_targets(path, args.update, args.junit, args.summary, args.out, args.cache)
     if not args.update:
         base = read_baseline(path)
     else:
-        check_output_file(path, "--baseline")
         old = read_baseline(path) if path.exists() else {"studies": {}}
-    if args.out:
-        make_dir(args.out, "--out")
-    if args.cache:
-        from benchmarks.cache import check_cache_dir  # noqa: PLC0415
-
-        check_cache_dir(args.cache)
     tmp = None
     if args.out:
         out_root = Path(args.out)
@@ -332,16 +360,43 @@ def calibrator_studies(calibrator: str, studies=STUDIES, detector: str | None = 
     Returns
     -------
     list of (Study as given, Study to run)
-    """
-    from benchmarks.study import parse_study  # noqa: PLC0415
 
-    out = []
+    Raises
+    ------
+    InputError
+        A study named twice; ``detector`` unknown, or given while every study is
+        oracle-only (it would be ignored).
+    """
+    from benchmarks.study import StudyError, parse_study  # noqa: PLC0415
+    from calib.detect import DETECTORS  # noqa: PLC0415
+    from calib.plugins import PluginError, is_external_detector  # noqa: PLC0415
+
+    if detector is not None:
+        try:
+            known = detector in DETECTORS or is_external_detector(detector)
+        except PluginError as exc:
+            raise InputError(f"--detector: {exc}") from None
+        if not known:
+            raise InputError(f"--detector: unknown detector {detector!r} (known: {list(DETECTORS)}, "
+                             "zhangbench.detectors entry points, cmd:'PROGRAM {image} {output}')")
+    given_all = []
     for name in studies:
         given = load_study(name)
+        if any(g.name == given.name for g in given_all):
+            raise InputError(f"--studies names the study {given.name!r} twice")
+        given_all.append(given)
+    if detector is not None and all(study_kind(g) == "oracle" for g in given_all):
+        raise InputError(f"--detector {detector!r} would be ignored: the studies "
+                         f"{', '.join(g.name for g in given_all)} use oracle corners only (no images to detect in)")
+    out = []
+    for given in given_all:
         raw = {**given.raw, "calibrators": [calibrator]}
         if detector is not None and study_kind(given) == "render":
             raw["detectors"] = [detector]
-        out.append((given, parse_study(raw, path=given.path)))
+        try:
+            out.append((given, parse_study(raw, path=given.path)))
+        except StudyError as exc:
+            raise InputError(f"--studies {given.name}: {exc}") from None
     return out
 
 
@@ -363,15 +418,14 @@ def run_calibrator_regression(calibrator: str, out_root: Path, studies=STUDIES, 
 
     label = label or default_label(calibrator)
     det_label = default_label(detector) if detector else None
+    from benchmarks.store import clear_results  # noqa: PLC0415
+
     out = {}
     for given, study in calibrator_studies(calibrator, studies, detector):
-        if given.name in out:
-            raise InputError(f"--studies names the study {given.name!r} twice")
         kind = study_kind(given)
         metrics = METRICS.get(given.name, KIND_METRICS[kind])
         folder = out_root / given.name
-        if folder.exists():
-            shutil.rmtree(folder)
+        clear_results(folder)  # only what a study wrote: anything else under --out is the user's
         run_study(study, folder, workers=workers, cache_dir=cache_dir, progress=progress)
         with Store(folder / "trials.sqlite", study) as store:
             summary = summarize(store.rows(), list(study.calibrators))
@@ -466,8 +520,11 @@ def regress_calibrator(calibrator: str, baseline: str | os.PathLike, studies=STU
     studies = tuple(studies)
     if not studies:
         raise InputError("--studies: name at least one study")
-    base = None if update else read_baseline(path)  # fail on a bad baseline before running anything
+    # everything that can be refused is refused before running anything
+    check_targets(path, update, junit, summary, out, cache_dir)
+    base = None if update else read_baseline(path)
     old = read_baseline(path) if update and path.exists() else None
+    calibrator_studies(calibrator, studies, detector)  # the studies, --detector and a study named twice
     tmp = None
     if out:
         out_root = Path(out)

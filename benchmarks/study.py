@@ -346,6 +346,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     if bound and data.get("truth", "spec") != "spec":
         raise StudyError(f"{where}: bound = true needs truth = 'spec' (the bound renders the spec's views)")
 
+    factors = _factor_table(data, where)  # first: the checks below look values up in it
     calibrators = _str_list(data, "calibrators", where, ["zhang"])
     known = _known_methods()
     bad = [c for c in calibrators if c not in known and not _plugin(c, "calibrator", where)]
@@ -364,7 +365,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     truth = data.get("truth", "spec")
     if truth not in TRUTHS:
         raise StudyError(f"{where}: 'truth' must be one of {list(TRUTHS)}, got {truth!r}")
-    if truth == "degenerate" and (detectors != ["oracle"] or "case" not in data.get("factors", {})):
+    if truth == "degenerate" and (detectors != ["oracle"] or "case" not in factors):
         raise StudyError(f"{where}: truth = 'degenerate' needs detectors = ['oracle'] and a factor 'case' "
                          "(the gallery's oracle corners)")
     if truth == "zhang1999" and detectors != ["oracle"]:
@@ -377,18 +378,13 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         model = Model.from_dict(model, where=f"{where}: model").to_dict()
     except ModelError as exc:
         raise StudyError(str(exc)) from None
-    cell_model = _cell_models(data.get("cell_model", []), where, data.get("factors", {}))
+    cell_model = _cell_models(data.get("cell_model", []), where, factors)
 
     overrides = data.get("overrides", {})
     if not isinstance(overrides, dict):
         raise StudyError(f"{where}: [overrides] must be a table, got {overrides!r}")
 
-    factors = data.get("factors", {})
-    if not isinstance(factors, dict):
-        raise StudyError(f"{where}: [factors] must be a table, got {factors!r}")
     for fname, values in factors.items():
-        if not isinstance(values, list) or not values:
-            raise StudyError(f"{where}: factors.{fname} must be a non-empty list of values, got {values!r}")
         _check_factor(fname, values, where, detectors, truth)
 
     plot = data.get("plot", {})
@@ -405,7 +401,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     if bad:
         raise StudyError(f"{where}: plot.metrics: unknown metric {bad[0]!r} (known: {', '.join(sorted(known_m))})")
     x = plot.get("x", next(iter(factors), None))
-    if x is not None and x not in factors:
+    if x is not None and (not isinstance(x, str) or x not in factors):
         raise StudyError(f"{where}: plot.x must be one of the factors {list(factors)}, got {x!r}")
     plot = {"metrics": metrics, "x": x, "log": log}
 
@@ -610,6 +606,17 @@ def _merge(dst: dict, src: dict) -> None:
             _merge(dst[k], v)
         else:
             dst[k] = v
+
+
+def _factor_table(data: dict, where: str) -> dict:
+    """``[factors]``: a table whose every value is a non-empty list (a scalar or a string is not a sweep)."""
+    factors = data.get("factors", {})
+    if not isinstance(factors, dict):
+        raise StudyError(f"{where}: [factors] must be a table, got {factors!r}")
+    for fname, values in factors.items():
+        if not isinstance(values, list) or not values:
+            raise StudyError(f"{where}: factors.{fname} must be a non-empty list of values, got {values!r}")
+    return factors
 
 
 def _cell_models(entries: Any, where: str, factors: dict) -> tuple:

@@ -73,6 +73,10 @@ DETECTORS = IMAGE_DETECTORS + ("oracle",)
 #: Target type -> the image detectors that can find it, the default (``"auto"``) first.
 TARGET_DETECTORS = {"chessboard": ("sb", "classic"), "charuco": ("charuco",), "circles": ("circles",)}
 
+#: Detector -> the fewest inner corners a chessboard may have along each side for it (OpenCV's
+#: findChessboardCorners[SB] assert "both width and height of the pattern should be bigger than 2").
+MIN_CHESSBOARD_SIDE = {"sb": 3, "classic": 3}
+
 #: Image file suffixes read by :func:`detect_image_folder`.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
 
@@ -343,10 +347,30 @@ def order_corners(corners_px: np.ndarray, gray: np.ndarray, cols: int, rows: int
 # --------------------------------------------------------------------------
 
 
+def check_board_for_detector(target, detector: str) -> None:
+    """Refuse a board smaller than ``detector`` accepts (:data:`MIN_CHESSBOARD_SIDE`), before any image is read.
+
+    Raises
+    ------
+    InputError
+        Naming the board, the detector and its minimum.
+    """
+    least = MIN_CHESSBOARD_SIDE.get(detector)
+    if least is None or getattr(target, "type", "chessboard") != "chessboard":
+        return  # ChArUco and circle grids check their own minimum (scenes.target); plug-ins say theirs
+    if min(int(target.cols), int(target.rows)) < least:
+        raise InputError(f"a {target.cols}x{target.rows} chessboard is too small for the {detector!r} detector: "
+                         f"it needs at least {least}x{least} inner corners")
+
+
 def resolve_detector(target, detector: str) -> str:
-    """The image detector to run on ``target`` (``"auto"`` resolved); refuses one that cannot find it."""
+    """The image detector to run on ``target`` (``"auto"`` resolved); refuses one that cannot find it.
+
+    A board too small for the detector is refused too (:func:`check_board_for_detector`).
+    """
     allowed = TARGET_DETECTORS.get(getattr(target, "type", "chessboard"), ())
     if detector == "auto":
+        check_board_for_detector(target, allowed[0])
         return allowed[0]
     if detector not in IMAGE_DETECTORS:
         from calib.plugins import is_external_detector  # noqa: PLC0415
@@ -356,6 +380,7 @@ def resolve_detector(target, detector: str) -> str:
         raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
     if detector not in allowed:
         raise InputError(f"detector {detector!r} cannot find a {target.type} target; use one of {list(allowed)} or 'auto'")
+    check_board_for_detector(target, detector)
     return detector
 
 
@@ -422,6 +447,7 @@ def detect_image(image: np.ndarray, target: Chessboard, detector: str = "sb", *,
         if len(ids) != target.n_points:
             raise DetectionError(f"found {len(ids)} of the {target.n_points} points (a partial view: use detect_points)")
         return uv
+    check_board_for_detector(target, detector)
     gray8, gray = _to_gray(image)
     corners = _opencv_corners(gray8, target.cols, target.rows, detector)
     if corners.shape != (target.n_points, 2) or not np.all(np.isfinite(corners)):
@@ -644,6 +670,8 @@ def detect_image_folder(
         raise InputError(f"image folder not found: {folder}")
     target = Chessboard(int(cols), int(rows), float(square_m))
     _check_detector(detector, IMAGE_DETECTORS)
+    if detector in IMAGE_DETECTORS:
+        detector = resolve_detector(target, detector)  # a board too small for it is refused before any image is read
     paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
     if not paths:
         raise InputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")

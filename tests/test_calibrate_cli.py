@@ -88,6 +88,18 @@ def test_parse_board():
             parse_board(bad)
 
 
+@pytest.mark.parametrize("board", ["2x2:0.025", "2x6:0.025", "9x2:0.025"])
+def test_board_too_small_for_the_detector_is_refused_before_any_image(tmp_path, capsys, board):
+    """Issue 21 item 8: OpenCV's chessboard detectors need 3 x 3 inner corners; say so, before reading the images."""
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    (folder / "a.png").write_bytes(b"not a png")  # never read: the board is refused first
+    assert main(["calibrate", str(folder), "--board", board]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert "at least 3x3 inner corners" in err and "sb" in err and "a.png" not in err, err
+
+
 def test_calibrate_image_folder(tmp_path, capsys):
     """A folder of (numpy-rasterised) chessboard images: detection, then calibration."""
     from _synthetic_board import render_board

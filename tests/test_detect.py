@@ -211,6 +211,17 @@ def test_oracle_zero_sigma_is_the_truth_and_keeps_only_visible_corners():
         D.oracle_observations(gt, -1.0, rng_for(0, "oracle"))
 
 
+@pytest.mark.parametrize("detector", ["sb", "classic"])
+def test_chessboard_detectors_refuse_a_board_under_3x3(detector, upright):
+    """Issue 21 item 8: a 2 x N board is refused with the reason, not passed on to OpenCV's assertion."""
+    img = upright[2]
+    for cols, rows in ((2, 2), (2, 5), (5, 2)):
+        with pytest.raises(InputError, match=rf"{cols}x{rows} chessboard.*{detector}.*at least 3x3"):
+            D.detect_image(img, Chessboard(cols, rows, 0.025), detector)
+        with pytest.raises(InputError, match=rf"{cols}x{rows} chessboard.*{detector}.*at least 3x3"):
+            D.resolve_detector(Chessboard(cols, rows, 0.025), detector)
+
+
 def test_oracle_drops_a_view_with_no_visible_corner_and_says_so(tmp_path):
     """Issue 21 item 17: a view without one visible corner is dropped, not kept empty (and counted as seen)."""
     gt = _truth(3)

@@ -85,6 +85,29 @@ def test_bad_study_specs_name_key_and_value(data, message):
     assert message in str(err.value)
 
 
+_WHEN_VIEWS_3 = [{"when": {"views": 3}, "model": {"skew": True}}]
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"factors": {"views": 3}, "cell_model": _WHEN_VIEWS_3}, "factors.views must be a non-empty list"),
+        ({"factors": {"views": "345"}, "cell_model": _WHEN_VIEWS_3}, "factors.views must be a non-empty list"),
+        ({"factors": 5}, "[factors] must be a table, got 5"),
+        ({"factors": 5, "cell_model": _WHEN_VIEWS_3}, "[factors] must be a table, got 5"),
+        ({"truth": "degenerate", "factors": 5}, "[factors] must be a table, got 5"),
+        ({"truth": "degenerate", "factors": {"case": "fronto"}}, "factors.case must be a non-empty list"),
+        ({"truth": "degenerate", "factors": "case"}, "[factors] must be a table"),
+        ({"plot": {"x": ["views"]}, "factors": {"views": [3]}}, "plot.x must be one of the factors"),
+    ],
+)
+def test_scalar_and_string_factors_are_refused_not_a_type_error(data, message):
+    """Issue 21 item 11: a factor that is not a list (or factors that are not a table) is a StudyError."""
+    with pytest.raises(StudyError) as err:
+        parse_study({"name": "bad", **data})
+    assert message in str(err.value)
+
+
 def test_bad_study_file(tmp_path):
     p = tmp_path / "broken.toml"
     p.write_text("trials = [\n")
