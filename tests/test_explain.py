@@ -286,3 +286,26 @@ def test_without_a_cjk_font_the_plots_fall_back_to_english_with_a_note(pinhole_d
     lesson.residual_figure(walked, "zh")
     err = capsys.readouterr().err
     assert err == ZH["plot_no_cjk_font"] + "\n"  # one line, once
+
+
+def test_explain_says_when_the_constrained_closed_form_started_the_refinement():
+    """Issue 21 item 20: on nearly fronto-parallel views the full closed form fails; explain shows the
+    constrained closed form zhang started from, says why, and goes on to the refinement (both languages)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from synthetic import make_views
+    from test_zhang_fallback import NOT_PD_SEED
+
+    sv = make_views(10, noise_px=0.2, tilt_deg=(0.0, 10.0), seed=NOT_PD_SEED)
+    w = walk(sv.object_points, sv.image_points, sv.image_size, {})
+    assert w["refused"] is None and w["pipeline_agrees"] is True
+    closed = w["stages"]["closed_form"]
+    assert closed["fallback"].startswith("the full closed form's B = K^-T K^-1 is not positive definite")
+    assert closed["skew"] == 0.0 and closed["cx"] == (sv.image_size[0] - 1) / 2
+    assert w["stages"]["refined"]["message"].startswith("closed form: the full closed form's")
+    assert "fallback" in to_json(w)["stages"]["closed_form"]
+    en, zh = render(sections(w, "en")), render(sections(w, "zh"))
+    assert "initIntrinsicParams2D" in en and "not positive definite" in en
+    assert "约束闭式解" in zh and "initIntrinsicParams2D" in zh

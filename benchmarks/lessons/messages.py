@@ -76,6 +76,12 @@ EN = {
     "s2_rms": "Reprojection RMS with the closed-form K, the poses of stage 3 and no distortion: {rms} px.",
     "s2_proj": "Projection error field of the closed form against the truth: RMS {proj} px.",
     "s2_refused": "The closed form refuses these views:",
+    "s2_fallback": "The full closed form has no answer here ({why}). Zhang's paper allows fewer unknowns "
+                   "(Section 3.1): with the principal point at the image centre and no skew, B is diag(1/fx^2, "
+                   "1/fy^2, 1) and the same two equations per view give fx and fy by linear least squares, the "
+                   "start OpenCV's initIntrinsicParams2D takes. It is only a start: stage 5 refines every "
+                   "parameter, the principal point too.",
+    "s2_back_constrained": "The constrained closed form's intrinsics (the start of the refinement):",
     "s3_title": "3. The poses from K^-1 H",
     "s3_cite": "Zhang: Section 3.1 (r1 = lambda K^-1 h1, r2 = lambda K^-1 h2, r3 = r1 x r2, t = lambda K^-1 h3, "
                "lambda = 1 / |K^-1 h1|) and Appendix C (the nearest rotation). Seed: (0.21).",
@@ -244,6 +250,10 @@ ZH = {
     "s2_rms": "用闭式解的 K、第 3 步的位姿且不计畸变时的重投影均方根误差:{rms} 像素。",
     "s2_proj": "闭式解相对真值的投影误差场:均方根 {proj} 像素。",
     "s2_refused": "闭式解拒绝了这些视图:",
+    "s2_fallback": "完整的闭式解在这里无解({why})。张正友的论文允许减少未知数(第 3.1 节):主点取图像中心、"
+                   "无倾斜时,B 为 diag(1/fx^2, 1/fy^2, 1),每个视图的同样两个方程用线性最小二乘给出 fx 和 fy,"
+                   "这正是 OpenCV 的 initIntrinsicParams2D 的初值。它只是初值:第 5 步会优化所有参数,包括主点。",
+    "s2_back_constrained": "约束闭式解的内参(优化的初值):",
     "s3_title": "3. 由 K^-1 H 求位姿",
     "s3_cite": "张正友:第 3.1 节(r1 = lambda K^-1 h1,r2 = lambda K^-1 h2,r3 = r1 x r2,t = lambda K^-1 h3,"
                "lambda = 1 / |K^-1 h1|)与附录 C(最近的旋转矩阵)。种子文档:(0.21)。",

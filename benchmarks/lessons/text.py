@@ -114,6 +114,39 @@ def _refusal(T, sec: Section, refused: dict) -> None:
     sec.para(T("detail", message=refused["message"]))
 
 
+def _appendix_b(T, s: Section, c: dict) -> None:
+    """Stage 2 when the full closed form answered: b, B, Appendix B's terms, K."""
+    s.para(T("s2_b"))
+    s.pre(_table(["B11", "B12", "B22", "B13", "B23", "B33"], [[num(v)] for v in c["b"]], [T("col_value")]))
+    s.para(T("s2_B"))
+    s.pre(matrix(c["B"]))
+    ab = c["appendix_b"]
+    s.para(T("s2_appB"))
+    s.pre([
+        f"  v0     = (B12 B13 - B11 B23) / (B11 B22 - B12^2)       = {num(ab['v0'])}",
+        f"  lambda = B33 - (B13^2 + v0 (B12 B13 - B11 B23)) / B11 = {num(ab['lambda'])}",
+        f"  alpha  = sqrt(lambda / B11)                          = {num(ab['alpha'])}",
+        f"  beta   = sqrt(lambda B11 / (B11 B22 - B12^2))        = {num(ab['beta'])}",
+        f"  gamma  = -B12 alpha^2 beta / lambda                  = {num(ab['gamma'])}",
+        f"  u0     = gamma v0 / beta - B13 alpha^2 / lambda      = {num(ab['u0'])}",
+    ])
+    s.para(T("s2_back"))
+    s.pre(_values_table(T, c, ("fx", "fy", "cx", "cy", "skew"), c.get("truth"), c.get("error")))
+    s.para(T("s2_rms", rms=num(c.get("rms_px"))))
+    if "proj_rms_px" in c:
+        s.para(T("s2_proj", proj=num(c["proj_rms_px"])))
+
+
+def _constrained(T, s: Section, c: dict) -> None:
+    """Stage 2 when the full closed form failed and the constrained one started the refinement."""
+    s.para(T("s2_fallback", why=c["fallback"]))
+    s.para(T("s2_back_constrained"))
+    s.pre(_values_table(T, c, ("fx", "fy", "cx", "cy", "skew"), c.get("truth"), c.get("error")))
+    s.para(T("s2_rms", rms=num(c.get("rms_px"))))
+    if "proj_rms_px" in c:
+        s.para(T("s2_proj", proj=num(c["proj_rms_px"])))
+
+
 def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     """The walk-through as sections in ``lang``."""
     T = Messages(lang)
@@ -170,26 +203,12 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
         _refusal(T, s, c["refused"])
         out.append(s)
         return out
-    s.para(T("s2_b"))
-    s.pre(_table(["B11", "B12", "B22", "B13", "B23", "B33"], [[num(v)] for v in c["b"]], [T("col_value")]))
-    s.para(T("s2_B"))
-    s.pre(matrix(c["B"]))
-    ab = c["appendix_b"]
-    s.para(T("s2_appB"))
-    s.pre([
-        f"  v0     = (B12 B13 - B11 B23) / (B11 B22 - B12^2)       = {num(ab['v0'])}",
-        f"  lambda = B33 - (B13^2 + v0 (B12 B13 - B11 B23)) / B11 = {num(ab['lambda'])}",
-        f"  alpha  = sqrt(lambda / B11)                          = {num(ab['alpha'])}",
-        f"  beta   = sqrt(lambda B11 / (B11 B22 - B12^2))        = {num(ab['beta'])}",
-        f"  gamma  = -B12 alpha^2 beta / lambda                  = {num(ab['gamma'])}",
-        f"  u0     = gamma v0 / beta - B13 alpha^2 / lambda      = {num(ab['u0'])}",
-    ])
-    s.para(T("s2_back"))
-    s.pre(_values_table(T, c, ("fx", "fy", "cx", "cy", "skew"), c.get("truth"), c.get("error")))
-    s.para(T("s2_rms", rms=num(c.get("rms_px"))))
-    if "proj_rms_px" in c:
-        s.para(T("s2_proj", proj=num(c["proj_rms_px"])))
-    out.append(s)
+    if "fallback" in c:
+        _constrained(T, s, c)
+        out.append(s)
+    else:
+        _appendix_b(T, s, c)
+        out.append(s)
 
     # 3
     ext = st["extrinsics"]

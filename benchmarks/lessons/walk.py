@@ -209,9 +209,9 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
 
     # ---- 2. closed form (Sections 2.3, 3.1, Appendix B)
     P = cf_mod.unknowns(model["skew"], pp is not None, aspect)
-    try:
-        cf = cf_mod.closed_form_intrinsics(H, views.image_size, skew=model["skew"], principal_point=pp,
-                                           aspect=aspect, names=names)
+    try:  # the pipeline's own choice: the full closed form, or the constrained one when that fails
+        cf = cf_mod.initial_intrinsics(H, views.image_size, skew=model["skew"], principal_point=pp,
+                                       aspect=aspect, names=names)
     except CalibrationError as exc:
         out["refused"] = {"stage": "closed_form", "reason": exc.reason, "message": str(exc)}
         N = np.diag([2.0 / (w + h)] * 2 + [1.0])
@@ -221,22 +221,10 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
         stages["closed_form"] = {"refused": out["refused"], **_v_block(Vm, P, sv_p, vi, len(names))}
         out["_arrays"]["V"] = Vm
         return out
-    Vm = cf_mod.constraint_matrix(cf.N @ H)
-    arrays["V"] = Vm
-    terms = cf_mod.intrinsics_from_b(cf.b, with_lambda=True)
-    alpha, beta, gamma, u0, v0, lam = terms
-    b = cf.b
-    B = np.array([[b[0], b[1], b[3]], [b[1], b[2], b[4]], [b[3], b[4], b[5]]])
-    closed = {**_v_block(Vm, P, cf.singular_values, vi, len(names)),
-              "N": cf.N.tolist(), "b": b.tolist(), "B": B.tolist(),
-              "appendix_b": {"v0": _f(v0), "lambda": _f(lam), "alpha": _f(alpha), "beta": _f(beta),
-                             "gamma": _f(gamma), "u0": _f(u0)},
-              **_intrinsics(cf.K)}
-    K0 = cf.K.copy()
-    if model["fix_aspect"] and model["skew"]:
-        # as calib.zhang.pipeline puts K on the model: fx = fy = sqrt(fx fy) (aspect 1)
-        f = math.sqrt(K0[0, 0] * K0[1, 1])
-        K0[0, 0] = K0[1, 1] = f
+    if cf.fallback:
+        closed, K0 = _constrained_stage(H, P, pp, cf, vi, names, views.image_size, arrays)
+    else:
+        closed, K0 = _full_stage(H, P, cf, vi, names, model, arrays)
     if truth is not None:
         tv = {k: true_values[k] for k in K_NAMES}
         closed["truth"] = tv
@@ -324,6 +312,39 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     arrays["fields"]["refined"] = _field(res.camera, truth, field_cols)
     arrays["result"] = res
     return out
+
+
+def _full_stage(H, P, cf, vi: int, names, model: dict, arrays: dict):
+    """Stage 2 when the full closed form answered: V, b, B, Appendix B's terms and K; and K put on the model."""
+    Vm = cf_mod.constraint_matrix(cf.N @ H)
+    arrays["V"] = Vm
+    alpha, beta, gamma, u0, v0, lam = cf_mod.intrinsics_from_b(cf.b, with_lambda=True)
+    b = cf.b
+    B = np.array([[b[0], b[1], b[3]], [b[1], b[2], b[4]], [b[3], b[4], b[5]]])
+    closed = {**_v_block(Vm, P, cf.singular_values, vi, len(names)),
+              "N": cf.N.tolist(), "b": b.tolist(), "B": B.tolist(),
+              "appendix_b": {"v0": _f(v0), "lambda": _f(lam), "alpha": _f(alpha), "beta": _f(beta),
+                             "gamma": _f(gamma), "u0": _f(u0)},
+              **_intrinsics(cf.K)}
+    K0 = cf.K.copy()
+    if model["fix_aspect"] and model["skew"]:
+        # as calib.zhang.pipeline puts K on the model: fx = fy = sqrt(fx fy) (aspect 1)
+        f = math.sqrt(K0[0, 0] * K0[1, 1])
+        K0[0, 0] = K0[1, 1] = f
+    return closed, K0
+
+
+def _constrained_stage(H, P, pp, cf, vi: int, names, image_size, arrays: dict):
+    """Stage 2 when the full closed form failed: its V (why it failed) and the constrained closed form's K."""
+    w, h = image_size
+    N = np.diag([2.0 / (w + h)] * 2 + [1.0])
+    N[:2, 2] = -N[0, 0] * np.array(pp if pp is not None else (0.5 * (w - 1), 0.5 * (h - 1)))
+    Vm = cf_mod.constraint_matrix(N @ H)
+    arrays["V"] = Vm
+    sv_p = np.linalg.svd(Vm @ P, compute_uv=False)
+    closed = {**_v_block(Vm, P, sv_p, vi, len(names)), "N": N.tolist(), "fallback": cf.fallback,
+              **_intrinsics(cf.K)}
+    return closed, cf.K.copy()
 
 
 def _v_block(Vm: np.ndarray, P: np.ndarray, sv_p: np.ndarray, vi: int, n_views: int) -> dict:

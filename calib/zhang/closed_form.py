@@ -103,6 +103,10 @@ class ClosedForm:
     b: np.ndarray
     singular_values: np.ndarray
     N: np.ndarray
+    #: Why the full closed form was not used (:func:`initial_intrinsics`), or ``""`` when it was.
+    fallback: str = ""
+    #: The full closed form's error when it failed (the refusal to give if the fallback's refinement fails too).
+    failure: CalibrationError | None = None
 
 
 def v_ij(H: np.ndarray, i, j) -> np.ndarray:
@@ -230,22 +234,26 @@ def check_views_not_parallel(H: np.ndarray, image_size, names, parallel_deg: flo
     CalibrationError
         ``degenerate_views``, naming which degeneracy.
     """
-    n = plane_normals(H, image_size)
+    check_normals_not_parallel(plane_normals(H, image_size), names, parallel_deg, why)
+
+
+def check_normals_not_parallel(n: np.ndarray, names, parallel_deg: float = PARALLEL_DEG, why: str = "") -> None:
+    """:func:`check_views_not_parallel` on given unit board normals (V, 3), camera frame (e.g. of refined poses)."""
     tilt = np.degrees(np.arccos(np.clip(np.abs(n[:, 2]), -1.0, 1.0)))
     if np.all(tilt < parallel_deg):
         raise CalibrationError(
             "degenerate_views",
-            f"{why}all {len(H)} views ({_names_text(names)}) show the board parallel to the image plane "
+            f"{why}all {len(n)} views ({_names_text(names)}) show the board parallel to the image plane "
             f"(tilts {np.round(tilt, 3).tolist()} deg, "
             f"all below {parallel_deg} deg): Zhang's method needs tilted views (Zhang 1998, Section 4); "
             "tilt the board by 20-50 degrees in different directions",
         )
     cosang = np.clip(np.abs(n @ n.T), -1.0, 1.0)
     angle = np.degrees(np.arccos(cosang))
-    if len(H) > 1 and np.all(angle < parallel_deg):
+    if len(n) > 1 and np.all(angle < parallel_deg):
         raise CalibrationError(
             "degenerate_views",
-            f"{why}all {len(H)} views ({_names_text(names)}) show the board in parallel planes "
+            f"{why}all {len(n)} views ({_names_text(names)}) show the board in parallel planes "
             f"(largest angle between two views' boards "
             f"{angle.max():.3g} deg, below {parallel_deg} deg): moving a board without rotating it adds no "
             "constraint on K (Zhang 1998, Section 4); rotate the board between views",
@@ -326,6 +334,12 @@ def closed_form_intrinsics(
             f"(Zhang 1998, Section 3.1: each view gives 2 equations on B)",
         )
     check_views_not_parallel(H, image_size, names)
+    return _solve(H, image_size, skew, principal_point, aspect, names)
+
+
+def _solve(H, image_size, skew, principal_point, aspect, names) -> ClosedForm:
+    """The closed form itself, once :func:`closed_form_intrinsics` has checked the views (same parameters)."""
+    pp_known = principal_point is not None
     w, h = image_size
     s = 2.0 / (w + h)
     c = np.asarray(principal_point, float) if pp_known else np.array([0.5 * (w - 1), 0.5 * (h - 1)])
@@ -370,3 +384,138 @@ def closed_form_intrinsics(
     K = np.linalg.solve(N, Kn)
     K = K / K[2, 2]
     return ClosedForm(K=K, b=b, singular_values=sv, N=N)
+
+
+def constrained_closed_form(H: np.ndarray, image_size, principal_point=None, aspect: float | None = None):
+    """The constrained closed form: no skew, a known principal point, ``fx`` and ``fy`` from the homographies.
+
+    OpenCV's ``initIntrinsicParams2D``: with the principal point known
+    (default the image centre) and no skew, ``B = diag(1/fx^2, 1/fy^2, 1)``
+    in the centred image, and Zhang's two equations per view are linear in
+    ``x = (1/fx^2, 1/fy^2)`` with ``B33 = 1``::
+
+        [h11 h12, h21 h22] x = -h31 h32,    [h11^2 - h12^2, h21^2 - h22^2] x = -(h31^2 - h32^2)
+
+    (``hij``: row ``i``, column ``j`` of the conditioned homography), solved by
+    linear least squares over all views; a known aspect ``a = fx / fy`` ties
+    ``x2 = a^2 x1``. Noise on nearly fronto-parallel views can make an entry
+    of ``x`` negative (no real focal length fits); like OpenCV, its magnitude
+    is taken: the result only starts the refinement.
+
+    Returns
+    -------
+    K : (3, 3) ndarray, pixels, or None
+        None when the equations do not determine ``x`` (rank-deficient or zero).
+    negative : list of str
+        The focal lengths whose ``1/f^2`` came out negative.
+    """
+    w, h = image_size
+    c = np.array([0.5 * (w - 1), 0.5 * (h - 1)]) if principal_point is None else np.asarray(principal_point, float)
+    s = 2.0 / (w + h)
+    N = np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+    Hn = N @ H
+    Hn = Hn / np.sqrt(np.einsum("vij,vij->v", Hn, Hn))[:, None, None]
+    h1, h2 = Hn[:, :, 0], Hn[:, :, 1]
+    A = np.concatenate([h1[:, :2] * h2[:, :2], h1[:, :2] ** 2 - h2[:, :2] ** 2], axis=0)  # (2V, 2)
+    rhs = -np.concatenate([h1[:, 2] * h2[:, 2], h1[:, 2] ** 2 - h2[:, 2] ** 2])
+    if aspect is not None:
+        A = A @ np.array([[1.0], [float(aspect) ** 2]])
+    x, _, rank, sv = np.linalg.lstsq(A, rhs, rcond=None)
+    if rank < A.shape[1] or not np.all(np.isfinite(x)) or np.any(x == 0):
+        return None, []
+    x = np.array([x[0], float(aspect) ** 2 * x[0]]) if aspect is not None else x
+    negative = [name for name, xi in zip(("fx", "fy"), x) if xi < 0]
+    fn = 1.0 / np.sqrt(np.abs(x))
+    K = np.linalg.solve(N, np.diag([fn[0], fn[1], 1.0]))
+    return K / K[2, 2], negative
+
+
+def initial_intrinsics(
+    H: np.ndarray,
+    image_size,
+    *,
+    skew: bool = False,
+    principal_point=None,
+    aspect: float | None = None,
+    names=None,
+) -> ClosedForm:
+    """The closed form of the model, or, when it fails or is ill-conditioned, the constrained closed form.
+
+    Zhang's full closed form fails on views that are nearly fronto-parallel
+    (B is not positive definite, or the constraints have more than one
+    solution) and can return a principal point outside the image when it is
+    ill-conditioned. Zhang (1998, Section 3.1) allows fewer unknowns: with
+    the principal point at the image centre (or the known one) and no skew,
+    B has three entries (B11, B22, B33) and one view fixes fx and fy. That is
+    the start OpenCV's ``initIntrinsicParams2D`` takes. The result is only a
+    starting point: Levenberg-Marquardt then refines every parameter of the
+    model. The refusals of :func:`check_views_not_parallel` (boards within
+    :data:`PARALLEL_DEG` of the image or of each other) stand: there no
+    answer is honest.
+
+    Parameters and raises as :func:`closed_form_intrinsics`; when both forms
+    fail, the error is the full form's, saying that the constrained one failed too.
+
+    Returns
+    -------
+    ClosedForm
+        ``fallback`` says why the constrained form was used (``""`` if it was not).
+    """
+    names = names if names is not None else [f"view_{i:03d}" for i in range(len(H))]
+    try:
+        cf = closed_form_intrinsics(H, image_size, skew=skew, principal_point=principal_point, aspect=aspect,
+                                    names=names)
+    except CalibrationError as exc:
+        if exc.reason not in ("not_positive_definite", "degenerate_views") or _refused_up_front(H, image_size, names):
+            raise
+        failure, why = exc, _FALLBACK_WHY[exc.reason] + suspect_views(H, image_size, names)
+    else:
+        why = ill_conditioned(cf.K, image_size)
+        if not why:
+            return cf
+        failure = None
+    if not skew and principal_point is not None:  # the model's closed form is the constrained one already
+        if failure is not None:
+            raise failure
+        return cf
+    K, negative = constrained_closed_form(H, image_size, principal_point, aspect)
+    if K is None:
+        if failure is None:
+            return cf  # ill-conditioned but an answer; the constrained form has none
+        raise CalibrationError(failure.reason, f"{failure}; the constrained closed form (principal point at the "
+                                               "image centre, no skew) does not determine fx and fy either") from None
+    if negative:
+        why += (f"; in the constrained closed form 1/{' and 1/'.join(negative)}^2 came out negative (no real focal "
+                "length fits: its magnitude was taken, as OpenCV does)")
+    w, h = image_size
+    s = 2.0 / (w + h)
+    return ClosedForm(K=K, b=np.full(6, np.nan), singular_values=np.array([]), N=np.diag([s, s, 1.0]), fallback=why,
+                      failure=failure)
+
+
+#: Why the full closed form was not used, by the reason it failed with.
+_FALLBACK_WHY = {
+    "not_positive_definite": "the full closed form's B = K^-T K^-1 is not positive definite",
+    "degenerate_views": "the full closed form's constraints V b = 0 do not determine B (nearly parallel views)",
+}
+
+
+def _refused_up_front(H, image_size, names) -> bool:
+    """Whether :func:`check_views_not_parallel` refuses the views (then no closed form is honest)."""
+    try:
+        check_views_not_parallel(H, image_size, names)
+    except CalibrationError:
+        return True
+    return False
+
+
+def ill_conditioned(K: np.ndarray, image_size) -> str:
+    """Why a closed-form K is not a usable start (a principal point outside the image, a focal length <= 0), or ``""``."""
+    w, h = image_size
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if not (np.all(np.isfinite(K)) and fx > 0 and fy > 0):
+        return f"the closed form gave focal lengths ({fx:.4g}, {fy:.4g}) px that are not positive"
+    if not (-0.5 <= cx <= w - 0.5 and -0.5 <= cy <= h - 0.5):
+        return (f"the closed form is ill-conditioned: its principal point ({cx:.4g}, {cy:.4g}) px lies outside "
+                f"the {w} x {h} image")
+    return ""

@@ -56,7 +56,7 @@ import numpy as np
 from calib.covariance import ParameterCovariance
 from calib.model import Model, ModelError, Supports
 from calib.result import CalibrationResult
-from calib.zhang.closed_form import closed_form_intrinsics
+from calib.zhang.closed_form import check_normals_not_parallel, ill_conditioned, initial_intrinsics
 from calib.zhang.distortion_init import initial_radial
 from calib.zhang.errors import CalibrationError
 from calib.zhang.extrinsics import poses_from_homographies
@@ -67,6 +67,7 @@ from calib.zhang.problem import ParameterMap, ReprojectionProblem
 from scenes.camera import Camera
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
+from scenes.rotation import rvec_to_matrix
 
 #: Every model flag is supported.
 SUPPORTS = Supports()
@@ -147,6 +148,7 @@ def calibrate(
     _check_enough_residuals(problem, views)
     lm = levenberg_marquardt(problem, params.free(full0), poses0,         # ... and its minimum
                              max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
+    _check_fallback_refined(lm, params, views, stages)
     return _result(views, model, params, lm, stages)
 
 
@@ -162,8 +164,9 @@ def initial_estimate(views: PackedViews, model: Model, params: ParameterMap):
     """
     aspect = params.aspect_ratio
     H, dlt_sv = estimate_homographies(views.board_xy, views.uv_px, views.mask)
-    cf = closed_form_intrinsics(H, views.image_size, skew=model.skew, principal_point=params.principal_point,
-                                aspect=aspect, names=views.names)
+    # the full closed form, or the constrained one when that fails (cf.fallback says why)
+    cf = initial_intrinsics(H, views.image_size, skew=model.skew, principal_point=params.principal_point,
+                            aspect=aspect, names=views.names)
     # Put K on the model (e.g. with skew estimated and a fixed aspect, the closed form cannot impose fx = a fy).
     K = cf.K
     full = np.zeros(10)
@@ -179,11 +182,13 @@ def initial_estimate(views: PackedViews, model: Model, params: ParameterMap):
     k_rad = initial_radial(K_model, R, t, views.board_xy, views.uv_px, views.mask, min(model.radial, 2))
     full[5:5 + len(k_rad)] = k_rad
     stages = {
+        "closed_form_failure": cf.failure,  # popped by _check_fallback_refined
         "homographies": [Hi for Hi in H],
         "dlt_singular_values": dlt_sv,
         "K_closed_form": cf.K,
         "b_closed_form": cf.b,
         "closed_form_singular_values": cf.singular_values,
+        "closed_form_fallback": cf.fallback,
         "K_initial": K_model,
         "dist_initial": full[5:].copy(),  # (k1, k2, p1, p2, k3)
         "rvecs_initial": rvecs.copy(),
@@ -232,6 +237,40 @@ def _check_enough_residuals(problem: ReprojectionProblem, views: PackedViews) ->
         )
 
 
+def _check_fallback_refined(lm: LMResult, params: ParameterMap, views: PackedViews, stages: dict) -> None:
+    """Refuse with the full closed form's error when the refinement from the constrained start did not give a camera.
+
+    The constrained closed form (:func:`calib.zhang.closed_form.initial_intrinsics`)
+    is only a start; when the full one failed, the refinement must converge to
+    a camera with positive focal lengths and its principal point in the image
+    (wrong correspondences, for example, give neither), or there is no answer.
+    """
+    failure = stages.pop("closed_form_failure", None)
+    if failure is None:
+        return
+    full = params.full(lm.g)
+    K = np.array([[full[0], full[4], full[2]], [0.0, full[1], full[3]], [0.0, 0.0, 1.0]])
+    bad = "" if lm.converged else f"it did not converge ({lm.message})"
+    bad = bad or ill_conditioned(K, views.image_size).replace("the closed form", "it")
+    if bad:
+        raise CalibrationError(failure.reason, f"{failure}; refining from the constrained closed form (principal "
+                                               f"point at the image centre, no skew) gave no camera either: {bad}")
+    # The up-front check of parallel boards saw them through homographies bent by the lens; the refined poses
+    # see them without it. Boards parallel to the image or to each other leave the focal length to the noise.
+    normals = np.stack([rvec_to_matrix(p[:3])[:, 2] for p in lm.poses])
+    check_normals_not_parallel(normals, views.names, why="refined from the constrained closed form (the full one "
+                                                         f"failed: {failure.reason}), ")
+
+
+def _fallback_note(why: str) -> str:
+    """The start of ``message`` when the constrained closed form started the refinement (``""`` otherwise)."""
+    if not why:
+        return ""
+    return (f"closed form: {why}; started instead from the constrained closed form (principal point at the image "
+            "centre, no skew, fx and fy from the homographies, as OpenCV's initIntrinsicParams2D) and refined "
+            "every parameter of the model. ")
+
+
 def _result(views: PackedViews, model: Model, params: ParameterMap, lm: LMResult, stages: dict) -> CalibrationResult:
     """Outputs: the camera, RMS as OpenCV defines it, per-view RMS, the covariance and OpenCV's standard deviations."""
     e2 = lm.residuals * lm.residuals
@@ -269,7 +308,7 @@ def _result(views: PackedViews, model: Model, params: ParameterMap, lm: LMResult
         stddev=stddev,
         iterations=lm.iterations,
         converged=lm.converged,
-        message=lm.message,
+        message=_fallback_note(stages.get("closed_form_fallback", "")) + lm.message,
         cost_history=lm.cost_history,
         stages=stages,
         covariance=covariance,
