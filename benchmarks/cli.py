@@ -3,7 +3,9 @@
 A subcommand module exposes ``configure(parser)`` and ``run(args) -> int``.
 Errors of bad input (:class:`scenes.errors.InputError`, a missing file, an OS
 error naming a file) are printed as one line and exit with status 2; set
-``ZHANGBENCH_DEBUG=1`` for the traceback. SIGTERM is handled like Ctrl-C
+``ZHANGBENCH_DEBUG=1`` for the traceback. That line (and "interrupted") is the
+last one on stderr, on its own: progress bars are closed first
+(:func:`_last_line`). SIGTERM is handled like Ctrl-C
 (SIGINT): it raises :class:`Terminated` (a ``KeyboardInterrupt``) where the
 program is, so staging folders and temporary files are cleaned up on the way
 out; exit status 130 for SIGINT, 143 for SIGTERM.
@@ -17,6 +19,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 
 from scenes.errors import InputError
 
@@ -55,10 +58,51 @@ def _interrupt_cause(exc: BaseException) -> KeyboardInterrupt | None:
     return None
 
 
-def _interrupted(command: str, exc: KeyboardInterrupt) -> int:
+def _interrupted(command: str, exc: KeyboardInterrupt, program: bool) -> int:
     term = isinstance(exc, Terminated)
-    print(f"zhangbench {command}: {'terminated' if term else 'interrupted'}", file=sys.stderr)
+    _last_line(f"zhangbench {command}: {'terminated' if term else 'interrupted'}", program)
     return 143 if term else 130
+
+
+def _close_progress_bars() -> None:
+    """Close every live tqdm bar, so none is left mid-line or redrawn (by its finaliser) after the last line."""
+    try:
+        from tqdm import tqdm  # noqa: PLC0415 (only when a bar may exist: it is imported already then)
+    except ImportError:
+        return
+    bars = sorted(getattr(tqdm, "_instances", ()), key=lambda b: -abs(getattr(b, "pos", 0)))  # inner ones first
+    for bar in bars:
+        try:
+            bar.leave = True  # its last state and a newline: a bar that clears itself leaves the cursor mid-screen
+            bar.close()
+        except Exception:  # noqa: BLE001 (a broken bar must not hide the error)
+            pass
+
+
+def _last_line(text: str, program: bool) -> None:
+    """Print ``text`` as the last line on stderr, on a line of its own.
+
+    Every path that ends a command with an error or an interruption comes
+    here: progress bars are closed first (each ends its own line), standard
+    output is flushed so nothing of it comes after, the text is made one line
+    (an exception's message may hold newlines), and, when this is the
+    program (not a caller of :func:`main`), warnings are silenced from here
+    on: one raised while the interpreter shuts down would otherwise follow it.
+    """
+    _close_progress_bars()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe (e.g. | head): the error still goes to stderr
+            pass
+    print(" ".join(str(text).split()), file=sys.stderr, flush=True)
+    if program:
+        warnings.simplefilter("ignore")
+
+
+def _error(command: str, text: str, program: bool) -> int:
+    _last_line(f"zhangbench {command}: error: {text}", program)
+    return 2
 
 
 def build_parser(available: dict[str, object]) -> argparse.ArgumentParser:
@@ -88,27 +132,26 @@ def main(argv: list[str] | None = None) -> int:
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    program = argv is None  # run as the zhangbench program (a caller of main() passes its argv)
     try:
         return int(args._module.run(args) or 0)
     except (InputError, FileNotFoundError) as exc:
         if os.environ.get("ZHANGBENCH_DEBUG"):
             raise
-        print(f"zhangbench {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return _error(args.command, str(exc), program)
     except OSError as exc:  # the last resort: the writers and readers turn OS errors into InputError
         if os.environ.get("ZHANGBENCH_DEBUG") or not exc.filename:
             raise
-        print(f"zhangbench {args.command}: error: {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+        return _error(args.command, f"{exc.filename}: {exc.strerror or exc}", program)
     except KeyboardInterrupt as exc:
-        return _interrupted(args.command, exc)
+        return _interrupted(args.command, exc, program)
     except RuntimeError as exc:
         # Dr.Jit re-raises an exception from inside a render (mi.render's custom op) as a RuntimeError
         # whose cause is the original: Ctrl-C or SIGTERM during a render is still an interruption.
         cause = _interrupt_cause(exc)
         if cause is None:
             raise
-        return _interrupted(args.command, cause)
+        return _interrupted(args.command, cause, program)
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)

@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 from benchmarks.study import load_study, parse_study, study_names
+from scenes.errors import InputError
 
 
 def configure(parser) -> None:
@@ -49,16 +50,13 @@ def run(args) -> int:
             print(f"{name:16s} {s.description.strip().splitlines()[0] if s.description else ''}")
         return 0
     if not args.study:
-        print("zhangbench study: error: name a study or a study file (see --list)", file=sys.stderr)
-        return 2
+        raise InputError("name a study or a study file (see --list)")
     if args.workers is not None and args.workers < 1:
-        print("zhangbench study: error: --workers must be >= 1", file=sys.stderr)
-        return 2
+        raise InputError("--workers must be >= 1")
     study = load_study(args.study)
     if args.trials is not None:
         if args.trials < 1:
-            print("zhangbench study: error: --trials must be >= 1", file=sys.stderr)
-            return 2
+            raise InputError("--trials must be >= 1")
         study = _with_trials(study, args.trials)
     from benchmarks.cache import check_cache_dir  # noqa: PLC0415
     from benchmarks.store import StudyLock, clear_results  # noqa: PLC0415
