@@ -441,6 +441,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
 
             try:
                 check_render_budget(spec)
+                _check_detectors_find(spec.target, detectors)
             except InputError as exc:
                 raise StudyError(f"{where}: cell {cell}: {exc}") from None
     return study
@@ -606,6 +607,15 @@ def _merge(dst: dict, src: dict) -> None:
             _merge(dst[k], v)
         else:
             dst[k] = v
+
+
+def _check_detectors_find(target, detectors) -> None:
+    """Refuse a built-in image detector that cannot find ``target`` (its type, or a board too small for it)."""
+    from calib.detect import IMAGE_DETECTORS, resolve_detector  # noqa: PLC0415 (cv2 only when a study renders)
+
+    for det in detectors:
+        if det in IMAGE_DETECTORS:
+            resolve_detector(target, det)
 
 
 def _factor_table(data: dict, where: str) -> dict:

@@ -99,6 +99,9 @@ _WHEN_VIEWS_3 = [{"when": {"views": 3}, "model": {"skew": True}}]
         ({"truth": "degenerate", "factors": {"case": "fronto"}}, "factors.case must be a non-empty list"),
         ({"truth": "degenerate", "factors": "case"}, "[factors] must be a table"),
         ({"plot": {"x": ["views"]}, "factors": {"views": [3]}}, "plot.x must be one of the factors"),
+        # issue 21 item 8 in a study: found when the study is read, not in every trial
+        ({"detectors": ["sb"], "overrides": {"target": {"cols": 2, "rows": 2}}}, "too small for the 'sb' detector"),
+        ({"detectors": ["classic"], "factors": {"target": ["charuco"]}}, "cannot find a charuco target"),
     ],
 )
 def test_scalar_and_string_factors_are_refused_not_a_type_error(data, message):
