@@ -214,7 +214,13 @@ class BaselineError(InputError):
 
 
 def _is_number(v) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    """A finite JSON number (a bool is not one; an integer beyond float's range is not finite)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer of more than ~308 digits
+        return False
 
 
 def read_baseline(path: str | Path) -> dict:

@@ -325,6 +325,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     unknown = sorted(set(data) - TOP_KEYS)
     if unknown:
         raise StudyError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(TOP_KEYS))})")
+    _check_integers(data, where)
     name = data.get("name", path.stem if path else None)
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or name in (".", ".."):
         raise StudyError(
@@ -607,6 +608,23 @@ def _merge(dst: dict, src: dict) -> None:
             _merge(dst[k], v)
         else:
             dst[k] = v
+
+
+def _check_integers(obj: Any, where: str, key: str = "") -> None:
+    """Refuse an integer outside TOML's 64 bits anywhere in the study (TOML 1.0 says a reader must).
+
+    Python's TOML reader keeps a 400-digit integer, and every later check of it
+    as a number would raise OverflowError; a value that large is no setting.
+    """
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _check_integers(v, where, f"{key}.{k}" if key else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_integers(v, where, f"{key}[{i}]")
+    elif isinstance(obj, int) and not isinstance(obj, bool) and not -(2**63) <= obj < 2**63:
+        raise StudyError(f"{where}: {key}: an integer of {len(str(abs(obj)))} digits is out of range "
+                         "(TOML integers are 64-bit)")
 
 
 def _check_detectors_find(target, detectors) -> None:

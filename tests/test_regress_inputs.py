@@ -113,3 +113,18 @@ def test_bad_study_through_regress_studies(tmp_path, capsys, no_run, factors):
     assert main(["regress", "--calibrator", "zhang", "--baseline", str(tmp_path / "b.json"), "--update", "--quiet",
                  "--studies", str(degenerate)]) == 2
     _one_line_error(capsys, "[factors] must be a table")
+
+
+@pytest.mark.parametrize("where, value", [("median", 10**400), ("tolerance", 10**400)])
+def test_baseline_number_beyond_float_range_is_refused(tmp_path, capsys, no_run, where, value):
+    """A 400-digit integer in a baseline is not a number we can compare (it was an OverflowError)."""
+    base = json.loads(regress.BASELINE.read_text())
+    study = base["studies"]["regress_oracle"]
+    if where == "median":
+        study["rows"][0]["median"]["proj_rms_px"] = value
+    else:
+        study["tolerance"]["rel"] = value
+    path = tmp_path / "base.json"
+    path.write_text(json.dumps(base))
+    assert main(["regress", "--baseline", str(path), "--quiet"]) == 2
+    _one_line_error(capsys, "studies.regress_oracle")

@@ -99,6 +99,9 @@ _WHEN_VIEWS_3 = [{"when": {"views": 3}, "model": {"skew": True}}]
         ({"truth": "degenerate", "factors": {"case": "fronto"}}, "factors.case must be a non-empty list"),
         ({"truth": "degenerate", "factors": "case"}, "[factors] must be a table"),
         ({"plot": {"x": ["views"]}, "factors": {"views": [3]}}, "plot.x must be one of the factors"),
+        # a 400-digit integer (Python's TOML reader keeps it) is no setting: refused, not an OverflowError
+        ({"oracle_sigma_px": 10**400}, "oracle_sigma_px: an integer of 401 digits is out of range"),
+        ({"factors": {"tilt_deg": [[0, 10**400]]}}, "factors.tilt_deg[0][1]: an integer of 401 digits"),
         # issue 21 item 8 in a study: found when the study is read, not in every trial
         ({"detectors": ["sb"], "overrides": {"target": {"cols": 2, "rows": 2}}}, "too small for the 'sb' detector"),
         ({"detectors": ["classic"], "factors": {"target": ["charuco"]}}, "cannot find a charuco target"),
