@@ -374,8 +374,9 @@ def calibrator_studies(calibrator: str, studies=STUDIES, detector: str | None = 
         oracle-only (it would be ignored).
     """
     from benchmarks.study import StudyError, parse_study  # noqa: PLC0415
-    from calib.detect import DETECTORS  # noqa: PLC0415
-    from calib.plugins import PluginError, is_external_detector  # noqa: PLC0415
+    from calib.detection.detect import DETECTORS  # noqa: PLC0415
+    from calib.detection.plugins import is_external_detector  # noqa: PLC0415
+    from calib.errors import PluginError  # noqa: PLC0415
 
     if detector is not None:
         try:
