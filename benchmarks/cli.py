@@ -5,7 +5,8 @@ Errors of bad input (:class:`scenes.errors.InputError`, a missing file, an OS
 error naming a file) are printed as one line and exit with status 2; set
 ``ZHANGBENCH_DEBUG=1`` for the traceback. That line (and "interrupted") is the
 last one on stderr, on its own: progress bars are closed first
-(:func:`_last_line`). SIGTERM is handled like Ctrl-C
+(:func:`_last_line`); warnings are one line each, printed above the bars
+(:func:`_warning_printer`). SIGTERM is handled like Ctrl-C
 (SIGINT): it raises :class:`Terminated` (a ``KeyboardInterrupt``) where the
 program is, so staging folders and temporary files are cleaned up on the way
 out; exit status 130 for SIGINT, 143 for SIGTERM.
@@ -100,6 +101,25 @@ def _last_line(text: str, program: bool) -> None:
         warnings.simplefilter("ignore")
 
 
+def _warning_printer(command: str):
+    """A :func:`warnings.showwarning` that prints one line, ``zhangbench COMMAND: warning: ...``, above any bar.
+
+    Python's own format (file, line number, the source line) glued onto a
+    half-drawn progress bar is what a user saw; tqdm's ``write`` clears the
+    bars, prints the line and redraws them.
+    """
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = f"zhangbench {command}: warning: {' '.join(str(message).split())}"
+        try:
+            from tqdm import tqdm  # noqa: PLC0415
+        except ImportError:
+            print(text, file=sys.stderr, flush=True)
+        else:
+            tqdm.write(text, file=sys.stderr)
+
+    return show
+
+
 def _error(command: str, text: str, program: bool) -> int:
     _last_line(f"zhangbench {command}: error: {text}", program)
     return 2
@@ -133,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     program = argv is None  # run as the zhangbench program (a caller of main() passes its argv)
+    previous_show = warnings.showwarning
+    warnings.showwarning = _warning_printer(args.command)
     try:
         return int(args._module.run(args) or 0)
     except (InputError, FileNotFoundError) as exc:
@@ -153,6 +175,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         return _interrupted(args.command, cause, program)
     finally:
+        warnings.showwarning = previous_show
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 

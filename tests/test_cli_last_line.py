@@ -3,6 +3,7 @@ bar was closed; also for the program itself, where a bar left open would be redr
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 import textwrap
@@ -54,4 +55,29 @@ def test_error_is_the_last_line_on_its_own_after_the_bars(exc, status, last):
     # The last line is the error alone: no bar drawn onto it (bars redraw with \r) and nothing after it.
     assert lines[-1].startswith(last) and "\r" not in lines[-1] and "%|" not in lines[-1], repr(err[-400:])
     assert "outer work" in err and err.rindex("outer work") < err.rindex(last)  # the bar was closed first
-    assert "something looks odd" in err  # the warning before it is kept
+    # The warning before it is kept, as one line of its own (not glued to a bar, no source line).
+    assert "zhangbench fake: warning: something looks odd" in _screen_lines(err), repr(err)
+
+
+def _screen_lines(err: str) -> list[str]:
+    """The lines as a terminal shows them: what follows the last carriage return, without ANSI cursor moves."""
+    return [re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", ln.split("\r")[-1]).strip() for ln in err.split("\n")]
+
+
+def test_warnings_during_a_bar_are_lines_of_their_own(tmp_path):
+    """calibrate on a folder without boards: each dropped view's warning on its own line, the error last."""
+    import cv2
+    import numpy as np
+
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"im{i}.png"), np.full((240, 320), 128, np.uint8))
+    code = ("import sys; from benchmarks import cli; "
+            f"sys.argv = ['zhangbench', 'calibrate', {str(tmp_path)!r}, '--board', '9x6:0.025']; sys.exit(cli.main())")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                          env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, timeout=120)
+    assert proc.returncode == 2
+    lines = [ln for ln in _screen_lines(proc.stderr) if ln]
+    warned = [ln for ln in lines if "dropped" in ln and "error" not in ln]
+    assert len(warned) == 3 and all(ln.startswith("zhangbench calibrate: warning: ") for ln in warned), proc.stderr
+    assert "return detect_image_folder" not in proc.stderr  # no source line of Python's warning format
+    assert lines[-1].startswith("zhangbench calibrate: error: ") and "no 9x6 chessboard found" in lines[-1]
