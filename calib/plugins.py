@@ -178,29 +178,33 @@ def _substitute(argv: list[str], values: dict[str, str]) -> list[str]:
     return [_PLACEHOLDER.sub(lambda m: values[m.group(1)], a) for a in argv]
 
 
-def _stderr_tail(text: str) -> str:
-    """The last :data:`STDERR_LINES` non-empty lines of ``text`` on one line, cut to :data:`STDERR_CHARS` characters.
+def _stderr_tail(text: str, skipped: int = 0) -> str:
+    """The end of a program's stderr for a message: its last :data:`STDERR_LINES` lines on one line.
 
-    A cut says how many characters it left out, so a 10 MB line of output
-    stays a readable error and still tells the reader that there was more.
+    At most :data:`STDERR_CHARS` characters are quoted, the end kept (where
+    a traceback ends with the error); a cut says how much it left out, so a
+    10 MB line stays a readable error and still says there was more.
+    ``skipped`` is how much of the start of ``text`` was never read
+    (:func:`_read_tail`; bytes, counted as characters).
     """
     lines = [ln.strip() for ln in (text or "").strip().splitlines() if ln.strip()]
     if not lines:
         return "(no stderr)"
-    tail = " | ".join(lines[-STDERR_LINES:])
-    if len(tail) <= STDERR_CHARS:
-        return "stderr: " + tail
-    cut = len(tail) - STDERR_CHARS
-    half = STDERR_CHARS // 2
-    return f"stderr: {tail[:half]} [... {cut:,} characters cut ...] {tail[-half:]}"
+    quoted = lines[-STDERR_LINES:]
+    tail = " | ".join(quoted)
+    omitted = skipped if len(quoted) == len(lines) else 0  # the unread part belongs to the first line
+    if len(tail) > STDERR_CHARS:
+        omitted += len(tail) - STDERR_CHARS
+        tail = tail[-STDERR_CHARS:]
+    return f"stderr: [... {omitted:,} characters cut] {tail}" if omitted else f"stderr: {tail}"
 
 
-def _read_tail(f, limit: int) -> str:
-    """The last ``limit`` bytes of the open binary file ``f`` as text (its start, if cut, marked with the size)."""
+def _read_tail(f, limit: int) -> tuple[str, int]:
+    """The last ``limit`` bytes of the open binary file ``f`` as text, and how many bytes before them were skipped."""
     size = f.seek(0, os.SEEK_END)
     f.seek(max(0, size - limit))
-    text = f.read().decode("utf-8", errors="replace")
-    return text if size <= limit else f"[... {size - limit:,} characters cut ...] " + text
+    return f.read().decode("utf-8", errors="replace"), max(0, size - limit)
+
 
 def short_name(name: str, width: int = 72) -> str:
     """``name`` cut to ``width`` characters for messages (a cmd: line can be long)."""
@@ -242,14 +246,14 @@ def run_command(name: str, argv: list[str], timeout_s: float, output: Path) -> A
             timed_out = not _wait_unreaped(proc.pid, timeout_s)
         finally:  # also on Ctrl-C: nothing the program started outlives the command
             _kill_descendants(proc, token)
-        err = _read_tail(err_file, STDERR_BYTES)
+        err, skipped = _read_tail(err_file, STDERR_BYTES)
     if timed_out:
-        raise PluginError(f"{name}: timed out after {timeout_s:g} s (killed); {_stderr_tail(err)}")
+        raise PluginError(f"{name}: timed out after {timeout_s:g} s (killed); {_stderr_tail(err, skipped)}")
     if proc.returncode != 0:
         how = f"killed by signal {-proc.returncode}" if proc.returncode < 0 else f"exit status {proc.returncode}"
-        raise PluginError(f"{name}: failed ({how}); {_stderr_tail(err)}")
+        raise PluginError(f"{name}: failed ({how}); {_stderr_tail(err, skipped)}")
     if not output.is_file():
-        raise PluginError(f"{name}: exited 0 but wrote no output file ({{output}}); {_stderr_tail(err)}")
+        raise PluginError(f"{name}: exited 0 but wrote no output file ({{output}}); {_stderr_tail(err, skipped)}")
     return read_output_json(output, name)
 
 

@@ -187,7 +187,9 @@ def test_huge_one_line_stderr_is_cut_and_says_how_much(observations):
     assert len(msg) < 2000 and "\n" not in msg
     cut = re.search(r"([\d,]+) characters? cut", msg)
     assert cut, msg
-    assert int(cut.group(1).replace(",", "")) > 9_000_000 and msg.rstrip().endswith("the end")
+    # exactly what was left out: the whole line but the quoted end
+    assert int(cut.group(1).replace(",", "")) == 10_000_000 + len(" the end") - plugins.STDERR_CHARS
+    assert msg.rstrip().endswith("the end")
 
 
 _BIG_RESULT = """
