@@ -167,9 +167,10 @@ def main(argv: list[str] | None = None) -> int:
         return _error(args.command, f"{exc.filename}: {exc.strerror or exc}", program)
     except KeyboardInterrupt as exc:
         return _interrupted(args.command, exc, program)
-    except RuntimeError as exc:
+    except Exception as exc:  # noqa: BLE001 (re-raised unless an interruption caused it)
         # Dr.Jit re-raises an exception from inside a render (mi.render's custom op) as a RuntimeError
-        # whose cause is the original: Ctrl-C or SIGTERM during a render is still an interruption.
+        # whose cause is the original, and a signal during a C extension's import surfaces as
+        # "ImportError: initialization failed" caused by it: Ctrl-C or SIGTERM is still an interruption.
         cause = _interrupt_cause(exc)
         if cause is None:
             raise

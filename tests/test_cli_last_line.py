@@ -81,3 +81,21 @@ def test_warnings_during_a_bar_are_lines_of_their_own(tmp_path):
     assert len(warned) == 3 and all(ln.startswith("zhangbench calibrate: warning: ") for ln in warned), proc.stderr
     assert "return detect_image_folder" not in proc.stderr  # no source line of Python's warning format
     assert lines[-1].startswith("zhangbench calibrate: error: ") and "no 9x6 chessboard found" in lines[-1]
+
+
+@pytest.mark.parametrize("wrapper", ["RuntimeError", "ImportError"])
+def test_an_interruption_wrapped_in_another_error_is_still_an_interruption(wrapper):
+    """SIGTERM during a C extension's import (OpenEXR's, in a render) came out as ImportError with a traceback."""
+    boom = textwrap.dedent(f"""
+        def _boom():
+            try:
+                raise cli.Terminated()
+            except cli.Terminated as t:
+                raise {wrapper}("initialization failed") from t
+    """)
+    code = FAKE.format(exc="_boom()").replace("mod.run = run\n", "mod.run = run\n" + boom)
+    assert "def _boom" in code
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                          env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, timeout=120)
+    assert proc.returncode == 143 and "Traceback" not in proc.stderr, proc.stderr
+    assert _screen_lines(proc.stderr.rstrip("\n"))[-1] == "zhangbench fake: terminated"
