@@ -17,7 +17,7 @@ import numpy as np
 
 from calib.errors import CalibrationFileError, PluginError
 from calib.observations import write_observations
-from calib.plugins import (CALIBRATOR_GROUP, CALIBRATOR_PLACEHOLDERS, _substitute, entry_points, is_command,
+from calib.plugins import (CALIBRATOR_GROUP, CALIBRATOR_PLACEHOLDERS, _cut, _substitute, entry_points, is_command,
                            load_entry_point, parse_command, run_command, short_name)
 from calib.result import CalibrationResult
 from scenes.errors import InputError
@@ -39,9 +39,16 @@ def check_result(result: Any, name: str, n_views: int | None = None):
             result = CalibrationResult.from_json(_no_nan_constants(result, name), where=f"{name}: output")
         except CalibrationFileError as exc:
             raise PluginError(str(exc)) from None
+        except (ValueError, TypeError, OverflowError, KeyError, IndexError, AttributeError, RecursionError) as exc:
+            # The reader names the field when it knows it; whatever else it trips over is still this output's fault.
+            raise PluginError(f"{name}: output is not a valid calibration ({type(exc).__name__}: {_cut(str(exc))})") from None
     if not isinstance(result, CalibrationResult):
         raise PluginError(f"{name}: returned {type(result).__name__}, expected a CalibrationResult (or its JSON)")
-    if not math.isfinite(float(result.rms)):
+    try:
+        rms = float(result.rms)
+    except (TypeError, ValueError, OverflowError):
+        raise PluginError(f"{name}: rms_px is not a number ({_cut(repr(result.rms))})") from None
+    if not math.isfinite(rms):
         raise PluginError(f"{name}: rms_px is not finite ({result.rms})")
     for i, (r, t) in enumerate(zip(result.rvecs, result.tvecs)):
         if not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):

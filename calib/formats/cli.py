@@ -12,10 +12,12 @@ from __future__ import annotations
 import argparse
 import sys
 
+from calib.formats import FORMATS
+from calib.formats import export_text, read_calibration_any
+from scenes.io import STDOUT, atomic_write_text, check_output_file
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from calib.formats import FORMATS  # noqa: PLC0415
-
     parser.add_argument("result", help="calibration result (zhangbench.calibration/1 JSON, or any format export reads)")
     parser.add_argument("--to", required=True, choices=sorted(FORMATS), help="the format to write")
     parser.add_argument("-o", "--output", metavar="FILE", default="-", help="write here (default, or '-': standard output)")
@@ -25,9 +27,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib.formats import export_text, read_calibration_any  # noqa: PLC0415
-    from scenes.io import STDOUT, atomic_write_text, check_output_file  # noqa: PLC0415
-
     # Before the work: a folder, a FIFO (it would block with no reader), a device, a name too long, or
     # the result itself is refused here, by the check every writer uses.
     check_output_file(args.output, "-o", inputs=[args.result])
