@@ -61,7 +61,7 @@ def test_closed_form_on_noise_free_corners_is_the_truth(capsys, pinhole_dataset)
     for e in doc["stages"]["extrinsics"]:
         assert e["error"]["rotation_deg"] < 1e-7 and e["orthonormality_error"] < 1e-9
     assert set(doc["stages"]) == {"homographies", "closed_form", "extrinsics", "distortion_init", "refined"}
-    assert doc["pipeline_agrees"] is True
+    assert "pipeline_agrees" not in doc  # the stages are the pipeline's record: nothing left to agree
     r = doc["stages"]["refined"]
     assert r["cost_history"][-1] <= r["cost_history"][0]
     assert abs(r["error"]["fx"]) < 1e-6 and r["proj_rms_px"] < 1e-6
@@ -216,8 +216,12 @@ def test_explain_shows_the_pipelines_own_stages(skew, fix_aspect, fix_pp):
     sv = make_views(6, noise_px=0.3)
     w = walk(sv.object_points, sv.image_points, sv.image_size,
              {"skew": skew, "fix_aspect": fix_aspect, "fix_principal_point": fix_pp, "radial": 2})
-    assert w["refused"] is None and w["pipeline_agrees"] is True
+    assert w["refused"] is None
     res = w["_arrays"]["result"]
+    # what is shown is what the refinement started from (result.stages, kept by calibrate itself)
+    assert w["stages"]["closed_form"]["fx"] == res.stages["K_closed_form"][0, 0]
+    assert w["stages"]["extrinsics"][0]["rvec"] == res.stages["rvecs_initial"][0].tolist()
+    assert w["stages"]["distortion_init"]["k1"] == res.stages["dist_initial"][0]
     assert w["stages"]["refined"]["fx"] == res.camera.fx and w["stages"]["refined"]["cost_history"] == res.cost_history
 
 
@@ -300,7 +304,7 @@ def test_explain_says_when_the_constrained_closed_form_started_the_refinement():
 
     sv = make_views(10, noise_px=0.2, tilt_deg=(0.0, 10.0), seed=NOT_PD_SEED)
     w = walk(sv.object_points, sv.image_points, sv.image_size, {})
-    assert w["refused"] is None and w["pipeline_agrees"] is True
+    assert w["refused"] is None
     closed = w["stages"]["closed_form"]
     assert closed["fallback"].startswith("the full closed form's B = K^-T K^-1 is not positive definite")
     assert closed["skew"] == 0.0 and closed["cx"] == (sv.image_size[0] - 1) / 2

@@ -90,3 +90,27 @@ def test_when_the_constrained_form_fails_too_the_refusal_says_both():
         calibrate(v.object_points, img, v.image_size)
     assert err.value.reason == "not_positive_definite"
     assert "refining from the constrained closed form" in str(err.value) and "gave no camera either" in str(err.value)
+
+
+def test_the_stage_record_is_what_calibrate_returns_and_refuses_with():
+    """calibrate_stages keeps every stage; calibrate returns its refined result, or raises the refusal it recorded
+    (the stage named): the record explain reads is the pipeline's own, not a second run."""
+    from calib.zhang.pipeline import calibrate_stages
+
+    sv = make_views(6, noise_px=0.3)
+    rec = calibrate_stages(sv.object_points, sv.image_points, sv.image_size, radial=2)
+    res = calibrate(sv.object_points, sv.image_points, sv.image_size, radial=2)
+    assert rec.error is None and rec.refused_at == ""
+    assert rec.refined.camera == res.camera and rec.refined.cost_history == res.cost_history
+    np.testing.assert_array_equal(rec.closed_form.K_model, res.stages["K_initial"])
+    np.testing.assert_array_equal(rec.extrinsics.rvecs, res.stages["rvecs_initial"])
+    np.testing.assert_array_equal(rec.distortion_init.dist, res.stages["dist_initial"])
+    # stage 1 keeps the DLT before the geometric refinement: on noisy points they differ, both fit to ~ the noise
+    assert not np.allclose(rec.homographies.H_dlt / rec.homographies.H_dlt[:, 2:, 2:], rec.homographies.H)
+    two = make_views(2, noise_px=0.3)
+    rec = calibrate_stages(two.object_points, two.image_points, two.image_size, skew=True)
+    assert rec.refused_at == "closed_form" and rec.error.reason == "too_few_views" and rec.extrinsics is None
+    assert rec.closed_form.V.shape == (4, 6)  # the two views' constraints, what explain shows of the refusal
+    with pytest.raises(CalibrationError) as exc:
+        calibrate(two.object_points, two.image_points, two.image_size, skew=True)
+    assert exc.value is rec.error or str(exc.value) == str(rec.error)

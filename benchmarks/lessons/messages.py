@@ -33,8 +33,6 @@ EN = {
     "col_error": "error",
     "col_stddev": "std. dev.",
     "col_view": "view",
-    "yes": "yes",
-    "no": "no",
     "fixed": "(fixed)",
     "converged": "converged",
     "not_converged": "NOT converged",
@@ -109,7 +107,6 @@ EN = {
     "s5_true": "RMS against the true (noise-free) corners: {rms_true} px; projection error field: RMS {proj} px, "
                "max {pmax} px.",
     "s5_refused": "The refinement refuses:",
-    "agree": "The stages that calib.zhang.calibrate computed itself are the ones shown: {agree}.",
     "reason": "Why: {reason}",
     "detail": "Detail (from the calibrator): {message}",
     # --------------------------------------------------------------------- reasons
@@ -211,8 +208,6 @@ ZH = {
     "col_error": "误差",
     "col_stddev": "标准差",
     "col_view": "视图",
-    "yes": "是",
-    "no": "否",
     "fixed": "(固定)",
     "converged": "已收敛",
     "not_converged": "未收敛",
@@ -276,7 +271,6 @@ ZH = {
     "s5_rms": "重投影误差(均方根):{rms} 像素。",
     "s5_true": "相对真实(无噪声)角点的均方根:{rms_true} 像素;投影误差场:均方根 {proj} 像素,最大 {pmax} 像素。",
     "s5_refused": "优化拒绝了:",
-    "agree": "calib.zhang.calibrate 自己计算的各步与这里显示的一致:{agree}。",
     "reason": "原因:{reason}",
     "detail": "详情(标定程序的原话):{message}",
     "reason_too_few_points": "点或残差太少,不足以确定自由参数",

@@ -255,7 +255,6 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     if "proj_rms_px" in r:
         s.para(T("s5_true", rms_true=num(r.get("rms_true_px")), proj=num(r["proj_rms_px"]),
                  pmax=num(r["proj_max_px"])))
-    s.para(T("agree", agree=T("yes") if walked.get("pipeline_agrees") else T("no")))
     out.append(s)
     return out
 

@@ -1,21 +1,19 @@
 """Walk through the stages of :mod:`calib.zhang` on real numbers, for ``zhangbench explain``.
 
-Every number comes from calling the stage functions of :mod:`calib.zhang`
-in the order of the paper (Zhang, MSR-TR-98-71 / TPAMI 2000), never from a
-second implementation of the method:
+Every number of a stage is read from the record the pipeline itself keeps
+(:func:`calib.zhang.pipeline.calibrate_stages`, one frozen dataclass per
+stage, in the order of the paper: Zhang, MSR-TR-98-71 / TPAMI 2000), never
+from a second run or a second implementation of the method:
 
-1. :func:`calib.zhang.homography.dlt` and :func:`~calib.zhang.homography.estimate_homographies`
-   (the normalising transforms, the DLT singular values, ``H``);
-2. :func:`calib.zhang.closed_form.closed_form_intrinsics`, with
-   :func:`~calib.zhang.closed_form.constraint_matrix` for ``V`` and
-   :func:`~calib.zhang.closed_form.intrinsics_from_b` for Appendix B's terms;
-3. :func:`calib.zhang.extrinsics.poses_from_homographies` (``[r1 r2 r1 x r2]``
-   before and after the nearest rotation);
-4. :func:`calib.zhang.distortion_init.initial_radial`;
-5. :func:`calib.zhang.calibrate` for the maximum-likelihood refinement (its
-   cost per iteration, the final values and their standard deviations); the
-   pipeline's own copies of the stages 1-4 (``result.stages``) are compared
-   with ours (``pipeline_agrees``).
+1. the homographies with their normalising transforms and the DLT's
+   singular values;
+2. the closed form: the conditioning ``N``, ``V``, ``b`` and ``K`` (Appendix B's
+   terms through :func:`calib.zhang.closed_form.intrinsics_from_b`), or the
+   constrained closed form the pipeline fell back to, or the refusal;
+3. the poses (``[r1 r2 r1 x r2]`` before and after the nearest rotation);
+4. the linear radial distortion;
+5. the maximum-likelihood refinement (its cost per iteration, the final
+   values and their standard deviations).
 
 What is computed here besides the stages is only arithmetic *about* their
 outputs: reprojection residuals (through :func:`scenes.camera.project`),
@@ -34,12 +32,9 @@ from typing import Sequence
 
 import numpy as np
 
-from calib.zhang import closed_form as cf_mod
-from calib.zhang import homography as h_mod
-from calib.zhang.distortion_init import initial_radial
 from calib.errors import CalibrationError
-from calib.zhang.extrinsics import poses_from_homographies
-from calib.zhang.inputs import pack_views
+from calib.zhang.closed_form import intrinsics_from_b
+from calib.zhang.pipeline import calibrate_stages
 from scenes.camera import Camera, project
 from scenes.errors import InputError
 from scenes.rotation import rvec_to_matrix
@@ -155,7 +150,8 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     model = check_model(model)
     object_points = [np.asarray(p, float) for p in object_points]
     image_points = [np.asarray(p, float) for p in image_points]
-    views = pack_views(object_points, image_points, image_size, view_names)
+    record = calibrate_stages(object_points, image_points, image_size, view_names=view_names, **model)
+    views = record.views
     names = list(views.names)
     if view is None:
         vi = 0
@@ -164,25 +160,80 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     else:
         raise CalibrationError("bad_option", f"--view {view!r} is not one of the views {names}")
     w, h = views.image_size
-    pp = (0.5 * (w - 1), 0.5 * (h - 1)) if model["fix_principal_point"] else None
-    aspect = 1.0 if model["fix_aspect"] else None
     true_poses = None
     if truth is not None:
         missing = [n for n in names if n not in truth.poses]
         true_poses = None if missing else [truth.poses[n] for n in names]
     out = {"model": dict(model), "view": names[vi], "n_views": len(names), "n_points": views.n_points,
-           "image_size": [int(w), int(h)], "stages": {}, "refused": None, "pipeline_agrees": None}
+           "image_size": [int(w), int(h)], "stages": {}, "refused": None}
     arrays: dict = {"residuals": {}, "fields": {}, "view_names": names, "image_points": image_points}
     out["_arrays"] = arrays
     stages = out["stages"]
     true_values = _camera_values(truth.camera) if truth is not None else None
+    if record.error is not None:
+        out["refused"] = {"stage": record.refused_at, "reason": record.error.reason, "message": str(record.error)}
 
     # ---- 1. homographies (Section 2.2, Appendix A)
-    Hn, T_board, T_image, dlt_sv = h_mod.dlt(views.board_xy, views.uv_px, views.mask)
-    H, _ = h_mod.estimate_homographies(views.board_xy, views.uv_px, views.mask)
-    H_dlt = np.linalg.inv(T_image) @ Hn @ T_board
-    hom = []
-    for i, name in enumerate(names):
+    stages["homographies"] = _homographies(record.homographies, views, vi, truth, true_poses)
+
+    # ---- 2. closed form (Sections 2.3, 3.1, Appendix B)
+    cs = record.closed_form
+    arrays["V"] = cs.V
+    block = _v_block(cs.V, cs.P, cs.VP_singular_values, vi, len(names))
+    if cs.error is not None:
+        stages["closed_form"] = {"refused": out["refused"], **block}
+        return out
+    cf = cs.result
+    closed = _constrained_stage(cs, block) if cf.fallback else _full_stage(cf, block)
+    if truth is not None:
+        tv = {k: true_values[k] for k in K_NAMES}
+        closed["truth"] = tv
+        closed["error"] = _errors(_intrinsics(cf.K), tv)
+        closed["error_rel"] = {k: _f((closed[k] - tv[k]) / tv[k]) for k in ("fx", "fy", "cx", "cy")}
+    stages["closed_form"] = closed
+
+    # ---- 3. extrinsics (Section 3.1, Appendix C)
+    ext = record.extrinsics
+    stages["extrinsics"] = _extrinsics(ext, names, vi, true_poses)
+    cam_cf = _camera(views.image_size, cs.K_model)
+    res_cf = residuals(cam_cf, ext.rvecs, ext.tvecs, object_points, image_points) if cam_cf is not None else None
+    arrays["residuals"]["closed_form"] = res_cf
+    arrays["fields"]["closed_form"] = _field(cam_cf, truth, field_cols)
+    closed["rms_px"] = _rms(res_cf) if res_cf is not None else math.nan
+
+    # ---- 4. linear radial distortion (Section 3.3)
+    dist0 = record.distortion_init.dist
+    dinit = {"k1": _f(dist0[0]), "k2": _f(dist0[1]), "n_radial": record.distortion_init.n_radial}
+    cam_di = _camera(views.image_size, cs.K_model, dist0)
+    res_di = residuals(cam_di, ext.rvecs, ext.tvecs, object_points, image_points) if cam_di is not None else None
+    dinit["rms_px"] = _rms(res_di) if res_di is not None else math.nan
+    if truth is not None:
+        dinit["truth"] = {"k1": true_values["k1"], "k2": true_values["k2"]}
+        dinit["error"] = {"k1": _f(dist0[0] - true_values["k1"]), "k2": _f(dist0[1] - true_values["k2"])}
+    stages["distortion_init"] = dinit
+    arrays["residuals"]["distortion_init"] = res_di
+    arrays["fields"]["distortion_init"] = _field(cam_di, truth, field_cols)
+
+    # ---- 5. maximum likelihood (Sections 3.2, 3.3)
+    res = record.refined
+    if res is None:
+        return out
+    stages["refined"] = _refined(res, object_points, truth, true_poses, true_values, field_cols)
+    if truth is not None:
+        for key in ("closed_form", "distortion_init"):
+            f = arrays["fields"][key]
+            stages[key]["proj_rms_px"] = f.rms_px if f is not None else math.nan
+    arrays["residuals"]["refined"] = residuals(res.camera, res.rvecs, res.tvecs, object_points, image_points)
+    arrays["fields"]["refined"] = _field(res.camera, truth, field_cols)
+    arrays["result"] = res
+    return out
+
+
+def _homographies(hom, views, vi: int, truth: Truth | None, true_poses) -> list[dict]:
+    """Stage 1 per view: ``H``, the RMS of the DLT and of the refined ``H``, the normalisation of view ``vi``."""
+    H = hom.H
+    out = []
+    for i, name in enumerate(views.names):
         n = int(views.counts[i])
         X = views.board_xy[i, :n]
         uv = views.uv_px[i, :n]
@@ -193,10 +244,10 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
             return math.sqrt(float(np.sum(e * e)) / n)
 
         entry = {"view": name, "H": (H[i] / H[i, 2, 2]).tolist(), "rms_px": h_rms(H[i]),
-                 "rms_dlt_px": h_rms(H_dlt[i]), "dlt_singular_values": dlt_sv[i].tolist()}
+                 "rms_dlt_px": h_rms(hom.H_dlt[i]), "dlt_singular_values": hom.dlt_singular_values[i].tolist()}
         if i == vi:
-            entry["T_board"] = T_board[i].tolist()
-            entry["T_image"] = T_image[i].tolist()
+            entry["T_board"] = hom.T_board[i].tolist()
+            entry["T_image"] = hom.T_image[i].tolist()
         if true_poses is not None:
             r, t = true_poses[i]
             Rt = rvec_to_matrix(r)
@@ -204,89 +255,32 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
             Ht = Ht / Ht[2, 2]
             entry["truth"] = {"H": Ht.tolist()}
             entry["error"] = {"H_rel": _f(np.linalg.norm(H[i] / H[i, 2, 2] - Ht) / np.linalg.norm(Ht))}
-        hom.append(entry)
-    stages["homographies"] = hom
+        out.append(entry)
+    return out
 
-    # ---- 2. closed form (Sections 2.3, 3.1, Appendix B)
-    P = cf_mod.unknowns(model["skew"], pp is not None, aspect)
-    try:  # the pipeline's own choice: the full closed form, or the constrained one when that fails
-        cf = cf_mod.initial_intrinsics(H, views.image_size, skew=model["skew"], principal_point=pp,
-                                       aspect=aspect, names=names)
-    except CalibrationError as exc:
-        out["refused"] = {"stage": "closed_form", "reason": exc.reason, "message": str(exc)}
-        N = np.diag([2.0 / (w + h)] * 2 + [1.0])
-        N[:2, 2] = -N[0, 0] * np.array(pp if pp is not None else (0.5 * (w - 1), 0.5 * (h - 1)))
-        Vm = cf_mod.constraint_matrix(N @ H)
-        sv_p = np.linalg.svd(Vm @ P, compute_uv=False)
-        stages["closed_form"] = {"refused": out["refused"], **_v_block(Vm, P, sv_p, vi, len(names))}
-        out["_arrays"]["V"] = Vm
-        return out
-    if cf.fallback:
-        closed, K0 = _constrained_stage(H, P, pp, cf, vi, names, views.image_size, arrays)
-    else:
-        closed, K0 = _full_stage(H, P, cf, vi, names, model, arrays)
-    if truth is not None:
-        tv = {k: true_values[k] for k in K_NAMES}
-        closed["truth"] = tv
-        closed["error"] = _errors(_intrinsics(cf.K), tv)
-        closed["error_rel"] = {k: _f((closed[k] - tv[k]) / tv[k]) for k in ("fx", "fy", "cx", "cy")}
-    stages["closed_form"] = closed
 
-    # ---- 3. extrinsics (Section 3.1, Appendix C)
-    R, rvecs, t, Q = poses_from_homographies(K0, H, return_unorthonormal=True)
+def _extrinsics(ext, names, vi: int, true_poses) -> list[dict]:
+    """Stage 3 per view: the pose, how far ``Q`` was from a rotation, and the error against the truth."""
     I3 = np.eye(3)
-    ext = []
+    out = []
     for i, name in enumerate(names):
-        e = {"view": name, "rvec": rvecs[i].tolist(), "tvec": t[i].tolist(),
-             "orthonormality_error": _f(np.linalg.norm(Q[i].T @ Q[i] - I3)),
-             "orthonormality_error_after": _f(np.linalg.norm(R[i].T @ R[i] - I3))}
+        e = {"view": name, "rvec": ext.rvecs[i].tolist(), "tvec": ext.tvecs[i].tolist(),
+             "orthonormality_error": _f(np.linalg.norm(ext.Q[i].T @ ext.Q[i] - I3)),
+             "orthonormality_error_after": _f(np.linalg.norm(ext.R_cam_board[i].T @ ext.R_cam_board[i] - I3))}
         if i == vi:
-            e["Q"] = Q[i].tolist()
-            e["R"] = R[i].tolist()
+            e["Q"] = ext.Q[i].tolist()
+            e["R"] = ext.R_cam_board[i].tolist()
         if true_poses is not None:
             r_t, t_t = true_poses[i]
             e["truth"] = {"rvec": np.asarray(r_t).tolist(), "tvec": np.asarray(t_t).tolist()}
-            e["error"] = {"rotation_deg": _rotation_error_deg(rvecs[i], r_t),
-                          "translation": _f(np.linalg.norm(t[i] - np.asarray(t_t)))}
-        ext.append(e)
-    stages["extrinsics"] = ext
-    cam_cf = _camera(views.image_size, K0)
-    res_cf = residuals(cam_cf, rvecs, t, object_points, image_points) if cam_cf is not None else None
-    arrays["residuals"]["closed_form"] = res_cf
-    arrays["fields"]["closed_form"] = _field(cam_cf, truth, field_cols)
-    closed["rms_px"] = _rms(res_cf) if res_cf is not None else math.nan
+            e["error"] = {"rotation_deg": _rotation_error_deg(ext.rvecs[i], r_t),
+                          "translation": _f(np.linalg.norm(ext.tvecs[i] - np.asarray(t_t)))}
+        out.append(e)
+    return out
 
-    # ---- 4. linear radial distortion (Section 3.3)
-    n_rad = min(int(model["radial"]), 2)
-    k = initial_radial(K0, R, t, views.board_xy, views.uv_px, views.mask, n_rad)
-    dist0 = np.zeros(5)
-    dist0[:n_rad] = k
-    dinit = {"k1": _f(dist0[0]), "k2": _f(dist0[1]), "n_radial": n_rad}
-    cam_di = _camera(views.image_size, K0, dist0)
-    res_di = residuals(cam_di, rvecs, t, object_points, image_points) if cam_di is not None else None
-    dinit["rms_px"] = _rms(res_di) if res_di is not None else math.nan
-    if truth is not None:
-        dinit["truth"] = {"k1": true_values["k1"], "k2": true_values["k2"]}
-        dinit["error"] = {"k1": _f(dist0[0] - true_values["k1"]), "k2": _f(dist0[1] - true_values["k2"])}
-    stages["distortion_init"] = dinit
-    arrays["residuals"]["distortion_init"] = res_di
-    arrays["fields"]["distortion_init"] = _field(cam_di, truth, field_cols)
 
-    # ---- 5. maximum likelihood (Sections 3.2, 3.3): the pipeline itself
-    from calib.zhang import calibrate  # noqa: PLC0415
-
-    try:
-        res = calibrate(object_points, image_points, views.image_size, view_names=names, **model)
-    except CalibrationError as exc:
-        out["refused"] = {"stage": "refined", "reason": exc.reason, "message": str(exc)}
-        return out
-    st = res.stages
-    out["pipeline_agrees"] = bool(
-        np.allclose(st["K_closed_form"], cf.K, rtol=1e-12, atol=0)
-        and np.allclose(st["K_initial"], K0, rtol=1e-12, atol=0)
-        and np.allclose(st["dist_initial"][:2], dist0[:2], rtol=1e-9, atol=1e-15)
-        and np.allclose(np.asarray(st["homographies"]) / np.asarray(st["homographies"])[:, 2:3, 2:3],
-                        H / H[:, 2:3, 2:3], rtol=1e-12, atol=1e-12))
+def _refined(res, object_points, truth: Truth | None, true_poses, true_values, field_cols: int) -> dict:
+    """Stage 5: the final values, their standard deviations, the cost per iteration, and the errors."""
     vals = _camera_values(res.camera)
     refined = {**vals, "stddev": dict(res.stddev), "cost_history": [float(c) for c in res.cost_history],
                "rms_px": float(res.rms), "iterations": int(res.iterations), "converged": bool(res.converged),
@@ -304,47 +298,23 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
         fld = _field(res.camera, truth, field_cols)
         refined["proj_rms_px"] = fld.rms_px
         refined["proj_max_px"] = fld.max_px
-        for key, cam in (("closed_form", cam_cf), ("distortion_init", cam_di)):
-            f = arrays["fields"][key]
-            stages[key]["proj_rms_px"] = f.rms_px if f is not None else math.nan
-    stages["refined"] = refined
-    arrays["residuals"]["refined"] = residuals(res.camera, res.rvecs, res.tvecs, object_points, image_points)
-    arrays["fields"]["refined"] = _field(res.camera, truth, field_cols)
-    arrays["result"] = res
-    return out
+    return refined
 
 
-def _full_stage(H, P, cf, vi: int, names, model: dict, arrays: dict):
-    """Stage 2 when the full closed form answered: V, b, B, Appendix B's terms and K; and K put on the model."""
-    Vm = cf_mod.constraint_matrix(cf.N @ H)
-    arrays["V"] = Vm
-    alpha, beta, gamma, u0, v0, lam = cf_mod.intrinsics_from_b(cf.b, with_lambda=True)
+def _full_stage(cf, block: dict) -> dict:
+    """Stage 2 when the full closed form answered: V, b, B, Appendix B's terms and K."""
+    alpha, beta, gamma, u0, v0, lam = intrinsics_from_b(cf.b, with_lambda=True)
     b = cf.b
     B = np.array([[b[0], b[1], b[3]], [b[1], b[2], b[4]], [b[3], b[4], b[5]]])
-    closed = {**_v_block(Vm, P, cf.singular_values, vi, len(names)),
-              "N": cf.N.tolist(), "b": b.tolist(), "B": B.tolist(),
-              "appendix_b": {"v0": _f(v0), "lambda": _f(lam), "alpha": _f(alpha), "beta": _f(beta),
-                             "gamma": _f(gamma), "u0": _f(u0)},
-              **_intrinsics(cf.K)}
-    K0 = cf.K.copy()
-    if model["fix_aspect"] and model["skew"]:
-        # as calib.zhang.pipeline puts K on the model: fx = fy = sqrt(fx fy) (aspect 1)
-        f = math.sqrt(K0[0, 0] * K0[1, 1])
-        K0[0, 0] = K0[1, 1] = f
-    return closed, K0
+    return {**block, "N": cf.N.tolist(), "b": b.tolist(), "B": B.tolist(),
+            "appendix_b": {"v0": _f(v0), "lambda": _f(lam), "alpha": _f(alpha), "beta": _f(beta),
+                           "gamma": _f(gamma), "u0": _f(u0)},
+            **_intrinsics(cf.K)}
 
 
-def _constrained_stage(H, P, pp, cf, vi: int, names, image_size, arrays: dict):
+def _constrained_stage(cs, block: dict) -> dict:
     """Stage 2 when the full closed form failed: its V (why it failed) and the constrained closed form's K."""
-    w, h = image_size
-    N = np.diag([2.0 / (w + h)] * 2 + [1.0])
-    N[:2, 2] = -N[0, 0] * np.array(pp if pp is not None else (0.5 * (w - 1), 0.5 * (h - 1)))
-    Vm = cf_mod.constraint_matrix(N @ H)
-    arrays["V"] = Vm
-    sv_p = np.linalg.svd(Vm @ P, compute_uv=False)
-    closed = {**_v_block(Vm, P, sv_p, vi, len(names)), "N": N.tolist(), "fallback": cf.fallback,
-              **_intrinsics(cf.K)}
-    return closed, cf.K.copy()
+    return {**block, "N": cs.N.tolist(), "fallback": cs.result.fallback, **_intrinsics(cs.result.K)}
 
 
 def _v_block(Vm: np.ndarray, P: np.ndarray, sv_p: np.ndarray, vi: int, n_views: int) -> dict:

@@ -337,13 +337,23 @@ def closed_form_intrinsics(
     return _solve(H, image_size, skew, principal_point, aspect, names)
 
 
+def conditioning(image_size, principal_point=None) -> np.ndarray:
+    """The conditioning transform ``N`` of the image the closed forms solve in, (3, 3).
+
+    Scales by ``2 / (w + h)`` about the known principal point (default the
+    image centre ``((w - 1) / 2, (h - 1) / 2)``, :mod:`scenes.conventions`), so
+    the entries of ``N H`` are of order one.
+    """
+    w, h = image_size
+    s = 2.0 / (w + h)
+    c = np.array([0.5 * (w - 1), 0.5 * (h - 1)]) if principal_point is None else np.asarray(principal_point, float)
+    return np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+
+
 def _solve(H, image_size, skew, principal_point, aspect, names) -> ClosedForm:
     """The closed form itself, once :func:`closed_form_intrinsics` has checked the views (same parameters)."""
     pp_known = principal_point is not None
-    w, h = image_size
-    s = 2.0 / (w + h)
-    c = np.asarray(principal_point, float) if pp_known else np.array([0.5 * (w - 1), 0.5 * (h - 1)])
-    N = np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+    N = conditioning(image_size, principal_point)
     Vm = constraint_matrix(N @ H)
     P = unknowns(skew, pp_known, aspect)
     # (full V_t only when there are fewer equations than unknowns: the null vector is its last row)
@@ -409,10 +419,7 @@ def constrained_closed_form(H: np.ndarray, image_size, principal_point=None, asp
     negative : list of str
         The focal lengths whose ``1/f^2`` came out negative.
     """
-    w, h = image_size
-    c = np.array([0.5 * (w - 1), 0.5 * (h - 1)]) if principal_point is None else np.asarray(principal_point, float)
-    s = 2.0 / (w + h)
-    N = np.array([[s, 0.0, -s * c[0]], [0.0, s, -s * c[1]], [0.0, 0.0, 1.0]])
+    N = conditioning(image_size, principal_point)
     Hn = N @ H
     Hn = Hn / np.sqrt(np.einsum("vij,vij->v", Hn, Hn))[:, None, None]
     h1, h2 = Hn[:, :, 0], Hn[:, :, 1]

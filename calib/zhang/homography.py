@@ -191,7 +191,8 @@ def refine(Hn: np.ndarray, X: np.ndarray, x: np.ndarray, mask: np.ndarray, max_i
     return np.concatenate([h, np.ones((V, 1))], axis=1).reshape(V, 3, 3), cost
 
 
-def estimate_homographies(board_xy: np.ndarray, uv_px: np.ndarray, mask: np.ndarray, refine_iter: int = 1):
+def estimate_homographies(board_xy: np.ndarray, uv_px: np.ndarray, mask: np.ndarray, refine_iter: int = 1,
+                          *, with_dlt: bool = False):
     """Homography of every view: normalised DLT, then geometric refinement.
 
     Parameters
@@ -208,10 +209,18 @@ def estimate_homographies(board_xy: np.ndarray, uv_px: np.ndarray, mask: np.ndar
     H : (V, 3, 3) ndarray
         Board -> pixels, scaled to ``H[2, 2] = 1`` where possible.
     dlt_singular_values : (V, 9) ndarray
+    dlt : (H_dlt, T_board, T_image), each (V, 3, 3)
+        Only ``with_dlt``: the normalised DLT's homography before the
+        refinement (board -> pixels, unscaled) and the normalising transforms
+        of the board and the image (:func:`dlt`).
     """
-    Hn, T_board, T_image, s = dlt(board_xy, uv_px, mask)
+    Hn_dlt, T_board, T_image, s = dlt(board_xy, uv_px, mask)
+    Hn = Hn_dlt
     if refine_iter > 0:
         Hn, _ = refine(Hn, _apply(T_board, board_xy), _apply(T_image, uv_px), mask, max_iter=refine_iter)
-    H = np.linalg.inv(T_image) @ Hn @ T_board
+    T_image_inv = np.linalg.inv(T_image)
+    H = T_image_inv @ Hn @ T_board
     scale = np.where(np.abs(H[:, 2, 2]) > 1e-12 * np.abs(H).max(axis=(1, 2)), H[:, 2, 2], 1.0)
+    if with_dlt:
+        return H / scale[:, None, None], s, (T_image_inv @ Hn_dlt @ T_board, T_board, T_image)
     return H / scale[:, None, None], s

@@ -1,6 +1,7 @@
 """``calibrate(...)``: Zhang's method from correspondences to a :class:`~calib.result.CalibrationResult`.
 
-The stages, each in its own module and each inspectable in ``result.stages``
+The stages, each in its own module, each kept in a frozen record (:func:`calibrate_stages`,
+:class:`StageRecord`, what ``zhangbench explain`` reads) and inspectable in ``result.stages``
 (Z. Zhang, "A Flexible New Technique for Camera Calibration", Microsoft
 Research technical report MSR-TR-98-71, 1998, updated 2008):
 
@@ -49,6 +50,7 @@ Model options
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Sequence
 
 import numpy as np
@@ -56,7 +58,8 @@ import numpy as np
 from calib.covariance import ParameterCovariance
 from calib.model import Model, ModelError, Supports
 from calib.result import CalibrationResult
-from calib.zhang.closed_form import check_normals_not_parallel, ill_conditioned, initial_intrinsics
+from calib.zhang.closed_form import (ClosedForm, check_normals_not_parallel, conditioning, constraint_matrix,
+                                     ill_conditioned, initial_intrinsics, unknowns)
 from calib.zhang.distortion_init import initial_radial
 from calib.errors import CalibrationError
 from calib.zhang.extrinsics import poses_from_homographies
@@ -138,35 +141,198 @@ def calibrate(
     CalibrationError
         Bad input, with the reason (:data:`calib.errors.REASONS`) and the view.
     """
+    record = calibrate_stages(object_points, image_points, image_size, skew=skew, radial=radial,
+                              tangential=tangential, fix_aspect=fix_aspect, fix_principal_point=fix_principal_point,
+                              aspect_ratio=aspect_ratio, principal_point=principal_point, max_iter=max_iter,
+                              ftol=ftol, xtol=xtol, gtol=gtol, view_names=view_names)
+    if record.error is not None:
+        raise record.error
+    return record.refined
+
+
+def calibrate_stages(object_points, image_points, image_size, *, skew=False, radial=3, tangential=True,
+                     fix_aspect=False, fix_principal_point=False, aspect_ratio=1.0, principal_point=None,
+                     max_iter=100, ftol=1e-15, xtol=1e-10, gtol=1e-10, view_names=None) -> StageRecord:
+    """Zhang's method stage by stage, as :func:`calibrate`, keeping every stage's :class:`StageRecord`.
+
+    Parameters as :func:`calibrate`. A stage that refuses ends the record:
+    ``refused_at`` names it, ``error`` is the refusal :func:`calibrate` raises,
+    the later stages are None. What ``zhangbench explain`` shows
+    (:mod:`benchmarks.lessons.walk`) is read from this record.
+
+    Raises
+    ------
+    CalibrationError
+        Bad options or input (before stage 1).
+    """
     model = _model(skew, radial, tangential, fix_aspect, fix_principal_point)
     _check_options(aspect_ratio, max_iter)
     views = pack_views(object_points, image_points, image_size, view_names)
     params = ParameterMap(model, aspect_ratio=aspect_ratio,
                           principal_point=_principal_point(model, principal_point, views.image_size))
-    full0, poses0, stages = initial_estimate(views, model, params)        # stages 1-4
-    problem = ReprojectionProblem(views, params)                          # stage 5: the ML problem
-    _check_enough_residuals(problem, views)
-    lm = levenberg_marquardt(problem, params.free(full0), poses0,         # ... and its minimum
-                             max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
-    _check_fallback_refined(lm, params, views, stages)
-    return _result(views, model, params, lm, stages)
+    hom = homographies_stage(views)                                        # 1. Section 2.2, Appendix A
+    closed = closed_form_stage(hom, views, model, params)                  # 2. Sections 2.3, 3.1, Appendix B
+    if closed.error is not None:
+        return StageRecord(views, hom, closed, refused_at="closed_form", error=closed.error)
+    ext = extrinsics_stage(closed.K_model, hom)                            # 3. Section 3.1, Appendix C
+    dist = distortion_init_stage(closed.K_model, ext, views, model)        # 4. Section 3.3
+    record = StageRecord(views, hom, closed, ext, dist)
+    try:                                                                   # 5. Sections 3.2, 3.3
+        refined = refine(record, model, params, max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
+    except CalibrationError as exc:
+        return dataclasses.replace(record, refused_at="refined", error=exc)
+    return dataclasses.replace(record, refined=refined)
 
 
-def initial_estimate(views: PackedViews, model: Model, params: ParameterMap):
-    """Stages 1-4: homographies, closed-form K, poses, linear radial distortion.
+# --------------------------------------------------------------------------
+# The record: one frozen dataclass per stage
+# --------------------------------------------------------------------------
 
-    Returns
-    -------
-    full0 : (10,) ndarray
-        Initial intrinsics in the order of :data:`scenes.conventions.PARAM_NAMES`, on the model.
-    poses0 : (V, 6) ndarray
-    stages : dict
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class HomographyStage:
+    """Stage 1: a homography per view (:func:`calib.zhang.homography.estimate_homographies`).
+
+    Attributes
+    ----------
+    H : (V, 3, 3) ndarray
+        Board -> pixels after the geometric refinement, ``H[2, 2] = 1`` where possible.
+    dlt_singular_values : (V, 9) ndarray
+        Of the normalised DLT's matrix ``L``.
+    H_dlt : (V, 3, 3) ndarray
+        The normalised DLT's homography (denormalised, unscaled), before the refinement.
+    T_board, T_image : (V, 3, 3) ndarray
+        The normalising transforms of the board and image points.
     """
+
+    H: np.ndarray
+    dlt_singular_values: np.ndarray
+    H_dlt: np.ndarray
+    T_board: np.ndarray
+    T_image: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ClosedFormStage:
+    """Stage 2: the intrinsics in closed form (:func:`calib.zhang.closed_form.initial_intrinsics`).
+
+    Attributes
+    ----------
+    N : (3, 3) ndarray
+        The conditioning of the model's full closed form (:func:`~calib.zhang.closed_form.conditioning`).
+    V : (2 V, 6) ndarray
+        Its constraints ``V b = 0`` on the conditioned homographies ``N H``.
+    P : (6, m) ndarray
+        The model's unknowns, ``b = P c`` (:func:`~calib.zhang.closed_form.unknowns`).
+    VP_singular_values : (m,) ndarray
+        Of ``V P``, descending.
+    result : ClosedForm or None
+        ``K``, ``b`` and ``fallback`` (why the constrained closed form was
+        used, ``""`` if not); None when the stage refused.
+    K_model : (3, 3) ndarray or None
+        ``result.K`` put on the model (fixed aspect, principal point, no skew): where stage 3 starts.
+    error : CalibrationError or None
+        The refusal.
+    """
+
+    N: np.ndarray
+    V: np.ndarray
+    P: np.ndarray
+    VP_singular_values: np.ndarray
+    result: ClosedForm | None = None
+    K_model: np.ndarray | None = None
+    error: CalibrationError | None = None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ExtrinsicsStage:
+    """Stage 3: each view's pose from ``K^-1 H`` (:func:`calib.zhang.extrinsics.poses_from_homographies`).
+
+    Attributes
+    ----------
+    R_cam_board : (V, 3, 3) ndarray
+        The nearest rotations to ``Q``.
+    rvecs : (V, 3) ndarray, radians
+    tvecs : (V, 3) ndarray
+        Board units.
+    Q : (V, 3, 3) ndarray
+        ``[r1 r2 r1 x r2]`` before the nearest rotation.
+    """
+
+    R_cam_board: np.ndarray
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+    Q: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class DistortionInitStage:
+    """Stage 4: Zhang's linear estimate of the radial terms (:func:`calib.zhang.distortion_init.initial_radial`).
+
+    Attributes
+    ----------
+    n_radial : int
+        How many were estimated (``k1``, ``k2``: at most 2; ``k3`` starts at 0).
+    dist : (5,) ndarray
+        ``(k1, k2, p1, p2, k3)``, the start of the refinement.
+    """
+
+    n_radial: int
+    dist: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class StageRecord:
+    """Every stage of one run of :func:`calibrate_stages`, in the paper's order.
+
+    Attributes
+    ----------
+    views : PackedViews
+    homographies : HomographyStage
+    closed_form : ClosedFormStage
+    extrinsics : ExtrinsicsStage or None
+    distortion_init : DistortionInitStage or None
+    refined : CalibrationResult or None
+        Stage 5, maximum likelihood, and the outputs.
+    refused_at : str
+        ``""``, ``"closed_form"`` or ``"refined"``: the stage that refused.
+    error : CalibrationError or None
+    """
+
+    views: PackedViews
+    homographies: HomographyStage
+    closed_form: ClosedFormStage
+    extrinsics: ExtrinsicsStage | None = None
+    distortion_init: DistortionInitStage | None = None
+    refined: CalibrationResult | None = None
+    refused_at: str = ""
+    error: CalibrationError | None = None
+
+
+# --------------------------------------------------------------------------
+# The stages
+# --------------------------------------------------------------------------
+
+
+def homographies_stage(views: PackedViews) -> HomographyStage:
+    """Stage 1: the normalised DLT and its geometric refinement, per view."""
+    H, dlt_sv, (H_dlt, T_board, T_image) = estimate_homographies(views.board_xy, views.uv_px, views.mask,
+                                                                 with_dlt=True)
+    return HomographyStage(H, dlt_sv, H_dlt, T_board, T_image)
+
+
+def closed_form_stage(hom: HomographyStage, views: PackedViews, model: Model, params: ParameterMap) -> ClosedFormStage:
+    """Stage 2: the full closed form, or the constrained one when that fails (``result.fallback`` says why)."""
     aspect = params.aspect_ratio
-    H, dlt_sv = estimate_homographies(views.board_xy, views.uv_px, views.mask)
-    # the full closed form, or the constrained one when that fails (cf.fallback says why)
-    cf = initial_intrinsics(H, views.image_size, skew=model.skew, principal_point=params.principal_point,
-                            aspect=aspect, names=views.names)
+    N = conditioning(views.image_size, params.principal_point)
+    Vm = constraint_matrix(N @ hom.H)
+    P = unknowns(model.skew, params.principal_point is not None, aspect)
+    try:
+        cf = initial_intrinsics(hom.H, views.image_size, skew=model.skew, principal_point=params.principal_point,
+                                aspect=aspect, names=views.names)
+    except CalibrationError as exc:
+        return ClosedFormStage(N, Vm, P, np.linalg.svd(Vm @ P, compute_uv=False), error=exc)
+    sv = np.linalg.svd(Vm @ P, compute_uv=False) if cf.fallback else cf.singular_values
     # Put K on the model (e.g. with skew estimated and a fixed aspect, the closed form cannot impose fx = a fy).
     K = cf.K
     full = np.zeros(10)
@@ -176,25 +342,57 @@ def initial_estimate(views: PackedViews, model: Model, params: ParameterMap):
         full[0], full[1] = aspect * f, f
     full = params.full(params.free(full))
     K_model = np.array([[full[0], full[4], full[2]], [0.0, full[1], full[3]], [0.0, 0.0, 1.0]])
-    R, rvecs, t = poses_from_homographies(K_model, H)
-    # Zhang's linear estimate of his two radial terms (k1, k2); k3, not in Zhang's model, starts at
-    # 0: its linear estimate is badly conditioned (strongly correlated with k2) and starts LM worse.
-    k_rad = initial_radial(K_model, R, t, views.board_xy, views.uv_px, views.mask, min(model.radial, 2))
-    full[5:5 + len(k_rad)] = k_rad
-    stages = {
-        "closed_form_failure": cf.failure,  # popped by _check_fallback_refined
-        "homographies": [Hi for Hi in H],
-        "dlt_singular_values": dlt_sv,
+    return ClosedFormStage(N, Vm, P, sv, cf, K_model)
+
+
+def extrinsics_stage(K: np.ndarray, hom: HomographyStage) -> ExtrinsicsStage:
+    """Stage 3: ``[r1 r2 t] = lambda K^-1 H``, ``r3 = r1 x r2``, then the nearest rotation."""
+    return ExtrinsicsStage(*poses_from_homographies(K, hom.H, return_unorthonormal=True))
+
+
+def distortion_init_stage(K: np.ndarray, ext: ExtrinsicsStage, views: PackedViews, model: Model) -> DistortionInitStage:
+    """Stage 4: Zhang's linear estimate of his two radial terms (k1, k2).
+
+    k3, not in Zhang's model, starts at 0: its linear estimate is badly
+    conditioned (strongly correlated with k2) and starts LM worse.
+    """
+    n_rad = min(model.radial, 2)
+    k_rad = initial_radial(K, ext.R_cam_board, ext.tvecs, views.board_xy, views.uv_px, views.mask, n_rad)
+    dist = np.zeros(5)
+    dist[:len(k_rad)] = k_rad
+    return DistortionInitStage(n_rad, dist)
+
+
+def refine(record: StageRecord, model: Model, params: ParameterMap, *, max_iter: int, ftol: float, xtol: float,
+           gtol: float) -> CalibrationResult:
+    """Stage 5: maximum likelihood from stages 1-4 (Levenberg-Marquardt on the reprojection error), and the outputs."""
+    views, closed, ext = record.views, record.closed_form, record.extrinsics
+    K = closed.K_model
+    full0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]], record.distortion_init.dist])
+    poses0 = np.concatenate([ext.rvecs, ext.tvecs], axis=1)
+    problem = ReprojectionProblem(views, params)                          # the ML problem
+    _check_enough_residuals(problem, views)
+    lm = levenberg_marquardt(problem, params.free(full0), poses0,         # ... and its minimum
+                             max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
+    _check_fallback_refined(lm, params, views, closed.result.failure)
+    return _result(views, model, params, lm, _stages(record))
+
+
+def _stages(record: StageRecord) -> dict:
+    """``result.stages`` of stages 1-4 (:class:`~calib.result.CalibrationResult`)."""
+    hom, cf, ext = record.homographies, record.closed_form.result, record.extrinsics
+    return {
+        "homographies": [Hi for Hi in hom.H],
+        "dlt_singular_values": hom.dlt_singular_values,
         "K_closed_form": cf.K,
         "b_closed_form": cf.b,
         "closed_form_singular_values": cf.singular_values,
         "closed_form_fallback": cf.fallback,
-        "K_initial": K_model,
-        "dist_initial": full[5:].copy(),  # (k1, k2, p1, p2, k3)
-        "rvecs_initial": rvecs.copy(),
-        "tvecs_initial": t.copy(),
+        "K_initial": record.closed_form.K_model,
+        "dist_initial": record.distortion_init.dist.copy(),  # (k1, k2, p1, p2, k3)
+        "rvecs_initial": ext.rvecs.copy(),
+        "tvecs_initial": ext.tvecs.copy(),
     }
-    return full, np.concatenate([rvecs, t], axis=1), stages
 
 
 # --------------------------------------------------------------------------
@@ -237,7 +435,8 @@ def _check_enough_residuals(problem: ReprojectionProblem, views: PackedViews) ->
         )
 
 
-def _check_fallback_refined(lm: LMResult, params: ParameterMap, views: PackedViews, stages: dict) -> None:
+def _check_fallback_refined(lm: LMResult, params: ParameterMap, views: PackedViews,
+                            failure: CalibrationError | None) -> None:
     """Refuse with the full closed form's error when the refinement from the constrained start did not give a camera.
 
     The constrained closed form (:func:`calib.zhang.closed_form.initial_intrinsics`)
@@ -245,7 +444,6 @@ def _check_fallback_refined(lm: LMResult, params: ParameterMap, views: PackedVie
     a camera with positive focal lengths and its principal point in the image
     (wrong correspondences, for example, give neither), or there is no answer.
     """
-    failure = stages.pop("closed_form_failure", None)
     if failure is None:
         return
     full = params.full(lm.g)
