@@ -148,22 +148,36 @@ def _constrained(T, s: Section, c: dict) -> None:
 
 
 def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
-    """The walk-through as sections in ``lang``."""
+    """The walk-through as sections in ``lang``: the input, then one section per stage up to a refusal."""
     T = Messages(lang)
     st = walked["stages"]
     view = walked["view"]
+    out = [_head(T, walked, source), _homographies(T, st["homographies"], view)]
+    closed, done = _closed_form(T, st["closed_form"], view)
+    out.append(closed)
+    if done:
+        return out
+    out.append(_extrinsics(T, st["extrinsics"], view))
+    out.append(_distortion_init(T, st["distortion_init"]))
+    out.append(_refined(T, st.get("refined"), walked["refused"]))
+    return out
+
+
+def _head(T, walked: dict, source: str) -> Section:
+    """The input: views, points, image size, model, whether the truth is known, the view shown."""
+    st = walked["stages"]
     model = ", ".join(f"{k}={v}" for k, v in walked["model"].items())
     head = Section(T("title", source=source or "-"), key="head")
     head.para(T("input", n_views=walked["n_views"], n_points=walked["n_points"], width=walked["image_size"][0],
                 height=walked["image_size"][1], model=model))
-    hom = st["homographies"]
-    has_truth = "truth" in hom[0]
-    if has_truth or "truth" in st.get("closed_form", {}):
+    if "truth" in st["homographies"][0] or "truth" in st.get("closed_form", {}):
         head.para(T("truth_known"))
-    head.para(T("view_chosen", view=view))
-    out = [head]
+    head.para(T("view_chosen", view=walked["view"]))
+    return head
 
-    # 1
+
+def _homographies(T, hom: list, view: str) -> Section:
+    """Stage 1: the normalisation, the DLT's singular values and H of the view shown; the RMS of every view."""
     s = Section(T("s1_title"), T("s1_cite"), T("s1_text"), key="homographies")
     hv = next(h for h in hom if h["view"] == view)
     s.para(T("s1_norm", view=view))
@@ -181,10 +195,12 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     s.pre(_table([h["view"] for h in hom], [[num(h["rms_dlt_px"]), num(h["rms_px"])] for h in hom],
                  ["DLT", "H"]))
     s.para(T("seed_typo"))
-    out.append(s)
+    return s
 
-    # 2
-    c = st["closed_form"]
+
+def _closed_form(T, c: dict, view: str) -> tuple[Section, bool]:
+    """Stage 2: N, the view's rows of V, V and its singular values, then b and K (or the fallback, or the
+    refusal: then ``True``, the walk-through ends here)."""
     s = Section(T("s2_title"), T("s2_cite"), T("s2_text"), key="closed_form")
     if "N" in c:
         s.para(T("s2_N"))
@@ -201,17 +217,16 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     if "refused" in c:
         s.para(T("s2_refused"))
         _refusal(T, s, c["refused"])
-        out.append(s)
-        return out
+        return s, True
     if "fallback" in c:
         _constrained(T, s, c)
-        out.append(s)
     else:
         _appendix_b(T, s, c)
-        out.append(s)
+    return s, False
 
-    # 3
-    ext = st["extrinsics"]
+
+def _extrinsics(T, ext: list, view: str) -> Section:
+    """Stage 3: Q and R of the view shown; every view's orthonormality errors and pose (and its error)."""
     s = Section(T("s3_title"), T("s3_cite"), T("s3_text"), key="extrinsics")
     ev = next(e for e in ext if e["view"] == view)
     s.para(T("s3_Q", view=view))
@@ -226,25 +241,26 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
         s.pre(_table([e["view"] for e in ext],
                      [[num(e["error"]["rotation_deg"]), num(e["error"]["translation"])] for e in ext],
                      ["deg", "|dt|"]))
-    out.append(s)
+    return s
 
-    # 4
-    d = st["distortion_init"]
+
+def _distortion_init(T, d: dict) -> Section:
+    """Stage 4: k1, k2 and the RMS they leave."""
     s = Section(T("s4_title"), T("s4_cite"), T("s4_text"), key="distortion_init")
     s.pre(_values_table(T, d, ("k1", "k2"), d.get("truth"), d.get("error")))
     s.para(T("s4_rms", rms=num(d["rms_px"])))
     if "proj_rms_px" in d:
         s.para(T("s4_proj", proj=num(d["proj_rms_px"])))
-    out.append(s)
+    return s
 
-    # 5
+
+def _refined(T, r: dict | None, refused: dict | None) -> Section:
+    """Stage 5: the cost per iteration, the stopping rule, the final values (or the refusal)."""
     s = Section(T("s5_title"), T("s5_cite"), T("s5_text"), key="refined")
-    r = st.get("refined")
     if r is None:
         s.para(T("s5_refused"))
-        _refusal(T, s, walked["refused"])
-        out.append(s)
-        return out
+        _refusal(T, s, refused)
+        return s
     s.para(T("s5_cost"))
     s.pre([f"  {i:3d}  {num(cst)}" for i, cst in enumerate(r["cost_history"])])
     s.para(T("s5_stop", iterations=r["iterations"], status=T("converged") if r["converged"] else T("not_converged"),
@@ -255,8 +271,7 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     if "proj_rms_px" in r:
         s.para(T("s5_true", rms_true=num(r.get("rms_true_px")), proj=num(r["proj_rms_px"]),
                  pmax=num(r["proj_max_px"])))
-    out.append(s)
-    return out
+    return s
 
 
 def render(secs: list[Section]) -> str:
