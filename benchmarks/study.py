@@ -330,12 +330,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     if unknown:
         raise StudyError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(TOP_KEYS))})")
     _check_integers(data, where)
-    name = data.get("name", path.stem if path else None)
-    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or name in (".", ".."):
-        raise StudyError(
-            f"{where}: 'name' must be a plain file name (letters, digits, '_', '-', '.'; not '.' or '..'): "
-            f"it names the results folder; got {name!r}"
-        )
+    name = _study_name(data, path, where)
     description = data.get("description", "")
     if not isinstance(description, str):
         raise StudyError(f"{where}: 'description' must be a string, got {description!r}")
@@ -352,37 +347,11 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         raise StudyError(f"{where}: bound = true needs truth = 'spec' (the bound renders the spec's views)")
 
     factors = _factor_table(data, where)  # first: the checks below look values up in it
-    calibrators = _str_list(data, "calibrators", where, ["zhang"])
-    known = _known_methods()
-    bad = [c for c in calibrators if c not in known and not _plugin(c, "calibrator", where)]
-    if bad:
-        raise StudyError(f"{where}: calibrators: unknown calibrator {bad[0]!r} (known: {sorted(known)}, "
-                         "zhangbench.calibrators entry points, cmd:'PROGRAM {observations} {output}')")
-    detectors = _str_list(data, "detectors", where, ["oracle"])
-    bad = [d for d in detectors if d not in DETECTORS and not _plugin(d, "detector", where)]
-    if bad:
-        raise StudyError(f"{where}: detectors: unknown detector {bad[0]!r} (known: {list(DETECTORS)}, "
-                         "zhangbench.detectors entry points, cmd:'PROGRAM {image} {output}')")
+    calibrators, detectors = _methods(data, where)
 
-    sigma = data.get("oracle_sigma_px", 0.2)
-    if not _is_number(sigma) or sigma < 0:
-        raise StudyError(f"{where}: 'oracle_sigma_px' must be a number >= 0 (pixels), got {sigma!r}")
-    truth = data.get("truth", "spec")
-    if truth not in TRUTHS:
-        raise StudyError(f"{where}: 'truth' must be one of {list(TRUTHS)}, got {truth!r}")
-    if truth == "degenerate" and (detectors != ["oracle"] or "case" not in factors):
-        raise StudyError(f"{where}: truth = 'degenerate' needs detectors = ['oracle'] and a factor 'case' "
-                         "(the gallery's oracle corners)")
-    if truth == "zhang1999" and detectors != ["oracle"]:
-        raise StudyError(f"{where}: truth = 'zhang1999' has no images; 'detectors' must be ['oracle'], got {detectors}")
+    sigma, truth = _truth(data, where, detectors, factors)
 
-    model = data.get("model", {})
-    if not isinstance(model, dict):
-        raise StudyError(f"{where}: [model] must be a table, got {model!r}")
-    try:
-        model = Model.from_dict(model, where=f"{where}: model").to_dict()
-    except ModelError as exc:
-        raise StudyError(str(exc)) from None
+    model = _model_table(data, where)
     cell_model = _cell_models(data.get("cell_model", []), where, factors)
 
     overrides = data.get("overrides", {})
@@ -392,23 +361,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     for fname, values in factors.items():
         _check_factor(fname, values, where, detectors, truth)
 
-    plot = data.get("plot", {})
-    if not isinstance(plot, dict) or sorted(set(plot) - {"metrics", "x", "log"}):
-        raise StudyError(f"{where}: [plot] takes 'metrics' (list), 'x' (a factor name), 'log' (bool), got {plot!r}")
-    log = plot.get("log")
-    if log is not None and not isinstance(log, bool):
-        raise StudyError(f"{where}: plot.log must be true or false, got {log!r}")
-    metrics = plot.get("metrics", list(DEFAULT_METRICS))
-    if not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics):
-        raise StudyError(f"{where}: plot.metrics must be a list of metric names, got {metrics!r}")
-    known_m = known_metrics(calibrators)
-    bad = [m for m in metrics if m not in known_m]
-    if bad:
-        raise StudyError(f"{where}: plot.metrics: unknown metric {bad[0]!r} (known: {', '.join(sorted(known_m))})")
-    x = plot.get("x", next(iter(factors), None))
-    if x is not None and (not isinstance(x, str) or x not in factors):
-        raise StudyError(f"{where}: plot.x must be one of the factors {list(factors)}, got {x!r}")
-    plot = {"metrics": metrics, "x": x, "log": log}
+    plot = _plot(data, where, factors, calibrators)
 
     study = Study(
         name=name,
@@ -436,7 +389,89 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
             f"{trials} trials) is more than {MAX_TRIALS:,} per study; split it into several studies "
             "(or raise benchmarks.study.MAX_TRIALS)"
         )
-    # Build every cell's dataset spec now, so a bad value fails before any trial runs.
+    _check_cells(study, where, detectors, bound)
+    return study
+
+
+def _study_name(data: dict, path: Path | None, where: str) -> str:
+    """``name`` (default the file's stem): a plain file name, since it names the results folder."""
+    name = data.get("name", path.stem if path else None)
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or name in (".", ".."):
+        raise StudyError(
+            f"{where}: 'name' must be a plain file name (letters, digits, '_', '-', '.'; not '.' or '..'): "
+            f"it names the results folder; got {name!r}"
+        )
+    return name
+
+
+def _methods(data: dict, where: str) -> tuple[list, list]:
+    """``calibrators`` and ``detectors``: built in, entry points, or ``cmd:`` plug-ins."""
+    calibrators = _str_list(data, "calibrators", where, ["zhang"])
+    known = _known_methods()
+    bad = [c for c in calibrators if c not in known and not _plugin(c, "calibrator", where)]
+    if bad:
+        raise StudyError(f"{where}: calibrators: unknown calibrator {bad[0]!r} (known: {sorted(known)}, "
+                         "zhangbench.calibrators entry points, cmd:'PROGRAM {observations} {output}')")
+    detectors = _str_list(data, "detectors", where, ["oracle"])
+    bad = [d for d in detectors if d not in DETECTORS and not _plugin(d, "detector", where)]
+    if bad:
+        raise StudyError(f"{where}: detectors: unknown detector {bad[0]!r} (known: {list(DETECTORS)}, "
+                         "zhangbench.detectors entry points, cmd:'PROGRAM {image} {output}')")
+    return calibrators, detectors
+
+
+def _truth(data: dict, where: str, detectors: list, factors: dict) -> tuple[float, str]:
+    """``oracle_sigma_px`` and ``truth``, and what each truth needs of the detectors and factors."""
+    sigma = data.get("oracle_sigma_px", 0.2)
+    if not _is_number(sigma) or sigma < 0:
+        raise StudyError(f"{where}: 'oracle_sigma_px' must be a number >= 0 (pixels), got {sigma!r}")
+    truth = data.get("truth", "spec")
+    if truth not in TRUTHS:
+        raise StudyError(f"{where}: 'truth' must be one of {list(TRUTHS)}, got {truth!r}")
+    if truth == "degenerate" and (detectors != ["oracle"] or "case" not in factors):
+        raise StudyError(f"{where}: truth = 'degenerate' needs detectors = ['oracle'] and a factor 'case' "
+                         "(the gallery's oracle corners)")
+    if truth == "zhang1999" and detectors != ["oracle"]:
+        raise StudyError(f"{where}: truth = 'zhang1999' has no images; 'detectors' must be ['oracle'], got {detectors}")
+    return sigma, truth
+
+
+def _model_table(data: dict, where: str) -> dict:
+    """``[model]``, through :meth:`calib.model.Model.from_dict`, as a dict."""
+    model = data.get("model", {})
+    if not isinstance(model, dict):
+        raise StudyError(f"{where}: [model] must be a table, got {model!r}")
+    try:
+        model = Model.from_dict(model, where=f"{where}: model").to_dict()
+    except ModelError as exc:
+        raise StudyError(str(exc)) from None
+    return model
+
+
+def _plot(data: dict, where: str, factors: dict, calibrators: list) -> dict:
+    """``[plot]``: ``metrics`` (known to the calibrators), ``x`` (a factor), ``log``."""
+    plot = data.get("plot", {})
+    if not isinstance(plot, dict) or sorted(set(plot) - {"metrics", "x", "log"}):
+        raise StudyError(f"{where}: [plot] takes 'metrics' (list), 'x' (a factor name), 'log' (bool), got {plot!r}")
+    log = plot.get("log")
+    if log is not None and not isinstance(log, bool):
+        raise StudyError(f"{where}: plot.log must be true or false, got {log!r}")
+    metrics = plot.get("metrics", list(DEFAULT_METRICS))
+    if not isinstance(metrics, list) or not all(isinstance(m, str) for m in metrics):
+        raise StudyError(f"{where}: plot.metrics must be a list of metric names, got {metrics!r}")
+    known_m = known_metrics(calibrators)
+    bad = [m for m in metrics if m not in known_m]
+    if bad:
+        raise StudyError(f"{where}: plot.metrics: unknown metric {bad[0]!r} (known: {', '.join(sorted(known_m))})")
+    x = plot.get("x", next(iter(factors), None))
+    if x is not None and (not isinstance(x, str) or x not in factors):
+        raise StudyError(f"{where}: plot.x must be one of the factors {list(factors)}, got {x!r}")
+    plot = {"metrics": metrics, "x": x, "log": log}
+    return plot
+
+
+def _check_cells(study: Study, where: str, detectors: list, bound: bool) -> None:
+    """Build every cell's dataset spec now, so a bad value fails before any trial runs."""
     study.base_spec()
     renders = any(d != "oracle" for d in detectors)
     for cell in study.cells():
@@ -453,7 +488,6 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
                 _check_detectors_find(spec.target, detectors)
             except InputError as exc:
                 raise StudyError(f"{where}: cell {cell}: {exc}") from None
-    return study
 
 
 # -------------------------------------------------------------------- factors
