@@ -14,6 +14,14 @@ Detectors
 ``"sb"``
     ``cv2.findChessboardCornersSB`` (``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY``),
     the sector-based detector.
+``"refine"``, ``"refine:START"``
+    Any chessboard detector's corners (``START``: a built-in or plug-in
+    detector; ``sb`` by default) refined by a fit of a blurred sharp
+    X-junction around each corner, weighted by the sensor's variance; each
+    corner gets its 2 x 2 covariance (:mod:`calib.corner_refine`, model stated there).
+``"mrgingham"``
+    mrcal's detector (Debian's ``mrgingham`` program): square N x N boards
+    only (:mod:`calib.detect_mrgingham`).
 ``"oracle"``
     No image: the true corners of a :class:`scenes.truth.GroundTruth` plus
     seeded Gaussian noise of ``sigma_px``, so an estimator can be studied apart
@@ -67,11 +75,11 @@ from scenes.errors import InputError
 from scenes.target import Chessboard
 
 #: Detector names accepted by :func:`detect_image` and :func:`detect_dataset`.
-IMAGE_DETECTORS = ("sb", "classic", "charuco", "circles", "auto")
+IMAGE_DETECTORS = ("sb", "classic", "refine", "mrgingham", "charuco", "circles", "auto")
 DETECTORS = IMAGE_DETECTORS + ("oracle",)
 
 #: Target type -> the image detectors that can find it, the default (``"auto"``) first.
-TARGET_DETECTORS = {"chessboard": ("sb", "classic"), "charuco": ("charuco",), "circles": ("circles",)}
+TARGET_DETECTORS = {"chessboard": ("sb", "classic", "refine", "mrgingham"), "charuco": ("charuco",), "circles": ("circles",)}
 
 #: Image file suffixes read by :func:`detect_image_folder`.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
@@ -348,6 +356,16 @@ def resolve_detector(target, detector: str) -> str:
     allowed = TARGET_DETECTORS.get(getattr(target, "type", "chessboard"), ())
     if detector == "auto":
         return allowed[0]
+    if detector.startswith("refine:"):
+        if "refine" not in allowed:
+            raise InputError(f"detector 'refine' cannot find a {target.type} target; use one of {list(allowed)} or 'auto'")
+        start = detector[len("refine:"):]
+        if start.startswith("refine") or start == "auto":
+            raise InputError(f"refine:START needs a chessboard detector to start from (sb, classic, mrgingham or a plug-in), got {start!r}")
+        return "refine:" + resolve_detector(target, start)
+    if detector == "mrgingham" and getattr(target, "type", "chessboard") == "chessboard" and target.cols != target.rows:
+        raise InputError(f"detector 'mrgingham' finds only square N x N boards, and this board has {target.cols} x "
+                         f"{target.rows} inner corners; use sb, classic or refine")
     if detector not in IMAGE_DETECTORS:
         from calib.plugins import is_external_detector  # noqa: PLC0415
 
@@ -380,17 +398,64 @@ def detect_points(image: np.ndarray, target, detector: str = "auto", *, require_
     DetectionError
         With the reason.
     """
+    ids, uv, _ = detect_points_cov(image, target, detector, require_orientation=require_orientation)
+    return ids, uv
+
+
+def detect_points_cov(image: np.ndarray, target, detector: str = "auto", *, require_orientation: bool = True,
+                      sensor=None, image_path=None):
+    """:func:`detect_points` plus each point's covariance, when the detector gives one.
+
+    Parameters
+    ----------
+    sensor : scenes.spec.SensorSpec or None
+        The sensor (``refine``'s pixel variance); None: estimated from the image.
+    image_path : path or None
+        The image's file, for detectors that read files (``mrgingham``, plug-ins as ``refine:START``).
+
+    Returns
+    -------
+    ids : (M,) int ndarray
+    uv_px : (M, 2) ndarray, pixels
+    covariances_px2 : (M, 2, 2) ndarray, pixels^2, or None
+    """
     detector = resolve_detector(target, detector)
+    if detector.startswith("refine"):
+        from calib.detect_refine import refine_points  # noqa: PLC0415
+
+        start = detector.split(":", 1)[1] if ":" in detector else "sb"
+        ids, uv0, _ = _start_points(image, target, start, require_orientation, image_path)
+        return refine_points(image, target, ids, uv0, sensor)
+    if detector == "mrgingham":
+        from calib.detect_mrgingham import mrgingham_corners  # noqa: PLC0415
+
+        uv = mrgingham_corners(image, target, image_path)
+        gray8, gray = _to_gray(image)
+        uv = order_corners(uv, gray, target.cols, target.rows, require_orientation)
+        return np.arange(len(uv)), uv, None
     if detector in ("sb", "classic"):
         uv = detect_image(image, target, detector, require_orientation=require_orientation)
-        return np.arange(len(uv)), uv
+        return np.arange(len(uv)), uv, None
     from calib import detect_targets  # noqa: PLC0415
 
     gray8, _ = _to_gray(image)
     if detector == "charuco":
-        return detect_targets.charuco_points(gray8, target)
+        ids, uv = detect_targets.charuco_points(gray8, target)
+        return ids, uv, None
     uv = detect_targets.circle_points(gray8, target, require_orientation)
-    return np.arange(len(uv)), uv
+    return np.arange(len(uv)), uv, None
+
+
+def _start_points(image, target, start, require_orientation, image_path):
+    """The start corners of ``refine:START``: a built-in detector, or a plug-in given the image's file."""
+    if start in IMAGE_DETECTORS:
+        return detect_points_cov(image, target, start, require_orientation=require_orientation, image_path=image_path)
+    from calib.plugins import external_detector  # noqa: PLC0415
+
+    if image_path is None:
+        raise InputError(f"refine:{start}: a plug-in detector reads the image's file, and none was given")
+    uv, ids = external_detector(start)(image_path, image, target)
+    return (np.arange(len(uv)) if ids is None else np.asarray(ids)), np.asarray(uv, float), None
 
 
 def detect_image(image: np.ndarray, target: Chessboard, detector: str = "sb", *, require_orientation: bool = True) -> np.ndarray:
@@ -417,7 +482,7 @@ def detect_image(image: np.ndarray, target: Chessboard, detector: str = "sb", *,
     """
     if detector not in IMAGE_DETECTORS:
         raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
-    if getattr(target, "type", "chessboard") != "chessboard" or detector == "auto":
+    if getattr(target, "type", "chessboard") != "chessboard" or detector not in ("sb", "classic"):
         ids, uv = detect_points(image, target, detector, require_orientation=require_orientation)
         if len(ids) != target.n_points:
             raise DetectionError(f"found {len(ids)} of the {target.n_points} points (a partial view: use detect_points)")
@@ -433,6 +498,8 @@ def detector_label(detector: str, sigma_px: float = 0.0) -> str:
     """The ``detector`` string written into observations files."""
     if detector == "oracle":
         return f"oracle(sigma={float(sigma_px):g}px)"
+    if detector == "refine":
+        return "refine:sb"
     return detector
 
 
@@ -520,7 +587,8 @@ def detect_dataset(
 
     items = [(v.name, _image_path(dataset_dir, v.name)) for v in gt.views]
     detector = resolve_detector(gt.target, detector)
-    views, dropped, size = _detect_views(items, gt.target, detector, True, gt.camera.image_size, progress)
+    views, dropped, size = _detect_views(items, gt.target, detector, True, gt.camera.image_size, progress,
+                                         _dataset_sensor(dataset_dir))
     if not views:
         reasons = "; ".join(f"{n}: {r}" for n, r in dropped[:3])
         raise DetectionError(f"{dataset_dir}: no corners detected in any of the {len(items)} views ({reasons})")
@@ -528,22 +596,42 @@ def detect_dataset(
                                 total_views=len(items))
 
 
+def _dataset_sensor(dataset_dir: Path):
+    """The sensor of a dataset's ``spec.toml`` (the pixel noise ``refine`` weights by), or None when it has none."""
+    from scenes.spec import load_spec  # noqa: PLC0415
+
+    path = Path(dataset_dir) / "spec.toml"
+    if not path.is_file():
+        return None
+    try:
+        return load_spec(path).sensor
+    except InputError:
+        return None
+
+
 def _check_detector(detector: str, builtin: tuple) -> None:
     """Refuse a detector that is neither built in nor a plug-in (:mod:`calib.plugins`)."""
     from calib.plugins import is_external_detector  # noqa: PLC0415
 
+    if detector.startswith("refine:") and "refine" in builtin:
+        start = detector[len("refine:"):]
+        if start not in builtin and not is_external_detector(start):
+            raise InputError(f"refine:START: START must be one of {[d for d in builtin if d != 'refine']}, an installed "
+                             f"zhangbench.detectors entry point or cmd:'PROGRAM {{image}} {{output}}', got {start!r}")
+        return
     if detector not in builtin and not is_external_detector(detector):
         raise InputError(f"detector must be one of {list(builtin)}, an installed zhangbench.detectors entry point "
                          f"or cmd:'PROGRAM {{image}} {{output}}', got {detector!r}")
 
 
-def _detect_views(items, target, detector, require_orientation, image_size, progress):
+def _detect_views(items, target, detector, require_orientation, image_size, progress, sensor=None):
     """Detect the board in each ``(view name, image path)``, with a progress bar.
 
     ``image_size`` is the size every image must have, or None to take the
     first image's. A view whose detection fails is dropped with its reason
     (and a :class:`DetectionWarning`); an unreadable image or one of the wrong
-    size raises :class:`InputError` naming the file.
+    size raises :class:`InputError` naming the file. ``sensor`` (a
+    :class:`scenes.spec.SensorSpec` or None) is the pixel noise model of ``refine``.
 
     Returns
     -------
@@ -555,7 +643,7 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
     first = None
     bar = None
     external = None
-    if detector not in DETECTORS:  # a plug-in (calib.plugins): entry point or cmd: program
+    if detector not in DETECTORS and not detector.startswith("refine:"):  # a plug-in: entry point or cmd: program
         from calib.plugins import external_detector  # noqa: PLC0415
 
         external = external_detector(detector)
@@ -575,9 +663,11 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
                     f"{path}: image is {this[0]}x{this[1]} but {other} {image_size[0]}x{image_size[1]}; all images of "
                     "one camera must have the same size"
                 )
+            cov = None
             try:
                 if external is None:
-                    ids, uv = detect_points(img, target, detector, require_orientation=require_orientation)
+                    ids, uv, cov = detect_points_cov(img, target, detector, require_orientation=require_orientation,
+                                                     sensor=sensor, image_path=path)
                 else:
                     uv, ids = external(path, img, target)
             except DetectionError as exc:
@@ -585,7 +675,7 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
                 warnings.warn(f"{path}: view {name!r} dropped: {exc}", DetectionWarning, stacklevel=3)
             else:
                 obj = target.object_points() if ids is None else target.object_points()[ids]
-                views.append(ViewObservation(name, obj, uv))
+                views.append(ViewObservation(name, obj, uv, cov))
             if bar is not None:
                 bar.update(1)
     finally:
@@ -602,6 +692,7 @@ def detect_image_folder(
     detector: str = "sb",
     *,
     progress: bool = False,
+    sensor=None,
 ) -> DetectedObservations:
     """Detect a chessboard in a folder of a user's own images.
 
@@ -614,7 +705,10 @@ def detect_image_folder(
         Inner corners (OpenCV's ``patternSize``).
     square_m : float
         Square size, metres.
-    detector : {"sb", "classic"}
+    detector : str
+        Any chessboard detector of :func:`detect_points_cov` or a plug-in.
+    sensor : scenes.spec.SensorSpec or None
+        The camera's sensor when known (a dataset folder's spec): ``refine``'s pixel variance.
 
     Returns
     -------
@@ -634,6 +728,7 @@ def detect_image_folder(
         raise InputError(f"image folder not found: {folder}")
     target = Chessboard(int(cols), int(rows), float(square_m))
     _check_detector(detector, IMAGE_DETECTORS)
+    detector = resolve_detector(target, detector)
     paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
     if not paths:
         raise InputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
@@ -641,7 +736,7 @@ def detect_image_folder(
     dup = sorted({s for s in stems if stems.count(s) > 1})
     if dup:
         raise InputError(f"{folder}: several images share the name(s) {dup} (view names are file names without extension)")
-    views, dropped, size = _detect_views([(p.stem, p) for p in paths], target, detector, False, None, progress)
+    views, dropped, size = _detect_views([(p.stem, p) for p in paths], target, detector, False, None, progress, sensor)
     if not views:
         reasons = "; ".join(f"{n}: {r}" for n, r in dropped[:3])
         raise DetectionError(f"{folder}: no {cols}x{rows} chessboard found in any of the {len(paths)} images ({reasons})")

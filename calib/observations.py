@@ -9,7 +9,10 @@ and any calibrator. Format, from ``../shared/DESIGN.md``::
 ``object_points`` in metres in the board frame, ``image_points`` in pixels
 (conventions in :mod:`scenes.conventions`). ``dataset`` (optional,
 ``{"spec_hash"}``, :func:`scenes.spec.dataset_record`) names the dataset the
-points were detected in. Reading refuses anything but JSON numbers as
+points were detected in. A view may carry ``covariances`` (``[[[suu, suv], [suv,
+svv]], ...]``, one symmetric positive-definite 2 x 2 matrix per image point,
+pixels^2: the detector's uncertainty of each point, e.g. ``--detector refine``);
+calibrators that weight points (:mod:`calib.weights`) use them. Reading refuses anything but JSON numbers as
 coordinates (``true`` is not 1.0) and image points farther outside the image
 than :data:`OUTSIDE_MARGIN_FRACTION` of its larger side.
 """
@@ -48,11 +51,14 @@ class ViewObservation:
     name : str
     object_points : (N, 3) ndarray, metres, board frame
     image_points : (N, 2) ndarray, pixels
+    covariances : (N, 2, 2) ndarray, pixels^2, or None
+        Each image point's covariance, when the detector gave one.
     """
 
     name: str
     object_points: np.ndarray
     image_points: np.ndarray
+    covariances: np.ndarray | None = None
 
 
 @dataclasses.dataclass
@@ -80,19 +86,17 @@ class Observations:
     def names(self) -> list[str]:
         return [v.name for v in self.views]
 
+    @property
+    def has_covariances(self) -> bool:
+        """Whether every view carries per-point covariances."""
+        return bool(self.views) and all(v.covariances is not None for v in self.views)
+
     def to_json(self) -> dict[str, Any]:
         obj = {
             "format": FORMAT,
             "image_size": list(self.image_size),
             "detector": self.detector,
-            "views": [
-                {
-                    "name": v.name,
-                    "object_points": np.asarray(v.object_points, float).tolist(),
-                    "image_points": np.asarray(v.image_points, float).tolist(),
-                }
-                for v in self.views
-            ],
+            "views": [_view_json(v) for v in self.views],
         }
         if self.dataset:
             obj["dataset"] = dict(self.dataset)
@@ -132,7 +136,10 @@ class Observations:
                 raise ObservationsError(
                     f"{vw}: {len(obj_pts)} object_points but {len(img_pts)} image_points; they must pair up"
                 )
-            views.append(ViewObservation(name, obj_pts, img_pts))
+            cov = None
+            if v.get("covariances") is not None:
+                cov = _covariances(v["covariances"], len(img_pts), f"{vw} 'covariances'")
+            views.append(ViewObservation(name, obj_pts, img_pts, cov))
         names = [v.name for v in views]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
@@ -142,6 +149,41 @@ class Observations:
         except InputError as exc:
             raise ObservationsError(str(exc)) from None
         return cls((size[0], size[1]), str(obj["detector"]), views, dataset=dataset)
+
+
+def _view_json(v: ViewObservation) -> dict[str, Any]:
+    out = {
+        "name": v.name,
+        "object_points": np.asarray(v.object_points, float).tolist(),
+        "image_points": np.asarray(v.image_points, float).tolist(),
+    }
+    if v.covariances is not None:
+        out["covariances"] = np.asarray(v.covariances, float).tolist()
+    return out
+
+
+def _covariances(value: Any, n: int, where: str) -> np.ndarray:
+    """(n, 2, 2) symmetric positive-definite matrices, pixels^2, from JSON numbers only."""
+    if not isinstance(value, list) or len(value) != n:
+        got = len(value) if isinstance(value, list) else type(value).__name__
+        raise ObservationsError(f"{where}: must be a list of {n} 2x2 matrices (one per image point), got {got}")
+    for i, c in enumerate(value):
+        if not (isinstance(c, list) and len(c) == 2 and all(
+            isinstance(r, list) and len(r) == 2 and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in r)
+            for r in c
+        )):
+            raise ObservationsError(f"{where}: point {i} must be a 2x2 matrix of numbers [[suu, suv], [suv, svv]], got {c!r}")
+    arr = np.array(value, dtype=float).reshape(n, 2, 2)
+    finite = np.all(np.isfinite(arr), axis=(1, 2))
+    sym = np.abs(arr[:, 0, 1] - arr[:, 1, 0]) <= 1e-9 * np.maximum(np.abs(arr[:, 0, 0]) + np.abs(arr[:, 1, 1]), 1e-300)
+    det = arr[:, 0, 0] * arr[:, 1, 1] - arr[:, 0, 1] * arr[:, 1, 0]
+    pd = (arr[:, 0, 0] > 0) & (det > 0)
+    bad = ~(finite & sym & pd)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        why = "is not finite" if not finite[i] else "is not symmetric" if not sym[i] else "is not positive definite"
+        raise ObservationsError(f"{where}: point {i}'s covariance {value[i]} {why} (pixels^2)")
+    return arr
 
 
 def _points(value: Any, dim: int, where: str) -> np.ndarray:
