@@ -50,8 +50,9 @@ import numpy as np
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 
-#: How sigma is estimated from the residuals.
-SIGMA_RULES = ("unbiased", "mrcal")
+#: How sigma is estimated from the residuals. ``"whitened"``: ``unbiased`` on residuals whitened by each
+#: point's covariance (:mod:`calib.zhang.weights`), so ``sigma_px`` is a unitless scale (1 when they are right).
+SIGMA_RULES = ("unbiased", "mrcal", "whitened")
 
 
 class CovarianceFileError(InputError):
@@ -292,8 +293,12 @@ def covariance_at(result, observations, *, sigma_rule: str = "unbiased", aspect_
     if missing:
         raise InputError(f"the observations have no view(s) {missing[:5]} of the {result.method} result")
     views = [by_name[n] for n in result.view_names]
+    from calib.zhang.weights import with_covariances  # noqa: PLC0415
+
     packed = pack_views([v.object_points for v in views], [v.image_points for v in views],
                         observations.image_size, result.view_names)
+    if all(v.covariances is not None for v in views):  # weighted points: whitened rows
+        packed = with_covariances(packed, [v.covariances for v in views])
     return covariance_of_views(packed, result.model, result.camera, result.rvecs, result.tvecs,
                                sigma_rule=sigma_rule, aspect_ratio=aspect_ratio, principal_point=principal_point)
 

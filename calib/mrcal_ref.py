@@ -503,6 +503,20 @@ def calibrate_mrcal(
     return _to_result(observations, model, lensmodel, data, origin_m, image_paths, cost_history, regularization)
 
 
+def point_weights(covariances_px2: np.ndarray) -> np.ndarray:
+    """mrcal's per-point weight ``1 / sigma`` (its residuals are ``weight * (q - q_obs)``) of (N, 2, 2)
+    covariances: mrcal takes one number per point, so ``sigma = sqrt(trace(C) / 2)`` (the mean variance)."""
+    c = np.asarray(covariances_px2, float)
+    return 1.0 / np.sqrt(0.5 * (c[:, 0, 0] + c[:, 1, 1]))
+
+
+def _view_message(view, cells) -> dict:
+    msg = {"cells": np.asarray(cells, int).tolist(), "uv_px": np.asarray(view.image_points, float).tolist()}
+    if getattr(view, "covariances", None) is not None:
+        msg["weights"] = point_weights(view.covariances).tolist()
+    return msg
+
+
 def _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s) -> dict:
     """The problem sent to this process's resident server (:mod:`calib.mrcal_server`); its answer."""
     from calib import mrcal_resident  # noqa: PLC0415
@@ -519,8 +533,7 @@ def _solve_resident(observations, lensmodel, layout, image_paths, python, regula
         "height_n": int(height_n),
         "regularization": bool(regularization),
         "imagepaths": image_paths,
-        "views": [{"cells": np.asarray(c, int).tolist(), "uv_px": np.asarray(v.image_points, float).tolist()}
-                  for v, c in zip(observations.views, cells)],
+        "views": [_view_message(v, c) for v, c in zip(observations.views, cells)],
     }
     server = mrcal_resident.get_server(python, clean_env())
     try:

@@ -158,7 +158,8 @@ def solve(problem):
         cells = np.asarray(v["cells"], dtype=int)
         uv = np.asarray(v["uv_px"], dtype=float).reshape(-1, 2)
         observations[i, cells, :2] = uv
-        observations[i, cells, 2] = 1.0
+        # weight 1 (level 0), or the point's own 1 / sigma (calib.mrcal_ref.point_weights)
+        observations[i, cells, 2] = np.asarray(v["weights"], dtype=float) if "weights" in v else 1.0
     observations = observations.reshape(nobs, H, W, 3)
     indices_frame_camera = np.array([[i, 0] for i in range(nobs)], dtype=np.int32).reshape(nobs, 2)
     imagersizes = np.array([problem["imagersize"]], dtype=np.int32)

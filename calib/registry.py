@@ -87,7 +87,24 @@ def _zhang(observations: Observations, model: Model) -> CalibrationResult:
     from calib.zhang import calibrate  # noqa: PLC0415
 
     return calibrate(observations.object_points, observations.image_points, observations.image_size,
-                     view_names=observations.names, **model)
+                     view_names=observations.names, point_covariances=point_covariances(observations), **model)
+
+
+def point_covariances(observations: Observations):
+    """Each view's (N, 2, 2) point covariances when every view has them (weighted calibration), else None."""
+    return [v.covariances for v in observations.views] if observations.has_covariances else None
+
+
+#: ``--weights``: ``auto`` weights points by their covariances when the observations carry them
+#: (zhang, mrcal; OpenCV's calibrateCamera has no per-point weights and calibrates unweighted);
+#: ``none`` ignores them.
+WEIGHTS = ("auto", "none")
+
+
+def _unweighted(observations: Observations) -> Observations:
+    """The observations without their point covariances."""
+    views = [dataclasses.replace(v, covariances=None) for v in observations.views]
+    return dataclasses.replace(observations, views=views)
 
 
 def _opencv(observations: Observations, model: Model) -> CalibrationResult:
@@ -105,6 +122,9 @@ def _mrcal(observations: Observations, model: Model) -> CalibrationResult:
 
     from calib.covariance import covariance_at  # noqa: PLC0415
     from calib.mrcal_ref import calibrate_mrcal  # noqa: PLC0415
+    # mrcal weights each point by one number (its observations' third column, 1 / sigma): the point
+    # covariances are passed as sigma = sqrt(trace(C) / 2) (calib.mrcal_ref); its covariance below
+    # whitens by the full 2 x 2 covariances.
 
     result = calibrate_mrcal(observations, model)
     try:
@@ -174,7 +194,7 @@ def needs_images(method: str) -> bool:
 
 
 def calibrate_observations(method: str, observations: Observations, model: dict | None = None, *,
-                           images: ImageSet | None = None) -> CalibrationResult:
+                           images: ImageSet | None = None, weights: str = "auto") -> CalibrationResult:
     """Calibrate ``observations`` with the calibrator ``method`` and the model flags ``model``.
 
     Parameters
@@ -187,6 +207,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         The model flags (:class:`calib.model.Model`).
     images : ImageSet, optional
         Required by calibrators with ``needs_images``; ignored by the others.
+    weights : {"auto", "none"}
+        :data:`WEIGHTS`: whether points are weighted by the observations' covariances.
 
     Returns
     -------
@@ -201,6 +223,10 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     InputError
         Whatever the calibrator refuses (e.g. :class:`calib.zhang.CalibrationError`).
     """
+    if weights not in WEIGHTS:
+        raise RegistryError(f"weights must be one of {list(WEIGHTS)}, got {weights!r}")
+    if weights == "none" and observations.has_covariances:
+        observations = _unweighted(observations)
     if method not in METHODS:
         from calib import plugins  # noqa: PLC0415 (entry points and cmd: programs)
 
@@ -222,6 +248,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         result = _resolve(entry.call)(observations, full, images)
     else:
         result = _resolve(entry.call)(observations, full)
+    if method == "opencv" and observations.has_covariances:
+        result.message = f"{result.message} (unweighted: OpenCV's calibrateCamera cannot weight points)"
     if getattr(result, "dataset", None) is None:  # say where the result came from (issue 11)
         result.dataset = getattr(observations, "dataset", None)
     return result

@@ -38,6 +38,9 @@ class PackedViews:
     names : list of str
     image_size : (int, int)
         ``(width, height)``, pixels.
+    whiten : (V, N, 2, 2) ndarray or None
+        Each point's ``L^-1`` (its covariance ``L L^T``) when the points are weighted
+        (:func:`calib.zhang.weights.with_covariances`); None: unweighted.
     """
 
     board_xy: np.ndarray
@@ -46,6 +49,7 @@ class PackedViews:
     counts: np.ndarray
     names: list
     image_size: tuple
+    whiten: np.ndarray | None = None
 
     @property
     def n_views(self) -> int:

@@ -64,6 +64,7 @@ from calib.zhang.homography import estimate_homographies
 from calib.zhang.inputs import PackedViews, pack_views
 from calib.zhang.lm import LMResult, levenberg_marquardt
 from calib.zhang.problem import ParameterMap, ReprojectionProblem
+from calib.zhang.weights import unwhiten_residuals, with_covariances
 from scenes.camera import Camera
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
@@ -89,6 +90,7 @@ def calibrate(
     xtol: float = 1e-10,
     gtol: float = 1e-10,
     view_names: Sequence[str] | None = None,
+    point_covariances: Sequence[np.ndarray] | None = None,
 ) -> CalibrationResult:
     """Calibrate a camera from views of a planar target by Zhang's method.
 
@@ -123,6 +125,12 @@ def calibrate(
     ftol, xtol, gtol : float
         Stopping tolerances; the rules are in :mod:`calib.zhang.lm`.
     view_names : list of str, optional
+    point_covariances : list of (N_i, 2, 2) array_like, pixels^2, optional
+        Each image point's covariance (a detector's, e.g. ``refine``): the
+        refinement then minimises ``sum e^T C^-1 e`` (:mod:`calib.zhang.weights`)
+        and the covariance of the result follows the whitened residuals
+        (``sigma`` unitless, 1 when the covariances are right). The closed-form
+        stages stay unweighted; ``rms`` stays in pixels.
 
     Returns
     -------
@@ -139,7 +147,7 @@ def calibrate(
     """
     model = _model(skew, radial, tangential, fix_aspect, fix_principal_point)
     _check_options(aspect_ratio, max_iter)
-    views = pack_views(object_points, image_points, image_size, view_names)
+    views = with_covariances(pack_views(object_points, image_points, image_size, view_names), point_covariances)
     params = ParameterMap(model, aspect_ratio=aspect_ratio,
                           principal_point=_principal_point(model, principal_point, views.image_size))
     full0, poses0, stages = initial_estimate(views, model, params)        # stages 1-4
@@ -234,7 +242,8 @@ def _check_enough_residuals(problem: ReprojectionProblem, views: PackedViews) ->
 
 def _result(views: PackedViews, model: Model, params: ParameterMap, lm: LMResult, stages: dict) -> CalibrationResult:
     """Outputs: the camera, RMS as OpenCV defines it, per-view RMS, the covariance and OpenCV's standard deviations."""
-    e2 = lm.residuals * lm.residuals
+    e_px = lm.residuals if views.whiten is None else unwhiten_residuals(lm.residuals, views.whiten)
+    e2 = e_px * e_px
     per_view = np.sqrt(e2.sum(axis=1) / views.counts)
     rms = float(np.sqrt(e2.sum() / views.n_points))
     dof = 2 * views.n_points - (len(params.names) + 6 * views.n_views)
@@ -245,6 +254,7 @@ def _result(views: PackedViews, model: Model, params: ParameterMap, lm: LMResult
             raise np.linalg.LinAlgError("no Jacobian at a finite point")
         covariance = ParameterCovariance.from_normal_blocks(lm.blocks.U, lm.blocks.W, lm.blocks.Vb, params.A,
                                                             np.sqrt(lm.cost / dof), dof,
+                                                            "unbiased" if views.whiten is None else "whitened",
                                                             observed_px=views.uv_px[views.mask > 0])
         sd = covariance.stddev()
         stddev = {n: sd.get(n, 0.0) for n in PARAM_NAMES if n in params.names or (n == "fx" and model.fix_aspect)}

@@ -38,6 +38,7 @@ from calib.model import Model
 from calib.zhang.inputs import PackedViews
 from calib.zhang.jacobians import INTRINSIC_NAMES, fill_jacobian, jacobian_buffer
 from calib.zhang.lm import NormalBlocks
+from calib.zhang.weights import whiten_rows
 
 #: Points per chunk of views in the Jacobian evaluation (keeps a chunk's Jacobians in cache).
 CHUNK_POINTS = 2800
@@ -172,6 +173,7 @@ class ReprojectionProblem:
         self._board_T = np.ascontiguousarray(views.board_xy.transpose(0, 2, 1))
         self.mask_uv = np.concatenate([views.mask, views.mask], axis=1)
         self._padded = not np.all(views.mask == 1.0)
+        self._whiten = views.whiten  # weighted points: residual and Jacobian rows whitened (calib.zhang.weights)
         self._AT = np.ascontiguousarray(params.A.T)
         self._rows = params.selection if params.selection is not None else list(range(10))
         chunk = max(1, CHUNK_POINTS // N)
@@ -221,6 +223,8 @@ class ReprojectionProblem:
         uv = fill_jacobian(self._board_T[a:b], full, poses[a:b, :3], poses[a:b, 3:], self._rows, buf)
         np.subtract(uv.reshape(b - a, -1), self._obs[a:b], out=buf[:, -1])
         J = buf if self.params.selection is not None else np.concatenate([self._AT @ buf[:, :10], buf[:, 10:]], axis=1)
+        if self._whiten is not None:  # a new array: the buffer keeps the raw rows
+            J = whiten_rows(J, self._whiten[a:b])
         # per view, the Gram matrix of [J_g; J_p; e] holds U_v, W_v, V_v, J_g^T e and J_p^T e at once
         if self._padded:  # J^T diag(mask) J (a copy: the buffer's constant rows must stay unmasked)
             Jm = J * self.mask_uv[a:b, None, :]
