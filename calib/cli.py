@@ -4,11 +4,14 @@
 
     zhangbench calibrate OBSERVATIONS.json --method zhang|opencv|mrcal [--skew] [--radial N]
                          [--no-tangential] [--fix-aspect] [--fix-principal-point] [-o RESULT.json]
-    zhangbench calibrate IMAGE_FOLDER --board 9x6:0.025 ...
+    zhangbench calibrate IMAGE_FOLDER --board 9x6:0.025 [--detector sb|classic|refine|mrgingham|...] ...
     zhangbench calibrate DATASET_FOLDER ...            # its images/ and the target of its spec.toml
 
 With a folder, the chessboard corners are found first
-(:func:`calib.detect.detect_image_folder`, OpenCV's ``findChessboardCornersSB``).
+(:func:`calib.detect.detect_image_folder`, by default OpenCV's
+``findChessboardCornersSB``; ``--detector`` chooses). Observations with
+per-corner covariances (``--detector refine``) are weighted by them
+(``--weights auto``, zhang and mrcal; OpenCV cannot weight points).
 A dataset folder (``spec.toml`` and ``images/``) is read as a user's folder of
 images whose target (and, for ``--method photometric``, sensor model) the spec
 gives; its ground truth is never read. ``--method photometric`` fits the pixels
@@ -40,8 +43,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_model_flags(parser)
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M",
                         help="with an image folder: inner corners and square size in metres, e.g. 9x6:0.025")
+    add_detector_flag(parser)
+    parser.add_argument("--weights", choices=("auto", "none"), default="auto",
+                        help="auto: weight each corner by its covariance when the observations have them (zhang, "
+                        "mrcal; OpenCV cannot weight points); none: unweighted (default auto)")
     parser.add_argument("-o", "--output", metavar="RESULT.json",
                         help="write the calibration result here ('-': standard output, the summary then goes to stderr)")
+
+
+def add_detector_flag(parser: argparse.ArgumentParser, default: str = "sb") -> None:
+    """``--detector`` for a folder of images (``calibrate``; ``detect`` adds the oracle)."""
+    parser.add_argument(
+        "--detector", default=default,
+        metavar="sb|classic|refine[:START]|mrgingham|NAME|cmd:'PROG {image} {output}'",
+        help="with a folder: sb: findChessboardCornersSB; classic: findChessboardCorners + cornerSubPix; "
+        "refine: SB's (or START's) corners fitted by a blurred-corner model, with per-corner covariances; "
+        "mrgingham: mrcal's detector (square N x N boards only); an installed zhangbench.detectors entry point; "
+        f"or an external program writing a zhangbench.corners/1 file (default: {default})")
 
 
 def parse_board(text: str) -> tuple[int, int, float]:
@@ -90,26 +108,26 @@ def image_set(source: str, board: str | None, observations: Observations):
     return ImageSet({n: files[n] for n in observations.names if n in files}, target, spec.sensor if spec else None)
 
 
-def load_source(source: str, board: str | None) -> Observations:
-    """Observations from a file, or detected in a folder of images (``--board``) or a dataset folder."""
+def load_source(source: str, board: str | None, detector: str = "sb") -> Observations:
+    """Observations from a file, or detected by ``detector`` in a folder of images (``--board``) or a dataset folder.
+
+    A dataset folder's spec gives the target and the sensor (``refine``'s pixel noise); its ground truth is not read.
+    """
     path = Path(source)
     if path.is_dir():
-        spec = _dataset_spec(path)
-        if spec is not None:
-            folder, target, _ = _folder_target(path, board)
-            from calib.detect import detect_image_folder  # noqa: PLC0415
-
-            return detect_image_folder(folder, target.cols, target.rows, target.square_m, detector="sb", progress=True)
-        if board is None:
-            raise InputError(f"{path} is a folder: give --board COLSxROWS:SQUARE_M to detect the chessboard in its images")
-        cols, rows, square = parse_board(board)
+        folder, target, spec = _folder_target(path, board)
+        if getattr(target, "type", "chessboard") != "chessboard":
+            raise InputError(f"{path}: calibrating a folder needs a chessboard target, its spec has a {target.type}")
         try:
             from calib.detect import detect_image_folder  # noqa: PLC0415
         except ImportError as exc:
             raise InputError(f"cannot detect corners in {path}: the detector (calib.detect) is unavailable ({exc})") from None
-        return detect_image_folder(path, cols, rows, square, detector="sb", progress=True)
+        return detect_image_folder(folder, target.cols, target.rows, target.square_m, detector=detector, progress=True,
+                                   sensor=spec.sensor if spec is not None else None)
     if board is not None:
         raise InputError(f"--board is for a folder of images, but {path} is not a folder")
+    if detector != "sb":
+        raise InputError(f"--detector is for a folder of images, but {path} is an observations file")
     return read_observations(path)
 
 
@@ -168,9 +186,9 @@ def run(args: argparse.Namespace) -> int:
     if needs_images(args.method) and not Path(args.source).is_dir():
         raise InputError(f"--method {args.method} fits the images themselves: give a folder of images (with --board) "
                          f"or a dataset folder, not {args.source}")
-    obs = load_source(args.source, args.board)
+    obs = load_source(args.source, args.board, args.detector)
     images = image_set(args.source, args.board, obs) if needs_images(args.method) else None
-    result = calibrate_observations(args.method, obs, model_from_args(args), images=images)
+    result = calibrate_observations(args.method, obs, model_from_args(args), images=images, weights=args.weights)
     to_stdout = args.output == STDOUT
     print(summary(result, args.source), file=sys.stderr if to_stdout else sys.stdout)
     for s in result.suspect_views:

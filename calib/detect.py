@@ -587,13 +587,46 @@ def detect_dataset(
 
     items = [(v.name, _image_path(dataset_dir, v.name)) for v in gt.views]
     detector = resolve_detector(gt.target, detector)
-    views, dropped, size = _detect_views(items, gt.target, detector, True, gt.camera.image_size, progress,
+    symmetric = _half_turn_symmetric(gt.target)
+    views, dropped, size = _detect_views(items, gt.target, detector, not symmetric, gt.camera.image_size, progress,
                                          _dataset_sensor(dataset_dir))
+    if symmetric:
+        views = [_symmetry_matched(v, gt, gt.target) for v in views]
     if not views:
         reasons = "; ".join(f"{n}: {r}" for n, r in dropped[:3])
         raise DetectionError(f"{dataset_dir}: no corners detected in any of the {len(items)} views ({reasons})")
     return DetectedObservations(size, detector_label(detector), views, dataset=dataset, dropped=dropped,
                                 total_views=len(items))
+
+
+def _half_turn_symmetric(target) -> bool:
+    """A chessboard with ``cols + rows`` even looks the same after a half turn (square ones after a quarter turn)."""
+    return getattr(target, "type", "chessboard") == "chessboard" and (target.cols + target.rows) % 2 == 0
+
+
+def _symmetry_matched(view: ViewObservation, gt, target) -> ViewObservation:
+    """A full view of a symmetric board relabelled by the board symmetry that brings it nearest the truth.
+
+    Such a board maps onto itself (squares and colours) under a half turn (and
+    a quarter turn when square), so the image cannot say which corner is
+    corner 0, and every relabelling is the *same* observation of the same
+    physical board: the intrinsics calibrated from it do not change. Of these
+    equivalent labellings the truth's is taken, so that poses and detection
+    errors can be scored (square boards are mrgingham's only boards).
+    """
+    n = target.n_points
+    if len(view.image_points) != n:
+        return view
+    truth = next(t for t in gt.views if t.name == view.name)
+    true_uv = np.asarray(truth.image_points, float)
+    vis = np.asarray(truth.visible, bool)
+    grid = view.image_points.reshape(target.rows, target.cols, 2)
+    perm = np.arange(n).reshape(target.rows, target.cols)
+    best = min(_candidate_orderings(perm[..., None].astype(float)),
+               key=lambda c: np.sum((grid.reshape(-1, 2)[c[1].reshape(-1).astype(int)] - true_uv)[vis] ** 2))
+    order = best[1].reshape(-1).astype(int)
+    cov = None if view.covariances is None else view.covariances[order]
+    return ViewObservation(view.name, view.object_points, view.image_points[order], cov)
 
 
 def _dataset_sensor(dataset_dir: Path):
