@@ -1,0 +1,177 @@
+"""The refining detector (calib.corner_refine): accuracy, covariance honesty, blur, JPEG, files and weights.
+
+Images are rasterised in numpy (tests/_synthetic_board.py: the exact sharp
+board averaged over 4 x 4 sub-pixel samples, a box filter like the renderer's)
+and passed through the renderer's own sensor simulation
+(:func:`renderer.noise.simulate`: shot and read noise, sRGB, 8 bits) with the
+default sensor, so the noise is the default spec's.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from calib.corner_refine import refine_corners
+from calib.detect import detect_image
+from calib.observations import Observations, ObservationsError, ViewObservation
+from renderer.noise import simulate
+from scenes.camera import Camera, project
+from scenes.spec import SensorSpec
+from scenes.target import Chessboard
+from tests._synthetic_board import render_board
+from tests.synthetic import make_views
+
+CAMERA = Camera((640, 480), 500.0, 500.0, 320.4, 238.85, 0.0, (-0.25, 0.08, 6e-4, -4e-4, -0.01))
+BOARD = Chessboard(9, 6, 0.025)
+SENSOR = SensorSpec()
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """Three views: (linear image in [0, 1], true corners (N, 2) px)."""
+    views = make_views(3, camera=CAMERA, cols=9, rows=6, square_m=0.025, tilt_deg=(15.0, 40.0), margin_px=30.0, seed=5)
+    out = []
+    for r, t in zip(views.rvecs, views.tvecs):
+        lin = render_board(CAMERA, BOARD, r, t, ss=4, background=0.3, bits=16).astype(np.float64) / 65535.0
+        uv = project(BOARD.object_points(), r, t, CAMERA)
+        out.append((lin, np.asarray(uv, float)))
+    return out
+
+
+def _image(lin, seed):
+    return simulate(lin, SENSOR, np.random.default_rng(seed))
+
+
+def _grid(img):
+    return detect_image(img, BOARD, "sb").reshape(BOARD.rows, BOARD.cols, 2)
+
+
+def test_refined_corners_beat_sb_and_reach_the_target(scenes):
+    """<= 0.03 px RMS from the truth (issue 19's target) at the default noise, and well below SB's error.
+
+    The noise alone moves a corner by the fit's predicted standard deviation
+    (about 0.002-0.005 px here); the rest is the model's approximation of the
+    pixel's area (2 x 2 cells), well inside 0.03 px.
+    """
+    err_sb, err_ref, sd = [], [], []
+    for i, (lin, truth) in enumerate(scenes):
+        img = _image(lin, i)
+        grid = _grid(img)
+        rc = refine_corners(img, grid, SENSOR)
+        assert rc.ok.all()
+        err_sb.append(grid.reshape(-1, 2) - truth)
+        err_ref.append(rc.uv_px - truth)
+        sd.append(np.sqrt(rc.covariance_px2[:, [0, 1], [0, 1]]))
+    rms = lambda e: float(np.sqrt(np.mean(np.sum(np.concatenate(e) ** 2, axis=1))))  # noqa: E731
+    assert rms(err_ref) <= 0.03
+    assert rms(err_ref) < 0.5 * rms(err_sb)
+    assert float(np.median(np.concatenate(sd))) < 0.01  # the fit's own precision, px
+
+
+def test_covariance_matches_the_spread_over_noise_draws(scenes):
+    """The reported 2 x 2 covariances against the scatter of the corners over 30 noise draws of one image.
+
+    Pooled over 54 corners x 2 coordinates x 29 degrees of freedom, the ratio
+    of empirical to predicted variance has a relative standard error of about
+    sqrt(2 / (29 * 108)) = 0.025 if the corners were independent; neighbouring
+    windows share pixels, so the bounds 0.7-1.4 leave room for that
+    correlation and still catch a covariance off by the sqrt(2) of a wrong
+    noise model (e.g. forgetting shot noise or the sRGB slope).
+    """
+    lin, _ = scenes[0]
+    grid = _grid(_image(lin, 100))
+    uv, cov = [], []
+    for k in range(30):
+        rc = refine_corners(_image(lin, 1000 + k), grid, SENSOR)
+        uv.append(rc.uv_px)
+        cov.append(rc.covariance_px2)
+    uv, cov = np.array(uv), np.array(cov)
+    d = uv - uv.mean(axis=0)
+    emp = np.einsum("tni,tnj->nij", d, d) / (len(uv) - 1)
+    pred = cov.mean(axis=0)
+    ratio = np.trace(emp, axis1=1, axis2=2).sum() / np.trace(pred, axis1=1, axis2=2).sum()
+    assert 0.7 < ratio < 1.4, ratio
+    # The whole matrix: errors whitened by each corner's predicted covariance have unit covariance
+    # (same bounds on the diagonal; the off-diagonal mean is 0 +- 0.025, bounded at 0.15).
+    z = np.linalg.solve(np.linalg.cholesky(pred)[None], d[..., None])[..., 0] * np.sqrt(len(uv) / (len(uv) - 1))
+    zz = np.einsum("tni,tnj->ij", z, z) / z.shape[0] / z.shape[1]
+    assert 0.7 < zz[0, 0] < 1.4 and 0.7 < zz[1, 1] < 1.4, zz
+    assert abs(zz[0, 1]) < 0.15, zz
+
+
+def test_estimated_noise_matches_the_sensor(scenes):
+    """With no sensor given, a + b y fitted to the flat pixels' residuals: near the default sensor's.
+
+    The default sensor has b = 1 / full_well = 1e-4 and a = (5 e)^2 / F^2 = 2.5e-7;
+    about 10^4 flat pixels estimate b to a few percent; a is small against b y (and
+    absorbs the sRGB quantisation left over), so only b is checked, within 20 %.
+    """
+    lin, _ = scenes[1]
+    img = _image(lin, 7)
+    rc = refine_corners(img, _grid(img), None)
+    assert rc.noise.source.startswith("fitted")
+    assert abs(rc.noise.gain / 1e-4 - 1.0) < 0.2, rc.noise
+
+
+def test_blurred_image_fits_its_psf(scenes):
+    """A Gaussian blur of sigma 1 px (applied to the linear image) is found as the PSF (within 0.1 px: the fit's
+    sigma is determined to ~0.01 px; the margin covers the 2 x 2 cells' own box), and the corners stay <= 0.03 px."""
+    lin, truth = scenes[2]
+    blurred = cv2.GaussianBlur(lin, (0, 0), 1.0)
+    img = _image(blurred, 3)
+    rc = refine_corners(img, _grid(img), SENSOR)
+    assert rc.ok.all()
+    assert abs(float(np.median(rc.sigma_px)) - 1.0) < 0.1
+    assert np.sqrt(np.mean(np.sum((rc.uv_px - truth) ** 2, axis=1))) <= 0.03
+
+
+def test_jpeg(scenes):
+    """JPEG at quality 75 (blocking, ringing): the noise model is estimated; corners within 0.05 px and better than SB."""
+    lin, truth = scenes[0]
+    ok, buf = cv2.imencode(".jpg", _image(lin, 11), [cv2.IMWRITE_JPEG_QUALITY, 75])
+    img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
+    grid = _grid(img)
+    rc = refine_corners(img, grid, None)
+    rms = lambda e: float(np.sqrt(np.mean(np.sum(e**2, axis=1))))  # noqa: E731
+    assert rc.ok.mean() > 0.9
+    assert rms((rc.uv_px - truth)[rc.ok]) <= 0.05
+    assert rms((rc.uv_px - truth)[rc.ok]) < rms((grid.reshape(-1, 2) - truth)[rc.ok])
+
+
+def test_bad_grid_is_refused():
+    with pytest.raises(Exception, match="grid of at least 2 x 2"):
+        refine_corners(np.zeros((50, 50), np.uint8), np.zeros((1, 5, 2)))
+
+
+# ------------------------------------------------------------------ observations files with covariances
+
+
+def _obs(cov):
+    uv = np.array([[10.0, 10.0], [20.0, 10.0], [10.0, 20.0], [20.0, 20.0]])
+    return Observations((64, 48), "refine:sb", [ViewObservation("a", np.zeros((4, 3)), uv, cov)])
+
+
+def test_covariances_round_trip():
+    cov = np.tile(np.array([[2e-6, 3e-7], [3e-7, 1e-6]]), (4, 1, 1))
+    back = Observations.from_json(json.loads(json.dumps(_obs(cov).to_json())))
+    np.testing.assert_array_equal(back.views[0].covariances, cov)
+    assert back.has_covariances
+    plain = Observations.from_json(json.loads(json.dumps(_obs(None).to_json())))
+    assert plain.views[0].covariances is None and not plain.has_covariances
+
+
+@pytest.mark.parametrize("bad, msg", [
+    ([[[1, 0], [0, 1]]] * 3, "list of 4 2x2"),
+    ([[[1, 0], [0, -1]]] * 4, "not positive definite"),
+    ([[[1, 0.5], [0, 1]]] * 4, "not symmetric"),
+    ([[[1, 0], [0, True]]] * 4, "2x2 matrix of numbers"),
+])
+def test_bad_covariances_are_refused(bad, msg):
+    obj = _obs(None).to_json()
+    obj["views"][0]["covariances"] = bad
+    with pytest.raises(ObservationsError, match=msg):
+        Observations.from_json(obj, "obs.json")
