@@ -232,38 +232,46 @@ def _initial_levels(p: np.ndarray, win: _Windows) -> None:
         p[i, 5:7] = np.linalg.lstsq(A, win.y[i, msk], rcond=None)[0]
 
 
-def _lm(p: np.ndarray, win: _Windows, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Levenberg-Marquardt on every corner at once; returns ``(p, J^T W J)`` at the optimum."""
+def _lm(p: np.ndarray, win: _Windows, weights: np.ndarray, max_iterations: int = MAX_ITERATIONS):
+    """Levenberg-Marquardt on every corner at once; returns ``(p, J^T W J)`` at the optimum.
+
+    Each corner has its own damping; a corner stops when its accepted step
+    moves the corner by less than :data:`XTOL_PX` (or no damping helps), and
+    only the corners still running are evaluated.
+    """
+    p = p.copy()
     lam = np.full(len(p), 1e-3)
     wm = np.where(win.mask, weights, 0.0)
     val, J = _model(p, win, jac=True)
     r = win.y - val
     cost = np.sum(wm * r * r, axis=1)
-    active = np.ones(len(p), bool)
-    for _ in range(MAX_ITERATIONS):
-        JW = J * wm[..., None]
-        A = np.einsum("npi,npj->nij", JW, J)
-        g = np.einsum("npi,np->ni", JW, r)
+    active = np.arange(len(p))
+    for _ in range(max_iterations):
+        Ja, wa, ra = J[active], wm[active], r[active]
+        JW = Ja * wa[..., None]
+        A = np.matmul(JW.transpose(0, 2, 1), Ja)
+        g = np.matmul(JW.transpose(0, 2, 1), ra[..., None])[..., 0]
         D = np.einsum("nii->ni", A) + 1e-30
-        step = _damped_step(A, g, D, lam, at_bound=p[:, 4] <= 0.0)
-        step[~active] = 0.0
-        trial = p + step
+        step = _damped_step(A, g, D, lam[active], at_bound=p[active, 4] <= 0.0)
+        trial = p[active] + step
         trial[:, 4] = np.maximum(trial[:, 4], 0.0)
-        val_t, J_t = _model(trial, win, jac=True)
-        r_t = win.y - val_t
-        cost_t = np.sum(wm * r_t * r_t, axis=1)
-        better = (cost_t <= cost) & active
-        p = np.where(better[:, None], trial, p)
-        J = np.where(better[:, None, None], J_t, J)
-        r = np.where(better[:, None], r_t, r)
-        cost = np.where(better, cost_t, cost)
-        lam = np.where(better, lam * 0.3, lam * 10.0)
-        small = np.hypot(step[:, 0], step[:, 1]) < XTOL_PX
-        active &= ~(better & small) & (lam < 1e10)
-        if not active.any():
+        val_t, J_t = _model(trial, _subset(win, active), jac=True)
+        r_t = win.y[active] - val_t
+        cost_t = np.sum(wa * r_t * r_t, axis=1)
+        better = cost_t <= cost[active]
+        up = active[better]
+        p[up], J[up], r[up], cost[up] = trial[better], J_t[better], r_t[better], cost_t[better]
+        lam[active] = np.where(better, lam[active] * 0.3, lam[active] * 10.0)
+        done = (better & (np.hypot(step[:, 0], step[:, 1]) < XTOL_PX)) | (lam[active] >= 1e10)
+        active = active[~done]
+        if not len(active):
             break
     JW = J * wm[..., None]
-    return p, np.einsum("npi,npj->nij", JW, J)
+    return p, np.matmul(JW.transpose(0, 2, 1), J)
+
+
+def _subset(win: _Windows, idx: np.ndarray) -> _Windows:
+    return _Windows(win.du0[idx], win.dv0[idx], win.y[idx], win.qvar[idx], win.mask[idx])
 
 
 def _damped_step(A, g, D, lam, at_bound):
@@ -324,7 +332,7 @@ def refine_corners(image: np.ndarray, grid_px: np.ndarray, sensor=None) -> Refin
     if sensor is not None:
         noise = sensor_variance(sensor)
     else:
-        p, _ = _lm(p, win, np.ones_like(win.y))
+        p, _ = _lm(p, win, np.ones_like(win.y), max_iterations=4)  # near enough for the residuals' noise
         try:
             noise = _flat_noise(p, win)
         except InputError:  # too few flat pixels: one variance for all, from every residual
