@@ -108,7 +108,7 @@ def image_set(source: str, board: str | None, observations: Observations):
     return ImageSet({n: files[n] for n in observations.names if n in files}, target, spec.sensor if spec else None)
 
 
-def load_source(source: str, board: str | None, detector: str = "sb") -> Observations:
+def load_source(source: str, board: str | None, detector: str = "sb", progress: bool = True) -> Observations:
     """Observations from a file, or detected by ``detector`` in a folder of images (``--board``) or a dataset folder.
 
     A dataset folder's spec gives the target and the sensor (``refine``'s pixel noise); its ground truth is not read.
@@ -122,7 +122,7 @@ def load_source(source: str, board: str | None, detector: str = "sb") -> Observa
             from calib.detect import detect_image_folder  # noqa: PLC0415
         except ImportError as exc:
             raise InputError(f"cannot detect corners in {path}: the detector (calib.detect) is unavailable ({exc})") from None
-        return detect_image_folder(folder, target.cols, target.rows, target.square_m, detector=detector, progress=True,
+        return detect_image_folder(folder, target.cols, target.rows, target.square_m, detector=detector, progress=progress,
                                    sensor=spec.sensor if spec is not None else None)
     if board is not None:
         raise InputError(f"--board is for a folder of images, but {path} is not a folder")

@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
 
             if not dataset.is_dir():
                 raise InputError(f"folder not found: {dataset} (a dataset folder or a folder of images)")
-            obs = load_source(str(dataset), args.board, args.detector)
+            obs = load_source(str(dataset), args.board, args.detector, progress=not args.quiet)
     for name, reason in obs.dropped:
         print(f"zhangbench detect: warning: view {name!r} dropped: {reason}", file=sys.stderr)
     write_json(out, obs.to_json())
