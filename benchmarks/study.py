@@ -89,7 +89,7 @@ from scenes.errors import InputError
 from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
 
 STUDIES = Path(__file__).resolve().parent / "studies"
-DETECTORS = ("oracle", "sb", "classic", "charuco", "circles", "auto")
+DETECTORS = ("oracle", "sb", "classic", "refine", "mrgingham", "charuco", "circles", "auto")
 KNOWN_CALIBRATORS = ("zhang", "opencv", "mrcal")
 TRUTHS = ("spec", "zhang1999", "degenerate")
 SHORTHANDS = {

@@ -1,0 +1,112 @@
+"""Agreement of two calibrations from disjoint halves of the views: a score without a truth.
+
+On real photographs nothing says where the corners truly are, but a better
+detector makes calibrations from *different* views agree better. The views
+(sorted by name) are split into the even- and odd-numbered ones, each half
+is calibrated alone, and the two cameras are compared by their projection
+field: the ray of one model through a pixel, projected by the other, after
+the best rotation of the camera frame is taken out (as mrcal's
+``show-projection-diff`` removes the implied transformation). Two regions:
+the whole image (:func:`benchmarks.score.aligned_field`, where the corners of
+few views leave the image's corners to extrapolation of the distortion), and
+the pixels where corners were observed (``observed``: every corner of every
+view, where both halves have data nearby). The RMS of the field, pixels, is
+the disagreement. With several observation files, ``--common`` keeps only the
+views every file has, so the detectors are compared on the same photographs.
+
+Run: ``python -m benchmarks.halves OBS.json [OBS.json ...] [--method zhang] [--weights auto|none]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+import numpy as np
+
+from benchmarks.score import aligned_field, projection_field
+from scenes.camera import pixel_rays, project_points
+from scenes.rotation import rvec_to_matrix
+from calib.observations import Observations, read_observations
+from calib.registry import calibrate_observations
+from scenes.errors import InputError
+
+
+def split_halves(obs: Observations) -> tuple[Observations, Observations]:
+    """The even- and odd-numbered views (sorted by name), as two observations."""
+    views = sorted(obs.views, key=lambda v: v.name)
+    if len(views) < 6:
+        raise InputError(f"{len(views)} views: two halves need at least 3 views each")
+    return dataclasses.replace(obs, views=views[0::2]), dataclasses.replace(obs, views=views[1::2])
+
+
+def halves_difference(obs: Observations, method: str = "zhang", model: dict | None = None,
+                      weights: str = "auto") -> dict:
+    """Calibrate each half and compare.
+
+    Returns
+    -------
+    dict
+        ``aligned_rms_px`` (the field after the implied rotation), ``rms_px``
+        (as is), ``rms_a_px`` / ``rms_b_px`` (each half's reprojection RMS) and
+        the two cameras.
+    """
+    a, b = split_halves(obs)
+    ra = calibrate_observations(method, a, model or {}, weights=weights)
+    rb = calibrate_observations(method, b, model or {}, weights=weights)
+    aligned, _ = aligned_field(ra.camera, rb.camera)
+    plain = projection_field(ra.camera, rb.camera)
+    rms = lambda f: float(np.sqrt(np.nanmean(np.sum(f.error_px[f.valid] ** 2, axis=1))))  # noqa: E731
+    observed = np.concatenate([v.image_points for v in obs.views])
+    return {"aligned_rms_px": rms(aligned), "rms_px": rms(plain), "observed_rms_px": observed_difference(
+            ra.camera, rb.camera, observed), "rms_a_px": ra.rms, "rms_b_px": rb.rms,
+            "camera_a": ra.camera, "camera_b": rb.camera}
+
+
+def observed_difference(cam_a, cam_b, uv_px: np.ndarray, iterations: int = 10) -> float:
+    """RMS over ``uv_px`` of ``project_a(R ray_b(q)) - q``, with the rotation ``R`` that minimises it, pixels."""
+    xy, ok = pixel_rays(np.asarray(uv_px, float), cam_b)
+    X = np.concatenate([xy[ok], np.ones((int(ok.sum()), 1))], axis=1)
+    q = np.asarray(uv_px, float)[ok]
+
+    def residual(rvec):
+        return (project_points(X @ rvec_to_matrix(rvec).T, cam_a) - q).ravel()
+
+    rvec, r = np.zeros(3), residual(np.zeros(3))
+    for _ in range(iterations):  # Gauss-Newton, numerical Jacobian (3 parameters), as benchmarks.score.aligned_field
+        J = np.stack([(residual(rvec + 1e-7 * e) - r) / 1e-7 for e in np.eye(3)], axis=1)
+        step = np.linalg.lstsq(J, -r, rcond=None)[0]
+        r_new = residual(rvec + step)
+        if not np.all(np.isfinite(r_new)) or r_new @ r_new >= r @ r:
+            break
+        rvec, r = rvec + step, r_new
+    return float(np.sqrt(np.mean(np.sum(r.reshape(-1, 2) ** 2, axis=1))))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("observations", nargs="+")
+    parser.add_argument("--method", default="zhang")
+    parser.add_argument("--weights", default="auto", choices=("auto", "none"))
+    parser.add_argument("--common", action="store_true", help="only the views every file has")
+    parser.add_argument("--radial", type=int, default=3, choices=(0, 1, 2, 3), help="radial coefficients (default 3)")
+    args = parser.parse_args(argv)
+    try:
+        all_obs = [read_observations(p) for p in args.observations]
+        if args.common:
+            names = set.intersection(*(set(o.names) for o in all_obs))
+            all_obs = [dataclasses.replace(o, views=[v for v in o.views if v.name in names]) for o in all_obs]
+        for path, obs in zip(args.observations, all_obs):
+            d = halves_difference(obs, args.method, {"radial": args.radial}, weights=args.weights)
+            print(f"{path}: {obs.detector}, {len(obs.views)} views -> halves differ by {d['observed_rms_px']:.4f} px "
+                  f"RMS where corners were seen, {d['aligned_rms_px']:.4f} px over the whole image (aligned; "
+                  f"{d['rms_px']:.4f} px as is); reprojection RMS {d['rms_a_px']:.4f} / {d['rms_b_px']:.4f} px")
+    except InputError as exc:
+        print(f"halves: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
