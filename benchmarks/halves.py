@@ -29,7 +29,7 @@ from benchmarks.score import aligned_field, projection_field
 from scenes.camera import pixel_rays, project_points
 from scenes.rotation import rvec_to_matrix
 from calib.observations import Observations, read_observations
-from calib.registry import calibrate_observations
+from calib.calibrators.registry import calibrate_observations
 from scenes.errors import InputError
 
 

@@ -8,7 +8,7 @@
     zhangbench calibrate DATASET_FOLDER ...            # its images/ and the target of its spec.toml
 
 With a folder, the chessboard corners are found first
-(:func:`calib.detect.detect_image_folder`, by default OpenCV's
+(:func:`calib.detection.detect.detect_image_folder`, by default OpenCV's
 ``findChessboardCornersSB``; ``--detector`` chooses). Observations with
 per-corner covariances (``--detector refine``) are weighted by them
 (``--weights auto``, zhang and mrcal; OpenCV cannot weight points).
@@ -27,6 +27,7 @@ import re
 import sys
 from pathlib import Path
 
+from calib.detection.folders import _dataset_spec, _folder_target, detect_folder, parse_board  # noqa: F401 (parse_board: the CLI's)
 from calib.observations import Observations, read_observations
 from calib.result import CalibrationResult, write_calibration
 from scenes.errors import InputError
@@ -34,7 +35,7 @@ from scenes.errors import InputError
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the ``calibrate`` arguments to ``parser``."""
-    from calib.registry import METHODS  # noqa: PLC0415
+    from calib.calibrators.registry import METHODS  # noqa: PLC0415
 
     parser.add_argument("source", help="observations file (zhangbench.observations/1 JSON) or a folder of images")
     parser.add_argument("--method", default="zhang", metavar="NAME|cmd:'PROG {observations} {output}'",
@@ -62,43 +63,10 @@ def add_detector_flag(parser: argparse.ArgumentParser, default: str = "sb") -> N
         f"or an external program writing a zhangbench.corners/1 file (default: {default})")
 
 
-def parse_board(text: str) -> tuple[int, int, float]:
-    """``"9x6:0.025"`` -> ``(9, 6, 0.025)``; a bad string raises :class:`InputError`."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*:\s*([0-9.eE+-]+)\s*", text or "")
-    if not m:
-        raise InputError(f"--board must be COLSxROWS:SQUARE_M (inner corners, metres), e.g. 9x6:0.025; got {text!r}")
-    cols, rows, square = int(m.group(1)), int(m.group(2)), float(m.group(3))
-    if cols < 2 or rows < 2 or not square > 0:
-        raise InputError(f"--board needs at least 2x2 inner corners and a positive square size, got {text!r}")
-    return cols, rows, square
-
-
-def _dataset_spec(path: Path):
-    """The spec of a dataset folder (``spec.toml`` beside ``images/``), or None for any other folder."""
-    if (path / "spec.toml").is_file() and (path / "images").is_dir():
-        from scenes.spec import load_spec  # noqa: PLC0415
-
-        return load_spec(path / "spec.toml")
-    return None
-
-
-def _folder_target(path: Path, board: str | None):
-    """``(image folder, target, spec or None)`` of a dataset folder or a folder of images."""
-    from scenes.target import Chessboard  # noqa: PLC0415
-
-    spec = _dataset_spec(path)
-    if spec is not None and board is None:
-        return path / "images", spec.target, spec
-    if board is None:
-        raise InputError(f"{path} is a folder: give --board COLSxROWS:SQUARE_M to detect the chessboard in its images")
-    cols, rows, square = parse_board(board)
-    return (path / "images" if spec is not None else path), Chessboard(cols, rows, square), spec
-
-
 def image_set(source: str, board: str | None, observations: Observations):
-    """The :class:`calib.registry.ImageSet` of a folder source, for calibrators that need the images."""
-    from calib.detect import IMAGE_SUFFIXES  # noqa: PLC0415
-    from calib.registry import ImageSet  # noqa: PLC0415
+    """The :class:`calib.calibrators.registry.ImageSet` of a folder source, for calibrators that need the images."""
+    from calib.detection.detect import IMAGE_SUFFIXES  # noqa: PLC0415
+    from calib.calibrators.registry import ImageSet  # noqa: PLC0415
 
     path = Path(source)
     if not path.is_dir():
@@ -109,21 +77,10 @@ def image_set(source: str, board: str | None, observations: Observations):
 
 
 def load_source(source: str, board: str | None, detector: str = "sb", progress: bool = True) -> Observations:
-    """Observations from a file, or detected by ``detector`` in a folder of images (``--board``) or a dataset folder.
-
-    A dataset folder's spec gives the target and the sensor (``refine``'s pixel noise); its ground truth is not read.
-    """
+    """Observations from a file, or detected by ``detector`` in a folder (:func:`calib.detection.folders.detect_folder`)."""
     path = Path(source)
     if path.is_dir():
-        folder, target, spec = _folder_target(path, board)
-        if getattr(target, "type", "chessboard") != "chessboard":
-            raise InputError(f"{path}: calibrating a folder needs a chessboard target, its spec has a {target.type}")
-        try:
-            from calib.detect import detect_image_folder  # noqa: PLC0415
-        except ImportError as exc:
-            raise InputError(f"cannot detect corners in {path}: the detector (calib.detect) is unavailable ({exc})") from None
-        return detect_image_folder(folder, target.cols, target.rows, target.square_m, detector=detector, progress=progress,
-                                   sensor=spec.sensor if spec is not None else None)
+        return detect_folder(path, board, detector, progress=progress)
     if board is not None:
         raise InputError(f"--board is for a folder of images, but {path} is not a folder")
     if detector != "sb":
@@ -179,7 +136,7 @@ def summary(result: CalibrationResult, source: str = "") -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``zhangbench calibrate``; returns the exit status."""
-    from calib.registry import calibrate_observations, needs_images  # noqa: PLC0415
+    from calib.calibrators.registry import calibrate_observations, needs_images  # noqa: PLC0415
     from scenes.io import STDOUT, check_output_file  # noqa: PLC0415
 
     check_output_file(args.output, "-o")  # before the work, not after it

@@ -1,4 +1,4 @@
-"""The refining detector (calib.corner_refine): accuracy, covariance honesty, blur, JPEG, files and weights.
+"""The refining detector (calib.detection.corner_refine): accuracy, covariance honesty, blur, JPEG, files and weights.
 
 Images are rasterised in numpy (tests/_synthetic_board.py: the exact sharp
 board averaged over 4 x 4 sub-pixel samples, a box filter like the renderer's)
@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 import pytest
 
-from calib.corner_refine import refine_corners
-from calib.detect import detect_image
+from calib.detection.corner_refine import refine_corners
+from calib.detection.detect import detect_image
 from calib.observations import Observations, ObservationsError, ViewObservation
 from renderer.noise import simulate
 from scenes.camera import Camera, project

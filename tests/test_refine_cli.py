@@ -11,7 +11,7 @@ import pytest
 
 from benchmarks.cli import main
 from calib.observations import read_observations
-from calib.registry import calibrate_observations
+from calib.calibrators.registry import calibrate_observations
 from calib.observations import Observations, ViewObservation
 from calib.zhang import calibrate
 from scenes.camera import Camera, project
@@ -155,8 +155,8 @@ def test_weights_none_and_opencv_say_unweighted():
 def test_mrgingham_on_a_square_board():
     """mrgingham (Debian's program) on a 10 x 10 board: all 100 corners, in the board's order up to its symmetry,
     within 0.5 px of the truth (mrgingham's corners are ~0.2 px RMS on renders; an ordering error would be >= 1 square)."""
-    from calib.detect import detect_points_cov
-    from calib.detect_mrgingham import is_available
+    from calib.detection.detect import detect_points_cov
+    from calib.detection.mrgingham import is_available
 
     ok, why = is_available()
     if not ok:
@@ -168,14 +168,14 @@ def test_mrgingham_on_a_square_board():
     truth = project(board.object_points(), rvec, tvec, CAM)
     assert len(ids) == 100 and cov is None
     # the board is symmetric under quarter turns: compare with the nearest relabelling
-    from calib.detect import _candidate_orderings
+    from calib.detection.detect import _candidate_orderings
     perm = np.arange(100).reshape(10, 10)[..., None].astype(float)
     err = min(np.abs(uv[c.reshape(-1).astype(int)] - truth).max() for _, c in _candidate_orderings(perm))
     assert err < 0.5
 
 
 def test_mrgingham_refuses_other_boards():
-    from calib.detect import resolve_detector
+    from calib.detection.detect import resolve_detector
 
     with pytest.raises(Exception, match="finds only square N x N boards, and this board has 9 x 6"):
         resolve_detector(BOARD, "mrgingham")

@@ -3,8 +3,8 @@
 Images: a dataset folder (``DATASET/images/*.png``, e.g. one rendered from an
 exact-board 640 x 480 spec) or a folder of photographs with ``--board``.
 Per image, alternately: ``cv2.findChessboardCornersSB`` (as
-:func:`calib.detect.detect_image` runs it, with the corner ordering) and the
-refinement of those corners (:func:`calib.corner_refine.refine_corners`, with
+:func:`calib.detection.detect.detect_image` runs it, with the corner ordering) and the
+refinement of those corners (:func:`calib.detection.corner_refine.refine_corners`, with
 the dataset's sensor, or the noise estimated when there is none). Prints the
 median wall-clock and CPU time per image of each and their ratios; the target
 (issue 19) is refinement <= 2 x SB. The CPU-time ratio is the steadier one on
@@ -33,9 +33,9 @@ def main(argv=None) -> int:
     import cv2
     import numpy as np
 
-    from calib.cli import _folder_target
-    from calib.corner_refine import refine_corners
-    from calib.detect import IMAGE_SUFFIXES, detect_image, read_image
+    from calib.detection.folders import _folder_target
+    from calib.detection.corner_refine import refine_corners
+    from calib.detection.detect import IMAGE_SUFFIXES, detect_image, read_image
 
     cv2.setNumThreads(1)
     folder, target, spec = _folder_target(Path(args.folder), args.board)

@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from calib.zhang.errors import CalibrationError
+from calib.errors import CalibrationError
 from calib.zhang.inputs import PackedViews
 
 

@@ -1,7 +1,7 @@
 """``--detector refine[:START]``: a start detector's chessboard corners, refined with covariances.
 
 The start corners (SB's by default) only seed the fit; the model, weights and
-covariances are :mod:`calib.corner_refine`'s. Corners whose fit fails are left
+covariances are :mod:`calib.detection.corner_refine`'s. Corners whose fit fails are left
 out of the view (a partial view, with ``ids``); a view that keeps fewer than
 :data:`MIN_KEPT_FRACTION` of its corners fails.
 """
@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.corner_refine import refine_corners
+from calib.detection.corner_refine import refine_corners
+from calib.errors import DetectionError
 
 #: A view whose refinement keeps fewer than this fraction of its corners is dropped.
 MIN_KEPT_FRACTION = 0.5
@@ -37,11 +38,9 @@ def refine_points(image: np.ndarray, target, ids: np.ndarray, uv0_px: np.ndarray
 
     Raises
     ------
-    calib.detect.DetectionError
+    calib.errors.DetectionError
         Not a full grid to start from, or too many corners failed.
     """
-    from calib.detect import DetectionError  # noqa: PLC0415  (detect imports this module lazily)
-
     ids = np.asarray(ids)
     n = target.n_points
     if len(ids) != n or not np.array_equal(ids, np.arange(n)):

@@ -27,13 +27,13 @@ points, each standing for a ``1/K``-wide cell whose own box is folded into the
 Gaussian (``s^2 = sigma_psf^2 + 1 / (12 K^2)``, the box's variance; :data:`SUBSAMPLES`).
 Pixels are used inside a disc around the corner that stays within the four
 squares (:func:`window_radii`). The image is first decoded to linear
-intensities (8/16-bit codes are sRGB, :func:`calib.photometric.images.decode`).
+intensities (8/16-bit codes are sRGB, :func:`calib.detection.linear_images.decode`).
 
 Weights and covariance
 ----------------------
 Each pixel is weighted by the inverse of its variance, ``var = a + b y`` (read
 noise, shot noise; ``y`` the model's linear value) plus the quantisation of
-its code (:mod:`calib.photometric.variance`): from the dataset's sensor spec
+its code (:mod:`calib.detection.pixel_variance`): from the dataset's sensor spec
 when it is known, otherwise ``a, b`` are fitted to the residuals of the flat
 pixels (far from both lines) of an unweighted first pass over all corners of
 the image. The 7 parameters ``(cu, cv, a1, a2, sigma_psf^2, m, h)`` are
@@ -53,8 +53,9 @@ import math
 
 import numpy as np
 
-from calib.photometric.images import LinearImage, decode
-from calib.photometric.variance import AffineVariance, fit_affine_variance, sensor_variance
+from calib.detection.linear_images import LinearImage, decode
+from calib.errors import DetectionError
+from calib.detection.pixel_variance import AffineVariance, fit_affine_variance, sensor_variance
 from scenes.errors import InputError
 
 #: Sub-pixel points per pixel side for the pixel-area integral.
@@ -70,10 +71,6 @@ MAX_ITERATIONS = 10
 XTOL_PX = 1e-4
 
 _SQRT2 = math.sqrt(2.0)
-
-
-class RefineError(InputError):
-    """Corners could not be refined in an image (the message says why)."""
 
 
 @dataclasses.dataclass
@@ -320,7 +317,7 @@ def refine_corners(image: np.ndarray, grid_px: np.ndarray, sensor=None) -> Refin
     """
     grid = np.asarray(grid_px, float)
     if grid.ndim != 3 or grid.shape[2] != 2 or min(grid.shape[:2]) < 2:
-        raise RefineError(f"refine needs a (rows, cols, 2) grid of at least 2 x 2 corners, got shape {list(grid.shape)}")
+        raise DetectionError(f"refine needs a (rows, cols, 2) grid of at least 2 x 2 corners, got shape {list(grid.shape)}")
     img = decode(image)
     uv0 = grid.reshape(-1, 2)
     radii = window_radii(grid)

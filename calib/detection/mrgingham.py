@@ -2,12 +2,12 @@
 
 mrgingham finds only square N x N grids of inner corners (``--gridn N``), so a
 board with ``cols != rows`` is refused before any image is read
-(:func:`calib.detect.resolve_detector`). It is run as a program on the image's
+(:func:`calib.detection.detect.resolve_detector`). It is run as a program on the image's
 file (one process per image, no second Python; Debian's package ``mrgingham``,
 installed by ``.ci/setup``), with its defaults (CLAHE, blur radius 1, adaptive
 decimation, its own corner refinement). It prints ``filename x y level`` rows
 in its own consistent order (from the top-left, horizontal first) with pixel
-centres at integers, as :mod:`scenes.conventions`; :func:`calib.detect.order_corners`
+centres at integers, as :mod:`scenes.conventions`; :func:`calib.detection.detect.order_corners`
 then puts them in the board's order. Corners found at a decimated level
 (``level > 0``, noisier by ``2^level`` in mrgingham's words) are kept as they are.
 """
@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.errors import DetectionError
 from scenes.errors import InputError
 
 PROGRAM = "mrgingham"
@@ -35,13 +36,13 @@ def is_available() -> tuple[bool, str]:
     return True, path
 
 
-def mrgingham_corners(image: np.ndarray, target, image_path=None) -> np.ndarray:
+def mrgingham_corners(gray8: np.ndarray, target, image_path=None) -> np.ndarray:
     """The (N * N, 2) corners mrgingham finds in one image, pixels, in its own order.
 
     Parameters
     ----------
-    image : ndarray
-        The image (written to a temporary PNG when ``image_path`` is None).
+    gray8 : (H, W) uint8 ndarray
+        The image in grey (written to a temporary PNG when ``image_path`` is None).
     target : scenes.target.Chessboard
         Square: ``cols == rows``.
     image_path : path or None
@@ -49,20 +50,18 @@ def mrgingham_corners(image: np.ndarray, target, image_path=None) -> np.ndarray:
 
     Raises
     ------
-    calib.detect.DetectionError
+    calib.errors.DetectionError
         No board found.
     InputError
         The program is missing, fails or times out.
     """
-    from calib.detect import DetectionError  # noqa: PLC0415
-
     if target.cols != target.rows:
         raise InputError(f"mrgingham finds only square N x N boards; this one has {target.cols} x {target.rows} inner corners")
     ok, where = is_available()
     if not ok:
         raise InputError(where)
     with tempfile.TemporaryDirectory(prefix="zhangbench-mrgingham-") as tmp:
-        path = Path(image_path) if image_path is not None else _write_png(image, Path(tmp) / "image.png")
+        path = Path(image_path) if image_path is not None else _write_png(gray8, Path(tmp) / "image.png")
         try:
             proc = subprocess.run([where, "--gridn", str(int(target.cols)), str(path)], capture_output=True,
                                   text=True, timeout=TIMEOUT_S, check=False)
@@ -93,11 +92,8 @@ def _parse(text: str) -> np.ndarray | None:
     return np.array(rows, float).reshape(-1, 2) if rows else None
 
 
-def _write_png(image: np.ndarray, path: Path) -> Path:
+def _write_png(gray8: np.ndarray, path: Path) -> Path:
     import cv2  # noqa: PLC0415
 
-    from calib.detect import _to_gray  # noqa: PLC0415
-
-    gray8, _ = _to_gray(image)
     cv2.imwrite(str(path), gray8)
     return path

@@ -6,7 +6,7 @@ Detectors
     ChArUco boards (``cv2.aruco.CharucoDetector``; partial boards: a view
     keeps the corners it sees, with their ids) and circle grids
     (``cv2.findCirclesGrid``, symmetric and asymmetric):
-    :mod:`calib.detect_targets`. ``"auto"`` picks the target's default
+    :mod:`calib.detection.targets`. ``"auto"`` picks the target's default
     (``sb``, ``charuco`` or ``circles``, :data:`TARGET_DETECTORS`).
 ``"classic"``
     ``cv2.findChessboardCorners`` then ``cv2.cornerSubPix`` (window sized to
@@ -18,10 +18,10 @@ Detectors
     Any chessboard detector's corners (``START``: a built-in or plug-in
     detector; ``sb`` by default) refined by a fit of a blurred sharp
     X-junction around each corner, weighted by the sensor's variance; each
-    corner gets its 2 x 2 covariance (:mod:`calib.corner_refine`, model stated there).
+    corner gets its 2 x 2 covariance (:mod:`calib.detection.corner_refine`, model stated there).
 ``"mrgingham"``
     mrcal's detector (Debian's ``mrgingham`` program): square N x N boards
-    only (:mod:`calib.detect_mrgingham`).
+    only (:mod:`calib.detection.mrgingham`).
 ``"oracle"``
     No image: the true corners of a :class:`scenes.truth.GroundTruth` plus
     seeded Gaussian noise of ``sigma_px``, so an estimator can be studied apart
@@ -70,9 +70,11 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.detection.linear_images import read_image  # noqa: F401 (the one image reader; callers use detect.read_image)
 from calib.observations import Observations, ViewObservation
 from scenes.errors import InputError
 from scenes.target import Chessboard
+from calib.errors import DetectionError, DetectionWarning  # noqa: F401 (defined with every error class)
 
 #: Detector names accepted by :func:`detect_image` and :func:`detect_dataset`.
 IMAGE_DETECTORS = ("sb", "classic", "refine", "mrgingham", "charuco", "circles", "auto")
@@ -88,14 +90,6 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".pp
 MIN_AGREEMENT = 0.8
 #: ...and this much more than any other ordering (a half-turn-symmetric board gets a margin of 0).
 MIN_MARGIN = 0.5
-
-
-class DetectionError(InputError):
-    """Corners could not be detected (or ordered) in one image; the message says why."""
-
-
-class DetectionWarning(UserWarning):
-    """A view was dropped because detection failed in it."""
 
 
 @dataclasses.dataclass
@@ -151,19 +145,6 @@ def _to_gray(image: np.ndarray, where: str = "image") -> tuple[np.ndarray, np.nd
         f = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
     gray8 = np.clip(np.rint(f * 255.0), 0, 255).astype(np.uint8)
     return gray8, f.astype(np.float64)
-
-
-def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an image file as stored (8/16 bit, gray or BGR); an unreadable file raises naming it."""
-    import cv2
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"image not found: {path}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None or img.size == 0:
-        raise InputError(f"{path}: cannot read the image (not an image file OpenCV can decode, or corrupt)")
-    return img
 
 
 # --------------------------------------------------------------------------
@@ -367,7 +348,7 @@ def resolve_detector(target, detector: str) -> str:
         raise InputError(f"detector 'mrgingham' finds only square N x N boards, and this board has {target.cols} x "
                          f"{target.rows} inner corners; use sb, classic or refine")
     if detector not in IMAGE_DETECTORS:
-        from calib.plugins import is_external_detector  # noqa: PLC0415
+        from calib.detection.plugins import is_external_detector  # noqa: PLC0415
 
         if is_external_detector(detector):  # a plug-in says itself which targets it finds
             return detector
@@ -421,22 +402,22 @@ def detect_points_cov(image: np.ndarray, target, detector: str = "auto", *, requ
     """
     detector = resolve_detector(target, detector)
     if detector.startswith("refine"):
-        from calib.detect_refine import refine_points  # noqa: PLC0415
+        from calib.detection.refine import refine_points  # noqa: PLC0415
 
         start = detector.split(":", 1)[1] if ":" in detector else "sb"
         ids, uv0, _ = _start_points(image, target, start, require_orientation, image_path)
         return refine_points(image, target, ids, uv0, sensor)
     if detector == "mrgingham":
-        from calib.detect_mrgingham import mrgingham_corners  # noqa: PLC0415
+        from calib.detection.mrgingham import mrgingham_corners  # noqa: PLC0415
 
-        uv = mrgingham_corners(image, target, image_path)
         gray8, gray = _to_gray(image)
+        uv = mrgingham_corners(gray8, target, image_path)
         uv = order_corners(uv, gray, target.cols, target.rows, require_orientation)
         return np.arange(len(uv)), uv, None
     if detector in ("sb", "classic"):
         uv = detect_image(image, target, detector, require_orientation=require_orientation)
         return np.arange(len(uv)), uv, None
-    from calib import detect_targets  # noqa: PLC0415
+    from calib.detection import targets as detect_targets  # noqa: PLC0415
 
     gray8, _ = _to_gray(image)
     if detector == "charuco":
@@ -450,7 +431,7 @@ def _start_points(image, target, start, require_orientation, image_path):
     """The start corners of ``refine:START``: a built-in detector, or a plug-in given the image's file."""
     if start in IMAGE_DETECTORS:
         return detect_points_cov(image, target, start, require_orientation=require_orientation, image_path=image_path)
-    from calib.plugins import external_detector  # noqa: PLC0415
+    from calib.detection.plugins import external_detector  # noqa: PLC0415
 
     if image_path is None:
         raise InputError(f"refine:{start}: a plug-in detector reads the image's file, and none was given")
@@ -644,7 +625,7 @@ def _dataset_sensor(dataset_dir: Path):
 
 def _check_detector(detector: str, builtin: tuple) -> None:
     """Refuse a detector that is neither built in nor a plug-in (:mod:`calib.plugins`)."""
-    from calib.plugins import is_external_detector  # noqa: PLC0415
+    from calib.detection.plugins import is_external_detector  # noqa: PLC0415
 
     if detector.startswith("refine:") and "refine" in builtin:
         start = detector[len("refine:"):]
@@ -677,7 +658,7 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
     bar = None
     external = None
     if detector not in DETECTORS and not detector.startswith("refine:"):  # a plug-in: entry point or cmd: program
-        from calib.plugins import external_detector  # noqa: PLC0415
+        from calib.detection.plugins import external_detector  # noqa: PLC0415
 
         external = external_detector(detector)
     if progress:

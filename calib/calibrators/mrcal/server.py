@@ -1,4 +1,4 @@
-"""mrcal's side of :mod:`calib.mrcal_ref`: run by the *system* Python, never imported by zhangbench.
+"""mrcal's side of :mod:`calib.calibrators.mrcal.client`: run by the *system* Python, never imported by zhangbench.
 
 Debian's ``mrcal`` (2.2) lives in ``/usr/lib/python3/dist-packages`` and needs
 Debian's numpy, so this file is run as a script by ``/usr/bin/python3 -I``
@@ -9,7 +9,7 @@ mrcal. It has two jobs:
 ``mrcal_server.py extract MODEL.cameramodel``
     Print one JSON object describing a ``.cameramodel`` written by
     ``mrcal-calibrate-cameras`` (the subprocess path of
-    :func:`calib.mrcal_ref.calibrate_mrcal`): intrinsics, board poses,
+    :func:`calib.calibrators.mrcal.client.calibrate_mrcal`): intrinsics, board poses,
     residual sigma, the Gauss-Newton step left at the optimum and the
     intrinsics covariance (:func:`analyse`).
 
@@ -158,7 +158,7 @@ def solve(problem):
         cells = np.asarray(v["cells"], dtype=int)
         uv = np.asarray(v["uv_px"], dtype=float).reshape(-1, 2)
         observations[i, cells, :2] = uv
-        # weight 1 (level 0), or the point's own 1 / sigma (calib.mrcal_ref.point_weights)
+        # weight 1 (level 0), or the point's own 1 / sigma (calib.calibrators.mrcal.client.point_weights)
         observations[i, cells, 2] = np.asarray(v["weights"], dtype=float) if "weights" in v else 1.0
     observations = observations.reshape(nobs, H, W, 3)
     indices_frame_camera = np.array([[i, 0] for i in range(nobs)], dtype=np.int32).reshape(nobs, 2)

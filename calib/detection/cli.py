@@ -56,7 +56,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib.detect import DetectionWarning, detect_dataset
+    from calib.detection.detect import DetectionWarning, detect_dataset
     from scenes.errors import InputError
     from scenes.io import write_json
 
@@ -80,11 +80,11 @@ def run(args: argparse.Namespace) -> int:
         if is_dataset:
             obs = detect_dataset(dataset, args.detector, sigma_px=args.sigma, seed=args.seed, progress=not args.quiet)
         else:
-            from calib.cli import load_source  # noqa: PLC0415  (a folder of images, as calibrate reads one)
+            from calib.detection.folders import detect_folder  # noqa: PLC0415  (a folder of images, as calibrate reads one)
 
             if not dataset.is_dir():
-                raise InputError(f"folder not found: {dataset} (a dataset folder or a folder of images)")
-            obs = load_source(str(dataset), args.board, args.detector, progress=not args.quiet)
+                raise InputError(f"dataset folder not found: {dataset} (nor a folder of images)")
+            obs = detect_folder(dataset, args.board, args.detector, progress=not args.quiet)
     for name, reason in obs.dropped:
         print(f"zhangbench detect: warning: view {name!r} dropped: {reason}", file=sys.stderr)
     write_json(out, obs.to_json())
