@@ -23,11 +23,10 @@ and how the optimiser stopped; ``-o`` writes the ``zhangbench.calibration/1`` fi
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 from pathlib import Path
 
-from calib.detection.folders import _dataset_spec, _folder_target, detect_folder, parse_board  # noqa: F401 (parse_board: the CLI's)
+from calib.detection.folders import _folder_target, detect_folder, parse_board  # noqa: F401 (parse_board: the CLI's)
 from calib.observations import Observations, read_observations
 from calib.result import CalibrationResult, write_calibration
 from scenes.errors import InputError
