@@ -179,3 +179,26 @@ def test_mrgingham_refuses_other_boards():
 
     with pytest.raises(Exception, match="finds only square N x N boards, and this board has 9 x 6"):
         resolve_detector(BOARD, "mrgingham")
+
+
+def test_mrcal_takes_the_weights():
+    """mrcal gets 1 / sigma per point: with heteroscedastic corners its weighted solution moves off the unweighted
+    one and lands near zhang's weighted one (same ML cost up to mrcal's isotropic weights: within 5 % of fx's spread)."""
+    from calib.calibrators.mrcal.client import is_available
+
+    ok, why = is_available()
+    if not ok:
+        pytest.skip(f"mrcal is unavailable here ({why})")
+    cam = Camera((640, 480), 500.0, 500.0, 320.0, 240.0, 0.0, (-0.2, 0.05, 0.0, 0.0, 0.0))
+    views = make_views(6, camera=cam, cols=10, rows=7, seed=4, margin_px=10.0)
+    img, covs = _heteroscedastic(1, views)
+    # isotropic covariances, so mrcal's one weight per point is the whole covariance
+    covs = [np.eye(2) * (0.5 * np.trace(c, axis1=1, axis2=2))[:, None, None] for c in covs]
+    obs = Observations(cam.image_size, "test", [ViewObservation(f"v{i}", o, u, c) for i, (o, u, c) in
+                                                 enumerate(zip(views.object_points, img, covs))])
+    mw = calibrate_observations("mrcal", obs, {})
+    mn = calibrate_observations("mrcal", obs, {}, weights="none")
+    zw = calibrate_observations("zhang", obs, {})
+    spread = zw.stddev["fx"]
+    assert abs(mw.camera.fx - mn.camera.fx) > 0.1 * spread
+    assert abs(mw.camera.fx - zw.camera.fx) < 0.05 * spread
