@@ -585,6 +585,8 @@ def _solve_subprocess(observations, lensmodel, layout, tool, python, regularizat
             raise MrcalFailed(f"reading mrcal's camera model with {python} failed: {tail}")
         data = json.loads(ext.stdout.strip().splitlines()[-1])
         data["runner"] = MRCAL_TOOL
+        if getattr(observations, "has_covariances", False):  # its corners file has levels, not weights
+            data["runner"] += " (unweighted: the CLI's corners file cannot carry per-point weights)"
     finally:
         if tmp is not None:
             tmp.cleanup()
