@@ -84,13 +84,15 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.metrics import KNOWN_CALIBRATORS, known_metrics  # noqa: F401 (known_metrics: the parser's list)
 from calib.model import Model, ModelError
 from scenes.errors import InputError
-from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
+from scenes.grid import MAX_FIELD_COLS
+from scenes.io import is_finite_number, load_toml
+from scenes.spec import DatasetSpec, SpecError, image_source_keys, load_spec, parse_spec
 
 STUDIES = Path(__file__).resolve().parent / "studies"
 DETECTORS = ("oracle", "sb", "classic", "refine", "mrgingham", "charuco", "circles", "auto")
-KNOWN_CALIBRATORS = ("zhang", "opencv", "mrcal")
 TRUTHS = ("spec", "zhang1999", "degenerate")
 SHORTHANDS = {
     "read_noise_e": ("sensor", "read_noise_e"),
@@ -309,7 +311,9 @@ def load_study(name_or_path: str | os.PathLike) -> Study:
     """Read and validate a study spec (a path or a name in ``benchmarks/studies``)."""
     path = resolve_study_path(name_or_path)
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = load_toml(path.read_text(encoding="utf-8"), str(path))
+    except InputError as exc:  # nested too deeply for the parser
+        raise StudyError(str(exc)) from None
     except tomllib.TOMLDecodeError as exc:
         raise StudyError(f"{path}: not valid TOML ({exc})") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -325,6 +329,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     unknown = sorted(set(data) - TOP_KEYS)
     if unknown:
         raise StudyError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(TOP_KEYS))})")
+    _check_integers(data, where)
     name = data.get("name", path.stem if path else None)
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or name in (".", ".."):
         raise StudyError(
@@ -339,13 +344,14 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         raise StudyError(f"{where}: 'base' must be a spec name or path, got {base!r}")
     seed = _int(data, "seed", where, 0, 0)
     trials = _int(data, "trials", where, 10, 1)
-    field_cols = _int(data, "field_cols", where, 48, 2)
+    field_cols = _int(data, "field_cols", where, 48, 2, MAX_FIELD_COLS)
     bound = data.get("bound", False)
     if not isinstance(bound, bool):
         raise StudyError(f"{where}: 'bound' must be true or false, got {bound!r}")
     if bound and data.get("truth", "spec") != "spec":
         raise StudyError(f"{where}: bound = true needs truth = 'spec' (the bound renders the spec's views)")
 
+    factors = _factor_table(data, where)  # first: the checks below look values up in it
     calibrators = _str_list(data, "calibrators", where, ["zhang"])
     known = _known_methods()
     bad = [c for c in calibrators if c not in known and not _plugin(c, "calibrator", where)]
@@ -364,7 +370,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     truth = data.get("truth", "spec")
     if truth not in TRUTHS:
         raise StudyError(f"{where}: 'truth' must be one of {list(TRUTHS)}, got {truth!r}")
-    if truth == "degenerate" and (detectors != ["oracle"] or "case" not in data.get("factors", {})):
+    if truth == "degenerate" and (detectors != ["oracle"] or "case" not in factors):
         raise StudyError(f"{where}: truth = 'degenerate' needs detectors = ['oracle'] and a factor 'case' "
                          "(the gallery's oracle corners)")
     if truth == "zhang1999" and detectors != ["oracle"]:
@@ -377,18 +383,13 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         model = Model.from_dict(model, where=f"{where}: model").to_dict()
     except ModelError as exc:
         raise StudyError(str(exc)) from None
-    cell_model = _cell_models(data.get("cell_model", []), where, data.get("factors", {}))
+    cell_model = _cell_models(data.get("cell_model", []), where, factors)
 
     overrides = data.get("overrides", {})
     if not isinstance(overrides, dict):
         raise StudyError(f"{where}: [overrides] must be a table, got {overrides!r}")
 
-    factors = data.get("factors", {})
-    if not isinstance(factors, dict):
-        raise StudyError(f"{where}: [factors] must be a table, got {factors!r}")
     for fname, values in factors.items():
-        if not isinstance(values, list) or not values:
-            raise StudyError(f"{where}: factors.{fname} must be a non-empty list of values, got {values!r}")
         _check_factor(fname, values, where, detectors, truth)
 
     plot = data.get("plot", {})
@@ -405,7 +406,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     if bad:
         raise StudyError(f"{where}: plot.metrics: unknown metric {bad[0]!r} (known: {', '.join(sorted(known_m))})")
     x = plot.get("x", next(iter(factors), None))
-    if x is not None and x not in factors:
+    if x is not None and (not isinstance(x, str) or x not in factors):
         raise StudyError(f"{where}: plot.x must be one of the factors {list(factors)}, got {x!r}")
     plot = {"metrics": metrics, "x": x, "log": log}
 
@@ -440,11 +441,16 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     renders = any(d != "oracle" for d in detectors)
     for cell in study.cells():
         spec = study.cell_spec(cell)
+        unmodelled = image_source_keys(spec) if bound else []
+        if unmodelled:
+            raise StudyError(f"{where}: cell {cell}: bound = true, but the spec sets {', '.join(unmodelled)}, which the "
+                             "bound does not model (benchmarks.bound: a grey PNG of a sharp, evenly lit diffuse board)")
         if renders:  # a render past the renderer's limits fails here, not in every trial
             from renderer.dataset import check_render_budget  # noqa: PLC0415 (no Mitsuba import)
 
             try:
                 check_render_budget(spec)
+                _check_detectors_find(spec.target, detectors)
             except InputError as exc:
                 raise StudyError(f"{where}: cell {cell}: {exc}") from None
     return study
@@ -503,7 +509,7 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
         pass  # checked by the dataset spec's validation of each cell
     elif "." in name:
         section, _, sub = name.partition(".")
-        if section not in ("camera", "target", "poses", "lighting", "render", "sensor") or not sub:
+        if section not in ("camera", "target", "poses", "lighting", "render", "sensor", "motion") or not sub:
             raise StudyError(f"{where}: {key}: not a dataset spec key '<section>.<key>'")
     else:
         raise StudyError(
@@ -540,30 +546,6 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
 
 
 # -------------------------------------------------------------------- helpers
-
-
-def known_metrics(calibrators=KNOWN_CALIBRATORS) -> set[str]:
-    """Every metric name a trial stores (benchmarks.trial, benchmarks.score), with the summary's ``abs_`` twins."""
-    from benchmarks.score import PARAM_NAMES  # noqa: PLC0415
-
-    signed = [f"{p}_err" for p in PARAM_NAMES] + ["fx_rel_pct", "fy_rel_pct", "det_bias_u_px", "det_bias_v_px"]
-    names = set(signed) | {f"abs_{m}" for m in signed}
-    names |= {f"{p}_{kind}" for p in PARAM_NAMES for kind in ("std", "z")}
-    names |= {"proj_rms_px", "proj_max_px", "proj_aligned_rms_px", "proj_aligned_max_px", "frame_rot_deg",
-              "rot_err_deg", "rot_err_max_deg", "trans_err_m", "trans_err_max_m", "views_matched",
-              "rms_reported_px", "rms_true_px", "iterations", "converged",
-              "det_rms_px", "det_points", "views_observed", "views_dropped"}
-    names |= {"proj_std_px", "proj_meanpcam_rms_px", "proj_z2"}  # predicted projection uncertainty, its honesty
-    # the Cramer-Rao bound of studies with bound = true (benchmarks.bound), and the summary's efficiencies
-    bounded = list(PARAM_NAMES) + ["field_rms_px"]
-    names |= {f"crlb_{p}" for p in bounded} | {"render_error_rel_noise", "render_error_shift_std"}
-    names |= {f"efficiency_{p}" for p in PARAM_NAMES} | {"efficiency_field"}
-    from benchmarks.circle_bias import METRICS as CIRCLE_METRICS  # noqa: PLC0415
-
-    circle_signed = [m for m in CIRCLE_METRICS if m.endswith("_err")]
-    names |= set(CIRCLE_METRICS) | {f"abs_{m}" for m in circle_signed}
-    names |= {f"agree_{c}_px" for c in calibrators}
-    return names
 
 
 def _known_methods() -> set[str]:
@@ -614,6 +596,43 @@ def _merge(dst: dict, src: dict) -> None:
             dst[k] = v
 
 
+def _check_integers(obj: Any, where: str, key: str = "") -> None:
+    """Refuse an integer outside TOML's 64 bits anywhere in the study (TOML 1.0 says a reader must).
+
+    Python's TOML reader keeps a 400-digit integer, and every later check of it
+    as a number would raise OverflowError; a value that large is no setting.
+    """
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _check_integers(v, where, f"{key}.{k}" if key else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_integers(v, where, f"{key}[{i}]")
+    elif isinstance(obj, int) and not isinstance(obj, bool) and not -(2**63) <= obj < 2**63:
+        raise StudyError(f"{where}: {key}: an integer of {len(str(abs(obj)))} digits is out of range "
+                         "(TOML integers are 64-bit)")
+
+
+def _check_detectors_find(target, detectors) -> None:
+    """Refuse a built-in image detector that cannot find ``target`` (its type, or a board too small for it)."""
+    from calib.detection.detect import IMAGE_DETECTORS, resolve_detector  # noqa: PLC0415 (cv2 only when a study renders)
+
+    for det in detectors:
+        if det in IMAGE_DETECTORS:
+            resolve_detector(target, det)
+
+
+def _factor_table(data: dict, where: str) -> dict:
+    """``[factors]``: a table whose every value is a non-empty list (a scalar or a string is not a sweep)."""
+    factors = data.get("factors", {})
+    if not isinstance(factors, dict):
+        raise StudyError(f"{where}: [factors] must be a table, got {factors!r}")
+    for fname, values in factors.items():
+        if not isinstance(values, list) or not values:
+            raise StudyError(f"{where}: factors.{fname} must be a non-empty list of values, got {values!r}")
+    return factors
+
+
 def _cell_models(entries: Any, where: str, factors: dict) -> tuple:
     """Validate ``[[cell_model]]``: each ``{when = {factor = value}, model = {flag = value}}``."""
     if not isinstance(entries, list):
@@ -639,13 +658,14 @@ def _cell_models(entries: Any, where: str, factors: dict) -> tuple:
 
 
 def _is_number(v: Any) -> bool:
-    return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+    return is_finite_number(v)
 
 
-def _int(data, key, where, default, minimum):
+def _int(data, key, where, default, minimum, maximum=None):
     v = data.get(key, default)
-    if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-        raise StudyError(f"{where}: '{key}' must be an integer >= {minimum}, got {v!r}")
+    if isinstance(v, bool) or not isinstance(v, int) or v < minimum or (maximum is not None and v > maximum):
+        most = "" if maximum is None else f" and <= {maximum}"
+        raise StudyError(f"{where}: '{key}' must be an integer >= {minimum}{most}, got {v!r:.40}")
     return v
 
 

@@ -26,16 +26,20 @@ import argparse
 import sys
 from pathlib import Path
 
+from calib.calibrators.registry import ImageSet
+from calib.calibrators.registry import METHODS
+from calib.calibrators.registry import calibrate_observations, needs_images
+from calib.detection.detect import IMAGE_SUFFIXES
 from calib.detection.folders import _folder_target, detect_folder, parse_board  # noqa: F401 (parse_board: the CLI's)
 from calib.observations import Observations, read_observations
 from calib.result import CalibrationResult, write_calibration
 from scenes.errors import InputError
+from scenes.io import STDOUT, check_output_file
+from scenes.truth import source_inputs
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the ``calibrate`` arguments to ``parser``."""
-    from calib.calibrators.registry import METHODS  # noqa: PLC0415
-
     parser.add_argument("source", help="observations file (zhangbench.observations/1 JSON) or a folder of images")
     parser.add_argument("--method", default="zhang", metavar="NAME|cmd:'PROG {observations} {output}'",
                         help=f"calibrator: {', '.join(sorted(METHODS))}, an installed zhangbench.calibrators entry point, "
@@ -64,9 +68,6 @@ def add_detector_flag(parser: argparse.ArgumentParser, default: str = "sb") -> N
 
 def image_set(source: str, board: str | None, observations: Observations):
     """The :class:`calib.calibrators.registry.ImageSet` of a folder source, for calibrators that need the images."""
-    from calib.detection.detect import IMAGE_SUFFIXES  # noqa: PLC0415
-    from calib.calibrators.registry import ImageSet  # noqa: PLC0415
-
     path = Path(source)
     if not path.is_dir():
         raise InputError(f"{path} is not a folder: this method fits the images, give a folder of images or a dataset folder")
@@ -135,10 +136,7 @@ def summary(result: CalibrationResult, source: str = "") -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``zhangbench calibrate``; returns the exit status."""
-    from calib.calibrators.registry import calibrate_observations, needs_images  # noqa: PLC0415
-    from scenes.io import STDOUT, check_output_file  # noqa: PLC0415
-
-    check_output_file(args.output, "-o")  # before the work, not after it
+    check_output_file(args.output, "-o", inputs=source_inputs(args.source))  # before the work, not after it
     if needs_images(args.method) and not Path(args.source).is_dir():
         raise InputError(f"--method {args.method} fits the images themselves: give a folder of images (with --board) "
                          f"or a dataset folder, not {args.source}")

@@ -4,7 +4,8 @@ A dataset folder (``../shared/DESIGN.md``)::
 
     spec.toml            the resolved spec
     ground_truth.json    scenes.truth format zhangbench.ground_truth/1
-    images/<view>.png    sRGB, 8 or 16 bit, after the sensor simulation (renderer.noise)
+    images/<view>.png    sRGB, 8 or 16 bit, after the sensor simulation (renderer.noise, renderer.pipeline);
+                         images/<view>.jpg instead with sensor.jpeg_quality
     images/<view>.exr    the linear render (float32, one Y channel)
 
 Everything that can be wrong with the input (the spec, poses that cannot fit,
@@ -13,7 +14,8 @@ checked before anything is written; the folder is then built in a hidden
 staging folder and renamed into place at the end, so a failure leaves nothing
 half-written.
 
-Seeds: the poses come from ``rng_for(seed, "poses")`` (scenes.truth), each
+Seeds: the poses come from ``rng_for(seed, "poses")`` (scenes.truth), a moving board's velocities
+from ``rng_for(seed, "motion")`` (scenes.motion), each
 view's Mitsuba sampler seed from ``rng_for(seed, "render", view)`` and its
 sensor noise from ``rng_for(seed, "noise", view)``.
 """
@@ -78,14 +80,32 @@ def available_memory_bytes() -> float | None:
     return None
 
 
-def render_memory_bytes(image_size: tuple[int, int]) -> float:
-    """Estimated peak memory of rendering one view of ``image_size`` (:data:`BYTES_PER_PIXEL`), bytes."""
+#: Peak bytes per texel of the ``bilinear`` board's bitmap (:func:`renderer.scene.bilinear_texels`): numpy's
+#: int64 square indices and float64 ``where`` before the float32 cast (~20 B), Mitsuba's float32 tensor and
+#: its texture copy (8 B); rounded up.
+BYTES_PER_TEXEL = 32.0
+
+
+def texel_count(target) -> int:
+    """Texels of ``target``'s ``bilinear`` bitmap (0 for a target without one), as :func:`renderer.scene.bilinear_texels`."""
+    n = getattr(target, "texels_per_square", None)
+    if n is None or not hasattr(target, "cols"):
+        return 0
+    return ((target.cols + 1) * int(n) + 2) * ((target.rows + 1) * int(n) + 2)
+
+
+def render_memory_bytes(image_size: tuple[int, int], texels: int = 0) -> float:
+    """Estimated peak memory of rendering one view of ``image_size`` (:data:`BYTES_PER_PIXEL`) with a
+    bitmap board of ``texels`` texels (:data:`BYTES_PER_TEXEL`), bytes."""
     w, h = image_size
-    return BASE_BYTES + BYTES_PER_PIXEL * float(w) * float(h)
+    return BASE_BYTES + BYTES_PER_PIXEL * float(w) * float(h) + BYTES_PER_TEXEL * float(texels)
 
 
-def check_render_budget(spec: DatasetSpec) -> None:
+def check_render_budget(spec: DatasetSpec, bilinear: bool | None = None) -> None:
     """Refuse, before anything is rendered, an image or sample count past the stated limits.
+
+    ``bilinear``: whether the board is drawn as its texel bitmap (default: when
+    ``target.model`` is ``bilinear``; the image-level bound always is).
 
     Raises
     ------
@@ -110,12 +130,17 @@ def check_render_budget(spec: DatasetSpec) -> None:
             f"render.spp = {spp} at {w}x{h} is {pixels * spp:,} samples per image, more than Mitsuba renders "
             f"in one pass (2^32); use spp {hint}, or a smaller image"
         )
-    need = render_memory_bytes((w, h))
+    bilinear = getattr(spec.target, "model", "exact") == "bilinear" if bilinear is None else bilinear
+    texels = texel_count(spec.target) if bilinear else 0
+    need = render_memory_bytes((w, h), texels)
     have = available_memory_bytes()
     if have is not None and need > have:
+        what = f"camera.image_size {w}x{h}" + (
+            f" with target.texels_per_square = {spec.target.texels_per_square} ({texels:,} texels)" if texels else "")
         raise RenderBudgetError(
-            f"camera.image_size {w}x{h} needs about {need / 1e9:.1f} GB to render, and only {have / 1e9:.1f} GB "
-            "of memory is available; render a smaller image or free memory"
+            f"{what} needs about {need / 1e9:.1f} GB to render, and only {have / 1e9:.1f} GB "
+            "of memory is available; render a smaller image" + (" or use fewer texels" if texels else "")
+            + " or free memory"
         )
 
 
@@ -191,9 +216,9 @@ def render_dataset(
     check_render_budget(spec)
     truth: GroundTruth = make_ground_truth(spec)
 
-    from renderer import noise
+    from renderer import noise, pipeline
     from renderer.scene import BoardScene, check_pose
-    from renderer.writers import exr_bytes, png_bytes
+    from renderer.writers import exr_bytes
 
     for v in truth.views:
         check_pose(v.rvec, v.tvec, where=v.name)
@@ -204,19 +229,23 @@ def render_dataset(
     render_s = first_s = 0.0
     # The (hidden) staging folder first: an output the OS refuses fails before Mitsuba builds the scene.
     with StagedFolder(out_dir) as stage:
-        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor)
+        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor, motion=spec.motion,
+                           optics=spec.optics)
         setup_s = time.perf_counter() - t0
         stage.write_text("spec.toml", spec.to_toml())
         bar = tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
         for i, v in enumerate(bar):
             t = time.perf_counter()
+            if v.motion is not None:
+                board.set_motion(v.motion.velocity_mps, v.motion.angular_velocity_radps)
             linear = board.render_view(v.rvec, v.tvec, render_seed(spec, v.name))
             dt = time.perf_counter() - t
             render_s += dt
             if i == 0:
                 first_s = dt
-            image = noise.simulate(linear, spec.sensor, rng_for(spec.seed, "noise", v.name))
-            stage.write_bytes(f"images/{v.name}.png", png_bytes(image))
+            image = pipeline.simulate_view(linear, spec.sensor, rng_for(spec.seed, "noise", v.name))
+            suffix, data = pipeline.encode_view(image, spec.sensor)
+            stage.write_bytes(f"images/{v.name}{suffix}", data)
             if exr:
                 stage.write_bytes(f"images/{v.name}.exr", exr_bytes(noise.to_mono(linear)))
         bar.close()

@@ -64,17 +64,25 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from pathlib import Path
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 
+from calib.detection import targets as detect_targets
 from calib.detection.linear_images import read_image  # noqa: F401 (the one image reader; callers use detect.read_image)
+from calib.detection.mrgingham import mrgingham_corners
+from calib.detection.plugins import external_detector
+from calib.detection.plugins import is_external_detector
+from calib.detection.refine import refine_points
+from calib.errors import DetectionError, DetectionWarning  # noqa: F401 (defined with every error class)
 from calib.observations import Observations, ViewObservation
 from scenes.errors import InputError
+from scenes.spec import dataset_record, load_spec, rng_for
 from scenes.target import Chessboard
-from calib.errors import DetectionError, DetectionWarning  # noqa: F401 (defined with every error class)
+from scenes.truth import read_ground_truth
+
 
 #: Detector names accepted by :func:`detect_image` and :func:`detect_dataset`.
 IMAGE_DETECTORS = ("sb", "classic", "refine", "mrgingham", "charuco", "circles", "auto")
@@ -82,6 +90,10 @@ DETECTORS = IMAGE_DETECTORS + ("oracle",)
 
 #: Target type -> the image detectors that can find it, the default (``"auto"``) first.
 TARGET_DETECTORS = {"chessboard": ("sb", "classic", "refine", "mrgingham"), "charuco": ("charuco",), "circles": ("circles",)}
+
+#: Detector -> the fewest inner corners a chessboard may have along each side for it (OpenCV's
+#: findChessboardCorners[SB] assert "both width and height of the pattern should be bigger than 2").
+MIN_CHESSBOARD_SIDE = {"sb": 3, "classic": 3}
 
 #: Image file suffixes read by :func:`detect_image_folder`.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
@@ -120,7 +132,7 @@ class DetectedObservations(Observations):
 
 def _to_gray(image: np.ndarray, where: str = "image") -> tuple[np.ndarray, np.ndarray]:
     """(H, W[, C]) image -> (8-bit gray for OpenCV, float gray in [0, 1] for sampling)."""
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
@@ -159,7 +171,7 @@ def _min_spacing_px(grid: np.ndarray) -> float:
 
 
 def _opencv_corners(gray8: np.ndarray, cols: int, rows: int, detector: str) -> np.ndarray:
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     if detector == "sb":
         # No CALIB_CB_NORMALIZE_IMAGE: on renders with a dark background its histogram
@@ -332,10 +344,30 @@ def order_corners(corners_px: np.ndarray, gray: np.ndarray, cols: int, rows: int
 # --------------------------------------------------------------------------
 
 
+def check_board_for_detector(target, detector: str) -> None:
+    """Refuse a board smaller than ``detector`` accepts (:data:`MIN_CHESSBOARD_SIDE`), before any image is read.
+
+    Raises
+    ------
+    InputError
+        Naming the board, the detector and its minimum.
+    """
+    least = MIN_CHESSBOARD_SIDE.get(detector)
+    if least is None or getattr(target, "type", "chessboard") != "chessboard":
+        return  # ChArUco and circle grids check their own minimum (scenes.target); plug-ins say theirs
+    if min(int(target.cols), int(target.rows)) < least:
+        raise InputError(f"a {target.cols}x{target.rows} chessboard is too small for the {detector!r} detector: "
+                         f"it needs at least {least}x{least} inner corners")
+
+
 def resolve_detector(target, detector: str) -> str:
-    """The image detector to run on ``target`` (``"auto"`` resolved); refuses one that cannot find it."""
+    """The image detector to run on ``target`` (``"auto"`` resolved); refuses one that cannot find it.
+
+    A board too small for the detector is refused too (:func:`check_board_for_detector`).
+    """
     allowed = TARGET_DETECTORS.get(getattr(target, "type", "chessboard"), ())
     if detector == "auto":
+        check_board_for_detector(target, allowed[0])
         return allowed[0]
     if detector.startswith("refine:"):
         if "refine" not in allowed:
@@ -348,13 +380,12 @@ def resolve_detector(target, detector: str) -> str:
         raise InputError(f"detector 'mrgingham' finds only square N x N boards, and this board has {target.cols} x "
                          f"{target.rows} inner corners; use sb, classic or refine")
     if detector not in IMAGE_DETECTORS:
-        from calib.detection.plugins import is_external_detector  # noqa: PLC0415
-
         if is_external_detector(detector):  # a plug-in says itself which targets it finds
             return detector
         raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
     if detector not in allowed:
         raise InputError(f"detector {detector!r} cannot find a {target.type} target; use one of {list(allowed)} or 'auto'")
+    check_board_for_detector(target, detector)
     return detector
 
 
@@ -402,14 +433,10 @@ def detect_points_cov(image: np.ndarray, target, detector: str = "auto", *, requ
     """
     detector = resolve_detector(target, detector)
     if detector.startswith("refine"):
-        from calib.detection.refine import refine_points  # noqa: PLC0415
-
         start = detector.split(":", 1)[1] if ":" in detector else "sb"
         ids, uv0, _ = _start_points(image, target, start, require_orientation, image_path)
         return refine_points(image, target, ids, uv0, sensor)
     if detector == "mrgingham":
-        from calib.detection.mrgingham import mrgingham_corners  # noqa: PLC0415
-
         gray8, gray = _to_gray(image)
         uv = mrgingham_corners(gray8, target, image_path)
         uv = order_corners(uv, gray, target.cols, target.rows, require_orientation)
@@ -417,7 +444,6 @@ def detect_points_cov(image: np.ndarray, target, detector: str = "auto", *, requ
     if detector in ("sb", "classic"):
         uv = detect_image(image, target, detector, require_orientation=require_orientation)
         return np.arange(len(uv)), uv, None
-    from calib.detection import targets as detect_targets  # noqa: PLC0415
 
     gray8, _ = _to_gray(image)
     if detector == "charuco":
@@ -431,8 +457,6 @@ def _start_points(image, target, start, require_orientation, image_path):
     """The start corners of ``refine:START``: a built-in detector, or a plug-in given the image's file."""
     if start in IMAGE_DETECTORS:
         return detect_points_cov(image, target, start, require_orientation=require_orientation, image_path=image_path)
-    from calib.detection.plugins import external_detector  # noqa: PLC0415
-
     if image_path is None:
         raise InputError(f"refine:{start}: a plug-in detector reads the image's file, and none was given")
     uv, ids = external_detector(start)(image_path, image, target)
@@ -468,6 +492,7 @@ def detect_image(image: np.ndarray, target: Chessboard, detector: str = "sb", *,
         if len(ids) != target.n_points:
             raise DetectionError(f"found {len(ids)} of the {target.n_points} points (a partial view: use detect_points)")
         return uv
+    check_board_for_detector(target, detector)
     gray8, gray = _to_gray(image)
     corners = _opencv_corners(gray8, target.cols, target.rows, detector)
     if corners.shape != (target.n_points, 2) or not np.all(np.isfinite(corners)):
@@ -497,23 +522,31 @@ def oracle_observations(ground_truth, sigma_px: float, rng: np.random.Generator)
 
     Returns
     -------
-    Observations
+    DetectedObservations
         Only the corners marked visible; ``detector`` is ``"oracle(sigma=...px)"``.
+        A view with no visible corner is dropped with the reason, as a
+        detector drops a view without the board.
     """
     sigma_px = float(sigma_px)
     if not math.isfinite(sigma_px) or sigma_px < 0:
         raise InputError(f"sigma_px must be a finite number >= 0 (pixels), got {sigma_px!r}")
-    views = []
+    views, dropped = [], []
     for v in ground_truth.views:
         vis = np.asarray(v.visible, bool)
         uv = np.asarray(v.image_points, float)[vis]
         noise = rng.normal(0.0, 1.0, uv.shape) * sigma_px  # always drawn: same stream for every sigma
+        if not len(uv):
+            dropped.append((v.name, f"no corner of the board is visible (0 of the {len(vis)})"))
+            continue
         views.append(ViewObservation(v.name, np.asarray(v.object_points, float)[vis].copy(), uv + noise))
-    return Observations(tuple(ground_truth.camera.image_size), detector_label("oracle", sigma_px), views)
+    return DetectedObservations(tuple(ground_truth.camera.image_size), detector_label("oracle", sigma_px), views,
+                                dropped=dropped, total_views=len(ground_truth.views))
 
 
 def _image_path(dataset_dir: Path, name: str) -> Path:
-    return dataset_dir / "images" / f"{name}.png"
+    from scenes.truth import view_image_path  # noqa: PLC0415
+
+    return view_image_path(dataset_dir, name)
 
 
 def detect_dataset(
@@ -550,9 +583,6 @@ def detect_dataset(
         Missing dataset or ground truth, unreadable or wrongly sized image
         (naming the file), unknown detector, or no view detected at all.
     """
-    from scenes.spec import dataset_record, rng_for
-    from scenes.truth import read_ground_truth
-
     dataset_dir = Path(dataset_dir)
     _check_detector(detector, DETECTORS)
     if not dataset_dir.is_dir():
@@ -563,7 +593,11 @@ def detect_dataset(
     dataset = dataset_record(dataset_dir)
     if detector == "oracle":
         obs = oracle_observations(gt, sigma_px, rng_for(seed, "oracle"))
-        return DetectedObservations(obs.image_size, obs.detector, obs.views, dataset=dataset, dropped=[],
+        for name, reason in obs.dropped:
+            warnings.warn(f"{dataset_dir}: view {name!r} dropped: {reason}", DetectionWarning, stacklevel=2)
+        if not obs.views:
+            raise DetectionError(f"{dataset_dir}: no corner is visible in any of the {len(gt.views)} views")
+        return DetectedObservations(obs.image_size, obs.detector, obs.views, dataset=dataset, dropped=obs.dropped,
                                     total_views=len(gt.views))
 
     items = [(v.name, _image_path(dataset_dir, v.name)) for v in gt.views]
@@ -612,8 +646,6 @@ def _symmetry_matched(view: ViewObservation, gt, target) -> ViewObservation:
 
 def _dataset_sensor(dataset_dir: Path):
     """The sensor of a dataset's ``spec.toml`` (the pixel noise ``refine`` weights by), or None when it has none."""
-    from scenes.spec import load_spec  # noqa: PLC0415
-
     path = Path(dataset_dir) / "spec.toml"
     if not path.is_file():
         return None
@@ -625,8 +657,6 @@ def _dataset_sensor(dataset_dir: Path):
 
 def _check_detector(detector: str, builtin: tuple) -> None:
     """Refuse a detector that is neither built in nor a plug-in (:mod:`calib.plugins`)."""
-    from calib.detection.plugins import is_external_detector  # noqa: PLC0415
-
     if detector.startswith("refine:") and "refine" in builtin:
         start = detector[len("refine:"):]
         if start not in builtin and not is_external_detector(start):
@@ -658,11 +688,10 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
     bar = None
     external = None
     if detector not in DETECTORS and not detector.startswith("refine:"):  # a plug-in: entry point or cmd: program
-        from calib.detection.plugins import external_detector  # noqa: PLC0415
 
         external = external_detector(detector)
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # noqa: PLC0415 (measured cost: ~0.3 s to import; only for a progress bar)
 
         bar = tqdm(total=len(items), desc=f"detect ({detector})", unit="view", file=sys.stderr)
     try:
@@ -742,7 +771,8 @@ def detect_image_folder(
         raise InputError(f"image folder not found: {folder}")
     target = Chessboard(int(cols), int(rows), float(square_m))
     _check_detector(detector, IMAGE_DETECTORS)
-    detector = resolve_detector(target, detector)
+    if detector in IMAGE_DETECTORS or detector.startswith("refine:"):
+        detector = resolve_detector(target, detector)  # a board too small for it is refused before any image is read
     paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
     if not paths:
         raise InputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")

@@ -11,8 +11,11 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from calib.detection.detect import detect_image_folder
 from calib.observations import Observations
 from scenes.errors import InputError
+from scenes.spec import load_spec
+from scenes.target import Chessboard
 
 
 def parse_board(text: str) -> tuple[int, int, float]:
@@ -29,16 +32,12 @@ def parse_board(text: str) -> tuple[int, int, float]:
 def _dataset_spec(path: Path):
     """The spec of a dataset folder (``spec.toml`` beside ``images/``), or None for any other folder."""
     if (path / "spec.toml").is_file() and (path / "images").is_dir():
-        from scenes.spec import load_spec  # noqa: PLC0415
-
         return load_spec(path / "spec.toml")
     return None
 
 
 def _folder_target(path: Path, board: str | None):
     """``(image folder, target, spec or None)`` of a dataset folder or a folder of images."""
-    from scenes.target import Chessboard  # noqa: PLC0415
-
     spec = _dataset_spec(path)
     if spec is not None and board is None:
         return path / "images", spec.target, spec
@@ -58,8 +57,6 @@ def detect_folder(path: Path, board: str | None, detector: str = "sb", *, progre
         :func:`calib.detection.detect.detect_image_folder` refuses (no images,
         mixed sizes, an unreadable file, no board found).
     """
-    from calib.detection.detect import detect_image_folder  # noqa: PLC0415  (OpenCV)
-
     path = Path(path)
     folder, target, spec = _folder_target(path, board)
     if getattr(target, "type", "chessboard") != "chessboard":
