@@ -92,7 +92,7 @@ from scenes.io import is_finite_number, load_toml
 from scenes.spec import DatasetSpec, SpecError, image_source_keys, load_spec, parse_spec
 
 STUDIES = Path(__file__).resolve().parent / "studies"
-DETECTORS = ("oracle", "sb", "classic", "charuco", "circles", "auto")
+DETECTORS = ("oracle", "sb", "classic", "refine", "mrgingham", "charuco", "circles", "auto")
 TRUTHS = ("spec", "zhang1999", "degenerate")
 SHORTHANDS = {
     "read_noise_e": ("sensor", "read_noise_e"),

@@ -53,8 +53,9 @@ from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 from scenes.io import integer, number, numbers
 
-#: How sigma is estimated from the residuals.
-SIGMA_RULES = ("unbiased", "mrcal")
+#: How sigma is estimated from the residuals. ``"whitened"``: ``unbiased`` on residuals whitened by each
+#: point's covariance (:mod:`calib.zhang.weights`), so ``sigma_px`` is a unitless scale (1 when they are right).
+SIGMA_RULES = ("unbiased", "mrcal", "whitened")
 
 
 @dataclasses.dataclass
