@@ -152,7 +152,8 @@ def calibrate(
     record = calibrate_stages(object_points, image_points, image_size, skew=skew, radial=radial,
                               tangential=tangential, fix_aspect=fix_aspect, fix_principal_point=fix_principal_point,
                               aspect_ratio=aspect_ratio, principal_point=principal_point, max_iter=max_iter,
-                              ftol=ftol, xtol=xtol, gtol=gtol, view_names=view_names)
+                              ftol=ftol, xtol=xtol, gtol=gtol, view_names=view_names,
+                              point_covariances=point_covariances)
     if record.error is not None:
         raise record.error
     return record.refined
@@ -160,7 +161,8 @@ def calibrate(
 
 def calibrate_stages(object_points, image_points, image_size, *, skew=False, radial=3, tangential=True,
                      fix_aspect=False, fix_principal_point=False, aspect_ratio=1.0, principal_point=None,
-                     max_iter=100, ftol=1e-15, xtol=1e-10, gtol=1e-10, view_names=None) -> StageRecord:
+                     max_iter=100, ftol=1e-15, xtol=1e-10, gtol=1e-10, view_names=None,
+                     point_covariances=None) -> StageRecord:
     """Zhang's method stage by stage, as :func:`calibrate`, keeping every stage's :class:`StageRecord`.
 
     Parameters as :func:`calibrate`. A stage that refuses ends the record:
