@@ -48,6 +48,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.cli import add_model_flags
 from scenes.errors import InputError
 
 FORMAT = "zhangbench.bound/1"
@@ -90,7 +91,7 @@ def render_error_image(scene, rvec, tvec_m, window, seed: int) -> np.ndarray:
     (H_w, W_w) float64 ndarray
         Radiance units; its variance is that of one render's error.
     """
-    from renderer.noise import to_mono  # noqa: PLC0415
+    from renderer.noise import to_mono  # noqa: PLC0415 (renderer: its package imports OpenCV)
 
     u0, v0, u1, v1 = window
     a, b = (to_mono(scene.render_view(rvec, tvec_m, (int(seed) + k) & 0x7FFFFFFF))[v0:v1, u0:u1] for k in (0, 1))
@@ -255,8 +256,6 @@ def table(bound: dict, truth_camera=None) -> str:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from calib.cli import add_model_flags  # noqa: PLC0415
-
     parser.add_argument("dataset", help="a dataset folder (spec.toml, ground_truth.json)")
     add_model_flags(parser)  # those of calibrate
     parser.add_argument("--nuisances", action="store_true",

@@ -28,6 +28,9 @@ import dataclasses
 
 import numpy as np
 
+from benchmarks.score import score_calibration
+from calib.calibrators.registry import calibrate_observations
+from calib.observations import Observations
 from scenes.circle_bias import image_centroid_px, perspective_bias_px
 
 
@@ -81,10 +84,6 @@ def circle_bias_metrics(observations, truth, model: dict | None = None, tol_m: f
 
 def _bias_only(observations, views, truth, model: dict) -> dict[str, float]:
     """Calibrate the noise-free centroids (``bias_only_*`` of the module docstring); {} if that fails."""
-    from benchmarks.score import score_calibration  # noqa: PLC0415
-    from calib.observations import Observations  # noqa: PLC0415
-    from calib.calibrators.registry import calibrate_observations  # noqa: PLC0415
-
     try:
         res = calibrate_observations("zhang", Observations(observations.image_size, "centroids", views), dict(model))
         sc = score_calibration(res, truth)

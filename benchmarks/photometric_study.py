@@ -39,13 +39,24 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.bound import board_window, error_rel_noise, render_error_image
+from benchmarks.cache import dataset_for
+from benchmarks.score import aligned_field, parameter_errors, projection_field
+from benchmarks.study import load_study
+from calib.calibrators.registry import ImageSet, calibrate_observations, check_model
+from calib.detection.detect import detect_dataset
+from calib.photometric import PhotometricOptions, calibrate_photometric, region
+from calib.photometric.calibrate import PhotometricOptions, _margin_px
+from calib.uncertainty.bound import POSE_PARAMS, crlb, free_intrinsics
+from scenes.io import atomic_write_text, write_json
+from scenes.spec import LightingSpec, parse_spec
+from scenes.truth import make_ground_truth, read_ground_truth, view_image_path
+
 DEFAULT_STUDY = "photometric_efficiency"
 METHODS = ("zhang", "opencv", "photometric")
 
 
 def _scores(result, truth, field_cols: int) -> dict:
-    from benchmarks.score import aligned_field, parameter_errors, projection_field  # noqa: PLC0415
-
     errs = parameter_errors(result.camera, truth.camera)
     return {
         "errors": {k[:-4]: float(v) for k, v in errs.items() if k.endswith("_err") and not k.startswith("abs_")},
@@ -57,13 +68,6 @@ def _scores(result, truth, field_cols: int) -> dict:
 
 def run_trial(trial, cache_dir=None) -> dict:
     """One trial: render (cached), detect, calibrate with the three methods, score. Never raises."""
-    from benchmarks.cache import dataset_for  # noqa: PLC0415
-    from calib.detection.detect import detect_dataset  # noqa: PLC0415
-    from calib.photometric import PhotometricOptions, calibrate_photometric  # noqa: PLC0415
-    from calib.calibrators.registry import ImageSet, calibrate_observations, check_model  # noqa: PLC0415
-    from scenes.spec import parse_spec  # noqa: PLC0415
-    from scenes.truth import read_ground_truth, view_image_path  # noqa: PLC0415
-
     rec = {"trial_id": trial.trial_id, "cell": trial.cell, "factors": trial.factors, "seed": trial.seed, "methods": {}}
     t0 = time.perf_counter()
     try:
@@ -113,16 +117,9 @@ def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
     own renderer at its own spp (:func:`benchmarks.bound.bound_of_views` explains
     the two numbers), on the fit's pixels.
     """
-    from benchmarks.bound import board_window, error_rel_noise, render_error_image  # noqa: PLC0415
-    from calib.uncertainty.bound import POSE_PARAMS, crlb, free_intrinsics  # noqa: PLC0415
-    from calib.photometric import region  # noqa: PLC0415
-    from calib.photometric.calibrate import PhotometricOptions, _margin_px  # noqa: PLC0415
-    from calib.calibrators.registry import check_model  # noqa: PLC0415
-    from renderer import noise  # noqa: PLC0415
+    from renderer import noise  # noqa: PLC0415 (renderer: Mitsuba/drjit and OpenCV, only for the bound)
     from renderer.jacobian import render_view_jacobian  # noqa: PLC0415
     from renderer.scene import BoardScene  # noqa: PLC0415
-    from scenes.spec import LightingSpec  # noqa: PLC0415
-    from scenes.truth import make_ground_truth  # noqa: PLC0415
 
     cell = study.cells()[cell_index]
     spec = study.cell_spec(cell, seed=study.seed)
@@ -188,8 +185,6 @@ def _render_error_text(b: dict) -> str:
 
 def report(study, records: list[dict], bounds: dict) -> str:
     """The report's markdown (see the module docstring)."""
-    from calib.uncertainty.bound import free_intrinsics  # noqa: PLC0415
-
     names = list(free_intrinsics(study.model))
     lines = [f"# {study.name}", "", " ".join(study.description.split()), ""]
     for c, cell in enumerate(study.cells()):
@@ -258,9 +253,6 @@ def report(study, records: list[dict], bounds: dict) -> str:
 
 
 def main(argv=None) -> int:
-    from benchmarks.study import load_study  # noqa: PLC0415
-    from scenes.io import atomic_write_text, write_json  # noqa: PLC0415
-
     ap = argparse.ArgumentParser(prog="python -m benchmarks.photometric_study", description=__doc__.splitlines()[0])
     ap.add_argument("study", nargs="?", default=DEFAULT_STUDY)
     ap.add_argument("--trials", help="at most this many trials per cell (default: the study's); a comma list gives one per cell")

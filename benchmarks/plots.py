@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
@@ -20,9 +21,8 @@ import numpy as np  # noqa: E402
 from benchmarks.metrics import axis_label  # noqa: E402
 from scenes.io import atomic_write_bytes  # noqa: E402
 
-def _save(fig, path: Path) -> Path:
-    import io  # noqa: PLC0415
 
+def _save(fig, path: Path) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)

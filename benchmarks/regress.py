@@ -43,12 +43,18 @@ import sys
 import tempfile
 from pathlib import Path
 
+from benchmarks import regress_report
+from benchmarks.metrics import metric
+from benchmarks.runner import run_study
+from benchmarks.store import Store, clear_results
+from benchmarks.study import StudyError, load_study, parse_study
+from benchmarks.summary import summarize
+from calib.detection.detect import DETECTORS
+from calib.detection.plugins import is_external_detector
+from calib.errors import PluginError
+from calib.plugins import is_command
 from scenes.errors import InputError
 from scenes.io import check_output_file, make_dir, number, read_json, write_json
-
-from benchmarks.metrics import metric
-from benchmarks.study import load_study
-from benchmarks.summary import summarize
 
 STUDIES = ("regress_oracle", "regress_render")
 FORMAT = "zhangbench.baseline/1"
@@ -272,9 +278,6 @@ def read_baseline(path: str | Path) -> dict:
 
 def run_regression(out_root: Path, workers=None, cache_dir=None, only=None, progress=True) -> dict:
     """Run the regression studies afresh into ``out_root``; returns ``{study: baseline rows}``."""
-    from benchmarks.runner import run_study  # noqa: PLC0415
-    from benchmarks.store import Store, clear_results  # noqa: PLC0415
-
     out = {}
     for name in STUDIES if only is None else (only,):
         study = load_study(name)
@@ -366,8 +369,6 @@ def study_kind(study) -> str:
 
 def default_label(name: str) -> str:
     """A calibrator's or detector's name in a baseline: itself, or ``cmd`` for an external program."""
-    from calib.plugins import is_command  # noqa: PLC0415
-
     return "cmd" if is_command(name) else name
 
 
@@ -384,11 +385,6 @@ def calibrator_studies(calibrator: str, studies=STUDIES, detector: str | None = 
         A study named twice; ``detector`` unknown, or given while every study is
         oracle-only (it would be ignored).
     """
-    from benchmarks.study import StudyError, parse_study  # noqa: PLC0415
-    from calib.detection.detect import DETECTORS  # noqa: PLC0415
-    from calib.detection.plugins import is_external_detector  # noqa: PLC0415
-    from calib.errors import PluginError  # noqa: PLC0415
-
     if detector is not None:
         try:
             known = detector in DETECTORS or is_external_detector(detector)
@@ -431,12 +427,8 @@ def run_calibrator_regression(calibrator: str, out_root: Path, studies=STUDIES, 
         ``spec_hash`` is the study's own (before the calibrator was put in), so
         the baseline stays valid wherever the calibrator's program lives.
     """
-    from benchmarks.runner import run_study  # noqa: PLC0415
-    from benchmarks.store import Store  # noqa: PLC0415
-
     label = label or default_label(calibrator)
     det_label = default_label(detector) if detector else None
-    from benchmarks.store import clear_results  # noqa: PLC0415
 
     out = {}
     for given, study in calibrator_studies(calibrator, studies, detector):
@@ -496,8 +488,6 @@ def evaluate(base: dict, new: dict, unavailable_ok: bool = True) -> list[dict]:
 
 def report_checks(recs: list[dict], path: Path, junit=None, summary=None, title: str = "zhangbench regress") -> int:
     """Print the notes and regressions, write the JUnit / Markdown files asked for; returns the exit status."""
-    from benchmarks import regress_report  # noqa: PLC0415
-
     for r in recs:
         if r["status"] in ("skip", "improved"):
             print(f"note: {r['message']}")

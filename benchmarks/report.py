@@ -14,13 +14,13 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from scenes.io import atomic_write_text
-
 from benchmarks import plots, score
 from benchmarks.metrics import axis_label
 from benchmarks.store import Store, export_csv
 from benchmarks.study import Study, Trial
 from benchmarks.summary import summarize, write_summary
+from benchmarks.trial import calibrate_all, prepare
+from scenes.io import atomic_write_text
 
 
 def representative_trial(study: Study) -> Trial:
@@ -46,8 +46,6 @@ def trial_details(trial: Trial, cache_dir=None) -> dict:
         ``residuals`` (method -> view -> (N, 2) px, projection minus observation),
         ``points`` (view -> (N, 2) observed px).
     """
-    from benchmarks.trial import calibrate_all, prepare  # noqa: PLC0415
-
     truth, obs = prepare(trial, cache_dir)
     scores, results = calibrate_all(trial, truth, obs)
     return {

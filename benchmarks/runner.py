@@ -74,7 +74,7 @@ def _init_worker() -> None:
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     try:
-        import cv2  # noqa: PLC0415
+        import cv2  # noqa: PLC0415 (OpenCV: optional here, and a measured load cost kept out of the parent)
 
         cv2.setNumThreads(1)
     except ImportError:
@@ -125,7 +125,7 @@ def _local_results(trials: Iterable[Trial], workers: int, cache_dir: str | None)
 
 
 def _dask_results(trials: Iterable[Trial], scheduler: str, cache_dir: str | None) -> Iterable[tuple[Trial, dict]]:
-    from dask.distributed import Client, as_completed  # noqa: PLC0415
+    from dask.distributed import Client, as_completed  # noqa: PLC0415 (dask: seconds, only with --scheduler)
 
     trials = iter(trials)
     with Client(scheduler, set_as_default=False) as client:

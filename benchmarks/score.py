@@ -30,6 +30,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from calib.uncertainty.projection import projection_covariance, rms_stdev
 from scenes.camera import Camera, pixel_rays, project, project_points  # noqa: F401 (pixel_rays: re-exported)
 from scenes.grid import pixel_grid, true_rays  # noqa: F401 (re-exported: callers of benchmarks.score)
 from scenes.conventions import PARAM_NAMES
@@ -213,8 +214,6 @@ def predicted_projection_std(result, cols: int = 64) -> float:
     (:func:`calib.uncertainty.projection.projection_covariance`): the expected RMS of
     :func:`mean_pcam_field` when the calibration's covariance is honest.
     """
-    from calib.uncertainty.projection import projection_covariance, rms_stdev  # noqa: PLC0415
-
     if getattr(result, "covariance", None) is None:
         return math.nan
     _, uv = pixel_grid(result.camera.image_size, cols)

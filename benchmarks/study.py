@@ -85,6 +85,10 @@ from typing import Any
 import numpy as np
 
 from benchmarks.metrics import KNOWN_CALIBRATORS, known_metrics  # noqa: F401 (known_metrics: the parser's list)
+from calib import plugins
+from calib.calibrators.plugins import calibrator_names
+from calib.detection.detect import IMAGE_DETECTORS, resolve_detector
+from calib.detection.plugins import detector_names
 from calib.model import Model, ModelError
 from scenes.errors import InputError
 from scenes.grid import MAX_FIELD_COLS
@@ -597,10 +601,6 @@ def _known_methods() -> set[str]:
 
 def _plugin(name: str, kind: str, where: str) -> bool:
     """Whether ``name`` is a plug-in calibrator/detector (:mod:`calib.plugins`); a malformed cmd: raises."""
-    from calib import plugins  # noqa: PLC0415
-    from calib.calibrators.plugins import calibrator_names  # noqa: PLC0415
-    from calib.detection.plugins import detector_names  # noqa: PLC0415
-
     if plugins.is_command(name):
         ph, req = ((plugins.CALIBRATOR_PLACEHOLDERS, ("observations", "output")) if kind == "calibrator"
                    else (plugins.DETECTOR_PLACEHOLDERS, ("image", "output")))
@@ -649,8 +649,6 @@ def _check_integers(obj: Any, where: str, key: str = "") -> None:
 
 def _check_detectors_find(target, detectors) -> None:
     """Refuse a built-in image detector that cannot find ``target`` (its type, or a board too small for it)."""
-    from calib.detection.detect import IMAGE_DETECTORS, resolve_detector  # noqa: PLC0415 (cv2 only when a study renders)
-
     for det in detectors:
         if det in IMAGE_DETECTORS:
             resolve_detector(target, det)

@@ -16,6 +16,7 @@ import io
 import math
 import re
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 
@@ -182,8 +183,6 @@ def _jsonable(obj):
 
 def write_summary(summary: list[dict], out_dir) -> None:
     """``summary.json`` (NaN as null) and ``summary.csv``, atomically."""
-    from pathlib import Path  # noqa: PLC0415
-
     out_dir = Path(out_dir)
     write_json(out_dir / "summary.json", _jsonable(summary))
     atomic_write_text(out_dir / "summary.csv", summary_to_csv(summary))

@@ -14,16 +14,28 @@ a failure is returned with its error and the study goes on.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import os
 import time
 import warnings
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from benchmarks import score
+from benchmarks.bound import bound_of_views
+from benchmarks.cache import dataset_for
 from benchmarks.study import Trial
+from calib.calibrators.plugins import is_external_calibrator
+from calib.calibrators.registry import ImageSet, available_methods, calibrate_observations, needs_images
+from calib.detection.detect import detect_dataset, oracle_observations
+from scenes.errors import InputError
+from scenes.io import number, read_json, write_json
+from scenes.spec import parse_spec, rng_for
+from scenes.truth import make_ground_truth, read_ground_truth, view_image_path
 
 
 def _error_text(exc: BaseException) -> str:
@@ -39,9 +51,6 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
     truth : GroundTruth
     observations : Observations
     """
-    from calib.detection.detect import oracle_observations  # noqa: PLC0415
-    from scenes.spec import parse_spec, rng_for  # noqa: PLC0415
-
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
     if trial.truth == "degenerate":  # a case of the degeneracy gallery: its own poses and noise
         from benchmarks.lessons import degenerate  # noqa: PLC0415
@@ -55,14 +64,10 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
 
             truth = paper_ground_truth(spec.camera, spec.poses.views, trial.plane_angle_deg, rng_for(trial.seed, "planes"))
         else:
-            from scenes.truth import make_ground_truth  # noqa: PLC0415
 
             truth = make_ground_truth(spec)
         obs = oracle_observations(truth, trial.oracle_sigma_px, rng_for(trial.seed, "oracle"))
         return truth, obs
-    from benchmarks.cache import dataset_for  # noqa: PLC0415
-    from calib.detection.detect import detect_dataset  # noqa: PLC0415
-    from scenes.truth import read_ground_truth  # noqa: PLC0415
 
     folder = dataset_for(spec, cache_dir)
     with warnings.catch_warnings():  # dropped views are counted in the trial's metrics, not printed
@@ -100,8 +105,6 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
         convergence and each reported stddev with its z-score), ``result``
         (the CalibrationResult, or None) and ``elapsed_s`` (of the calibration).
     """
-    from calib.calibrators.registry import available_methods, calibrate_observations, needs_images  # noqa: PLC0415
-
     available = _availability(available_methods([method]) if available is None else available)
     out = {"status": "ok", "error": "", "metrics": {}, "result": None, "elapsed_s": 0.0}
     reason = available.get(method) or _plugin_status(method)  # a registered calibrator, or a plug-in
@@ -130,11 +133,6 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
 
 def image_set(trial: Trial, cache_dir, obs):
     """The :class:`calib.calibrators.registry.ImageSet` of a rendered trial's dataset (for calibrators that fit the images)."""
-    from benchmarks.cache import dataset_for  # noqa: PLC0415
-    from calib.calibrators.registry import ImageSet  # noqa: PLC0415
-    from scenes.spec import parse_spec  # noqa: PLC0415
-    from scenes.truth import view_image_path  # noqa: PLC0415
-
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
     folder = dataset_for(spec, cache_dir)  # cached by prepare(): no render
     return ImageSet({v.name: view_image_path(folder, v.name) for v in obs.views}, spec.target, spec.sensor)
@@ -151,8 +149,6 @@ def calibrate_all(trial: Trial, truth, obs, images=None) -> tuple[dict, list]:
     results : list of CalibrationResult
         The successful ones, in the trial's calibrator order.
     """
-    from calib.calibrators.registry import available_methods  # noqa: PLC0415
-
     available = available_methods(trial.calibrators)  # probe only these: mrcal's probe starts a server
     out: dict[str, Any] = {}
     results = []
@@ -169,8 +165,6 @@ def calibrate_all(trial: Trial, truth, obs, images=None) -> tuple[dict, list]:
 
 def _plugin_status(method: str):
     """True for a plug-in calibrator (entry point or cmd:, :mod:`calib.plugins`), else why it cannot run."""
-    from calib.calibrators.plugins import is_external_calibrator  # noqa: PLC0415
-
     return True if is_external_calibrator(method) else f"calibrator {method!r} is not registered"
 
 
@@ -204,7 +198,6 @@ def run_trial(trial: Trial, cache_dir: str | None = None) -> dict:
         record["metrics"] = {k: (float(v) if isinstance(v, (float, np.floating)) else v) for k, v in det.items()}
         if trial.bound:
             record["metrics"].update(bound_metrics(trial, cache_dir))
-        from calib.calibrators.registry import needs_images  # noqa: PLC0415
 
         images = image_set(trial, cache_dir, obs) if trial.renders and any(map(needs_images, trial.calibrators)) else None
         record["scores"], _ = calibrate_all(trial, truth, obs, images)
@@ -222,15 +215,6 @@ def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
     Cached (JSON in ``<cache_dir>/bounds``, keyed by the dataset spec and the
     model), so the detectors of a cell, which share the trial's dataset, compute it once.
     """
-    import hashlib  # noqa: PLC0415
-    import json  # noqa: PLC0415
-    from pathlib import Path  # noqa: PLC0415
-
-    from benchmarks.bound import bound_of_views  # noqa: PLC0415
-    from scenes.errors import InputError  # noqa: PLC0415
-    from scenes.io import number, read_json, write_json  # noqa: PLC0415
-    from scenes.spec import parse_spec  # noqa: PLC0415
-    from scenes.truth import make_ground_truth  # noqa: PLC0415
 
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
     key = hashlib.sha256(json.dumps([spec.content_hash(), trial.model], sort_keys=True).encode()).hexdigest()[:32]

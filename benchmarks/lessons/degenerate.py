@@ -22,8 +22,10 @@ import dataclasses
 import json
 import math
 import sys
+import warnings
 
 import numpy as np
+from tqdm import tqdm
 
 from benchmarks.cache import dataset_for
 from benchmarks.lessons import observability as obsv
@@ -396,9 +398,6 @@ def absorbed_share(truth: GroundTruth, obs, model: dict) -> tuple[float, float, 
 def explain_blur(seed: int = 0, methods=("zhang", "opencv", "mrcal"), progress: bool = False) -> dict:
     """The noise_growing case: render :data:`BLUR_APERTURES_M` (render cache), detect with ``sb``,
     calibrate, score against the truth; every calibrator on the most blurred set, zhang on each."""
-    import warnings  # noqa: PLC0415
-
-    from tqdm import tqdm  # noqa: PLC0415
 
     case = get_case("noise_growing")
     rows, out = [], {}

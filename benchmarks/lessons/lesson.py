@@ -42,7 +42,7 @@ _NOTED = []
 
 def _draws(fname: str, text: str) -> bool:
     """Whether the font file has a glyph for every non-ASCII character of ``text``."""
-    from matplotlib import font_manager  # noqa: PLC0415
+    from matplotlib import font_manager  # noqa: PLC0415 (matplotlib: ~1 s, only when drawing)
 
     try:
         font = font_manager.get_font(fname)
@@ -59,7 +59,7 @@ def cjk_font(sample: str = "单应矩阵残差向量代价") -> str | None:
     (``font_manager.fontManager.addfont``) and looks again. A font counts only if it has every glyph of
     ``sample``.
     """
-    from matplotlib import font_manager  # noqa: PLC0415
+    from matplotlib import font_manager  # noqa: PLC0415 (matplotlib: ~1 s, only when drawing)
 
     def find():
         by_name = {}
@@ -104,14 +104,14 @@ def _use_font(fig, family: str | None) -> None:
     """Draw every text of ``fig`` with ``family`` first (matplotlib falls back per glyph to the rest)."""
     if family is None:
         return
-    from matplotlib.text import Text  # noqa: PLC0415
+    from matplotlib.text import Text  # noqa: PLC0415 (matplotlib: ~1 s, only when drawing)
 
     for t in fig.findobj(Text):
         t.set_fontfamily([family, "DejaVu Sans"])
 
 
 def _fig_png(fig) -> bytes:
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt  # noqa: PLC0415 (matplotlib: ~1 s, only when drawing)
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90, bbox_inches="tight")
@@ -120,10 +120,10 @@ def _fig_png(fig) -> bytes:
 
 
 def _axes(n):
-    import matplotlib  # noqa: PLC0415
+    import matplotlib  # noqa: PLC0415 (matplotlib: ~1 s, only when drawing)
 
     matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt  # noqa: PLC0415 (matplotlib: ~1 s, only when drawing)
 
     fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.6), squeeze=False)
     return fig, axes[0]

@@ -29,6 +29,8 @@ from calib.zhang import closed_form as cf_mod
 from calib.zhang.homography import estimate_homographies
 from calib.zhang.inputs import pack_views
 from calib.zhang.jacobians import INTRINSIC_NAMES, project_views
+from scenes.camera import pixel_rays
+from scenes.grid import pixel_grid
 
 #: A normalised singular value below this fraction of the largest counts as zero (rank).
 RANK_RTOL = 1e-8
@@ -174,9 +176,6 @@ def edge_sensitivity(camera, model: dict, cols: int = 16) -> np.ndarray:
     The rays are fixed (those of ``camera`` through a ring of border pixels), so this is how the
     projection at the edges of the image moves when the intrinsics move.
     """
-    from scenes.grid import pixel_grid  # noqa: PLC0415
-    from scenes.camera import pixel_rays  # noqa: PLC0415
-
     shape, uv = pixel_grid(camera.image_size, cols)
     grid = uv.reshape(shape + (2,))
     ring = np.concatenate([grid[0], grid[-1], grid[1:-1, 0], grid[1:-1, -1]])
