@@ -32,6 +32,8 @@ from typing import Sequence
 
 import numpy as np
 
+from benchmarks.score import projection_field
+from calib.calibrators.registry import check_model
 from calib.errors import CalibrationError
 from calib.zhang.closed_form import intrinsics_from_b
 from calib.zhang.pipeline import calibrate_stages
@@ -109,7 +111,6 @@ def _errors(values: dict, truth_values: dict) -> dict:
 def _field(camera: Camera | None, truth: Truth | None, cols: int):
     if camera is None or truth is None:
         return None
-    from benchmarks.score import projection_field  # noqa: PLC0415
 
     return projection_field(camera, truth.camera, cols)
 
@@ -145,8 +146,6 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     CalibrationError
         Input that :func:`calib.zhang.inputs.pack_views` refuses (bad shapes, too few points...).
     """
-    from calib.calibrators.registry import check_model  # noqa: PLC0415
-
     model = check_model(model)
     object_points = [np.asarray(p, float) for p in object_points]
     image_points = [np.asarray(p, float) for p in image_points]
@@ -183,13 +182,9 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     if cs.error is not None:
         stages["closed_form"] = {"refused": out["refused"], **block}
         return out
-    cf = cs.result
-    closed = _constrained_stage(cs, block) if cf.fallback else _full_stage(cf, block)
+    closed = _constrained_stage(cs, block) if cs.result.fallback else _full_stage(cs.result, block)
     if truth is not None:
-        tv = {k: true_values[k] for k in K_NAMES}
-        closed["truth"] = tv
-        closed["error"] = _errors(_intrinsics(cf.K), tv)
-        closed["error_rel"] = {k: _f((closed[k] - tv[k]) / tv[k]) for k in ("fx", "fy", "cx", "cy")}
+        _beside_truth(closed, cs.result.K, true_values)
     stages["closed_form"] = closed
 
     # ---- 3. extrinsics (Section 3.1, Appendix C)
@@ -202,15 +197,9 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     closed["rms_px"] = _rms(res_cf) if res_cf is not None else math.nan
 
     # ---- 4. linear radial distortion (Section 3.3)
-    dist0 = record.distortion_init.dist
-    dinit = {"k1": _f(dist0[0]), "k2": _f(dist0[1]), "n_radial": record.distortion_init.n_radial}
-    cam_di = _camera(views.image_size, cs.K_model, dist0)
+    cam_di = _camera(views.image_size, cs.K_model, record.distortion_init.dist)
     res_di = residuals(cam_di, ext.rvecs, ext.tvecs, object_points, image_points) if cam_di is not None else None
-    dinit["rms_px"] = _rms(res_di) if res_di is not None else math.nan
-    if truth is not None:
-        dinit["truth"] = {"k1": true_values["k1"], "k2": true_values["k2"]}
-        dinit["error"] = {"k1": _f(dist0[0] - true_values["k1"]), "k2": _f(dist0[1] - true_values["k2"])}
-    stages["distortion_init"] = dinit
+    stages["distortion_init"] = _distortion_init(record.distortion_init, res_di, true_values)
     arrays["residuals"]["distortion_init"] = res_di
     arrays["fields"]["distortion_init"] = _field(cam_di, truth, field_cols)
 
@@ -227,6 +216,25 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     arrays["fields"]["refined"] = _field(res.camera, truth, field_cols)
     arrays["result"] = res
     return out
+
+
+def _beside_truth(closed: dict, K: np.ndarray, true_values: dict) -> None:
+    """Stage 2's intrinsics beside the truth: their errors, absolute and relative."""
+    tv = {k: true_values[k] for k in K_NAMES}
+    closed["truth"] = tv
+    closed["error"] = _errors(_intrinsics(K), tv)
+    closed["error_rel"] = {k: _f((closed[k] - tv[k]) / tv[k]) for k in ("fx", "fy", "cx", "cy")}
+
+
+def _distortion_init(di, res_di, true_values: dict | None) -> dict:
+    """Stage 4: ``k1``, ``k2``, the RMS of the residuals ``res_di`` they leave, and their errors."""
+    dist0 = di.dist
+    dinit = {"k1": _f(dist0[0]), "k2": _f(dist0[1]), "n_radial": di.n_radial}
+    dinit["rms_px"] = _rms(res_di) if res_di is not None else math.nan
+    if true_values is not None:
+        dinit["truth"] = {"k1": true_values["k1"], "k2": true_values["k2"]}
+        dinit["error"] = {"k1": _f(dist0[0] - true_values["k1"]), "k2": _f(dist0[1] - true_values["k2"])}
+    return dinit
 
 
 def _homographies(hom, views, vi: int, truth: Truth | None, true_poses) -> list[dict]:

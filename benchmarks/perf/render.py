@@ -146,8 +146,24 @@ def main(argv=None) -> int:
         t = times[kind]
         print(f"  {kind:14s} first (compile) {warm[kind]:.3f} s   median {statistics.median(t):.4f} s/image   "
               f"min {min(t):.4f}   mean {statistics.mean(t):.4f}")
-    # ray generation alone (the sensors' own cost): one ray per sample of a whole image
-    n = w * h * spec.render.spp
+    ray_ns = _ray_generation_ns(scenes, w, h, spec.render.spp)
+    print(f"  ray generation alone: brown_conrady {ray_ns['brown_conrady']:.2f} ns/ray, "
+          f"perspective {ray_ns['perspective']:.2f} ns/ray (best of 3, {w * h * spec.render.spp} rays)")
+    # each view is rendered by both sensors back to back, so a pair shares the machine's load
+    pair = [a / b for a, b in zip(times["brown_conrady"], times["perspective"])]
+    ratio = statistics.median(pair)
+    ratio_min = min(times["brown_conrady"]) / min(times["perspective"])
+    verdict = "within" if ratio <= 1.15 else "ABOVE"
+    print(f"  ratio brown_conrady / perspective: {ratio:.3f} (median of {len(pair)} back-to-back pairs; "
+          f"ratio of minima {ratio_min:.3f}), {verdict} the 1.15 target")
+    return 0
+
+
+def _ray_generation_ns(scenes: dict, w: int, h: int, spp: int) -> dict:
+    """Ray generation alone (the sensors' own cost), ns per ray: one ray per sample of a whole image, best of 3."""
+    from renderer.scene import dr, mi  # noqa: PLC0415 (Mitsuba/drjit: seconds to load, only when timing)
+
+    n = w * h * spp
     ray_ns = {}
     for kind, scene in scenes.items():
         sensor = scene.scene.sensors()[0]
@@ -164,16 +180,7 @@ def main(argv=None) -> int:
             dr.sync_thread()
             best = min(best, time.perf_counter() - t0)
         ray_ns[kind] = best / n * 1e9
-    print(f"  ray generation alone: brown_conrady {ray_ns['brown_conrady']:.2f} ns/ray, "
-          f"perspective {ray_ns['perspective']:.2f} ns/ray (best of 3, {n} rays)")
-    # each view is rendered by both sensors back to back, so a pair shares the machine's load
-    pair = [a / b for a, b in zip(times["brown_conrady"], times["perspective"])]
-    ratio = statistics.median(pair)
-    ratio_min = min(times["brown_conrady"]) / min(times["perspective"])
-    verdict = "within" if ratio <= 1.15 else "ABOVE"
-    print(f"  ratio brown_conrady / perspective: {ratio:.3f} (median of {len(pair)} back-to-back pairs; "
-          f"ratio of minima {ratio_min:.3f}), {verdict} the 1.15 target")
-    return 0
+    return ray_ns
 
 
 #: Issue 16's cases: name -> (changes to the spec, what is timed: "view" = render + sensor + encoding, "render").
