@@ -88,12 +88,7 @@ def pack_views(
         ``mismatched_lengths``, ``bad_shape``, ``not_finite``, ``non_planar``,
         ``too_few_points`` or ``collinear_points``, naming the view.
     """
-    try:
-        w, h = (int(s) for s in image_size)
-        if w != image_size[0] or h != image_size[1] or w <= 0 or h <= 0:
-            raise ValueError
-    except (TypeError, ValueError):
-        raise CalibrationError("bad_shape", f"image_size must be (width, height) positive integers, got {image_size!r}") from None
+    w, h = _image_size(image_size)
     if isinstance(object_points, np.ndarray) and object_points.ndim == 2:
         raise CalibrationError("bad_shape", "object_points must be a list of (N, 3) arrays, one per view, not one array")
     if isinstance(image_points, np.ndarray) and image_points.ndim == 2:
@@ -106,14 +101,7 @@ def pack_views(
         )
     if n_views == 0:
         raise CalibrationError("too_few_views", "no views given")
-    if view_names is None:
-        names = [f"view_{i:03d}" for i in range(n_views)]
-    else:
-        names = [str(n) for n in view_names]
-        if len(names) != n_views:
-            raise CalibrationError(
-                "mismatched_lengths", f"{len(names)} view_names for {n_views} views; give one name per view"
-            )
+    names = _view_names(view_names, n_views)
     board = _stack_uniform(object_points, image_points)
     if board is not None:  # every view the same valid shape: no per-view checks needed
         board, uv_px = board
@@ -123,46 +111,10 @@ def pack_views(
     objs, imgs = [], []
     for i, (obj, img) in enumerate(zip(object_points, image_points)):
         where = f"view {i} ({names[i]!r})"
-        try:
-            obj = np.asarray(obj, dtype=float)
-            img = np.asarray(img, dtype=float)
-        except (TypeError, ValueError):
-            raise CalibrationError("bad_shape", f"{where}: points must be arrays of numbers") from None
-        if obj.ndim == 3 and obj.shape[1] == 1:  # OpenCV's (N, 1, 3) layout
-            obj = obj[:, 0]
-        if img.ndim == 3 and img.shape[1] == 1:
-            img = img[:, 0]
-        if obj.ndim != 2 or obj.shape[1] not in (2, 3):
-            raise CalibrationError("bad_shape", f"{where}: object_points must be (N, 3) or (N, 2), got shape {list(obj.shape)}")
-        if img.ndim != 2 or img.shape[1] != 2:
-            raise CalibrationError("bad_shape", f"{where}: image_points must be (N, 2) pixels, got shape {list(img.shape)}")
-        if len(obj) != len(img):
-            raise CalibrationError(
-                "mismatched_lengths", f"{where}: {len(obj)} object points but {len(img)} image points; they must pair up"
-            )
-        if len(obj) < 4:
-            raise CalibrationError(
-                "too_few_points",
-                f"{where}: {len(obj)} points; a homography needs at least 4 (in general position) per view",
-            )
-        if obj.shape[1] == 2:
-            obj = np.concatenate([obj, np.zeros((len(obj), 1))], axis=1)
+        obj, img = _view_arrays(obj, img, where)
         objs.append(obj)
         imgs.append(img)
-    counts = np.array([len(o) for o in objs])
-    n_max = int(counts.max())
-    if np.all(counts == n_max):
-        board = np.stack(objs)
-        uv_px = np.stack(imgs)
-        mask = np.ones((n_views, n_max))
-    else:
-        board = np.empty((n_views, n_max, 3))
-        uv_px = np.empty((n_views, n_max, 2))
-        mask = np.zeros((n_views, n_max))
-        for i, (b, p) in enumerate(zip(objs, imgs)):
-            n = len(b)
-            board[i, :n], uv_px[i, :n], mask[i, :n] = b, p, 1.0
-            board[i, n:], uv_px[i, n:] = b[0], p[0]
+    board, uv_px, mask, counts = _pad(objs, imgs)
     return _check_numbers(board, uv_px, mask, counts, names, (w, h))
 
 
@@ -252,3 +204,79 @@ def _spread_ratio(pts: np.ndarray, mask: np.ndarray, counts: np.ndarray) -> np.n
     lmax = half_tr + disc
     lmin = np.maximum(sxx * syy - sxy**2, 0.0) / np.where(lmax > 0, lmax, 1.0)
     return np.sqrt(lmin / np.where(lmax > 0, lmax, np.inf))
+
+
+def _image_size(image_size) -> tuple[int, int]:
+    """``(width, height)`` as positive integers, or ``bad_shape``."""
+    try:
+        w, h = (int(s) for s in image_size)
+        if w != image_size[0] or h != image_size[1] or w <= 0 or h <= 0:
+            raise ValueError
+    except (TypeError, ValueError):
+        raise CalibrationError("bad_shape", f"image_size must be (width, height) positive integers, got {image_size!r}") from None
+    return w, h
+
+
+def _view_names(view_names, n_views: int) -> list[str]:
+    """The names of the views (default ``view_000``, ...), one per view."""
+    if view_names is None:
+        names = [f"view_{i:03d}" for i in range(n_views)]
+    else:
+        names = [str(n) for n in view_names]
+        if len(names) != n_views:
+            raise CalibrationError(
+                "mismatched_lengths", f"{len(names)} view_names for {n_views} views; give one name per view"
+            )
+    return names
+
+
+def _view_arrays(obj, img, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """One view's (N, 3) board points and (N, 2) pixels, checked (OpenCV's (N, 1, k) layout accepted)."""
+    try:
+        obj = np.asarray(obj, dtype=float)
+        img = np.asarray(img, dtype=float)
+    except (TypeError, ValueError):
+        raise CalibrationError("bad_shape", f"{where}: points must be arrays of numbers") from None
+    if obj.ndim == 3 and obj.shape[1] == 1:  # OpenCV's (N, 1, 3) layout
+        obj = obj[:, 0]
+    if img.ndim == 3 and img.shape[1] == 1:
+        img = img[:, 0]
+    if obj.ndim != 2 or obj.shape[1] not in (2, 3):
+        raise CalibrationError("bad_shape", f"{where}: object_points must be (N, 3) or (N, 2), got shape {list(obj.shape)}")
+    if img.ndim != 2 or img.shape[1] != 2:
+        raise CalibrationError("bad_shape", f"{where}: image_points must be (N, 2) pixels, got shape {list(img.shape)}")
+    if len(obj) != len(img):
+        raise CalibrationError(
+            "mismatched_lengths", f"{where}: {len(obj)} object points but {len(img)} image points; they must pair up"
+        )
+    if len(obj) < 4:
+        raise CalibrationError(
+            "too_few_points",
+            f"{where}: {len(obj)} points; a homography needs at least 4 (in general position) per view",
+        )
+    if obj.shape[1] == 2:
+        obj = np.concatenate([obj, np.zeros((len(obj), 1))], axis=1)
+    return obj, img
+
+
+def _pad(objs: list, imgs: list):
+    """The views' points padded to the longest view: ``board``, ``uv_px``, ``mask`` and ``counts``.
+
+    Padding repeats a view's first point (finite, masked out).
+    """
+    n_views = len(objs)
+    counts = np.array([len(o) for o in objs])
+    n_max = int(counts.max())
+    if np.all(counts == n_max):
+        board = np.stack(objs)
+        uv_px = np.stack(imgs)
+        mask = np.ones((n_views, n_max))
+    else:
+        board = np.empty((n_views, n_max, 3))
+        uv_px = np.empty((n_views, n_max, 2))
+        mask = np.zeros((n_views, n_max))
+        for i, (b, p) in enumerate(zip(objs, imgs)):
+            n = len(b)
+            board[i, :n], uv_px[i, :n], mask[i, :n] = b, p, 1.0
+            board[i, n:], uv_px[i, n:] = b[0], p[0]
+    return board, uv_px, mask, counts
