@@ -17,6 +17,10 @@ from pathlib import Path
 from benchmarks.study import load_study, parse_study, study_names
 from scenes.errors import InputError
 
+# The command's own imports stay inside its functions (noqa: PLC0415): benchmarks.cli imports every
+# command module to build its parser, and hoisting them (matplotlib through benchmarks.report among them)
+# took `zhangbench --help` from 0.9 s to 2.0 s (measured, issue 20).
+
 
 def configure(parser) -> None:
     parser.add_argument("study", nargs="?", help="a named study (see --list) or a study TOML file")

@@ -24,6 +24,10 @@ from pathlib import Path
 
 from scenes.errors import InputError
 
+# The command's own imports stay inside its functions (noqa: PLC0415): benchmarks.cli imports every
+# command module to build its parser, and hoisting them (matplotlib through benchmarks.report among them)
+# took `zhangbench --help` from 0.9 s to 2.0 s (measured, issue 20).
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     from calib.cli import add_model_flags  # noqa: PLC0415
