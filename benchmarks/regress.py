@@ -44,6 +44,7 @@ import tempfile
 from pathlib import Path
 
 from benchmarks import regress_report
+from benchmarks.cache import check_cache_dir
 from benchmarks.metrics import metric
 from benchmarks.runner import run_study
 from benchmarks.store import Store, clear_results
@@ -313,8 +314,6 @@ def check_targets(baseline: Path, update: bool, junit=None, summary=None, out=No
     if out:
         make_dir(out, "--out")
     if cache:
-        from benchmarks.cache import check_cache_dir  # noqa: PLC0415
-
         check_cache_dir(cache)
 
 

@@ -84,12 +84,14 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.lessons.degenerate import case_names
 from benchmarks.metrics import KNOWN_CALIBRATORS, known_metrics  # noqa: F401 (known_metrics: the parser's list)
 from calib import plugins
 from calib.calibrators.plugins import calibrator_names
 from calib.detection.detect import IMAGE_DETECTORS, resolve_detector
 from calib.detection.plugins import detector_names
 from calib.model import Model, ModelError
+from scenes.camera import Camera
 from scenes.errors import InputError
 from scenes.grid import MAX_FIELD_COLS
 from scenes.io import is_finite_number, load_toml
@@ -514,8 +516,6 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
     elif name == "case":
         if truth != "degenerate":
             raise StudyError(f"{where}: {key} needs truth = 'degenerate'")
-        from benchmarks.lessons.degenerate import case_names  # noqa: PLC0415
-
         bad = [v for v in values if v not in case_names()]
         if bad:
             raise StudyError(f"{where}: {key}: {bad[0]!r} is not a degeneracy case (cases: {', '.join(case_names())})")
@@ -570,8 +570,6 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
     elif name == "target":
         d["target"] = load_spec(value).target.to_spec()
     elif name == "image_width":  # the same lens on a resampled sensor, aspect kept
-        from scenes.camera import Camera  # noqa: PLC0415
-
         cam = Camera.from_json(d["camera"])
         w0, h0 = cam.image_size
         d["camera"] = cam.scaled_to((int(value), max(1, round(int(value) * h0 / w0)))).to_json()

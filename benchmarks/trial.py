@@ -28,7 +28,10 @@ import numpy as np
 from benchmarks import score
 from benchmarks.bound import bound_of_views
 from benchmarks.cache import dataset_for
+from benchmarks.circle_bias import circle_bias_metrics
+from benchmarks.lessons import degenerate
 from benchmarks.study import Trial
+from benchmarks.zhang1999 import paper_ground_truth
 from calib.calibrators.plugins import is_external_calibrator
 from calib.calibrators.registry import ImageSet, available_methods, calibrate_observations, needs_images
 from calib.detection.detect import detect_dataset, oracle_observations
@@ -53,15 +56,11 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
     """
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
     if trial.truth == "degenerate":  # a case of the degeneracy gallery: its own poses and noise
-        from benchmarks.lessons import degenerate  # noqa: PLC0415
-
         name = trial.factors["case"]
         truth = degenerate.case_truth(name, degenerate.case_rng(trial.seed, name))
         return truth, degenerate.observations(truth, degenerate.get_case(name).sigma_px, rng_for(trial.seed, "oracle"))
     if trial.detector == "oracle":
         if trial.truth == "zhang1999":
-            from benchmarks.zhang1999 import paper_ground_truth  # noqa: PLC0415
-
             truth = paper_ground_truth(spec.camera, spec.poses.views, trial.plane_angle_deg, rng_for(trial.seed, "planes"))
         else:
 
@@ -190,8 +189,6 @@ def run_trial(trial: Trial, cache_dir: str | None = None) -> dict:
     try:
         truth, obs = prepare(trial, cache_dir)
         det = score.detection_summary(score.detection_errors(obs, truth))
-        from benchmarks.circle_bias import circle_bias_metrics  # noqa: PLC0415
-
         det.update(circle_bias_metrics(obs, truth, trial.model))  # circle grids only: the bias of circle centres
         det["views_observed"] = len(obs.views)
         det["views_dropped"] = len(getattr(obs, "dropped", []) or [])
