@@ -37,6 +37,7 @@ COMMANDS = {
     "bound": ("benchmarks.bound", "the Cramér–Rao bound of a dataset (renders its image Jacobians)"),
     "demo": ("benchmarks.demo", "render, detect, calibrate with every calibrator, compare"),
     "explain": ("benchmarks.lessons.cli", "Zhang's method stage by stage on your numbers; the degeneracy gallery"),
+    "twin": ("benchmarks.twin.cli", "a digital twin of your own calibration: what limits its RMS"),
 }
 
 

@@ -92,7 +92,7 @@ STORED_SUFFIXES = (".png", ".jpg")
 PARTIAL_SUFFIX = ".partial"
 
 
-def not_our_dataset(folder: str | os.PathLike) -> str:
+def not_our_dataset(folder: str | os.PathLike, also: tuple = ()) -> str:
     """Why ``folder`` is not provably a complete dataset written by :mod:`renderer.dataset`; ``""`` when it is.
 
     Provably ours means: exactly ``spec.toml``, ``ground_truth.json`` (readable)
@@ -100,7 +100,9 @@ def not_our_dataset(folder: str | os.PathLike) -> str:
     ``images/`` exactly one ``<view>.png`` or ``<view>.jpg`` (and at most one ``<view>.exr``) for
     every view of the ground truth, nothing else. Anything more (an
     ``observations_*.json`` that ``zhangbench detect`` wrote, a user's notes)
-    makes it not ours to replace.
+    makes it not ours to replace. ``also``: names a caller's own folder type
+    allows beside them at the top (the twin's report, :mod:`benchmarks.twin`),
+    which the caller checks.
     """
     from scenes.truth import read_ground_truth  # noqa: PLC0415
 
@@ -109,7 +111,7 @@ def not_our_dataset(folder: str | os.PathLike) -> str:
         top = sorted(os.listdir(folder))
     except OSError as exc:
         return f"cannot list it ({exc.strerror or exc})"
-    extra = [n for n in top if n not in DATASET_FILES + (DATASET_IMAGES,)]
+    extra = [n for n in top if n not in DATASET_FILES + (DATASET_IMAGES,) + tuple(also)]
     if extra:
         more = f" and {len(extra) - 3} more" if len(extra) > 3 else ""
         return f"it holds {', '.join(extra[:3])}{more}, which a dataset does not"
@@ -151,15 +153,19 @@ class StagedFolder:
     left as it was. The staging folder's name carries this process's
     :func:`scenes.io.owner_tag`; those of dead processes are swept on entry.
 
+    ``check`` replaces :func:`check_output_folder` for a folder type of the
+    caller's own (it must raise :class:`scenes.errors.OutputError` the same way).
+
     Attributes
     ----------
     path : pathlib.Path
         The staging folder to write into.
     """
 
-    def __init__(self, target: str | os.PathLike):
+    def __init__(self, target: str | os.PathLike, check=None):
         self.target = Path(os.path.abspath(target))
-        check_output_folder(self.target)
+        self.check = check_output_folder if check is None else check
+        self.check(self.target)
         self.path: Path | None = None
 
     def __enter__(self) -> "StagedFolder":
@@ -188,7 +194,7 @@ class StagedFolder:
             return
         old = None
         try:
-            check_output_folder(self.target)  # the user may have put files there while we rendered
+            self.check(self.target)  # the user may have put files there while we rendered
             if os.path.lexists(self.target):
                 old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{owner_tag()}.", suffix=".old",
                                             dir=self.path.parent))
