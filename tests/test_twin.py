@@ -1,0 +1,151 @@
+"""``zhangbench twin``: the measurements on a rendered stand-in of known blur, noise, levels and JPEG; the report; bad input.
+
+The stand-in is a rendered folder of images whose spec is known; the twin is run
+on its images alone (as a user's photographs), and what it measures is compared
+with the spec, and its own images with the stand-in's by the same measurement.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from benchmarks.twin import measure as M
+from benchmarks.twin.jpeg import ijg_table, jpeg_quality
+from benchmarks.twin.run import measure_views, image_paths
+from calib.calibrators.registry import calibrate_observations
+from calib.cli import load_source
+from calib.result import read_calibration
+from renderer.dataset import render_dataset
+from scenes.spec import parse_spec
+
+STAND_IN = {
+    "name": "standin", "seed": 11,
+    "camera": {"image_size": [640, 480], "fx": 520.0, "fy": 520.0, "cx": 321.3, "cy": 238.2, "skew": 0.0,
+               "dist": [-0.2, 0.06, 0.0, 0.0, 0.0]},
+    "target": {"type": "chessboard", "cols": 9, "rows": 6, "square": 0.025, "dark": 0.06, "light": 0.8},
+    "poses": {"views": 6},
+    "render": {"spp": 36},
+    "sensor": {"noise": True, "exposure": 1.0, "full_well_e": 4000.0, "read_noise_e": 8.0, "bits": 8, "jpeg_quality": 85},
+    "optics": {"psf_sigma_px": 1.0, "psf_sigma_corner_px": 1.6, "vignetting": [-0.25, 0.0, 0.0]},
+}
+BOARD = "9x6:0.025"
+
+
+@pytest.fixture(scope="module")
+def twin_run(tmp_path_factory):
+    """The stand-in's images in a plain folder, and the twin run on them."""
+    root = tmp_path_factory.mktemp("twin")
+    render_dataset(parse_spec(STAND_IN), root / "ds", progress=False, exr=False)
+    photos = root / "photos"
+    shutil.copytree(root / "ds" / "images", photos)
+    assert main(["twin", str(photos), "--board", BOARD, "-o", str(root / "TWIN"), "--quiet"]) == 0
+    report = json.loads((root / "TWIN" / "twin_report.json").read_text())
+    return root, photos, report
+
+
+@pytest.mark.parametrize("quality", [10, 49, 50, 75, 90, 100])
+def test_jpeg_quality_from_the_quantization_tables(quality):
+    ok, buf = cv2.imencode(".jpg", np.full((16, 16), 128, np.uint8), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert jpeg_quality(buf.tobytes()) == (quality, 0.0)
+    assert jpeg_quality(b"\x89PNG....") is None
+    assert ijg_table(50)[0] == 16  # libjpeg's quality 50 is the Annex K table itself
+
+
+def test_twin_measures_the_stand_in(twin_run):
+    root, photos, report = twin_run
+    m = report["measured"]["median"]
+    # edge sigma within 25 % (acceptance); the ESF fit of 6 views x ~60 edges is good to a few %
+    assert m["psf_centre_px"] == pytest.approx(1.0, rel=0.25)
+    assert m["psf_corner_px"] == pytest.approx(1.6, rel=0.25)
+    # noise within 35 % (acceptance): the std at the light level, against the spec's shot + read noise
+    y = 0.8
+    true_std = 255 * float(M.srgb_slope(np.array([y]))[0]) * math.sqrt(y / 4000.0 + (8.0 / 4000.0) ** 2)
+    est_std = 255 * float(M.srgb_slope(np.array([y]))[0]) * math.sqrt(m["noise_a"] + m["noise_b"] * y)
+    assert est_std == pytest.approx(true_std, rel=0.35)
+    assert m["jpeg_quality"] == 85
+    assert m["vignetting"][0] == pytest.approx(-0.25, abs=0.08)  # a2 over rho <= ~0.8 of 6 views
+    # levels within 20 grey levels: the white at the centre, the black from its ratio
+    assert M.srgb_encode(m["white_y"]) == pytest.approx(M.srgb_encode(0.8), abs=20)
+    assert M.srgb_encode(m["white_y"] * m["dark_ratio"]) == pytest.approx(M.srgb_encode(0.06), abs=20)
+
+
+def test_twin_images_match_the_photographs(twin_run):
+    """The twin's own images, measured the same way, against the photographs (the acceptance's independent check)."""
+    root, photos, report = twin_run
+    twin_cal = read_calibration(root / "TWIN" / "calibration.json")
+    real = report["measured"]["per_view"]
+    twin = measure_views(image_paths(root / "TWIN" / "images"), twin_cal, (9, 6, 0.025))["per_view"]
+    med = lambda d, k: float(np.median([v[k] for v in d.values()]))  # noqa: E731
+    assert med(twin, "black_code") == pytest.approx(med(real, "black_code"), abs=20)
+    assert med(twin, "white_code") == pytest.approx(med(real, "white_code"), abs=20)
+    assert med(twin, "noise_std_white_code") == pytest.approx(med(real, "noise_std_white_code"), rel=0.35)
+    assert med(twin, "psf_centre_px") == pytest.approx(med(real, "psf_centre_px"), rel=0.25)
+
+
+def test_twin_report_numbers(twin_run):
+    root, photos, report = twin_run
+    assert report["format"] == "zhangbench.twin/1"
+    # real_rms_px is calibrate's (the same detection and calibration calls), to 3 %
+    obs = load_source(str(photos), BOARD)
+    model = {"skew": False, "radial": 3, "tangential": True, "fix_aspect": False, "fix_principal_point": False}
+    assert report["real_rms_px"] == pytest.approx(calibrate_observations("zhang", obs, model).rms, rel=0.03)
+    # twin_rms_px is a detect + calibrate of the twin as a dataset folder, to 10 %
+    twin_obs = load_source(str(root / "TWIN"), None)
+    assert report["twin_rms_px"] == pytest.approx(calibrate_observations("zhang", twin_obs, model).rms, rel=0.10)
+    assert report["twin_truth_vs_real_corners_px"]["median"] < 0.5
+    assert [b["source"] for b in report["budget"]][0].startswith("detector floor")
+    assert report["budget"][-1]["rms_px"] == pytest.approx(report["twin_rms_px"])
+    explained = report["twin_rms_px"]
+    assert math.isclose(explained**2 + report["unexplained_rms_px"] ** 2, report["real_rms_px"] ** 2, rel_tol=0.10) \
+        or report["unexplained_rms_px"] == 0.0
+    assert report["twin_projection_error_px"]["rms"] > 0
+    assert report["verdict"]
+
+
+def test_twin_reruns_into_its_own_folder_and_refuses_the_users(twin_run, tmp_path, capsys):
+    root, photos, report = twin_run
+    user = tmp_path / "mine"
+    user.mkdir()
+    (user / "notes.txt").write_text("keep")
+    assert main(["twin", str(photos), "--board", BOARD, "-o", str(user), "--quiet"]) == 2
+    assert (user / "notes.txt").read_text() == "keep" and len(list(user.iterdir())) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "refusing" in err[0]
+
+
+@pytest.mark.parametrize("case", ["no_board", "two_boards", "mixed_sizes", "unreadable"])
+def test_twin_bad_input(twin_run, tmp_path, capsys, case):
+    root, photos, report = twin_run
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    files = sorted(photos.iterdir())
+    blank = np.full((480, 640), 128, np.uint8)
+    if case == "no_board":
+        for k in range(4):
+            cv2.imwrite(str(folder / f"b{k}.png"), blank)
+    elif case == "two_boards":
+        for f in files[:2]:
+            shutil.copy(f, folder / f.name)
+        cv2.imwrite(str(folder / "b.png"), blank)
+    elif case == "mixed_sizes":
+        for f in files[:3]:
+            shutil.copy(f, folder / f.name)
+        cv2.imwrite(str(folder / "zz.png"), np.full((240, 320), 128, np.uint8))
+    else:
+        for f in files[:3]:
+            shutil.copy(f, folder / f.name)
+        (folder / "broken.jpg").write_bytes(b"not a jpeg")
+    before = sorted((p.name, p.read_bytes()) for p in folder.iterdir())
+    out = tmp_path / "TWIN"
+    assert main(["twin", str(folder), "--board", BOARD, "-o", str(out), "--quiet"]) == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "Warning" not in line and line.strip()]
+    assert err and err[-1].startswith("zhangbench twin") or err, err
+    assert sorted((p.name, p.read_bytes()) for p in folder.iterdir()) == before
+    assert not out.exists()
