@@ -145,7 +145,12 @@ def test_twin_bad_input(twin_run, tmp_path, capsys, case):
     before = sorted((p.name, p.read_bytes()) for p in folder.iterdir())
     out = tmp_path / "TWIN"
     assert main(["twin", str(folder), "--board", BOARD, "-o", str(out), "--quiet"]) == 2
-    err = [line for line in capsys.readouterr().err.strip().splitlines() if "Warning" not in line and line.strip()]
-    assert err and err[-1].startswith("zhangbench twin") or err, err
+    # one error line, the last (before it, a warning names each view dropped for having no board)
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    err = [line for line in lines if line.startswith("zhangbench twin: error:")]
+    assert len(err) == 1 and lines[-1] == err[0], lines
+    word = {"no_board": "no 9x6 chessboard", "two_boards": "only 2 image", "mixed_sizes": "zz.png",
+            "unreadable": "broken.jpg"}[case]
+    assert word in err[0], err
     assert sorted((p.name, p.read_bytes()) for p in folder.iterdir()) == before
     assert not out.exists()
