@@ -50,8 +50,13 @@ def format_report(r: dict) -> str:
         sd = lambda x: f"{x:10.4g}" if x is not None else f"{'fixed':>10}"  # noqa: E731
         lines.append(f"{k:>9} {a['value']:14.6g} {sd(a['std'])} {t['value']:14.6g} {sd(t['std'])}")
     for h in r["hypotheses"]:
-        if h["tested"]:
+        if h["tested"] and h["name"] == "detector":
             lines.append(f"hypothesis {h['name']}: twin detection error {h['twin_detection_rms_px']:.4f} px RMS")
+        elif h["tested"] and h["name"] == "board warp":
+            tw = f"{h['twin_rms_px']:.4f} px" if h["twin_rms_px"] is not None else "failed"
+            lines.append(f"hypothesis board warp: fitted bow {1e3 * h['fitted_warp_m'][0]:+.3f}, {1e3 * h['fitted_warp_m'][1]:+.3f} mm; "
+                         f"real RMS with it {h['real_rms_with_warp_px']:.4f} px ({100 * h['real_rms_drop_fraction']:.1f} % lower); "
+                         f"a twin of that bowed board calibrated as flat: {tw}")
         else:
             lines.append(f"hypothesis {h['name']}: not tested ({h['why']})")
     p = r["twin_projection_error_px"]

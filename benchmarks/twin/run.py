@@ -28,6 +28,7 @@ from renderer.dataset import render_dataset
 from renderer.writers import StagedFolder, check_output_folder, not_our_dataset
 from scenes.errors import InputError, OutputError
 from scenes.io import read_json, write_json
+from scenes.spec import parse_spec
 from scenes.truth import read_ground_truth
 
 FORMAT = "zhangbench.twin/1"
@@ -181,14 +182,35 @@ def twin_one(spec, folder: Path, board, detector: str, model: dict) -> tuple[Cal
     return cal, ""
 
 
-def hypotheses(real, twin, truth, names) -> list[dict]:
+def board_warp_hypothesis(real: Calibrated, model: dict, full: dict, folder: Path, board, detector: str) -> dict:
+    """Fit the board's bow on the real images (``calibrate --board-warp``) and render a twin of that bowed board.
+
+    The twin of the bowed board is calibrated as the real images were (as flat):
+    its RMS is what the fitted bow alone leaves on a calibration that ignores it.
+    """
+    try:
+        warped = calibrate_observations("zhang", real.observations, {**model, "board_warp": True})
+    except InputError as exc:  # a calibrator (or a checkout) without the board-warp flag
+        return {"name": "board warp", "tested": False, "why": f"the board's bow cannot be fitted here ({exc})"}
+    bw = getattr(warped, "board_warp", None) or {}
+    if "board_warp_m" not in bw:
+        return {"name": "board warp", "tested": False, "why": "the calibrator returned no board_warp_m"}
+    wx, wy = (float(x) for x in bw["board_warp_m"])
+    spec = {**full, "target": {**full["target"], "warp": {"model": "mrcal", "x_m": wx, "y_m": wy}}}
+    cal, why = twin_one(parse_spec(spec, where="twin (board warp)"), folder, board, detector, model)
+    return {"name": "board warp", "tested": True, "fitted_warp_m": [wx, wy],
+            "real_rms_with_warp_px": float(warped.rms),
+            "real_rms_drop_fraction": 1.0 - float(warped.rms) / float(real.result.rms),
+            "twin_rms_px": float(cal.result.rms) if cal else None, **({"error": why} if why else {})}
+
+
+def hypotheses(real, twin, truth, names, warp: dict) -> list[dict]:
     """The explanations tested (and those not yet testable here, said so)."""
     det = detection_errors(twin.observations, truth)
     out = [{"name": "detector", "tested": True,
             "what": "the twin's own corner detection error against its truth (the detector's share of the RMS)",
             "twin_detection_rms_px": _rms(det), "twin_detection_median_px": _median_norm(det)},
-           {"name": "board warp", "tested": False,
-            "why": "calibrate --board-warp is not on this branch yet; the twin will fit the bow and render a twin with it"},
+           warp,
            {"name": "richer lens model", "tested": False,
             "why": "mrcal's splined model and the lens-model table are not wired into the twin yet"},
            {"name": "rolling shutter and motion", "tested": False,
@@ -196,7 +218,7 @@ def hypotheses(real, twin, truth, names) -> list[dict]:
     return out
 
 
-def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict) -> str:
+def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, warp: dict) -> str:
     """A plain-words reading of the budget."""
     twin_rms = budget[-1]["rms_px"]
     parts = [f"the twin (the measured noise, blur, light falloff and JPEG on a perfect board and lens) gives "
@@ -205,6 +227,10 @@ def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict) 
     biggest = max(range(1, len(steps)), key=lambda k: steps[k][1] ** 2 - steps[k - 1][1] ** 2)
     parts.append(f"the detector alone leaves {steps[0][1]:.3f} px (twin detection error {det['twin_detection_rms_px']:.3f} px "
                  f"RMS), and the largest step is '{steps[biggest][0].lstrip('+ ')}'")
+    if warp.get("tested"):
+        bow_mm = 1e3 * max(abs(x) for x in warp["fitted_warp_m"])
+        parts.append(f"a board bow of {bow_mm:.2f} mm fitted on the real images lowers their RMS by "
+                     f"{100 * warp['real_rms_drop_fraction']:.0f} %" + (" (it explains little)" if warp["real_rms_drop_fraction"] < 0.1 else ""))
     if unexplained > 0.5 * real_rms:
         parts.append(f"{unexplained:.3f} px remain unexplained: most of the real RMS is not image quality; look at the "
                      "board's flatness, the lens model, and motion during exposure (a rolling shutter with a hand-held board)")
@@ -221,8 +247,8 @@ def run_twin(images: Path, board, model: dict, detector: str, out: Path, spp: in
 
     images = Path(images)
     check_twin_output(out)
-    stages = ["calibrate the real images", "measure them"] + [f"twin: {s}" for s, _ in [(x, 0) for x in range(5)]]
-    bar = tqdm(total=8, desc="twin", unit="stage", file=sys.stderr, disable=not progress, dynamic_ncols=True)
+    stages = ["calibrate the real images", "measure them"]
+    bar = tqdm(total=9, desc="twin", unit="stage", file=sys.stderr, disable=not progress, dynamic_ncols=True)
     bar.set_postfix_str(stages[0])
     real = detect_and_calibrate(images, board, detector, model)
     dropped = list(getattr(real.observations, "dropped", []))
@@ -251,10 +277,13 @@ def run_twin(images: Path, board, model: dict, detector: str, out: Path, spp: in
         twin, why = results[len(specs) - 1]
         if twin is None:
             raise InputError(f"the twin's own images could not be calibrated ({why})")
+        bar.set_postfix_str("board warp")
+        warp = board_warp_hypothesis(real, model, full, stage.path / "budget" / "5_board_warp", board, detector)
+        bar.update(1)
         truth = read_ground_truth(stage.path / "ground_truth.json")
         write_observations(stage.path / "real_observations.json", real.observations)
         write_calibration(stage.path / "real_calibration.json", real.result)
-        report = make_report(real, twin, truth, names, measured, budget, dropped)
+        report = make_report(real, twin, truth, names, measured, budget, dropped, warp)
         write_json(stage.path / "twin_report.json", report)
         bar.update(1)
     bar.close()
@@ -265,12 +294,12 @@ def _slug(source: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in source).strip("_").lower()[:40].rstrip("_")
 
 
-def make_report(real, twin, truth, names, measured, budget, dropped) -> dict:
+def make_report(real, twin, truth, names, measured, budget, dropped, warp: dict) -> dict:
     """The ``zhangbench.twin/1`` report (DESIGN.md)."""
     real_rms, twin_rms = float(real.result.rms), float(twin.result.rms)
     unexplained = math.sqrt(max(real_rms**2 - twin_rms**2, 0.0))
     field = projection_field(twin.result.camera, truth.camera)
-    hyp = hypotheses(real, twin, truth, names)
+    hyp = hypotheses(real, twin, truth, names, warp)
     corners = detection_errors(_renamed(real.observations, names), truth)
     twin_view_rms = dict(zip(twin.result.view_names, twin.result.per_view_rms))
     ok = [b for b in budget if b["rms_px"] is not None]
@@ -286,7 +315,7 @@ def make_report(real, twin, truth, names, measured, budget, dropped) -> dict:
         "budget": budget,
         "unexplained_rms_px": unexplained,
         "hypotheses": hyp,
-        "verdict": verdict(real_rms, ok, unexplained, hyp[0]) if len(ok) == len(budget) else
+        "verdict": verdict(real_rms, ok, unexplained, hyp[0], warp) if len(ok) == len(budget) else
         "the budget is incomplete: " + "; ".join(b.get("error", "") for b in budget if b["rms_px"] is None),
         "twin_projection_error_px": {"rms": field.rms_px, "max": field.max_px,
                                      "reported_std_twin_px": predicted_projection_std(twin.result),
