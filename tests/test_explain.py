@@ -309,3 +309,12 @@ def test_explain_says_when_the_constrained_closed_form_started_the_refinement():
     en, zh = render(sections(w, "en")), render(sections(w, "zh"))
     assert "initIntrinsicParams2D" in en and "not positive definite" in en
     assert "约束闭式解" in zh and "initIntrinsicParams2D" in zh
+
+
+def test_the_rms_lesson_points_at_the_twin(capsys, tmp_path):
+    """Where the lesson gives the RMS, it says how to find out what limits it (``zhangbench twin``)."""
+    path = _zhang_obs(tmp_path)
+    assert main(["explain", str(path), "--skew", "--radial", "2", "--no-tangential"]) == 0
+    out = capsys.readouterr().out
+    assert "zhangbench twin IMAGES/" in out
+    assert out.index("zhangbench twin") > out.index("RMS reprojection error")

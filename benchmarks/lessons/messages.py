@@ -106,6 +106,9 @@ EN = {
     "s5_stop": "{iterations} iterations, {status}; the optimiser says: {message}",
     "s5_final": "Final values with their standard deviations:",
     "s5_rms": "RMS reprojection error: {rms} px.",
+    "s5_twin": "What limits this RMS? zhangbench twin IMAGES/ --board COLSxROWS:SQUARE_M renders a twin of the "
+               "calibration (its camera and poses, with the levels, noise, blur, light falloff and JPEG quality "
+               "measured in your images) and splits the RMS into what those explain and what they leave.",
     "s5_true": "RMS against the true (noise-free) corners: {rms_true} px; projection error field: RMS {proj} px, "
                "max {pmax} px.",
     "s5_refused": "The refinement refuses:",
@@ -274,6 +277,9 @@ ZH = {
     "s5_stop": "{iterations} 次迭代,{status};优化器的说明:{message}",
     "s5_final": "最终数值及其标准差:",
     "s5_rms": "重投影误差(均方根):{rms} 像素。",
+    "s5_twin": "是什么限制了这个均方根?zhangbench twin IMAGES/ --board COLSxROWS:SQUARE_M 渲染这次标定的数字孪生"
+               "(同样的相机和位姿,以及从你的图像中测得的黑白电平、噪声、模糊、光照衰减和 JPEG 质量),"
+               "并把均方根分成这些因素能解释的部分和解释不了的部分。",
     "s5_true": "相对真实(无噪声)角点的均方根:{rms_true} 像素;投影误差场:均方根 {proj} 像素,最大 {pmax} 像素。",
     "s5_refused": "优化拒绝了:",
     "agree": "calib.zhang.calibrate 自己计算的各步与这里显示的一致:{agree}。",

@@ -252,6 +252,7 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     s.para(T("s5_final"))
     s.pre(_values_table(T, r, VALUE_NAMES, r.get("truth"), r.get("error"), stddev=r["stddev"]))
     s.para(T("s5_rms", rms=num(r["rms_px"])))
+    s.para(T("s5_twin"))
     if "proj_rms_px" in r:
         s.para(T("s5_true", rms_true=num(r.get("rms_true_px")), proj=num(r["proj_rms_px"]),
                  pmax=num(r["proj_max_px"])))
