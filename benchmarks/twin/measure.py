@@ -75,6 +75,7 @@ class SquareSamples:
     var_y: np.ndarray
     centre_px: np.ndarray
     dark: np.ndarray
+    n_px: np.ndarray | None = None  # (S,) pixels measured in each square
 
 
 def _quad_pixels(quad_px: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -112,13 +113,13 @@ def square_samples(code: np.ndarray, camera: Camera, rvec, tvec, cols: int, rows
             my = float(np.mean(y))
             slope = full * float(srgb_slope(np.array([my]))[0])
             var = float(np.sum(resid**2) / (len(pix) - 3)) - 1.0 / (12.0 * slope**2)
-            rows_out.append((float(np.median(c)), my, var, q.mean(axis=0), (i + j) % 2))
+            rows_out.append((float(np.median(c)), my, var, q.mean(axis=0), (i + j) % 2, len(pix)))
     if not rows_out:
         z = np.zeros(0)
-        return SquareSamples(z, z, z, np.zeros((0, 2)), np.zeros(0, bool))
-    level, my, var, centre, parity = (np.array(x) for x in zip(*rows_out))
+        return SquareSamples(z, z, z, np.zeros((0, 2)), np.zeros(0, bool), z)
+    level, my, var, centre, parity, n_px = (np.array(x) for x in zip(*rows_out))
     dark_parity = 0 if np.median(level[parity == 0]) < np.median(level[parity == 1]) else 1
-    return SquareSamples(level, my, var, np.asarray(centre, float).reshape(-1, 2), parity == dark_parity)
+    return SquareSamples(level, my, var, np.asarray(centre, float).reshape(-1, 2), parity == dark_parity, n_px)
 
 
 def fit_noise(mean_y: np.ndarray, var_y: np.ndarray) -> tuple[float, float]:
@@ -229,15 +230,28 @@ def fit_falloff(levels_y: list[np.ndarray], rhos: list[np.ndarray]) -> tuple[flo
     return a2, a4, np.asarray(fit.x[2:] if with_a4 else fit.x[1:])
 
 
-def jpeg_noise_gain(levels_y: tuple[float, float], a: float, b: float, quality: int, seed: int = 0,
-                    iterations: int = 4) -> float:
+def _plane_residual_var(patch: np.ndarray) -> float:
+    """Residual variance of a plane fitted to a 2-D patch (``n - 3`` degrees of freedom), as :func:`square_samples`."""
+    v, u = np.mgrid[: patch.shape[0], : patch.shape[1]]
+    A = np.column_stack([np.ones(patch.size), u.ravel() - u.mean(), v.ravel() - v.mean()])
+    coef, *_ = np.linalg.lstsq(A, patch.ravel(), rcond=None)
+    r = patch.ravel() - A @ coef
+    return float(np.sum(r**2) / (patch.size - 3))
+
+
+def jpeg_noise_gain(levels_y: tuple[float, float], a: float, b: float, quality: int, patch_px: int = 16,
+                    seed: int = 0, iterations: int = 4) -> float:
     """The factor to multiply ``a`` and ``b`` by so that noise measured after JPEG at ``quality`` is ``a + b y``.
 
-    JPEG removes part of the noise before it is measured: flat 64 x 64 patches
-    at the two levels get noise ``s (a + b y)``, are sRGB-encoded, JPEG-coded
+    JPEG removes part of the noise before it is measured, and the more the
+    smaller the region it is measured over (its coarse quantisation keeps the
+    low frequencies): flat 96 x 96 patches at the two levels get noise
+    ``s (a + b y)``, are sRGB-encoded, JPEG-coded
     (:func:`renderer.pipeline.jpeg_bytes`), decoded and measured as
-    :func:`square_samples` does (a plane fit); ``s`` is iterated until the
-    measurement gives back the mean of ``a + b y`` at the levels.
+    :func:`square_samples` does, by plane fits over ``patch_px`` squares (the
+    photographs' median square interior) at offsets that do not line up with
+    JPEG's 8 x 8 blocks; ``s`` is iterated until the measurement gives back
+    the mean of ``a + b y`` at the levels.
     """
     import cv2  # noqa: PLC0415 (measured cost: OpenCV's import; only for JPEG images)
 
@@ -248,17 +262,20 @@ def jpeg_noise_gain(levels_y: tuple[float, float], a: float, b: float, quality: 
     want = float(np.mean(a + b * ys))
     if not want > 0:
         return 1.0
+    p = int(np.clip(patch_px, 6, 40))
     s = 1.0
     for _ in range(iterations):
         got = []
         for y in ys:
-            patch = y + rng.normal(0.0, math.sqrt(s * (a + b * y)), size=(64, 64))
+            patch = y + rng.normal(0.0, math.sqrt(s * (a + b * y)), size=(96, 96))
             code = np.rint(srgb_encode(patch)).astype(np.uint8)
             back = cv2.imdecode(np.frombuffer(jpeg_bytes(code, int(quality)), np.uint8), cv2.IMREAD_GRAYSCALE)
-            lin = srgb_decode(back[8:-8, 8:-8].astype(float))
+            lin = srgb_decode(back.astype(float))
             slope = 255.0 * float(srgb_slope(np.array([y]))[0])
-            got.append(float(np.var(lin)) - 1.0 / (12.0 * slope**2))
+            starts = range(3, 96 - p - 3, max(p // 2 + 1, 5))
+            var = np.mean([_plane_residual_var(lin[i:i + p, j:j + p]) for i in starts for j in starts])
+            got.append(float(var) - 1.0 / (12.0 * slope**2))
         measured = max(float(np.mean(got)), 1e-12)
         s *= want / measured
-        s = float(np.clip(s, 0.2, 20.0))
+        s = float(np.clip(s, 0.2, 50.0))
     return s

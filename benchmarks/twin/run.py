@@ -12,13 +12,15 @@ from dataclasses import dataclass
 import math
 import os
 from pathlib import Path
+import shutil
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 
 from benchmarks.score import detection_errors, predicted_projection_std, projection_field
 from benchmarks.twin import measure as M
-from benchmarks.twin.build import budget_specs, twin_spec_dict
+from benchmarks.twin.build import budget_specs, sensor_noise, twin_spec_dict
 from benchmarks.twin.jpeg import jpeg_quality
 from calib.calibrators.registry import calibrate_observations
 from calib.detection.detect import IMAGE_SUFFIXES, _to_gray, detect_image_folder, read_image
@@ -99,8 +101,12 @@ def detect_and_calibrate(folder: Path, board, detector: str, model: dict, method
     return Calibrated(obs, calibrate_observations(method, obs, model))
 
 
-def measure_views(paths: dict[str, Path], result, board) -> dict:
-    """Per-view image statistics (:mod:`benchmarks.twin.measure`) and their medians."""
+def measure_views(paths: dict[str, Path], result, board, jpeg: bool = True) -> dict:
+    """Per-view image statistics (:mod:`benchmarks.twin.measure`) and their medians.
+
+    With ``jpeg`` (and JPEG files) the noise is scaled to what the sensor had
+    before the compression (:func:`benchmarks.twin.measure.jpeg_noise_gain`).
+    """
     cols, rows, square = board
     cam = result.camera
     per_view, sig_all, rho_all, light_y, light_rho = {}, [], [], [], []
@@ -122,7 +128,8 @@ def measure_views(paths: dict[str, Path], result, board) -> dict:
                           "dark_ratio": float(np.median(sq.mean_y[sq.dark]) / np.median(sq.mean_y[~sq.dark])),
                           "noise_a": a, "noise_b": b,
                           "noise_std_white_code": _std_code(a, b, float(np.median(sq.mean_y[~sq.dark]))),
-                          "psf_centre_px": c0, "psf_corner_px": c1, "edges": int(len(sig))}
+                          "psf_centre_px": c0, "psf_corner_px": c1, "edges": int(len(sig)),
+                          "square_interior_px": float(np.sqrt(np.median(sq.n_px)))}
     if len(per_view) < MIN_VIEWS:
         raise InputError(f"the board's squares could be measured in only {len(per_view)} view(s); the twin needs {MIN_VIEWS}")
     psf = M.fit_psf(np.concatenate(sig_all), np.concatenate(rho_all))
@@ -134,8 +141,9 @@ def measure_views(paths: dict[str, Path], result, board) -> dict:
     med.update(psf_centre_px=psf[0], psf_corner_px=psf[1], vignetting=[a2, a4, 0.0],
                white_y=float(np.median(scale)) if len(scale) else float(M.srgb_decode(med["white_code"])),
                jpeg_quality=jq, jpeg_mismatch=float(np.median([x[1] for x in qualities if x is not None])) if q else None)
-    if jq:
-        gain = M.jpeg_noise_gain((med["white_y"] * med["dark_ratio"], med["white_y"]), med["noise_a"], med["noise_b"], jq)
+    if jq and jpeg:
+        gain = M.jpeg_noise_gain((med["white_y"] * med["dark_ratio"], med["white_y"]), med["noise_a"], med["noise_b"], jq,
+                                 patch_px=int(round(med["square_interior_px"])))
         med["jpeg_noise_gain"] = gain
         med["noise_a"] *= gain
         med["noise_b"] *= gain
@@ -241,6 +249,51 @@ def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, 
     return "; ".join(parts) + "."
 
 
+#: Views of the noise probe (:func:`match_jpeg_noise`), and how close its noise must come to the photographs'.
+PROBE_VIEWS = 4
+PROBE_TOLERANCE = 0.08
+
+
+def _truth_as_result(truth):
+    """The ground truth's camera and poses in the shape :func:`measure_views` reads."""
+    return SimpleNamespace(camera=truth.camera, view_names=[v.name for v in truth.views],
+                           rvecs=[v.rvec for v in truth.views], tvecs=[v.tvec for v in truth.views])
+
+
+def match_jpeg_noise(full: dict, measured: dict, folder: Path, board, iterations: int = 3) -> dict:
+    """Scale the twin's sensor noise until its JPEG images show the photographs' noise; returns the spec dict.
+
+    The noise measured in JPEG photographs is what survived the compression;
+    :func:`benchmarks.twin.measure.jpeg_noise_gain` predicts the loss from flat
+    patches, but the twin's own images are the test: a probe of the first
+    :data:`PROBE_VIEWS` views is rendered, measured as the photographs were (at
+    its true poses), and the noise variance scaled by the ratio of the two
+    medians until they agree within :data:`PROBE_TOLERANCE` (or ``iterations``
+    probes). Without JPEG the spec is returned unchanged.
+    """
+    if "jpeg_quality" not in full["sensor"]:
+        return full
+    want = float(np.median([v["noise_std_white_code"] for v in measured["per_view"].values()]))
+    for _ in range(iterations):
+        probe = {**full, "poses": {"list": full["poses"]["list"][:PROBE_VIEWS]}}
+        render_dataset(parse_spec(probe, where="twin (noise probe)"), folder, progress=False, exr=False)
+        try:
+            got_views = measure_views(image_paths(folder / "images"), _truth_as_result(read_ground_truth(folder / "ground_truth.json")),
+                                      board, jpeg=False)["per_view"]
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        got = float(np.median([v["noise_std_white_code"] for v in got_views.values()]))
+        if not got > 0 or abs(got / want - 1.0) <= PROBE_TOLERANCE:
+            break
+        gain = (want / got) ** 2
+        measured["median"]["noise_a"] *= gain
+        measured["median"]["noise_b"] *= gain
+        measured["median"]["jpeg_noise_gain"] = measured["median"].get("jpeg_noise_gain", 1.0) * gain
+        full_well, read = sensor_noise(measured["median"]["noise_a"], measured["median"]["noise_b"])
+        full = {**full, "sensor": {**full["sensor"], "full_well_e": full_well, "read_noise_e": read}}
+    return full
+
+
 def run_twin(images: Path, board, model: dict, detector: str, out: Path, spp: int = 16, progress: bool = True) -> dict:
     """The whole twin: returns the report (also written to ``out/twin_report.json``)."""
     from tqdm import tqdm  # noqa: PLC0415 (measured cost: ~0.3 s to import; only for the bar)
@@ -260,9 +313,11 @@ def run_twin(images: Path, board, model: dict, detector: str, out: Path, spp: in
     names = {n: f"view_{k:03d}" for k, n in enumerate(real.result.view_names)}
     full = twin_spec_dict(real.result.camera, list(zip(real.result.rvecs, real.result.tvecs)), board,
                           measured["median"], spp)
-    specs = budget_specs(full)
-    budget, cals = [], []
+    budget = []
     with StagedFolder(out, check=check_twin_output) as stage:
+        bar.set_postfix_str("match the JPEG noise")
+        full = match_jpeg_noise(full, measured, stage.path.parent / f"{stage.path.name}.probe", board)
+        specs = budget_specs(full)
         order = [len(specs) - 1] + list(range(len(specs) - 1))  # the full twin first, into the (empty) stage itself
         results = {}
         for k in order:
