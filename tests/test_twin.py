@@ -18,11 +18,12 @@ import pytest
 from benchmarks.cli import main
 from benchmarks.twin import measure as M
 from benchmarks.twin.jpeg import ijg_table, jpeg_quality
-from benchmarks.twin.run import measure_views, image_paths
+from benchmarks.twin.run import check_twin_output, image_paths, measure_views, not_our_twin
 from calib.calibrators.registry import calibrate_observations
 from calib.cli import load_source
 from calib.result import read_calibration
 from renderer.dataset import render_dataset
+from scenes.errors import OutputError
 from scenes.spec import parse_spec
 
 STAND_IN = {
@@ -111,6 +112,13 @@ def test_twin_report_numbers(twin_run):
 
 def test_twin_reruns_into_its_own_folder_and_refuses_the_users(twin_run, tmp_path, capsys):
     root, photos, report = twin_run
+    assert not_our_twin(root / "TWIN") == ""
+    check_twin_output(root / "TWIN")  # a twin of ours may be replaced by the next run
+    mixed = tmp_path / "mixed"
+    shutil.copytree(root / "TWIN", mixed)
+    (mixed / "budget" / "1_noise" / "notes.txt").write_text("mine")
+    with pytest.raises(OutputError, match="notes.txt"):
+        check_twin_output(mixed)
     user = tmp_path / "mine"
     user.mkdir()
     (user / "notes.txt").write_text("keep")

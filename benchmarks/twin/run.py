@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 import shutil
 import sys
+import tempfile
 from types import SimpleNamespace
 
 import numpy as np
@@ -316,7 +317,8 @@ def run_twin(images: Path, board, model: dict, detector: str, out: Path, spp: in
     budget = []
     with StagedFolder(out, check=check_twin_output) as stage:
         bar.set_postfix_str("match the JPEG noise")
-        full = match_jpeg_noise(full, measured, stage.path.parent / f"{stage.path.name}.probe", board)
+        with tempfile.TemporaryDirectory(prefix="zhangbench-twin-probe.") as probe:  # never beside the user's files
+            full = match_jpeg_noise(full, measured, Path(probe) / "probe", board)
         specs = budget_specs(full)
         order = [len(specs) - 1] + list(range(len(specs) - 1))  # the full twin first, into the (empty) stage itself
         results = {}
