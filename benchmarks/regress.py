@@ -44,7 +44,7 @@ import tempfile
 from pathlib import Path
 
 from scenes.errors import InputError
-from scenes.io import check_output_file, make_dir, read_json, write_json
+from scenes.io import check_output_file, make_dir, number, read_json, write_json
 
 from benchmarks.metrics import metric
 from benchmarks.study import load_study
@@ -226,13 +226,12 @@ class BaselineError(InputError):
 
 
 def _is_number(v) -> bool:
-    """A finite JSON number (a bool is not one; an integer beyond float's range is not finite)."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        return False
+    """A finite JSON number (:func:`scenes.io.number`: a 400-digit integer is not one)."""
     try:
-        return math.isfinite(v)
-    except OverflowError:  # an integer of more than ~308 digits
+        number(v, "")
+    except InputError:
         return False
+    return True
 
 
 def read_baseline(path: str | Path) -> dict:

@@ -35,6 +35,7 @@ from scenes.errors import InputError
 from scenes.io import STDOUT, check_output_file
 from scenes.spec import load_spec
 from scenes.target import Chessboard
+from scenes.truth import source_inputs
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -157,7 +158,7 @@ def summary(result: CalibrationResult, source: str = "") -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``zhangbench calibrate``; returns the exit status."""
-    check_output_file(args.output, "-o")  # before the work, not after it
+    check_output_file(args.output, "-o", inputs=source_inputs(args.source))  # before the work, not after it
     if needs_images(args.method) and not Path(args.source).is_dir():
         raise InputError(f"--method {args.method} fits the images themselves: give a folder of images (with --board) "
                          f"or a dataset folder, not {args.source}")

@@ -29,7 +29,7 @@ from calib.observations import Observations, ViewObservation, write_observations
 from calib.result import write_calibration
 from renderer.dataset import render_dataset
 from renderer.writers import StagedFolder, check_output_folder, not_our_dataset
-from scenes.errors import InputError, OutputError
+from scenes.errors import InputError
 from scenes.io import read_json, write_json
 from scenes.spec import parse_spec
 from scenes.truth import read_ground_truth
@@ -39,6 +39,7 @@ FORMAT = "zhangbench.twin/1"
 TWIN_FILES = ("twin_report.json", "observations.json", "calibration.json", "real_observations.json",
               "real_calibration.json", "budget")
 BUDGET_FILES = ("observations.json", "calibration.json")
+TWIN_KIND = "a twin folder of ours"
 #: Fewest views with a board the twin calibrates from (fewer give no usable closed form; calibrate's own floor).
 MIN_VIEWS = 3
 PARAMS = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
@@ -68,14 +69,7 @@ def not_our_twin(folder: Path) -> str:
 
 def check_twin_output(target: Path) -> None:
     """Refuse ``-o`` unless it is new, empty or a complete twin folder of ours (render --out's rule, for twins)."""
-    target = Path(os.path.abspath(target))
-    if target.is_dir() and not target.is_symlink() and (target / "twin_report.json").is_file():
-        why = not_our_twin(target)
-        if why:
-            raise OutputError(f"output folder {target} is not a twin folder of ours with nothing else in it ({why}); "
-                              "refusing to replace it: choose another -o, or move its contents away")
-        return
-    check_output_folder(target)
+    check_output_folder(target, not_ours=not_our_twin, kind=TWIN_KIND)
 
 
 def image_paths(folder: Path) -> dict[str, Path]:
@@ -315,7 +309,7 @@ def run_twin(images: Path, board, model: dict, detector: str, out: Path, spp: in
     full = twin_spec_dict(real.result.camera, list(zip(real.result.rvecs, real.result.tvecs)), board,
                           measured["median"], spp)
     budget = []
-    with StagedFolder(out, check=check_twin_output) as stage:
+    with StagedFolder(out, not_ours=not_our_twin, kind=TWIN_KIND) as stage:
         bar.set_postfix_str("match the JPEG noise")
         with tempfile.TemporaryDirectory(prefix="zhangbench-twin-probe.") as probe:  # never beside the user's files
             full = match_jpeg_noise(full, measured, Path(probe) / "probe", board)
