@@ -23,7 +23,7 @@ from calib.calibrators.registry import calibrate_observations
 from calib.cli import load_source
 from calib.result import read_calibration
 from renderer.dataset import render_dataset
-from scenes.errors import OutputError
+from scenes.errors import InputError, OutputError
 from scenes.spec import parse_spec
 
 STAND_IN = {
@@ -162,3 +162,27 @@ def test_twin_bad_input(twin_run, tmp_path, capsys, case):
     assert word in err[0], err
     assert sorted((p.name, p.read_bytes()) for p in folder.iterdir()) == before
     assert not out.exists()
+
+
+def test_board_warp_hypothesis(twin_run, tmp_path):
+    """With ``--board-warp`` in the calibrator (the board-warp branch), the bow is fitted and a bowed twin rendered."""
+    from benchmarks.twin.build import twin_spec_dict  # noqa: PLC0415
+    from benchmarks.twin.run import Calibrated, board_warp_hypothesis  # noqa: PLC0415
+    from calib.model import Model  # noqa: PLC0415
+
+    root, photos, report = twin_run
+    model = {"skew": False, "radial": 3, "tangential": True, "fix_aspect": False, "fix_principal_point": False}
+    obs = load_source(str(photos), BOARD)
+    real = Calibrated(obs, calibrate_observations("zhang", obs, model))
+    full = twin_spec_dict(real.result.camera, list(zip(real.result.rvecs, real.result.tvecs)), (9, 6, 0.025),
+                          {**report["measured"]["median"], "jpeg_quality": None}, spp=4)
+    h = board_warp_hypothesis(real, model, full, tmp_path / "warp", (9, 6, 0.025), "sb")
+    try:
+        Model.from_dict({**model, "board_warp": True})
+    except InputError:
+        assert h["tested"] is False and "board" in h["why"]
+        pytest.skip("calib.model has no board_warp flag on this checkout (calibrate --board-warp not merged): "
+                    "only the 'not tested' report is checked")
+    # the stand-in's board is flat: the fitted bow is small (well under a millimetre) and changes the RMS little
+    assert h["tested"] and max(abs(x) for x in h["fitted_warp_m"]) < 1e-3
+    assert abs(h["real_rms_drop_fraction"]) < 0.2 and h["twin_rms_px"] is not None

@@ -234,11 +234,14 @@ def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, 
         bow_mm = 1e3 * max(abs(x) for x in warp["fitted_warp_m"])
         parts.append(f"a board bow of {bow_mm:.2f} mm fitted on the real images lowers their RMS by "
                      f"{100 * warp['real_rms_drop_fraction']:.0f} %" + (" (it explains little)" if warp["real_rms_drop_fraction"] < 0.1 else ""))
+    bow_explains = warp.get("tested") and warp["real_rms_drop_fraction"] >= 0.1
+    suspects = ("the lens model (a richer or splined model) and motion during exposure (a rolling shutter with a "
+                "hand-held board)") if warp.get("tested") and not bow_explains else \
+        "the board's flatness, the lens model, and motion during exposure (a rolling shutter with a hand-held board)"
     if unexplained > 0.5 * real_rms:
-        parts.append(f"{unexplained:.3f} px remain unexplained: most of the real RMS is not image quality; look at the "
-                     "board's flatness, the lens model, and motion during exposure (a rolling shutter with a hand-held board)")
+        parts.append(f"{unexplained:.3f} px remain unexplained: most of the real RMS is not image quality; look at {suspects}")
     elif unexplained > 0:
-        parts.append(f"{unexplained:.3f} px remain unexplained (board flatness, lens model, motion)")
+        parts.append(f"{unexplained:.3f} px remain unexplained: look at {suspects}")
     else:
         parts.append("nothing remains unexplained: the image quality accounts for the whole RMS")
     return "; ".join(parts) + "."
