@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+from pathlib import Path
 import shutil
 
 import cv2
@@ -186,3 +188,37 @@ def test_board_warp_hypothesis(twin_run, tmp_path):
     # the stand-in's board is flat: the fitted bow is small (well under a millimetre) and changes the RMS little
     assert h["tested"] and max(abs(x) for x in h["fitted_warp_m"]) < 1e-3
     assert abs(h["real_rms_drop_fraction"]) < 0.2 and h["twin_rms_px"] is not None
+
+
+#: OpenCV's sample webcam, from Debian's opencv-doc (``apt-get download opencv-doc``, ``dpkg -x``; never committed):
+#: ``ZHANGBENCH_OPENCV_SAMPLES`` names the folder holding left01.jpg .. left14.jpg.
+OPENCV_SAMPLES = os.environ.get("ZHANGBENCH_OPENCV_SAMPLES", "/usr/share/doc/opencv-doc/examples/data")
+
+
+def test_twin_on_opencv_sample_webcam(tmp_path):
+    """Real photographs: the twin's images against them by the same measurements (the issue's acceptance)."""
+    src = Path(OPENCV_SAMPLES)
+    files = sorted(src.glob("left[01][0-9].jpg")) if src.is_dir() else []
+    if len(files) < 10:
+        pytest.skip(f"OpenCV's sample images left01..14.jpg are not in {src} (set ZHANGBENCH_OPENCV_SAMPLES to the "
+                    "folder of Debian's opencv-doc examples/data)")
+    photos = tmp_path / "left"
+    photos.mkdir()
+    for f in files:
+        shutil.copy(f, photos / f.name)
+    assert main(["twin", str(photos), "--board", BOARD, "-o", str(tmp_path / "TWIN"), "--quiet"]) == 0
+    report = json.loads((tmp_path / "TWIN" / "twin_report.json").read_text())
+    obs = load_source(str(photos), BOARD)
+    model = {"skew": False, "radial": 3, "tangential": True, "fix_aspect": False, "fix_principal_point": False}
+    assert report["real_rms_px"] == pytest.approx(calibrate_observations("zhang", obs, model).rms, rel=0.03)
+    assert report["twin_truth_vs_real_corners_px"]["median"] < 0.5
+    twin = measure_views(image_paths(tmp_path / "TWIN" / "images"), read_calibration(tmp_path / "TWIN" / "calibration.json"),
+                         (9, 6, 0.025))["per_view"]
+    real = report["measured"]["per_view"]
+    med = lambda d, k: float(np.median([v[k] for v in d.values()]))  # noqa: E731
+    # the acceptance's tolerances: levels 20 grey levels, noise 35 %, edge-spread sigma 25 %
+    assert med(twin, "black_code") == pytest.approx(med(real, "black_code"), abs=20)
+    assert med(twin, "white_code") == pytest.approx(med(real, "white_code"), abs=20)
+    assert med(twin, "noise_std_white_code") == pytest.approx(med(real, "noise_std_white_code"), rel=0.35)
+    assert med(twin, "psf_centre_px") == pytest.approx(med(real, "psf_centre_px"), rel=0.25)
+    assert med(twin, "psf_corner_px") == pytest.approx(med(real, "psf_corner_px"), rel=0.25)
