@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from calib.photometric import DivergenceError, PhotometricOptions, calibrate_photometric
-from calib.photometric import images as pimages
+from calib.detection import linear_images as pimages
 from calib.photometric import lm as plm
 from calib.photometric import region
-from calib.photometric.variance import AffineVariance, sensor_variance
+from calib.detection.pixel_variance import AffineVariance, sensor_variance
 from scenes.camera import Camera
 from scenes.target import Chessboard
 

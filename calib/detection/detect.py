@@ -14,6 +14,14 @@ Detectors
 ``"sb"``
     ``cv2.findChessboardCornersSB`` (``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY``),
     the sector-based detector.
+``"refine"``, ``"refine:START"``
+    Any chessboard detector's corners (``START``: a built-in or plug-in
+    detector; ``sb`` by default) refined by a fit of a blurred sharp
+    X-junction around each corner, weighted by the sensor's variance; each
+    corner gets its 2 x 2 covariance (:mod:`calib.detection.corner_refine`, model stated there).
+``"mrgingham"``
+    mrcal's detector (Debian's ``mrgingham`` program): square N x N boards
+    only (:mod:`calib.detection.mrgingham`).
 ``"oracle"``
     No image: the true corners of a :class:`scenes.truth.GroundTruth` plus
     seeded Gaussian noise of ``sigma_px``, so an estimator can be studied apart
@@ -63,22 +71,25 @@ import warnings
 import numpy as np
 
 from calib.detection import targets as detect_targets
+from calib.detection.linear_images import read_image  # noqa: F401 (the one image reader; callers use detect.read_image)
+from calib.detection.mrgingham import mrgingham_corners
 from calib.detection.plugins import external_detector
 from calib.detection.plugins import is_external_detector
+from calib.detection.refine import refine_points
 from calib.errors import DetectionError, DetectionWarning  # noqa: F401 (defined with every error class)
 from calib.observations import Observations, ViewObservation
 from scenes.errors import InputError
-from scenes.spec import dataset_record, rng_for
+from scenes.spec import dataset_record, load_spec, rng_for
 from scenes.target import Chessboard
 from scenes.truth import read_ground_truth
 
 
 #: Detector names accepted by :func:`detect_image` and :func:`detect_dataset`.
-IMAGE_DETECTORS = ("sb", "classic", "charuco", "circles", "auto")
+IMAGE_DETECTORS = ("sb", "classic", "refine", "mrgingham", "charuco", "circles", "auto")
 DETECTORS = IMAGE_DETECTORS + ("oracle",)
 
 #: Target type -> the image detectors that can find it, the default (``"auto"``) first.
-TARGET_DETECTORS = {"chessboard": ("sb", "classic"), "charuco": ("charuco",), "circles": ("circles",)}
+TARGET_DETECTORS = {"chessboard": ("sb", "classic", "refine", "mrgingham"), "charuco": ("charuco",), "circles": ("circles",)}
 
 #: Detector -> the fewest inner corners a chessboard may have along each side for it (OpenCV's
 #: findChessboardCorners[SB] assert "both width and height of the pattern should be bigger than 2").
@@ -146,19 +157,6 @@ def _to_gray(image: np.ndarray, where: str = "image") -> tuple[np.ndarray, np.nd
         f = cv2.cvtColor(f, cv2.COLOR_BGR2GRAY)
     gray8 = np.clip(np.rint(f * 255.0), 0, 255).astype(np.uint8)
     return gray8, f.astype(np.float64)
-
-
-def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an image file as stored (8/16 bit, gray or BGR); an unreadable file raises naming it."""
-    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
-
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"image not found: {path}")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None or img.size == 0:
-        raise InputError(f"{path}: cannot read the image (not an image file OpenCV can decode, or corrupt)")
-    return img
 
 
 # --------------------------------------------------------------------------
@@ -371,6 +369,16 @@ def resolve_detector(target, detector: str) -> str:
     if detector == "auto":
         check_board_for_detector(target, allowed[0])
         return allowed[0]
+    if detector.startswith("refine:"):
+        if "refine" not in allowed:
+            raise InputError(f"detector 'refine' cannot find a {target.type} target; use one of {list(allowed)} or 'auto'")
+        start = detector[len("refine:"):]
+        if start.startswith("refine") or start == "auto":
+            raise InputError(f"refine:START needs a chessboard detector to start from (sb, classic, mrgingham or a plug-in), got {start!r}")
+        return "refine:" + resolve_detector(target, start)
+    if detector == "mrgingham" and getattr(target, "type", "chessboard") == "chessboard" and target.cols != target.rows:
+        raise InputError(f"detector 'mrgingham' finds only square N x N boards, and this board has {target.cols} x "
+                         f"{target.rows} inner corners; use sb, classic or refine")
     if detector not in IMAGE_DETECTORS:
         if is_external_detector(detector):  # a plug-in says itself which targets it finds
             return detector
@@ -402,16 +410,57 @@ def detect_points(image: np.ndarray, target, detector: str = "auto", *, require_
     DetectionError
         With the reason.
     """
+    ids, uv, _ = detect_points_cov(image, target, detector, require_orientation=require_orientation)
+    return ids, uv
+
+
+def detect_points_cov(image: np.ndarray, target, detector: str = "auto", *, require_orientation: bool = True,
+                      sensor=None, image_path=None):
+    """:func:`detect_points` plus each point's covariance, when the detector gives one.
+
+    Parameters
+    ----------
+    sensor : scenes.spec.SensorSpec or None
+        The sensor (``refine``'s pixel variance); None: estimated from the image.
+    image_path : path or None
+        The image's file, for detectors that read files (``mrgingham``, plug-ins as ``refine:START``).
+
+    Returns
+    -------
+    ids : (M,) int ndarray
+    uv_px : (M, 2) ndarray, pixels
+    covariances_px2 : (M, 2, 2) ndarray, pixels^2, or None
+    """
     detector = resolve_detector(target, detector)
+    if detector.startswith("refine"):
+        start = detector.split(":", 1)[1] if ":" in detector else "sb"
+        ids, uv0, _ = _start_points(image, target, start, require_orientation, image_path)
+        return refine_points(image, target, ids, uv0, sensor)
+    if detector == "mrgingham":
+        gray8, gray = _to_gray(image)
+        uv = mrgingham_corners(gray8, target, image_path)
+        uv = order_corners(uv, gray, target.cols, target.rows, require_orientation)
+        return np.arange(len(uv)), uv, None
     if detector in ("sb", "classic"):
         uv = detect_image(image, target, detector, require_orientation=require_orientation)
-        return np.arange(len(uv)), uv
+        return np.arange(len(uv)), uv, None
 
     gray8, _ = _to_gray(image)
     if detector == "charuco":
-        return detect_targets.charuco_points(gray8, target)
+        ids, uv = detect_targets.charuco_points(gray8, target)
+        return ids, uv, None
     uv = detect_targets.circle_points(gray8, target, require_orientation)
-    return np.arange(len(uv)), uv
+    return np.arange(len(uv)), uv, None
+
+
+def _start_points(image, target, start, require_orientation, image_path):
+    """The start corners of ``refine:START``: a built-in detector, or a plug-in given the image's file."""
+    if start in IMAGE_DETECTORS:
+        return detect_points_cov(image, target, start, require_orientation=require_orientation, image_path=image_path)
+    if image_path is None:
+        raise InputError(f"refine:{start}: a plug-in detector reads the image's file, and none was given")
+    uv, ids = external_detector(start)(image_path, image, target)
+    return (np.arange(len(uv)) if ids is None else np.asarray(ids)), np.asarray(uv, float), None
 
 
 def detect_image(image: np.ndarray, target: Chessboard, detector: str = "sb", *, require_orientation: bool = True) -> np.ndarray:
@@ -438,7 +487,7 @@ def detect_image(image: np.ndarray, target: Chessboard, detector: str = "sb", *,
     """
     if detector not in IMAGE_DETECTORS:
         raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
-    if getattr(target, "type", "chessboard") != "chessboard" or detector == "auto":
+    if getattr(target, "type", "chessboard") != "chessboard" or detector not in ("sb", "classic"):
         ids, uv = detect_points(image, target, detector, require_orientation=require_orientation)
         if len(ids) != target.n_points:
             raise DetectionError(f"found {len(ids)} of the {target.n_points} points (a partial view: use detect_points)")
@@ -455,6 +504,8 @@ def detector_label(detector: str, sigma_px: float = 0.0) -> str:
     """The ``detector`` string written into observations files."""
     if detector == "oracle":
         return f"oracle(sigma={float(sigma_px):g}px)"
+    if detector == "refine":
+        return "refine:sb"
     return detector
 
 
@@ -551,7 +602,11 @@ def detect_dataset(
 
     items = [(v.name, _image_path(dataset_dir, v.name)) for v in gt.views]
     detector = resolve_detector(gt.target, detector)
-    views, dropped, size = _detect_views(items, gt.target, detector, True, gt.camera.image_size, progress)
+    symmetric = _half_turn_symmetric(gt.target)
+    views, dropped, size = _detect_views(items, gt.target, detector, not symmetric, gt.camera.image_size, progress,
+                                         _dataset_sensor(dataset_dir))
+    if symmetric:
+        views = [_symmetry_matched(v, gt, gt.target) for v in views]
     if not views:
         reasons = "; ".join(f"{n}: {r}" for n, r in dropped[:3])
         raise DetectionError(f"{dataset_dir}: no corners detected in any of the {len(items)} views ({reasons})")
@@ -559,20 +614,68 @@ def detect_dataset(
                                 total_views=len(items))
 
 
+def _half_turn_symmetric(target) -> bool:
+    """A chessboard with ``cols + rows`` even looks the same after a half turn (square ones after a quarter turn)."""
+    return getattr(target, "type", "chessboard") == "chessboard" and (target.cols + target.rows) % 2 == 0
+
+
+def _symmetry_matched(view: ViewObservation, gt, target) -> ViewObservation:
+    """A full view of a symmetric board relabelled by the board symmetry that brings it nearest the truth.
+
+    Such a board maps onto itself (squares and colours) under a half turn (and
+    a quarter turn when square), so the image cannot say which corner is
+    corner 0, and every relabelling is the *same* observation of the same
+    physical board: the intrinsics calibrated from it do not change. Of these
+    equivalent labellings the truth's is taken, so that poses and detection
+    errors can be scored (square boards are mrgingham's only boards).
+    """
+    n = target.n_points
+    if len(view.image_points) != n:
+        return view
+    truth = next(t for t in gt.views if t.name == view.name)
+    true_uv = np.asarray(truth.image_points, float)
+    vis = np.asarray(truth.visible, bool)
+    grid = view.image_points.reshape(target.rows, target.cols, 2)
+    perm = np.arange(n).reshape(target.rows, target.cols)
+    best = min(_candidate_orderings(perm[..., None].astype(float)),
+               key=lambda c: np.sum((grid.reshape(-1, 2)[c[1].reshape(-1).astype(int)] - true_uv)[vis] ** 2))
+    order = best[1].reshape(-1).astype(int)
+    cov = None if view.covariances is None else view.covariances[order]
+    return ViewObservation(view.name, view.object_points, view.image_points[order], cov)
+
+
+def _dataset_sensor(dataset_dir: Path):
+    """The sensor of a dataset's ``spec.toml`` (the pixel noise ``refine`` weights by), or None when it has none."""
+    path = Path(dataset_dir) / "spec.toml"
+    if not path.is_file():
+        return None
+    try:
+        return load_spec(path).sensor
+    except InputError:
+        return None
+
+
 def _check_detector(detector: str, builtin: tuple) -> None:
     """Refuse a detector that is neither built in nor a plug-in (:mod:`calib.plugins`)."""
+    if detector.startswith("refine:") and "refine" in builtin:
+        start = detector[len("refine:"):]
+        if start not in builtin and not is_external_detector(start):
+            raise InputError(f"refine:START: START must be one of {[d for d in builtin if d != 'refine']}, an installed "
+                             f"zhangbench.detectors entry point or cmd:'PROGRAM {{image}} {{output}}', got {start!r}")
+        return
     if detector not in builtin and not is_external_detector(detector):
         raise InputError(f"detector must be one of {list(builtin)}, an installed zhangbench.detectors entry point "
                          f"or cmd:'PROGRAM {{image}} {{output}}', got {detector!r}")
 
 
-def _detect_views(items, target, detector, require_orientation, image_size, progress):
+def _detect_views(items, target, detector, require_orientation, image_size, progress, sensor=None):
     """Detect the board in each ``(view name, image path)``, with a progress bar.
 
     ``image_size`` is the size every image must have, or None to take the
     first image's. A view whose detection fails is dropped with its reason
     (and a :class:`DetectionWarning`); an unreadable image or one of the wrong
-    size raises :class:`InputError` naming the file.
+    size raises :class:`InputError` naming the file. ``sensor`` (a
+    :class:`scenes.spec.SensorSpec` or None) is the pixel noise model of ``refine``.
 
     Returns
     -------
@@ -584,7 +687,7 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
     first = None
     bar = None
     external = None
-    if detector not in DETECTORS:  # a plug-in (calib.plugins): entry point or cmd: program
+    if detector not in DETECTORS and not detector.startswith("refine:"):  # a plug-in: entry point or cmd: program
 
         external = external_detector(detector)
     if progress:
@@ -603,9 +706,11 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
                     f"{path}: image is {this[0]}x{this[1]} but {other} {image_size[0]}x{image_size[1]}; all images of "
                     "one camera must have the same size"
                 )
+            cov = None
             try:
                 if external is None:
-                    ids, uv = detect_points(img, target, detector, require_orientation=require_orientation)
+                    ids, uv, cov = detect_points_cov(img, target, detector, require_orientation=require_orientation,
+                                                     sensor=sensor, image_path=path)
                 else:
                     uv, ids = external(path, img, target)
             except DetectionError as exc:
@@ -613,7 +718,7 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
                 warnings.warn(f"{path}: view {name!r} dropped: {exc}", DetectionWarning, stacklevel=3)
             else:
                 obj = target.object_points() if ids is None else target.object_points()[ids]
-                views.append(ViewObservation(name, obj, uv))
+                views.append(ViewObservation(name, obj, uv, cov))
             if bar is not None:
                 bar.update(1)
     finally:
@@ -630,6 +735,7 @@ def detect_image_folder(
     detector: str = "sb",
     *,
     progress: bool = False,
+    sensor=None,
 ) -> DetectedObservations:
     """Detect a chessboard in a folder of a user's own images.
 
@@ -642,7 +748,10 @@ def detect_image_folder(
         Inner corners (OpenCV's ``patternSize``).
     square_m : float
         Square size, metres.
-    detector : {"sb", "classic"}
+    detector : str
+        Any chessboard detector of :func:`detect_points_cov` or a plug-in.
+    sensor : scenes.spec.SensorSpec or None
+        The camera's sensor when known (a dataset folder's spec): ``refine``'s pixel variance.
 
     Returns
     -------
@@ -662,7 +771,7 @@ def detect_image_folder(
         raise InputError(f"image folder not found: {folder}")
     target = Chessboard(int(cols), int(rows), float(square_m))
     _check_detector(detector, IMAGE_DETECTORS)
-    if detector in IMAGE_DETECTORS:
+    if detector in IMAGE_DETECTORS or detector.startswith("refine:"):
         detector = resolve_detector(target, detector)  # a board too small for it is refused before any image is read
     paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
     if not paths:
@@ -671,7 +780,7 @@ def detect_image_folder(
     dup = sorted({s for s in stems if stems.count(s) > 1})
     if dup:
         raise InputError(f"{folder}: several images share the name(s) {dup} (view names are file names without extension)")
-    views, dropped, size = _detect_views([(p.stem, p) for p in paths], target, detector, False, None, progress)
+    views, dropped, size = _detect_views([(p.stem, p) for p in paths], target, detector, False, None, progress, sensor)
     if not views:
         reasons = "; ".join(f"{n}: {r}" for n, r in dropped[:3])
         raise DetectionError(f"{folder}: no {cols}x{rows} chessboard found in any of the {len(paths)} images ({reasons})")
