@@ -1,4 +1,4 @@
-"""``zhangbench twin IMAGES/ --board 9x6:0.025 [model flags] [--detector sb|classic] -o TWIN/``.
+"""``zhangbench twin IMAGES/ --board 9x6:0.025 [model flags] [--detector sb|classic|refine|...] -o TWIN/``.
 
 Calibrates a folder of real images, measures their levels, noise, edge blur,
 light falloff and JPEG quality (:mod:`benchmarks.twin.measure`), renders the
@@ -14,7 +14,7 @@ import argparse
 from pathlib import Path
 
 from benchmarks.twin.run import run_twin
-from calib.cli import add_model_flags, model_from_args, parse_board
+from calib.cli import add_detector_flag, add_model_flags, model_from_args, parse_board
 from scenes.errors import InputError
 
 
@@ -22,7 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("images", help="folder of your calibration images")
     parser.add_argument("--board", required=True, metavar="COLSxROWS:SQUARE_M", help="inner corners and square size, e.g. 9x6:0.025")
     add_model_flags(parser)
-    parser.add_argument("--detector", default="sb", choices=("sb", "classic"), help="corner detector (default sb, as calibrate)")
+    add_detector_flag(parser)
     parser.add_argument("--spp", type=int, default=16, help="samples per pixel of the twins' renders (a perfect square; default 16)")
     parser.add_argument("-o", "--output", required=True, metavar="TWIN/",
                         help="output folder (created; replaced only when it is a twin folder of ours with nothing else in it)")

@@ -1,6 +1,6 @@
 """The twin pipeline: calibrate the real images, measure them, render the twins, detect, calibrate, compare.
 
-The real images are detected with :func:`calib.detection.detect.detect_image_folder`
+The real images are detected with :func:`calib.detection.folders.detect_folder`
 and calibrated with :func:`calib.calibrators.registry.calibrate_observations`, as
 ``zhangbench calibrate IMAGES/ --board`` does; the twins' images are detected and
 calibrated by the same two calls.
@@ -24,7 +24,8 @@ from benchmarks.twin import measure as M
 from benchmarks.twin.build import budget_specs, sensor_noise, twin_spec_dict
 from benchmarks.twin.jpeg import jpeg_quality
 from calib.calibrators.registry import calibrate_observations
-from calib.detection.detect import IMAGE_SUFFIXES, _to_gray, detect_image_folder, read_image
+from calib.detection.detect import IMAGE_SUFFIXES, _to_gray, read_image
+from calib.detection.folders import detect_folder
 from calib.observations import Observations, ViewObservation, write_observations
 from calib.result import write_calibration
 from renderer.dataset import render_dataset
@@ -88,7 +89,7 @@ class Calibrated:
 def detect_and_calibrate(folder: Path, board, detector: str, model: dict, method: str = "zhang") -> Calibrated:
     """Detect the board in ``folder``'s images and calibrate: the path of ``zhangbench calibrate IMAGES/ --board``."""
     cols, rows, square = board
-    obs = detect_image_folder(folder, cols, rows, square, detector=detector, progress=False)
+    obs = detect_folder(Path(folder), f"{cols}x{rows}:{square!r}", detector, progress=False)
     if len(obs.views) < MIN_VIEWS:
         found = ", ".join(v.name for v in obs.views)
         raise InputError(f"{folder}: the {cols}x{rows} board is found in only {len(obs.views)} image(s) ({found}); "
