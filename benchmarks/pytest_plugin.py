@@ -23,6 +23,8 @@ import os
 
 import pytest
 
+from scenes.errors import InputError
+
 
 def pytest_addoption(parser):
     group = parser.getgroup("zhangbench")
@@ -43,8 +45,7 @@ def zhangbench_regress(request, tmp_path):
 
     def check(calibrator: str, baseline, studies=("regress_oracle",), detector=None, label=None, workers=None,
               junit=None, summary=None, update=None):
-        from benchmarks.regress import regress_calibrator  # noqa: PLC0415
-        from scenes.errors import InputError  # noqa: PLC0415
+        from benchmarks.regress import regress_calibrator  # noqa: PLC0415 (a pytest plug-in: loaded by every pytest run, ~0.7 s)
 
         if isinstance(studies, str):
             studies = tuple(s.strip() for s in studies.split(",") if s.strip())
