@@ -3,10 +3,17 @@
 The flags (OpenCV's default model when none is given)::
 
     skew                 estimate K[0, 1] (Zhang's gamma); else it is 0
-    radial               0-3 radial coefficients k1 k2 k3 (the others are 0)
-    tangential           estimate p1, p2; else they are 0
+    radial               how many of the lens's radial coefficients are estimated, in order
+                         (brown_conrady k1 k2 k3: 0-3; rational, thin_prism k1..k6: 0-6;
+                         fisheye k1..k4: 0-4; the others are 0); default all of them
+    tangential           estimate p1, p2; else they are 0 (default: true where the lens has them)
     fix_aspect           hold fx / fy fixed
     fix_principal_point  hold (cx, cy) fixed
+    lens                 the lens model, a key of scenes.lenses.LENSES (default brown_conrady;
+                         it appears in the flags only when it is not the default, so the
+                         default model's files and hashes are unchanged)
+
+A thin prism's s1..s4 are always estimated.
 
 A :class:`Model` is checked once, where it is made (:meth:`Model.from_dict`
 for files, CLI flags and studies); every calibrator receives a valid one. It
@@ -28,13 +35,14 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from scenes import lenses
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 
 __all__ = ["Model", "ModelError", "PARAM_NAMES", "Supports", "UnsupportedModel"]
 
-#: The flags, in the order they are printed and stored.
-FLAGS = ("skew", "radial", "tangential", "fix_aspect", "fix_principal_point")
+#: The flags, in the order they are printed and stored (``lens`` only when it is not the default).
+FLAGS = ("skew", "radial", "tangential", "fix_aspect", "fix_principal_point", "lens")
 
 
 class ModelError(InputError):
@@ -56,22 +64,43 @@ class Model(Mapping):
     """
 
     skew: bool = False
-    radial: int = 3
-    tangential: bool = True
+    radial: int | None = None
+    tangential: bool | None = None
     fix_aspect: bool = False
     fix_principal_point: bool = False
+    lens: str = lenses.DEFAULT
 
     def __post_init__(self) -> None:
+        try:
+            lens = lenses.get(self.lens, where="model.lens")
+        except lenses.LensError as exc:
+            raise ModelError(str(exc)) from None
+        if self.tangential is None:
+            object.__setattr__(self, "tangential", bool(lens.tangential))
+        if self.radial is None:
+            object.__setattr__(self, "radial", len(lens.radial))
         for name in ("skew", "tangential", "fix_aspect", "fix_principal_point"):
             value = getattr(self, name)
             if isinstance(value, np.bool_):  # numpy's bool: accepted, stored as bool
                 object.__setattr__(self, name, bool(value))
             elif not isinstance(value, bool):
                 raise ModelError(f"model.{name} must be true or false, got {value!r}")
-        r = self.radial
-        if isinstance(r, bool) or not isinstance(r, numbers.Integral) or r not in (0, 1, 2, 3):
-            raise ModelError(f"model.radial must be 0, 1, 2 or 3 (number of k coefficients), got {r!r}")
+        r, n = self.radial, len(lens.radial)
+        if isinstance(r, bool) or not isinstance(r, numbers.Integral) or not 0 <= r <= n:
+            choices = ", ".join(str(i) for i in range(n)) + f" or {n}"
+            raise ModelError(f"model.radial must be {choices} (number of coefficients {' '.join(lens.radial)} of lens "
+                             f"{lens.name}), got {r!r}")
         object.__setattr__(self, "radial", int(r))
+        if self.tangential and not lens.tangential:
+            raise ModelError(f"model.tangential must be false for lens {lens.name}: it has no tangential terms")
+
+    @property
+    def lens_model(self) -> lenses.LensModel:
+        """The lens model (:data:`scenes.lenses.LENSES`)."""
+        return lenses.LENSES[self.lens]
+
+    def _keys(self) -> tuple[str, ...]:
+        return FLAGS if self.lens != lenses.DEFAULT else FLAGS[:-1]
 
     # -- a read-only mapping of the flags ------------------------------------------------------
     def __getitem__(self, key: str) -> Any:
@@ -80,10 +109,10 @@ class Model(Mapping):
         return getattr(self, key)
 
     def __iter__(self) -> Iterator[str]:
-        return iter(FLAGS)
+        return iter(self._keys())
 
     def __len__(self) -> int:
-        return len(FLAGS)
+        return len(self._keys())
 
     def __eq__(self, other: object) -> bool:
         if isinstance(other, Mapping):
@@ -91,7 +120,7 @@ class Model(Mapping):
         return NotImplemented
 
     def __hash__(self) -> int:
-        return hash(tuple(getattr(self, f) for f in FLAGS))
+        return hash(tuple(getattr(self, f) for f in self._keys()))
 
     # -- conversions ----------------------------------------------------------------------------
     @classmethod
@@ -116,18 +145,26 @@ class Model(Mapping):
 
     def to_dict(self) -> dict[str, Any]:
         """The flags as a plain dict (the ``model`` object of the result files)."""
-        return {f: getattr(self, f) for f in FLAGS}
+        return {f: getattr(self, f) for f in self._keys()}
 
     def text(self) -> str:
         """``skew=False, radial=3, ...``: the flags on one line."""
-        return ", ".join(f"{f}={getattr(self, f)}" for f in FLAGS)
+        return ", ".join(f"{f}={getattr(self, f)}" for f in self._keys())
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """The full intrinsic vector of the lens (:data:`PARAM_NAMES` for brown_conrady)."""
+        return self.lens_model.param_names
 
     def free_parameters(self) -> tuple[str, ...]:
-        """Names of the estimated parameters (order :data:`PARAM_NAMES`); with ``fix_aspect`` ``fx`` follows ``fy``."""
+        """Names of the estimated parameters (order :attr:`param_names`); with ``fix_aspect`` ``fx`` follows ``fy``."""
+        lens = self.lens_model
         free = {"fx": not self.fix_aspect, "fy": True, "cx": not self.fix_principal_point,
-                "cy": not self.fix_principal_point, "skew": self.skew, "k1": self.radial >= 1,
-                "k2": self.radial >= 2, "k3": self.radial >= 3, "p1": self.tangential, "p2": self.tangential}
-        return tuple(n for n in PARAM_NAMES if free[n])
+                "cy": not self.fix_principal_point, "skew": self.skew}
+        free |= {k: i < self.radial for i, k in enumerate(lens.radial)}
+        free |= {p: self.tangential for p in lens.tangential}
+        free |= {s: True for s in lens.prism}
+        return tuple(n for n in lens.param_names if free[n])
 
 
 #: Every (radial, tangential) combination.

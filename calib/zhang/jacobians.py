@@ -4,29 +4,35 @@ The model (:mod:`scenes.conventions`; Zhang's eq. (1) with distortion)::
 
     X_c  = R(rvec) [X, Y, 0]^T + t                  board -> camera
     x_n  = (X_c / Z_c, Y_c / Z_c)                    pinhole
-    x_d  = distort(x_n; k1, k2, p1, p2, k3)          :func:`scenes.camera.distort`
+    x_d  = distort(x_n; coefficients)                the lens model, :mod:`scenes.lenses`
     u    = fx x_d + skew y_d + cx,   v = fy y_d + cy
 
 The Jacobian is the chain rule through those four steps, for all points of
 all views in a few batched array operations. The distortion and its
-derivatives come from the project's one numpy model,
-:func:`scenes.camera.distort_components` (the arrays of :func:`scenes.camera.distort`,
-unstacked); the derivative of the Rodrigues formula from
-:func:`rodrigues_jacobian`.
+derivatives come from the lens model's one numpy implementation
+(:attr:`scenes.lenses.LensModel.components`); the derivative of the
+Rodrigues formula from :func:`rodrigues_jacobian`.
 
-The intrinsic parameters are, in this order, :data:`INTRINSIC_NAMES`.
+The intrinsic parameters are, in this order, the lens model's
+:attr:`~scenes.lenses.LensModel.param_names` (:data:`INTRINSIC_NAMES` for
+the default brown_conrady): ``fx fy cx cy skew`` then its coefficients.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from scenes.camera import distort_components
+from scenes import lenses
 from scenes.conventions import PARAM_NAMES
 from scenes.rotation import rvec_to_matrix
 
-#: Order of the full intrinsic vector used by the Jacobians: :data:`scenes.conventions.PARAM_NAMES`.
+#: Order of the default (brown_conrady) intrinsic vector: :data:`scenes.conventions.PARAM_NAMES`.
 INTRINSIC_NAMES = PARAM_NAMES
+
+#: Positions of K's entries in every lens model's intrinsic vector (:data:`scenes.lenses.INTRINSIC_K_NAMES`).
+FX, FY, CX, CY, SKEW = (lenses.INTRINSIC_K_NAMES.index(n) for n in ("fx", "fy", "cx", "cy", "skew"))
+#: Position of the first lens coefficient.
+COEFF0 = len(lenses.INTRINSIC_K_NAMES)
 
 
 #: ``[e_i]_x`` for the three unit vectors, flattened: ``[v]_x = (v @ _SKEW_BASIS).reshape(3, 3)``.
@@ -110,34 +116,36 @@ def jacobian_buffer(n_views: int, n_points: int, rows, extra_rows: int = 0) -> n
     rows = list(rows)
     buf = np.zeros((n_views, len(rows) + 6 + extra_rows, 2 * n_points))
     for r, k in enumerate(rows):
-        if k == 2:
+        if k == CX:
             buf[:, r, :n_points] = 1.0  # d u / d cx
-        elif k == 3:
+        elif k == CY:
             buf[:, r, n_points:] = 1.0  # d v / d cy
     return buf
 
 
 def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray, tvecs: np.ndarray, rows,
-                  buf: np.ndarray) -> np.ndarray:
+                  buf: np.ndarray, lens: lenses.LensModel = lenses.LENSES[lenses.DEFAULT]) -> np.ndarray:
     """Project the board points of all views and write the Jacobian into ``buf``.
 
     Parameters
     ----------
     board_T : (V, 2, N) ndarray
         Board points on z = 0, board units, component-major (all ``X``, then all ``Y``).
-    intrinsics : (10,) ndarray
-        In the order :data:`INTRINSIC_NAMES`.
+    intrinsics : (5 + n,) ndarray
+        In the order of ``lens.param_names``.
     rvecs, tvecs : (V, 3) ndarray
     rows : sequence of int
-        The intrinsic parameters of the Jacobian (indices into :data:`INTRINSIC_NAMES`), in this order.
+        The intrinsic parameters of the Jacobian (indices into ``lens.param_names``), in this order.
     buf : (V, len(rows) + 6 + extra, 2 N) ndarray
         From :func:`jacobian_buffer` with the same ``rows``; rows ``0 .. len(rows) + 5`` are written.
+    lens : LensModel
+        The lens model (default brown_conrady).
 
     Returns
     -------
     uv_px : (V, 2, N) ndarray, pixels
     """
-    fx, fy, cx, cy, s = np.asarray(intrinsics[:5], float).tolist()
+    fx, fy, cx, cy, s = np.asarray(intrinsics[:COEFF0], float)[[FX, FY, CX, CY, SKEW]].tolist()
     V, _, N = board_T.shape
     nr = len(rows)
     R, dR = rodrigues_jacobian(rvecs)
@@ -147,7 +155,8 @@ def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray
     inv_z = 1.0 / Xc[:, 2]
     x = Xc[:, 0] * inv_z  # (V, N), contiguous: every later operation on them runs as one loop
     y = Xc[:, 1] * inv_z
-    xd, yd, (j00, j01, j11), d_dist = distort_components(x, y, intrinsics[5:], jacobian=True)
+    xd, yd, (j00, j01, j10, j11), d_dist = lens.components(x, y, intrinsics[COEFF0:], jacobian=True)
+    n_c = lens.n_coeffs
     uv = np.empty((V, 2, N))
     u, v = uv[:, 0], uv[:, 1]
     np.multiply(xd, fx, out=u)
@@ -167,7 +176,7 @@ def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray
         sz = s * inv_z
         Dt[:, 0, 0] += j01 * sz
         Dt[:, 1, 0] += j11 * sz
-    np.multiply(j01, fyz, out=Dt[:, 0, 1])  # a10 = d v / d X_c
+    np.multiply(j10, fyz, out=Dt[:, 0, 1])  # a10 = d v / d X_c
     np.multiply(j11, fyz, out=Dt[:, 1, 1])  # a11 = d v / d Y_c
     tz = Dt[:, 2]  # d / d Z_c = -(x d/dX_c + y d/dY_c), u and v at once
     np.multiply(Dt[:, 0], x[:, None], out=tz)
@@ -182,14 +191,14 @@ def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray
     M = dR[:, :, :, :2].transpose(0, 1, 3, 2).reshape(V, 3, 6)  # M[v, i, 3 k + j] = dR_i[j, k]
     np.matmul(M, E.reshape(V, 6, 2 * N), out=buf[:, nr:nr + 3])
     for r, k in enumerate(rows):
-        if k == 0:
+        if k == FX:
             buf[:, r, :N] = xd
-        elif k == 1:
+        elif k == FY:
             buf[:, r, N:] = yd
-        elif k == 4:
+        elif k == SKEW:
             buf[:, r, :N] = yd
-        elif k >= 5:  # distortion (k1 k2 p1 p2 k3): u = fx d(x_d) + skew d(y_d), v = fy d(y_d)
-            ddx, ddy = d_dist[k - 5], d_dist[k]
+        elif k >= COEFF0:  # a lens coefficient: u = fx d(x_d) + skew d(y_d), v = fy d(y_d)
+            ddx, ddy = d_dist[k - COEFF0], d_dist[k - COEFF0 + n_c]
             np.multiply(ddx, fx, out=buf[:, r, :N])
             if s != 0.0:
                 buf[:, r, :N] += s * ddy
@@ -198,7 +207,8 @@ def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray
 
 
 def project_views(board_xy: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray, tvecs: np.ndarray,
-                  jacobian: bool = False, rows=None, combined: bool = False):
+                  jacobian: bool = False, rows=None, combined: bool = False,
+                  lens: lenses.LensModel = lenses.LENSES[lenses.DEFAULT]):
     """Project the board points of all views.
 
     The outputs are *component-major*: ``uv[v, 0, j]`` is the ``u`` pixel
@@ -212,18 +222,20 @@ def project_views(board_xy: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarra
     ----------
     board_xy : (V, N, 2) ndarray
         Board points on z = 0, board units.
-    intrinsics : (10,) ndarray
-        ``fx, fy, cx, cy, skew`` (pixels) and ``k1, k2, p1, p2, k3``.
+    intrinsics : (5 + n,) ndarray
+        ``fx, fy, cx, cy, skew`` (pixels) and the lens coefficients (``lens.param_names``).
     rvecs : (V, 3) ndarray, radians
     tvecs : (V, 3) ndarray, board units
     jacobian : bool
     rows : sequence of int, optional
-        Only these intrinsic parameters (indices into :data:`INTRINSIC_NAMES`)
-        in ``J_intrinsics``, in this order; default all ten.
+        Only these intrinsic parameters (indices into ``lens.param_names``)
+        in ``J_intrinsics``, in this order; default all of them.
     combined : bool
         With ``jacobian``, return ``(uv_px, J)`` with ``J = [J_intrinsics, J_pose]``
         stacked along the parameter axis, (V, len(rows) + 6, 2, N), in one array
         (what :mod:`calib.zhang.lm` multiplies by itself).
+    lens : LensModel
+        The lens model (default brown_conrady).
 
     Returns
     -------
@@ -239,19 +251,19 @@ def project_views(board_xy: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarra
     intrinsics = np.asarray(intrinsics, float)
     V, _, N = board_T.shape
     if jacobian:
-        rows = list(range(10)) if rows is None else list(rows)
+        rows = list(range(len(lens.param_names))) if rows is None else list(rows)
         nr = len(rows)
         buf = jacobian_buffer(V, N, rows)
-        uv = fill_jacobian(board_T, intrinsics, rvecs, tvecs, rows, buf)
+        uv = fill_jacobian(board_T, intrinsics, rvecs, tvecs, rows, buf, lens)
         J_all = buf.reshape(V, nr + 6, 2, N)
         if combined:
             return uv, J_all
         return uv, J_all[:, :nr], J_all[:, nr:]
-    fx, fy, cx, cy, s = intrinsics[:5]
+    fx, fy, cx, cy, s = intrinsics[[FX, FY, CX, CY, SKEW]]
     R = rvec_to_matrix(rvecs).reshape(-1, 3, 3)
     Xc = R[:, :, :2] @ board_T + tvecs[:, :, None]
     inv_z = 1.0 / Xc[:, 2]
-    xd, yd = distort_components(Xc[:, 0] * inv_z, Xc[:, 1] * inv_z, intrinsics[5:])
+    xd, yd = lens.components(Xc[:, 0] * inv_z, Xc[:, 1] * inv_z, intrinsics[COEFF0:])
     uv = np.empty((V, 2, N))
     uv[:, 0] = fx * xd + s * yd + cx
     uv[:, 1] = fy * yd + cy

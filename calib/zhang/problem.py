@@ -24,8 +24,8 @@ How it is fast (nothing here changes the numbers)
   residuals, so one product of the buffer with itself gives ``J^T J``,
   ``J^T e`` (and ``e^T e``) of a view at once.
 - When every free parameter is one entry of the full intrinsic vector (no
-  tied aspect ratio), only those Jacobian rows are built; otherwise all ten,
-  mapped to the free parameters by ``A``.
+  tied aspect ratio), only those Jacobian rows are built; otherwise all of
+  the lens model's, mapped to the free parameters by ``A``.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 
 from calib.model import Model
 from calib.zhang.inputs import PackedViews
-from calib.zhang.jacobians import INTRINSIC_NAMES, fill_jacobian, jacobian_buffer
+from calib.zhang.jacobians import fill_jacobian, jacobian_buffer
 from calib.zhang.lm import NormalBlocks
 
 #: Points per chunk of views in the Jacobian evaluation (keeps a chunk's Jacobians in cache).
@@ -44,11 +44,11 @@ CHUNK_POINTS = 2800
 
 
 class ParameterMap:
-    """The free intrinsic parameters of a model and how they fill the full 10-vector.
+    """The free intrinsic parameters of a model and how they fill the full intrinsic vector.
 
-    ``full = base + A @ free`` with ``full`` in the order
-    :data:`scenes.conventions.PARAM_NAMES`; the Jacobian of the free
-    parameters is ``J_full @ A``.
+    ``full = base + A @ free`` with ``full`` in the order of the lens model's
+    :attr:`~scenes.lenses.LensModel.param_names` (:data:`scenes.conventions.PARAM_NAMES`
+    for brown_conrady); the Jacobian of the free parameters is ``J_full @ A``.
 
     Parameters
     ----------
@@ -60,10 +60,11 @@ class ParameterMap:
 
     Attributes
     ----------
-    A : (10, n_g) ndarray, read-only
+    lens : LensModel
+    A : (n_full, n_g) ndarray, read-only
     names : list of str
         The free parameters, in the order of ``free``.
-    base : (10,) ndarray
+    base : (n_full,) ndarray
         The fixed values (the principal point, when fixed; else zeros).
     selection : list of int or None
         When every free parameter is one entry of the full vector (``A`` a
@@ -75,21 +76,26 @@ class ParameterMap:
     """
 
     def __init__(self, model: Model, *, aspect_ratio: float = 1.0, principal_point=None) -> None:
-        A, names, selection = _model_matrix(bool(model.skew), int(model.radial), bool(model.tangential),
-                                            bool(model.fix_aspect), bool(model.fix_principal_point),
-                                            float(aspect_ratio))
+        model = Model.from_dict(model)
+        self.lens = model.lens_model
+        A, names, selection = _model_matrix(model, float(aspect_ratio))
         self.A = A
         self.names = list(names)
-        self.base = np.zeros(10)
+        self.base = np.zeros(len(self.lens.param_names))
         self.aspect_ratio = float(aspect_ratio) if model.fix_aspect else None
         self.principal_point = None
         if model.fix_principal_point:
             self.principal_point = tuple(float(c) for c in principal_point)
-            self.base[2], self.base[3] = self.principal_point  # cx, cy
+            self.base[self.lens.index("cx")], self.base[self.lens.index("cy")] = self.principal_point
         self.selection = None if selection is None else list(selection)
 
+    @property
+    def n_full(self) -> int:
+        """Length of the full intrinsic vector."""
+        return len(self.lens.param_names)
+
     def full(self, free: np.ndarray) -> np.ndarray:
-        """(n_g,) free -> (10,) full intrinsics."""
+        """(n_g,) free -> (n_full,) full intrinsics."""
         if self.selection is not None:
             full = self.base.copy()
             full[self.selection] = free
@@ -104,43 +110,21 @@ class ParameterMap:
 
 
 @functools.lru_cache(maxsize=128)
-def _model_matrix(skew: bool, radial: int, tangential: bool, fix_aspect: bool, fix_principal_point: bool,
-                  aspect_ratio: float):
+def _model_matrix(model: Model, aspect_ratio: float):
     """``A``, the free parameters' names and (for a plain selection) their indices, of a model (see :class:`ParameterMap`)."""
-    idx = {n: i for i, n in enumerate(INTRINSIC_NAMES)}
-    cols, names = [], []
-
-    def col(entries):
-        c = np.zeros(10)
-        for name, value in entries.items():
-            c[idx[name]] = value
-        return c
-
-    if fix_aspect:
-        cols.append(col({"fx": aspect_ratio, "fy": 1.0}))
-        names.append("fy")
-    else:
-        cols += [col({"fx": 1.0}), col({"fy": 1.0})]
-        names += ["fx", "fy"]
-    if not fix_principal_point:
-        cols += [col({"cx": 1.0}), col({"cy": 1.0})]
-        names += ["cx", "cy"]
-    if skew:
-        cols.append(col({"skew": 1.0}))
-        names.append("skew")
-    for k in ("k1", "k2", "k3")[:radial]:
-        cols.append(col({k: 1.0}))
-        names.append(k)
-    if tangential:
-        cols += [col({"p1": 1.0}), col({"p2": 1.0})]
-        names += ["p1", "p2"]
-    order = np.argsort([INTRINSIC_NAMES.index(n) for n in names], kind="stable")
-    A = np.stack([cols[i] for i in order], axis=1)
+    full_names = model.param_names
+    idx = {n: i for i, n in enumerate(full_names)}
+    names = list(model.free_parameters())
+    A = np.zeros((len(full_names), len(names)))
+    for j, name in enumerate(names):
+        A[idx[name], j] = 1.0
+        if name == "fy" and model.fix_aspect:
+            A[idx["fx"], j] = aspect_ratio  # fx = aspect_ratio * fy
     A.setflags(write=False)
     selection = None
     if np.all(np.sum(A != 0, axis=0) == 1) and np.all(A[A != 0] == 1.0):
         selection = tuple(int(np.flatnonzero(A[:, j])[0]) for j in range(A.shape[1]))
-    return A, tuple(names[i] for i in order), selection
+    return A, tuple(names), selection
 
 
 class ReprojectionProblem:
@@ -173,7 +157,9 @@ class ReprojectionProblem:
         self.mask_uv = np.concatenate([views.mask, views.mask], axis=1)
         self._padded = not np.all(views.mask == 1.0)
         self._AT = np.ascontiguousarray(params.A.T)
-        self._rows = params.selection if params.selection is not None else list(range(10))
+        self._lens = params.lens
+        self._n_full = params.n_full
+        self._rows = params.selection if params.selection is not None else list(range(self._n_full))
         chunk = max(1, CHUNK_POINTS // N)
         self._bounds = [(i, min(i + chunk, V)) for i in range(0, V, chunk)]
         self._buffers = {b - a: jacobian_buffer(b - a, N, self._rows, extra_rows=1) for a, b in self._bounds}
@@ -218,9 +204,10 @@ class ReprojectionProblem:
     def _chunk(self, full, poses, a, b):
         """Residuals (n, 2 N) and per-view Gram matrices of ``[J_g; J_p; e]`` for views ``a .. b-1``."""
         buf = self._buffers[b - a]
-        uv = fill_jacobian(self._board_T[a:b], full, poses[a:b, :3], poses[a:b, 3:], self._rows, buf)
+        uv = fill_jacobian(self._board_T[a:b], full, poses[a:b, :3], poses[a:b, 3:], self._rows, buf, self._lens)
         np.subtract(uv.reshape(b - a, -1), self._obs[a:b], out=buf[:, -1])
-        J = buf if self.params.selection is not None else np.concatenate([self._AT @ buf[:, :10], buf[:, 10:]], axis=1)
+        nf = self._n_full
+        J = buf if self.params.selection is not None else np.concatenate([self._AT @ buf[:, :nf], buf[:, nf:]], axis=1)
         # per view, the Gram matrix of [J_g; J_p; e] holds U_v, W_v, V_v, J_g^T e and J_p^T e at once
         if self._padded:  # J^T diag(mask) J (a copy: the buffer's constant rows must stay unmasked)
             Jm = J * self.mask_uv[a:b, None, :]
