@@ -18,8 +18,9 @@ is the structure of its inverse: with ``S = U - sum_v W_v V_v^-1 W_v^T`` and
 
 so the whole covariance, ``(n_g + 6 V)^2`` numbers, is held exactly in
 ``O(V)`` numbers: ``C``, the ``P_v = sigma^2 V_v^-1`` and the ``G_v``. Here
-it is stored over the full intrinsic vector of :data:`scenes.conventions.PARAM_NAMES`
-(``fx fy cx cy skew k1 k2 p1 p2 k3``; rows of fixed parameters are zero; a
+it is stored over the full intrinsic vector of the lens model, ``params``
+(:attr:`scenes.lenses.LensModel.param_names`; for brown_conrady
+:data:`scenes.conventions.PARAM_NAMES`, ``fx fy cx cy skew k1 k2 p1 p2 k3``; rows of fixed parameters are zero; a
 tied ``fx = a fy`` gives the matching correlated rows): with the model's
 ``full = base + A g``, ``C_full = A C A^T`` and ``G_full,v = G_v A^+`` for a
 left inverse ``A^+`` of ``A``.
@@ -47,6 +48,7 @@ from typing import Any
 
 import numpy as np
 
+from scenes import lenses
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 
@@ -70,13 +72,15 @@ class ParameterCovariance:
         ``2 N - n_free``: residual degrees of freedom.
     sigma_rule : str
         How ``sigma_px`` was estimated (:data:`SIGMA_RULES`).
-    intrinsics : (10, 10) ndarray
-        ``C_full``: covariance of the intrinsics, order :data:`PARAM_NAMES`
+    intrinsics : (n, n) ndarray
+        ``C_full``: covariance of the intrinsics, order ``params``
         (pixels^2 for ``fx fy cx cy skew``; zero rows for fixed parameters).
     poses : (V, 6, 6) ndarray
         ``P_v``: covariance of view ``v``'s ``(rvec, t)`` given the intrinsics (rad, board units).
-    pose_gain : (V, 6, 10) ndarray
+    pose_gain : (V, 6, n) ndarray
         ``G_v``: how the pose estimate of view ``v`` moves with the intrinsics.
+    params : tuple of str
+        The names of the full intrinsic vector (a lens model's ``param_names``; default brown_conrady's).
     observed_px : (M, 2) ndarray or None
         The observed corners it was computed from, all views (where the
         uncertainty is low: plots draw them, like mrcal's).
@@ -89,6 +93,7 @@ class ParameterCovariance:
     pose_gain: np.ndarray
     sigma_rule: str = "unbiased"
     observed_px: np.ndarray | None = None
+    params: tuple = PARAM_NAMES
 
     @property
     def n_views(self) -> int:
@@ -97,19 +102,22 @@ class ParameterCovariance:
     # -- construction ------------------------------------------------------------------------------
     @classmethod
     def from_normal_blocks(cls, U: np.ndarray, W: np.ndarray, Vb: np.ndarray, A: np.ndarray, sigma_px: float,
-                           dof: int, sigma_rule: str = "unbiased", observed_px=None) -> "ParameterCovariance":
+                           dof: int, sigma_rule: str = "unbiased", observed_px=None,
+                           params: tuple = PARAM_NAMES) -> "ParameterCovariance":
         """From the blocks of ``J^T J`` over the free parameters at the optimum.
 
         Parameters
         ----------
         U : (n_g, n_g), W : (V, n_g, 6), Vb : (V, 6, 6) ndarray
             ``J^T J``'s intrinsic block, couplings and pose blocks (:class:`calib.zhang.lm.NormalBlocks`).
-        A : (10, n_g) ndarray
+        A : (n, n_g) ndarray
             The model's map from free to full intrinsics (``full = base + A g``).
         sigma_px : float
         dof : int
         sigma_rule : str
         observed_px : (M, 2) array_like, optional
+        params : tuple of str
+            The names of the full vector (``n`` of them).
 
         Raises
         ------
@@ -122,10 +130,11 @@ class ParameterCovariance:
         s2 = float(sigma_px) ** 2
         A = np.asarray(A, float)
         sel = _selection(A)
+        n = len(params)
         if sel is not None:  # every free parameter is one entry of the full vector: scatter, no products
-            C_full = np.zeros((10, 10))
+            C_full = np.zeros((n, n))
             C_full[np.ix_(sel, sel)] = C
-            G_full = np.zeros(G.shape[:2] + (10,))
+            G_full = np.zeros(G.shape[:2] + (n,))
             G_full[:, :, sel] = G
         else:  # e.g. a tied aspect ratio: C_full = A C A^T, G_full = G A^+ with a left inverse A^+
             C_full = A @ C @ A.T
@@ -138,6 +147,7 @@ class ParameterCovariance:
             pose_gain=G_full,
             sigma_rule=sigma_rule,
             observed_px=None if observed_px is None else np.asarray(observed_px, float).reshape(-1, 2),
+            params=tuple(params),
         )
 
     # -- the blocks ----------------------------------------------------------------------------------
@@ -148,36 +158,36 @@ class ParameterCovariance:
 
     def pose_variances(self) -> np.ndarray:
         """(V, 6) variances of every view's ``(rvec, t)``: the diagonals of :meth:`pose`, all views at once."""
-        GC = self.pose_gain @ self.intrinsics  # (V, 6, 10)
+        GC = self.pose_gain @ self.intrinsics  # (V, 6, n)
         return np.diagonal(self.poses, axis1=1, axis2=2) + np.einsum("vij,vij->vi", GC, self.pose_gain)
 
     def dense(self) -> np.ndarray:
-        """The full ``(10 + 6 V)^2`` covariance, intrinsics first, then each view's ``(rvec, t)``.
+        """The full ``(n + 6 V)^2`` covariance, intrinsics first, then each view's ``(rvec, t)``.
 
         For small problems and tests; :meth:`propagate` never forms it.
         """
-        V = self.n_views
-        Gs = self.pose_gain.reshape(6 * V, 10)
-        out = np.empty((10 + 6 * V, 10 + 6 * V))
-        out[:10, :10] = self.intrinsics
-        out[:10, 10:] = -self.intrinsics @ Gs.T
-        out[10:, :10] = out[:10, 10:].T
-        out[10:, 10:] = Gs @ self.intrinsics @ Gs.T
+        V, n = self.n_views, len(self.params)
+        Gs = self.pose_gain.reshape(6 * V, n)
+        out = np.empty((n + 6 * V, n + 6 * V))
+        out[:n, :n] = self.intrinsics
+        out[:n, n:] = -self.intrinsics @ Gs.T
+        out[n:, :n] = out[:n, n:].T
+        out[n:, n:] = Gs @ self.intrinsics @ Gs.T
         for v in range(V):
-            out[10 + 6 * v:16 + 6 * v, 10 + 6 * v:16 + 6 * v] += self.poses[v]
+            out[n + 6 * v:n + 6 + 6 * v, n + 6 * v:n + 6 + 6 * v] += self.poses[v]
         return out
 
     def stddev(self) -> dict[str, float]:
         """Standard deviations of the intrinsics that are free (non-zero variance), by name."""
         d = np.diag(self.intrinsics)
-        return {n: float(math.sqrt(max(d[i], 0.0))) for i, n in enumerate(PARAM_NAMES) if d[i] > 0}
+        return {n: float(math.sqrt(max(d[i], 0.0))) for i, n in enumerate(self.params) if d[i] > 0}
 
     def propagate(self, A_intrinsics: np.ndarray, A_poses: np.ndarray) -> np.ndarray:
         """Covariance of ``y = A_intrinsics d(intrinsics) + sum_v A_poses[v] d(pose_v)``.
 
         Parameters
         ----------
-        A_intrinsics : (..., k, 10) ndarray
+        A_intrinsics : (..., k, n) ndarray
         A_poses : (..., k, V, 6) ndarray
 
         Returns
@@ -199,7 +209,7 @@ class ParameterCovariance:
             "sigma_px": float(self.sigma_px),
             "sigma_rule": self.sigma_rule,
             "dof": int(self.dof),
-            "params": list(PARAM_NAMES),
+            "params": list(self.params),
             "intrinsics": np.asarray(self.intrinsics, float).tolist(),
             "poses": np.asarray(self.poses, float).tolist(),
             "pose_gain": np.asarray(self.pose_gain, float).tolist(),
@@ -221,10 +231,14 @@ class ParameterCovariance:
         for key in ("sigma_px", "dof", "intrinsics", "poses", "pose_gain"):
             if key not in obj:
                 raise CovarianceFileError(f"{where}: missing field {key!r}")
-        if list(obj.get("params", PARAM_NAMES)) != list(PARAM_NAMES):
-            raise CovarianceFileError(f"{where}.params must be {list(PARAM_NAMES)}, got {obj.get('params')!r}")
+        params = obj.get("params", list(PARAM_NAMES))
+        known = [list(m.param_names) for m in lenses.LENSES.values()]
+        if not isinstance(params, list) or params not in known:
+            raise CovarianceFileError(f"{where}.params must be the parameter names of a lens model, one of {known}, "
+                                      f"got {params!r}")
+        n = len(params)
         arrays = {}
-        for key, shape in (("intrinsics", (10, 10)), ("poses", (n_views, 6, 6)), ("pose_gain", (n_views, 6, 10))):
+        for key, shape in (("intrinsics", (n, n)), ("poses", (n_views, 6, 6)), ("pose_gain", (n_views, 6, n))):
             try:
                 a = np.array(obj[key], dtype=float)
             except (TypeError, ValueError):
@@ -247,7 +261,7 @@ class ParameterCovariance:
                 observed = np.array(obj["observed_px"], dtype=float).reshape(-1, 2)
             except (TypeError, ValueError):
                 raise CovarianceFileError(f"{where}.observed_px must be a list of [u, v] pixels") from None
-        return cls(sigma, dof, arrays["intrinsics"], arrays["poses"], arrays["pose_gain"], rule, observed)
+        return cls(sigma, dof, arrays["intrinsics"], arrays["poses"], arrays["pose_gain"], rule, observed, tuple(params))
 
 
 def _selection(A: np.ndarray):
@@ -320,4 +334,5 @@ def covariance_of_views(packed, model, camera, rvecs, tvecs, *, sigma_rule: str 
     else:
         sigma = math.sqrt(float(np.sum(e * e)) / dof)
     return ParameterCovariance.from_normal_blocks(blocks.U, blocks.W, blocks.Vb, pmap.A, sigma, dof, sigma_rule,
-                                                  observed_px=packed.uv_px[packed.mask > 0])
+                                                  observed_px=packed.uv_px[packed.mask > 0],
+                                                  params=model.param_names)

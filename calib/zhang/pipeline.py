@@ -60,12 +60,13 @@ from calib.zhang.closed_form import closed_form_intrinsics
 from calib.zhang.distortion_init import initial_radial
 from calib.zhang.errors import CalibrationError
 from calib.zhang.extrinsics import poses_from_homographies
+from calib.zhang.fisheye_init import fisheye_initial_estimate
 from calib.zhang.homography import estimate_homographies
 from calib.zhang.inputs import PackedViews, pack_views
+from calib.zhang.jacobians import COEFF0, CX, CY, FX, FY, SKEW
 from calib.zhang.lm import LMResult, levenberg_marquardt
 from calib.zhang.problem import ParameterMap, ReprojectionProblem
 from scenes.camera import Camera
-from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 
 #: Every model flag is supported.
@@ -78,10 +79,11 @@ def calibrate(
     image_size,
     *,
     skew: bool = False,
-    radial: int = 3,
-    tangential: bool = True,
+    radial: int | None = None,
+    tangential: bool | None = None,
     fix_aspect: bool = False,
     fix_principal_point: bool = False,
+    lens: str = "brown_conrady",
     aspect_ratio: float = 1.0,
     principal_point=None,
     max_iter: int = 100,
@@ -105,14 +107,19 @@ def calibrate(
         ``(width, height)``, pixels.
     skew : bool
         Estimate ``K[0, 1]`` (Zhang's gamma); otherwise it is 0.
-    radial : int
-        Number of radial coefficients, 0-3 (``k1``, ``k2``, ``k3``).
-    tangential : bool
-        Estimate ``p1, p2``; otherwise they are 0.
+    radial : int, optional
+        Number of the lens's radial coefficients estimated, in order (brown_conrady
+        ``k1 k2 k3``: 0-3; rational and thin_prism ``k1 .. k6``: 0-6; fisheye
+        ``k1 .. k4``: 0-4); default all.
+    tangential : bool, optional
+        Estimate ``p1, p2``; otherwise they are 0 (default: where the lens has them).
     fix_aspect : bool
         Hold ``fx / fy = aspect_ratio``.
     fix_principal_point : bool
         Hold ``(cx, cy) = principal_point``.
+    lens : str
+        The lens model, a key of :data:`scenes.lenses.LENSES`. A fisheye starts
+        from :mod:`calib.zhang.fisheye_init` (an equidistant initialisation).
     aspect_ratio : float
         ``fx / fy`` when ``fix_aspect``.
     principal_point : (2,) array_like, pixels, optional
@@ -137,12 +144,13 @@ def calibrate(
     CalibrationError
         Bad input, with the reason (:data:`calib.zhang.errors.REASONS`) and the view.
     """
-    model = _model(skew, radial, tangential, fix_aspect, fix_principal_point)
+    model = _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens)
     _check_options(aspect_ratio, max_iter)
     views = pack_views(object_points, image_points, image_size, view_names)
     params = ParameterMap(model, aspect_ratio=aspect_ratio,
                           principal_point=_principal_point(model, principal_point, views.image_size))
-    full0, poses0, stages = initial_estimate(views, model, params)        # stages 1-4
+    init = fisheye_initial_estimate if model.lens_model.family == "angle" else initial_estimate
+    full0, poses0, stages = init(views, model, params)                    # stages 1-4
     problem = ReprojectionProblem(views, params)                          # stage 5: the ML problem
     _check_enough_residuals(problem, views)
     lm = levenberg_marquardt(problem, params.free(full0), poses0,         # ... and its minimum
@@ -155,8 +163,8 @@ def initial_estimate(views: PackedViews, model: Model, params: ParameterMap):
 
     Returns
     -------
-    full0 : (10,) ndarray
-        Initial intrinsics in the order of :data:`scenes.conventions.PARAM_NAMES`, on the model.
+    full0 : (5 + n,) ndarray
+        Initial intrinsics in the order of the lens's ``param_names``, on the model.
     poses0 : (V, 6) ndarray
     stages : dict
     """
@@ -166,18 +174,20 @@ def initial_estimate(views: PackedViews, model: Model, params: ParameterMap):
                                 aspect=aspect, names=views.names)
     # Put K on the model (e.g. with skew estimated and a fixed aspect, the closed form cannot impose fx = a fy).
     K = cf.K
-    full = np.zeros(10)
-    full[:5] = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    full = np.zeros(params.n_full)
+    full[[FX, FY, CX, CY, SKEW]] = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
     if model.fix_aspect:
-        f = np.sqrt(full[0] * full[1] / aspect)
-        full[0], full[1] = aspect * f, f
+        f = np.sqrt(full[FX] * full[FY] / aspect)
+        full[FX], full[FY] = aspect * f, f
     full = params.full(params.free(full))
-    K_model = np.array([[full[0], full[4], full[2]], [0.0, full[1], full[3]], [0.0, 0.0, 1.0]])
+    K_model = np.array([[full[FX], full[SKEW], full[CX]], [0.0, full[FY], full[CY]], [0.0, 0.0, 1.0]])
     R, rvecs, t = poses_from_homographies(K_model, H)
-    # Zhang's linear estimate of his two radial terms (k1, k2); k3, not in Zhang's model, starts at
-    # 0: its linear estimate is badly conditioned (strongly correlated with k2) and starts LM worse.
+    # Zhang's linear estimate of his two radial terms (k1, k2); k3 (and a rational lens's k4..k6),
+    # not in Zhang's model, start at 0: k3's linear estimate is badly conditioned (strongly
+    # correlated with k2) and starts LM worse.
     k_rad = initial_radial(K_model, R, t, views.board_xy, views.uv_px, views.mask, min(model.radial, 2))
-    full[5:5 + len(k_rad)] = k_rad
+    for name, value in zip(params.lens.radial, k_rad):
+        full[params.lens.index(name)] = value
     stages = {
         "homographies": [Hi for Hi in H],
         "dlt_singular_values": dlt_sv,
@@ -185,7 +195,8 @@ def initial_estimate(views: PackedViews, model: Model, params: ParameterMap):
         "b_closed_form": cf.b,
         "closed_form_singular_values": cf.singular_values,
         "K_initial": K_model,
-        "dist_initial": full[5:].copy(),  # (k1, k2, p1, p2, k3)
+        "initialisation": "Zhang's closed form on all points (Sections 3.1, 3.3)",
+        "dist_initial": full[COEFF0:].copy(),  # the lens coefficients, in the table's order
         "rvecs_initial": rvecs.copy(),
         "tvecs_initial": t.copy(),
     }
@@ -197,10 +208,10 @@ def initial_estimate(views: PackedViews, model: Model, params: ParameterMap):
 # --------------------------------------------------------------------------
 
 
-def _model(skew, radial, tangential, fix_aspect, fix_principal_point) -> Model:
+def _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens) -> Model:
     try:
         return Model(skew=skew, radial=radial, tangential=tangential, fix_aspect=fix_aspect,
-                     fix_principal_point=fix_principal_point)
+                     fix_principal_point=fix_principal_point, lens=lens)
     except ModelError as exc:
         raise CalibrationError("bad_option", str(exc).replace("model.", "", 1)) from None
 
@@ -245,16 +256,18 @@ def _result(views: PackedViews, model: Model, params: ParameterMap, lm: LMResult
             raise np.linalg.LinAlgError("no Jacobian at a finite point")
         covariance = ParameterCovariance.from_normal_blocks(lm.blocks.U, lm.blocks.W, lm.blocks.Vb, params.A,
                                                             np.sqrt(lm.cost / dof), dof,
-                                                            observed_px=views.uv_px[views.mask > 0])
+                                                            observed_px=views.uv_px[views.mask > 0],
+                                                            params=model.param_names)
         sd = covariance.stddev()
-        stddev = {n: sd.get(n, 0.0) for n in PARAM_NAMES if n in params.names or (n == "fx" and model.fix_aspect)}
+        stddev = {n: sd.get(n, 0.0) for n in model.param_names
+                  if n in params.names or (n == "fx" and model.fix_aspect)}
         pose_sd = np.sqrt(np.maximum(covariance.pose_variances(), 0.0))
     except np.linalg.LinAlgError:
         stages["covariance_error"] = "J^T J is singular at the optimum: the parameters are not all determined"
     stages["pose_stddev"] = pose_sd
     stages["evaluations"] = lm.evaluations
     try:
-        camera = Camera.from_vector(views.image_size, params.full(lm.g))
+        camera = Camera.from_vector(views.image_size, params.full(lm.g), model.lens)
     except InputError as exc:  # only if the optimiser diverged to something that is not a camera
         raise CalibrationError("degenerate_views", f"the optimisation did not give a valid camera ({exc})") from None
     return CalibrationResult(
