@@ -26,6 +26,7 @@ from pathlib import Path
 
 from calib.observations import Observations, read_observations
 from calib.result import CalibrationResult, write_calibration
+from scenes import lenses
 from scenes.errors import InputError
 
 
@@ -115,21 +116,35 @@ def load_source(source: str, board: str | None) -> Observations:
 
 def add_model_flags(parser: argparse.ArgumentParser) -> None:
     """The model flags of ``calibrate`` (also ``bound`` and ``explain``); :func:`model_from_args` reads them."""
+    parser.add_argument("--lens", choices=sorted(lenses.LENSES), default=lenses.DEFAULT,
+                        help="lens model: " + "; ".join(f"{m.name} ({' '.join(m.coeff_names)})"
+                                                       for m in lenses.LENSES.values()) + f" (default {lenses.DEFAULT})")
     parser.add_argument("--skew", action="store_true", help="estimate the skew K[0, 1] (not with opencv)")
-    parser.add_argument("--radial", type=int, choices=(0, 1, 2, 3), default=3, help="radial coefficients k1..k3 (default 3)")
-    parser.add_argument("--no-tangential", action="store_true", help="hold p1 = p2 = 0")
+    parser.add_argument("--radial", type=int, choices=range(0, 7), default=None, metavar="N",
+                        help="how many of the lens's radial coefficients are estimated: brown_conrady k1..k3 (0-3), "
+                             "rational / thin_prism k1..k6 (0-6), fisheye k1..k4 (0-4); default all")
+    parser.add_argument("--no-tangential", action="store_true", help="hold p1 = p2 = 0 (a fisheye has none)")
     parser.add_argument("--fix-aspect", action="store_true", help="hold fx / fy = 1")
     parser.add_argument("--fix-principal-point", action="store_true", help="hold (cx, cy) at the image centre")
 
 
 def model_from_args(args: argparse.Namespace) -> dict:
-    return {
+    """The model flags of the command line (validated by :class:`calib.model.Model`, which names a bad one)."""
+    lens = lenses.get(getattr(args, "lens", lenses.DEFAULT), where="--lens")
+    radial = len(lens.radial) if args.radial is None else int(args.radial)
+    flags = {
         "skew": bool(args.skew),
-        "radial": int(args.radial),
-        "tangential": not args.no_tangential,
+        "radial": radial,
+        "tangential": (not args.no_tangential) and bool(lens.tangential),
         "fix_aspect": bool(args.fix_aspect),
         "fix_principal_point": bool(args.fix_principal_point),
     }
+    if lens.name != lenses.DEFAULT:
+        flags["lens"] = lens.name
+    if not 0 <= radial <= len(lens.radial):
+        raise InputError(f"--radial must be 0-{len(lens.radial)} for --lens {lens.name} "
+                         f"({' '.join(lens.radial)}), got {radial}")
+    return flags
 
 
 def summary(result: CalibrationResult, source: str = "") -> str:
@@ -147,7 +162,7 @@ def summary(result: CalibrationResult, source: str = "") -> str:
 
     for name, unit in (("fx", "px"), ("fy", "px"), ("cx", "px"), ("cy", "px"), ("skew", "px")):
         lines.append(row(name, getattr(cam, name), unit))
-    for name, value in zip(("k1", "k2", "p1", "p2", "k3"), cam.dist):
+    for name, value in zip(cam.lens.coeff_names, cam.dist):
         lines.append(row(name, value, ""))
     lines.append(f"  RMS reprojection error: {result.rms:.6f} px over {len(result.view_names)} views")
     width = max(len(n) for n in result.view_names)

@@ -167,6 +167,9 @@ class Model(Mapping):
         return tuple(n for n in lens.param_names if free[n])
 
 
+#: Every lens model.
+ALL_LENSES = frozenset(lenses.LENSES)
+
 #: Every (radial, tangential) combination.
 ALL_DISTORTION = frozenset((r, t) for r in range(4) for t in (False, True))
 
@@ -180,9 +183,19 @@ class Supports:
     skew, fix_aspect, fix_principal_point : str or None
         Why ``flag = true`` is refused, or None if it is supported (``false`` always is).
     distortion : frozenset of (int, bool)
-        The ``(radial, tangential)`` combinations supported.
+        The ``(radial, tangential)`` combinations supported for brown_conrady.
     distortion_why : str
         Why the other combinations are not.
+    lenses : frozenset of str
+        The lens models supported (:data:`scenes.lenses.LENSES`); default brown_conrady only.
+    lens_why : str
+        Why the others are not.
+    lens_rules : tuple of (str, str, str or None)
+        Per-lens exceptions, ``(lens, flag, why)``: ``flag`` is ``"skew"``,
+        ``"fix_aspect"`` or ``"fix_principal_point"`` (refused when true),
+        ``"radial"`` (refused unless all the lens's radial terms) or
+        ``"tangential"`` (refused when false); ``why = None`` instead allows a
+        flag that is refused in general (e.g. skew for a fisheye).
     """
 
     skew: str | None = None
@@ -190,14 +203,27 @@ class Supports:
     fix_principal_point: str | None = None
     distortion: frozenset = ALL_DISTORTION
     distortion_why: str = ""
+    lenses: frozenset = frozenset({lenses.DEFAULT})
+    lens_why: str = "it only calibrates the brown_conrady lens model"
+    lens_rules: tuple = ()
 
     def problem(self, model: Model, method: str) -> str | None:
         """The first reason ``method`` cannot estimate ``model``, as a sentence; None when it can."""
+        if model.lens not in self.lenses:
+            return f"model lens={model.lens} is not supported by {method}: {self.lens_why}"
+        rules = {flag: why for lens, flag, why in self.lens_rules if lens == model.lens}
+        for flag, why in rules.items():
+            value = getattr(model, flag)
+            refused = ((flag == "radial" and value != len(model.lens_model.radial))
+                       or (flag == "tangential" and not value)
+                       or (flag not in ("radial", "tangential") and value))
+            if why is not None and refused:
+                return f"model {flag}={str(value).lower()} with lens={model.lens} is not supported by {method}: {why}"
         for flag in ("skew", "fix_aspect", "fix_principal_point"):
             why = getattr(self, flag)
-            if getattr(model, flag) and why is not None:
+            if getattr(model, flag) and why is not None and not (flag in rules and rules[flag] is None):
                 return f"model {flag}=true is not supported by {method}: {why}"
-        if (model.radial, model.tangential) not in self.distortion:
+        if model.lens == lenses.DEFAULT and (model.radial, model.tangential) not in self.distortion:
             return (f"model radial={model.radial}, tangential={str(model.tangential).lower()} is not supported by "
                     f"{method}: {self.distortion_why}")
         return None

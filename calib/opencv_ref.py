@@ -13,6 +13,12 @@ ours                          OpenCV
                               unless another point is given, then with
                               ``CALIB_USE_INTRINSIC_GUESS`` from ``cv2.initCameraMatrix2D``)
 ``skew=True``                 refused (:data:`SUPPORTS`): OpenCV's pinhole model has no skew
+``lens="rational"``           ``CALIB_RATIONAL_MODEL`` (8 coefficients); ``radial < 6``
+                              fixes ``k6``, ``k5``, ... (``CALIB_FIX_K6`` ...)
+``lens="thin_prism"``         ``CALIB_RATIONAL_MODEL | CALIB_THIN_PRISM_MODEL`` (12)
+``lens="fisheye"``            ``cv2.fisheye.calibrate`` (``CALIB_RECOMPUTE_EXTRINSIC``,
+                              ``CALIB_FIX_SKEW`` unless ``skew``; ``radial < 4``
+                              fixes ``k4``, ...); skew is ``alpha fx``; no ``fix_aspect``
 ============================  ===================================================
 
 The standard deviations are OpenCV's (``stdDeviationsIntrinsics``):
@@ -35,16 +41,26 @@ from typing import Sequence
 import numpy as np
 
 from calib.covariance import covariance_of_views
-from calib.model import Model, ModelError, Supports
+from calib.model import ALL_LENSES, Model, ModelError, Supports
 from calib.result import CalibrationResult
 from calib.zhang.errors import CalibrationError
 from calib.zhang.inputs import pack_views
+from scenes import lenses
 from scenes.camera import Camera
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 
 #: OpenCV's default termination: 30 iterations or a step below machine epsilon.
 DEFAULT_CRITERIA = (3, 30, float(np.finfo(float).eps))  # cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS
+
+#: For the rational and thin-prism models and the fisheye: 30 iterations stop OpenCV far from its
+#: minimum (measured: RMS 0.1470 px instead of 0.1379 px on 27 views with 0.1 px noise), so the
+#: reference runs until its step is below machine epsilon, at most this many iterations.
+RICH_CRITERIA = (3, 1000, float(np.finfo(float).eps))
+
+#: ``cv2.fisheye.calibrate``: its relative parameter change reaches 1e-12 within 100 iterations
+#: (at machine epsilon it never stops and runs all 1000: 27 s for 27 views).
+FISHEYE_CRITERIA = (3, 100, 1e-12)
 
 #: Order of OpenCV's ``stdDeviationsIntrinsics`` (its first 9 entries): ours without skew.
 _CV_INTRINSIC_ORDER = tuple(n for n in PARAM_NAMES if n != "skew")
@@ -53,21 +69,26 @@ _CV_INTRINSIC_ORDER = tuple(n for n in PARAM_NAMES if n != "skew")
 SUPPORTS = Supports(
     skew="OpenCV cannot estimate skew (its camera matrix is [fx 0 cx; 0 fy cy; 0 0 1]); "
          "use method 'zhang' for a model with skew, or skew=False",
+    lenses=ALL_LENSES,
+    lens_rules=(("fisheye", "skew", None),  # cv2.fisheye estimates alpha = skew / fx
+                ("fisheye", "fix_aspect", "cv2.fisheye.calibrate has no fixed aspect ratio")),
 )
 
 
 def flags_for(*, radial: int = 3, tangential: bool = True, fix_aspect: bool = False,
-              fix_principal_point: bool = False, use_intrinsic_guess: bool = False) -> int:
-    """The ``cv2.CALIB_*`` flags of a model."""
+              fix_principal_point: bool = False, use_intrinsic_guess: bool = False, lens: str = "brown_conrady") -> int:
+    """The ``cv2.CALIB_*`` flags of a model (a pinhole-family lens; :func:`fisheye_flags_for` for the fisheye)."""
     import cv2
 
     flags = 0
-    if radial < 3:
-        flags |= cv2.CALIB_FIX_K3
-    if radial < 2:
-        flags |= cv2.CALIB_FIX_K2
-    if radial < 1:
-        flags |= cv2.CALIB_FIX_K1
+    if lens in ("rational", "thin_prism"):
+        flags |= cv2.CALIB_RATIONAL_MODEL
+    if lens == "thin_prism":
+        flags |= cv2.CALIB_THIN_PRISM_MODEL
+    fix_k = (cv2.CALIB_FIX_K1, cv2.CALIB_FIX_K2, cv2.CALIB_FIX_K3, cv2.CALIB_FIX_K4, cv2.CALIB_FIX_K5,
+             cv2.CALIB_FIX_K6)
+    for i in range(radial, len(lenses.get(lens).radial)):
+        flags |= fix_k[i]
     if not tangential:
         flags |= cv2.CALIB_ZERO_TANGENT_DIST
     if fix_aspect:
@@ -85,10 +106,11 @@ def calibrate(
     image_size,
     *,
     skew: bool = False,
-    radial: int = 3,
-    tangential: bool = True,
+    radial: int | None = None,
+    tangential: bool | None = None,
     fix_aspect: bool = False,
     fix_principal_point: bool = False,
+    lens: str = "brown_conrady",
     aspect_ratio: float = 1.0,
     principal_point=None,
     criteria=None,
@@ -100,7 +122,8 @@ def calibrate(
     ----------
     criteria : (int, int, float), optional
         OpenCV's termination criteria ``(type, max_count, epsilon)``; default
-        :data:`DEFAULT_CRITERIA` (OpenCV's own default).
+        :data:`DEFAULT_CRITERIA` (OpenCV's own default) for brown_conrady,
+        :data:`RICH_CRITERIA` for the other lens models.
 
     Returns
     -------
@@ -119,11 +142,14 @@ def calibrate(
 
     try:
         model = Model(skew=skew, radial=radial, tangential=tangential, fix_aspect=fix_aspect,
-                      fix_principal_point=fix_principal_point)
+                      fix_principal_point=fix_principal_point, lens=lens)
     except ModelError as exc:
         raise CalibrationError("bad_option", str(exc).replace("model.", "", 1)) from None
     if SUPPORTS.problem(model, "OpenCV") is not None:
         raise CalibrationError("bad_option", SUPPORTS.problem(model, "OpenCV"))
+    if model.lens == "fisheye":
+        return calibrate_fisheye(object_points, image_points, image_size, model, principal_point=principal_point,
+                                 criteria=criteria, view_names=view_names)
     if not (np.isfinite(aspect_ratio) and aspect_ratio > 0):
         raise CalibrationError("bad_option", f"aspect_ratio must be a positive number (fx / fy), got {aspect_ratio!r}")
     views = pack_views(object_points, image_points, image_size, view_names)
@@ -141,27 +167,29 @@ def calibrate(
         K0 = cv2.initCameraMatrix2D(obj, img, size, float(aspect_ratio) if fix_aspect else 0.0)
         K0[0, 2], K0[1, 2] = pp
         guess = True
-    flags = flags_for(radial=radial, tangential=tangential, fix_aspect=fix_aspect,
-                      fix_principal_point=fix_principal_point, use_intrinsic_guess=guess)
-    crit = tuple(criteria) if criteria is not None else DEFAULT_CRITERIA
+    flags = flags_for(radial=model.radial, tangential=model.tangential, fix_aspect=fix_aspect,
+                      fix_principal_point=fix_principal_point, use_intrinsic_guess=guess, lens=model.lens)
+    crit = tuple(criteria) if criteria is not None else (DEFAULT_CRITERIA if model.lens == "brown_conrady"
+                                                          else RICH_CRITERIA)
     try:
         rms, K, dist, rvecs, tvecs, sd_int, _sd_ext, per_view = cv2.calibrateCameraExtended(
-            obj, img, size, K0, np.zeros(5), flags=flags, criteria=crit
+            obj, img, size, K0, np.zeros(model.lens_model.n_coeffs), flags=flags, criteria=crit
         )
     except cv2.error as exc:
         msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else repr(exc)
         raise CalibrationError("degenerate_views", f"cv2.calibrateCameraExtended failed: {msg}") from None
-    dist = np.asarray(dist, float).ravel()[:5]
+    dist = np.asarray(dist, float).ravel()[:model.lens_model.n_coeffs]
     if not (np.all(np.isfinite(K)) and np.all(np.isfinite(dist)) and np.isfinite(rms)):
         raise CalibrationError("degenerate_views", "cv2.calibrateCameraExtended returned non-finite parameters")
     sd = np.asarray(sd_int, float).ravel()
     free = model.free_parameters()
-    stddev = {name: float(sd[i]) for i, name in enumerate(_CV_INTRINSIC_ORDER) if name in free}
+    cv_order = tuple(n for n in model.param_names if n != "skew")  # stdDeviationsIntrinsics: ours without skew
+    stddev = {name: float(sd[i]) for i, name in enumerate(cv_order) if name in free}
     if fix_aspect:
         stddev["fx"] = float(aspect_ratio) * stddev["fy"]
-    stddev = {n: stddev[n] for n in PARAM_NAMES if n in stddev}
+    stddev = {n: stddev[n] for n in model.param_names if n in stddev}
     try:
-        camera = Camera(size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], 0.0, tuple(dist))
+        camera = Camera(size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], 0.0, tuple(dist), model.lens)
     except InputError as exc:
         raise CalibrationError("degenerate_views", f"OpenCV's result is not a valid camera ({exc})") from None
     rvecs = [np.asarray(r, float).reshape(3) for r in rvecs]
@@ -186,5 +214,93 @@ def calibrate(
         message=f"cv2.calibrateCameraExtended, criteria {crit} (OpenCV does not report iterations)",
         cost_history=[],
         stages={"flags": flags, "K_initial": np.asarray(K0, float)},
+        covariance=covariance,
+    )
+
+
+def fisheye_flags_for(model: Model, use_intrinsic_guess: bool = False) -> int:
+    """The ``cv2.fisheye.CALIB_*`` flags of a fisheye model."""
+    import cv2
+
+    flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC
+    if not model.skew:
+        flags |= cv2.fisheye.CALIB_FIX_SKEW
+    fix_k = (cv2.fisheye.CALIB_FIX_K1, cv2.fisheye.CALIB_FIX_K2, cv2.fisheye.CALIB_FIX_K3, cv2.fisheye.CALIB_FIX_K4)
+    for i in range(model.radial, 4):
+        flags |= fix_k[i]
+    if model.fix_principal_point:
+        flags |= cv2.fisheye.CALIB_FIX_PRINCIPAL_POINT
+    if use_intrinsic_guess:
+        flags |= cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
+    return flags
+
+
+def calibrate_fisheye(object_points, image_points, image_size, model: Model, *, principal_point=None, criteria=None,
+                      view_names=None) -> CalibrationResult:
+    """``cv2.fisheye.calibrate`` on the same observations; the result in our conventions (skew = alpha fx).
+
+    ``cv2.fisheye.calibrate`` starts from ``f = max(w, h) / pi`` at the image
+    centre (or the given principal point with ``CALIB_USE_INTRINSIC_GUESS``).
+    It does not report standard deviations; those, and ``result.covariance``,
+    come from our Jacobians at its solution (:func:`calib.covariance.covariance_of_views`).
+    """
+    import cv2
+
+    views = pack_views(object_points, image_points, image_size, view_names)
+    obj = [np.concatenate([views.board_xy[i, :n], np.zeros((n, 1))], axis=1).reshape(-1, 1, 3).astype(np.float64)
+           for i, n in enumerate(views.counts)]
+    img = [np.ascontiguousarray(views.uv_px[i, :n], dtype=np.float64).reshape(-1, 1, 2)
+           for i, n in enumerate(views.counts)]
+    size = tuple(views.image_size)
+    w, h = size
+    K0 = np.zeros((3, 3))
+    guess = model.fix_principal_point
+    if guess:
+        pp = (0.5 * (w - 1), 0.5 * (h - 1)) if principal_point is None else tuple(map(float, principal_point))
+        f0 = max(w, h) / np.pi  # cv2.fisheye's own initial focal length
+        K0 = np.array([[f0, 0.0, pp[0]], [0.0, f0, pp[1]], [0.0, 0.0, 1.0]])
+    flags = fisheye_flags_for(model, use_intrinsic_guess=guess)
+    crit = tuple(criteria) if criteria is not None else FISHEYE_CRITERIA
+    try:
+        rms, K, dist, rvecs, tvecs = cv2.fisheye.calibrate(obj, img, size, K0, np.zeros(4), flags=flags,
+                                                          criteria=crit)
+    except cv2.error as exc:
+        msg = str(exc).strip().splitlines()[-1] if str(exc).strip() else repr(exc)
+        raise CalibrationError("degenerate_views", f"cv2.fisheye.calibrate failed: {msg}") from None
+    dist = np.asarray(dist, float).ravel()
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(dist)) and np.isfinite(rms)):
+        raise CalibrationError("degenerate_views", "cv2.fisheye.calibrate returned non-finite parameters")
+    try:
+        camera = Camera(size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], tuple(dist), "fisheye")
+    except InputError as exc:
+        raise CalibrationError("degenerate_views", f"OpenCV's result is not a valid camera ({exc})") from None
+    rvecs = [np.asarray(r, float).reshape(3) for r in rvecs]
+    tvecs = [np.asarray(t, float).reshape(3) for t in tvecs]
+    from calib.zhang.jacobians import project_views  # noqa: PLC0415 (one projection, the lens table's)
+
+    uv = project_views(views.board_xy, camera.to_vector(), np.array(rvecs), np.array(tvecs), lens=camera.lens)
+    e = (uv.transpose(0, 2, 1) - views.uv_px) * views.mask[..., None]
+    per_view = np.sqrt(np.sum(e * e, axis=(1, 2)) / views.counts)
+    rms_ours = float(np.sqrt(np.sum(e * e) / views.n_points))  # OpenCV's fisheye "rms" is per coordinate
+    try:
+        covariance = covariance_of_views(views, model, camera, rvecs, tvecs, principal_point=(K[0, 2], K[1, 2]))
+        stddev = {n: v for n, v in covariance.stddev().items() if n in model.free_parameters()}
+    except np.linalg.LinAlgError:
+        covariance, stddev = None, {}
+    return CalibrationResult(
+        method="opencv",
+        model=model,
+        camera=camera,
+        rms=rms_ours,
+        view_names=list(views.names),
+        rvecs=rvecs,
+        tvecs=tvecs,
+        per_view_rms=per_view,
+        stddev=stddev,
+        iterations=0,
+        converged=True,
+        message=f"cv2.fisheye.calibrate, criteria {crit}, its rms {float(rms):.6g} (OpenCV does not report iterations)",
+        cost_history=[],
+        stages={"flags": flags, "K_initial": K0},
         covariance=covariance,
     )

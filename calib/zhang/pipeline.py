@@ -54,7 +54,7 @@ from typing import Sequence
 import numpy as np
 
 from calib.covariance import ParameterCovariance
-from calib.model import Model, ModelError, Supports
+from calib.model import ALL_LENSES, Model, ModelError, Supports
 from calib.result import CalibrationResult
 from calib.zhang.closed_form import closed_form_intrinsics
 from calib.zhang.distortion_init import initial_radial
@@ -69,8 +69,8 @@ from calib.zhang.problem import ParameterMap, ReprojectionProblem
 from scenes.camera import Camera
 from scenes.errors import InputError
 
-#: Every model flag is supported.
-SUPPORTS = Supports()
+#: Every model flag and every lens model is supported.
+SUPPORTS = Supports(lenses=ALL_LENSES)
 
 
 def calibrate(

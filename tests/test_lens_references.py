@@ -1,0 +1,64 @@
+"""zhang against OpenCV's rational, thin-prism and fisheye calibrations on the same noisy observations."""
+
+import numpy as np
+import pytest
+
+from calib.opencv_ref import calibrate as opencv_calibrate
+from calib.zhang import calibrate
+from scenes.camera import Camera, pixel_rays_3d, project_points
+from tests.synthetic import covering_views
+
+#: A wide lens (rational / thin prism: a k4 denominator that keeps the corners one-to-one) and a fisheye.
+CAMERAS = {
+    "rational": Camera((1280, 960), 700.0, 702.0, 641.3, 478.9, 0.0,
+                       (0.3, -0.05, 0.0012, -0.0009, 0.002, 0.62, 0.02, 0.004), "rational"),
+    "thin_prism": Camera((1280, 960), 700.0, 702.0, 641.3, 478.9, 0.0,
+                         (0.3, -0.05, 0.0012, -0.0009, 0.002, 0.62, 0.02, 0.004, 0.0015, -0.0004, -0.0011, 0.0003),
+                         "thin_prism"),
+    "fisheye": Camera((1280, 1024), 420.0, 421.0, 641.2, 509.7, 0.0, (0.03, -0.01, 0.002, -0.0005), "fisheye"),
+}
+
+
+def field_difference_px(cam_true, cam_a, cam_b, grid=(40, 30)):
+    """RMS and max pixel distance between two cameras' projections of the true rays through a pixel grid."""
+    w, h = cam_true.image_size
+    uv = np.stack(np.meshgrid(np.linspace(0, w - 1, grid[0]), np.linspace(0, h - 1, grid[1])), -1).reshape(-1, 2)
+    P, ok = pixel_rays_3d(uv, cam_true)
+    P = P[ok & (P[:, 2] > 0.05)]
+    d = np.linalg.norm(project_points(P, cam_a) - project_points(P, cam_b), axis=1)
+    return float(np.sqrt(np.mean(d * d))), float(d.max())
+
+
+@pytest.mark.parametrize("lens", list(CAMERAS))
+def test_zhang_and_opencv_agree_on_the_same_noisy_observations(lens):
+    cam = CAMERAS[lens]
+    sv = covering_views(cam, per_cell=3, seed=5)
+    rng = np.random.default_rng(7)
+    noisy = [p + rng.normal(0.0, 0.2, p.shape) for p in sv.image_points]
+    ours = calibrate(sv.object_points, noisy, cam.image_size, lens=lens)
+    ref = opencv_calibrate(sv.object_points, noisy, cam.image_size, lens=lens)
+    assert ours.camera.model == ref.camera.model == lens
+    # Both minimise the same reprojection error of the same model on the same points, so they
+    # differ only by where each stops: 0.01 px (the acceptance) is far above a converged stop
+    # (measured ~1e-7 px pinhole, ~3e-6 px fisheye) and far below what the 0.2 px noise moves the
+    # field (measured 0.7 px rational, 3.9 px fisheye), so a different minimum or model fails it.
+    rms, worst = field_difference_px(cam, ours.camera, ref.camera)
+    assert rms < 0.01 and worst < 0.01, (rms, worst)
+    assert ours.rms == pytest.approx(ref.rms, abs=1e-6)
+
+
+@pytest.mark.parametrize("lens", list(CAMERAS))
+def test_zhang_recovers_each_lens_exactly_without_noise(lens):
+    """Not a shared wrong answer: without noise the minimum is the truth (to round-off; 1e-6 px is ~1e4 x it)."""
+    cam = CAMERAS[lens]
+    sv = covering_views(cam, per_cell=2, seed=3)
+    ours = calibrate(sv.object_points, sv.image_points, cam.image_size, lens=lens)
+    assert ours.rms < 1e-8
+    assert field_difference_px(cam, ours.camera, cam)[1] < 1e-6
+
+
+def test_opencv_refuses_a_fisheye_with_fixed_aspect():
+    cam = CAMERAS["fisheye"]
+    sv = covering_views(cam, per_cell=1, seed=1)
+    with pytest.raises(Exception, match="fix_aspect=true with lens=fisheye is not supported by OpenCV"):
+        opencv_calibrate(sv.object_points, sv.image_points, cam.image_size, lens="fisheye", fix_aspect=True)
