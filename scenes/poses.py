@@ -15,7 +15,8 @@ Sampling, per view:
 
 A pose is kept only if every corner lies in front of the camera, inside the
 image with ``margin_px`` to spare, and inside the lens's one-to-one region
-(every point of ``target.fit_points_m()``: for a circle grid its circles' rims,
+(a pinhole-family lens: the normalised radius; a fisheye: the angle from the
+axis, :meth:`scenes.lenses.LensModel.field_radius`) (every point of ``target.fit_points_m()``: for a circle grid its circles' rims,
 for a ChArUco board also the outer corners of its squares). With
 ``min_visible < 1`` (ChArUco boards, whose corners carry ids) the board may
 leave the image: every point must still be in front of the camera, and at
@@ -115,6 +116,11 @@ def pose_is_valid(
     X_cam = target.fit_points_m() @ R.T + np.asarray(tvec_m, float)
     if np.any(X_cam[:, 2] <= 1e-6):
         return False, "a corner is behind the camera"
+    if camera.lens.family == "angle":
+        ok, uv, why = _angle_model_view(camera, X_cam)
+        if not np.all(ok):
+            return False, why
+        return _inside_image(camera, uv, margin_px)
     xy_n = X_cam[:, :2] / X_cam[:, 2:3]
     r = np.linalg.norm(xy_n, axis=1)
     if np.any(r >= ONE_TO_ONE_SAFETY * monotonic_radius(camera.dist_array)):
@@ -122,7 +128,10 @@ def pose_is_valid(
     xy_d, J, _ = distort(xy_n, camera.dist_array, jacobian=True)
     if np.any(np.linalg.det(J) <= 0):
         return False, "the distortion folds over at a corner"
-    uv = normalized_to_pixels(xy_d, camera)
+    return _inside_image(camera, normalized_to_pixels(xy_d, camera), margin_px)
+
+
+def _inside_image(camera: Camera, uv: np.ndarray, margin_px: float) -> tuple[bool, str]:
     w, h = camera.image_size
     inside = (
         (uv[:, 0] >= margin_px) & (uv[:, 0] <= w - 1 - margin_px) & (uv[:, 1] >= margin_px) & (uv[:, 1] <= h - 1 - margin_px)
@@ -130,6 +139,25 @@ def pose_is_valid(
     if not np.all(inside):
         return False, f"a corner is within {margin_px} px of the image border or outside it"
     return True, ""
+
+
+def _angle_model_view(camera: Camera, X_cam: np.ndarray):
+    """A fisheye's view of camera-frame points: inside its field (angle from the axis), and their pixels.
+
+    The angle model covers rays at any angle up to :data:`ONE_TO_ONE_SAFETY` of
+    its one-to-one field (:meth:`scenes.lenses.LensModel.field_radius`, beyond
+    90 degrees too); no division by ``Z``.
+
+    Returns
+    -------
+    ok : (N,) bool ndarray
+    uv_px : (N, 2) ndarray
+    reason : str
+    """
+    theta = np.arctan2(np.hypot(X_cam[:, 0], X_cam[:, 1]), X_cam[:, 2])
+    ok = theta < ONE_TO_ONE_SAFETY * camera.lens.field_radius(camera.dist)
+    uv = normalized_to_pixels(camera.lens.project(X_cam, camera.dist_array), camera)
+    return ok, uv, "a corner is outside the lens's field of view (its one-to-one angle)"
 
 
 def in_view(camera: Camera, X_cam: np.ndarray, margin_px: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -148,6 +176,9 @@ def in_view(camera: Camera, X_cam: np.ndarray, margin_px: float = 0.0) -> tuple[
     uv_px : (N, 2) ndarray, pixels (NaN where not in front)
     """
     X = np.asarray(X_cam, float)
+    if camera.lens.family == "angle":  # any angle the fisheye covers, in front or not
+        ok, uv, _ = _angle_model_view(camera, X)
+        return ok & _in_bounds(camera, uv, margin_px), uv
     front = X[:, 2] > 1e-6
     z = np.where(front, X[:, 2], 1.0)
     xy_n = X[:, :2] / z[:, None]
@@ -156,12 +187,17 @@ def in_view(camera: Camera, X_cam: np.ndarray, margin_px: float = 0.0) -> tuple[
     xy_d, J, _ = distort(xy_n, camera.dist_array, jacobian=True)
     ok &= np.linalg.det(J) > 0
     uv = normalized_to_pixels(xy_d, camera)
+    ok &= _in_bounds(camera, uv, margin_px)
+    uv[~front] = np.nan
+    return ok, uv
+
+
+def _in_bounds(camera: Camera, uv: np.ndarray, margin_px: float) -> np.ndarray:
+    """Pixels inside the image with ``margin_px`` to spare (0: the pixel areas, ``-0.5 .. w - 0.5``)."""
     w, h = camera.image_size
     lo = margin_px if margin_px > 0 else -0.5
     hi_u, hi_v = (w - 1 - margin_px, h - 1 - margin_px) if margin_px > 0 else (w - 0.5, h - 0.5)
-    ok &= (uv[:, 0] >= lo) & (uv[:, 0] <= hi_u) & (uv[:, 1] >= lo) & (uv[:, 1] <= hi_v)
-    uv[~front] = np.nan
-    return ok, uv
+    return (uv[:, 0] >= lo) & (uv[:, 0] <= hi_u) & (uv[:, 1] >= lo) & (uv[:, 1] <= hi_v)
 
 
 def _partial_pose_is_valid(camera, target, rvec, tvec_m, margin_px, min_visible):
@@ -235,7 +271,7 @@ def sample_poses(
         depth = rng.uniform(*ranges.distance_m)
         xy_n, ok = pixel_rays(np.array([[u, v]]), camera)
         if not ok[0]:
-            last_reason = "the centre pixel is outside the lens's one-to-one region"
+            last_reason = "the centre pixel is outside the lens's one-to-one region (or, for a fisheye, not in front)"
             continue
         centre = np.array([xy_n[0, 0] * depth, xy_n[0, 1] * depth, depth])
         rvec, tvec = pose_from_angles(target, tilt, azimuth, inplane, centre)

@@ -3,7 +3,8 @@
 Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
 
     name, seed
-    [camera]   image_size, fx, fy, cx, cy, skew, dist      (scenes.camera.Camera)
+    [camera]   image_size, fx, fy, cx, cy, skew, dist, model  (scenes.camera.Camera; model a key of
+               scenes.lenses.LENSES, default brown_conrady; dist has that model's length)
     [target]   type = "chessboard", cols, rows, square, border, dark, light,
                model = "exact" | "bilinear", texels_per_square (scenes.target.BOARD_MODELS)
                type = "charuco", squares = [nx, ny], square, marker, dictionary, border, dark, light
@@ -36,7 +37,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from scenes.camera import Camera, CameraError
+from scenes.camera import Camera, CameraError, pixel_rays_3d
 from scenes.errors import InputError
 from scenes.poses import POSE_SETS, PoseRanges
 from scenes.target import TARGET_KEYS, Target, TargetError, target_from_json
@@ -189,7 +190,7 @@ class DatasetSpec:
 # ---------------------------------------------------------------------- input
 _SCHEMA = {
     "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor"},
-    "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist"},
+    "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist", "model"},
     "target": set().union(*TARGET_KEYS.values()),  # narrowed per type by scenes.target
     "poses": {"list", "views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction",
               "min_visible"},
@@ -386,7 +387,11 @@ def check_camera_plausible(camera: Camera, where: str = "spec") -> None:
                 f"{where}: camera.{key} = {c:g} lies outside the image (-0.5 .. {side - 0.5:g} px for "
                 f"camera.image_size {w}x{h}); the principal point must be inside it"
             )
+    if camera.lens.family == "angle":
+        _check_fisheye_field(camera, where)
     for key, f, side, axis in (("fx", camera.fx, w, "horizontal"), ("fy", camera.fy, h, "vertical")):
+        if camera.lens.family == "angle":
+            break  # a fisheye's field is checked by angle, above
         fov = math.degrees(2.0 * math.atan2(side / 2.0, f))
         if not MIN_FOV_DEG <= fov <= MAX_FOV_DEG:
             raise SpecError(
@@ -401,6 +406,20 @@ def check_camera_plausible(camera: Camera, where: str = "spec") -> None:
         raise SpecError(
             f"{where}: camera.skew = {camera.skew:g} px is more than {MAX_SKEW_RATIO} x camera.fx "
             f"({MAX_SKEW_RATIO * camera.fx:g} px); real skew is near 0"
+        )
+
+
+def _check_fisheye_field(camera: Camera, where: str) -> None:
+    """Every pixel of a fisheye's image must see a ray: its corners inside the model's one-to-one field."""
+    w, h = camera.image_size
+    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
+    _, ok = pixel_rays_3d(corners, camera)
+    if not ok.all():
+        field = math.degrees(camera.lens.field_radius(camera.dist))
+        raise SpecError(
+            f"{where}: camera.dist = {list(camera.dist)} with camera.fx = {camera.fx:g}, camera.fy = {camera.fy:g}: "
+            f"the {camera.image_size[0]}x{camera.image_size[1]} image's corners lie beyond the fisheye's field of view "
+            f"(its theta_d(theta) is one-to-one only to {field:.4g} deg from the axis); raise fx and fy or change dist"
         )
 
 

@@ -168,3 +168,76 @@ def test_camera_json_round_trip_and_default_unchanged():
     bc = Camera((640, 480), 500.0, 500.0, 320.0, 240.0)
     assert "model" not in bc.to_json()  # brown_conrady files stay byte for byte as they were
     assert Camera.from_vector(cam.image_size, cam.to_vector(), "fisheye") == cam
+
+
+# ----------------------------------------------------------------------------- specs and truth
+
+from scenes.poses import in_view  # noqa: E402
+from scenes.spec import LIBRARY, SpecError, load_spec, parse_spec  # noqa: E402
+from scenes.truth import make_ground_truth  # noqa: E402
+
+
+def test_fisheye_library_spec_is_180_degrees_across_the_diagonal():
+    spec = load_spec(LIBRARY / "fisheye.toml")
+    cam = spec.camera
+    assert cam.model == "fisheye" and cam.image_size == (1280, 1024)
+    rays, ok = pixel_rays_3d(np.array([[-0.5, -0.5], [1279.5, 1023.5]]), cam)
+    assert ok.all()
+    # the corner pixels' outer edges see 90 degrees from the axis (fx rounded to 0.01 px: ~1e-3 degrees)
+    np.testing.assert_allclose(np.degrees(np.arccos(rays[:, 2])), 90.0, atol=2e-3)
+
+
+def test_fisheye_truth_is_the_lens_projection_and_inside_its_field():
+    spec = load_spec(LIBRARY / "fisheye.toml").with_overrides(views=4)
+    gt = make_ground_truth(spec)
+    for v in gt.views:
+        np.testing.assert_allclose(v.image_points, project(v.object_points, v.rvec, v.tvec, spec.camera), atol=0)
+        assert v.visible.all()
+        ref = opencv_project(v.object_points, v.rvec, v.tvec, spec.camera)
+        np.testing.assert_allclose(v.image_points, ref, atol=1e-6)  # the same 1e-6 px as above
+
+
+def test_visibility_follows_the_fisheye_field_beyond_90_degrees():
+    cam = load_spec(LIBRARY / "fisheye.toml").camera
+    theta = np.radians([10.0, 89.0, 91.0, 120.0])  # 120 degrees is beyond its 111-degree fold
+    d = np.array([640.0, 512.0]) / np.hypot(640.0, 512.0)  # towards the image corner
+    X = np.c_[np.sin(theta) * d[0], np.sin(theta) * d[1], np.cos(theta)]
+    seen, uv = in_view(cam, X)
+    # 91 degrees lies beyond the image corner of a 180-degree-diagonal lens, so outside the image
+    assert seen.tolist() == [True, True, False, False]
+    wide = Camera((1280, 1024), 400.0, 400.0, 639.5, 511.5, 0.0, cam.dist, "fisheye")
+    assert in_view(wide, X)[0].tolist() == [True, True, True, False]  # behind the image plane, still seen
+
+
+def _fisheye_dict(**camera):
+    d = load_spec(LIBRARY / "fisheye.toml").to_dict()
+    d["camera"].update(camera)
+    return d
+
+
+@pytest.mark.parametrize("camera, needle", [
+    ({"dist": [0.0, 0.0, 0.0, 0.0, 0.0]}, r"my.toml: camera\.dist must be 4 numbers \[.k1., .k2., .k3., .k4.\] for lens "
+                                          r"model fisheye"),
+    ({"model": "rational"}, r"camera\.dist must be 8 numbers"),
+    ({"model": "wide"}, r"camera\.model must be one of"),
+    # k1 = -0.3 folds at 60 degrees: the corners (90 degrees at this fx) are beyond the field of view
+    ({"dist": [-0.3, 0.0, 0.0, 0.0]}, r"camera\.dist = .* corners lie beyond the fisheye's field of view"),
+])
+def test_bad_lens_specs_name_the_key(camera, needle):
+    with pytest.raises(SpecError, match=needle):
+        parse_spec(_fisheye_dict(**camera), where="my.toml")
+
+
+def test_bad_lens_spec_exits_2_with_one_line(tmp_path, capsys):
+    from benchmarks.cli import main
+
+    text = (LIBRARY / "fisheye.toml").read_text()
+    bad = text.replace("dist = [-0.013, -0.0054, 0.0012, -0.0005]", "dist = [0.1, 0.0, 0.0]")
+    assert bad != text
+    path = tmp_path / "bad.toml"
+    path.write_text(bad)
+    out = tmp_path / "out"
+    assert main(["render", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "camera.dist must be 4 numbers" in err[0] and "fisheye" in err[0]
+    assert not out.exists()
