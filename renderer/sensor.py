@@ -1,5 +1,7 @@
-"""The Brown-Conrady sensor: a Mitsuba sensor plugin that shoots each film sample's ray
-through the inverse distortion and skew of that film position.
+"""The lens sensor: a Mitsuba sensor plugin that shoots each film sample's ray
+through the inverse distortion and skew of that film position, for every lens
+model of :data:`scenes.lenses.LENSES` (the table's ``lens`` property; the
+plugin keeps its historical name ``brown_conrady``, the default model).
 
 This is *not* a post-warp of a pinhole render: every sample's ray is the exact
 inverse of :func:`scenes.camera.project_points` at that sub-pixel position, so
@@ -20,7 +22,13 @@ Per film sample (all in Dr.Jit, traced once into the render kernel):
 4. Reject fold-over: a non-positive Jacobian determinant, a radius at or beyond
    :func:`scenes.camera.monotonic_radius`, or a last Newton step above
    :data:`NEWTON_STEP_TOL` (not converged) give a zero-weight ray.
-5. Optional thin lens: origin on a disk of ``aperture_radius`` (metres) in the
+   A fisheye (Kannala-Brandt) instead inverts ``theta_d(theta)`` by Newton's
+   method on the angle (:func:`scenes.lenses.fisheye_unproject_xp`, the numpy
+   and Dr.Jit code being one function), gives the unit ray at any angle up to
+   its one-to-one field (beyond 90 degrees too), and rejects the rest; the
+   rational and thin-prism models run the Newton iteration above on
+   :func:`scenes.lenses.opencv_distort_xp`.
+5. Optional thin lens (pinhole family only): origin on a disk of ``aperture_radius`` (metres) in the
    lens plane, aimed at the pinhole ray's point on the plane ``Z = focus_distance``.
 6. The ray is built in OpenCV's camera frame (x right, y down, z forward),
    flipped to Mitsuba's camera frame (x left, y up: ``diag(-1, -1, 1)``), then
@@ -42,6 +50,7 @@ import drjit as dr  # noqa: E402  (after mitsuba_llvm: the LLVM path must be set
 
 import numpy as np  # noqa: E402
 
+from scenes import lenses  # noqa: E402
 from scenes.camera import Camera, monotonic_radius  # noqa: E402
 from scenes.conventions import MITSUBA_FILM_OFFSET_PX as OFFSET_PX, PARAM_NAMES  # noqa: E402
 
@@ -73,8 +82,28 @@ NEWTON_STEP_TOL = 1e-3
 #: counts the steps of exactly this iteration.
 CHORD = True
 
-#: Intrinsic parameters (traversed, opaque).
+#: Intrinsic parameters of the default lens (traversed, opaque); other lenses: :func:`params_of`.
 _PARAMS = PARAM_NAMES + ("aperture_radius", "focus_distance")
+
+#: Largest Newton step count on a fisheye's angle.
+FISHEYE_MAX_STEPS = 12
+
+#: A fisheye ray is valid iff ``|theta_d(theta) - r_d| < FISHEYE_THETA_TOL (1 + r_d)`` after the
+#: steps (radians; float32 round-off is ~1e-7, 1e-4 px at f = 1000 is 1e-7 too, so the bound
+#: only rejects a diverged iteration, e.g. beyond the fold where no angle has that r_d).
+FISHEYE_THETA_TOL = 1e-5
+
+
+def params_of(lens: str) -> tuple[str, ...]:
+    """The sensor's traversed parameters for a lens model: its ``param_names`` and the thin lens's two."""
+    return lenses.get(lens).param_names + ("aperture_radius", "focus_distance")
+
+
+def distort_fn(lens: str):
+    """``(x, y, *coeffs) -> (xd, yd, j00, j01, j10, j11)`` of a pinhole-family lens, for Dr.Jit or numpy."""
+    if lens == lenses.DEFAULT:
+        return distort_dr
+    return lambda x, y, *c: lenses.opencv_distort_xp(x, y, c)
 
 
 def distort_dr(x, y, k1, k2, p1, p2, k3):
@@ -196,10 +225,15 @@ def newton_undistort(xd, yd, k1, k2, p1, p2, k3, g, steps: int, chord: bool = Fa
     step2 : Float or ndarray or None
         Squared length of the last step.
     """
+    return newton_invert(xd, yd, (k1, k2, p1, p2, k3), g, steps, chord, distort_dr)
+
+
+def newton_invert(xd, yd, coeffs, g, steps: int, chord: bool = False, distort=distort_dr):
+    """:func:`newton_undistort` for any pinhole-family lens: ``distort`` is one of :func:`distort_fn`."""
     x, y = start_point(xd, yd, g)
     det = step2 = None
     for k in range(steps):
-        fx_, fy_, j00, j01, j10, j11 = distort_dr(x, y, k1, k2, p1, p2, k3)
+        fx_, fy_, j00, j01, j10, j11 = distort(x, y, *coeffs)
         rx = fx_ - xd
         ry = fy_ - yd
         if k == 0 or not chord:
@@ -243,7 +277,13 @@ def undistort_dr(xd, yd, k1, k2, p1, p2, k3, r_mono, g=None, steps: int = NEWTON
         Converged and inside the one-to-one region: Jacobian determinant > 0 at
         the last step, radius below ``r_mono``, finite.
     """
-    x, y, det, step2 = newton_undistort(xd, yd, k1, k2, p1, p2, k3, () if g is None else g, steps, chord=CHORD)
+    return invert_dr(xd, yd, (k1, k2, p1, p2, k3), r_mono, g, steps, step_tol)
+
+
+def invert_dr(xd, yd, coeffs, r_mono, g=None, steps: int = NEWTON_STEPS, step_tol: float = NEWTON_STEP_TOL,
+              distort=distort_dr):
+    """:func:`undistort_dr` for any pinhole-family lens (``distort`` one of :func:`distort_fn`)."""
+    x, y, det, step2 = newton_invert(xd, yd, coeffs, () if g is None else g, steps, CHORD, distort)
     r2 = x * x + y * y
     ok = r2 < r_mono * r_mono  # False for NaN too
     if steps:
@@ -261,7 +301,12 @@ def implicit_undistort_grad(x0, y0, xd, yd, k1, k2, p1, p2, k3):
     ``dx = J^-1 (d(xd, yd) - d distort / dk dk)``: the exact derivative of the
     inverse, whatever start point and step count produced ``x0``.
     """
-    fx_, fy_, j00, j01, j10, j11 = distort_dr(x0, y0, k1, k2, p1, p2, k3)
+    return implicit_invert_grad(x0, y0, xd, yd, (k1, k2, p1, p2, k3), distort_dr)
+
+
+def implicit_invert_grad(x0, y0, xd, yd, coeffs, distort=distort_dr):
+    """:func:`implicit_undistort_grad` for any pinhole-family lens (``distort`` one of :func:`distort_fn`)."""
+    fx_, fy_, j00, j01, j10, j11 = distort(x0, y0, *coeffs)
     rx = fx_ - xd
     ry = fy_ - yd
     a00, a01, a10, a11 = (dr.detach(j) for j in (j00, j01, j10, j11))
@@ -272,13 +317,16 @@ def implicit_undistort_grad(x0, y0, xd, yd, k1, k2, p1, p2, k3):
 
 
 class BrownConradySensor(mi.Sensor):
-    """Mitsuba sensor: pinhole (or thin lens) with skew and Brown-Conrady distortion.
+    """Mitsuba sensor: pinhole (or thin lens) with skew and the distortion of one lens model.
 
     Scene-dictionary properties (all floats unless said; pixels in OpenCV's convention):
 
+    ``lens``
+        The lens model (string, static: a key of :data:`scenes.lenses.LENSES`;
+        default ``brown_conrady``).
     ``fx, fy, cx, cy, skew``
         Intrinsics, pixels.
-    ``k1, k2, p1, p2, k3``
+    ``k1, k2, p1, p2, k3`` (brown_conrady), or the lens model's ``coeff_names``
         Distortion, OpenCV's order.
     ``aperture_radius``
         Thin-lens aperture radius, metres; 0 (default) is a pinhole.
@@ -307,9 +355,14 @@ class BrownConradySensor(mi.Sensor):
         super().__init__(props)
         if "fx" not in props or "fy" not in props:
             raise ValueError("brown_conrady sensor needs fx and fy")
-        values = {name: float(props.get(name, 0.0)) for name in _PARAMS}
-        # Static choices (they change the kernel): thin lens or pinhole, Newton steps.
+        self.lens = lenses.get(str(props.get("lens", lenses.DEFAULT)), where="brown_conrady sensor lens")
+        self._params = params_of(self.lens.name)
+        self._distort = distort_fn(self.lens.name) if self.lens.family == "pinhole" else None
+        values = {name: float(props.get(name, 0.0)) for name in self._params}
+        # Static choices (they change the kernel): lens model, thin lens or pinhole, Newton steps.
         self.thin_lens = values["aperture_radius"] > 0.0
+        if self.thin_lens and self.lens.family != "pinhole":
+            raise ValueError(f"a thin lens is modelled for the pinhole family only, not lens {self.lens.name}")
         self.m_needs_sample_3 = self.thin_lens
         self.newton_steps = int(props.get("newton_steps", NEWTON_STEPS))
         for name, value in values.items():
@@ -328,12 +381,12 @@ class BrownConradySensor(mi.Sensor):
     # -- mi.traverse support -------------------------------------------------
     def traverse(self, callback):
         callback.put("to_world", self.to_world, mi.ParamFlags.NonDifferentiable)
-        for name in _PARAMS:
+        for name in self._params:
             callback.put(name, getattr(self, name), mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys):
         # Plain Python floats assigned through SceneParameters become Dr.Jit values here.
-        for name in _PARAMS:
+        for name in self._params:
             value = getattr(self, name)
             if not isinstance(value, mi.Float):
                 setattr(self, name, mi.Float(float(value)))
@@ -352,9 +405,14 @@ class BrownConradySensor(mi.Sensor):
         self.film_to_xd = [mi.Float(w / camera.fx), mi.Float(-(OFFSET_PX + camera.cx) / camera.fx),
                            mi.Float(-camera.skew / camera.fx)]
         self.film_to_yd = [mi.Float(h / camera.fy), mi.Float(-(OFFSET_PX + camera.cy) / camera.fy)]
-        self.r_mono = mi.Float(monotonic_radius(camera.dist_array))
-        self.g = [mi.Float(c) for c in start_coefficients(camera)]
-        dr.make_opaque(*self.film_to_xd, *self.film_to_yd, self.r_mono, *self.g, *[getattr(self, n) for n in _PARAMS])
+        if self.lens.family == "pinhole":
+            self.r_mono = mi.Float(monotonic_radius(camera.dist_array))
+            self.g = [mi.Float(c) for c in start_coefficients(camera)]
+        else:  # the fisheye's field (radians) takes the place of the one-to-one radius; no start fit
+            self.r_mono = mi.Float(self.lens.field_radius(camera.dist))
+            self.g = []
+        dr.make_opaque(*self.film_to_xd, *self.film_to_yd, self.r_mono, *self.g,
+                       *[getattr(self, n) for n in self._params])
         self._update_pose()
 
     def _update_pose(self):
@@ -378,14 +436,14 @@ class BrownConradySensor(mi.Sensor):
 
     def _tracks_grad(self) -> bool:
         """Whether an intrinsic is grad-enabled (then the ray carries the exact derivatives)."""
-        return any(dr.grad_enabled(getattr(self, n)) for n in _PARAMS[:10])
+        return any(dr.grad_enabled(getattr(self, n)) for n in self.lens.param_names)
 
     def camera(self) -> Camera:
         """The current intrinsics as a :class:`scenes.camera.Camera`."""
-        v = {n: float(getattr(self, n)[0]) for n in _PARAMS}
+        v = {n: float(getattr(self, n)[0]) for n in self._params}
         size = (int(self.film_size.x), int(self.film_size.y))
-        dist = (v["k1"], v["k2"], v["p1"], v["p2"], v["k3"])
-        return Camera(size, v["fx"], v["fy"], v["cx"], v["cy"], v["skew"], dist)
+        dist = tuple(v[n] for n in self.lens.coeff_names)
+        return Camera(size, v["fx"], v["fy"], v["cx"], v["cy"], v["skew"], dist, self.lens.name)
 
     # -- rays ----------------------------------------------------------------
     def _camera_ray(self, position_sample, aperture_sample):
@@ -395,9 +453,12 @@ class BrownConradySensor(mi.Sensor):
         a_y, b_y = self.film_to_yd
         yd = dr.fma(position_sample.y, a_y, b_y)
         xd = dr.fma(position_sample.x, a_x, dr.fma(yd, c_x, b_x))
-        dist = (self.k1, self.k2, self.p1, self.p2, self.k3)
+        dist = tuple(getattr(self, n) for n in self.lens.coeff_names)
+        if self.lens.family == "angle":
+            return self._fisheye_ray(xd, yd, dist)
         if not self._tracks_grad():
-            x, y, ok = undistort_dr(xd, yd, *dist, self.r_mono, g=self.g, steps=self.newton_steps)
+            x, y, ok = invert_dr(xd, yd, dist, self.r_mono, g=self.g, steps=self.newton_steps,
+                                 distort=self._distort)
         else:
             # Differentiable path (renderer.jacobian): the same values, with the gradients of
             # the exact expressions attached (dr.replace_grad). K^-1 from fx, fy, cx, cy, skew:
@@ -406,9 +467,9 @@ class BrownConradySensor(mi.Sensor):
             xd_g = (position_sample.x * w - 0.5 - self.cx - self.skew * yd_g) / self.fx
             xd = dr.replace_grad(xd, xd_g)
             yd = dr.replace_grad(yd, yd_g)
-            x0, y0, ok = undistort_dr(dr.detach(xd), dr.detach(yd), *[dr.detach(c) for c in dist], self.r_mono,
-                                      g=self.g, steps=self.newton_steps)
-            x, y = implicit_undistort_grad(x0, y0, xd, yd, *dist)
+            x0, y0, ok = invert_dr(dr.detach(xd), dr.detach(yd), [dr.detach(c) for c in dist], self.r_mono,
+                                   g=self.g, steps=self.newton_steps, distort=self._distort)
+            x, y = implicit_invert_grad(x0, y0, xd, yd, dist, self._distort)
         x = dr.select(ok, x, 0.0)
         y = dr.select(ok, y, 0.0)
         if self.thin_lens:
@@ -426,6 +487,18 @@ class BrownConradySensor(mi.Sensor):
         inv_dz = n2 * inv_norm / dz  # 1 / d_z of the unit direction (dz is 1 for a pinhole)
         return o, d, inv_dz, ok
 
+    def _fisheye_ray(self, xd, yd, k):
+        """A fisheye's unit ray (any angle inside its field): Newton on ``theta``, the same code as numpy's."""
+        if self._tracks_grad():
+            raise NotImplementedError("image Jacobians (renderer.jacobian) are implemented for the pinhole family")
+        X, Y, Z, theta, slope = lenses.fisheye_unproject_xp(xd, yd, k, self.newton_steps, xp=dr)
+        td, _ = lenses.fisheye_theta_d(theta, k, dr)
+        rd = dr.sqrt(xd * xd + yd * yd)
+        ok = (theta < self.r_mono) & (slope > 0.0) & (dr.abs(td - rd) < FISHEYE_THETA_TOL * (1.0 + rd))
+        X, Y, Z = (dr.select(ok, c, 0.0) for c in (X, Y, Z))
+        Z = dr.select(ok, Z, 1.0)
+        return None, [X, Y, Z], None, ok
+
     def sample_ray(self, time, wavelength_sample, position_sample, aperture_sample, active=True):
         wavelengths, wav_weight = self.sample_wavelengths(
             dr.zeros(mi.SurfaceInteraction3f), wavelength_sample, active
@@ -438,8 +511,11 @@ class BrownConradySensor(mi.Sensor):
             o = mi.Point3f(m[0][3], m[1][3], m[2][3])
         else:
             o = mi.Point3f(*[m[i][0] * o_cv[0] + m[i][1] * o_cv[1] + m[i][3] for i in range(3)])
-        near_t = self.near_clip * inv_dz
-        ray = mi.Ray3f(o + d * near_t, d, (self.far_clip - self.near_clip) * inv_dz, time, wavelengths)
+        if inv_dz is None:  # a fisheye's ray may leave sideways or backwards: clip along the ray itself
+            near_t, far_t = self.near_clip, self.far_clip - self.near_clip
+        else:
+            near_t, far_t = self.near_clip * inv_dz, (self.far_clip - self.near_clip) * inv_dz
+        ray = mi.Ray3f(o + d * near_t, d, far_t, time, wavelengths)
         weight = dr.select(ok & active, wav_weight, 0.0)
         return ray, weight
 
@@ -448,7 +524,7 @@ class BrownConradySensor(mi.Sensor):
         return mi.RayDifferential3f(ray), weight
 
     def to_string(self):
-        return f"BrownConradySensor[thin_lens={self.thin_lens}]"
+        return f"BrownConradySensor[lens={self.lens.name}, thin_lens={self.thin_lens}]"
 
 
 _REGISTERED = False
@@ -489,16 +565,9 @@ def newton_steps_for(camera: Camera, max_steps: int = 12, spacing_px: float = 0.
     """
     from scenes.camera import distort, normalized_to_pixels, pixels_to_normalized, undistort
 
-    w, h = camera.image_size
-    lo, hi_u, hi_v = -OFFSET_PX, w - OFFSET_PX, h - OFFSET_PX  # the film's edges in OpenCV pixels
-    us = np.arange(lo, hi_u + 1e-9, spacing_px)
-    vs = np.arange(lo, hi_v + 1e-9, spacing_px)
-    edge = np.concatenate([
-        np.stack([us, np.full_like(us, lo)], 1), np.stack([us, np.full_like(us, hi_v)], 1),
-        np.stack([np.full_like(vs, lo), vs], 1), np.stack([np.full_like(vs, hi_u), vs], 1),
-    ])
-    gu, gv = np.meshgrid(np.arange(lo, w, grid_px), np.arange(lo, h, grid_px))
-    uv = np.concatenate([edge, np.stack([gu.ravel(), gv.ravel()], 1)])
+    if camera.lens.family == "angle":
+        return fisheye_steps_for(camera, spacing_px=spacing_px, grid_px=grid_px)
+    uv = film_positions(camera, spacing_px, grid_px)
     xy_d = pixels_to_normalized(uv, camera)
     ok_np = undistort(xy_d, camera.dist_array)[1]
     uv, xy_d = uv[ok_np], xy_d[ok_np]
@@ -509,7 +578,7 @@ def newton_steps_for(camera: Camera, max_steps: int = 12, spacing_px: float = 0.
     r_mono = monotonic_radius(dist)
     with np.errstate(all="ignore"):
         for steps in range(1, max_steps + 1):
-            x, y, det, step2 = newton_undistort(xy_d[:, 0], xy_d[:, 1], *dist, g, steps, chord=CHORD)
+            x, y, det, step2 = newton_invert(xy_d[:, 0], xy_d[:, 1], dist, g, steps, CHORD, distort_fn(camera.model))
             err_px = np.linalg.norm(normalized_to_pixels(distort(np.stack([x, y], 1), dist), camera) - uv, axis=1)
             ok = (det > 0) & (step2 < NEWTON_STEP_TOL**2 * det) & (x * x + y * y < r_mono**2) & (err_px < ACCURACY_PX)
             if np.all(ok):
@@ -518,21 +587,51 @@ def newton_steps_for(camera: Camera, max_steps: int = 12, spacing_px: float = 0.
 
 
 def camera_properties(camera: Camera) -> dict:
-    """The plugin's properties for a :class:`scenes.camera.Camera` (intrinsics, Newton steps)."""
-    k1, k2, p1, p2, k3 = camera.dist
-    return {
-        "newton_steps": newton_steps_for(camera),
-        "fx": camera.fx,
-        "fy": camera.fy,
-        "cx": camera.cx,
-        "cy": camera.cy,
-        "skew": camera.skew,
-        "k1": k1,
-        "k2": k2,
-        "p1": p1,
-        "p2": p2,
-        "k3": k3,
-    }
+    """The plugin's properties for a :class:`scenes.camera.Camera` (lens model, intrinsics, Newton steps)."""
+    props = {"newton_steps": newton_steps_for(camera)}
+    if camera.model != lenses.DEFAULT:
+        props["lens"] = camera.model
+    props |= {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy, "skew": camera.skew}
+    props |= dict(zip(camera.lens.coeff_names, camera.dist))
+    return props
+
+
+def film_positions(camera: Camera, spacing_px: float = 0.5, grid_px: float = 4.0) -> np.ndarray:
+    """(M, 2) OpenCV pixels: the film's outer edge every ``spacing_px`` and an interior grid every ``grid_px``."""
+    w, h = camera.image_size
+    lo, hi_u, hi_v = -OFFSET_PX, w - OFFSET_PX, h - OFFSET_PX  # the film's edges in OpenCV pixels
+    us = np.arange(lo, hi_u + 1e-9, spacing_px)
+    vs = np.arange(lo, hi_v + 1e-9, spacing_px)
+    edge = np.concatenate([
+        np.stack([us, np.full_like(us, lo)], 1), np.stack([us, np.full_like(us, hi_v)], 1),
+        np.stack([np.full_like(vs, lo), vs], 1), np.stack([np.full_like(vs, hi_u), vs], 1),
+    ])
+    gu, gv = np.meshgrid(np.arange(lo, w, grid_px), np.arange(lo, h, grid_px))
+    return np.concatenate([edge, np.stack([gu.ravel(), gv.ravel()], 1)])
+
+
+def fisheye_steps_for(camera: Camera, spacing_px: float = 0.5, grid_px: float = 4.0) -> int:
+    """The fewest Newton steps on ``theta`` that put every film position's fisheye ray within :data:`ACCURACY_PX`.
+
+    The kernel's own code (:func:`scenes.lenses.fisheye_unproject_xp`) in float64
+    numpy, on the positions :func:`film_positions` that the numpy inverse
+    (:meth:`scenes.lenses.LensModel.unproject`, converged) can invert; the
+    error is the pixel distance between the position and the projection of its ray.
+    """
+    from scenes.camera import normalized_to_pixels, pixels_to_normalized
+
+    uv = film_positions(camera, spacing_px, grid_px)
+    xy_d = pixels_to_normalized(uv, camera)
+    ok_np = camera.lens.unproject(xy_d, camera.dist)[1]
+    uv, xy_d = uv[ok_np], xy_d[ok_np]
+    k = camera.dist
+    with np.errstate(all="ignore"):
+        for steps in range(1, FISHEYE_MAX_STEPS + 1):
+            X, Y, Z, _, _ = lenses.fisheye_unproject_xp(xy_d[:, 0], xy_d[:, 1], k, steps)
+            back = normalized_to_pixels(camera.lens.project(np.stack([X, Y, Z], 1), k), camera)
+            if np.all(np.linalg.norm(back - uv, axis=1) < ACCURACY_PX):
+                return steps
+    return FISHEYE_MAX_STEPS
 
 
 def to_world_matrix(R_cam_board: np.ndarray, t_cam_board_m: np.ndarray) -> np.ndarray:

@@ -322,6 +322,9 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         aperture_radius_m=_float(rd, "aperture_radius_m", where, 0.0, lo=0.0, section="render"),
         focus_distance_m=_float(rd, "focus_distance_m", where, 0.5, lo=1e-6, section="render"),
     )
+    if render.aperture_radius_m > 0 and camera.lens.family != "pinhole":
+        raise SpecError(f"{where}: render.aperture_radius_m = {render.aperture_radius_m:g}: a thin lens is modelled "
+                        f"for the pinhole-family lenses only, not camera.model = {camera.model!r}; use 0")
 
     sn = data.get("sensor", {})
     noise = sn.get("noise", True)
