@@ -148,6 +148,11 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     from calib.result import DEFAULT_MODEL
     from renderer import noise
     from renderer.jacobian import render_view_jacobian
+
+    if camera.model != "brown_conrady" or (model or {}).get("lens", "brown_conrady") != "brown_conrady":
+        raise InputError(f"the image-level bound is implemented for the brown_conrady lens only (the image "
+                         f"Jacobians of renderer.jacobian are), not camera.model = {camera.model!r} / model "
+                         f"lens = {(model or {}).get('lens', 'brown_conrady')!r}")
     from renderer.scene import BoardScene
 
     m = {**DEFAULT_MODEL, **(model or {})}

@@ -30,8 +30,9 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
-from scenes.camera import Camera, pixel_rays, project, project_points
+from scenes.camera import Camera, pixel_rays, pixel_rays_3d, project, project_points
 from scenes.conventions import PARAM_NAMES
+from scenes.lenses import INTRINSIC_K_NAMES
 from scenes.rotation import rotation_angle_deg, rvec_to_matrix
 
 # PARAM_NAMES (imported above): the intrinsic parameter names, in the order they are reported.
@@ -53,8 +54,13 @@ def parameter_errors(estimated: Camera, true: Camera) -> dict[str, float]:
         ``fx_rel_pct`` and ``fy_rel_pct``: the relative focal length errors in
         percent, as Zhang (1999) reports them.
     """
-    err = estimated.to_vector() - true.to_vector()
-    out = {f"{name}_err": float(e) for name, e in zip(PARAM_NAMES, err)}
+    if estimated.model == true.model:
+        err = estimated.to_vector() - true.to_vector()
+        out = {f"{name}_err": float(e) for name, e in zip(true.param_names, err)}
+    else:  # a different lens model (a model-mismatch study): only K compares; the field says the rest
+        n_k = len(INTRINSIC_K_NAMES)
+        err = estimated.to_vector()[:n_k] - true.to_vector()[:n_k]
+        out = {f"{name}_err": float(e) for name, e in zip(true.param_names[:n_k], err)}
     out["fx_rel_pct"] = 100.0 * out["fx_err"] / true.fx
     out["fy_rel_pct"] = 100.0 * out["fy_err"] / true.fy
     return out
@@ -138,14 +144,22 @@ def true_rays(true: Camera, cols: int = 64):
     -------
     grid_shape : (rows, cols)
     X_cam : (rows * cols, 3) ndarray
-        Ray directions ``(x, y, 1)`` in the camera frame; NaN where invalid.
+        Ray directions ``(x, y, 1)`` in the camera frame (a fisheye: unit vectors); NaN where invalid.
     valid : (rows * cols,) bool ndarray
         Inside the true lens's one-to-one region.
     """
     shape, uv = pixel_grid(true.image_size, cols)
+    if true.lens.family == "angle":  # a fisheye's unit rays, at any angle it covers (beyond 90 degrees too)
+        X, ok = pixel_rays_3d(uv, true)
+        return shape, X, ok
     xy_n, ok = pixel_rays(uv, true)
     X = np.concatenate([xy_n, np.ones((len(xy_n), 1))], axis=1)
     return shape, X, ok
+
+
+def _projectable(camera: Camera, X: np.ndarray) -> np.ndarray:
+    """Rays the camera's model can project: any for a fisheye, in front (``Z > 0``) for the pinhole family."""
+    return np.ones(len(X), bool) if camera.lens.family == "angle" else X[:, 2] > 1e-12
 
 
 def projection_field(estimated: Camera, true: Camera, cols: int = 64) -> ProjectionField:
@@ -164,6 +178,7 @@ def projection_field(estimated: Camera, true: Camera, cols: int = 64) -> Project
             f"{list(true.image_size)} px; they must be the same image"
         )
     shape, X, ok = true_rays(true, cols)
+    ok &= _projectable(estimated, np.nan_to_num(X))
     uv_true = np.full((len(X), 2), np.nan)
     uv_est = np.full((len(X), 2), np.nan)
     uv_true[ok] = project_points(X[ok], true)
@@ -192,6 +207,7 @@ def aligned_field(estimated: Camera, true: Camera, cols: int = 64, iterations: i
         The rotation taken out (estimated frame from true frame).
     """
     shape, X, ok = true_rays(true, cols)
+    ok &= _projectable(estimated, np.nan_to_num(X))
     uv_true = np.full((len(X), 2), np.nan)
     uv_true[ok] = project_points(X[ok], true)
     Xv = X[ok]
@@ -232,6 +248,7 @@ def mean_pcam_field(result, truth, cols: int = 64) -> ProjectionField:
     true_views = {v.name: v for v in truth.views}
     pairs = [(r, true_views[n].rvec) for n, r in zip(result.view_names, result.rvecs) if n in true_views]
     shape, X, ok = true_rays(truth.camera, cols)
+    ok &= _projectable(result.camera, np.nan_to_num(X))
     uv_true = np.full((len(X), 2), np.nan)
     err = np.full((len(X), 2), np.nan)
     if pairs and np.any(ok):
@@ -512,7 +529,7 @@ def truth_as_calibration(truth, method: str = "truth"):
     names = [v.name for v in truth.views]
     return CalibrationResult(
         method=method,
-        model=Model(),
+        model=Model(lens=truth.camera.model),
         camera=truth.camera,
         rms=0.0,
         view_names=names,

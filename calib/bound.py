@@ -49,7 +49,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from scenes.camera import Camera
+from scenes.camera import Camera, project_jacobians
 from scenes.conventions import DIST_NAMES
 from scenes.errors import InputError
 
@@ -63,24 +63,13 @@ class BoundError(InputError):
 
 
 def free_intrinsics(model: Mapping | None) -> tuple[str, ...]:
-    """The intrinsics a calibrator with these model flags estimates, in :data:`INTRINSIC_PARAMS` order."""
-    from calib.result import DEFAULT_MODEL
+    """The intrinsics a calibrator with these model flags estimates, in the lens's ``param_names`` order.
 
-    m = {**DEFAULT_MODEL, **(model or {})}
-    free = []
-    for name in INTRINSIC_PARAMS:
-        if name == "fx" and m["fix_aspect"]:
-            continue
-        if name in ("cx", "cy") and m["fix_principal_point"]:
-            continue
-        if name == "skew" and not m["skew"]:
-            continue
-        if name in ("k1", "k2", "k3") and int(name[1]) > int(m["radial"]):
-            continue
-        if name in ("p1", "p2") and not m["tangential"]:
-            continue
-        free.append(name)
-    return tuple(free)
+    :meth:`calib.model.Model.free_parameters` (the one rule; ``fx`` follows ``fy`` with ``fix_aspect``).
+    """
+    from calib.model import Model
+
+    return Model.from_dict(model or {}).free_parameters()
 
 
 def _columns(jac, names: Sequence[str], free: Sequence[str], aspect: float | None) -> np.ndarray:
@@ -197,29 +186,13 @@ def projection_gradients(camera: Camera, names: Sequence[str], cols: int = 64, a
     from benchmarks.score import true_rays
 
     _, X, ok = true_rays(camera, cols)
-    x, y = X[ok, 0], X[ok, 1]
-    k1, k2, p1, p2, k3 = camera.dist
-    r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    fx, fy, s = camera.fx, camera.fy, camera.skew
-    one, zero = np.ones_like(x), np.zeros_like(x)
-
-    def dist_col(dxd, dyd):
-        return (fx * dxd + s * dyd, fy * dyd)
-
-    table = {
-        "fx": (xd, zero), "fy": (zero, yd), "cx": (one, zero), "cy": (zero, one), "skew": (yd, zero),
-        "k1": dist_col(x * r2, y * r2), "k2": dist_col(x * r2**2, y * r2**2), "k3": dist_col(x * r2**3, y * r2**3),
-        "p1": dist_col(2 * x * y, r2 + 2 * y * y), "p2": dist_col(r2 + 2 * x * x, 2 * x * y),
-    }
-    G = np.zeros((len(x), 2, len(names)))
+    _, _, d_i = project_jacobians(X[ok], camera)  # the project's one d uv / d intrinsics
+    full = camera.param_names
+    G = np.zeros((len(d_i), 2, len(names)))
     for j, n in enumerate(names):
-        du, dv = table[n]
-        G[:, 0, j], G[:, 1, j] = du, dv
-        if n == "fy" and aspect_tied:
-            G[:, 0, j] += camera.fx / camera.fy * xd
+        G[:, :, j] = d_i[:, :, full.index(n)]
+        if n == "fy" and aspect_tied:  # fx = (fx / fy) fy
+            G[:, 0, j] += camera.fx / camera.fy * d_i[:, 0, full.index("fx")]
     return G
 
 

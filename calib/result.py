@@ -229,12 +229,18 @@ class CalibrationResult:
             model = Model.from_dict(obj.get("model", {}), where=f"{where}: model")
         except ModelError as exc:
             raise CalibrationFileError(str(exc)) from None
+        if model.lens != camera.model:
+            raise CalibrationFileError(f"{where}: model.lens is {model.lens!r} but camera.model is {camera.model!r}; "
+                                       "a calibration's camera has the lens model it was fitted with")
         covariance = None
         if obj.get("covariance") is not None:
             try:
                 covariance = ParameterCovariance.from_json(obj["covariance"], len(names), where=f"{where}: covariance")
             except CovarianceFileError as exc:
                 raise CalibrationFileError(str(exc)) from None
+            if covariance.params != camera.param_names:
+                raise CalibrationFileError(f"{where}: covariance.params {list(covariance.params)} are not the "
+                                           f"parameters of camera.model {camera.model!r} {list(camera.param_names)}")
         return cls(
             method=str(obj["method"]),
             model=model,

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from scenes.camera import distort, pixel_rays
+from scenes.camera import pixel_rays_3d, project_jacobians
 from scenes.errors import InputError
 
 #: The ways a point is held fixed while the parameters vary.
@@ -53,39 +53,16 @@ def worst_direction_stdev(cov: np.ndarray) -> np.ndarray:
 
 
 def projection_jacobians(camera, p_cam: np.ndarray):
-    """Projection of camera-frame points and its derivatives.
-
-    Parameters
-    ----------
-    camera : Camera
-    p_cam : (N, 3) ndarray
-        Points (or directions) in the camera frame, ``Z > 0``.
+    """Projection of camera-frame points and its derivatives: :func:`scenes.camera.project_jacobians`.
 
     Returns
     -------
     q : (N, 2) ndarray, pixels
     dq_dp : (N, 2, 3) ndarray
-    dq_dintrinsics : (N, 2, 10) ndarray
-        Order :data:`scenes.conventions.PARAM_NAMES`.
+    dq_dintrinsics : (N, 2, 5 + n) ndarray
+        Order ``camera.param_names`` (:data:`scenes.conventions.PARAM_NAMES` for brown_conrady).
     """
-    p = np.asarray(p_cam, float)
-    inv_z = 1.0 / p[:, 2]
-    xn = p[:, :2] * inv_z[:, None]
-    xd, Jn, Jd = distort(xn, camera.dist_array, jacobian=True)
-    Kl = np.array([[camera.fx, camera.skew], [0.0, camera.fy]])
-    q = xd @ Kl.T + np.array([camera.cx, camera.cy])
-    dxn_dp = np.zeros((len(p), 2, 3))
-    dxn_dp[:, 0, 0] = dxn_dp[:, 1, 1] = inv_z
-    dxn_dp[:, :, 2] = -xn * inv_z[:, None]
-    dq_dp = Kl @ Jn @ dxn_dp
-    dq_di = np.zeros((len(p), 2, 10))
-    dq_di[:, 0, 0] = xd[:, 0]  # fx
-    dq_di[:, 1, 1] = xd[:, 1]  # fy
-    dq_di[:, 0, 2] = 1.0  # cx
-    dq_di[:, 1, 3] = 1.0  # cy
-    dq_di[:, 0, 4] = xd[:, 1]  # skew
-    dq_di[:, :, 5:] = Kl @ Jd  # k1 k2 p1 p2 k3
-    return q, dq_dp, dq_di
+    return project_jacobians(np.asarray(p_cam, float), camera)
 
 
 def projection_covariance(result, uv_px, *, distance_m: float | None = None, method: str = "mean-pcam") -> np.ndarray:
@@ -104,12 +81,13 @@ def projection_covariance(result, uv_px, *, distance_m: float | None = None, met
         raise UncertaintyError(f"distance_m must be a positive distance (or None for infinity), got {distance_m!r}")
     uv = np.asarray(uv_px, float).reshape(-1, 2)
     camera = result.camera
-    xy_n, ok = pixel_rays(uv, camera)
+    rays, ok = pixel_rays_3d(uv, camera)  # unit rays (a fisheye's beyond 90 degrees too)
+    if camera.lens.family == "pinhole":
+        ok &= rays[:, 2] > 0
     out = np.full((len(uv), 2, 2), np.nan)
     if not np.any(ok):
         return out
-    d = np.concatenate([xy_n[ok], np.ones((int(ok.sum()), 1))], axis=1)
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = rays[ok]
     p = d if distance_m is None else d * float(distance_m)
     _, dq_dp, dq_di = projection_jacobians(camera, p)
     V = cov_x.n_views

@@ -277,6 +277,40 @@ def project_points(X_cam_m: np.ndarray, camera: Camera) -> np.ndarray:
     return normalized_to_pixels(camera.lens.project(X_cam_m, camera.dist_array), camera)
 
 
+def project_jacobians(P_cam: np.ndarray, camera: Camera):
+    """Projection of camera-frame points and its derivatives: the one ``d uv / d intrinsics`` of the project.
+
+    (The zhang LM's fused, component-major version for many views at once is
+    :func:`calib.zhang.jacobians.fill_jacobian`; tests check the two agree.)
+
+    Parameters
+    ----------
+    P_cam : (N, 3) ndarray
+        Points (or directions) in the camera frame (the pinhole family: ``Z > 0``).
+    camera : Camera
+
+    Returns
+    -------
+    uv_px : (N, 2) ndarray, pixels
+    duv_dP : (N, 2, 3) ndarray, pixels per unit of ``P``
+    duv_dintrinsics : (N, 2, 5 + n) ndarray
+        In the order of ``camera.param_names`` (``fx fy cx cy skew`` then the coefficients).
+    """
+    xy_d, J_P, J_c = camera.lens.project_jacobian(P_cam, camera.dist_array)
+    Kl = np.array([[camera.fx, camera.skew], [0.0, camera.fy]])
+    uv = xy_d @ Kl.T + np.array([camera.cx, camera.cy])
+    n_k = len(lenses.INTRINSIC_K_NAMES)
+    idx = {n: i for i, n in enumerate(lenses.INTRINSIC_K_NAMES)}
+    d_i = np.zeros((len(uv), 2, n_k + camera.lens.n_coeffs))
+    d_i[:, 0, idx["fx"]] = xy_d[:, 0]
+    d_i[:, 1, idx["fy"]] = xy_d[:, 1]
+    d_i[:, 0, idx["cx"]] = 1.0
+    d_i[:, 1, idx["cy"]] = 1.0
+    d_i[:, 0, idx["skew"]] = xy_d[:, 1]
+    d_i[:, :, n_k:] = Kl @ J_c
+    return uv, Kl @ J_P, d_i
+
+
 def project(object_points_m: np.ndarray, rvec: np.ndarray, tvec_m: np.ndarray, camera: Camera) -> np.ndarray:
     """Project board points through a pose and the camera.
 

@@ -374,6 +374,56 @@ class LensModel:
         scale = np.where(small, 0.0, td / np.where(small, 1.0, rho))
         return P_cam[..., :2] * scale[..., None]
 
+    def project_jacobian(self, P_cam: np.ndarray, coeffs):
+        """:meth:`project` and its analytic derivatives with respect to the ray and to the coefficients.
+
+        The pinhole family chains :meth:`distort` through ``x = X / Z`` (``Z > 0``);
+        the fisheye differentiates its angle formula in 3-D (valid at any angle off the axis).
+
+        Returns
+        -------
+        xy_d : (N, 2) ndarray
+        d_xyd_d_P : (N, 2, 3) ndarray
+        d_xyd_d_coeffs : (N, 2, n_coeffs) ndarray
+        """
+        P = np.asarray(P_cam, dtype=float).reshape(-1, 3)
+        if self.family == "pinhole":
+            inv_z = 1.0 / P[:, 2]
+            xn = P[:, :2] * inv_z[:, None]
+            xy_d, Jn, Jc = self.distort(xn, coeffs, jacobian=True)
+            dxn_dP = np.zeros((len(P), 2, 3))
+            dxn_dP[:, 0, 0] = dxn_dP[:, 1, 1] = inv_z
+            dxn_dP[:, :, 2] = -xn * inv_z[:, None]
+            return xy_d, Jn @ dxn_dP, Jc
+        k = np.asarray(coeffs, dtype=float).ravel().tolist()
+        X, Y, Z = P.T
+        rho2 = X * X + Y * Y
+        rho = np.sqrt(rho2)
+        n2 = rho2 + Z * Z
+        theta = np.arctan2(rho, Z)
+        td, d_td = fisheye_theta_d(theta, k)
+        small = rho < 1e-12 * np.sqrt(n2)
+        rs = np.where(small, 1.0, rho)
+        ux, uy = np.where(small, 0.0, X / rs), np.where(small, 0.0, Y / rs)  # the ray's direction in the image
+        xy_d = np.stack([td * ux, td * uy], axis=1)
+        # d theta / d (X, Y, Z) = (Z X / rho, Z Y / rho, -rho) / |P|^2; d (X / rho) / dX = Y^2 / rho^3, ...
+        dth = np.stack([Z * ux, Z * uy, -rho], axis=1) / n2[:, None]
+        J = np.empty((len(P), 2, 3))
+        s = np.where(small, 0.0, td / rs)  # theta_d / rho
+        J[:, 0, :] = (d_td * ux)[:, None] * dth
+        J[:, 1, :] = (d_td * uy)[:, None] * dth
+        J[:, 0, 0] += s * uy * uy
+        J[:, 0, 1] -= s * ux * uy
+        J[:, 1, 0] -= s * ux * uy
+        J[:, 1, 1] += s * ux * ux
+        if np.any(small):  # on the axis: theta_d ~ theta ~ (X, Y) / Z
+            J[small] = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]) / np.maximum(Z[small], 1e-300)[:, None, None]
+        t3 = theta ** 3
+        t2 = theta * theta
+        powers = np.stack([t3, t3 * t2, t3 * t2 * t2, t3 * t2 * t2 * t2], axis=1)
+        Jc = np.stack([ux[:, None] * powers, uy[:, None] * powers], axis=1)
+        return xy_d, J, Jc
+
     def undistort(self, xy_d: np.ndarray, coeffs, max_iter: int = 50, tol: float = 1e-14):
         """Invert :meth:`distort`: the normalised ``(X / Z, Y / Z)`` of distorted coordinates.
 

@@ -62,3 +62,26 @@ def test_opencv_refuses_a_fisheye_with_fixed_aspect():
     sv = covering_views(cam, per_cell=1, seed=1)
     with pytest.raises(Exception, match="fix_aspect=true with lens=fisheye is not supported by OpenCV"):
         opencv_calibrate(sv.object_points, sv.image_points, cam.image_size, lens="fisheye", fix_aspect=True)
+
+
+def test_scores_of_a_fisheye_calibration_and_of_a_mismatched_model():
+    """score reads the lens table: a fisheye truth's field covers its whole image; a smaller model is scored by K and field."""
+    from benchmarks.score import score_calibration, truth_as_calibration
+    from calib.detect import oracle_observations
+    from calib.registry import calibrate_observations
+    from scenes.spec import LIBRARY, load_spec
+    from scenes.truth import make_ground_truth
+
+    truth = make_ground_truth(load_spec(LIBRARY / "fisheye.toml").with_overrides(views=12))
+    zero = score_calibration(truth_as_calibration(truth), truth)
+    assert zero["proj_rms_px"] == 0.0 and zero["k4_err"] == 0.0
+    obs = oracle_observations(truth, 0.1, np.random.default_rng(3))
+    fe = calibrate_observations("zhang", obs, {"lens": "fisheye"})
+    s = score_calibration(fe, truth)
+    assert {"k1_err", "k4_err", "proj_std_px"} <= set(s)
+    # 0.1 px corner noise, 12 views: the field's error is of the order of the noise, at most a few px at
+    # the 90-degree corners where nothing was observed (the extrapolation; proj_std_px says how much)
+    assert s["proj_rms_px"] < 5.0 and np.isfinite(s["proj_std_px"])
+    bc = calibrate_observations("zhang", obs, {})  # brown_conrady fitted to a fisheye: K and the field only
+    m = score_calibration(bc, truth)
+    assert "k4_err" not in m and "fx_err" in m and m["proj_rms_px"] > s["proj_rms_px"]

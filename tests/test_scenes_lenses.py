@@ -241,3 +241,49 @@ def test_bad_lens_spec_exits_2_with_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "camera.dist must be 4 numbers" in err[0] and "fisheye" in err[0]
     assert not out.exists()
+
+
+# ----------------------------------------------------------------------------- the one d(uv)/d(intrinsics)
+
+from scenes.camera import project_jacobians  # noqa: E402
+
+
+@pytest.mark.parametrize("model", list(lenses.LENSES))
+def test_project_jacobians_match_finite_differences(rng, model):
+    cam = random_camera(rng, model, skew=1.2)
+    half = 1.7 if model == "fisheye" else 0.7  # a fisheye beyond 90 degrees (behind the image plane)
+    P = camera_points(rng, 40, half)
+    uv, J_P, J_i = project_jacobians(P, cam)
+    np.testing.assert_allclose(uv, project_points(P, cam), atol=1e-9)
+    h = 1e-6
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = h
+        fd = (project_points(P + d, cam) - project_points(P - d, cam)) / (2 * h)
+        # central differences on pixels ~1e3 x the normalised values: error ~1e3 (h^2 + 1e-16 / h) ~ 1e-7
+        np.testing.assert_allclose(J_P[:, :, i], fd, atol=1e-5)
+    v0 = cam.to_vector()
+    for i, name in enumerate(cam.param_names):
+        step = h * max(1.0, abs(v0[i]))
+        plus, minus = v0.copy(), v0.copy()
+        plus[i] += step
+        minus[i] -= step
+        fd = (project_points(P, Camera.from_vector(cam.image_size, plus, model))
+              - project_points(P, Camera.from_vector(cam.image_size, minus, model))) / (2 * step)
+        np.testing.assert_allclose(J_i[:, :, i], fd, atol=1e-4, err_msg=name)
+
+
+@pytest.mark.parametrize("model", list(lenses.LENSES))
+def test_the_lm_jacobian_is_the_same_derivative(rng, model):
+    """calib.zhang.jacobians (the LM's fused version) and scenes.camera.project_jacobians agree to round-off."""
+    from calib.zhang.jacobians import project_views
+
+    cam = random_camera(rng, model, skew=0.8)
+    board = np.c_[rng.uniform(-0.1, 0.1, (30, 2))]
+    rvec, tvec = np.array([0.2, -0.1, 0.05]), np.array([0.01, -0.02, 0.4])
+    uv, J_i, J_p = project_views(board[None], cam.to_vector(), rvec[None], tvec[None], jacobian=True, lens=cam.lens)
+    R = cv2.Rodrigues(rvec)[0]
+    P = np.c_[board, np.zeros(30)] @ R.T + tvec
+    uv2, _, J_i2 = project_jacobians(P, cam)
+    np.testing.assert_allclose(uv[0].T, uv2, atol=1e-9)
+    np.testing.assert_allclose(J_i[0].transpose(2, 1, 0), J_i2, atol=1e-9)
