@@ -397,10 +397,10 @@ def test_bad_imports_name_the_file(tmp_path, capsys):
     bad.write_text("just: [a, list]\n")
     with pytest.raises(FormatError, match="weird.yaml: not a calibration zhangbench reads"):
         read_calibration_any(bad)
-    ros = tmp_path / "fisheye.yaml"
+    ros = tmp_path / "fov.yaml"
     ros.write_text("image_width: 4\nimage_height: 4\ncamera_matrix: {rows: 3, cols: 3, data: [1,0,1,0,1,1,0,0,1]}\n"
-                   "distortion_model: equidistant\n")
-    with pytest.raises(FormatError, match="fisheye.yaml: distortion_model 'equidistant' is not supported"):
+                   "distortion_model: fov\n")
+    with pytest.raises(FormatError, match="fov.yaml: distortion_model 'fov' is not supported"):
         read_calibration_any(ros)
     col = tmp_path / "cameras.txt"
     col.write_text("1 OPENCV 640 480 500 500 320 240 0.1\n")
@@ -413,8 +413,16 @@ def test_bad_imports_name_the_file(tmp_path, capsys):
     fs.write("camera_matrix", np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]))
     fs.write("distortion_coefficients", np.array([[-0.2], [0.05], [0], [0], [0.01], [0.5], [0], [0]]))
     fs.release()
-    with pytest.raises(FormatError, match=r"rational.yaml: OpenCV distortion has non-zero terms beyond .*\[0.5, 0.0, 0.0\]"):
-        read_calibration_any(rational)
+    assert read_calibration_any(rational).camera.model == "rational"  # the 8 terms are the rational lens
+    tilted = tmp_path / "tilted.yaml"  # OpenCV's 14-coefficient tilted model: not one of ours
+    fs = cv2.FileStorage(str(tilted), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", 640)
+    fs.write("image_height", 480)
+    fs.write("camera_matrix", np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]))
+    fs.write("distortion_coefficients", np.array([[-0.2], [0.05], [0], [0], [0.01]] + [[0.0]] * 7 + [[0.01], [0]]))
+    fs.release()
+    with pytest.raises(FormatError, match=r"tilted.yaml: OpenCV distortion has non-zero terms beyond"):
+        read_calibration_any(tilted)
     broken = tmp_path / "broken.yaml"
     broken.write_text(rational.read_text().replace("rows: 8", "rows: 9"))
     with pytest.raises(FormatError, match="broken.yaml: field 'distortion_coefficients' is not a valid OpenCV matrix"):

@@ -14,6 +14,17 @@ colmap      ``cameras.txt``, OPENCV / FULL_OPENCV       cx, cy + 0.5 (COLMAP's p
 kalibr      camchain YAML, pinhole-radtan               none; k3 must be 0
 ==========  =========================================  ===============================
 
+Per lens model (:mod:`scenes.lenses`); a pair not listed is refused with the reason:
+
+==============  ==================  ====================  ===================  ==============  ===============
+lens            opencv              ros                   mrcal                colmap          kalibr
+==============  ==================  ====================  ===================  ==============  ===============
+brown_conrady   5 coefficients      plumb_bob             OPENCV5 / OPENCV4    OPENCV / FULL   pinhole-radtan
+rational        8                   rational_polynomial   OPENCV8              FULL_OPENCV     refused
+thin_prism      12                  refused               OPENCV12             refused         refused
+fisheye         fisheye_model 1, 4  equidistant           refused              OPENCV_FISHEYE  pinhole-equi
+==============  ==================  ====================  ===================  ==============  ===============
+
 None of them holds a skew: :func:`export_text` refuses a non-zero skew unless
 ``drop_skew``. :func:`read_calibration_any` reads our
 ``zhangbench.calibration/1`` JSON or any of these (told apart by content), so

@@ -1,9 +1,14 @@
-"""COLMAP's ``cameras.txt``: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS...``, model OPENCV or FULL_OPENCV.
+"""COLMAP's ``cameras.txt``: ``CAMERA_ID MODEL WIDTH HEIGHT PARAMS...``, model OPENCV, FULL_OPENCV or OPENCV_FISHEYE.
 
 - ``OPENCV``: ``fx fy cx cy k1 k2 p1 p2`` (COLMAP's ``OpenCVCameraModel``,
-  OpenCV's formula without k3), written when k3 is zero;
+  OpenCV's formula without k3), written for brown_conrady when k3 is zero;
 - ``FULL_OPENCV``: ``fx fy cx cy k1 k2 p1 p2 k3 k4 k5 k6`` (the rational
-  model; ``k4 = k5 = k6 = 0`` gives ours), written when k3 is not zero.
+  model; ``k4 = k5 = k6 = 0`` gives brown_conrady), written for brown_conrady
+  when k3 is not zero and for the rational lens;
+- ``OPENCV_FISHEYE``: ``fx fy cx cy k1 k2 k3 k4`` (``cv::fisheye``'s model), for the fisheye.
+
+COLMAP has no OpenCV thin-prism model (its ``THIN_PRISM_FISHEYE`` is a
+different, fisheye one): a thin_prism camera is refused.
 
 Pixels: COLMAP puts the centre of the top-left pixel at (0.5, 0.5) (its
 image coordinates count pixel *edges* from the image corner), OpenCV and
@@ -15,7 +20,7 @@ Reading converts back, and also takes COLMAP's ``SIMPLE_PINHOLE``,
 
 from __future__ import annotations
 
-from calib.formats.common import FormatError, imported_result, make_camera
+from calib.formats.common import FormatError, imported_result, make_camera, refuse_lens
 from calib.result import CalibrationResult
 from scenes.camera import Camera
 
@@ -32,16 +37,25 @@ _HEADER = (
 )
 
 
+#: Our lens model -> COLMAP's (brown_conrady: OPENCV when k3 is zero, else FULL_OPENCV).
+MODELS = {"brown_conrady": "FULL_OPENCV", "rational": "FULL_OPENCV", "fisheye": "OPENCV_FISHEYE"}
+
+
 def model_of(camera: Camera) -> str:
-    return "OPENCV" if camera.dist[4] == 0.0 else "FULL_OPENCV"
+    model = refuse_lens(camera, "COLMAP cameras.txt", MODELS)
+    return "OPENCV" if camera.model == "brown_conrady" and camera.dist[4] == 0.0 else model
 
 
 def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
-    k1, k2, p1, p2, k3 = camera.dist
     model = model_of(camera)
-    params = [camera.fx, camera.fy, camera.cx + COLMAP_PIXEL_OFFSET, camera.cy + COLMAP_PIXEL_OFFSET, k1, k2, p1, p2]
-    if model == "FULL_OPENCV":
-        params += [k3, 0.0, 0.0, 0.0]
+    params = [camera.fx, camera.fy, camera.cx + COLMAP_PIXEL_OFFSET, camera.cy + COLMAP_PIXEL_OFFSET]
+    d = list(camera.dist)
+    if model == "OPENCV":
+        params += d[:4]
+    elif model == "FULL_OPENCV":
+        params += (d + [0.0] * 3)[:8]  # brown_conrady: k4 = k5 = k6 = 0
+    else:
+        params += d  # OPENCV_FISHEYE: k1 k2 k3 k4
     w, h = camera.image_size
     return _HEADER + f"1 {model} {int(w)} {int(h)} " + " ".join(repr(float(p)) for p in params) + "\n"
 
@@ -65,7 +79,8 @@ _MODELS = {
     "SIMPLE_RADIAL": (4, lambda p: (p[0], p[0], p[1], p[2], (p[3], 0, 0, 0, 0))),
     "RADIAL": (5, lambda p: (p[0], p[0], p[1], p[2], (p[3], p[4], 0, 0, 0))),
     "OPENCV": (8, lambda p: (p[0], p[1], p[2], p[3], (p[4], p[5], p[6], p[7], 0))),
-    "FULL_OPENCV": (12, lambda p: (p[0], p[1], p[2], p[3], (p[4], p[5], p[6], p[7], p[8]))),
+    "FULL_OPENCV": (12, lambda p: (p[0], p[1], p[2], p[3], tuple(p[4:12]))),
+    "OPENCV_FISHEYE": (8, lambda p: (p[0], p[1], p[2], p[3], tuple(p[4:8]))),
 }
 
 
@@ -89,9 +104,10 @@ def loads(text: str, where: str, method: str) -> CalibrationResult:
         raise FormatError(f"{where}: {line!r}: {exc}") from None
     if len(params) != n:
         raise FormatError(f"{where}: COLMAP model {model} has {n} parameters, got {len(params)}")
-    if model == "FULL_OPENCV" and any(params[9:]):
-        raise FormatError(f"{where}: FULL_OPENCV with k4, k5, k6 = {params[9:]}: the rational terms are not zhangbench's "
-                          "model (they must be 0)")
     fx, fy, cx, cy, dist = unpack(params)
-    camera = make_camera(where, (w, h), fx, fy, cx - COLMAP_PIXEL_OFFSET, cy - COLMAP_PIXEL_OFFSET, 0.0, dist)
+    lens = "fisheye" if model == "OPENCV_FISHEYE" else "brown_conrady"
+    if model == "FULL_OPENCV":
+        lens = "rational" if any(dist[5:]) else "brown_conrady"
+        dist = dist if lens == "rational" else dist[:5]
+    camera = make_camera(where, (w, h), fx, fy, cx - COLMAP_PIXEL_OFFSET, cy - COLMAP_PIXEL_OFFSET, 0.0, dist, lens)
     return imported_result(camera, method, message=f"imported from COLMAP cameras.txt {where} (model {model})")

@@ -56,6 +56,36 @@ def yaml_list(values) -> str:
     return "[" + ", ".join(yaml_float(v) for v in values) + "]"
 
 
+def refuse_lens(camera: Camera, fmt: str, holds: dict, where: str = "calibration") -> str:
+    """The format's name for the camera's lens model, or a :class:`FormatError` saying which models it holds.
+
+    Parameters
+    ----------
+    holds : dict
+        Lens model -> the format's name for it (e.g. ``{"brown_conrady": "plumb_bob"}``).
+    """
+    if camera.model not in holds:
+        raise FormatError(
+            f"{where}: camera.model = {camera.model!r} cannot be written as {fmt}: the format holds only "
+            + ", ".join(f"{lens} (as {name})" for lens, name in holds.items())
+        )
+    return holds[camera.model]
+
+
+def pinhole_family_coeffs(dist, fmt: str, where: str) -> tuple[str, tuple[float, ...]]:
+    """The lens model and coefficients of an OpenCV-style coefficient list (4, 5, 8 or 12 terms).
+
+    Trailing terms that are zero do not make a richer model: 8 coefficients
+    with ``k4 = k5 = k6 = 0`` are brown_conrady, 12 with ``s1..s4 = 0`` are rational.
+    """
+    d = [float(v) for v in dist]
+    if len(d) in (8, 12) and any(d[8:12]):
+        return "thin_prism", tuple((d + [0.0] * 12)[:12])
+    if len(d) in (8, 12) and any(d[5:8]):
+        return "rational", tuple(d[:8])
+    return "brown_conrady", dist5(dist, fmt, where)
+
+
 def dist5(dist, fmt: str, where: str) -> tuple[float, ...]:
     """``(k1, k2, p1, p2, k3)`` from a format's coefficient list: 4 or 5 terms, more only if they are zero."""
     d = [float(v) for v in dist]
@@ -64,8 +94,8 @@ def dist5(dist, fmt: str, where: str) -> tuple[float, ...]:
     extra = d[5:]
     if any(v != 0.0 for v in extra):
         raise FormatError(
-            f"{where}: {fmt} distortion has non-zero terms beyond k1 k2 p1 p2 k3 ({extra}); zhangbench's camera "
-            "model is Brown-Conrady with 5 coefficients"
+            f"{where}: {fmt} distortion has non-zero terms beyond k1 k2 p1 p2 k3 ({extra}) that are not one of "
+            "zhangbench's lens models (brown_conrady 5, rational 8, thin_prism 12 coefficients; fisheye 4)"
         )
     d = (d + [0.0])[:5]
     return tuple(d)
@@ -82,14 +112,18 @@ def imported_result(camera: Camera, method: str, *, rms: float = math.nan, names
     tvecs = [np.asarray(t, float).reshape(3) for t in (tvecs or [])]
     names = list(names) if names is not None else [str(i) for i in range(len(rvecs))]
     per_view = np.asarray(per_view if per_view is not None else [math.nan] * len(rvecs), float)
-    model = {**DEFAULT_MODEL, "skew": camera.skew != 0.0, "radial": 3 if camera.dist[4] != 0.0 else 2}
+    if camera.model == "brown_conrady":
+        model = {**DEFAULT_MODEL, "skew": camera.skew != 0.0, "radial": 3 if camera.dist[4] != 0.0 else 2}
+    else:
+        model = {**DEFAULT_MODEL, "skew": camera.skew != 0.0, "lens": camera.model,
+                 "radial": len(camera.lens.radial), "tangential": bool(camera.lens.tangential)}
     return CalibrationResult(method=method, model=model, camera=camera, rms=float(rms), view_names=names,
                              rvecs=rvecs, tvecs=tvecs, per_view_rms=per_view, message=message)
 
 
-def make_camera(where: str, image_size, fx, fy, cx, cy, skew=0.0, dist=(0.0,) * 5) -> Camera:
+def make_camera(where: str, image_size, fx, fy, cx, cy, skew=0.0, dist=(0.0,) * 5, model="brown_conrady") -> Camera:
     try:
         return Camera((int(image_size[0]), int(image_size[1])), float(fx), float(fy), float(cx), float(cy),
-                      float(skew), tuple(float(d) for d in dist))
+                      float(skew), tuple(float(d) for d in dist), model)
     except (CameraError, TypeError, ValueError) as exc:
         raise FormatError(f"{where}: {exc}") from None

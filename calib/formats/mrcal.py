@@ -11,7 +11,10 @@
 
 ``LENSMODEL_OPENCV5`` is OpenCV's 5-coefficient model (the same projection
 formula), ``LENSMODEL_OPENCV4`` the same without k3, written when k3 is zero
-(the model fixed it, or it came out exactly zero). mrcal's pixel coordinates
+(the model fixed it, or it came out exactly zero); ``LENSMODEL_OPENCV8`` is
+the rational model and ``LENSMODEL_OPENCV12`` the thin prism (OpenCV's order
+and formula). mrcal has no Kannala-Brandt model: a fisheye is refused.
+mrcal's pixel coordinates
 put integers at pixel centres like OpenCV's and ours, so nothing is
 converted. ``extrinsics`` is ``rt_cam_ref`` (a Rodrigues vector and a
 translation, reference to camera); a single calibrated camera *is* the
@@ -25,7 +28,7 @@ import ast
 
 import numpy as np
 
-from calib.formats.common import FormatError, imported_result, make_camera
+from calib.formats.common import FormatError, imported_result, make_camera, refuse_lens
 from calib.result import CalibrationResult
 from scenes.camera import Camera
 
@@ -33,13 +36,19 @@ NAME = "mrcal"
 SUFFIX = ".cameramodel"
 
 
+#: Our lens model -> mrcal's (brown_conrady: OPENCV5, or OPENCV4 when k3 is zero).
+LENSMODELS = {"brown_conrady": "LENSMODEL_OPENCV5", "rational": "LENSMODEL_OPENCV8",
+              "thin_prism": "LENSMODEL_OPENCV12"}
+
+
 def lensmodel_of(camera: Camera) -> str:
-    return "LENSMODEL_OPENCV4" if camera.dist[4] == 0.0 else "LENSMODEL_OPENCV5"
+    lensmodel = refuse_lens(camera, "mrcal .cameramodel", LENSMODELS)
+    return "LENSMODEL_OPENCV4" if lensmodel == "LENSMODEL_OPENCV5" and camera.dist[4] == 0.0 else lensmodel
 
 
 def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
     lensmodel = lensmodel_of(camera)
-    intr = [camera.fx, camera.fy, camera.cx, camera.cy, *camera.dist[: 4 if lensmodel.endswith("4") else 5]]
+    intr = [camera.fx, camera.fy, camera.cx, camera.cy, *camera.dist[: 4 if lensmodel.endswith("OPENCV4") else None]]
     w, h = camera.image_size
 
     def lst(values):
@@ -73,10 +82,11 @@ def loads(text: str, where: str, method: str) -> CalibrationResult:
     if not isinstance(obj, dict):
         raise FormatError(f"{where}: a .cameramodel is a dict")
     lensmodel = obj.get("lensmodel")
-    n_dist = {"LENSMODEL_PINHOLE": 0, "LENSMODEL_OPENCV4": 4, "LENSMODEL_OPENCV5": 5}.get(lensmodel)
+    n_dist = {"LENSMODEL_PINHOLE": 0, "LENSMODEL_OPENCV4": 4, "LENSMODEL_OPENCV5": 5, "LENSMODEL_OPENCV8": 8,
+              "LENSMODEL_OPENCV12": 12}.get(lensmodel)
     if n_dist is None:
         raise FormatError(f"{where}: lensmodel {lensmodel!r} is not supported; zhangbench reads LENSMODEL_PINHOLE, "
-                          "LENSMODEL_OPENCV4 and LENSMODEL_OPENCV5")
+                          "LENSMODEL_OPENCV4, LENSMODEL_OPENCV5, LENSMODEL_OPENCV8 and LENSMODEL_OPENCV12")
     try:
         intr = [float(v) for v in obj["intrinsics"]]
         size = [int(v) for v in obj["imagersize"]]
@@ -89,6 +99,7 @@ def loads(text: str, where: str, method: str) -> CalibrationResult:
         note = "; its extrinsics (rt_cam_ref) are not zero, and are ignored (zhangbench scores one camera)"
     else:
         note = ""
-    dist = (intr[4:] + [0.0] * 5)[:5]
-    camera = make_camera(where, size, intr[0], intr[1], intr[2], intr[3], 0.0, dist)
+    lens = {8: "rational", 12: "thin_prism"}.get(n_dist, "brown_conrady")
+    dist = (intr[4:] + [0.0] * 5)[:5] if lens == "brown_conrady" else intr[4:]
+    camera = make_camera(where, size, intr[0], intr[1], intr[2], intr[3], 0.0, dist, lens)
     return imported_result(camera, method, message=f"imported from mrcal .cameramodel {where}{note}")

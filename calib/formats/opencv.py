@@ -2,8 +2,10 @@
 
 Fields written (``saveCameraParams`` of the sample): ``nframes``,
 ``image_width``, ``image_height``, ``flags`` (OpenCV's calibration flags
-equivalent to our model, with the sample's comment), ``fisheye_model: 0``,
-``camera_matrix`` (3 x 3), ``distortion_coefficients`` (5 x 1: k1 k2 p1 p2 k3),
+equivalent to our model, with the sample's comment), ``fisheye_model``
+(0, or 1 for the fisheye), ``camera_matrix`` (3 x 3), ``distortion_coefficients``
+(n x 1 in OpenCV's order: 5 k1 k2 p1 p2 k3; 8 with the rational k4 k5 k6; 12 with
+the thin prism's s1..s4; 4 fisheye k1..k4, as the sample writes ``cv::fisheye``'s),
 ``avg_reprojection_error`` (our RMS, the sample's definition),
 ``per_view_reprojection_errors`` (V x 1, per-view RMS) and
 ``extrinsic_parameters`` (V x 6: rvec, tvec per view, board to camera), plus
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.formats.common import FormatError, dist5, imported_result, make_camera
+from calib.formats.common import FormatError, imported_result, make_camera, pinhole_family_coeffs
 from calib.result import CalibrationResult
 from scenes.camera import Camera
 
@@ -38,8 +40,22 @@ def opencv_flags(model: dict) -> tuple[int, list[str]]:
         names.append("CALIB_FIX_PRINCIPAL_POINT")
     if not model.get("tangential", True):
         names.append("CALIB_ZERO_TANGENT_DIST")
-    radial = int(model.get("radial", 3))
-    names += [f"CALIB_FIX_K{k}" for k in (1, 2, 3) if radial < k]
+    lens = model.get("lens", "brown_conrady")
+    n_radial = {"brown_conrady": 3, "fisheye": 4}.get(lens, 6)
+    radial = int(model.get("radial", n_radial))
+    if lens == "fisheye":  # cv::fisheye's flags (the sample writes those for its fisheye model)
+        names = ["CALIB_RECOMPUTE_EXTRINSIC"] + ([] if model.get("skew") else ["CALIB_FIX_SKEW"])
+        names += [f"CALIB_FIX_K{k}" for k in range(1, 5) if radial < k]
+        names += ["CALIB_FIX_PRINCIPAL_POINT"] if model.get("fix_principal_point") else []
+        flags = 0
+        for n in names:
+            flags |= int(getattr(cv2.fisheye, n))
+        return flags, names
+    if lens in ("rational", "thin_prism"):
+        names.append("CALIB_RATIONAL_MODEL")
+    if lens == "thin_prism":
+        names.append("CALIB_THIN_PRISM_MODEL")
+    names += [f"CALIB_FIX_K{k}" for k in range(1, n_radial + 1) if radial < k]
     flags = 0
     for n in names:
         flags |= int(getattr(cv2, n))
@@ -61,9 +77,9 @@ def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
     if names:
         fs.writeComment("flags: " + " + ".join(names))
     fs.write("flags", flags)
-    fs.write("fisheye_model", 0)
+    fs.write("fisheye_model", int(camera.model == "fisheye"))
     fs.write("camera_matrix", np.asarray(camera.K, np.float64))
-    fs.write("distortion_coefficients", np.asarray(camera.dist, np.float64).reshape(5, 1))
+    fs.write("distortion_coefficients", np.asarray(camera.dist, np.float64).reshape(-1, 1))
     fs.write("avg_reprojection_error", float(result.rms))
     if n:
         fs.write("per_view_reprojection_errors", np.asarray(result.per_view_rms, np.float64).reshape(n, 1))
@@ -117,7 +133,13 @@ def loads(text: str, where: str, method: str) -> CalibrationResult:
             raise FormatError(f"{where}: camera_matrix must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
         d = mat("distortion_coefficients").ravel()
         size = (number("image_width"), number("image_height"))
-        camera = make_camera(where, size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], dist5(d, "OpenCV", where))
+        if number("fisheye_model", required=False):
+            if d.size != 4:
+                raise FormatError(f"{where}: a fisheye_model's distortion_coefficients are 4 (k1 k2 k3 k4), got {d.size}")
+            lens, coeffs = "fisheye", tuple(d)
+        else:
+            lens, coeffs = pinhole_family_coeffs(d, "OpenCV", where)
+        camera = make_camera(where, size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], coeffs, lens)
         rms = number("avg_reprojection_error", required=False)
         ext = mat("extrinsic_parameters", required=False)
         rvecs = tvecs = names = per_view = None

@@ -12,8 +12,11 @@
     projection_matrix: {rows: 3, cols: 4, data: [fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0]}
 
 (block style, one key a line, as the ROS writer does). ``plumb_bob`` is
-OpenCV's 5-coefficient Brown-Conrady model and ROS's pixels are OpenCV's, so
-nothing is converted. A monocular camera has no rectification: R is the
+OpenCV's 5-coefficient Brown-Conrady model, ``rational_polynomial`` OpenCV's
+8-coefficient rational one (k1 k2 p1 p2 k3 k4 k5 k6) and ``equidistant``
+OpenCV's fisheye (k1 k2 k3 k4; ``image_geometry`` projects it with
+``cv::fisheye``); ROS has no thin-prism model (refused). ROS's pixels are
+OpenCV's, so nothing is converted. A monocular camera has no rectification: R is the
 identity and P = [K | 0], the camera of the rectified (undistorted) image
 with the same intrinsics (ROS's calibrator instead scales P to an optimal
 new camera matrix; both are valid CameraInfo).
@@ -23,7 +26,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from calib.formats.common import FormatError, dist5, imported_result, make_camera, yaml_list
+from calib.formats.common import FormatError, dist5, imported_result, make_camera, refuse_lens, yaml_list
 from calib.result import CalibrationResult
 from scenes.camera import Camera
 
@@ -35,7 +38,12 @@ def _matrix(name: str, rows: int, cols: int, data) -> str:
     return f"{name}:\n  rows: {rows}\n  cols: {cols}\n  data: {yaml_list(data)}\n"
 
 
+#: Our lens model -> ROS's distortion_model.
+DISTORTION_MODELS = {"brown_conrady": "plumb_bob", "rational": "rational_polynomial", "fisheye": "equidistant"}
+
+
 def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
+    distortion_model = refuse_lens(camera, "ROS camera_info", DISTORTION_MODELS)
     K = np.asarray(camera.K, float)
     P = np.hstack([K, np.zeros((3, 1))])
     w, h = camera.image_size
@@ -44,8 +52,8 @@ def dumps(result: CalibrationResult, camera: Camera, camera_name: str) -> str:
         f"image_height: {int(h)}\n"
         f"camera_name: {_name(camera_name)}\n"
         + _matrix("camera_matrix", 3, 3, K.ravel())
-        + "distortion_model: plumb_bob\n"
-        + _matrix("distortion_coefficients", 1, 5, camera.dist)
+        + f"distortion_model: {distortion_model}\n"
+        + _matrix("distortion_coefficients", 1, len(camera.dist), camera.dist)
         + _matrix("rectification_matrix", 3, 3, np.eye(3).ravel())
         + _matrix("projection_matrix", 3, 4, P.ravel())
     )
@@ -81,8 +89,10 @@ def _read_matrix(obj: dict, key: str, where: str, shape: tuple[int, int] | None)
 def loads(obj: dict, where: str, method: str) -> CalibrationResult:
     """A calibration from a parsed camera_info YAML (a dict)."""
     model = obj.get("distortion_model")
-    if model != "plumb_bob":
-        raise FormatError(f"{where}: distortion_model {model!r} is not supported; zhangbench reads 'plumb_bob'")
+    lenses_of = {v: k for k, v in DISTORTION_MODELS.items()}
+    if model not in lenses_of:
+        raise FormatError(f"{where}: distortion_model {model!r} is not supported; zhangbench reads "
+                          + ", ".join(repr(m) for m in lenses_of))
     K = _read_matrix(obj, "camera_matrix", where, (3, 3))
     D = _read_matrix(obj, "distortion_coefficients", where, None).ravel()
     R = obj.get("rectification_matrix")
@@ -93,5 +103,13 @@ def loads(obj: dict, where: str, method: str) -> CalibrationResult:
         size = (int(obj["image_width"]), int(obj["image_height"]))
     except (KeyError, TypeError, ValueError):
         raise FormatError(f"{where}: image_width and image_height must be integers") from None
-    camera = make_camera(where, size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], dist5(D, "plumb_bob", where))
+    lens = lenses_of[model]
+    if lens == "brown_conrady":
+        coeffs = dist5(D, model, where)
+    elif D.size != {"rational": 8, "fisheye": 4}[lens]:
+        raise FormatError(f"{where}: distortion_model {model} has {8 if lens == 'rational' else 4} coefficients, "
+                          f"got {D.size}")
+    else:
+        coeffs = tuple(D)
+    camera = make_camera(where, size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], coeffs, lens)
     return imported_result(camera, method, message=f"imported from ROS camera_info YAML {where}")
