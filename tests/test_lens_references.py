@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from calib.opencv_ref import calibrate as opencv_calibrate
+from calib.calibrators.opencv import calibrate as opencv_calibrate
 from calib.zhang import calibrate
 from scenes.camera import Camera, pixel_rays_3d, project_points
 from tests.synthetic import covering_views
@@ -67,8 +67,8 @@ def test_opencv_refuses_a_fisheye_with_fixed_aspect():
 def test_scores_of_a_fisheye_calibration_and_of_a_mismatched_model():
     """score reads the lens table: a fisheye truth's field covers its whole image; a smaller model is scored by K and field."""
     from benchmarks.score import score_calibration, truth_as_calibration
-    from calib.detect import oracle_observations
-    from calib.registry import calibrate_observations
+    from calib.detection.detect import oracle_observations
+    from calib.calibrators.registry import calibrate_observations
     from scenes.spec import LIBRARY, load_spec
     from scenes.truth import make_ground_truth
 

@@ -67,7 +67,7 @@ def test_fisheye_render_shows_the_corners_where_the_truth_puts_them(variant_llvm
     while any disagreement of sensor and truth about the lens moves corners by pixels (a change
     of k1 by its own value, 0.013, moves a corner at 60 degrees by ~4 px at this size).
     """
-    from calib.detect import detect_dataset
+    from calib.detection.detect import detect_dataset
     from renderer.dataset import render_dataset
     from scenes.spec import LIBRARY, load_spec
     from scenes.truth import read_ground_truth

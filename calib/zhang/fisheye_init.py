@@ -26,7 +26,7 @@ import math
 import numpy as np
 
 from calib.model import Model
-from calib.zhang.errors import CalibrationError
+from calib.errors import CalibrationError
 from calib.zhang.extrinsics import poses_from_homographies
 from calib.zhang.homography import estimate_homographies
 from calib.zhang.inputs import PackedViews

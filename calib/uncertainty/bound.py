@@ -52,14 +52,13 @@ import numpy as np
 from scenes.camera import Camera, project_jacobians
 from scenes.conventions import DIST_NAMES
 from scenes.errors import InputError
+from scenes.grid import true_rays
+from calib.errors import BoundError  # noqa: F401 (defined with every error class)
+from calib.model import Model
 
 INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew") + tuple(DIST_NAMES)
 POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
 NUISANCES = ("black", "white")
-
-
-class BoundError(InputError):
-    """A bound that cannot be computed (singular information, bad inputs); the message says why."""
 
 
 def free_intrinsics(model: Mapping | None) -> tuple[str, ...]:
@@ -67,8 +66,6 @@ def free_intrinsics(model: Mapping | None) -> tuple[str, ...]:
 
     :meth:`calib.model.Model.free_parameters` (the one rule; ``fx`` follows ``fy`` with ``fix_aspect``).
     """
-    from calib.model import Model
-
     return Model.from_dict(model or {}).free_parameters()
 
 
@@ -183,8 +180,6 @@ def projection_gradients(camera: Camera, names: Sequence[str], cols: int = 64, a
     -------
     G : (M, 2, len(names)) ndarray over the valid grid points
     """
-    from benchmarks.score import true_rays
-
     _, X, ok = true_rays(camera, cols)
     _, _, d_i = project_jacobians(X[ok], camera)  # the project's one d uv / d intrinsics
     full = camera.param_names

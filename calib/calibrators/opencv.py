@@ -28,7 +28,7 @@ computes the same quantity. OpenCV does not report its iteration count.
 
 OpenCV does not return its covariance matrix (only the diagonal, and only per
 block), so ``result.covariance`` is computed at OpenCV's solution with our own
-Jacobians (:func:`calib.covariance.covariance_of_views`: the same
+Jacobians (:func:`calib.uncertainty.parameters.covariance_of_views`: the same
 ``sigma^2 (J^T J)^-1`` over intrinsics and poses, the same ``sigma``); its
 diagonal is OpenCV's ``stdDeviationsIntrinsics`` squared, to the precision of
 OpenCV's stopping point.
@@ -40,11 +40,12 @@ from typing import Sequence
 
 import numpy as np
 
-from calib.covariance import covariance_of_views
+from calib.uncertainty.parameters import covariance_of_views
 from calib.model import ALL_LENSES, Model, ModelError, Supports
 from calib.result import CalibrationResult
-from calib.zhang.errors import CalibrationError
+from calib.errors import CalibrationError
 from calib.zhang.inputs import pack_views
+from calib.zhang.jacobians import project_views
 from scenes import lenses
 from scenes.camera import Camera
 from scenes.conventions import PARAM_NAMES
@@ -242,7 +243,7 @@ def calibrate_fisheye(object_points, image_points, image_size, model: Model, *, 
     ``cv2.fisheye.calibrate`` starts from ``f = max(w, h) / pi`` at the image
     centre (or the given principal point with ``CALIB_USE_INTRINSIC_GUESS``).
     It does not report standard deviations; those, and ``result.covariance``,
-    come from our Jacobians at its solution (:func:`calib.covariance.covariance_of_views`).
+    come from our Jacobians at its solution (`calib.uncertainty.parameters.covariance_of_views`).
     """
     import cv2
 
@@ -276,8 +277,6 @@ def calibrate_fisheye(object_points, image_points, image_size, model: Model, *, 
         raise CalibrationError("degenerate_views", f"OpenCV's result is not a valid camera ({exc})") from None
     rvecs = [np.asarray(r, float).reshape(3) for r in rvecs]
     tvecs = [np.asarray(t, float).reshape(3) for t in tvecs]
-    from calib.zhang.jacobians import project_views  # noqa: PLC0415 (one projection, the lens table's)
-
     uv = project_views(views.board_xy, camera.to_vector(), np.array(rvecs), np.array(tvecs), lens=camera.lens)
     e = (uv.transpose(0, 2, 1) - views.uv_px) * views.mask[..., None]
     per_view = np.sqrt(np.sum(e * e, axis=(1, 2)) / views.counts)
