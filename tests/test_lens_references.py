@@ -85,3 +85,22 @@ def test_scores_of_a_fisheye_calibration_and_of_a_mismatched_model():
     bc = calibrate_observations("zhang", obs, {})  # brown_conrady fitted to a fisheye: K and the field only
     m = score_calibration(bc, truth)
     assert "k4_err" not in m and "fx_err" in m and m["proj_rms_px"] > s["proj_rms_px"]
+
+
+def test_explain_says_which_initialisation_a_fisheye_used():
+    from benchmarks.lessons import text
+    from benchmarks.lessons.walk import to_json, walk
+    from calib.detection.detect import oracle_observations
+    from scenes.spec import LIBRARY, load_spec
+    from scenes.truth import make_ground_truth
+
+    truth = make_ground_truth(load_spec(LIBRARY / "fisheye.toml").with_overrides(views=6))
+    obs = oracle_observations(truth, 0.0, np.random.default_rng(0))
+    walked = walk(obs.object_points, obs.image_points, obs.image_size, {"lens": "fisheye"}, view_names=obs.names)
+    ini = to_json(walked)["stages"]["initialisation"]
+    assert ini["method"].startswith("equidistant initialisation") and ini["equidistant_focal_px"] > 0
+    assert walked["stages"]["refined"]["k4"] == pytest.approx(truth.camera.dist[3], abs=1e-9)  # noise-free: exact
+    assert "equidistant initialisation" in text.render(text.sections(walked, "en"))
+    # and the default lens still walks Zhang's closed form
+    plain = walk(obs.object_points, obs.image_points, obs.image_size, {}, view_names=obs.names)
+    assert "closed_form" in plain["stages"] and "initialisation" not in plain["stages"]

@@ -91,6 +91,11 @@ EN = {
                "equations in k1 and k2; the other terms start at 0.",
     "s4_rms": "Reprojection RMS after the linear radial estimate: {rms} px.",
     "s4_proj": "Projection error field after the linear radial estimate: RMS {proj} px.",
+    "fe_title": "1-4. A fisheye's start: an equidistant initialisation",
+    "fe_text": ("Zhang's closed form assumes a pinhole camera, so it does not apply to the raw points of a fisheye "
+                "(a board far off the axis lands much nearer the centre than a pinhole would put it). The pipeline "
+                "starts instead from the equidistant lens r = f theta, the fisheye closest to every real one."),
+    "fe_method": "Initialisation used: {method}. Its focal length: f = {f} px; the start:",
     "s5_title": "5. Maximum likelihood by Levenberg-Marquardt",
     "s5_cite": "Zhang: eq. (10), with the distortion of Section 3.3 (the complete maximum likelihood "
                "estimation). Seed: (0.22).",
@@ -257,6 +262,10 @@ ZH = {
     "s4_text": "利用第 2-3 步得到的理想(无畸变)像素,每个观测点给出关于 k1、k2 的两个线性方程;其余畸变系数从 0 开始。",
     "s4_rms": "径向线性估计之后的重投影均方根误差:{rms} 像素。",
     "s4_proj": "径向线性估计之后的投影误差场:均方根 {proj} 像素。",
+    "fe_title": "1-4. 鱼眼镜头的初值:等距模型初始化",
+    "fe_text": ("张正友的闭式解假设针孔相机,不适用于鱼眼镜头的原始角点(远离光轴的标定板成像比针孔模型近得多)。"
+                "流程改从等距模型 r = f theta 出发,它是最接近一切实际鱼眼镜头的模型。"),
+    "fe_method": "所用初始化:{method}。其焦距 f = {f} 像素;初值:",
     "s5_title": "5. 最大似然估计:列文伯格-马夸尔特法",
     "s5_cite": "张正友:式 (10),加上第 3.3 节的畸变(完整的最大似然估计)。种子文档:(0.22)。",
     "s5_text": "通过最小化重投影误差的平方和,同时优化全部内参与全部位姿;每一步用舒尔补消去位姿。",

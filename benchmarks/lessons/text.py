@@ -14,8 +14,11 @@ import math
 import numpy as np
 
 from benchmarks.lessons.messages import Messages
+from scenes import lenses
 
-VALUE_NAMES = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
+VALUE_NAMES = lenses.LENSES[lenses.DEFAULT].param_names
+#: Every parameter name of every lens model (what the refined table may show).
+_ALL_VALUE_NAMES = frozenset(n for m in lenses.LENSES.values() for n in m.param_names)
 
 
 def num(x) -> str:
@@ -123,6 +126,8 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     head = Section(T("title", source=source or "-"), key="head")
     head.para(T("input", n_views=walked["n_views"], n_points=walked["n_points"], width=walked["image_size"][0],
                 height=walked["image_size"][1], model=model))
+    if "initialisation" in st:  # a lens whose closed form does not apply (a fisheye): the pipeline's own start
+        return _angle_lens_sections(T, walked, head)
     hom = st["homographies"]
     has_truth = "truth" in hom[0]
     if has_truth or "truth" in st.get("closed_form", {}):
@@ -218,27 +223,50 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
         s.para(T("s4_proj", proj=num(d["proj_rms_px"])))
     out.append(s)
 
-    # 5
+    out.append(_refined_section(T, walked))
+    return out
+
+
+def _angle_lens_sections(T, walked: dict, head: Section) -> list[Section]:
+    """The head, the fisheye's initialisation (which one, its start) and the refinement."""
+    out = [head]
+    ini = walked["stages"].get("initialisation")
+    s = Section(T("fe_title"), "", T("fe_text"), key="initialisation")
+    if ini is None:
+        _refusal(T, s, walked["refused"])
+        out.append(s)
+        return out
+    s.para(T("fe_method", method=ini["method"], f=num(ini["equidistant_focal_px"])))
+    s.pre([f"  {k:>4} = {num(ini[k])}" for k in ("fx", "fy", "cx", "cy")]
+          + [f"  {k:>4} = {num(v)}" for k, v in ini["dist_initial"].items()])
+    out.append(s)
+    out.append(_refined_section(T, walked))
+    return out
+
+
+def _refined_section(T, walked: dict) -> Section:
+    """5. the maximum-likelihood refinement (any lens: the value table follows the camera's parameters)."""
+    st = walked["stages"]
     s = Section(T("s5_title"), T("s5_cite"), T("s5_text"), key="refined")
     r = st.get("refined")
     if r is None:
         s.para(T("s5_refused"))
         _refusal(T, s, walked["refused"])
-        out.append(s)
-        return out
+        return s
     s.para(T("s5_cost"))
     s.pre([f"  {i:3d}  {num(cst)}" for i, cst in enumerate(r["cost_history"])])
     s.para(T("s5_stop", iterations=r["iterations"], status=T("converged") if r["converged"] else T("not_converged"),
              message=r["message"]))
     s.para(T("s5_final"))
-    s.pre(_values_table(T, r, VALUE_NAMES, r.get("truth"), r.get("error"), stddev=r["stddev"]))
+    names = [n for n in r if n in _ALL_VALUE_NAMES]  # the camera's own parameters, in its table's order
+    s.pre(_values_table(T, r, names, r.get("truth"), r.get("error"), stddev=r["stddev"]))
     s.para(T("s5_rms", rms=num(r["rms_px"])))
     if "proj_rms_px" in r:
         s.para(T("s5_true", rms_true=num(r.get("rms_true_px")), proj=num(r["proj_rms_px"]),
                  pmax=num(r["proj_max_px"])))
-    s.para(T("agree", agree=T("yes") if walked.get("pipeline_agrees") else T("no")))
-    out.append(s)
-    return out
+    if walked.get("pipeline_agrees") is not None:
+        s.para(T("agree", agree=T("yes") if walked.get("pipeline_agrees") else T("no")))
+    return s
 
 
 def render(secs: list[Section]) -> str:

@@ -38,16 +38,18 @@ from calib.zhang import closed_form as cf_mod
 from calib.zhang import homography as h_mod
 from calib.zhang.distortion_init import initial_radial
 from calib.errors import CalibrationError
+from calib.model import Model
 from calib.zhang.extrinsics import poses_from_homographies
 from calib.zhang.inputs import pack_views
+from scenes import lenses
 from scenes.camera import Camera, project
 from scenes.errors import InputError
 from scenes.rotation import rvec_to_matrix
 
 #: Names of ``b``'s entries (Zhang's eq. (6)).
 B_NAMES = ("B11", "B12", "B22", "B13", "B23", "B33")
-K_NAMES = ("fx", "fy", "cx", "cy", "skew")
-DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
+K_NAMES = lenses.INTRINSIC_K_NAMES
+DIST_NAMES = lenses.LENSES[lenses.DEFAULT].coeff_names
 
 
 @dataclasses.dataclass
@@ -102,9 +104,8 @@ def _intrinsics(K) -> dict:
 
 
 def _camera_values(cam: Camera) -> dict:
-    out = {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "skew": cam.skew}
-    out.update(dict(zip(DIST_NAMES, cam.dist)))
-    return out
+    """The camera's parameters by name, in the order of its lens model's table."""
+    return dict(zip(cam.param_names, cam.to_vector().tolist()))
 
 
 def _errors(values: dict, truth_values: dict) -> dict:
@@ -157,6 +158,8 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     image_points = [np.asarray(p, float) for p in image_points]
     views = pack_views(object_points, image_points, image_size, view_names)
     names = list(views.names)
+    if Model.from_dict(model).lens_model.family != "pinhole":
+        return _walk_angle_lens(object_points, image_points, views, model, truth, field_cols)
     if view is None:
         vi = 0
     elif view in names:
@@ -322,6 +325,47 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     stages["refined"] = refined
     arrays["residuals"]["refined"] = residuals(res.camera, res.rvecs, res.tvecs, object_points, image_points)
     arrays["fields"]["refined"] = _field(res.camera, truth, field_cols)
+    arrays["result"] = res
+    return out
+
+
+def _walk_angle_lens(object_points, image_points, views, model, truth, field_cols) -> dict:
+    """A fisheye's walk: Zhang's closed form does not apply to its raw points, so the stages are the
+    pipeline's own (:mod:`calib.zhang.fisheye_init`: which initialisation, its focal length and start),
+    then the maximum-likelihood refinement."""
+    from calib.zhang import calibrate  # noqa: PLC0415
+
+    names = list(views.names)
+    w, h = views.image_size
+    out = {"model": dict(model), "view": names[0], "n_views": len(names), "n_points": views.n_points,
+           "image_size": [int(w), int(h)], "stages": {}, "refused": None, "pipeline_agrees": None}
+    arrays: dict = {"residuals": {}, "fields": {}, "view_names": names, "image_points": image_points}
+    out["_arrays"] = arrays
+    try:
+        res = calibrate(object_points, image_points, views.image_size, view_names=names, **model)
+    except CalibrationError as exc:
+        out["refused"] = {"stage": "initialisation", "reason": exc.reason, "message": str(exc)}
+        return out
+    st = res.stages
+    out["stages"]["initialisation"] = {
+        "method": st["initialisation"], "equidistant_focal_px": _f(st["equidistant_focal_px"]),
+        **_intrinsics(st["K_initial"]),
+        "dist_initial": dict(zip(res.camera.lens.coeff_names, np.asarray(st["dist_initial"]).tolist())),
+    }
+    vals = _camera_values(res.camera)
+    refined = {**vals, "stddev": dict(res.stddev), "cost_history": [float(c) for c in res.cost_history],
+               "rms_px": float(res.rms), "iterations": int(res.iterations), "converged": bool(res.converged),
+               "message": res.message}
+    if truth is not None and truth.camera.model == res.camera.model:
+        refined["truth"] = _camera_values(truth.camera)
+        refined["error"] = _errors(vals, refined["truth"])
+    if truth is not None:
+        fld = _field(res.camera, truth, field_cols)
+        refined["proj_rms_px"] = fld.rms_px
+        refined["proj_max_px"] = fld.max_px
+        arrays["fields"]["refined"] = fld
+    out["stages"]["refined"] = refined
+    arrays["residuals"]["refined"] = residuals(res.camera, res.rvecs, res.tvecs, object_points, image_points)
     arrays["result"] = res
     return out
 
