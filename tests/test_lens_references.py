@@ -104,3 +104,27 @@ def test_explain_says_which_initialisation_a_fisheye_used():
     # and the default lens still walks Zhang's closed form
     plain = walk(obs.object_points, obs.image_points, obs.image_size, {}, view_names=obs.names)
     assert "closed_form" in plain["stages"] and "initialisation" not in plain["stages"]
+
+
+@pytest.mark.parametrize("lens, lensmodel", [("rational", "LENSMODEL_OPENCV8"), ("thin_prism", "LENSMODEL_OPENCV12")])
+def test_mrcal_opencv8_and_12_reach_the_same_minimum(lens, lensmodel):
+    from calib.calibrators.mrcal.client import is_available
+    from calib.calibrators.registry import calibrate_observations
+    from calib.observations import Observations, ViewObservation as View
+
+    ok, why = is_available()
+    if not ok:
+        pytest.skip(f"mrcal is not available: {why}")
+    cam = CAMERAS[lens]
+    sv = covering_views(cam, per_cell=3, seed=5)
+    rng = np.random.default_rng(7)
+    views = [View(f"v{i:02d}", o, p + rng.normal(0.0, 0.2, p.shape))
+             for i, (o, p) in enumerate(zip(sv.object_points, sv.image_points))]
+    obs = Observations(cam.image_size, "synthetic", views)
+    ours = calibrate_observations("zhang", obs, {"lens": lens})
+    ref = calibrate_observations("mrcal", obs, {"lens": lens})
+    assert ref.camera.model == lens and lensmodel in ref.message
+    # the same cost minimised (mrcal without regularisation): the RMS agrees to 1e-5 px (mrcal stops on
+    # its own rule), and the fields to 0.01 px, as OpenCV's do
+    assert ref.rms == pytest.approx(ours.rms, abs=1e-5)
+    assert field_difference_px(cam, ours.camera, ref.camera)[0] < 0.01

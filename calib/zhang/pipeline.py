@@ -69,6 +69,12 @@ from calib.zhang.problem import ParameterMap, ReprojectionProblem
 from scenes.camera import Camera
 from scenes.errors import InputError
 
+#: Default iteration limit per lens. The rational and thin-prism models have a long, flat valley
+#: (numerator and denominator terms trade against each other): on 20 views of the default pose set
+#: with 0.2 px noise the rational fit needs 430 iterations to reach OpenCV's minimum (RMS equal to
+#: 1e-14 px), and stops 3e-4 px above it at 100.
+MAX_ITER = {"brown_conrady": 100, "rational": 1000, "thin_prism": 1000, "fisheye": 100}
+
 #: Every model flag and every lens model is supported.
 SUPPORTS = Supports(lenses=ALL_LENSES)
 
@@ -86,7 +92,7 @@ def calibrate(
     lens: str = "brown_conrady",
     aspect_ratio: float = 1.0,
     principal_point=None,
-    max_iter: int = 100,
+    max_iter: int | None = None,
     ftol: float = 1e-15,
     xtol: float = 1e-10,
     gtol: float = 1e-10,
@@ -124,9 +130,10 @@ def calibrate(
         ``fx / fy`` when ``fix_aspect``.
     principal_point : (2,) array_like, pixels, optional
         When ``fix_principal_point``; default ``((w - 1) / 2, (h - 1) / 2)``.
-    max_iter : int
+    max_iter : int, optional
         Levenberg-Marquardt iterations at most (accepted steps; the refused
-        trials of an iteration do not count, see :mod:`calib.zhang.lm`).
+        trials of an iteration do not count, see :mod:`calib.zhang.lm`);
+        default :data:`MAX_ITER` of the lens.
     ftol, xtol, gtol : float
         Stopping tolerances; the rules are in :mod:`calib.zhang.lm`.
     view_names : list of str, optional
@@ -145,6 +152,7 @@ def calibrate(
         Bad input, with the reason (:data:`calib.errors.REASONS`) and the view.
     """
     model = _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens)
+    max_iter = MAX_ITER.get(model.lens, MAX_ITER["brown_conrady"]) if max_iter is None else max_iter
     _check_options(aspect_ratio, max_iter)
     views = pack_views(object_points, image_points, image_size, view_names)
     params = ParameterMap(model, aspect_ratio=aspect_ratio,

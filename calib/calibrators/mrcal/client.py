@@ -66,7 +66,14 @@ our model flags                         mrcal lens model
 radial 3 + tangential                   ``LENSMODEL_OPENCV5``
 radial 2 + tangential (k3 fixed at 0)   ``LENSMODEL_OPENCV4``
 radial 0, no tangential                 ``LENSMODEL_PINHOLE``
+lens rational (all 8 terms)             ``LENSMODEL_OPENCV8``
+lens thin_prism (all 12 terms)          ``LENSMODEL_OPENCV12``
 =====================================  =====================
+
+mrcal has no Kannala-Brandt model (the fisheye is refused). Its
+``LENSMODEL_SPLINED_STEREOGRAPHIC_*`` models, which fit any lens, have no
+coefficients of ours: :func:`splined_projection` solves one and returns where
+it projects given rays (a study scores it by its projection field only).
 
 Anything else is refused with :class:`MrcalUnsupportedModel`: mrcal has no
 skew, cannot fix the aspect ratio or the principal point alone, and cannot fix
@@ -100,6 +107,7 @@ import numpy as np
 from calib.observations import Observations
 from calib.model import Model, ModelError, Supports, UnsupportedModel
 from calib.result import CalibrationResult
+from scenes import lenses
 from scenes.camera import Camera, project
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
@@ -109,8 +117,13 @@ from calib.errors import MrcalUnavailable, MrcalUnsupportedModel, MrcalInputErro
 #: The CLI we drive; found on a PATH cleaned of the virtual environment.
 MRCAL_TOOL = "mrcal-calibrate-cameras"
 
-#: Names of the intrinsics in mrcal's order for the OpenCV models (same as OpenCV's).
+#: Names of the intrinsics in mrcal's order for the OpenCV models (same as OpenCV's): brown_conrady's.
 _INTRINSIC_NAMES = tuple(n for n in PARAM_NAMES if n != "skew")
+
+
+def _intrinsic_names(lens: str) -> tuple[str, ...]:
+    """mrcal's intrinsics of an OpenCV model: ours without skew, in the lens table's order."""
+    return tuple(n for n in lenses.get(lens).param_names if n != "skew")
 
 #: Relative tolerance for "object points lie on a regular grid".
 _GRID_TOL = 1e-6
@@ -225,10 +238,17 @@ SUPPORTS = Supports(
     distortion_why=("its OpenCV-style lens models are pinhole, OPENCV4 (k1 k2 p1 p2) and OPENCV5 (k1 k2 p1 p2 k3), "
                     "and it cannot fix single coefficients; use radial=3 or 2 with tangential=true, or radial=0 "
                     "without tangential"),
+    lenses=frozenset({"brown_conrady", "rational", "thin_prism"}),
+    lens_why="mrcal has no Kannala-Brandt model (its splined models fit a fisheye, but have no coefficients of ours)",
+    lens_rules=tuple((lens, flag, f"mrcal's LENSMODEL_OPENCV{n} fits all {n} coefficients (it cannot fix single ones)")
+                     for lens, n in (("rational", 8), ("thin_prism", 12)) for flag in ("radial", "tangential")),
 )
 
-#: (radial, tangential) -> mrcal lens model, for the models of :data:`SUPPORTS`.
+#: (radial, tangential) -> mrcal lens model, for the brown_conrady models of :data:`SUPPORTS`.
 _LENSMODELS = {(3, True): "LENSMODEL_OPENCV5", (2, True): "LENSMODEL_OPENCV4", (0, False): "LENSMODEL_PINHOLE"}
+
+#: The other lenses of :data:`SUPPORTS` -> mrcal lens model.
+_LENS_LENSMODELS = {"rational": "LENSMODEL_OPENCV8", "thin_prism": "LENSMODEL_OPENCV12"}
 
 
 def lensmodel_for(model) -> str:
@@ -244,15 +264,23 @@ def lensmodel_for(model) -> str:
     except ModelError as exc:
         raise MrcalUnsupportedModel(str(exc)) from None
     SUPPORTS.check(m, "mrcal", MrcalUnsupportedModel)
+    if m.lens in _LENS_LENSMODELS:
+        return _LENS_LENSMODELS[m.lens]
     return _LENSMODELS[(m.radial, m.tangential)]
 
 
-def _dist_from_intrinsics(lensmodel: str, intrinsics: np.ndarray) -> tuple[float, float, float, float, float]:
+def _dist_from_intrinsics(lensmodel: str, intrinsics: np.ndarray) -> tuple[float, ...]:
     d = list(np.asarray(intrinsics[4:], float))
+    if lensmodel in _LENS_LENSMODELS.values():
+        return tuple(float(v) for v in d)
     if lensmodel == "LENSMODEL_PINHOLE":
         d = []
     d = d + [0.0] * (5 - len(d))
     return tuple(float(v) for v in d[:5])
+
+
+def _lens_of(lensmodel: str) -> str:
+    return {v: k for k, v in _LENS_LENSMODELS.items()}.get(lensmodel, "brown_conrady")
 
 
 def grid_layout(obs: Observations):
@@ -484,7 +512,51 @@ def calibrate_mrcal(
     return _to_result(observations, model, lensmodel, data, origin_m, image_paths, cost_history, regularization)
 
 
-def _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s) -> dict:
+#: A splined model for a wide lens or a fisheye (mrcal's tour uses order 3, 30 x 20 knots on its
+#: wide lens; fewer knots here for the few views of a study); its field of view is set per call.
+SPLINED_TEMPLATE = "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx={nx}_Ny={ny}_fov_x_deg={fov:.0f}"
+
+
+def splined_projection(observations: Observations, rays_cam: np.ndarray, *, fov_x_deg: float, knots=(16, 12),
+                       timeout_s: float = DEFAULT_TIMEOUT_S) -> dict:
+    """Fit mrcal's ``LENSMODEL_SPLINED_STEREOGRAPHIC`` to the observations and project the given rays.
+
+    The splined model fits any lens but has no coefficients of ours, so it is
+    scored by where it sends rays (the projection field). Regularisation stays
+    on (mrcal's default for splined models: without it the knots outside the
+    observed region are undetermined).
+
+    Parameters
+    ----------
+    rays_cam : (N, 3) ndarray
+        Rays in mrcal's camera frame (camera 0, OpenCV's axes: ours).
+    fov_x_deg : float
+        The model's horizontal field of view (its knots span it), degrees.
+
+    Returns
+    -------
+    dict
+        ``lensmodel``; ``uv_px`` (N, 2) where it projects the rays (NaN where mrcal
+        gives none); ``rms_px`` (its reprojection RMS, OpenCV's definition);
+        ``sigma_px`` and ``intrinsics_cov`` (mrcal's own uncertainty of its intrinsics) as
+        the solve gives them; ``frames_rt_toref``.
+    """
+    ok, reason, _tool, python = _probe()
+    if not ok:
+        raise MrcalUnavailable(f"mrcal is unavailable: {reason}")
+    _check_observations(observations)
+    layout = grid_layout(observations)
+    lensmodel = SPLINED_TEMPLATE.format(nx=int(knots[0]), ny=int(knots[1]), fov=float(fov_x_deg))
+    image_paths = [f"frame{i:06d}.png" for i in range(len(observations.views))]
+    data = _solve_resident(observations, lensmodel, layout, image_paths, python, True, timeout_s,
+                           extra={"project_points": np.asarray(rays_cam, float).reshape(-1, 3).tolist()})
+    uv = np.array([[np.nan, np.nan] if p is None else p for p in data["projected_px"]], float)
+    return {"lensmodel": lensmodel, "uv_px": uv, "rms_px": float(data["rms_px"]), "sigma_px": data["sigma_px"],
+            "intrinsics_cov": data.get("intrinsics_cov"), "frames_rt_toref": data["frames_rt_toref"]}
+
+
+def _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s,
+                    extra: dict | None = None) -> dict:
     """The problem sent to this process's resident server (:mod:`calib.calibrators.mrcal.server`); its answer."""
     from calib.calibrators.mrcal import resident as mrcal_resident  # noqa: PLC0415
 
@@ -502,6 +574,7 @@ def _solve_resident(observations, lensmodel, layout, image_paths, python, regula
         "imagepaths": image_paths,
         "views": [{"cells": np.asarray(c, int).tolist(), "uv_px": np.asarray(v.image_points, float).tolist()}
                   for v, c in zip(observations.views, cells)],
+        **(extra or {}),
     }
     server = mrcal_resident.get_server(python, clean_env())
     try:
@@ -585,7 +658,8 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
         raise MrcalFailed("mrcal returned extrinsics for more than one camera; expected a single camera")
     intr = np.asarray(data["intrinsics"], float)
     w, h = obs.image_size
-    camera = Camera((w, h), intr[0], intr[1], intr[2], intr[3], 0.0, _dist_from_intrinsics(lensmodel, intr))
+    camera = Camera((w, h), intr[0], intr[1], intr[2], intr[3], 0.0, _dist_from_intrinsics(lensmodel, intr),
+                    _lens_of(lensmodel))
 
     # mrcal's observation order is its sorted image list; map it back by path.
     frame_of = {p: i for i, p in enumerate(data["imagepaths"])}
@@ -615,7 +689,7 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
     cov = data.get("intrinsics_cov")
     if cov is not None:
         sd = np.sqrt(np.clip(np.diag(np.asarray(cov, float)), 0.0, None))
-        stddev = {name: float(s) for name, s in zip(_INTRINSIC_NAMES, sd)}
+        stddev = {name: float(s) for name, s in zip(_intrinsic_names(_lens_of(lensmodel)), sd)}
         notes.append(f"stddev from mrcal's uncertainty propagation (sigma = std(residuals) = {data['sigma_px']:.4g} px)")
     else:
         notes.append(f"no stddev: {data.get('cov_error') or 'mrcal gave no covariance'}")

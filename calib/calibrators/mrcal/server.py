@@ -29,7 +29,8 @@ Request ``{"op": "solve", "lensmodel", "focal_px", "imagersize": [w, h],
 "spacing_m", "width_n", "height_n", "regularization": bool, "imagepaths":
 [...], "views": [{"cells": [...], "uv_px": [[u, v], ...]}, ...]}``; answer
 ``{"ok": true, "data": {...as extract, plus "log", "solve_s"}}`` or
-``{"ok": false, "error": "..."}``. ``{"op": "ping"}`` answers ``{"ok": true, "mrcal_version", "python", "numpy"}``.
+``{"ok": false, "error": "..."}``; with ``"project_points": [[x, y, z], ...]`` the data also
+has ``projected_px`` (the solved model's projection of them) and ``rms_px``. ``{"op": "ping"}`` answers ``{"ok": true, "mrcal_version", "python", "numpy"}``.
 """
 
 import json
@@ -224,6 +225,13 @@ def solve(problem):
     out = analyse(oi)
     out["log"] = captured.text
     out["solve_s"] = solve_s
+    if problem.get("project_points") is not None:  # where the solved model sends given rays (splined models)
+        P = np.asarray(problem["project_points"], float).reshape(-1, 3)
+        q = np.asarray(mrcal.project(P, lensmodel, oi["intrinsics"][0]), float)
+        out["projected_px"] = [None if not np.all(np.isfinite(r)) else r.tolist() for r in q]
+        res = mrcal.residuals_chessboard(oi).reshape(-1, 2)
+        seen = observations.reshape(-1, 3)[:, 2] > 0
+        out["rms_px"] = float(np.sqrt(np.sum(res[seen] ** 2) / max(int(seen.sum()), 1)))
     return out
 
 
