@@ -16,7 +16,16 @@ its default thread count (in a separate phase, after ours) *and* with
 ``cv2.setNumThreads(1)`` (alternating with ours), and divides by the faster. OpenBLAS is limited to one thread (set before numpy is
 imported; ``--blas-threads`` to change).
 
-Run: ``python benchmarks/perf/calibrate.py [--repeats 7] [--sizes 10,25,100,400]``.
+``--lens rational`` and ``--lens fisheye`` time the richer lens models on a
+wide lens (rational, k4 denominator) and a fisheye: ours with ``lens=...``
+against ``cv2.calibrateCamera(..., CALIB_RATIONAL_MODEL)`` and
+``cv2.fisheye.calibrate`` on the same observations, each run to its minimum
+(OpenCV's criteria as :mod:`calib.calibrators.opencv` uses them:
+``RICH_CRITERIA`` / ``FISHEYE_CRITERIA``; OpenCV's 30 default iterations stop
+the rational fit far above the minimum); the RMS columns compare both
+solutions by our projection.
+
+Run: ``python benchmarks/perf/calibrate.py [--repeats 7] [--sizes 10,25,100,400] [--lens brown_conrady]``.
 """
 
 from __future__ import annotations
@@ -32,6 +41,7 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--sizes", default="10,25,100,400")
     parser.add_argument("--blas-threads", default="1")
+    parser.add_argument("--lens", choices=("brown_conrady", "rational", "fisheye"), default="brown_conrady")
     args = parser.parse_args(argv)
     os.environ["OPENBLAS_NUM_THREADS"] = args.blas_threads
     os.environ["OMP_NUM_THREADS"] = args.blas_threads
@@ -42,18 +52,30 @@ def main(argv=None) -> int:
     sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "tests"))
     from synthetic import make_views  # tests/synthetic.py: seeded views
 
+    from calib.calibrators.opencv import FISHEYE_CRITERIA, RICH_CRITERIA
     from calib.zhang import calibrate as calibrate_zhang
+    from calib.zhang.jacobians import project_views
+    from scenes.camera import Camera
+
+    cameras = {
+        "brown_conrady": None,  # tests/synthetic.py's DEFAULT_CAMERA
+        "rational": Camera((1280, 960), 700.0, 702.0, 641.3, 478.9, 0.0,
+                           (0.3, -0.05, 0.0012, -0.0009, 0.002, 0.62, 0.02, 0.004), "rational"),
+        "fisheye": Camera((1280, 1024), 420.0, 421.0, 641.2, 509.7, 0.0, (0.03, -0.01, 0.002, -0.0005), "fisheye"),
+    }
+    lens = args.lens
 
     default_threads = cv2.getNumThreads()
     sizes = [int(s) for s in args.sizes.split(",")]
-    print(f"cv2 {cv2.__version__}, numpy {np.__version__}; OpenCV threads: default {default_threads} and 1; "
+    print(f"lens {lens}; cv2 {cv2.__version__}, numpy {np.__version__}; OpenCV threads: default {default_threads} and 1; "
           f"OpenBLAS threads {args.blas_threads}; median of {args.repeats} (x3 below 100 views)")
     print("wall: ours, OpenCV default threads (cv), OpenCV 1 thread (cv1); cpu: process time")
     print(f"{'views':>5} {'ours ms':>9} {'cv ms':>8} {'cv1 ms':>8} {'ratio':>6} {'cpu ours':>8} {'cpu cv1':>8} "
           f"{'ratio':>6} {'iters':>5} {'ours RMS px':>14} {'opencv RMS px':>14} {'rel dRMS':>9}")
     worst = worst_cpu = 0.0
     for n in sizes:
-        s = make_views(n, cols=10, rows=7, noise_px=0.2, seed=n)
+        extra = {} if cameras[lens] is None else {"camera": cameras[lens]}
+        s = make_views(n, cols=10, rows=7, noise_px=0.2, seed=n, **extra)
         obj = [np.ascontiguousarray(o, dtype=np.float64) for o in s.object_points]
         img = [np.ascontiguousarray(i, dtype=np.float64) for i in s.image_points]
         times = {"ours": [], "cv": [], "cv1": []}
@@ -68,10 +90,35 @@ def main(argv=None) -> int:
                 cpu[key].append(time.process_time() - c0)
 
         def ours():
-            return calibrate_zhang(obj, img, s.image_size)
+            return calibrate_zhang(obj, img, s.image_size, lens=lens)
 
-        def opencv():
-            return cv2.calibrateCamera(obj, img, s.image_size, None, None)
+        if lens == "fisheye":
+            obj_f = [o.reshape(-1, 1, 3) for o in obj]
+            img_f = [i.reshape(-1, 1, 2) for i in img]
+            fe_flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+
+            def opencv():
+                return cv2.fisheye.calibrate(obj_f, img_f, s.image_size, np.zeros((3, 3)), np.zeros(4),
+                                             flags=fe_flags, criteria=FISHEYE_CRITERIA)
+        elif lens == "rational":
+            def opencv():
+                return cv2.calibrateCamera(obj, img, s.image_size, None, None, flags=cv2.CALIB_RATIONAL_MODEL,
+                                           criteria=RICH_CRITERIA)
+        else:
+            def opencv():
+                return cv2.calibrateCamera(obj, img, s.image_size, None, None)
+
+        def opencv_rms(out):
+            """OpenCV's solution's RMS by our projection (cv2.fisheye reports another quantity)."""
+            _, K, D, rv, tv = out[:5]
+            n_d = {"brown_conrady": 5, "rational": 8, "fisheye": 4}[lens]
+            cam = Camera(s.image_size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], tuple(np.ravel(D)[:n_d]),
+                         "brown_conrady" if lens == "brown_conrady" else lens)
+            board = np.stack([o[:, :2] for o in obj])
+            uv = project_views(board, cam.to_vector(), np.array(rv).reshape(-1, 3), np.array(tv).reshape(-1, 3),
+                               lens=cam.lens)
+            e = uv.transpose(0, 2, 1) - np.stack(img)
+            return float(np.sqrt(np.sum(e * e) / (e.shape[0] * e.shape[1])))
 
         cv2.setNumThreads(1)
         ours(), opencv()  # warm up
@@ -89,7 +136,7 @@ def main(argv=None) -> int:
         cratio = cmed["ours"] / cmed["cv1"]
         worst = max(worst, ratio)
         worst_cpu = max(worst_cpu, cratio)
-        ref_rms = float(results["cv1"][0])
+        ref_rms = opencv_rms(results["cv1"])
         res = results["ours"]
         print(f"{n:5d} {med['ours']:9.2f} {med['cv']:8.2f} {med['cv1']:8.2f} {ratio:6.2f} "
               f"{cmed['ours']:8.2f} {cmed['cv1']:8.2f} {cratio:6.2f} {res.iterations:5d} "

@@ -8,9 +8,15 @@ from other processes hits both alike. Each timer is read after
 so it is the cost floor a pinhole ray generator sets; the target is that ours
 costs at most 15% more.
 
+``--fisheye`` compares instead a fisheye view (the lens table's Kannala-Brandt
+model through the same sensor: Newton on the angle) with the Brown-Conrady
+view of the same size, spp, scene and poses; the fisheye is
+``scenes/library/fisheye.toml``'s lens scaled to the image (180 degrees across
+the diagonal). Target: at most 1.3 x.
+
 Usage::
 
-    .venv/bin/python benchmarks/perf/render.py [--spec SPEC] [--size WxH] [--spp N] [--repeats N] [--lighting PRESET]
+    .venv/bin/python benchmarks/perf/render.py [--spec SPEC] [--size WxH] [--spp N] [--repeats N] [--lighting PRESET] [--fisheye]
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ def main(argv=None) -> int:
     parser.add_argument("--spp", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=9, help="timed views per sensor")
     parser.add_argument("--lighting", default=None, choices=("emissive", "uniform", "area"))
+    parser.add_argument("--fisheye", action="store_true", help="fisheye vs Brown-Conrady (target 1.3) instead")
     args = parser.parse_args(argv)
 
     from scenes.spec import load_spec
@@ -42,10 +49,21 @@ def main(argv=None) -> int:
     from renderer.scene import BoardScene, mi, dr
 
     truth = make_ground_truth(spec)
-    scenes = {
-        kind: BoardScene(spec.camera, spec.target, lighting, spec.render, sensor=kind)
-        for kind in ("brown_conrady", "perspective")
-    }
+    if args.fisheye:
+        from scenes.spec import LIBRARY  # noqa: PLC0415
+
+        fe = load_spec(LIBRARY / "fisheye.toml").camera
+        fe = fe.scaled_to(spec.camera.image_size) if fe.image_size != spec.camera.image_size else fe
+        cams = {"brown_conrady": spec.camera, "fisheye": fe}
+        scenes = {k: BoardScene(c, spec.target, lighting, spec.render, sensor="brown_conrady") for k, c in cams.items()}
+        ref, target = "fisheye", 1.3
+    else:
+        scenes = {
+            kind: BoardScene(spec.camera, spec.target, lighting, spec.render, sensor=kind)
+            for kind in ("brown_conrady", "perspective")
+        }
+        ref, target = "brown_conrady", 1.15
+    base = "brown_conrady" if args.fisheye else "perspective"
 
     def timed(kind, view, seed):
         scene = scenes[kind]
@@ -88,15 +106,15 @@ def main(argv=None) -> int:
             dr.sync_thread()
             best = min(best, time.perf_counter() - t0)
         ray_ns[kind] = best / n * 1e9
-    print(f"  ray generation alone: brown_conrady {ray_ns['brown_conrady']:.2f} ns/ray, "
-          f"perspective {ray_ns['perspective']:.2f} ns/ray (best of 3, {n} rays)")
+    print(f"  ray generation alone: {ref} {ray_ns[ref]:.2f} ns/ray, "
+          f"{base} {ray_ns[base]:.2f} ns/ray (best of 3, {n} rays)")
     # each view is rendered by both sensors back to back, so a pair shares the machine's load
-    pair = [a / b for a, b in zip(times["brown_conrady"], times["perspective"])]
+    pair = [a / b for a, b in zip(times[ref], times[base])]
     ratio = statistics.median(pair)
-    ratio_min = min(times["brown_conrady"]) / min(times["perspective"])
-    verdict = "within" if ratio <= 1.15 else "ABOVE"
-    print(f"  ratio brown_conrady / perspective: {ratio:.3f} (median of {len(pair)} back-to-back pairs; "
-          f"ratio of minima {ratio_min:.3f}), {verdict} the 1.15 target")
+    ratio_min = min(times[ref]) / min(times[base])
+    verdict = "within" if ratio <= target else "ABOVE"
+    print(f"  ratio {ref} / {base}: {ratio:.3f} (median of {len(pair)} back-to-back pairs; "
+          f"ratio of minima {ratio_min:.3f}), {verdict} the {target} target")
     return 0
 
 

@@ -518,7 +518,7 @@ SPLINED_TEMPLATE = "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx={nx}_Ny={ny}_fov_
 
 
 def splined_projection(observations: Observations, rays_cam: np.ndarray, *, fov_x_deg: float, knots=(16, 12),
-                       timeout_s: float = DEFAULT_TIMEOUT_S) -> dict:
+                       true_rvecs=None, timeout_s: float = DEFAULT_TIMEOUT_S) -> dict:
     """Fit mrcal's ``LENSMODEL_SPLINED_STEREOGRAPHIC`` to the observations and project the given rays.
 
     The splined model fits any lens but has no coefficients of ours, so it is
@@ -532,6 +532,10 @@ def splined_projection(observations: Observations, rays_cam: np.ndarray, *, fov_
         Rays in mrcal's camera frame (camera 0, OpenCV's axes: ours).
     fov_x_deg : float
         The model's horizontal field of view (its knots span it), degrees.
+    true_rvecs : (V, 3) array_like, optional
+        The views' true rotations (board to camera): then each ray is first moved as
+        :func:`benchmarks.score.mean_pcam_field` moves it (fixed in the board frames:
+        carried by the true poses, back by mrcal's), so the result is the mean-pcam error.
 
     Returns
     -------
@@ -549,7 +553,9 @@ def splined_projection(observations: Observations, rays_cam: np.ndarray, *, fov_
     lensmodel = SPLINED_TEMPLATE.format(nx=int(knots[0]), ny=int(knots[1]), fov=float(fov_x_deg))
     image_paths = [f"frame{i:06d}.png" for i in range(len(observations.views))]
     data = _solve_resident(observations, lensmodel, layout, image_paths, python, True, timeout_s,
-                           extra={"project_points": np.asarray(rays_cam, float).reshape(-1, 3).tolist()})
+                           extra={"project_points": np.asarray(rays_cam, float).reshape(-1, 3).tolist(),
+                                  "true_rvecs": None if true_rvecs is None
+                                  else np.asarray(true_rvecs, float).reshape(-1, 3).tolist()})
     uv = np.array([[np.nan, np.nan] if p is None else p for p in data["projected_px"]], float)
     return {"lensmodel": lensmodel, "uv_px": uv, "rms_px": float(data["rms_px"]), "sigma_px": data["sigma_px"],
             "intrinsics_cov": data.get("intrinsics_cov"), "frames_rt_toref": data["frames_rt_toref"]}

@@ -30,7 +30,8 @@ Request ``{"op": "solve", "lensmodel", "focal_px", "imagersize": [w, h],
 [...], "views": [{"cells": [...], "uv_px": [[u, v], ...]}, ...]}``; answer
 ``{"ok": true, "data": {...as extract, plus "log", "solve_s"}}`` or
 ``{"ok": false, "error": "..."}``; with ``"project_points": [[x, y, z], ...]`` the data also
-has ``projected_px`` (the solved model's projection of them) and ``rms_px``. ``{"op": "ping"}`` answers ``{"ok": true, "mrcal_version", "python", "numpy"}``.
+has ``projected_px`` (the solved model's projection of them; with ``"true_rvecs"``, one per
+view, the points are first moved as :func:`benchmarks.score.mean_pcam_field` does) and ``rms_px``. ``{"op": "ping"}`` answers ``{"ok": true, "mrcal_version", "python", "numpy"}``.
 """
 
 import json
@@ -227,6 +228,11 @@ def solve(problem):
     out["solve_s"] = solve_s
     if problem.get("project_points") is not None:  # where the solved model sends given rays (splined models)
         P = np.asarray(problem["project_points"], float).reshape(-1, 3)
+        if problem.get("true_rvecs") is not None:  # mean-pcam: carried by the true poses, back by the solved ones
+            R_true = np.array([mrcal.R_from_r(np.asarray(r, float)) for r in problem["true_rvecs"]])
+            R_est = np.array([mrcal.R_from_r(rt[:3]) for rt in np.asarray(oi["frames_rt_toref"], float)])
+            dM = np.mean((R_est - R_true) @ np.transpose(R_true, (0, 2, 1)), axis=0)
+            P = P + P @ dM.T
         q = np.asarray(mrcal.project(P, lensmodel, oi["intrinsics"][0]), float)
         out["projected_px"] = [None if not np.all(np.isfinite(r)) else r.tolist() for r in q]
         res = mrcal.residuals_chessboard(oi).reshape(-1, 2)
