@@ -31,6 +31,13 @@ Distortion
     ``cv2.projectPoints`` ignores ``K[0, 1]``: with skew, project with
     :func:`scenes.camera.project_points`.
 
+    That is the default lens model, ``brown_conrady``. Every lens model
+    (``rational``, ``thin_prism``, ``fisheye``), its coefficients' names,
+    units and order, and the layout of a camera's parameter vector
+    (``fx fy cx cy skew`` then the coefficients) are in one table,
+    :data:`scenes.lenses.LENSES`; a camera object names its model in
+    ``"model"`` (``brown_conrady`` when absent).
+
 Poses
     World (board) to camera: ``X_c = R_cam_board @ X_board + t_cam_board_m``.
     Files store Rodrigues vectors (``rvec``) and ``tvec``. Lengths are metres
@@ -45,13 +52,15 @@ Randomness
     same files, bit for bit.
 """
 
+from scenes.lenses import DEFAULT as DEFAULT_LENS, LENSES  # noqa: E402 (after the docstring's conventions)
+
 #: Add this to an OpenCV pixel coordinate to get Mitsuba's film coordinate.
 MITSUBA_FILM_OFFSET_PX = 0.5
 
-#: Names of the distortion coefficients, in the order they are stored.
-DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
+#: Names of the default lens's (brown_conrady's) distortion coefficients, in the order they are
+#: stored: ``k1 k2 p1 p2 k3`` (from the lens table, :data:`scenes.lenses.LENSES`).
+DIST_NAMES = LENSES[DEFAULT_LENS].coeff_names
 
-#: The camera's parameters as one vector, in this order (the one source of it: the Jacobians of
-#: :mod:`calib.zhang`, the covariances of :mod:`calib.covariance`, the scores and the result files
-#: all use it; :meth:`scenes.camera.Camera.to_vector` / ``from_vector``).
-PARAM_NAMES = ("fx", "fy", "cx", "cy", "skew") + DIST_NAMES
+#: The default camera's parameters as one vector, in this order: ``fx fy cx cy skew k1 k2 p1 p2 k3``
+#: (the lens table's layout, :attr:`scenes.lenses.LensModel.param_names`; other lenses: theirs).
+PARAM_NAMES = LENSES[DEFAULT_LENS].param_names

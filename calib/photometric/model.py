@@ -30,9 +30,10 @@ import numpy as np
 
 from calib.errors import PhotometricError
 from scenes.camera import Camera, CameraError
+from scenes.conventions import PARAM_NAMES
 
-#: The full intrinsic vector, in the renderer's and calib.zhang's order.
-INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
+#: The full intrinsic vector, in the renderer's and calib.zhang's order (the lens table's brown_conrady layout).
+INTRINSIC_PARAMS = PARAM_NAMES
 POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
 LEVEL_PARAMS = ("black", "white")
 VIEW_PARAMS = POSE_PARAMS + LEVEL_PARAMS
@@ -40,8 +41,7 @@ VIEW_PARAMS = POSE_PARAMS + LEVEL_PARAMS
 
 def camera_from_full(image_size, full: np.ndarray) -> Camera:
     """A :class:`~scenes.camera.Camera` from the 10-vector of :data:`INTRINSIC_PARAMS` (CameraError if invalid)."""
-    f = [float(x) for x in full]
-    return Camera(tuple(image_size), f[0], f[1], f[2], f[3], f[4], (f[5], f[6], f[7], f[8], f[9]))
+    return Camera.from_vector(tuple(image_size), [float(x) for x in full])
 
 
 @dataclasses.dataclass
