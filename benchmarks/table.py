@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 
-from scenes.conventions import DIST_NAMES, PARAM_NAMES
+from scenes.conventions import DIST_NAMES
 
 PARAM_ROWS = [("fx", "fx [px]"), ("fy", "fy [px]"), ("cx", "cx [px]"), ("cy", "cy [px]"), ("skew", "skew [px]")] + [
     (d, d) for d in DIST_NAMES
@@ -40,6 +40,20 @@ def _num(v, digits: int = 6) -> str:
     return f"{v:.{digits}g}" if a >= 1 else f"{v:.{digits - 1}f}".rstrip("0").rstrip(".") or "0"
 
 
+def param_rows(truth_camera, cameras) -> list[tuple[str, str]]:
+    """The parameter rows: :data:`PARAM_ROWS` for brown_conrady; the lens table's names of every camera's model otherwise."""
+    if truth_camera.model == "brown_conrady" and all(c.model == "brown_conrady" for c in cameras):
+        return PARAM_ROWS
+    names = list(dict.fromkeys(n for cam in [truth_camera, *cameras] for n in cam.param_names))
+    return [(n, f"{n} [px]" if n in ("fx", "fy", "cx", "cy", "skew") else n) for n in names]
+
+
+def _value(camera, key: str) -> str:
+    """A camera's parameter by name, '-' when its lens model has no such parameter."""
+    names = camera.param_names
+    return _num(camera.to_vector()[names.index(key)]) if key in names else "-"
+
+
 def comparison_table(truth_camera, columns: list[dict], detection: dict | None = None, agreement: dict | None = None,
                      bound: dict | None = None) -> str:
     """Text table of every calibrator against the truth.
@@ -63,16 +77,13 @@ def comparison_table(truth_camera, columns: list[dict], detection: dict | None =
     label_w = 31
     lines = [f"{'':{label_w}s}" + "".join(f"{n:>{width}s}" for n in names)]
     lines.append("-" * len(lines[0]))
-    for key, label in PARAM_ROWS:
-        t = truth_camera.to_vector()[PARAM_NAMES.index(key)]
-        cells = [_num(t)] + ([_num(bound["crlb_std"].get(key), 3)] if bound else [])
+    for key, label in param_rows(truth_camera, [c["camera"] for c in columns if c["status"] == "ok"]):
+        cells = [_value(truth_camera, key)] + ([_num(bound["crlb_std"].get(key), 3)] if bound else [])
         for c in columns:
             if c["status"] != "ok":
                 cells.append(c["status"])
                 continue
-            cam = c["camera"]
-            v = cam.to_vector()[PARAM_NAMES.index(key)]
-            cells.append(_num(v))
+            cells.append(_value(c["camera"], key))
         lines.append(f"{label:{label_w}s}" + "".join(f"{x:>{width}s}" for x in cells))
     lines.append("")
     for key, label, scale in SCORE_ROWS:

@@ -128,3 +128,25 @@ def test_mrcal_opencv8_and_12_reach_the_same_minimum(lens, lensmodel):
     # its own rule), and the fields to 0.01 px, as OpenCV's do
     assert ref.rms == pytest.approx(ours.rms, abs=1e-5)
     assert field_difference_px(cam, ours.camera, ref.camera)[0] < 0.01
+
+
+def test_score_cli_table_follows_the_lens_table(tmp_path, capsys):
+    """zhangbench score on a fisheye dataset: the parameter rows are the fisheye's (k1..k4), not Brown-Conrady's."""
+    from benchmarks.cli import main
+    from calib.detection.detect import oracle_observations
+    from calib.observations import write_observations
+    from scenes.spec import LIBRARY, load_spec
+    from scenes.truth import make_ground_truth, write_ground_truth
+
+    spec = load_spec(LIBRARY / "fisheye.toml").with_overrides(views=6)
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "spec.toml").write_text(spec.to_toml())
+    truth = make_ground_truth(spec)
+    write_ground_truth(ds / "ground_truth.json", truth)
+    write_observations(tmp_path / "obs.json", oracle_observations(truth, 0.0, np.random.default_rng(0)))
+    assert main(["calibrate", str(tmp_path / "obs.json"), "--lens", "fisheye", "-o", str(tmp_path / "cal.json")]) == 0
+    capsys.readouterr()
+    assert main(["score", str(ds), str(tmp_path / "cal.json")]) == 0
+    out = capsys.readouterr().out
+    assert "\nk4 " in out and "\np1 " not in out

@@ -53,7 +53,7 @@ def yaml_list(values) -> str:
     return "[" + ", ".join(yaml_float(v) for v in values) + "]"
 
 
-def refuse_lens(camera: Camera, fmt: str, holds: dict, where: str = "calibration") -> str:
+def refuse_lens(camera: Camera, fmt: str, holds: dict) -> str:
     """The format's name for the camera's lens model, or a :class:`FormatError` saying which models it holds.
 
     Parameters
@@ -63,7 +63,7 @@ def refuse_lens(camera: Camera, fmt: str, holds: dict, where: str = "calibration
     """
     if camera.model not in holds:
         raise FormatError(
-            f"{where}: camera.model = {camera.model!r} cannot be written as {fmt}: the format holds only "
+            f"camera.model = {camera.model!r} cannot be written as {fmt}: the format holds only "
             + ", ".join(f"{lens} (as {name})" for lens, name in holds.items())
         )
     return holds[camera.model]
