@@ -150,3 +150,26 @@ def test_score_cli_table_follows_the_lens_table(tmp_path, capsys):
     assert main(["score", str(ds), str(tmp_path / "cal.json")]) == 0
     out = capsys.readouterr().out
     assert "\nk4 " in out and "\np1 " not in out
+
+
+def test_a_wide_rational_lens_the_closed_form_refuses_starts_from_the_equidistant_initialisation():
+    """The model_mismatch study's wide lens, trial 3: B is not positive definite on its raw points."""
+    import dataclasses
+
+    from benchmarks import model_mismatch as mm
+    from calib.detection.detect import oracle_observations
+    from calib.errors import CalibrationError
+    from scenes.spec import rng_for
+    from scenes.truth import make_ground_truth
+
+    spec = mm.truths()["wide (rational)"]
+    spec = dataclasses.replace(spec, seed=int(rng_for(mm.SEED, spec.name, 3).integers(2**31))).with_overrides(views=20)
+    truth = make_ground_truth(spec)
+    obs = oracle_observations(truth, 0.2, rng_for(spec.seed, "oracle"))
+    with pytest.raises(CalibrationError, match="not positive definite"):  # brown_conrady keeps the refusal
+        calibrate(obs.object_points, obs.image_points, obs.image_size)
+    res = calibrate(obs.object_points, obs.image_points, obs.image_size, lens="rational")
+    assert res.converged and res.stages["initialisation"].startswith("Zhang's closed form refused")
+    # the noise (0.2 px) sets the RMS: sqrt(2) x 0.2 x sqrt(1 - n_free / 2N) ~ 0.27 px
+    assert 0.24 < res.rms < 0.30
+    assert abs(res.camera.fx - truth.camera.fx) < 0.01 * truth.camera.fx

@@ -118,7 +118,14 @@ def initial_fisheye_radial(R, t, views: PackedViews, c_px, f_px, n_radial: int) 
 
 
 def fisheye_initial_estimate(views: PackedViews, model: Model, params):
-    """Stages 1-4 for ``model.lens == "fisheye"``: the same outputs as :func:`calib.zhang.pipeline.initial_estimate`."""
+    """Stages 1-4 for ``model.lens == "fisheye"``: the same outputs as :func:`calib.zhang.pipeline.initial_estimate`.
+
+    Also the fallback start of a rational or thin-prism lens whose raw points
+    Zhang's closed form refuses (a wide lens distorts them too much): the same
+    equidistant K and poses, its coefficients at 0 (the equidistant lens is
+    between the pinhole and a wide lens's barrel, close enough for the
+    refinement; measured on the model_mismatch study's wide lenses).
+    """
     lens = params.lens
     w, h = views.image_size
     c = np.array(params.principal_point if params.principal_point is not None else (0.5 * (w - 1), 0.5 * (h - 1)))
@@ -126,7 +133,7 @@ def fisheye_initial_estimate(views: PackedViews, model: Model, params):
     q, mask = straighten(views, c, f)
     H, dlt_sv = estimate_homographies(views.board_xy, q, mask)
     R, rvecs, t = poses_from_homographies(np.eye(3), H)
-    k = initial_fisheye_radial(R, t, views, c, f, model.radial)
+    k = initial_fisheye_radial(R, t, views, c, f, model.radial) if lens.family == "angle" else np.zeros(0)
     full = np.zeros(params.n_full)
     aspect = params.aspect_ratio or 1.0
     full[lens.index("fx")], full[lens.index("fy")] = aspect * f, f

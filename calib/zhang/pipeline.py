@@ -157,8 +157,7 @@ def calibrate(
     views = pack_views(object_points, image_points, image_size, view_names)
     params = ParameterMap(model, aspect_ratio=aspect_ratio,
                           principal_point=_principal_point(model, principal_point, views.image_size))
-    init = fisheye_initial_estimate if model.lens_model.family == "angle" else initial_estimate
-    full0, poses0, stages = init(views, model, params)                    # stages 1-4
+    full0, poses0, stages = _initial(views, model, params)                # stages 1-4
     problem = ReprojectionProblem(views, params)                          # stage 5: the ML problem
     _check_enough_residuals(problem, views)
     lm = levenberg_marquardt(problem, params.free(full0), poses0,         # ... and its minimum
@@ -222,6 +221,29 @@ def _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens) -> M
                      fix_principal_point=fix_principal_point, lens=lens)
     except ModelError as exc:
         raise CalibrationError("bad_option", str(exc).replace("model.", "", 1)) from None
+
+
+def _initial(views: PackedViews, model: Model, params: ParameterMap):
+    """Stages 1-4: Zhang's closed form, or the equidistant initialisation for a fisheye.
+
+    A rational or thin-prism lens whose points the closed form refuses (B not
+    positive definite: a wide lens's distortion) falls back to the equidistant
+    initialisation (:func:`calib.zhang.fisheye_init.fisheye_initial_estimate`),
+    and ``stages["initialisation"]`` says so. Brown-Conrady keeps the refusal
+    (the degeneracy lessons and studies rely on it).
+    """
+    if model.lens_model.family == "angle":
+        return fisheye_initial_estimate(views, model, params)
+    try:
+        return initial_estimate(views, model, params)
+    except CalibrationError as exc:
+        if model.lens == "brown_conrady" or exc.reason != "not_positive_definite":
+            raise
+        full0, poses0, stages = fisheye_initial_estimate(views, model, params)
+        stages["initialisation"] = ("Zhang's closed form refused the raw points (B not positive definite), so: "
+                                    + stages["initialisation"].replace("; k1..k4 by linear least squares on "
+                                                                       "theta_d - theta", "; coefficients at 0"))
+        return full0, poses0, stages
 
 
 def _check_options(aspect_ratio, max_iter) -> None:
