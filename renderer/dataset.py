@@ -4,7 +4,8 @@ A dataset folder (``../shared/DESIGN.md``)::
 
     spec.toml            the resolved spec
     ground_truth.json    scenes.truth format zhangbench.ground_truth/1
-    images/<view>.png    sRGB, 8 or 16 bit, after the sensor simulation (renderer.noise)
+    images/<view>.png    sRGB, 8 or 16 bit, after the sensor simulation (renderer.noise, renderer.pipeline);
+                         images/<view>.jpg instead with sensor.jpeg_quality
     images/<view>.exr    the linear render (float32, one Y channel)
 
 Everything that can be wrong with the input (the spec, poses that cannot fit,
@@ -13,7 +14,8 @@ checked before anything is written; the folder is then built in a hidden
 staging folder and renamed into place at the end, so a failure leaves nothing
 half-written.
 
-Seeds: the poses come from ``rng_for(seed, "poses")`` (scenes.truth), each
+Seeds: the poses come from ``rng_for(seed, "poses")`` (scenes.truth), a moving board's velocities
+from ``rng_for(seed, "motion")`` (scenes.motion), each
 view's Mitsuba sampler seed from ``rng_for(seed, "render", view)`` and its
 sensor noise from ``rng_for(seed, "noise", view)``.
 """
@@ -191,9 +193,9 @@ def render_dataset(
     check_render_budget(spec)
     truth: GroundTruth = make_ground_truth(spec)
 
-    from renderer import noise
+    from renderer import noise, pipeline
     from renderer.scene import BoardScene, check_pose
-    from renderer.writers import exr_bytes, png_bytes
+    from renderer.writers import exr_bytes
 
     for v in truth.views:
         check_pose(v.rvec, v.tvec, where=v.name)
@@ -204,19 +206,23 @@ def render_dataset(
     render_s = first_s = 0.0
     # The (hidden) staging folder first: an output the OS refuses fails before Mitsuba builds the scene.
     with StagedFolder(out_dir) as stage:
-        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor)
+        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor, motion=spec.motion,
+                           optics=spec.optics)
         setup_s = time.perf_counter() - t0
         stage.write_text("spec.toml", spec.to_toml())
         bar = tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
         for i, v in enumerate(bar):
             t = time.perf_counter()
+            if v.motion is not None:
+                board.set_motion(v.motion.velocity_mps, v.motion.angular_velocity_radps)
             linear = board.render_view(v.rvec, v.tvec, render_seed(spec, v.name))
             dt = time.perf_counter() - t
             render_s += dt
             if i == 0:
                 first_s = dt
-            image = noise.simulate(linear, spec.sensor, rng_for(spec.seed, "noise", v.name))
-            stage.write_bytes(f"images/{v.name}.png", png_bytes(image))
+            image = pipeline.simulate_view(linear, spec.sensor, rng_for(spec.seed, "noise", v.name))
+            suffix, data = pipeline.encode_view(image, spec.sensor)
+            stage.write_bytes(f"images/{v.name}{suffix}", data)
             if exr:
                 stage.write_bytes(f"images/{v.name}.exr", exr_bytes(noise.to_mono(linear)))
         bar.close()
