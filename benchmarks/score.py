@@ -135,7 +135,7 @@ def projection_field(estimated: Camera, true: Camera, cols: int = 64) -> Project
             f"{list(true.image_size)} px; they must be the same image"
         )
     shape, X, ok = true_rays(true, cols)
-    ok &= _projectable(estimated, np.nan_to_num(X))
+    ok = ok & _projectable(estimated, np.nan_to_num(X))
     uv_true = np.full((len(X), 2), np.nan)
     uv_est = np.full((len(X), 2), np.nan)
     uv_true[ok] = project_points(X[ok], true)
@@ -164,7 +164,7 @@ def aligned_field(estimated: Camera, true: Camera, cols: int = 64, iterations: i
         The rotation taken out (estimated frame from true frame).
     """
     shape, X, ok = true_rays(true, cols)
-    ok &= _projectable(estimated, np.nan_to_num(X))
+    ok = ok & _projectable(estimated, np.nan_to_num(X))
     uv_true = np.full((len(X), 2), np.nan)
     uv_true[ok] = project_points(X[ok], true)
     Xv = X[ok]
@@ -205,7 +205,7 @@ def mean_pcam_field(result, truth, cols: int = 64) -> ProjectionField:
     true_views = {v.name: v for v in truth.views}
     pairs = [(r, true_views[n].rvec) for n, r in zip(result.view_names, result.rvecs) if n in true_views]
     shape, X, ok = true_rays(truth.camera, cols)
-    ok &= _projectable(result.camera, np.nan_to_num(X))
+    ok = ok & _projectable(result.camera, np.nan_to_num(X))
     uv_true = np.full((len(X), 2), np.nan)
     err = np.full((len(X), 2), np.nan)
     if pairs and np.any(ok):

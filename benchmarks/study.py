@@ -84,13 +84,13 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.metrics import KNOWN_CALIBRATORS, known_metrics  # noqa: F401 (known_metrics: the parser's list)
 from calib.model import Model, ModelError
 from scenes.errors import InputError
 from scenes.spec import DatasetSpec, SpecError, image_source_keys, load_spec, parse_spec
 
 STUDIES = Path(__file__).resolve().parent / "studies"
 DETECTORS = ("oracle", "sb", "classic", "charuco", "circles", "auto")
-KNOWN_CALIBRATORS = ("zhang", "opencv", "mrcal")
 TRUTHS = ("spec", "zhang1999", "degenerate")
 SHORTHANDS = {
     "read_noise_e": ("sensor", "read_noise_e"),
@@ -325,6 +325,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     unknown = sorted(set(data) - TOP_KEYS)
     if unknown:
         raise StudyError(f"{where}: unknown key {unknown[0]!r} (allowed: {', '.join(sorted(TOP_KEYS))})")
+    _check_integers(data, where)
     name = data.get("name", path.stem if path else None)
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name) or name in (".", ".."):
         raise StudyError(
@@ -346,6 +347,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     if bound and data.get("truth", "spec") != "spec":
         raise StudyError(f"{where}: bound = true needs truth = 'spec' (the bound renders the spec's views)")
 
+    factors = _factor_table(data, where)  # first: the checks below look values up in it
     calibrators = _str_list(data, "calibrators", where, ["zhang"])
     known = _known_methods()
     bad = [c for c in calibrators if c not in known and not _plugin(c, "calibrator", where)]
@@ -364,7 +366,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     truth = data.get("truth", "spec")
     if truth not in TRUTHS:
         raise StudyError(f"{where}: 'truth' must be one of {list(TRUTHS)}, got {truth!r}")
-    if truth == "degenerate" and (detectors != ["oracle"] or "case" not in data.get("factors", {})):
+    if truth == "degenerate" and (detectors != ["oracle"] or "case" not in factors):
         raise StudyError(f"{where}: truth = 'degenerate' needs detectors = ['oracle'] and a factor 'case' "
                          "(the gallery's oracle corners)")
     if truth == "zhang1999" and detectors != ["oracle"]:
@@ -377,18 +379,13 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         model = Model.from_dict(model, where=f"{where}: model").to_dict()
     except ModelError as exc:
         raise StudyError(str(exc)) from None
-    cell_model = _cell_models(data.get("cell_model", []), where, data.get("factors", {}))
+    cell_model = _cell_models(data.get("cell_model", []), where, factors)
 
     overrides = data.get("overrides", {})
     if not isinstance(overrides, dict):
         raise StudyError(f"{where}: [overrides] must be a table, got {overrides!r}")
 
-    factors = data.get("factors", {})
-    if not isinstance(factors, dict):
-        raise StudyError(f"{where}: [factors] must be a table, got {factors!r}")
     for fname, values in factors.items():
-        if not isinstance(values, list) or not values:
-            raise StudyError(f"{where}: factors.{fname} must be a non-empty list of values, got {values!r}")
         _check_factor(fname, values, where, detectors, truth)
 
     plot = data.get("plot", {})
@@ -405,7 +402,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     if bad:
         raise StudyError(f"{where}: plot.metrics: unknown metric {bad[0]!r} (known: {', '.join(sorted(known_m))})")
     x = plot.get("x", next(iter(factors), None))
-    if x is not None and x not in factors:
+    if x is not None and (not isinstance(x, str) or x not in factors):
         raise StudyError(f"{where}: plot.x must be one of the factors {list(factors)}, got {x!r}")
     plot = {"metrics": metrics, "x": x, "log": log}
 
@@ -449,6 +446,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
 
             try:
                 check_render_budget(spec)
+                _check_detectors_find(spec.target, detectors)
             except InputError as exc:
                 raise StudyError(f"{where}: cell {cell}: {exc}") from None
     return study
@@ -546,30 +544,6 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
 # -------------------------------------------------------------------- helpers
 
 
-def known_metrics(calibrators=KNOWN_CALIBRATORS) -> set[str]:
-    """Every metric name a trial stores (benchmarks.trial, benchmarks.score), with the summary's ``abs_`` twins."""
-    from benchmarks.score import PARAM_NAMES  # noqa: PLC0415
-
-    signed = [f"{p}_err" for p in PARAM_NAMES] + ["fx_rel_pct", "fy_rel_pct", "det_bias_u_px", "det_bias_v_px"]
-    names = set(signed) | {f"abs_{m}" for m in signed}
-    names |= {f"{p}_{kind}" for p in PARAM_NAMES for kind in ("std", "z")}
-    names |= {"proj_rms_px", "proj_max_px", "proj_aligned_rms_px", "proj_aligned_max_px", "frame_rot_deg",
-              "rot_err_deg", "rot_err_max_deg", "trans_err_m", "trans_err_max_m", "views_matched",
-              "rms_reported_px", "rms_true_px", "iterations", "converged",
-              "det_rms_px", "det_points", "views_observed", "views_dropped"}
-    names |= {"proj_std_px", "proj_meanpcam_rms_px", "proj_z2"}  # predicted projection uncertainty, its honesty
-    # the Cramer-Rao bound of studies with bound = true (benchmarks.bound), and the summary's efficiencies
-    bounded = list(PARAM_NAMES) + ["field_rms_px"]
-    names |= {f"crlb_{p}" for p in bounded} | {"render_error_rel_noise", "render_error_shift_std"}
-    names |= {f"efficiency_{p}" for p in PARAM_NAMES} | {"efficiency_field"}
-    from benchmarks.circle_bias import METRICS as CIRCLE_METRICS  # noqa: PLC0415
-
-    circle_signed = [m for m in CIRCLE_METRICS if m.endswith("_err")]
-    names |= set(CIRCLE_METRICS) | {f"abs_{m}" for m in circle_signed}
-    names |= {f"agree_{c}_px" for c in calibrators}
-    return names
-
-
 def _known_methods() -> set[str]:
     """The calibrators a study may name (available or not: an unavailable one is reported per trial)."""
     known = set(KNOWN_CALIBRATORS)
@@ -616,6 +590,43 @@ def _merge(dst: dict, src: dict) -> None:
             _merge(dst[k], v)
         else:
             dst[k] = v
+
+
+def _check_integers(obj: Any, where: str, key: str = "") -> None:
+    """Refuse an integer outside TOML's 64 bits anywhere in the study (TOML 1.0 says a reader must).
+
+    Python's TOML reader keeps a 400-digit integer, and every later check of it
+    as a number would raise OverflowError; a value that large is no setting.
+    """
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _check_integers(v, where, f"{key}.{k}" if key else str(k))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_integers(v, where, f"{key}[{i}]")
+    elif isinstance(obj, int) and not isinstance(obj, bool) and not -(2**63) <= obj < 2**63:
+        raise StudyError(f"{where}: {key}: an integer of {len(str(abs(obj)))} digits is out of range "
+                         "(TOML integers are 64-bit)")
+
+
+def _check_detectors_find(target, detectors) -> None:
+    """Refuse a built-in image detector that cannot find ``target`` (its type, or a board too small for it)."""
+    from calib.detection.detect import IMAGE_DETECTORS, resolve_detector  # noqa: PLC0415 (cv2 only when a study renders)
+
+    for det in detectors:
+        if det in IMAGE_DETECTORS:
+            resolve_detector(target, det)
+
+
+def _factor_table(data: dict, where: str) -> dict:
+    """``[factors]``: a table whose every value is a non-empty list (a scalar or a string is not a sweep)."""
+    factors = data.get("factors", {})
+    if not isinstance(factors, dict):
+        raise StudyError(f"{where}: [factors] must be a table, got {factors!r}")
+    for fname, values in factors.items():
+        if not isinstance(values, list) or not values:
+            raise StudyError(f"{where}: factors.{fname} must be a non-empty list of values, got {values!r}")
+    return factors
 
 
 def _cell_models(entries: Any, where: str, factors: dict) -> tuple:

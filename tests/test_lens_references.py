@@ -152,24 +152,27 @@ def test_score_cli_table_follows_the_lens_table(tmp_path, capsys):
     assert "\nk4 " in out and "\np1 " not in out
 
 
-def test_a_wide_rational_lens_the_closed_form_refuses_starts_from_the_equidistant_initialisation():
-    """The model_mismatch study's wide lens, trial 3: B is not positive definite on its raw points."""
-    import dataclasses
-
-    from benchmarks import model_mismatch as mm
-    from calib.detection.detect import oracle_observations
+def test_a_rational_lens_the_closed_form_refuses_starts_from_the_equidistant_initialisation(monkeypatch):
+    """When Zhang's closed form refuses the raw points (B not positive definite, as a strong wide lens can make it),
+    a rational lens starts from the equidistant initialisation and converges; brown_conrady keeps the refusal."""
     from calib.errors import CalibrationError
-    from scenes.spec import rng_for
-    from scenes.truth import make_ground_truth
+    from calib.zhang import pipeline
 
-    spec = mm.truths()["wide (rational)"]
-    spec = dataclasses.replace(spec, seed=int(rng_for(mm.SEED, spec.name, 3).integers(2**31))).with_overrides(views=20)
-    truth = make_ground_truth(spec)
-    obs = oracle_observations(truth, 0.2, rng_for(spec.seed, "oracle"))
-    with pytest.raises(CalibrationError, match="not positive definite"):  # brown_conrady keeps the refusal
-        calibrate(obs.object_points, obs.image_points, obs.image_size)
-    res = calibrate(obs.object_points, obs.image_points, obs.image_size, lens="rational")
+    cam = CAMERAS["rational"]
+    sv = covering_views(cam, per_cell=3, seed=5)
+    rng = np.random.default_rng(7)
+    noisy = [p + rng.normal(0.0, 0.2, p.shape) for p in sv.image_points]
+
+    def refuse(*args, **kwargs):
+        raise CalibrationError("not_positive_definite", "the closed-form B = K^-T K^-1 is not positive definite")
+
+    monkeypatch.setattr(pipeline, "initial_estimate", refuse)
+    with pytest.raises(CalibrationError, match="not positive definite"):
+        calibrate(sv.object_points, noisy, cam.image_size)
+    res = calibrate(sv.object_points, noisy, cam.image_size, lens="rational")
     assert res.converged and res.stages["initialisation"].startswith("Zhang's closed form refused")
-    # the noise (0.2 px) sets the RMS: sqrt(2) x 0.2 x sqrt(1 - n_free / 2N) ~ 0.27 px
-    assert 0.24 < res.rms < 0.30
-    assert abs(res.camera.fx - truth.camera.fx) < 0.01 * truth.camera.fx
+    monkeypatch.undo()
+    ref = calibrate(sv.object_points, noisy, cam.image_size, lens="rational")  # the closed form's start
+    # the same minimum from either start: the RMS to round-off, the field to far below the noise's effect
+    assert res.rms == pytest.approx(ref.rms, abs=1e-9)
+    assert field_difference_px(cam, res.camera, ref.camera)[0] < 1e-3

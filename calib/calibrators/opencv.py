@@ -79,7 +79,7 @@ SUPPORTS = Supports(
 def flags_for(*, radial: int = 3, tangential: bool = True, fix_aspect: bool = False,
               fix_principal_point: bool = False, use_intrinsic_guess: bool = False, lens: str = "brown_conrady") -> int:
     """The ``cv2.CALIB_*`` flags of a model (a pinhole-family lens; :func:`fisheye_flags_for` for the fisheye)."""
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     flags = 0
     if lens in ("rational", "thin_prism"):
@@ -139,7 +139,7 @@ def calibrate(
         bad-input checks as :func:`calib.zhang.calibrate`; an OpenCV error is
         turned into one line naming the OpenCV function.
     """
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     try:
         model = Model(skew=skew, radial=radial, tangential=tangential, fix_aspect=fix_aspect,
@@ -221,7 +221,7 @@ def calibrate(
 
 def fisheye_flags_for(model: Model, use_intrinsic_guess: bool = False) -> int:
     """The ``cv2.fisheye.CALIB_*`` flags of a fisheye model."""
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC
     if not model.skew:
@@ -245,7 +245,7 @@ def calibrate_fisheye(object_points, image_points, image_size, model: Model, *, 
     It does not report standard deviations; those, and ``result.covariance``,
     come from our Jacobians at its solution (`calib.uncertainty.parameters.covariance_of_views`).
     """
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     views = pack_views(object_points, image_points, image_size, view_names)
     obj = [np.concatenate([views.board_xy[i, :n], np.zeros((n, 1))], axis=1).reshape(-1, 1, 3).astype(np.float64)
