@@ -193,6 +193,7 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
 def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool = True) -> dict:
     """The ``zhangbench.bound/1`` object of a dataset folder."""
     from calib.calibrators.registry import check_model
+    from renderer.dataset import check_render_budget  # no Mitsuba import
     from scenes.spec import image_source_keys, load_spec
     from scenes.truth import read_ground_truth
 
@@ -203,6 +204,7 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
         if not (ds / f).is_file():
             raise InputError(f"{ds} is not a dataset folder: it has no {f}")
     spec = load_spec(ds / "spec.toml")
+    check_render_budget(spec, bilinear=True)  # the Jacobians are rendered with the bitmap board: memory first
     if spec.motion.active:
         raise InputError(f"{ds}: the bound models a still board, and this dataset's spec has [motion] (a moving "
                          "board, its blur and rolling shutter are not in the image Jacobians)")
@@ -270,9 +272,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from calib.cli import model_from_args
     from scenes.io import check_output_file, write_json
-    from scenes.truth import read_ground_truth
+    from scenes.truth import dataset_inputs, read_ground_truth
 
-    check_output_file(args.output, "-o")  # before rendering the Jacobians, not after
+    check_output_file(args.output, "-o", inputs=dataset_inputs(args.dataset))  # before rendering the Jacobians
     bound = dataset_bound(args.dataset, model_from_args(args), ("black", "white") if args.nuisances else (),
                           progress=True)
     truth = read_ground_truth(Path(args.dataset) / "ground_truth.json")

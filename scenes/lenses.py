@@ -323,8 +323,10 @@ class LensModel:
         if (values is None or len(values) != self.n_coeffs
                 or any(isinstance(c, bool) or not isinstance(c, (int, float, np.integer, np.floating)) for c in values)
                 or not all(math.isfinite(float(c)) for c in values)):
+            text = repr(list(coeffs) if isinstance(coeffs, (tuple, np.ndarray)) else coeffs)
+            text = text if len(text) <= 120 else text[:117] + "..."
             raise LensError(f"{where} must be {self.n_coeffs} finite numbers {list(self.coeff_names)} for lens model "
-                            f"{self.name}, got {coeffs!r}")
+                            f"{self.name}, got {text}")
         return tuple(float(c) for c in values)
 
     # -- numpy -------------------------------------------------------------------------------

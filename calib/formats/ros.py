@@ -31,6 +31,7 @@ import numpy as np
 from calib.formats.common import FormatError, dist5, imported_result, make_camera, refuse_lens, yaml_list
 from calib.result import CalibrationResult
 from scenes.camera import Camera
+from scenes.io import integer, numbers
 
 
 NAME = "ros"
@@ -76,11 +77,9 @@ def _read_matrix(obj: dict, key: str, where: str, shape: tuple[int, int] | None)
     m = obj.get(key)
     if not isinstance(m, dict) or not {"rows", "cols", "data"} <= set(m):
         raise FormatError(f"{where}: field {key!r} must have rows, cols and data")
-    try:
-        rows, cols = int(m["rows"]), int(m["cols"])
-        data = np.array([float(v) for v in m["data"]])
-    except (TypeError, ValueError) as exc:
-        raise FormatError(f"{where}: field {key!r}: {exc}") from None
+    rows = integer(m["rows"], f"{where}: {key}.rows", lo=1, hi=16, error=FormatError)
+    cols = integer(m["cols"], f"{where}: {key}.cols", lo=1, hi=16, error=FormatError)
+    data = numbers(m["data"], f"{where}: {key}.data", (None,), error=FormatError)
     if data.size != rows * cols or (shape is not None and (rows, cols) != shape):
         raise FormatError(f"{where}: field {key!r} is {rows} x {cols} with {data.size} values"
                           + (f"; expected {shape[0]} x {shape[1]}" if shape else ""))
@@ -100,10 +99,7 @@ def loads(obj: dict, where: str, method: str) -> CalibrationResult:
     if R is not None and not np.allclose(_read_matrix(obj, "rectification_matrix", where, (3, 3)), np.eye(3), atol=0):
         raise FormatError(f"{where}: rectification_matrix is not the identity (a stereo camera's); only monocular "
                           "calibrations are read")
-    try:
-        size = (int(obj["image_width"]), int(obj["image_height"]))
-    except (KeyError, TypeError, ValueError):
-        raise FormatError(f"{where}: image_width and image_height must be integers") from None
+    size = tuple(integer(obj.get(k), f"{where}: {k}", lo=1, error=FormatError) for k in ("image_width", "image_height"))
     lens = lenses_of[model]
     if lens == "brown_conrady":
         coeffs = dist5(D, model, where)
