@@ -16,6 +16,7 @@ from calib.covariance import SIGMA_RULES, ParameterCovariance
 from calib.model import Model
 from calib.zhang.inputs import pack_views
 from calib.zhang.problem import ParameterMap, ReprojectionProblem
+from calib.zhang.weights import with_covariances
 from scenes.errors import InputError
 
 
@@ -54,6 +55,8 @@ def covariance_at(result, observations, *, sigma_rule: str = "unbiased", aspect_
     views = [by_name[n] for n in result.view_names]
     packed = pack_views([v.object_points for v in views], [v.image_points for v in views],
                         observations.image_size, result.view_names)
+    if all(v.covariances is not None for v in views):  # weighted points: whitened rows (calib.zhang.weights)
+        packed = with_covariances(packed, [v.covariances for v in views])
     return covariance_of_views(packed, result.model, result.camera, result.rvecs, result.tvecs,
                                sigma_rule=sigma_rule, aspect_ratio=aspect_ratio, principal_point=principal_point)
 

@@ -1,6 +1,7 @@
 """The observed images, as a user has them: files decoded to linear intensities.
 
-An 8- or 16-bit image (PNG, TIFF, JPEG, ...) is taken as sRGB-encoded
+:func:`read_image` reads a file as stored (the one image reader: detection and
+the photometric calibrator use it). An 8- or 16-bit image (PNG, TIFF, JPEG, ...) is taken as sRGB-encoded
 (``renderer.noise.encode_srgb`` writes them so, and most cameras do) and
 decoded with the sRGB curve; a float image (EXR, float TIFF) is taken as
 linear. Colour images are reduced to grey with OpenCV's weights. The result is
@@ -18,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.detection.detect import read_image
 from calib.errors import PhotometricError
+from scenes.errors import InputError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +96,19 @@ def decode(image: np.ndarray, where: str = "image") -> LinearImage:
             raise PhotometricError(f"{where}: the image has non-finite pixels")
         return LinearImage(grey, None, False)
     raise PhotometricError(f"{where}: unsupported pixel type {img.dtype} (use 8/16-bit integers or floats)")
+
+
+def read_image(path: str | os.PathLike) -> np.ndarray:
+    """Read an image file as stored (8/16 bit, gray or BGR); an unreadable file raises naming it."""
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"image not found: {path}")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None or img.size == 0:
+        raise InputError(f"{path}: cannot read the image (not an image file OpenCV can decode, or corrupt)")
+    return img
 
 
 def read_linear(path: str | os.PathLike) -> LinearImage:
