@@ -12,7 +12,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from scenes.camera import Camera, pixel_rays
+from scenes.camera import Camera, pixel_rays, pixel_rays_3d
 
 #: The densest grid a study may ask for (``field_cols``), as ``uncertainty --cols``: 1024 columns sample a
 #: 640-px image every 0.6 px, finer than any lens varies; the projection field's arrays then take ~0.2 GB
@@ -56,7 +56,7 @@ def true_rays(true: Camera, cols: int = 64):
     -------
     grid_shape : (rows, cols)
     X_cam : (rows * cols, 3) ndarray
-        Ray directions ``(x, y, 1)`` in the camera frame; NaN where invalid.
+        Ray directions ``(x, y, 1)`` in the camera frame (a fisheye: unit vectors); NaN where invalid.
     valid : (rows * cols,) bool ndarray
         Inside the true lens's one-to-one region.
 
@@ -82,6 +82,9 @@ def true_rays(true: Camera, cols: int = 64):
 
 def _compute_true_rays(true: Camera, cols: int):
     shape, uv = pixel_grid(true.image_size, cols)
+    if true.lens.family == "angle":  # a fisheye's unit rays, at any angle it covers (beyond 90 degrees too)
+        X, ok = pixel_rays_3d(uv, true)
+        return shape, X, ok
     xy_n, ok = pixel_rays(uv, true)
     X = np.concatenate([xy_n, np.ones((len(xy_n), 1))], axis=1)
     X.setflags(write=False)

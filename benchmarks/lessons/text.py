@@ -14,8 +14,11 @@ import math
 import numpy as np
 
 from benchmarks.lessons.messages import Messages
+from scenes import lenses
 
-VALUE_NAMES = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
+VALUE_NAMES = lenses.LENSES[lenses.DEFAULT].param_names
+#: Every parameter name of every lens model (what the refined table may show).
+_ALL_VALUE_NAMES = frozenset(n for m in lenses.LENSES.values() for n in m.param_names)
 
 
 def num(x) -> str:
@@ -152,6 +155,9 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     T = Messages(lang)
     st = walked["stages"]
     view = walked["view"]
+    if "initialisation" in st:  # a lens whose closed form does not apply (a fisheye): the pipeline's own start
+        return [_head(T, walked, source), _initialisation(T, st["initialisation"], walked["refused"]),
+                _refined(T, st.get("refined"), walked["refused"])]
     out = [_head(T, walked, source), _homographies(T, st["homographies"], view)]
     closed, done = _closed_form(T, st["closed_form"], view)
     out.append(closed)
@@ -170,7 +176,7 @@ def _head(T, walked: dict, source: str) -> Section:
     head = Section(T("title", source=source or "-"), key="head")
     head.para(T("input", n_views=walked["n_views"], n_points=walked["n_points"], width=walked["image_size"][0],
                 height=walked["image_size"][1], model=model))
-    if "truth" in st["homographies"][0] or "truth" in st.get("closed_form", {}):
+    if "truth" in st.get("homographies", [{}])[0] or "truth" in st.get("closed_form", {}):
         head.para(T("truth_known"))
     head.para(T("view_chosen", view=walked["view"]))
     return head
@@ -254,8 +260,21 @@ def _distortion_init(T, d: dict) -> Section:
     return s
 
 
+
+def _initialisation(T, ini: dict | None, refused: dict | None) -> Section:
+    """Stages 2-4 for a lens whose closed form does not apply (a fisheye): the pipeline's own start."""
+    s = Section(T("fe_title"), "", T("fe_text"), key="initialisation")
+    if ini is None:
+        _refusal(T, s, refused)
+        return s
+    s.para(T("fe_method", method=ini["method"], f=num(ini["equidistant_focal_px"])))
+    s.pre([f"  {k:>4} = {num(ini[k])}" for k in ("fx", "fy", "cx", "cy")]
+          + [f"  {k:>4} = {num(v)}" for k, v in ini["dist_initial"].items()])
+    return s
+
+
 def _refined(T, r: dict | None, refused: dict | None) -> Section:
-    """Stage 5: the cost per iteration, the stopping rule, the final values (or the refusal)."""
+    """Stage 5: the cost per iteration, the stopping rule, the final values (or the refusal); any lens."""
     s = Section(T("s5_title"), T("s5_cite"), T("s5_text"), key="refined")
     if r is None:
         s.para(T("s5_refused"))
@@ -266,7 +285,8 @@ def _refined(T, r: dict | None, refused: dict | None) -> Section:
     s.para(T("s5_stop", iterations=r["iterations"], status=T("converged") if r["converged"] else T("not_converged"),
              message=r["message"]))
     s.para(T("s5_final"))
-    s.pre(_values_table(T, r, VALUE_NAMES, r.get("truth"), r.get("error"), stddev=r["stddev"]))
+    names = [n for n in r if n in _ALL_VALUE_NAMES]  # the camera's own parameters, in its table's order
+    s.pre(_values_table(T, r, names, r.get("truth"), r.get("error"), stddev=r["stddev"]))
     s.para(T("s5_rms", rms=num(r["rms_px"])))
     s.para(T("s5_twin"))
     if "proj_rms_px" in r:

@@ -37,14 +37,15 @@ from calib.calibrators.registry import check_model
 from calib.errors import CalibrationError
 from calib.zhang.closed_form import intrinsics_from_b
 from calib.zhang.pipeline import calibrate_stages
+from scenes import lenses
 from scenes.camera import Camera, project
 from scenes.errors import InputError
 from scenes.rotation import rvec_to_matrix
 
 #: Names of ``b``'s entries (Zhang's eq. (6)).
 B_NAMES = ("B11", "B12", "B22", "B13", "B23", "B33")
-K_NAMES = ("fx", "fy", "cx", "cy", "skew")
-DIST_NAMES = ("k1", "k2", "p1", "p2", "k3")
+K_NAMES = lenses.INTRINSIC_K_NAMES
+DIST_NAMES = lenses.LENSES[lenses.DEFAULT].coeff_names
 
 
 @dataclasses.dataclass
@@ -82,9 +83,10 @@ def residuals(camera: Camera, rvecs, tvecs, object_points, image_points) -> list
             for X, uv, r, t in zip(object_points, image_points, rvecs, tvecs)]
 
 
-def _camera(image_size, K, dist=(0.0,) * 5) -> Camera | None:
+def _camera(image_size, K, dist=(0.0,) * 5, lens: str = lenses.DEFAULT) -> Camera | None:
     try:
-        return Camera(tuple(image_size), K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], tuple(float(d) for d in dist))
+        return Camera(tuple(image_size), K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1], tuple(float(d) for d in dist),
+                      model=lens)
     except InputError:  # a stage's K that is not a camera (e.g. a negative focal length): no residuals for it
         return None
 
@@ -99,9 +101,8 @@ def _intrinsics(K) -> dict:
 
 
 def _camera_values(cam: Camera) -> dict:
-    out = {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "skew": cam.skew}
-    out.update(dict(zip(DIST_NAMES, cam.dist)))
-    return out
+    """The camera's parameters by name, in the order of its lens model's table."""
+    return dict(zip(cam.param_names, cam.to_vector().tolist()))
 
 
 def _errors(values: dict, truth_values: dict) -> dict:
@@ -152,6 +153,8 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     record = calibrate_stages(object_points, image_points, image_size, view_names=view_names, **model)
     views = record.views
     names = list(views.names)
+    if record.equidistant is not None:
+        return _walk_equidistant(record, object_points, image_points, model, truth, field_cols)
     if view is None:
         vi = 0
     elif view in names:
@@ -197,7 +200,7 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     closed["rms_px"] = _rms(res_cf) if res_cf is not None else math.nan
 
     # ---- 4. linear radial distortion (Section 3.3)
-    cam_di = _camera(views.image_size, cs.K_model, record.distortion_init.dist)
+    cam_di = _camera(views.image_size, cs.K_model, record.distortion_init.dist, model.get("lens", lenses.DEFAULT))
     res_di = residuals(cam_di, ext.rvecs, ext.tvecs, object_points, image_points) if cam_di is not None else None
     stages["distortion_init"] = _distortion_init(record.distortion_init, res_di, true_values)
     arrays["residuals"]["distortion_init"] = res_di
@@ -307,6 +310,45 @@ def _refined(res, object_points, truth: Truth | None, true_poses, true_values, f
         refined["proj_rms_px"] = fld.rms_px
         refined["proj_max_px"] = fld.max_px
     return refined
+
+
+def _walk_equidistant(record, object_points, image_points, model, truth, field_cols) -> dict:
+    """A fisheye's walk (or a wide lens's whose raw points the closed form refused): the stages are the
+    pipeline's own (:mod:`calib.zhang.fisheye_init`: which initialisation, its focal length and start),
+    then the maximum-likelihood refinement."""
+    views = record.views
+    names = list(views.names)
+    w, h = views.image_size
+    out = {"model": dict(model), "view": names[0], "n_views": len(names), "n_points": views.n_points,
+           "image_size": [int(w), int(h)], "stages": {}, "refused": None}
+    arrays: dict = {"residuals": {}, "fields": {}, "view_names": names, "image_points": image_points}
+    out["_arrays"] = arrays
+    st = record.equidistant.stages
+    res = record.refined
+    if res is None:
+        out["refused"] = {"stage": record.refused_at, "reason": record.error.reason, "message": str(record.error)}
+        return out
+    out["stages"]["initialisation"] = {
+        "method": st["initialisation"], "equidistant_focal_px": _f(st["equidistant_focal_px"]),
+        **_intrinsics(st["K_initial"]),
+        "dist_initial": dict(zip(res.camera.lens.coeff_names, np.asarray(st["dist_initial"]).tolist())),
+    }
+    vals = _camera_values(res.camera)
+    refined = {**vals, "stddev": dict(res.stddev), "cost_history": [float(c) for c in res.cost_history],
+               "rms_px": float(res.rms), "iterations": int(res.iterations), "converged": bool(res.converged),
+               "message": res.message}
+    if truth is not None and truth.camera.model == res.camera.model:
+        refined["truth"] = _camera_values(truth.camera)
+        refined["error"] = _errors(vals, refined["truth"])
+    if truth is not None:
+        fld = _field(res.camera, truth, field_cols)
+        refined["proj_rms_px"] = fld.rms_px
+        refined["proj_max_px"] = fld.max_px
+        arrays["fields"]["refined"] = fld
+    out["stages"]["refined"] = refined
+    arrays["residuals"]["refined"] = residuals(res.camera, res.rvecs, res.tvecs, object_points, image_points)
+    arrays["result"] = res
+    return out
 
 
 def _full_stage(cf, block: dict) -> dict:
