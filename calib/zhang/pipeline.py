@@ -56,25 +56,32 @@ from typing import Sequence
 import numpy as np
 
 from calib.covariance import ParameterCovariance
-from calib.model import Model, ModelError, Supports
+from calib.model import ALL_LENSES, Model, ModelError, Supports
 from calib.result import CalibrationResult
 from calib.zhang.closed_form import (ClosedForm, check_normals_not_parallel, conditioning, constraint_matrix,
                                      ill_conditioned, initial_intrinsics, unknowns)
 from calib.zhang.distortion_init import initial_radial
 from calib.errors import CalibrationError
 from calib.zhang.extrinsics import poses_from_homographies
+from calib.zhang.fisheye_init import fisheye_initial_estimate
 from calib.zhang.homography import estimate_homographies
 from calib.zhang.inputs import PackedViews, pack_views
+from calib.zhang.jacobians import COEFF0, CX, CY, FX, FY, SKEW
 from calib.zhang.lm import LMResult, levenberg_marquardt
 from calib.zhang.problem import ParameterMap, ReprojectionProblem
 from calib.zhang.weights import unwhiten_residuals, with_covariances
 from scenes.camera import Camera
-from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 from scenes.rotation import rvec_to_matrix
 
-#: Every model flag is supported.
-SUPPORTS = Supports()
+#: Default iteration limit per lens. The rational and thin-prism models have a long, flat valley
+#: (numerator and denominator terms trade against each other): on 20 views of the default pose set
+#: with 0.2 px noise the rational fit needs 430 iterations to reach OpenCV's minimum (RMS equal to
+#: 1e-14 px), and stops 3e-4 px above it at 100.
+MAX_ITER = {"brown_conrady": 100, "rational": 1000, "thin_prism": 1000, "fisheye": 100}
+
+#: Every model flag and every lens model is supported.
+SUPPORTS = Supports(lenses=ALL_LENSES)
 
 
 def calibrate(
@@ -83,13 +90,14 @@ def calibrate(
     image_size,
     *,
     skew: bool = False,
-    radial: int = 3,
-    tangential: bool = True,
+    radial: int | None = None,
+    tangential: bool | None = None,
     fix_aspect: bool = False,
     fix_principal_point: bool = False,
+    lens: str = "brown_conrady",
     aspect_ratio: float = 1.0,
     principal_point=None,
-    max_iter: int = 100,
+    max_iter: int | None = None,
     ftol: float = 1e-15,
     xtol: float = 1e-10,
     gtol: float = 1e-10,
@@ -111,21 +119,27 @@ def calibrate(
         ``(width, height)``, pixels.
     skew : bool
         Estimate ``K[0, 1]`` (Zhang's gamma); otherwise it is 0.
-    radial : int
-        Number of radial coefficients, 0-3 (``k1``, ``k2``, ``k3``).
-    tangential : bool
-        Estimate ``p1, p2``; otherwise they are 0.
+    radial : int, optional
+        Number of the lens's radial coefficients estimated, in order (brown_conrady
+        ``k1 k2 k3``: 0-3; rational and thin_prism ``k1 .. k6``: 0-6; fisheye
+        ``k1 .. k4``: 0-4); default all.
+    tangential : bool, optional
+        Estimate ``p1, p2``; otherwise they are 0 (default: where the lens has them).
     fix_aspect : bool
         Hold ``fx / fy = aspect_ratio``.
     fix_principal_point : bool
         Hold ``(cx, cy) = principal_point``.
+    lens : str
+        The lens model, a key of :data:`scenes.lenses.LENSES`. A fisheye starts
+        from :mod:`calib.zhang.fisheye_init` (an equidistant initialisation).
     aspect_ratio : float
         ``fx / fy`` when ``fix_aspect``.
     principal_point : (2,) array_like, pixels, optional
         When ``fix_principal_point``; default ``((w - 1) / 2, (h - 1) / 2)``.
-    max_iter : int
+    max_iter : int, optional
         Levenberg-Marquardt iterations at most (accepted steps; the refused
-        trials of an iteration do not count, see :mod:`calib.zhang.lm`).
+        trials of an iteration do not count, see :mod:`calib.zhang.lm`);
+        default :data:`MAX_ITER` of the lens.
     ftol, xtol, gtol : float
         Stopping tolerances; the rules are in :mod:`calib.zhang.lm`.
     view_names : list of str, optional
@@ -151,7 +165,7 @@ def calibrate(
     """
     record = calibrate_stages(object_points, image_points, image_size, skew=skew, radial=radial,
                               tangential=tangential, fix_aspect=fix_aspect, fix_principal_point=fix_principal_point,
-                              aspect_ratio=aspect_ratio, principal_point=principal_point, max_iter=max_iter,
+                              lens=lens, aspect_ratio=aspect_ratio, principal_point=principal_point, max_iter=max_iter,
                               ftol=ftol, xtol=xtol, gtol=gtol, view_names=view_names,
                               point_covariances=point_covariances)
     if record.error is not None:
@@ -159,9 +173,9 @@ def calibrate(
     return record.refined
 
 
-def calibrate_stages(object_points, image_points, image_size, *, skew=False, radial=3, tangential=True,
-                     fix_aspect=False, fix_principal_point=False, aspect_ratio=1.0, principal_point=None,
-                     max_iter=100, ftol=1e-15, xtol=1e-10, gtol=1e-10, view_names=None,
+def calibrate_stages(object_points, image_points, image_size, *, skew=False, radial=None, tangential=None,
+                     fix_aspect=False, fix_principal_point=False, lens="brown_conrady", aspect_ratio=1.0,
+                     principal_point=None, max_iter=None, ftol=1e-15, xtol=1e-10, gtol=1e-10, view_names=None,
                      point_covariances=None) -> StageRecord:
     """Zhang's method stage by stage, as :func:`calibrate`, keeping every stage's :class:`StageRecord`.
 
@@ -175,20 +189,33 @@ def calibrate_stages(object_points, image_points, image_size, *, skew=False, rad
     CalibrationError
         Bad options or input (before stage 1).
     """
-    model = _model(skew, radial, tangential, fix_aspect, fix_principal_point)
+    model = _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens)
+    max_iter = MAX_ITER.get(model.lens, MAX_ITER["brown_conrady"]) if max_iter is None else max_iter
     _check_options(aspect_ratio, max_iter)
     views = with_covariances(pack_views(object_points, image_points, image_size, view_names), point_covariances)
     params = ParameterMap(model, aspect_ratio=aspect_ratio,
                           principal_point=_principal_point(model, principal_point, views.image_size))
     hom = homographies_stage(views)                                        # 1. Section 2.2, Appendix A
+    if model.lens_model.family == "angle":                                 # a fisheye: Zhang's closed form
+        return _refined_record(StageRecord(views, hom, None, equidistant=equidistant_stage(views, model, params)),
+                               model, params, max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
     closed = closed_form_stage(hom, views, model, params)                  # 2. Sections 2.3, 3.1, Appendix B
     if closed.error is not None:
+        if model.lens != "brown_conrady" and closed.error.reason == "not_positive_definite":
+            eq = equidistant_stage(views, model, params, refused=closed.error)   # a wide lens's raw points
+            return _refined_record(StageRecord(views, hom, closed, equidistant=eq), model, params,
+                                   max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
         return StageRecord(views, hom, closed, refused_at="closed_form", error=closed.error)
     ext = extrinsics_stage(closed.K_model, hom)                            # 3. Section 3.1, Appendix C
-    dist = distortion_init_stage(closed.K_model, ext, views, model)        # 4. Section 3.3
-    record = StageRecord(views, hom, closed, ext, dist)
-    try:                                                                   # 5. Sections 3.2, 3.3
-        refined = refine(record, model, params, max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
+    dist = distortion_init_stage(closed.K_model, ext, views, model, params)        # 4. Section 3.3
+    return _refined_record(StageRecord(views, hom, closed, ext, dist),    # 5. Sections 3.2, 3.3
+                           model, params, max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
+
+
+def _refined_record(record: StageRecord, model: Model, params: ParameterMap, **tolerances) -> StageRecord:
+    """``record`` with stage 5 (:func:`refine`), or with its refusal."""
+    try:
+        refined = refine(record, model, params, **tolerances)
     except CalibrationError as exc:
         return dataclasses.replace(record, refused_at="refined", error=exc)
     return dataclasses.replace(record, refined=refined)
@@ -283,12 +310,32 @@ class DistortionInitStage:
     ----------
     n_radial : int
         How many were estimated (``k1``, ``k2``: at most 2; ``k3`` starts at 0).
-    dist : (5,) ndarray
-        ``(k1, k2, p1, p2, k3)``, the start of the refinement.
+    dist : (n,) ndarray
+        The lens's coefficients in the table's order (:mod:`scenes.lenses`), the
+        start of the refinement.
     """
 
     n_radial: int
     dist: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class EquidistantStage:
+    """Stages 2-4 for a fisheye (or a wide lens the closed form refused): :mod:`calib.zhang.fisheye_init`.
+
+    Attributes
+    ----------
+    full0 : (5 + n,) ndarray
+        The start: intrinsics in the order of the lens's ``param_names``, on the model.
+    poses0 : (V, 6) ndarray
+        rvec (radians) and t (board units) per view.
+    stages : dict
+        What ``result.stages`` shows of it (``initialisation`` says which start and why).
+    """
+
+    full0: np.ndarray
+    poses0: np.ndarray
+    stages: dict
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -299,9 +346,12 @@ class StageRecord:
     ----------
     views : PackedViews
     homographies : HomographyStage
-    closed_form : ClosedFormStage
+    closed_form : ClosedFormStage or None
+        None for a fisheye, whose raw points the closed form does not apply to.
     extrinsics : ExtrinsicsStage or None
     distortion_init : DistortionInitStage or None
+    equidistant : EquidistantStage or None
+        The start instead of stages 2-4, for a fisheye or a wide lens the closed form refused.
     refined : CalibrationResult or None
         Stage 5, maximum likelihood, and the outputs.
     refused_at : str
@@ -311,12 +361,13 @@ class StageRecord:
 
     views: PackedViews
     homographies: HomographyStage
-    closed_form: ClosedFormStage
+    closed_form: ClosedFormStage | None
     extrinsics: ExtrinsicsStage | None = None
     distortion_init: DistortionInitStage | None = None
     refined: CalibrationResult | None = None
     refused_at: str = ""
     error: CalibrationError | None = None
+    equidistant: EquidistantStage | None = None
 
 
 # --------------------------------------------------------------------------
@@ -345,13 +396,13 @@ def closed_form_stage(hom: HomographyStage, views: PackedViews, model: Model, pa
     sv = np.linalg.svd(Vm @ P, compute_uv=False) if cf.fallback else cf.singular_values
     # Put K on the model (e.g. with skew estimated and a fixed aspect, the closed form cannot impose fx = a fy).
     K = cf.K
-    full = np.zeros(10)
-    full[:5] = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+    full = np.zeros(params.n_full)
+    full[[FX, FY, CX, CY, SKEW]] = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
     if model.fix_aspect:
-        f = np.sqrt(full[0] * full[1] / aspect)
-        full[0], full[1] = aspect * f, f
+        f = np.sqrt(full[FX] * full[FY] / aspect)
+        full[FX], full[FY] = aspect * f, f
     full = params.full(params.free(full))
-    K_model = np.array([[full[0], full[4], full[2]], [0.0, full[1], full[3]], [0.0, 0.0, 1.0]])
+    K_model = np.array([[full[FX], full[SKEW], full[CX]], [0.0, full[FY], full[CY]], [0.0, 0.0, 1.0]])
     return ClosedFormStage(N, Vm, P, sv, cf, K_model)
 
 
@@ -360,36 +411,63 @@ def extrinsics_stage(K: np.ndarray, hom: HomographyStage) -> ExtrinsicsStage:
     return ExtrinsicsStage(*poses_from_homographies(K, hom.H, return_unorthonormal=True))
 
 
-def distortion_init_stage(K: np.ndarray, ext: ExtrinsicsStage, views: PackedViews, model: Model) -> DistortionInitStage:
+def distortion_init_stage(K: np.ndarray, ext: ExtrinsicsStage, views: PackedViews, model: Model,
+                          params: ParameterMap) -> DistortionInitStage:
     """Stage 4: Zhang's linear estimate of his two radial terms (k1, k2).
 
-    k3, not in Zhang's model, starts at 0: its linear estimate is badly
-    conditioned (strongly correlated with k2) and starts LM worse.
+    k3 (and a rational lens's k4..k6), not in Zhang's model, start at 0: k3's
+    linear estimate is badly conditioned (strongly correlated with k2) and
+    starts LM worse.
     """
     n_rad = min(model.radial, 2)
     k_rad = initial_radial(K, ext.R_cam_board, ext.tvecs, views.board_xy, views.uv_px, views.mask, n_rad)
-    dist = np.zeros(5)
-    dist[:len(k_rad)] = k_rad
+    dist = np.zeros(params.lens.n_coeffs)
+    for name, value in zip(params.lens.radial, k_rad):
+        dist[params.lens.index(name) - COEFF0] = value
     return DistortionInitStage(n_rad, dist)
+
+
+def equidistant_stage(views: PackedViews, model: Model, params: ParameterMap,
+                      refused: CalibrationError | None = None) -> EquidistantStage:
+    """Stages 2-4 for a fisheye: the equidistant initialisation (:mod:`calib.zhang.fisheye_init`).
+
+    Also the start of a rational or thin-prism lens whose raw points the closed
+    form ``refused`` (B not positive definite: a wide lens's distortion), with
+    its coefficients at 0; ``stages["initialisation"]`` says so. Brown-Conrady
+    keeps the refusal (the degeneracy lessons and studies rely on it).
+    """
+    full0, poses0, stages = fisheye_initial_estimate(views, model, params)
+    if refused is not None:
+        stages["initialisation"] = ("Zhang's closed form refused the raw points (B not positive definite), so: "
+                                    + stages["initialisation"].replace("; k1..k4 by linear least squares on "
+                                                                       "theta_d - theta", "; coefficients at 0"))
+    return EquidistantStage(full0, poses0, stages)
 
 
 def refine(record: StageRecord, model: Model, params: ParameterMap, *, max_iter: int, ftol: float, xtol: float,
            gtol: float) -> CalibrationResult:
     """Stage 5: maximum likelihood from stages 1-4 (Levenberg-Marquardt on the reprojection error), and the outputs."""
-    views, closed, ext = record.views, record.closed_form, record.extrinsics
-    K = closed.K_model
-    full0 = np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]], record.distortion_init.dist])
-    poses0 = np.concatenate([ext.rvecs, ext.tvecs], axis=1)
+    views, closed, ext, eq = record.views, record.closed_form, record.extrinsics, record.equidistant
+    if eq is not None:
+        full0, poses0 = eq.full0, eq.poses0
+    else:
+        K = closed.K_model
+        full0 = np.zeros(params.n_full)
+        full0[[FX, FY, CX, CY, SKEW]] = K[0, 0], K[1, 1], K[0, 2], K[1, 2], K[0, 1]
+        full0[COEFF0:] = record.distortion_init.dist
+        poses0 = np.concatenate([ext.rvecs, ext.tvecs], axis=1)
     problem = ReprojectionProblem(views, params)                          # the ML problem
     _check_enough_residuals(problem, views)
     lm = levenberg_marquardt(problem, params.free(full0), poses0,         # ... and its minimum
                              max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
-    _check_fallback_refined(lm, params, views, closed.result.failure)
+    _check_fallback_refined(lm, params, views, None if eq is not None else closed.result.failure)
     return _result(views, model, params, lm, _stages(record))
 
 
 def _stages(record: StageRecord) -> dict:
     """``result.stages`` of stages 1-4 (:class:`~calib.result.CalibrationResult`)."""
+    if record.equidistant is not None:
+        return dict(record.equidistant.stages)
     hom, cf, ext = record.homographies, record.closed_form.result, record.extrinsics
     return {
         "homographies": [Hi for Hi in hom.H],
@@ -398,8 +476,9 @@ def _stages(record: StageRecord) -> dict:
         "b_closed_form": cf.b,
         "closed_form_singular_values": cf.singular_values,
         "closed_form_fallback": cf.fallback,
+        "initialisation": "Zhang's closed form on all points (Sections 3.1, 3.3)",
         "K_initial": record.closed_form.K_model,
-        "dist_initial": record.distortion_init.dist.copy(),  # (k1, k2, p1, p2, k3)
+        "dist_initial": record.distortion_init.dist.copy(),  # the lens coefficients, in the table's order
         "rvecs_initial": ext.rvecs.copy(),
         "tvecs_initial": ext.tvecs.copy(),
     }
@@ -410,10 +489,10 @@ def _stages(record: StageRecord) -> dict:
 # --------------------------------------------------------------------------
 
 
-def _model(skew, radial, tangential, fix_aspect, fix_principal_point) -> Model:
+def _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens) -> Model:
     try:
         return Model(skew=skew, radial=radial, tangential=tangential, fix_aspect=fix_aspect,
-                     fix_principal_point=fix_principal_point)
+                     fix_principal_point=fix_principal_point, lens=lens)
     except ModelError as exc:
         raise CalibrationError("bad_option", str(exc).replace("model.", "", 1)) from None
 
@@ -457,7 +536,7 @@ def _check_fallback_refined(lm: LMResult, params: ParameterMap, views: PackedVie
     if failure is None:
         return
     full = params.full(lm.g)
-    K = np.array([[full[0], full[4], full[2]], [0.0, full[1], full[3]], [0.0, 0.0, 1.0]])
+    K = np.array([[full[FX], full[SKEW], full[CX]], [0.0, full[FY], full[CY]], [0.0, 0.0, 1.0]])
     bad = "" if lm.converged else f"it did not converge ({lm.message})"
     bad = bad or ill_conditioned(K, views.image_size).replace("the closed form", "it")
     if bad:
@@ -494,16 +573,18 @@ def _result(views: PackedViews, model: Model, params: ParameterMap, lm: LMResult
         covariance = ParameterCovariance.from_normal_blocks(lm.blocks.U, lm.blocks.W, lm.blocks.Vb, params.A,
                                                             np.sqrt(lm.cost / dof), dof,
                                                             "unbiased" if views.whiten is None else "whitened",
-                                                            observed_px=views.uv_px[views.mask > 0])
+                                                            observed_px=views.uv_px[views.mask > 0],
+                                                            params=model.param_names)
         sd = covariance.stddev()
-        stddev = {n: sd.get(n, 0.0) for n in PARAM_NAMES if n in params.names or (n == "fx" and model.fix_aspect)}
+        stddev = {n: sd.get(n, 0.0) for n in model.param_names
+                  if n in params.names or (n == "fx" and model.fix_aspect)}
         pose_sd = np.sqrt(np.maximum(covariance.pose_variances(), 0.0))
     except np.linalg.LinAlgError:
         stages["covariance_error"] = "J^T J is singular at the optimum: the parameters are not all determined"
     stages["pose_stddev"] = pose_sd
     stages["evaluations"] = lm.evaluations
     try:
-        camera = Camera.from_vector(views.image_size, params.full(lm.g))
+        camera = Camera.from_vector(views.image_size, params.full(lm.g), model.lens)
     except InputError as exc:  # only if the optimiser diverged to something that is not a camera
         raise CalibrationError("degenerate_views", f"the optimisation did not give a valid camera ({exc})") from None
     return CalibrationResult(
