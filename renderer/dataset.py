@@ -204,7 +204,7 @@ def render_dataset(
     render_s = first_s = 0.0
     # The (hidden) staging folder first: an output the OS refuses fails before Mitsuba builds the scene.
     with StagedFolder(out_dir) as stage:
-        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor)
+        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor, shape=spec.board_shape)
         setup_s = time.perf_counter() - t0
         stage.write_text("spec.toml", spec.to_toml())
         bar = tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)

@@ -268,7 +268,8 @@ def _sensor(camera: Camera, render, kind: str) -> dict[str, Any]:
     raise SceneError(f"unknown sensor {kind!r}; expected one of {', '.join(SENSORS)}")
 
 
-def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_conrady") -> dict[str, Any]:
+def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_conrady",
+               shape=None) -> dict[str, Any]:
     """The Mitsuba scene dictionary (camera at the identity pose; move it with :meth:`BoardScene.set_pose`).
 
     Parameters
@@ -280,6 +281,9 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
     render : scenes.spec.RenderSpec
         ``spp``, ``sampler``, ``aperture_radius_m``, ``focus_distance_m``.
     sensor : {"brown_conrady", "perspective"}
+    shape : scenes.board_shape.BoardShape, optional
+        The board as built; unless it is the design, the board is its mesh
+        (:func:`renderer.board_mesh.board_mesh`) instead of the flat rectangle.
     """
     from renderer.targets import target_texture  # noqa: PLC0415 (it imports board_texture from here)
 
@@ -315,6 +319,10 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
                 "to_world": mi.ScalarTransform4f().translate(light_centre.tolist()).scale([half, half, 1.0]),
                 "emitter": {"type": "area", "radiance": radiance * math.pi / _irradiance_per_radiance(light_centre, half, centre)},
             }
+    if shape is not None and not shape.is_design:
+        from renderer.board_mesh import board_mesh  # noqa: PLC0415 (only built boards need it)
+
+        board = board_mesh(target, shape, board)
     scene["board"] = board
     return scene
 
@@ -341,7 +349,7 @@ class BoardScene:
 
     Parameters
     ----------
-    camera, target, lighting, render, sensor
+    camera, target, lighting, render, sensor, shape
         As for :func:`scene_dict`.
 
     Attributes
@@ -351,11 +359,11 @@ class BoardScene:
     spp : int
     """
 
-    def __init__(self, camera: Camera, target, lighting, render, sensor: str = "brown_conrady"):
+    def __init__(self, camera: Camera, target, lighting, render, sensor: str = "brown_conrady", shape=None):
         self.camera = camera
         self.spp = int(render.spp)
         try:
-            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor))
+            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor, shape))
         except RuntimeError as exc:  # a Mitsuba parser error: say which scene, keep it one line
             raise SceneError(f"Mitsuba could not build the scene: {str(exc).splitlines()[0]}") from None
         self.params = mi.traverse(self.scene)

@@ -6,6 +6,8 @@ Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
     [camera]   image_size, fx, fy, cx, cy, skew, dist      (scenes.camera.Camera)
     [target]   type = "chessboard", cols, rows, square, border, dark, light,
                model = "exact" | "bilinear", texels_per_square (scenes.target.BOARD_MODELS)
+               warp = { model = "mrcal", x_m, y_m } | { model = "grid", heights_m = [[..]] }, scale = [sx, sy]
+               (any type: the board as built, scenes.board_shape; off by default)
                type = "charuco", squares = [nx, ny], square, marker, dictionary, border, dark, light
                type = "circles", cols, rows, spacing, diameter, asymmetric, border, dark, light
     [poses]    views, set, distance_m, tilt_deg, inplane_deg, margin_px, center_fraction,
@@ -36,6 +38,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from scenes.board_shape import DESIGN, BoardShape, BoardShapeError, shape_from_spec
 from scenes.camera import Camera, CameraError
 from scenes.errors import InputError
 from scenes.poses import POSE_SETS, PoseRanges
@@ -127,6 +130,8 @@ class DatasetSpec:
     lighting: LightingSpec = LightingSpec()
     render: RenderSpec = RenderSpec()
     sensor: SensorSpec = SensorSpec()
+    #: The board as built (``[target] warp``, ``scale``); the design board by default.
+    board_shape: BoardShape = DESIGN
 
     # ------------------------------------------------------------------ output
     def to_dict(self) -> dict[str, Any]:
@@ -137,7 +142,7 @@ class DatasetSpec:
             "name": self.name,
             "seed": self.seed,
             "camera": self.camera.to_json(),
-            "target": tgt.to_spec(),
+            "target": {**tgt.to_spec(), **self.board_shape.to_spec()},
             "poses": {
                 **({"list": [{"rvec": list(r), "tvec": list(t)} for r, t in self.poses.explicit]}
                    if self.poses.explicit else {}),
@@ -190,7 +195,7 @@ class DatasetSpec:
 _SCHEMA = {
     "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor"},
     "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist"},
-    "target": set().union(*TARGET_KEYS.values()),  # narrowed per type by scenes.target
+    "target": set().union(*TARGET_KEYS.values(), {"warp", "scale"}),  # narrowed per type by scenes.target
     "poses": {"list", "views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction",
               "min_visible"},
     "lighting": {"preset", "radiance"},
@@ -257,9 +262,12 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
     check_camera_plausible(camera, where)
     tgt = data["target"]
     try:
-        target = target_from_json(tgt, where="target")
+        target = target_from_json({k: v for k, v in tgt.items() if k not in ("warp", "scale")}, where="target")
+        board_shape = shape_from_spec(tgt, target, where)
     except TargetError as exc:
         raise SpecError(f"{where}: {exc}") from None
+    except BoardShapeError as exc:
+        raise SpecError(str(exc)) from None
 
     p = data.get("poses", {})
     set_name = p.get("set", "random")
@@ -343,7 +351,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
             f"the noise model's limit of {MAX_SIGNAL_E:g} (numpy's Poisson draws means up to 9.2e18); lower "
             "sensor.exposure or sensor.full_well_e"
         )
-    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor)
+    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor, board_shape)
 
 
 def dataset_record(folder: str | os.PathLike) -> dict | None:

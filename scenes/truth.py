@@ -6,6 +6,11 @@ never render. File format ``zhangbench.ground_truth/1`` (``../shared/DESIGN.md``
     {"format": "zhangbench.ground_truth/1", "camera", "target",
      "views": [{"name", "rvec", "tvec", "object_points", "image_points", "visible", "ids"}]}
 
+With a built board (``[target] warp`` or ``scale``, :mod:`scenes.board_shape`)
+every view also has ``board_points_m``: the points as built, in the board
+frame; ``object_points`` stay the design (what observations carry), and
+``image_points`` are the exact projection of ``board_points_m``.
+
 The points are the target's ``object_points()`` in id order (``ids`` is
 ``0..N-1``: a ChArUco corner's id, a circle's index): a chessboard's inner
 corners, a ChArUco board's inner corners, a circle grid's circle *centres*
@@ -26,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from scenes.board_shape import check_view
 from scenes.camera import Camera, CameraError, project
 from scenes.errors import InputError
 from scenes.io import read_json, write_json
@@ -60,6 +66,9 @@ class ViewTruth:
         inside the pixel areas ``-0.5 <= u <= w - 0.5``).
     ids : (N,) int ndarray, optional
         The points' ids (ChArUco corner ids; ``0..N-1``, the default).
+    board_points_m : (N, 3) ndarray, metres, board frame, optional
+        The points of the board as built (:mod:`scenes.board_shape`); None for a board built as designed,
+        whose points are ``object_points``. ``image_points`` project these.
     """
 
     name: str
@@ -69,6 +78,7 @@ class ViewTruth:
     image_points: np.ndarray
     visible: np.ndarray
     ids: np.ndarray | None = None
+    board_points_m: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.ids is None:
@@ -101,6 +111,8 @@ class GroundTruth:
                     "image_points": np.asarray(v.image_points, float).tolist(),
                     "visible": [bool(b) for b in v.visible],
                     "ids": [int(i) for i in v.ids],
+                    **({"board_points_m": np.asarray(v.board_points_m, float).tolist()}
+                       if v.board_points_m is not None else {}),
                 }
                 for v in self.views
             ],
@@ -126,11 +138,17 @@ class GroundTruth:
                     image_points=np.array(v["image_points"], float).reshape(-1, 2),
                     visible=np.array(v["visible"], bool).reshape(-1),
                     ids=np.array(v["ids"], int).reshape(-1) if "ids" in v else None,
+                    board_points_m=(np.array(v["board_points_m"], float).reshape(-1, 3)
+                                    if "board_points_m" in v else None),
                 )
             except (KeyError, TypeError, ValueError) as exc:
                 raise GroundTruthError(f"{where}: view {i}: bad or missing field ({exc})") from None
             if not (len(vt.object_points) == len(vt.image_points) == len(vt.visible) == len(vt.ids)):
                 raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): object_points, image_points, visible, ids differ in length")
+            if vt.board_points_m is not None and (len(vt.board_points_m) != len(vt.object_points)
+                                                  or not np.all(np.isfinite(vt.board_points_m))):
+                raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): board_points_m must be one finite "
+                                       "(x, y, z) per object point")
             views.append(vt)
         if not views:
             raise GroundTruthError(f"{where}: 'views' must be a non-empty list")
@@ -142,20 +160,36 @@ def view_name(index: int) -> str:
 
 
 def make_ground_truth(spec: DatasetSpec) -> GroundTruth:
-    """Sample the spec's poses (seeded by ``rng_for(spec.seed, "poses")``) and project the corners."""
-    cam, tgt = spec.camera, spec.target
+    """Sample the spec's poses (seeded by ``rng_for(spec.seed, "poses")``) and project the corners.
+
+    With a built board (``spec.board_shape``) the corners projected are the built ones, and each
+    view is checked to see the whole built board in front of the camera, from the front
+    (:func:`scenes.board_shape.check_view`: a :class:`scenes.board_shape.BoardShapeError` naming
+    ``target.warp`` and the view otherwise).
+    """
+    cam, tgt, shape = spec.camera, spec.target, spec.board_shape
     if spec.poses.explicit:  # [poses] list: given, not sampled
         poses = [(np.array(r, float), np.array(t, float)) for r, t in spec.poses.explicit]
     else:
         poses = sample_poses(cam, tgt, spec.poses.views, spec.poses.ranges, rng_for(spec.seed, "poses"),
                              min_visible=spec.poses.min_visible)
     obj = tgt.object_points()
+    built = None if shape.is_design else shape.built_points_m(tgt, obj)
+    pts = obj if built is None else built
     views = []
     for i, (rvec, tvec) in enumerate(poses):
-        uv = project(obj, rvec, tvec, cam)
-        visible, _ = in_view(cam, obj @ rvec_to_matrix(rvec).T + tvec)
-        views.append(ViewTruth(view_name(i), rvec, tvec, obj.copy(), uv, visible))
+        R = rvec_to_matrix(rvec)
+        check_view(shape, tgt, R, tvec, view_name(i), where=_shape_key(shape))
+        uv = project(pts, rvec, tvec, cam)
+        visible, _ = in_view(cam, pts @ R.T + tvec)
+        views.append(ViewTruth(view_name(i), rvec, tvec, obj.copy(), uv, visible,
+                               board_points_m=None if built is None else built.copy()))
     return GroundTruth(cam, tgt, views)
+
+
+def _shape_key(shape) -> str:
+    """The spec key a built board's per-view error names."""
+    return "target.warp" if shape.warp is not None else "target.scale"
 
 
 def write_ground_truth(path: str | os.PathLike, gt: GroundTruth) -> Path:
