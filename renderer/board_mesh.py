@@ -31,7 +31,7 @@ from renderer.llvm import mitsuba_llvm
 mi = mitsuba_llvm()
 
 #: Mesh vertices per spacing of the target's points (a chessboard's square), along x and y.
-SUBDIVISIONS = 8
+SUBDIVISIONS = 16
 
 
 def _axis(lo: float, hi: float, anchor: float, step: float) -> np.ndarray:
