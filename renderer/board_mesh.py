@@ -12,8 +12,10 @@ grid's coordinates (:data:`SUBDIVISIONS` vertices per point spacing, anchored
 at the first point), so every corner is a vertex and only the surface between
 vertices is approximated; :func:`mesh_error_m` measures that approximation
 (the largest distance between the built surface and its piecewise-linear mesh).
-For a 1 mm mrcal bow of the default 9 x 6, 25 mm board it is 0.2 micrometres,
-under 1e-3 px at the default camera (``tests/test_board_shape.py``).
+For a 1 mm (x) and 0.5 mm (y) mrcal bow of the default 9 x 6, 25 mm board it is
+0.13 micrometres (55296 triangles), 4.3e-4 px at most for the default camera at its
+nearest pose (fx / Z = 1000 px / 0.3 m), 230 times under the 0.1 px corner tolerance
+(``tests/test_board_shape.py`` asserts < 1e-3 px).
 
 Triangles are wound so that their normal is the board's ``-z`` (towards the
 cameras, like the rectangle's flipped normal); there are no vertex normals, so
