@@ -3,7 +3,7 @@
 ::
 
     zhangbench calibrate OBSERVATIONS.json --method zhang|opencv|mrcal [--skew] [--radial N]
-                         [--no-tangential] [--fix-aspect] [--fix-principal-point] [-o RESULT.json]
+                         [--no-tangential] [--fix-aspect] [--fix-principal-point] [--board-warp] [-o RESULT.json]
     zhangbench calibrate IMAGE_FOLDER --board 9x6:0.025 ...
     zhangbench calibrate DATASET_FOLDER ...            # its images/ and the target of its spec.toml
 
@@ -38,6 +38,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=f"calibrator: {', '.join(sorted(METHODS))}, an installed zhangbench.calibrators entry point, "
                         "or an external program (default: zhang)")
     add_model_flags(parser)
+    add_board_flags(parser)
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M",
                         help="with an image folder: inner corners and square size in metres, e.g. 9x6:0.025")
     parser.add_argument("-o", "--output", metavar="RESULT.json",
@@ -122,6 +123,12 @@ def add_model_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fix-principal-point", action="store_true", help="hold (cx, cy) at the image centre")
 
 
+def add_board_flags(parser: argparse.ArgumentParser) -> None:
+    """``--board-warp`` (``calibrate`` and ``explain``): also fit the board's bow."""
+    parser.add_argument("--board-warp", action="store_true",
+                        help="also fit the board's bow, mrcal's two calobject_warp parameters (zhang, mrcal)")
+
+
 def model_from_args(args: argparse.Namespace) -> dict:
     return {
         "skew": bool(args.skew),
@@ -129,6 +136,7 @@ def model_from_args(args: argparse.Namespace) -> dict:
         "tangential": not args.no_tangential,
         "fix_aspect": bool(args.fix_aspect),
         "fix_principal_point": bool(args.fix_principal_point),
+        **({"board_warp": True} if getattr(args, "board_warp", False) else {}),
     }
 
 
@@ -149,6 +157,7 @@ def summary(result: CalibrationResult, source: str = "") -> str:
         lines.append(row(name, getattr(cam, name), unit))
     for name, value in zip(("k1", "k2", "p1", "p2", "k3"), cam.dist):
         lines.append(row(name, value, ""))
+    lines += board_warp_lines(result)
     lines.append(f"  RMS reprojection error: {result.rms:.6f} px over {len(result.view_names)} views")
     width = max(len(n) for n in result.view_names)
     suspects = {s["name"] for s in result.suspect_views}
@@ -157,6 +166,16 @@ def summary(result: CalibrationResult, source: str = "") -> str:
     it = f"{result.iterations} iterations, " if result.method != "opencv" else ""
     lines.append(f"  {it}{'converged' if result.converged else 'NOT converged'}: {result.message}")
     return "\n".join(lines)
+
+
+def board_warp_lines(result: CalibrationResult) -> list[str]:
+    """The board's bow of a ``--board-warp`` result, one line per parameter (none without)."""
+    bw = result.board_warp
+    if not bw:
+        return []
+    sd = bw.get("board_warp_stddev_m")
+    return [f"  board warp {axis} = {1e3 * w:+.4f}" + (f" +- {1e3 * sd[i]:.4f}" if sd is not None else "")
+            + " mm (mrcal's calobject_warp)" for i, (axis, w) in enumerate(zip("xy", bw["board_warp_m"]))]
 
 
 def run(args: argparse.Namespace) -> int:

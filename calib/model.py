@@ -7,6 +7,12 @@ The flags (OpenCV's default model when none is given)::
     tangential           estimate p1, p2; else they are 0
     fix_aspect           hold fx / fy fixed
     fix_principal_point  hold (cx, cy) fixed
+    board_warp           also fit the board's bow, mrcal's two ``calobject_warp`` parameters
+                         (``scenes.board_shape``); off: the board is taken as flat and true to size
+
+``board_warp`` is a flag of the board, not of the camera: when it is false it is
+left out of the mapping (``dict(model)``, ``**model``, ``to_dict()``), so
+calibrators and files that predate it see exactly the five camera flags.
 
 A :class:`Model` is checked once, where it is made (:meth:`Model.from_dict`
 for files, CLI flags and studies); every calibrator receives a valid one. It
@@ -33,8 +39,10 @@ from scenes.errors import InputError
 
 __all__ = ["Model", "ModelError", "PARAM_NAMES", "Supports", "UnsupportedModel"]
 
-#: The flags, in the order they are printed and stored.
+#: The camera flags, in the order they are printed and stored.
 FLAGS = ("skew", "radial", "tangential", "fix_aspect", "fix_principal_point")
+#: Flags of the board, in the mapping only when true (module docstring).
+BOARD_FLAGS = ("board_warp",)
 
 
 class ModelError(InputError):
@@ -60,9 +68,10 @@ class Model(Mapping):
     tangential: bool = True
     fix_aspect: bool = False
     fix_principal_point: bool = False
+    board_warp: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("skew", "tangential", "fix_aspect", "fix_principal_point"):
+        for name in ("skew", "tangential", "fix_aspect", "fix_principal_point", "board_warp"):
             value = getattr(self, name)
             if isinstance(value, np.bool_):  # numpy's bool: accepted, stored as bool
                 object.__setattr__(self, name, bool(value))
@@ -74,16 +83,19 @@ class Model(Mapping):
         object.__setattr__(self, "radial", int(r))
 
     # -- a read-only mapping of the flags ------------------------------------------------------
+    def _keys(self) -> tuple[str, ...]:
+        return FLAGS + tuple(f for f in BOARD_FLAGS if getattr(self, f))
+
     def __getitem__(self, key: str) -> Any:
-        if key not in FLAGS:
+        if key not in self._keys():
             raise KeyError(key)
         return getattr(self, key)
 
     def __iter__(self) -> Iterator[str]:
-        return iter(FLAGS)
+        return iter(self._keys())
 
     def __len__(self) -> int:
-        return len(FLAGS)
+        return len(self._keys())
 
     def __eq__(self, other: object) -> bool:
         if isinstance(other, Mapping):
@@ -91,7 +103,7 @@ class Model(Mapping):
         return NotImplemented
 
     def __hash__(self) -> int:
-        return hash(tuple(getattr(self, f) for f in FLAGS))
+        return hash(tuple(getattr(self, f) for f in FLAGS + BOARD_FLAGS))
 
     # -- conversions ----------------------------------------------------------------------------
     @classmethod
@@ -106,9 +118,9 @@ class Model(Mapping):
         if isinstance(flags, Model):
             return flags
         flags = dict(flags or {})
-        unknown = sorted(set(flags) - set(FLAGS))
+        unknown = sorted(set(flags) - set(FLAGS + BOARD_FLAGS))
         if unknown:
-            raise ModelError(f"{where}: unknown flag(s) {unknown}; the flags are {sorted(FLAGS)}")
+            raise ModelError(f"{where}: unknown flag(s) {unknown}; the flags are {sorted(FLAGS + BOARD_FLAGS)}")
         try:
             return cls(**flags)
         except ModelError as exc:
@@ -116,11 +128,11 @@ class Model(Mapping):
 
     def to_dict(self) -> dict[str, Any]:
         """The flags as a plain dict (the ``model`` object of the result files)."""
-        return {f: getattr(self, f) for f in FLAGS}
+        return {f: getattr(self, f) for f in self._keys()}
 
     def text(self) -> str:
         """``skew=False, radial=3, ...``: the flags on one line."""
-        return ", ".join(f"{f}={getattr(self, f)}" for f in FLAGS)
+        return ", ".join(f"{f}={getattr(self, f)}" for f in self._keys())
 
     def free_parameters(self) -> tuple[str, ...]:
         """Names of the estimated parameters (order :data:`PARAM_NAMES`); with ``fix_aspect`` ``fx`` follows ``fy``."""
@@ -140,8 +152,9 @@ class Supports:
 
     Attributes
     ----------
-    skew, fix_aspect, fix_principal_point : str or None
+    skew, fix_aspect, fix_principal_point, board_warp : str or None
         Why ``flag = true`` is refused, or None if it is supported (``false`` always is).
+        ``board_warp`` is refused unless a calibrator says it fits the board's shape.
     distortion : frozenset of (int, bool)
         The ``(radial, tangential)`` combinations supported.
     distortion_why : str
@@ -151,12 +164,13 @@ class Supports:
     skew: str | None = None
     fix_aspect: str | None = None
     fix_principal_point: str | None = None
+    board_warp: str | None = "it fits a flat board (no board shape parameters)"
     distortion: frozenset = ALL_DISTORTION
     distortion_why: str = ""
 
     def problem(self, model: Model, method: str) -> str | None:
         """The first reason ``method`` cannot estimate ``model``, as a sentence; None when it can."""
-        for flag in ("skew", "fix_aspect", "fix_principal_point"):
+        for flag in ("skew", "fix_aspect", "fix_principal_point", "board_warp"):
             why = getattr(self, flag)
             if getattr(model, flag) and why is not None:
                 return f"model {flag}=true is not supported by {method}: {why}"

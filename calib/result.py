@@ -115,6 +115,11 @@ class CalibrationResult:
     covariance : ParameterCovariance or None
         Covariance of the intrinsics and of every view's pose, where the
         calibrator gives one (:mod:`calib.covariance`).
+    board_warp : dict or None
+        With ``model.board_warp``: the board's bow as mrcal's ``calobject_warp``
+        (:mod:`scenes.board_shape`), ``{"board_warp_m": (2,), "board_warp_stddev_m": (2,),
+        "board_warp_covariance_m2": (2, 2)}`` (metres, metres^2; the last two where known).
+        Files carry the three as top-level fields.
     """
 
     method: str
@@ -133,6 +138,7 @@ class CalibrationResult:
     stages: dict = dataclasses.field(default_factory=dict)
     dataset: dict | None = None
     covariance: ParameterCovariance | None = None
+    board_warp: dict | None = None
 
     def __post_init__(self) -> None:
         self.model = Model.from_dict(self.model)
@@ -174,6 +180,7 @@ class CalibrationResult:
             "message": self.message,
             "cost_history": [float(c) for c in self.cost_history],
             **({"covariance": self.covariance.to_json()} if self.covariance is not None else {}),
+            **({k: np.asarray(v, float).tolist() for k, v in self.board_warp.items()} if self.board_warp else {}),
         }
         suspects = self.suspect_views
         if suspects:
@@ -235,6 +242,7 @@ class CalibrationResult:
                 covariance = ParameterCovariance.from_json(obj["covariance"], len(names), where=f"{where}: covariance")
             except CovarianceFileError as exc:
                 raise CalibrationFileError(str(exc)) from None
+        board_warp = _board_warp(obj, where)
         return cls(
             method=str(obj["method"]),
             model=model,
@@ -251,7 +259,30 @@ class CalibrationResult:
             cost_history=history,
             dataset=dataset,
             covariance=covariance,
+            board_warp=board_warp,
         )
+
+
+#: The board-warp fields of a result file and their shapes.
+BOARD_WARP_FIELDS = {"board_warp_m": (2,), "board_warp_stddev_m": (2,), "board_warp_covariance_m2": (2, 2)}
+
+
+def _board_warp(obj: dict, where: str) -> dict | None:
+    """The ``board_warp_*`` fields of a result file, validated (None when it has none)."""
+    if "board_warp_m" not in obj:
+        return None
+    out = {}
+    for key, shape in BOARD_WARP_FIELDS.items():
+        if key not in obj:
+            continue
+        try:
+            a = np.array(obj[key], dtype=float)
+        except (TypeError, ValueError):
+            a = None
+        if a is None or a.shape != shape or not np.all(np.isfinite(a)):
+            raise CalibrationFileError(f"{where}: '{key}' must be finite numbers of shape {list(shape)}, got {obj[key]!r}")
+        out[key] = a
+    return out
 
 
 def _finite_number(value: Any, where: str, lo: float | None = None) -> float:

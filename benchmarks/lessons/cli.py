@@ -26,7 +26,7 @@ from scenes.errors import InputError
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from calib.cli import add_model_flags  # noqa: PLC0415
+    from calib.cli import add_board_flags, add_model_flags  # noqa: PLC0415
 
     parser.add_argument("source", nargs="?", help="observations JSON, a dataset folder, or a folder of images (--board)")
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M", help="with an image folder: e.g. 9x6:0.025")
@@ -35,6 +35,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sigma", type=float, default=0.0, metavar="PX",
                         help="with --detector oracle: noise per coordinate, px (default 0)")
     add_model_flags(parser)  # those of calibrate
+    add_board_flags(parser)
     parser.add_argument("--view", metavar="NAME", help="the view whose homography is shown (default: the first)")
     parser.add_argument("--lang", choices=["en", "zh"], default="en", help="language of the text (default en)")
     parser.add_argument("--json", action="store_true", help="print zhangbench.explain/1 JSON instead of text")

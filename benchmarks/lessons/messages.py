@@ -100,6 +100,9 @@ EN = {
     "s5_stop": "{iterations} iterations, {status}; the optimiser says: {message}",
     "s5_final": "Final values with their standard deviations:",
     "s5_rms": "RMS reprojection error: {rms} px.",
+    "s5_warp": "With --board-warp the board is not taken as flat: mrcal's bow z = x_m (1 - u^2) + y_m (1 - v^2) "
+               "(u, v in [-1, 1] across the corner grid) adds two columns to the Jacobian, shared by every view like "
+               "the intrinsics. Fitted: x_m = {x} +- {sx} mm, y_m = {y} +- {sy} mm.",
     "s5_true": "RMS against the true (noise-free) corners: {rms_true} px; projection error field: RMS {proj} px, "
                "max {pmax} px.",
     "s5_refused": "The refinement refuses:",
@@ -264,6 +267,9 @@ ZH = {
     "s5_stop": "{iterations} 次迭代,{status};优化器的说明:{message}",
     "s5_final": "最终数值及其标准差:",
     "s5_rms": "重投影误差(均方根):{rms} 像素。",
+    "s5_warp": "使用 --board-warp 时不再假定标定板是平的:mrcal 的弯曲模型 z = x_m (1 - u^2) + y_m (1 - v^2)"
+               "(u, v 在角点网格上取 [-1, 1])为雅可比矩阵增加两列,像内参一样为所有视图共享。"
+               "拟合结果:x_m = {x} +- {sx} 毫米,y_m = {y} +- {sy} 毫米。",
     "s5_true": "相对真实(无噪声)角点的均方根:{rms_true} 像素;投影误差场:均方根 {proj} 像素,最大 {pmax} 像素。",
     "s5_refused": "优化拒绝了:",
     "agree": "calib.zhang.calibrate 自己计算的各步与这里显示的一致:{agree}。",

@@ -232,6 +232,10 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
              message=r["message"]))
     s.para(T("s5_final"))
     s.pre(_values_table(T, r, VALUE_NAMES, r.get("truth"), r.get("error"), stddev=r["stddev"]))
+    if "board_warp_m" in r:
+        sd = r.get("board_warp_stddev_m", [math.nan, math.nan])
+        s.para(T("s5_warp", x=num(1e3 * r["board_warp_m"][0]), sx=num(1e3 * sd[0]),
+                 y=num(1e3 * r["board_warp_m"][1]), sy=num(1e3 * sd[1])))
     s.para(T("s5_rms", rms=num(r["rms_px"])))
     if "proj_rms_px" in r:
         s.para(T("s5_true", rms_true=num(r.get("rms_true_px")), proj=num(r["proj_rms_px"]),

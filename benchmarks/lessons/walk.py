@@ -306,6 +306,10 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
                "views": [{"view": n, "rvec": np.asarray(r).tolist(), "tvec": np.asarray(tt).tolist(),
                           "rms_px": float(e)} for n, r, tt, e in zip(res.view_names, res.rvecs, res.tvecs,
                                                                       res.per_view_rms)]}
+    if res.board_warp:  # --board-warp: mrcal's two bow parameters were two more columns of the LM
+        refined["board_warp_m"] = np.asarray(res.board_warp["board_warp_m"]).tolist()
+        if "board_warp_stddev_m" in res.board_warp:
+            refined["board_warp_stddev_m"] = np.asarray(res.board_warp["board_warp_stddev_m"]).tolist()
     if truth is not None:
         refined["truth"] = true_values
         refined["error"] = _errors(vals, true_values)

@@ -68,8 +68,8 @@ from scenes.camera import Camera
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 
-#: Every model flag is supported.
-SUPPORTS = Supports()
+#: Every model flag is supported, the board's bow too (:mod:`calib.zhang.board_warp`).
+SUPPORTS = Supports(board_warp=None)
 
 
 def calibrate(
@@ -84,6 +84,7 @@ def calibrate(
     fix_principal_point: bool = False,
     aspect_ratio: float = 1.0,
     principal_point=None,
+    board_warp: bool = False,
     max_iter: int = 100,
     ftol: float = 1e-15,
     xtol: float = 1e-10,
@@ -117,6 +118,9 @@ def calibrate(
         ``fx / fy`` when ``fix_aspect``.
     principal_point : (2,) array_like, pixels, optional
         When ``fix_principal_point``; default ``((w - 1) / 2, (h - 1) / 2)``.
+    board_warp : bool
+        Also fit the board's bow, mrcal's two ``calobject_warp`` parameters
+        (:mod:`calib.zhang.board_warp`); the result then carries ``board_warp``.
     max_iter : int
         Levenberg-Marquardt iterations at most (accepted steps; the refused
         trials of an iteration do not count, see :mod:`calib.zhang.lm`).
@@ -137,14 +141,17 @@ def calibrate(
     CalibrationError
         Bad input, with the reason (:data:`calib.zhang.errors.REASONS`) and the view.
     """
-    model = _model(skew, radial, tangential, fix_aspect, fix_principal_point)
+    model = _model(skew, radial, tangential, fix_aspect, fix_principal_point, board_warp)
     _check_options(aspect_ratio, max_iter)
     views = pack_views(object_points, image_points, image_size, view_names)
     params = ParameterMap(model, aspect_ratio=aspect_ratio,
                           principal_point=_principal_point(model, principal_point, views.image_size))
     full0, poses0, stages = initial_estimate(views, model, params)        # stages 1-4
     problem = ReprojectionProblem(views, params)                          # stage 5: the ML problem
-    _check_enough_residuals(problem, views)
+    _check_enough_residuals(problem, views, extra=2 if board_warp else 0)
+    if board_warp:                                                        # ... with the board's bow
+        return _warped_result(views, model, params, full0, poses0, stages,
+                              max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
     lm = levenberg_marquardt(problem, params.free(full0), poses0,         # ... and its minimum
                              max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
     return _result(views, model, params, lm, stages)
@@ -197,10 +204,10 @@ def initial_estimate(views: PackedViews, model: Model, params: ParameterMap):
 # --------------------------------------------------------------------------
 
 
-def _model(skew, radial, tangential, fix_aspect, fix_principal_point) -> Model:
+def _model(skew, radial, tangential, fix_aspect, fix_principal_point, board_warp=False) -> Model:
     try:
         return Model(skew=skew, radial=radial, tangential=tangential, fix_aspect=fix_aspect,
-                     fix_principal_point=fix_principal_point)
+                     fix_principal_point=fix_principal_point, board_warp=board_warp)
     except ModelError as exc:
         raise CalibrationError("bad_option", str(exc).replace("model.", "", 1)) from None
 
@@ -223,13 +230,37 @@ def _principal_point(model: Model, principal_point, image_size):
     return pp
 
 
-def _check_enough_residuals(problem: ReprojectionProblem, views: PackedViews) -> None:
-    if problem.n_free >= 2 * views.n_points:
+def _check_enough_residuals(problem: ReprojectionProblem, views: PackedViews, extra: int = 0) -> None:
+    if problem.n_free + extra >= 2 * views.n_points:
         raise CalibrationError(
             "too_few_points",
-            f"{problem.n_free} free parameters but only {2 * views.n_points} residuals (2 per point); "
+            f"{problem.n_free + extra} free parameters but only {2 * views.n_points} residuals (2 per point); "
             "add points or views",
         )
+
+
+def _warped_result(views: PackedViews, model: Model, params: ParameterMap, full0, poses0, stages, **lm_options):
+    """Stage 5 with the board's bow (:mod:`calib.zhang.board_warp`), and its outputs."""
+    from calib.zhang import board_warp as bw  # noqa: PLC0415 (only warp fits need it)
+
+    lm, warp = bw.refine_with_warp(views, params, params.free(full0), poses0, **lm_options)
+    result = _result(views, model, params, lm, stages)
+    dof = 2 * views.n_points - warp["n_free"]
+    result.board_warp = {"board_warp_m": warp["board_warp_m"]}
+    if warp["blocks_full"] is None or dof <= 0:
+        return result
+    try:
+        cov, cov_w = bw.marginal_covariance(warp, params, np.sqrt(lm.cost / dof), dof,
+                                            views.uv_px[views.mask > 0])
+    except np.linalg.LinAlgError:
+        stages["covariance_error"] = "J^T J is singular at the optimum: the board's bow is not determined"
+        return result
+    result.covariance = cov
+    result.stddev = bw.intrinsic_stddev(cov, params, model.fix_aspect)
+    result.board_warp.update(board_warp_stddev_m=np.sqrt(np.maximum(np.diag(cov_w), 0.0)),
+                             board_warp_covariance_m2=cov_w)
+    stages["pose_stddev"] = np.sqrt(np.maximum(cov.pose_variances(), 0.0))
+    return result
 
 
 def _result(views: PackedViews, model: Model, params: ParameterMap, lm: LMResult, stages: dict) -> CalibrationResult:
