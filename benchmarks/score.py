@@ -30,6 +30,7 @@ from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
+from scenes.board_shape import fit_mrcal_warp, mrcal_warp_basis
 from scenes.camera import Camera, pixel_rays, project, project_points
 from scenes.conventions import PARAM_NAMES
 from scenes.rotation import rotation_angle_deg, rvec_to_matrix
@@ -353,13 +354,18 @@ def observation_residuals(result, observations) -> dict[str, np.ndarray]:
 def _residuals_by_view(result, views, use_visible: bool) -> dict[str, np.ndarray]:
     """``project(object_points, pose of result) - image_points`` for each of ``views`` the result has a pose of."""
     by_name = {v.name: v for v in views}
+    warp = board_warp_of(result)
+    grid = np.concatenate([np.asarray(v.object_points, float) for v in views]) if warp is not None else None
     out = {}
     for name, rvec, tvec in zip(result.view_names, result.rvecs, result.tvecs):
         v = by_name.get(name)
         if v is None:
             continue
         keep = np.asarray(v.visible, bool) if use_visible else slice(None)
-        uv = project(np.asarray(v.object_points, float)[keep], rvec, tvec, result.camera)
+        P = np.asarray(v.object_points, float)[keep]
+        if warp is not None:  # the result's own board: bowed as it found (scenes.board_shape)
+            P = P + np.column_stack([np.zeros((len(P), 2)), mrcal_warp_basis(P, grid) @ warp])
+        uv = project(P, rvec, tvec, result.camera)
         out[name] = uv - np.asarray(v.image_points, float)[keep]
     return out
 
@@ -432,6 +438,35 @@ def detection_summary(errors: Mapping[str, np.ndarray]) -> dict[str, float]:
 # --------------------------------------------------------------------------
 
 
+def board_warp_of(result) -> np.ndarray | None:
+    """(2,) ndarray, metres: the board bow a result found (``--board-warp``), or None."""
+    bw = getattr(result, "board_warp", None)
+    return None if not bw else np.asarray(bw["board_warp_m"], float).reshape(2)
+
+
+def board_scores(result, truth) -> dict[str, float]:
+    """The board's error of a result that fitted one (``board_warp_m``); empty otherwise.
+
+    The true bow is mrcal's model fitted to the truth's ``board_points_m`` (exact
+    for an mrcal-warped board, 0 for a flat one; :func:`scenes.board_shape.fit_mrcal_warp`).
+    ``board_warp_{x,y}_err_m`` are estimate minus truth, ``board_warp_{x,y}_z`` the same in the
+    result's reported standard deviations (when it has them).
+    """
+    warp = board_warp_of(result)
+    if warp is None:
+        return {}
+    v0 = truth.views[0]
+    true = fit_mrcal_warp(v0.object_points, v0.board_points_m)
+    out = {}
+    sd = result.board_warp.get("board_warp_stddev_m")
+    for i, axis in enumerate("xy"):
+        out[f"board_warp_{axis}_m"] = float(warp[i])
+        out[f"board_warp_{axis}_err_m"] = float(warp[i] - true[i])
+        if sd is not None and sd[i] > 0:
+            out[f"board_warp_{axis}_z"] = float((warp[i] - true[i]) / sd[i])
+    return out
+
+
 def score_calibration(result, truth, field_cols: int = 64) -> dict[str, float]:
     """Every score of one calibration result against the truth, as a flat dict.
 
@@ -479,6 +514,7 @@ def score_calibration(result, truth, field_cols: int = 64) -> dict[str, float]:
     out["views_matched"] = len(poses)
     out["rms_reported_px"] = float(result.rms)
     out["rms_true_px"] = rms_of(true_corner_residuals(result, truth).values())
+    out.update(board_scores(result, truth))
     return out
 
 

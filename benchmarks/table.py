@@ -25,6 +25,15 @@ SCORE_ROWS = [
     ("trans_err_m", "translation error RMS [mm]", 1000.0),
     ("views_matched", "views", 1.0),
 ]
+#: Rows of the board's error, shown when a result fitted the board (``--board-warp``; benchmarks.score.board_scores).
+BOARD_ROWS = [
+    ("board_warp_x_m", "board warp x [mm]", 1000.0),
+    ("board_warp_x_err_m", "  error [mm]", 1000.0),
+    ("board_warp_x_z", "  error / reported std", 1.0),
+    ("board_warp_y_m", "board warp y [mm]", 1000.0),
+    ("board_warp_y_err_m", "  error [mm]", 1000.0),
+    ("board_warp_y_z", "  error / reported std", 1.0),
+]
 
 
 def _num(v, digits: int = 6) -> str:
@@ -75,8 +84,9 @@ def comparison_table(truth_camera, columns: list[dict], detection: dict | None =
             cells.append(_num(v))
         lines.append(f"{label:{label_w}s}" + "".join(f"{x:>{width}s}" for x in cells))
     lines.append("")
-    for key, label, scale in SCORE_ROWS:
-        cells = ["0" if key != "views_matched" else "-"]
+    board = [r for r in BOARD_ROWS if any(c["status"] == "ok" and r[0] in c["scores"] for c in columns)]
+    for key, label, scale in SCORE_ROWS + board:
+        cells = ["0" if key not in ("views_matched", "board_warp_x_m", "board_warp_y_m") else "-"]
         if bound:
             cells.append(_num(bound["field_rms_px"], 3) if key == "proj_rms_px" else "")
         for c in columns:
@@ -84,7 +94,7 @@ def comparison_table(truth_camera, columns: list[dict], detection: dict | None =
                 cells.append(c["status"])
                 continue
             v = c["scores"].get(key)
-            cells.append(_num(v * scale if isinstance(v, float) else v, 4))
+            cells.append("-" if v is None else _num(v * scale if isinstance(v, float) else v, 4))
         lines.append(f"{label:{label_w}s}" + "".join(f"{x:>{width}s}" for x in cells))
     notes = [f"{c['method']}: {c['status']}: {c['error']}" for c in columns if c["status"] != "ok"]
     if detection:

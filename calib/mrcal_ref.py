@@ -100,6 +100,7 @@ import numpy as np
 from calib.observations import Observations
 from calib.model import Model, ModelError, Supports, UnsupportedModel
 from calib.result import CalibrationResult
+from scenes.board_shape import mrcal_warp_basis
 from scenes.camera import Camera, project
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
@@ -237,6 +238,7 @@ def is_available() -> tuple[bool, str]:
 
 #: What mrcal can estimate (:class:`calib.model.Supports`).
 SUPPORTS = Supports(
+    board_warp=None,  # mrcal's own calobject_warp
     skew="mrcal's lens models have no skew term",
     fix_aspect="mrcal always fits fx and fy independently",
     fix_principal_point="mrcal-calibrate-cameras cannot hold cx, cy fixed while fitting the focal lengths",
@@ -493,17 +495,19 @@ def calibrate_mrcal(
     origin_m = layout[3]
     image_paths = [f"frame{i:06d}.png" for i in range(len(observations.views))]
     if backend == "resident":
-        data = _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s)
+        data = _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s,
+                               model.board_warp)
         cost_history = _parse_final_iterations(data.pop("log", ""))
         data["runner"] = "mrcal (resident server, the solves of " + MRCAL_TOOL + ")"
     else:
         data, cost_history, image_paths = _solve_subprocess(
-            observations, lensmodel, layout, tool, python, regularization, timeout_s, keep_dir,
+            observations, lensmodel, layout, tool, python, regularization, timeout_s, keep_dir, model.board_warp,
         )
     return _to_result(observations, model, lensmodel, data, origin_m, image_paths, cost_history, regularization)
 
 
-def _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s) -> dict:
+def _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s,
+                    board_warp=False) -> dict:
     """The problem sent to this process's resident server (:mod:`calib.mrcal_server`); its answer."""
     from calib import mrcal_resident  # noqa: PLC0415
 
@@ -518,6 +522,7 @@ def _solve_resident(observations, lensmodel, layout, image_paths, python, regula
         "width_n": int(width_n),
         "height_n": int(height_n),
         "regularization": bool(regularization),
+        "board_warp": bool(board_warp),
         "imagepaths": image_paths,
         "views": [{"cells": np.asarray(c, int).tolist(), "uv_px": np.asarray(v.image_points, float).tolist()}
                   for v, c in zip(observations.views, cells)],
@@ -534,7 +539,8 @@ def _solve_resident(observations, lensmodel, layout, image_paths, python, regula
     return answer["data"]
 
 
-def _solve_subprocess(observations, lensmodel, layout, tool, python, regularization, timeout_s, keep_dir):
+def _solve_subprocess(observations, lensmodel, layout, tool, python, regularization, timeout_s, keep_dir,
+                      board_warp=False):
     """``mrcal-calibrate-cameras`` on a corners file, then its model read back: (data, cost_history, image_paths)."""
     width_n, height_n, spacing_m, _, cells = layout
     w, h = observations.image_size
@@ -563,7 +569,7 @@ def _solve_subprocess(observations, lensmodel, layout, tool, python, regularizat
             "--object-width-n", str(width_n),
             "--object-height-n", str(height_n),
             "--skip-outlier-rejection",
-            "--skip-calobject-warp-solve",
+            *([] if board_warp else ["--skip-calobject-warp-solve"]),
             "--verbose-solver",
             "--outdir", str(outdir),
         ]
@@ -612,6 +618,7 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
     if missing:
         raise MrcalFailed(f"mrcal dropped view(s) {missing} from the solve")
     frames = np.asarray(data["frames_rt_toref"], float).reshape(-1, 6)
+    warp = _board_warp(obs, data) if model.board_warp else None
     rvecs, tvecs, per_view = [], [], []
     sq_sum, n_pts = 0.0, 0
     for v, p in zip(obs.views, image_paths):
@@ -620,7 +627,10 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
         # mrcal board frame = ours shifted by origin_m: X_ours = X_mrcal + origin_m.
         t = rt[3:] - R @ origin_m
         rvec = matrix_to_rvec(R)
-        uv = project(np.asarray(v.object_points, float), rvec, t, camera)
+        P = np.asarray(v.object_points, float)
+        if warp is not None:  # the residuals of a warp fit are those of mrcal's bowed board
+            P = P + np.column_stack([np.zeros((len(P), 2)), warp["heights"][v.name]])
+        uv = project(P, rvec, t, camera)
         e2 = np.sum((uv - np.asarray(v.image_points, float)) ** 2, axis=1)
         sq_sum += float(e2.sum())
         n_pts += len(e2)
@@ -645,7 +655,8 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
     converged = step is not None and step < 1e-6
     notes.insert(
         0,
-        f"{data.get('runner', MRCAL_TOOL)} {lensmodel}, regularization {'on' if regularization else 'off'}, no outlier rejection, flat board; "
+        f"{data.get('runner', MRCAL_TOOL)} {lensmodel}, regularization {'on' if regularization else 'off'}, no outlier rejection, "
+        f"{'board warp (calobject_warp) solved' if warp is not None else 'flat board'}; "
         f"final solve {max(len(cost_history) - 1, 0)} dogleg iteration(s), Gauss-Newton step left "
         f"{'n/a' if step is None else f'{step:.2e}'} (unitless)",
     )
@@ -666,4 +677,22 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
         stages={"mrcal": {"lensmodel": lensmodel, "version": data.get("mrcal_version"), "norm2x": data["norm2x"],
                           "sigma_px": data["sigma_px"], "regularization": bool(data["do_apply_regularization"]),
                           "runner": data.get("runner", MRCAL_TOOL), "solve_s": data.get("solve_s")}},
+        board_warp=None if warp is None else warp["result"],
     )
+
+
+def _board_warp(obs: Observations, data: dict) -> dict:
+    """mrcal's ``calobject_warp`` as our ``board_warp`` fields, and each view's point heights it implies."""
+    w = data.get("calobject_warp")
+    if w is None:
+        raise MrcalFailed("mrcal was asked to fit the board's warp but returned no calobject_warp")
+    w = np.asarray(w, float).reshape(2)
+    grid = np.concatenate([np.asarray(v.object_points, float) for v in obs.views])
+    # mrcal's z = x_m (1 - u^2) + y_m (1 - v^2) over the point grid (scenes.board_shape)
+    heights = {v.name: mrcal_warp_basis(v.object_points, grid) @ w for v in obs.views}
+    result = {"board_warp_m": w}
+    cov = data.get("calobject_warp_cov")
+    if cov is not None:
+        cov = np.asarray(cov, float).reshape(2, 2)
+        result.update(board_warp_stddev_m=np.sqrt(np.clip(np.diag(cov), 0.0, None)), board_warp_covariance_m2=cov)
+    return {"result": result, "heights": heights}

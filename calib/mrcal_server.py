@@ -100,6 +100,12 @@ def analyse(oi):
             nobs = None
         cov = _propagate_calibration_uncertainty(dF, factorization, Jpacked, nobs, sigma, "covariance")
         out["intrinsics_cov"] = np.asarray(cov, float).tolist()
+        if oi.get("do_optimize_calobject_warp"):  # the board's bow, when it was solved: its covariance too
+            iw = mrcal.state_index_calobject_warp(**oi)
+            dW = np.zeros((2, nstate))
+            dW[[0, 1], [iw, iw + 1]] = D[iw:iw + 2]
+            out["calobject_warp_cov"] = np.asarray(
+                _propagate_calibration_uncertainty(dW, factorization, Jpacked, nobs, sigma, "covariance"), float).tolist()
     except Exception as exc:  # reported to the caller, which keeps the result without stddev
         out["cov_error"] = f"{type(exc).__name__}: {exc}"
     return out
@@ -138,7 +144,9 @@ def solve(problem):
     rejection); the distortions expanded by uniform ``+-1e-6`` values; a solve
     of everything with regularisation; the final solve with the requested
     regularisation (without it, after one more regularised solve, as the CLI
-    does). Board warp is never solved, outlier rejection is off. The expanded
+    does). Board warp is solved only when the problem asks (``board_warp``: then,
+    as the CLI without ``--skip-calobject-warp-solve``, the final solves start from a
+    flat board and fit mrcal's two ``calobject_warp`` parameters too); outlier rejection is off. The expanded
     distortions are drawn from a fixed seed here (the CLI's are unseeded; they
     move its optimum by ~1e-13 relative).
     """
@@ -207,7 +215,10 @@ def solve(problem):
     )
     mrcal.optimize(**oi)
 
-    # The final, full optimisation (--skip-calobject-warp-solve, --skip-outlier-rejection).
+    # The final, full optimisation (--skip-outlier-rejection; --skip-calobject-warp-solve unless board_warp).
+    if problem.get("board_warp"):
+        oi["calobject_warp"] = np.zeros(2)
+        oi["do_optimize_calobject_warp"] = True
     regularization = bool(problem["regularization"])
     if not regularization:
         mrcal.optimize(**oi)  # the CLI's extra regularised solve before the regularisation-free one

@@ -107,6 +107,8 @@ def _mrcal(observations: Observations, model: Model) -> CalibrationResult:
     from calib.mrcal_ref import calibrate_mrcal  # noqa: PLC0415
 
     result = calibrate_mrcal(observations, model)
+    if model.board_warp:  # covariance_at models a flat board; mrcal's own stddev (warp included) stand
+        return result
     try:
         return dataclasses.replace(result, covariance=covariance_at(result, observations, sigma_rule="mrcal"))
     except np.linalg.LinAlgError:

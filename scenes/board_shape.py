@@ -275,3 +275,28 @@ def check_view(shape: BoardShape, target, R_cam_board: np.ndarray, t_cam_board_m
         k = int(np.argmin(facing))
         raise BoardShapeError(f"{where} folds the board in view {view}: the camera sees the built board's point "
                               f"{np.round(P[k], 4).tolist()} m from behind (the image of the board folds over)")
+
+
+# ---------------------------------------------------------------------------------------- mrcal's bow of point sets
+def mrcal_warp_basis(points_m: np.ndarray, grid_points_m: np.ndarray) -> np.ndarray:
+    """(N, 2) ndarray: ``(1 - u^2, 1 - v^2)`` of ``points_m`` with ``u, v`` over the bounding box of ``grid_points_m``.
+
+    mrcal's ``calobject_warp`` heights are ``basis @ (x_m, y_m)``; ``grid_points_m`` is the whole point
+    grid (a chessboard's inner corners: all the design points of every view).
+    """
+    g = np.asarray(grid_points_m, float)[:, :2]
+    lo, hi = g.min(axis=0), g.max(axis=0)
+    uv = 2.0 * (np.asarray(points_m, float)[:, :2] - lo) / np.where(hi > lo, hi - lo, 1.0) - 1.0
+    return 1.0 - uv * uv
+
+
+def fit_mrcal_warp(object_points_m: np.ndarray, board_points_m: np.ndarray | None) -> np.ndarray:
+    """(2,) ndarray, metres: the mrcal bow ``(x_m, y_m)`` closest (least squares in z) to a built board's heights.
+
+    Exact for an mrcal-warped board; for any other shape its projection on mrcal's model; 0 for a
+    board built as designed (``board_points_m`` None).
+    """
+    if board_points_m is None:
+        return np.zeros(2)
+    B = mrcal_warp_basis(object_points_m, object_points_m)
+    return np.linalg.lstsq(B, np.asarray(board_points_m, float)[:, 2], rcond=None)[0]

@@ -1,0 +1,123 @@
+"""``calibrate --board-warp``: mrcal's bow as two more columns of Zhang's LM (calib.zhang.board_warp)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks.cli import main
+from calib.zhang import calibrate
+from calib.zhang.board_warp import WarpedProblem
+from calib.zhang.inputs import pack_views
+from calib.zhang.problem import ParameterMap
+from calib.model import Model
+from scenes.spec import load_spec, parse_spec
+from scenes.truth import make_ground_truth
+
+SIGMA_PX = 0.1
+
+
+def warped_truth(x_m=0.001, y_m=0.0, views=15):
+    d = load_spec().to_dict()
+    d["target"]["warp"] = {"model": "mrcal", "x_m": x_m, "y_m": y_m}
+    d["poses"]["views"] = views
+    spec = parse_spec(d)
+    return spec, make_ground_truth(spec)
+
+
+@pytest.mark.parametrize("fix_aspect", [False, True])
+def test_jacobian_matches_central_differences(fix_aspect):
+    spec, gt = warped_truth(0.002, -0.001, views=4)
+    rng = np.random.default_rng(5)
+    views = pack_views([v.object_points for v in gt.views], [v.image_points for v in gt.views], spec.camera.image_size)
+    params = ParameterMap(Model(fix_aspect=fix_aspect), aspect_ratio=1.0)
+    problem = WarpedProblem(views, params)
+    g = np.concatenate([params.free(spec.camera.to_vector()) * (1 + 1e-3 * rng.normal(size=len(params.names))),
+                        [0.0015, -0.0005]])
+    poses = np.array([np.concatenate([v.rvec, v.tvec]) for v in gt.views]) + 1e-3 * rng.normal(size=(4, 6))
+    _, Jg, Jp = problem.jacobian(g, poses)
+    # central differences, steps scaled to each parameter: truncation O(h^2) and round-off O(eps / h)
+    # both stay near 1e-8 relative, far below the tolerance (a wrong term is off by O(1))
+    for k in range(len(g)):
+        h = 1e-5 * max(abs(g[k]), 1e-3)
+        up, dn = g.copy(), g.copy()
+        up[k] += h
+        dn[k] -= h
+        fd = (problem.jacobian(up, poses)[0] - problem.jacobian(dn, poses)[0]) / (2 * h)
+        np.testing.assert_allclose(Jg[:, k], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
+    for k in range(6):
+        h = 1e-7
+        up, dn = poses.copy(), poses.copy()
+        up[:, k] += h
+        dn[:, k] -= h
+        fd = (problem.jacobian(g, up)[0] - problem.jacobian(g, dn)[0]) / (2 * h)
+        np.testing.assert_allclose(Jp[:, k], fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+
+
+def test_board_warp_recovers_a_1mm_bow_and_an_unbiased_fx():
+    """A 1 mm bow, oracle corners with 0.1 px noise, 15 views, 5 noise draws.
+
+    With the warp fitted: the bow within 10 % (its reported std is about 1 % of it, so 10 %
+    is ten stds: a real error, not noise, would be needed to fail) and fx within 3 reported
+    stds. Without it: fx is biased by about 10 stds (20 px) in every draw, so "more than
+    4 stds" separates the two fits whatever the noise.
+    """
+    spec, gt = warped_truth(0.001, 0.0)
+    obj = [v.object_points for v in gt.views]
+    fx_true = spec.camera.fx
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        img = [v.image_points + rng.normal(0, SIGMA_PX, v.image_points.shape) for v in gt.views]
+        warp = calibrate(obj, img, spec.camera.image_size, board_warp=True)
+        flat = calibrate(obj, img, spec.camera.image_size)
+        w = warp.board_warp["board_warp_m"]
+        assert abs(w[0] - 0.001) < 1e-4, w
+        assert abs(w[1]) < 3 * warp.board_warp["board_warp_stddev_m"][1] + 1e-5, w
+        assert abs(warp.camera.fx - fx_true) < 3 * warp.stddev["fx"]
+        assert abs(flat.camera.fx - fx_true) > 4 * flat.stddev["fx"]
+        assert warp.rms < flat.rms
+        cov = np.asarray(warp.board_warp["board_warp_covariance_m2"])
+        np.testing.assert_allclose(np.sqrt(np.diag(cov)), warp.board_warp["board_warp_stddev_m"])
+
+
+def test_flat_board_fit_unchanged_and_warp_zero_on_flat_data():
+    spec = load_spec()
+    gt = make_ground_truth(spec)
+    rng = np.random.default_rng(1)
+    obj = [v.object_points for v in gt.views]
+    img = [v.image_points + rng.normal(0, SIGMA_PX, v.image_points.shape) for v in gt.views]
+    warp = calibrate(obj, img, spec.camera.image_size, board_warp=True)
+    sd = warp.board_warp["board_warp_stddev_m"]
+    assert np.all(np.abs(warp.board_warp["board_warp_m"]) < 4 * sd)
+    assert calibrate(obj, img, spec.camera.image_size).board_warp is None
+
+
+def test_cli_result_file_score_and_mrcal_reference(tmp_path, capsys):
+    """The result file carries board_warp_m; score reports the board's error; mrcal's own warp agrees."""
+    from calib.mrcal_ref import is_available
+
+    from calib.observations import Observations, ViewObservation, write_observations
+
+    spec, gt = warped_truth(0.001, 0.0005, views=10)
+    rng = np.random.default_rng(2)
+    obs = Observations(spec.camera.image_size, "oracle", [
+        ViewObservation(v.name, v.object_points, v.image_points + rng.normal(0, SIGMA_PX, v.image_points.shape))
+        for v in gt.views])
+    write_observations(tmp_path / "obs.json", obs)
+    assert main(["calibrate", str(tmp_path / "obs.json"), "--board-warp", "-o", str(tmp_path / "z.json")]) == 0
+    res = json.loads((tmp_path / "z.json").read_text())
+    assert res["model"]["board_warp"] is True
+    w, sd = np.array(res["board_warp_m"]), np.array(res["board_warp_stddev_m"])
+    assert np.all(np.abs(w - [0.001, 0.0005]) < 4 * sd)
+    assert main(["calibrate", str(tmp_path / "obs.json"), "--method", "opencv", "--board-warp"]) == 2
+    assert "board_warp" in capsys.readouterr().err
+    ok, why = is_available()
+    if not ok:
+        pytest.skip(f"mrcal's reference warp needs Debian's mrcal: {why}")
+    assert main(["calibrate", str(tmp_path / "obs.json"), "--method", "mrcal", "--board-warp", "-o",
+                 str(tmp_path / "m.json")]) == 0
+    m = json.loads((tmp_path / "m.json").read_text())
+    # the same least-squares problem: the same optimum, to far below the noise (std ~1e-5 m)
+    np.testing.assert_allclose(m["board_warp_m"], w, atol=1e-8)
