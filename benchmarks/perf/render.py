@@ -8,9 +8,15 @@ from other processes hits both alike. Each timer is read after
 so it is the cost floor a pinhole ray generator sets; the target is that ours
 costs at most 15% more.
 
+``--case warp`` instead times a built board (``[target] warp``, a 1 mm x
+0.5 mm mrcal bow and a 0.3 % mis-scale: the textured mesh of
+:mod:`renderer.board_mesh`) against the plain flat rectangle of the same views,
+same sensor, spp and seeds; the target is at most 1.5 times.
+
 Usage::
 
     .venv/bin/python benchmarks/perf/render.py [--spec SPEC] [--size WxH] [--spp N] [--repeats N] [--lighting PRESET]
+    .venv/bin/python benchmarks/perf/render.py --case warp [--size WxH] [--spp N] [--repeats N]
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ def main(argv=None) -> int:
     parser.add_argument("--spp", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=9, help="timed views per sensor")
     parser.add_argument("--lighting", default=None, choices=("emissive", "uniform", "area"))
+    parser.add_argument("--case", default="sensor", choices=("sensor", "warp"),
+                        help="sensor: ours vs Mitsuba's perspective; warp: a warped board vs the flat one")
     args = parser.parse_args(argv)
 
     from scenes.spec import load_spec
@@ -41,6 +49,8 @@ def main(argv=None) -> int:
 
     from renderer.scene import BoardScene, mi, dr
 
+    if args.case == "warp":
+        return warp_case(spec, lighting, args.repeats)
     truth = make_ground_truth(spec)
     scenes = {
         kind: BoardScene(spec.camera, spec.target, lighting, spec.render, sensor=kind)
@@ -97,6 +107,53 @@ def main(argv=None) -> int:
     verdict = "within" if ratio <= 1.15 else "ABOVE"
     print(f"  ratio brown_conrady / perspective: {ratio:.3f} (median of {len(pair)} back-to-back pairs; "
           f"ratio of minima {ratio_min:.3f}), {verdict} the 1.15 target")
+    return 0
+
+
+def _timed(scene, view, seed) -> float:
+    """Seconds of one render of ``view`` (timer read after ``dr.sync_thread()``)."""
+    from renderer.scene import dr, mi
+
+    scene.set_pose(view.rvec, view.tvec)
+    dr.sync_thread()
+    t0 = time.perf_counter()
+    image = mi.render(scene.scene, spp=scene.spp, seed=seed)
+    dr.eval(image)
+    dr.sync_thread()
+    return time.perf_counter() - t0
+
+
+def warp_case(spec, lighting, repeats: int) -> int:
+    """A warped, mis-scaled board (mesh) against the flat rectangle, alternating per view; prints the ratio."""
+    from renderer.board_mesh import mesh_arrays
+    from renderer.scene import BoardScene, mi
+    from scenes.spec import parse_spec
+    from scenes.truth import make_ground_truth
+
+    d = spec.to_dict()
+    d["target"]["warp"] = {"model": "mrcal", "x_m": 0.001, "y_m": 0.0005}
+    d["target"]["scale"] = [1.003, 0.998]
+    warped = parse_spec(d, where="warp case")
+    truth = make_ground_truth(spec)
+    scenes = {"flat": BoardScene(spec.camera, spec.target, lighting, spec.render),
+              "warped": BoardScene(spec.camera, spec.target, lighting, spec.render, shape=warped.board_shape)}
+    warm = {kind: _timed(scene, truth.views[0], 0) for kind, scene in scenes.items()}
+    times = {kind: [] for kind in scenes}
+    for i, view in enumerate(truth.views[1:], start=1):
+        for kind, scene in scenes.items():
+            times[kind].append(_timed(scene, view, i))
+    w, h = spec.camera.image_size
+    n_tri = len(mesh_arrays(spec.target, warped.board_shape)[2])
+    print(f"render benchmark, warped board: {w}x{h}, {spec.render.spp} spp, lighting {lighting.preset}, "
+          f"{repeats} views each, mesh of {n_tri} triangles, variant {mi.variant()}")
+    for kind in scenes:
+        t = times[kind]
+        print(f"  {kind:7s} first (compile) {warm[kind]:.3f} s   median {statistics.median(t):.4f} s/image   "
+              f"min {min(t):.4f}")
+    ratio = statistics.median(a / b for a, b in zip(times["warped"], times["flat"]))
+    verdict = "within" if ratio <= 1.5 else "ABOVE"
+    print(f"  ratio warped / flat: {ratio:.3f} (median of {len(times['flat'])} back-to-back pairs), "
+          f"{verdict} the 1.5 target")
     return 0
 
 
