@@ -16,7 +16,7 @@ from pathlib import Path
 
 from scenes.io import atomic_write_text
 
-from benchmarks import plots, score
+from benchmarks import error_sources, plots, score
 from benchmarks.store import Store, export_csv
 from benchmarks.study import Study, Trial
 from benchmarks.summary import summarize, write_summary
@@ -86,6 +86,11 @@ def write_results(study: Study, out_dir: str | Path, cache_dir=None, with_plots:
     x = study.plot.get("x")
     figures: list[tuple[str, str]] = []
     notes: list[str] = []
+    if with_plots and error_sources.FACTOR in study.factors:
+        p = error_sources.plot_first_table(summary, out_dir / "plots" / "error_sources.png")
+        if p is not None:
+            figures.append(("What each error source costs against the clean board: projection error, rise of the "
+                            "reported RMS, shift of fx in reported standard deviations", p.name))
     if with_plots:
         for m in metrics:
             p = plots.plot_metric(summary, x, m, out_dir / "plots" / f"{m}.png",
@@ -232,6 +237,9 @@ def render_report(study: Study, summary: list[dict], metrics: list[str], figures
         "Spread is given as the 16th and 84th percentiles over the trials: `median [p16, p84]`.",
         "",
     ]
+    first = error_sources.first_table(summary) if error_sources.FACTOR in study.factors else []
+    if first:  # the study's answer comes first, its figure right after it
+        lines += first
     for caption, name in figures:
         lines += [f"![{caption}](plots/{name})", "", f"*{caption}.*", ""]
     lines += ["## Summary", ""]

@@ -53,6 +53,10 @@ Factors (each value is checked by building the cell's dataset spec):
     (its poses and its noise; the base spec is not used for the views).
 ``image_width``
     The same lens on a sensor of this width, pixels (aspect kept; :meth:`scenes.camera.Camera.scaled_to`).
+``error_source``
+    ``"none"`` or one physical error source at one level (``"board_bow=0.5"``), each alone;
+    ``"all"`` or a source's name expands to its three levels (:mod:`benchmarks.error_sources`,
+    one entry per source). The report then starts with what each source costs.
 
 ``bound = true`` (top level) adds each trial's Cramér–Rao bound (``crlb_<param>``,
 ``crlb_field_rms_px``, ``render_error_rel_noise``, ``render_error_shift_std``; :mod:`benchmarks.bound`), and the
@@ -84,6 +88,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks import error_sources
 from calib.model import Model, ModelError
 from scenes.errors import InputError
 from scenes.spec import DatasetSpec, SpecError, load_spec, parse_spec
@@ -99,7 +104,7 @@ SHORTHANDS = {
     "spp": ("render", "spp"),
 }
 NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distortion_scale", "plane_angle_deg",
-                 "case", "target", "image_width") + tuple(
+                 "case", "target", "image_width", "error_source") + tuple(
     SHORTHANDS
 )
 TOP_KEYS = {
@@ -386,9 +391,15 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     factors = data.get("factors", {})
     if not isinstance(factors, dict):
         raise StudyError(f"{where}: [factors] must be a table, got {factors!r}")
+    factors = dict(factors)
     for fname, values in factors.items():
         if not isinstance(values, list) or not values:
             raise StudyError(f"{where}: factors.{fname} must be a non-empty list of values, got {values!r}")
+        if fname == error_sources.FACTOR:  # "all" and source names: their three levels
+            try:
+                factors[fname] = values = error_sources.expand(values)
+            except ValueError as exc:
+                raise StudyError(f"{where}: factors.{fname}: {exc}") from None
         _check_factor(fname, values, where, detectors, truth)
 
     plot = data.get("plot", {})
@@ -495,6 +506,8 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
                 load_spec(v)
             except SpecError as exc:
                 raise StudyError(f"{where}: {key}: {exc}") from None
+    elif name == error_sources.FACTOR:
+        pass  # parsed by error_sources.expand; each cell's spec is validated when it is built
     elif name == "image_width":
         for v in values:
             if isinstance(v, bool) or not isinstance(v, int) or v < 16:
@@ -531,6 +544,8 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
         cam = Camera.from_json(d["camera"])
         w0, h0 = cam.image_size
         d["camera"] = cam.scaled_to((int(value), max(1, round(int(value) * h0 / w0)))).to_json()
+    elif name == error_sources.FACTOR:
+        error_sources.apply(d, value)
     elif name in SHORTHANDS:
         section, key = SHORTHANDS[name]
         d[section][key] = value
@@ -554,6 +569,8 @@ def known_metrics(calibrators=KNOWN_CALIBRATORS) -> set[str]:
               "rms_reported_px", "rms_true_px", "iterations", "converged",
               "det_rms_px", "det_points", "views_observed", "views_dropped"}
     names |= {"proj_std_px", "proj_meanpcam_rms_px", "proj_z2"}  # predicted projection uncertainty, its honesty
+    board = [f"board_warp_{a}_{k}" for a in "xy" for k in ("m", "err_m", "z")]  # results that fit the board's bow
+    names |= set(board) | {f"abs_{m}" for m in board if not m.endswith("_x_m") and not m.endswith("_y_m")}
     # the Cramer-Rao bound of studies with bound = true (benchmarks.bound), and the summary's efficiencies
     bounded = list(PARAM_NAMES) + ["field_rms_px"]
     names |= {f"crlb_{p}" for p in bounded} | {"render_error_rel_noise", "render_error_shift_std"}

@@ -90,6 +90,17 @@ def _zhang(observations: Observations, model: Model) -> CalibrationResult:
                      view_names=observations.names, **model)
 
 
+def _zhang_warp(observations: Observations, model: Model) -> CalibrationResult:
+    """Zhang with the board's bow fitted (``calibrate --method zhang --board-warp``), whatever ``model.board_warp`` says."""
+    from calib.zhang import calibrate  # noqa: PLC0415
+
+    flags = {**dict(model), "board_warp": True}
+    result = calibrate(observations.object_points, observations.image_points, observations.image_size,
+                       view_names=observations.names, **flags)
+    result.method = "zhang_warp"
+    return result
+
+
 def _opencv(observations: Observations, model: Model) -> CalibrationResult:
     from calib.opencv_ref import calibrate  # noqa: PLC0415
 
@@ -126,6 +137,7 @@ def _opencv_available() -> tuple[bool, str]:
 #: name -> Calibrator. One line per calibrator.
 METHODS: dict[str, Calibrator] = {
     "zhang": Calibrator("calib.registry:_zhang", supports="calib.zhang.pipeline:SUPPORTS"),
+    "zhang_warp": Calibrator("calib.registry:_zhang_warp", supports="calib.zhang.pipeline:SUPPORTS"),
     "opencv": Calibrator("calib.registry:_opencv", "calib.registry:_opencv_available", "calib.opencv_ref:SUPPORTS"),
     "mrcal": Calibrator("calib.registry:_mrcal", "calib.mrcal_ref:is_available", "calib.mrcal_ref:SUPPORTS"),
     "photometric": Calibrator("calib.photometric:calibrate_photometric", needs_images=True),
