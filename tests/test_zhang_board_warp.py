@@ -96,7 +96,7 @@ def test_flat_board_fit_unchanged_and_warp_zero_on_flat_data():
 
 def test_cli_result_file_score_and_mrcal_reference(tmp_path, capsys):
     """The result file carries board_warp_m; score reports the board's error; mrcal's own warp agrees."""
-    from calib.mrcal_ref import is_available
+    from calib.calibrators.mrcal.client import is_available
 
     from calib.observations import Observations, ViewObservation, write_observations
 

@@ -38,9 +38,10 @@ import dataclasses
 import numpy as np
 
 from calib.covariance import ParameterCovariance
+from calib.solve.arrow import arrow_inverse
 from calib.zhang.inputs import PackedViews
 from calib.zhang.jacobians import project_views, rodrigues_jacobian
-from calib.zhang.lm import NormalBlocks, arrow_inverse, levenberg_marquardt
+from calib.zhang.lm import NormalBlocks, levenberg_marquardt
 from calib.zhang.problem import ParameterMap
 from scenes.conventions import PARAM_NAMES
 
