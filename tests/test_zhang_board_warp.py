@@ -121,3 +121,34 @@ def test_cli_result_file_score_and_mrcal_reference(tmp_path, capsys):
     m = json.loads((tmp_path / "m.json").read_text())
     # the same least-squares problem: the same optimum, to far below the noise (std ~1e-5 m)
     np.testing.assert_allclose(m["board_warp_m"], w, atol=1e-8)
+
+
+def test_score_reports_the_boards_error_and_explain_states_the_two_columns(capsys):
+    from benchmarks.score import score_calibration
+    from benchmarks.table import comparison_table
+
+    spec, gt = warped_truth(0.001, 0.0005, views=10)
+    rng = np.random.default_rng(4)
+    obj = [v.object_points for v in gt.views]
+    img = [v.image_points + rng.normal(0, SIGMA_PX, v.image_points.shape) for v in gt.views]
+    names = [v.name for v in gt.views]
+    warp = calibrate(obj, img, spec.camera.image_size, board_warp=True, view_names=names)
+    flat = calibrate(obj, img, spec.camera.image_size, view_names=names)
+    s = score_calibration(warp, gt)
+    sd = warp.board_warp["board_warp_stddev_m"]
+    assert s["board_warp_x_err_m"] == pytest.approx(warp.board_warp["board_warp_m"][0] - 0.001)
+    assert abs(s["board_warp_x_z"]) < 4 and abs(s["board_warp_y_z"]) < 4
+    assert s["board_warp_x_err_m"] / sd[0] == pytest.approx(s["board_warp_x_z"])
+    # the warp result's own board reproduces the true corners; the flat one's cannot
+    assert s["rms_true_px"] < 0.1 < score_calibration(flat, gt)["rms_true_px"]
+    assert "board_warp_x_m" not in score_calibration(flat, gt)
+    text = comparison_table(gt.camera, [{"method": "zhang", "status": "ok", "camera": warp.camera, "scores": s}])
+    assert "board warp x [mm]" in text and "error / reported std" in text
+
+    from benchmarks.lessons.walk import walk
+    from benchmarks.lessons.text import sections, render
+
+    walked = walk(obj, img, spec.camera.image_size, {"board_warp": True}, view_names=names)
+    assert walked["stages"]["refined"]["board_warp_m"] == pytest.approx(list(warp.board_warp["board_warp_m"]))
+    for lang, word in (("en", "adds two columns to the Jacobian"), ("zh", "为雅可比矩阵增加两列")):
+        assert word in render(sections(walked, lang))
