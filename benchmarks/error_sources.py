@@ -195,19 +195,22 @@ def plot_first_table(summary: list[dict], path: str | Path) -> Path | None:
     rows = first_table_rows(summary)
     if not rows:
         return None
-    cells = list(dict.fromkeys(f"{r['source']}\n{r['level']:g} {r['unit']}" for r in rows))
+    def cell(r):
+        return f"{r['source'].replace('_', ' ')}\n{r['level']:g} {r['unit']}"
+
+    cells = list(dict.fromkeys(cell(r) for r in rows))
     series = list(dict.fromkeys((r["calibrator"], r["detector"]) for r in rows))
     panels = [("proj_rms_px", "projection error RMS [px]"), ("rms_rise_px", "rise of the reported RMS [px]"),
               ("fx_shift_sd", "shift of fx [reported std]")]
-    fig, axes = plt.subplots(1, len(panels), figsize=(15, 4.6))
+    fig, axes = plt.subplots(1, len(panels), figsize=(16, 5.2))
     width = 0.8 / max(len(series), 1)
     for ax, (key, label) in zip(axes, panels):
         for k, (cal, det) in enumerate(series):
-            vals = {f"{r['source']}\n{r['level']:g} {r['unit']}": r[key] for r in rows
+            vals = {cell(r): r[key] for r in rows
                     if r["calibrator"] == cal and r["detector"] == det}
             xs = [i + (k - (len(series) - 1) / 2) * width for i in range(len(cells))]
             ax.bar(xs, [vals.get(c, float("nan")) for c in cells], width, label=f"{cal} ({det})")
-        ax.set_xticks(range(len(cells)), cells, fontsize=7)
+        ax.set_xticks(range(len(cells)), cells, fontsize=7, rotation=60)
         ax.set_title(label, fontsize=10)
         ax.axhline(0.0, color="black", linewidth=0.6)
         if key == "proj_rms_px":
