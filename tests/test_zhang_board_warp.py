@@ -152,3 +152,19 @@ def test_score_reports_the_boards_error_and_explain_states_the_two_columns(capsy
     assert walked["stages"]["refined"]["board_warp_m"] == pytest.approx(list(warp.board_warp["board_warp_m"]))
     for lang, word in (("en", "adds two columns to the Jacobian"), ("zh", "为雅可比矩阵增加两列")):
         assert word in render(sections(walked, lang))
+
+
+@pytest.mark.parametrize("field, value", [("board_warp_m", [0.001]), ("board_warp_stddev_m", [1e-5, float("nan")]),
+                                          ("board_warp_covariance_m2", [[1.0, 0.0]]), ("board_warp_m", "bowed")])
+def test_a_result_files_board_warp_is_validated(field, value):
+    from calib.result import CalibrationFileError, CalibrationResult
+
+    spec, gt = warped_truth(views=4)
+    res = calibrate([v.object_points for v in gt.views], [v.image_points for v in gt.views], spec.camera.image_size,
+                    board_warp=True)
+    obj = res.to_json()
+    back = CalibrationResult.from_json(json.loads(json.dumps(obj)))
+    np.testing.assert_allclose(back.board_warp["board_warp_m"], res.board_warp["board_warp_m"])
+    obj[field] = value
+    with pytest.raises(CalibrationFileError, match=field):
+        CalibrationResult.from_json(obj, where="r.json")
