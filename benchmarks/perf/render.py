@@ -13,6 +13,14 @@ costs at most 15% more.
 :mod:`renderer.board_mesh`) against the plain flat rectangle of the same views,
 same sensor, spp and seeds; the target is at most 1.5 times.
 
+``--error-sources`` times issue 16's image sources instead, each against the
+plain dataset view of the same poses, spp and sensor noise (alternating, so load
+hits both alike): ``bayer_jpeg`` (render, RGGB mosaic, noise, OpenCV's EA
+demosaic, white balance, sRGB, JPEG at quality 75) against the plain view
+(render, grey noise, sRGB, PNG), target at most 1.5x; ``psf`` (the sensor's
+PSF, 1 px at the centre and 2 px in the corners, plus vignetting) against the
+plain render.
+
 ``--motion``: instead, a moving board (a 30 ms rolling shutter with a 10 ms
 exposure, :data:`MOTION`) against the plain render of the same views at the
 same spp, both with our sensor; the target is at most 3x.
@@ -21,6 +29,7 @@ Usage::
 
     .venv/bin/python benchmarks/perf/render.py [--spec SPEC] [--size WxH] [--spp N] [--repeats N] [--lighting PRESET]
     .venv/bin/python benchmarks/perf/render.py --warp [--size WxH] [--spp N] [--repeats N]
+    .venv/bin/python benchmarks/perf/render.py --error-sources [--size WxH] [--spp N] [--repeats N]
     .venv/bin/python benchmarks/perf/render.py --motion [--size WxH] [--spp N] [--repeats N]
 """
 
@@ -96,9 +105,12 @@ def main(argv=None) -> int:
     parser.add_argument("--lighting", default=None, choices=("emissive", "uniform", "area"))
     parser.add_argument("--warp", action="store_true", help="time a warped, mis-scaled board (a mesh) against the "
                         "flat one instead")
+    parser.add_argument("--error-sources", action="store_true", help="time Bayer + JPEG and the PSF (issue 16)")
     parser.add_argument("--motion", action="store_true", help="time a moving board (rolling shutter + motion blur) "
                         "against the still render instead")
     args = parser.parse_args(argv)
+    if args.error_sources:
+        return error_sources(args)
 
     from scenes.spec import load_spec
     from scenes.truth import make_ground_truth
@@ -218,6 +230,57 @@ def warp_case(spec, lighting, repeats: int) -> int:
     verdict = "within" if ratio <= 1.5 else "ABOVE"
     print(f"  ratio warped / flat: {ratio:.3f} (median of {len(times['flat'])} back-to-back pairs), "
           f"{verdict} the 1.5 target")
+
+#: Issue 16's cases: name -> (changes to the spec, what is timed: "view" = render + sensor + encoding, "render").
+ERROR_SOURCE_CASES = {
+    "bayer_jpeg": ({"sensor": {"bayer": "RGGB", "demosaic": "ea", "jpeg_quality": 75}}, "view", 1.5),
+    "psf": ({"optics": {"psf_sigma_px": 1.0, "psf_sigma_corner_px": 2.0, "vignetting": [-0.3, 0.0, 0.0]}}, "render",
+            None),
+}
+
+
+def error_sources(args) -> int:
+    """Seconds per view of each error source against the plain view of the same poses (median of pairs)."""
+    from scenes.spec import load_spec, parse_spec, rng_for
+    from scenes.truth import make_ground_truth
+
+    base = load_spec(args.spec)
+    size = tuple(int(s) for s in args.size.lower().split("x")) if args.size else None
+    base = base.with_overrides(views=args.repeats + 1, size=size, spp=args.spp)
+
+    from renderer import pipeline
+    from renderer.scene import BoardScene, dr
+
+    truth = make_ground_truth(base)
+    w, h = base.camera.image_size
+    print(f"error-source benchmark: {w}x{h}, {base.render.spp} spp, {args.repeats} views per case")
+    for name, (changes, what, target) in ERROR_SOURCE_CASES.items():
+        d = base.to_dict()
+        for section, keys in changes.items():
+            d[section] = {**d.get(section, {}), **keys}
+        specs = {"plain": base, name: parse_spec(d, where=name)}
+        scenes = {k: BoardScene(s.camera, s.target, s.lighting, s.render, optics=s.optics) for k, s in specs.items()}
+
+        def timed(kind, view, seed):
+            spec, scene = specs[kind], scenes[kind]
+            dr.sync_thread()
+            t0 = time.perf_counter()
+            linear = scene.render_view(view.rvec, view.tvec, seed)
+            if what == "view":
+                image = pipeline.simulate_view(linear, spec.sensor, rng_for(spec.seed, "noise", view.name))
+                pipeline.encode_view(image, spec.sensor)
+            return time.perf_counter() - t0
+
+        for kind in specs:
+            timed(kind, truth.views[0], 0)  # compile
+        times = {kind: [] for kind in specs}
+        for i, view in enumerate(truth.views[1:], start=1):
+            for kind in specs:
+                times[kind].append(timed(kind, view, i))
+        ratio = statistics.median(a / b for a, b in zip(times[name], times["plain"]))
+        verdict = "" if target is None else f", {'within' if ratio <= target else 'ABOVE'} the {target}x target"
+        print(f"  {name:11s} ({what}) median {statistics.median(times[name]):.4f} s against plain "
+              f"{statistics.median(times['plain']):.4f} s: ratio {ratio:.3f}{verdict}")
     return 0
 
 
