@@ -1,7 +1,7 @@
 """The error sources of real calibrations as one study factor, ``error_source``, and its report table.
 
-Each source is one entry of :data:`SOURCES`: a spec key, three levels in
-physical units, and how a level becomes the key's value. A study sweeps them
+Each source is one entry of :data:`SOURCES`: three levels in physical units
+and the spec keys a level sets. A study sweeps them
 with::
 
     [factors]
@@ -9,7 +9,7 @@ with::
 
 (or ``["none", "board_bow", ...]``, names of :data:`SOURCES`). A cell's value
 is ``"none"`` or ``"<source>=<level>"`` (the level in the source's unit), and
-the cell's dataset spec is the base spec with that one key set
+the cell's dataset spec is the base spec with that source's keys set
 (:func:`apply`): each source alone, everything else as in the base spec.
 
 The report of such a study starts with :func:`first_table`: per source, level,
@@ -43,44 +43,69 @@ class ErrorSource:
 
     Attributes
     ----------
-    key : str
-        The spec key it sets, ``"<section>.<key>"``.
     unit : str
-        The unit of the levels.
-    levels : tuple of float
+        The unit of the levels ("" for named levels).
+    levels : tuple of float or str
         Three levels, weak to strong, in ``unit``.
-    value : callable
-        ``level -> the key's value`` in the spec's units.
+    settings : callable
+        ``level -> {"<section>.<key>": value, ...}``: the spec keys it sets, in the spec's units.
     about : str
         What it is, in a few words.
     """
 
-    key: str
     unit: str
     levels: tuple
-    value: Callable[[float], Any]
+    settings: Callable[[Any], dict]
     about: str
 
 
-#: Every source; adding one is one entry (its key must be a dataset spec key, off by default).
+#: A hand-held board's motion (camera frame): each view draws its own velocities from these ranges.
+HAND_MOTION = {"motion.velocity_mps": [[-0.1, 0.1], [-0.1, 0.1], 0.0],
+               "motion.angular_velocity_radps": [0.0, [-0.3, 0.3], 0.0]}
+#: A lamp beside the camera (camera frame, metres), for the lamp and gloss sources.
+LAMP = {"lighting.preset": "point", "lighting.position_m": [0.15, -0.15, 0.0]}
+
+#: Every source; adding one is one entry (its keys must be dataset spec keys, each off by default).
 SOURCES: dict[str, ErrorSource] = {
-    "board_bow": ErrorSource("target.warp", "mm", (0.5, 1.0, 2.0),
-                             lambda mm: {"model": "mrcal", "x_m": mm * 1e-3, "y_m": 0.5 * mm * 1e-3},
+    "board_bow": ErrorSource("mm", (0.5, 1.0, 2.0),
+                             lambda mm: {"target.warp": {"model": "mrcal", "x_m": mm * 1e-3, "y_m": 0.5 * mm * 1e-3}},
                              "the board bowed as mrcal models it (x_m; y_m half of it)"),
-    "board_twist": ErrorSource("target.warp", "mm", (0.25, 0.5, 1.0),
-                               lambda mm: {"model": "grid", "heights_m": [[mm * 1e-3, -mm * 1e-3],
-                                                                          [-mm * 1e-3, mm * 1e-3]]},
+    "board_twist": ErrorSource("mm", (0.25, 0.5, 1.0),
+                               lambda mm: {"target.warp": {"model": "grid", "heights_m": [[mm * 1e-3, -mm * 1e-3],
+                                                                                          [-mm * 1e-3, mm * 1e-3]]}},
                                "the board twisted (opposite corners up and down by the level), which mrcal's bow "
                                "cannot express"),
-    "board_scale": ErrorSource("target.scale", "%", (0.1, 0.3, 1.0),
-                               lambda pct: [1.0 + pct / 100.0, 1.0],
+    "board_scale": ErrorSource("%", (0.1, 0.3, 1.0), lambda pct: {"target.scale": [1.0 + pct / 100.0, 1.0]},
                                "the board printed too large along x only"),
+    "psf": ErrorSource("px", (0.5, 1.0, 2.0), lambda px: {"optics.psf_sigma_px": px},
+                       "a Gaussian PSF of this sigma over the whole image"),
+    "vignetting": ErrorSource("a2", (-0.2, -0.4, -0.6), lambda a2: {"optics.vignetting": [a2, 0.0, 0.0]},
+                              "relative illumination 1 + a2 rho^2 (rho = 1 at the image corners)"),
+    "lamp": ErrorSource("m", (0.05, 0.15, 0.3),
+                        lambda m: {"lighting.preset": "point", "lighting.position_m": [m, -m, 0.0]},
+                        "a point lamp this far right and up of the camera, instead of an even light"),
+    "gloss": ErrorSource("roughness", (0.3, 0.1, 0.05), lambda a: {**LAMP, "lighting.roughness": a},
+                         "a glossy board (roughplastic, alpha = the level) under the lamp at 0.15 m"),
+    "bayer": ErrorSource("demosaic", ("ea", "vng", "bilinear"),
+                         lambda how: {"sensor.bayer": "RGGB", "sensor.demosaic": how},
+                         "an RGGB colour sensor, demosaiced by OpenCV, then grey"),
+    "jpeg": ErrorSource("quality", (90, 75, 50), lambda q: {"sensor.jpeg_quality": int(q)},
+                        "the images stored as JPEG of this quality"),
+    "rolling_shutter": ErrorSource("ms", (10.0, 20.0, 30.0),
+                                   lambda ms: {**HAND_MOTION, "motion.rolling_shutter_s": ms * 1e-3},
+                                   "a rolling shutter of this readout time, the board hand-held (0.1 m/s, 0.3 rad/s)"),
+    "motion_blur": ErrorSource("ms", (4.0, 8.0, 16.0), lambda ms: {**HAND_MOTION, "motion.exposure_s": ms * 1e-3},
+                               "a global shutter exposing this long, the board hand-held"),
 }
 
 
-def level_name(source: str, level: float) -> str:
-    """The factor value of ``source`` at ``level``: ``"board_bow=0.5"``."""
-    return f"{source}={level:g}"
+def _level_text(level: Any) -> str:
+    return f"{level:g}" if isinstance(level, (int, float)) else str(level)
+
+
+def level_name(source: str, level: Any) -> str:
+    """The factor value of ``source`` at ``level``: ``"board_bow=0.5"``, ``"bayer=ea"``."""
+    return f"{source}={_level_text(level)}"
 
 
 def expand(values: list) -> list[str]:
@@ -105,17 +130,25 @@ def expand(values: list) -> list[str]:
     return list(dict.fromkeys(out))
 
 
-def parse(value: Any) -> tuple[str, float] | None:
-    """``"board_bow=0.5"`` -> ``("board_bow", 0.5)``; ``"none"`` -> None; anything else: ValueError."""
+def parse(value: Any) -> tuple[str, Any] | None:
+    """``"board_bow=0.5"`` -> ``("board_bow", 0.5)``; ``"none"`` -> None; anything else: ValueError.
+
+    A source with numeric levels takes any number; one with named levels (``bayer``) one of its names.
+    """
     if value == NONE:
         return None
     name, sep, level = str(value).partition("=")
     if not sep or name not in SOURCES:
         raise ValueError(f"{value!r} is not 'none', 'all', a source ({', '.join(SOURCES)}) or 'source=level'")
+    src = SOURCES[name]
+    if all(isinstance(lv, str) for lv in src.levels):
+        if level not in src.levels:
+            raise ValueError(f"{value!r}: the level after '=' must be one of {list(src.levels)}")
+        return name, level
     try:
         return name, float(level)
     except ValueError:
-        raise ValueError(f"{value!r}: the level after '=' must be a number in {SOURCES[name].unit}") from None
+        raise ValueError(f"{value!r}: the level after '=' must be a number in {src.unit}") from None
 
 
 def apply(d: dict, value: Any) -> None:
@@ -124,8 +157,9 @@ def apply(d: dict, value: Any) -> None:
     if parsed is None:
         return
     name, level = parsed
-    section, _, key = SOURCES[name].key.partition(".")
-    d.setdefault(section, {})[key] = SOURCES[name].value(level)
+    for dotted, v in SOURCES[name].settings(level).items():
+        section, _, key = dotted.partition(".")
+        d.setdefault(section, {})[key] = v
 
 
 # ------------------------------------------------------------------------------------------- report
@@ -175,13 +209,14 @@ def first_table(summary: list[dict]) -> list[str]:
              + " | ".join(f"{p} shift [std]" for p in SHIFT_PARAMS) + " |",
              "| --- | --- | --- | --- | --- | --- |" + " --- |" * len(SHIFT_PARAMS)]
     for r in rows:
-        lines.append(f"| {r['source']} | {r['level']:g} {r['unit']} | {r['detector']} | {r['calibrator']} | "
+        lines.append(f"| {r['source']} | {_level_text(r['level'])} {r['unit']} | {r['detector']} | {r['calibrator']} | "
                      f"{r['proj_rms_px']:.3g} ({_f(r['proj_cost_px'])}) | {_f(r['rms_rise_px'])} | "
                      + " | ".join(_f(r[f"{p}_shift_sd"], 2) for p in SHIFT_PARAMS) + " |")
     lines += ["", "Clean board (`none`), median projection error: "
               + ", ".join(f"{cal} ({det}) {v:.3g} px" for (det, cal), v in clean.items()) + ".", "",
-              "Sources: " + "; ".join(f"`{n}`: {s.about} (`{s.key}`, levels {', '.join(f'{lv:g}' for lv in s.levels)} "
-                                      f"{s.unit})" for n, s in SOURCES.items()) + ".", ""]
+              "Sources: " + "; ".join(f"`{n}`: {s.about} (`{'`, `'.join(s.settings(s.levels[0]))}`, levels "
+                                      f"{', '.join(_level_text(lv) for lv in s.levels)} {s.unit})"
+                                      for n, s in SOURCES.items()) + ".", ""]
     return lines
 
 
@@ -196,7 +231,7 @@ def plot_first_table(summary: list[dict], path: str | Path) -> Path | None:
     if not rows:
         return None
     def cell(r):
-        return f"{r['source'].replace('_', ' ')}\n{r['level']:g} {r['unit']}"
+        return f"{r['source'].replace('_', ' ')}\n{_level_text(r['level'])} {r['unit']}"
 
     cells = list(dict.fromkeys(cell(r) for r in rows))
     series = list(dict.fromkeys((r["calibrator"], r["detector"]) for r in rows))

@@ -30,18 +30,23 @@ def test_all_expands_to_every_source_alone_at_three_levels():
     assert len(values) == 1 + 3 * len(error_sources.SOURCES)
     study = load_study("error_sources")
     assert study.factors["error_source"] == values
-    for cell in study.cells():
-        spec = study.cell_spec(cell)
-        parsed = error_sources.parse(cell["error_source"])
-        d = spec.to_dict()["target"]
-        if parsed is None:
-            assert spec.board_shape.is_design
-            continue
-        name, level = parsed
-        section, _, key = error_sources.SOURCES[name].key.partition(".")
-        assert d[key] == error_sources.SOURCES[name].value(level)  # that key, set
-        others = {k for k in ("warp", "scale") if k in d} - {key}
-        assert not others  # and no other source
+    cells = study.cells()
+    clean = study.cell_spec(cells[0]).to_dict()
+    assert cells[0]["error_source"] == "none" and study.cell_spec(cells[0]).board_shape.is_design
+
+    def flat(d, prefix=""):
+        return {f"{prefix}{k}": v for sec, t in d.items() if isinstance(t, dict) for k, v in
+                {f"{sec}.{kk}": vv for kk, vv in t.items()}.items()}
+
+    for cell in cells[1:]:
+        name, level = error_sources.parse(cell["error_source"])
+        keys = error_sources.SOURCES[name].settings(level)
+        d = flat(study.cell_spec(cell).to_dict())
+        changed = {k for k in set(d) | set(flat(clean)) if d.get(k) != flat(clean).get(k)}
+        # that source's keys (and the resolved defaults of their sections), no other source's
+        assert changed and {k.split(".")[0] for k in changed} <= {k.split(".")[0] for k in keys}, (cell, changed)
+        for k, v in keys.items():
+            assert d[k] == v or (isinstance(v, float) and d[k] == pytest.approx(v)), (k, d[k], v)
 
 
 @pytest.mark.parametrize("bad", ["board_bow=x", "bent", "board_bow"])
