@@ -201,6 +201,9 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
     if spec.motion.active:
         raise InputError(f"{ds}: the bound models a still board, and this dataset's spec has [motion] (a moving "
                          "board, its blur and rolling shutter are not in the image Jacobians)")
+    if not spec.board_shape.is_design:
+        raise InputError(f"{ds}/spec.toml sets {', '.join('target.' + k for k in spec.board_shape.to_spec())}: the "
+                         "bound models the board as designed (flat, true to size), not as built")
     unmodelled = image_source_keys(spec)
     if unmodelled:
         raise InputError(f"{ds}/spec.toml sets {', '.join(unmodelled)}: the bound models a grey sensor's PNG of a "

@@ -451,7 +451,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
     renders = any(d != "oracle" for d in detectors)
     for cell in study.cells():
         spec = study.cell_spec(cell)
-        unmodelled = image_source_keys(spec) if bound else []
+        unmodelled = (image_source_keys(spec) + [f"target.{k}" for k in spec.board_shape.to_spec()]) if bound else []
         if unmodelled:
             raise StudyError(f"{where}: cell {cell}: bound = true, but the spec sets {', '.join(unmodelled)}, which the "
                              "bound does not model (benchmarks.bound: a grey PNG of a sharp, evenly lit diffuse board)")

@@ -184,3 +184,18 @@ def test_bad_board_shape_one_line_exit_2_nothing_written(tmp_path, capsys, targe
     assert code == 2
     assert len(err) == 1 and message in err[0], err
     assert not out.exists() and not (tmp_path / "out").exists()
+
+
+def test_bound_refuses_a_built_board(variant_llvm, tmp_path, capsys):
+    """The Cramér–Rao bound's Jacobians model the board as designed: a built one is refused, naming the keys."""
+    d = spec_dict(warp={"model": "mrcal", "x_m": 0.001, "y_m": 0.0})
+    d["poses"]["views"] = 2
+    spec = tmp_path / "w.toml"
+    spec.write_text(tomli_w.dumps(d))
+    out = tmp_path / "ds"
+    assert main(["render", "--quiet", str(spec), "--out", str(out), "--size", "160x120", "--spp", "1", "--no-exr"]) == 0
+    capsys.readouterr()
+    assert main(["bound", str(out), "-o", str(tmp_path / "b.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "target.warp" in err[0] and "as designed" in err[0], err
+    assert not (tmp_path / "b.json").exists()
