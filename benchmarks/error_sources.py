@@ -222,7 +222,7 @@ def first_table(summary: list[dict]) -> list[str]:
 
 def plot_first_table(summary: list[dict], path: str | Path) -> Path | None:
     """The first table as a figure: projection error, reported-RMS rise and fx shift per source level."""
-    import matplotlib  # noqa: PLC0415 (plots only)
+    import matplotlib  # noqa: PLC0415 (measured cost: matplotlib takes ~0.5 s to import; only the figure needs it)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415

@@ -55,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from renderer.board_mesh import board_mesh
 from renderer.llvm import mitsuba_llvm
 from renderer import sensor as bc_sensor
 from renderer.targets import charuco_texture, circles_texture
@@ -392,8 +393,6 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
                 "emitter": {"type": "area", "radiance": radiance * math.pi / _irradiance_per_radiance(light_centre, half, centre)},
             }
     if shape is not None and not shape.is_design:
-        from renderer.board_mesh import board_mesh  # noqa: PLC0415 (only built boards need it)
-
         board = board_mesh(target, shape, board)
     scene["board"] = board
     return scene

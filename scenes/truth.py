@@ -41,8 +41,8 @@ import numpy as np
 from scenes.board_shape import check_view
 from scenes.camera import Camera, CameraError, project
 from scenes.errors import InputError
+from scenes.io import integer, number, numbers, read_json, write_json
 from scenes.motion import ViewMotion, check_in_front, points_cam_at, rolling_shutter_points
-from scenes.io import read_json, write_json
 from scenes.rotation import rvec_to_matrix
 from scenes.poses import in_view, sample_poses
 from scenes.spec import DatasetSpec, rng_for
@@ -144,34 +144,54 @@ class GroundTruth:
         except (CameraError, TargetError) as exc:
             raise GroundTruthError(str(exc)) from None
         views = []
+        if not isinstance(obj.get("views") or [], list):
+            raise GroundTruthError(f"{where}: 'views' must be a non-empty list")
         for i, v in enumerate(obj.get("views") or []):
-            try:
-                vt = ViewTruth(
-                    name=str(v["name"]),
-                    rvec=np.array(v["rvec"], float).reshape(3),
-                    tvec=np.array(v["tvec"], float).reshape(3),
-                    object_points=np.array(v["object_points"], float).reshape(-1, 3),
-                    image_points=np.array(v["image_points"], float).reshape(-1, 2),
-                    visible=np.array(v["visible"], bool).reshape(-1),
-                    ids=np.array(v["ids"], int).reshape(-1) if "ids" in v else None,
-                    board_points_m=(np.array(v["board_points_m"], float).reshape(-1, 3)
-                                    if "board_points_m" in v else None),
-                    **_motion_from_json(v, obj.get("motion")),
-                )
-            except (KeyError, TypeError, ValueError) as exc:
-                raise GroundTruthError(f"{where}: view {i}: bad or missing field ({exc})") from None
+            vt = _view_from_json(v, f"{where}: view {i}", obj.get("motion"))
             if not (len(vt.object_points) == len(vt.image_points) == len(vt.visible) == len(vt.ids)):
                 raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): object_points, image_points, visible, ids differ in length")
-            if vt.board_points_m is not None and (len(vt.board_points_m) != len(vt.object_points)
-                                                  or not np.all(np.isfinite(vt.board_points_m))):
-                raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): board_points_m must be one finite "
-                                       "(x, y, z) per object point")
+            if vt.board_points_m is not None and len(vt.board_points_m) != len(vt.object_points):
+                raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): board_points_m must have one (x, y, z) "
+                                       "per object point")
             if vt.motion is not None:
                 _check_motion(vt, f"{where}: view {i} ({vt.name!r})")
             views.append(vt)
         if not views:
             raise GroundTruthError(f"{where}: 'views' must be a non-empty list")
         return cls(camera, target, views)
+
+
+def _view_from_json(v: Any, where: str, shutter=None) -> ViewTruth:
+    """One view of ``ground_truth.json``, every number checked (:func:`scenes.io.numbers`), naming the field."""
+    if not isinstance(v, dict):
+        raise GroundTruthError(f"{where}: expected an object")
+    missing = [k for k in ("name", "rvec", "tvec", "object_points", "image_points", "visible") if k not in v]
+    if missing:
+        raise GroundTruthError(f"{where}: missing field {missing[0]!r}")
+    if not isinstance(v["name"], str) or not v["name"]:
+        raise GroundTruthError(f"{where}: 'name' must be a non-empty string")
+    where = f"{where} ({v['name']!r})"
+    visible = v["visible"]
+    if not isinstance(visible, list) or not all(isinstance(b, bool) for b in visible):
+        raise GroundTruthError(f"{where}: 'visible' must be a list of true/false")
+    ids = None
+    if "ids" in v:
+        if not isinstance(v["ids"], list):
+            raise GroundTruthError(f"{where}: 'ids' must be a list of integers")
+        ids = np.array([integer(x, f"{where}: ids[{k}]", lo=0, error=GroundTruthError) for k, x in enumerate(v["ids"])],
+                       int).reshape(-1)
+    return ViewTruth(
+        name=v["name"],
+        rvec=numbers(v["rvec"], f"{where}: 'rvec'", (3,), error=GroundTruthError),
+        tvec=numbers(v["tvec"], f"{where}: 'tvec'", (3,), error=GroundTruthError),
+        object_points=numbers(v["object_points"], f"{where}: 'object_points'", (None, 3), error=GroundTruthError),
+        image_points=numbers(v["image_points"], f"{where}: 'image_points'", (None, 2), error=GroundTruthError),
+        visible=np.array(visible, bool).reshape(-1),
+        ids=ids,
+        board_points_m=(numbers(v["board_points_m"], f"{where}: 'board_points_m'", (None, 3), error=GroundTruthError)
+                        if "board_points_m" in v else None),
+        **_motion_from_json(v, shutter, where),
+    )
 
 
 def view_name(index: int) -> str:
@@ -263,24 +283,41 @@ def _check_motion(vt: ViewTruth, where: str) -> None:
         raise GroundTruthError(f"{where}: times_s must be one finite time per object point")
 
 
-def _motion_from_json(v: dict, shutter) -> dict:
-    """The ``motion`` and ``times_s`` of a view read from a file (none when it has no velocities)."""
+def _motion_from_json(v: dict, shutter, where: str = "ground truth") -> dict:
+    """The ``motion`` and ``times_s`` of a view read from a file (none when it has no velocities), every number checked."""
     if "velocity_mps" not in v:
         return {}
     shutter = shutter if isinstance(shutter, dict) else {}
+    if "angular_velocity_radps" not in v:
+        raise GroundTruthError(f"{where}: 'velocity_mps' without 'angular_velocity_radps'")
     motion = ViewMotion(
-        np.array(v["velocity_mps"], float).reshape(3),
-        np.array(v["angular_velocity_radps"], float).reshape(3),
-        float(shutter.get("exposure_s", 0.0)),
-        float(shutter.get("rolling_shutter_s", 0.0)),
+        numbers(v["velocity_mps"], f"{where}: 'velocity_mps'", (3,), error=GroundTruthError),
+        numbers(v["angular_velocity_radps"], f"{where}: 'angular_velocity_radps'", (3,), error=GroundTruthError),
+        number(shutter.get("exposure_s", 0.0), "motion.exposure_s", lo=0.0, error=GroundTruthError),
+        number(shutter.get("rolling_shutter_s", 0.0), "motion.rolling_shutter_s", lo=0.0, error=GroundTruthError),
     )
-    times = np.array(v["times_s"], float).reshape(-1) if "times_s" in v else None
+    times = numbers(v["times_s"], f"{where}: 'times_s'", (None,), error=GroundTruthError) if "times_s" in v else None
     return {"motion": motion, "times_s": times}
 
 
 def write_ground_truth(path: str | os.PathLike, gt: GroundTruth) -> Path:
     """Write ``ground_truth.json`` atomically."""
     return write_json(path, gt.to_json())
+
+
+def dataset_inputs(folder: str | os.PathLike) -> list[Path]:
+    """What a command reading the dataset ``folder`` reads (``spec.toml``, ``ground_truth.json``, ``images/``).
+
+    For :func:`scenes.io.check_output_file`'s ``inputs``: an output may not replace any of them.
+    """
+    folder = Path(folder)
+    return [folder / "spec.toml", folder / "ground_truth.json", folder / "images"]
+
+
+def source_inputs(path: str | os.PathLike) -> list[Path]:
+    """The inputs of a command reading ``path``: a dataset's (:func:`dataset_inputs`), else ``path`` itself."""
+    path = Path(path)
+    return dataset_inputs(path) if (path / "ground_truth.json").is_file() else [path]
 
 
 def read_ground_truth(path: str | os.PathLike) -> GroundTruth:

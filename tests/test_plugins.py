@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import os
+import re
 import shlex
 import sys
 import textwrap
@@ -133,6 +134,89 @@ def test_program_that_hangs_is_killed_at_its_time_limit(observations):
         calibrate_observations(py_cmd("import sys, time; print('started', file=sys.stderr, flush=True); time.sleep(60)",
                                       timeout=0.5), obs)
     assert time.perf_counter() - t0 < 20
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").read_text().split(") ")[-1][0] != "Z"  # a zombie is dead
+
+
+@pytest.mark.parametrize("then", ["exit", "hang"])
+def test_detached_child_neither_holds_the_command_past_its_limit_nor_survives(tmp_path, observations, then):
+    """Issue 21 item 5: a child in its own session (``setsid``) keeps the plug-in's stderr open.
+
+    Before the fix the command waited on that pipe for the child's 25 s and then
+    said "timed out"; it must end at the program's own end (``exit``) or at its
+    limit (``hang``), and the escaped child must be killed too.
+    """
+    import time
+
+    _, obs = observations
+    pid_file = tmp_path / "child.pid"
+    code = f"""
+        import subprocess, sys, time
+        child = subprocess.Popen(["setsid", "sleep", "25"])  # inherits stdout and stderr
+        open({str(pid_file)!r}, "w").write(str(child.pid))
+        print("spawned", file=sys.stderr, flush=True)
+        if {then!r} == "hang":
+            time.sleep(60)
+    """
+    t0 = time.perf_counter()
+    reason = r"wrote no output file.*spawned" if then == "exit" else r"timed out after 2 s.*spawned"
+    with pytest.raises(plugins.PluginError, match=reason):
+        calibrate_observations(py_cmd(code, timeout=2), obs)
+    assert time.perf_counter() - t0 < 15  # a hang would be the child's 25 s (or the program's 60 s)
+    child = int(pid_file.read_text())
+    for _ in range(50):  # SIGKILL is delivered asynchronously
+        if not _alive(child):
+            break
+        time.sleep(0.1)
+    assert not _alive(child), "the plug-in's detached child outlived the plug-in"
+
+
+def test_huge_one_line_stderr_is_cut_and_says_how_much(observations):
+    """Issue 21 item 14: 10 MB of stderr on one line must not become a 10 MB error line."""
+    _, obs = observations
+    code = "import sys; sys.stderr.write('x' * 10_000_000 + ' the end'); sys.exit(1)"
+    with pytest.raises(plugins.PluginError, match=r"exit status 1") as err:
+        calibrate_observations(py_cmd(code), obs)
+    msg = str(err.value)
+    assert len(msg) < 2000 and "\n" not in msg
+    cut = re.search(r"([\d,]+) characters? cut", msg)
+    assert cut, msg
+    # exactly what was left out: the whole line but the quoted end
+    assert int(cut.group(1).replace(",", "")) == 10_000_000 + len(" the end") - plugins.STDERR_CHARS
+    assert msg.rstrip().endswith("the end")
+
+
+_BIG_RESULT = """
+    import sys, json
+    obs = json.load(open(sys.argv[1]))
+    cam = {{"image_size": obs["image_size"], "fx": 300.0, "fy": 300.0, "cx": 160.0, "cy": 120.0}}
+    views = [{{"name": v["name"], "rvec": [0, 0, 0], "tvec": [0, 0, 1]}} for v in obs["views"]]
+    text = json.dumps({{"format": "zhangbench.calibration/1", "method": "m", "camera": cam, "rms_px": 0.5,
+                       "views": views}})
+    open(sys.argv[2], "w").write(text.replace({old!r}, {new}))
+"""
+
+
+@pytest.mark.parametrize(
+    "old, new, reason",
+    [
+        ('"rms_px": 0.5', '\'"rms_px": \' + "9" * 5000', r"not valid JSON.*digits"),
+        ('"rms_px": 0.5', '\'"rms_px": \' + "9" * 400', r"rms_px|not a valid calibration"),
+        ('"fx": 300.0', '\'"fx": \' + "[" * 100_000 + "]" * 100_000', r"not valid JSON.*nest"),
+    ],
+    ids=["5000-digits", "400-digits", "deep-nesting"],
+)
+def test_unreadable_program_output_is_a_plugin_error_with_the_reason(observations, old, new, reason):
+    """Issue 21 item 9: every failure to read a plug-in's output is a PluginError (that trial's failure)."""
+    _, obs = observations
+    with pytest.raises(plugins.PluginError, match=reason):
+        calibrate_observations(py_cmd(_BIG_RESULT.format(old=old, new=new)), obs)
 
 
 @pytest.mark.parametrize(
@@ -316,7 +400,12 @@ def test_cmd_detector_partial_board_keeps_its_ids(dataset):
 
 
 @pytest.mark.parametrize("bad, reason", [("exit", "exit status 4.*camera driver"), ("nan", "image point 3 is not finite"),
-                                         ("format", "zhangbench.corners/1"), ("count", "53 image points, the board has 54")])
+                                         ("format", "zhangbench.corners/1"), ("count", "53 image points, the board has 54"),
+                                         # Issue 21 item 17: JSON booleans and strings are not coordinates, and a
+                                         # corner 1e9 px away is not in the 320 x 240 image.
+                                         ("bool", r"image point 2: true is not a number"),
+                                         ("str", r'image point 4: "12.5" is not a number'),
+                                         ("far", r"image point 5 \(1e\+09, 100\) is outside the 320 x 240 image")])
 def test_broken_cmd_detector_fails_the_detection_with_the_reason(dataset, bad, reason):
     root, _ = dataset
     with pytest.raises(plugins.PluginError, match=reason):
@@ -335,7 +424,11 @@ def test_entry_point_detector(monkeypatch, dataset):
     def nan_det(image, target):
         return np.full((target.n_points, 2), np.nan)
 
-    _fake_entry_points(monkeypatch, {"zhangbench.detectors": [_EP("mydet", "p:d", mydet), _EP("nandet", "p:n", nan_det)]})
+    def bool_det(image, target):
+        return np.ones((target.n_points, 2), bool)
+
+    _fake_entry_points(monkeypatch, {"zhangbench.detectors": [_EP("mydet", "p:d", mydet), _EP("nandet", "p:n", nan_det),
+                                                                 _EP("booldet", "p:b", bool_det)]})
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DetectionWarning)
         obs = detect_dataset(root, "mydet")
@@ -343,6 +436,8 @@ def test_entry_point_detector(monkeypatch, dataset):
     assert "found no 9x6 chessboard" in obs.dropped[0][1]  # a DetectionError from the plug-in drops the view
     with pytest.raises(plugins.PluginError, match="not finite"):
         detect_dataset(root, "nandet")
+    with pytest.raises(plugins.PluginError, match="image point 0.*not a number"):
+        detect_dataset(root, "booldet")
     with pytest.raises(InputError, match="detector must be one of"):
         detect_dataset(root, "nosuchdet")
 

@@ -12,11 +12,16 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 import re
 import sys
 import time
 import warnings
-from pathlib import Path
+
+from calib.detection.detect import DetectionWarning, detect_dataset
+from scenes.errors import InputError
+from scenes.io import STDOUT, check_output_file
+from scenes.io import write_json
 
 
 def _sigma(text: str) -> float:
@@ -47,19 +52,16 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from calib.detection.detect import DetectionWarning, detect_dataset
-    from scenes.errors import InputError
-    from scenes.io import write_json
-
     if args.detector != "oracle" and args.sigma:
         raise InputError(f"--sigma applies to --detector oracle only (got --detector {args.detector})")
-    from scenes.io import STDOUT, check_output_file
 
     dataset = Path(args.dataset)
     label = args.detector if re.fullmatch(r"[\w.-]+", args.detector) else "cmd"  # cmd: programs: no path in a file name
     out = args.output if args.output == STDOUT else (
         Path(args.output) if args.output else dataset / f"observations_{label}.json")
-    check_output_file(out, "-o")  # before the work, not after it
+    from scenes.truth import dataset_inputs
+
+    check_output_file(out, "-o", inputs=dataset_inputs(dataset))  # before the work, not after it
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DetectionWarning)  # reported below, once per view
