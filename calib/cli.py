@@ -4,11 +4,14 @@
 
     zhangbench calibrate OBSERVATIONS.json --method zhang|opencv|mrcal [--skew] [--radial N]
                          [--no-tangential] [--fix-aspect] [--fix-principal-point] [--board-warp] [-o RESULT.json]
-    zhangbench calibrate IMAGE_FOLDER --board 9x6:0.025 ...
+    zhangbench calibrate IMAGE_FOLDER --board 9x6:0.025 [--detector sb|classic|refine|mrgingham|...] ...
     zhangbench calibrate DATASET_FOLDER ...            # its images/ and the target of its spec.toml
 
 With a folder, the chessboard corners are found first
-(:func:`calib.detection.detect.detect_image_folder`, OpenCV's ``findChessboardCornersSB``).
+(:func:`calib.detection.detect.detect_image_folder`, by default OpenCV's
+``findChessboardCornersSB``; ``--detector`` chooses). Observations with
+per-corner covariances (``--detector refine``) are weighted by them
+(``--weights auto``, zhang and mrcal; OpenCV cannot weight points).
 A dataset folder (``spec.toml`` and ``images/``) is read as a user's folder of
 images whose target (and, for ``--method photometric``, sensor model) the spec
 gives; its ground truth is never read. ``--method photometric`` fits the pixels
@@ -20,21 +23,18 @@ and how the optimiser stopped; ``-o`` writes the ``zhangbench.calibration/1`` fi
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
-import re
 import sys
+from pathlib import Path
 
 from calib.calibrators.registry import ImageSet
 from calib.calibrators.registry import METHODS
 from calib.calibrators.registry import calibrate_observations, needs_images
 from calib.detection.detect import IMAGE_SUFFIXES
-from calib.detection.detect import detect_image_folder
+from calib.detection.folders import _folder_target, detect_folder, parse_board  # noqa: F401 (parse_board: the CLI's)
 from calib.observations import Observations, read_observations
 from calib.result import CalibrationResult, write_calibration
 from scenes.errors import InputError
 from scenes.io import STDOUT, check_output_file
-from scenes.spec import load_spec
-from scenes.target import Chessboard
 from scenes.truth import source_inputs
 
 
@@ -48,37 +48,23 @@ def configure(parser: argparse.ArgumentParser) -> None:
     add_board_flags(parser)
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M",
                         help="with an image folder: inner corners and square size in metres, e.g. 9x6:0.025")
+    add_detector_flag(parser)
+    parser.add_argument("--weights", choices=("auto", "none"), default="auto",
+                        help="auto: weight each corner by its covariance when the observations have them (zhang, "
+                        "mrcal; OpenCV cannot weight points); none: unweighted (default auto)")
     parser.add_argument("-o", "--output", metavar="RESULT.json",
                         help="write the calibration result here ('-': standard output, the summary then goes to stderr)")
 
 
-def parse_board(text: str) -> tuple[int, int, float]:
-    """``"9x6:0.025"`` -> ``(9, 6, 0.025)``; a bad string raises :class:`InputError`."""
-    m = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*:\s*([0-9.eE+-]+)\s*", text or "")
-    if not m:
-        raise InputError(f"--board must be COLSxROWS:SQUARE_M (inner corners, metres), e.g. 9x6:0.025; got {text!r}")
-    cols, rows, square = int(m.group(1)), int(m.group(2)), float(m.group(3))
-    if cols < 2 or rows < 2 or not square > 0:
-        raise InputError(f"--board needs at least 2x2 inner corners and a positive square size, got {text!r}")
-    return cols, rows, square
-
-
-def _dataset_spec(path: Path):
-    """The spec of a dataset folder (``spec.toml`` beside ``images/``), or None for any other folder."""
-    if (path / "spec.toml").is_file() and (path / "images").is_dir():
-        return load_spec(path / "spec.toml")
-    return None
-
-
-def _folder_target(path: Path, board: str | None):
-    """``(image folder, target, spec or None)`` of a dataset folder or a folder of images."""
-    spec = _dataset_spec(path)
-    if spec is not None and board is None:
-        return path / "images", spec.target, spec
-    if board is None:
-        raise InputError(f"{path} is a folder: give --board COLSxROWS:SQUARE_M to detect the chessboard in its images")
-    cols, rows, square = parse_board(board)
-    return (path / "images" if spec is not None else path), Chessboard(cols, rows, square), spec
+def add_detector_flag(parser: argparse.ArgumentParser, default: str = "sb") -> None:
+    """``--detector`` for a folder of images (``calibrate``; ``detect`` adds the oracle)."""
+    parser.add_argument(
+        "--detector", default=default,
+        metavar="sb|classic|refine[:START]|mrgingham|NAME|cmd:'PROG {image} {output}'",
+        help="with a folder: sb: findChessboardCornersSB; classic: findChessboardCorners + cornerSubPix; "
+        "refine: SB's (or START's) corners fitted by a blurred-corner model, with per-corner covariances; "
+        "mrgingham: mrcal's detector (square N x N boards only); an installed zhangbench.detectors entry point; "
+        f"or an external program writing a zhangbench.corners/1 file (default: {default})")
 
 
 def image_set(source: str, board: str | None, observations: Observations):
@@ -91,23 +77,15 @@ def image_set(source: str, board: str | None, observations: Observations):
     return ImageSet({n: files[n] for n in observations.names if n in files}, target, spec.sensor if spec else None)
 
 
-def load_source(source: str, board: str | None) -> Observations:
-    """Observations from a file, or detected in a folder of images (``--board``) or a dataset folder."""
+def load_source(source: str, board: str | None, detector: str = "sb", progress: bool = True) -> Observations:
+    """Observations from a file, or detected by ``detector`` in a folder (:func:`calib.detection.folders.detect_folder`)."""
     path = Path(source)
     if path.is_dir():
-        spec = _dataset_spec(path)
-        if spec is not None:
-            folder, target, _ = _folder_target(path, board)
-            return detect_image_folder(folder, target.cols, target.rows, target.square_m, detector="sb", progress=True)
-        if board is None:
-            raise InputError(f"{path} is a folder: give --board COLSxROWS:SQUARE_M to detect the chessboard in its images")
-        cols, rows, square = parse_board(board)
-        try:
-            return detect_image_folder(path, cols, rows, square, detector="sb", progress=True)
-        except ImportError as exc:  # OpenCV, imported by the detector when it runs
-            raise InputError(f"cannot detect corners in {path}: the detector (calib.detection.detect) is unavailable ({exc})") from None
+        return detect_folder(path, board, detector, progress=progress)
     if board is not None:
         raise InputError(f"--board is for a folder of images, but {path} is not a folder")
+    if detector != "sb":
+        raise InputError(f"--detector is for a folder of images, but {path} is an observations file")
     return read_observations(path)
 
 
@@ -181,9 +159,9 @@ def run(args: argparse.Namespace) -> int:
     if needs_images(args.method) and not Path(args.source).is_dir():
         raise InputError(f"--method {args.method} fits the images themselves: give a folder of images (with --board) "
                          f"or a dataset folder, not {args.source}")
-    obs = load_source(args.source, args.board)
+    obs = load_source(args.source, args.board, args.detector)
     images = image_set(args.source, args.board, obs) if needs_images(args.method) else None
-    result = calibrate_observations(args.method, obs, model_from_args(args), images=images)
+    result = calibrate_observations(args.method, obs, model_from_args(args), images=images, weights=args.weights)
     to_stdout = args.output == STDOUT
     print(summary(result, args.source), file=sys.stderr if to_stdout else sys.stdout)
     for s in result.suspect_views:

@@ -33,8 +33,6 @@ EN = {
     "col_error": "error",
     "col_stddev": "std. dev.",
     "col_view": "view",
-    "yes": "yes",
-    "no": "no",
     "fixed": "(fixed)",
     "converged": "converged",
     "not_converged": "NOT converged",
@@ -109,10 +107,12 @@ EN = {
     "s5_warp": "With --board-warp the board is not taken as flat: mrcal's bow z = x_m (1 - u^2) + y_m (1 - v^2) "
                "(u, v in [-1, 1] across the corner grid) adds two columns to the Jacobian, shared by every view like "
                "the intrinsics. Fitted: x_m = {x} +- {sx} mm, y_m = {y} +- {sy} mm.",
+    "s5_twin": "What limits this RMS? zhangbench twin IMAGES/ --board COLSxROWS:SQUARE_M renders a twin of the "
+               "calibration (its camera and poses, with the levels, noise, blur, light falloff and JPEG quality "
+               "measured in your images) and splits the RMS into what those explain and what they leave.",
     "s5_true": "RMS against the true (noise-free) corners: {rms_true} px; projection error field: RMS {proj} px, "
                "max {pmax} px.",
     "s5_refused": "The refinement refuses:",
-    "agree": "The stages that calib.zhang.calibrate computed itself are the ones shown: {agree}.",
     "reason": "Why: {reason}",
     "detail": "Detail (from the calibrator): {message}",
     # --------------------------------------------------------------------- reasons
@@ -214,8 +214,6 @@ ZH = {
     "col_error": "误差",
     "col_stddev": "标准差",
     "col_view": "视图",
-    "yes": "是",
-    "no": "否",
     "fixed": "(固定)",
     "converged": "已收敛",
     "not_converged": "未收敛",
@@ -280,9 +278,11 @@ ZH = {
     "s5_warp": "使用 --board-warp 时不再假定标定板是平的:mrcal 的弯曲模型 z = x_m (1 - u^2) + y_m (1 - v^2)"
                "(u, v 在角点网格上取 [-1, 1])为雅可比矩阵增加两列,像内参一样为所有视图共享。"
                "拟合结果:x_m = {x} +- {sx} 毫米,y_m = {y} +- {sy} 毫米。",
+    "s5_twin": "是什么限制了这个均方根?zhangbench twin IMAGES/ --board COLSxROWS:SQUARE_M 渲染这次标定的数字孪生"
+               "(同样的相机和位姿,以及从你的图像中测得的黑白电平、噪声、模糊、光照衰减和 JPEG 质量),"
+               "并把均方根分成这些因素能解释的部分和解释不了的部分。",
     "s5_true": "相对真实(无噪声)角点的均方根:{rms_true} 像素;投影误差场:均方根 {proj} 像素,最大 {pmax} 像素。",
     "s5_refused": "优化拒绝了:",
-    "agree": "calib.zhang.calibrate 自己计算的各步与这里显示的一致:{agree}。",
     "reason": "原因:{reason}",
     "detail": "详情(标定程序的原话):{message}",
     "reason_too_few_points": "点或残差太少,不足以确定自由参数",

@@ -89,7 +89,24 @@ def _resolve(spec: str):
 
 def _zhang(observations: Observations, model: Model) -> CalibrationResult:
     return calibrate_zhang(observations.object_points, observations.image_points, observations.image_size,
-                     view_names=observations.names, **model)
+                           view_names=observations.names, point_covariances=point_covariances(observations), **model)
+
+
+def point_covariances(observations: Observations):
+    """Each view's (N, 2, 2) point covariances when every view has them (weighted calibration), else None."""
+    return [v.covariances for v in observations.views] if observations.has_covariances else None
+
+
+#: ``--weights``: ``auto`` weights points by their covariances when the observations carry them
+#: (zhang, mrcal; OpenCV's calibrateCamera has no per-point weights and calibrates unweighted);
+#: ``none`` ignores them.
+WEIGHTS = ("auto", "none")
+
+
+def _unweighted(observations: Observations) -> Observations:
+    """The observations without their point covariances."""
+    views = [dataclasses.replace(v, covariances=None) for v in observations.views]
+    return dataclasses.replace(observations, views=views)
 
 
 def _zhang_warp(observations: Observations, model: Model) -> CalibrationResult:
@@ -108,6 +125,9 @@ def _opencv(observations: Observations, model: Model) -> CalibrationResult:
 
 def _mrcal(observations: Observations, model: Model) -> CalibrationResult:
     """mrcal, with the covariance of all its parameters computed at its solution (mrcal's own sigma)."""
+    # mrcal weights each point by one number (its observations' third column, 1 / sigma): the point
+    # covariances are passed as sigma = sqrt(trace(C) / 2) (calib.calibrators.mrcal.client); its
+    # covariance below whitens by the full 2 x 2 covariances.
     result = calibrate_mrcal(observations, model)
     if model.board_warp:  # covariance_at models a flat board; mrcal's own stddev (warp included) stand
         return result
@@ -179,7 +199,7 @@ def needs_images(method: str) -> bool:
 
 
 def calibrate_observations(method: str, observations: Observations, model: dict | None = None, *,
-                           images: ImageSet | None = None) -> CalibrationResult:
+                           images: ImageSet | None = None, weights: str = "auto") -> CalibrationResult:
     """Calibrate ``observations`` with the calibrator ``method`` and the model flags ``model``.
 
     Parameters
@@ -192,6 +212,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         The model flags (:class:`calib.model.Model`).
     images : ImageSet, optional
         Required by calibrators with ``needs_images``; ignored by the others.
+    weights : {"auto", "none"}
+        :data:`WEIGHTS`: whether points are weighted by the observations' covariances.
 
     Returns
     -------
@@ -206,6 +228,10 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
     InputError
         Whatever the calibrator refuses (e.g. :class:`calib.zhang.CalibrationError`).
     """
+    if weights not in WEIGHTS:
+        raise RegistryError(f"weights must be one of {list(WEIGHTS)}, got {weights!r}")
+    if weights == "none" and observations.has_covariances:
+        observations = _unweighted(observations)
     if method not in METHODS:
         if plugins.is_external_calibrator(method):
             return plugins.calibrate_external(method, observations, check_model(model))
@@ -225,6 +251,8 @@ def calibrate_observations(method: str, observations: Observations, model: dict 
         result = _resolve(entry.call)(observations, full, images)
     else:
         result = _resolve(entry.call)(observations, full)
+    if method == "opencv" and observations.has_covariances:
+        result.message = f"{result.message} (unweighted: OpenCV's calibrateCamera cannot weight points)"
     if getattr(result, "dataset", None) is None:  # say where the result came from (issue 11)
         result.dataset = getattr(observations, "dataset", None)
     return result

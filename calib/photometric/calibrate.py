@@ -6,10 +6,10 @@ The chain (each stage one module):
    (OpenCV's SB detector, :mod:`calib.detection.detect`);
 2. per view, the window around the board and the mask of pixels whose
    appearance the squares fix (:mod:`calib.photometric.region`), the observed
-   linear intensities there (:mod:`calib.photometric.images`);
+   linear intensities there (:mod:`calib.detection.linear_images`);
 3. per view, the photometric nuisances ``black``, ``white`` by linear least
    squares on the initial render (:mod:`calib.photometric.model`);
-4. the weights ``1 / var(y)`` (:mod:`calib.photometric.variance`): the
+4. the weights ``1 / var(y)`` (:mod:`calib.detection.pixel_variance`): the
    dataset's sensor model when its spec is known, else given, else fitted to
    the residuals of a first, unweighted pass;
 5. Levenberg-Marquardt over the free intrinsics, every pose and every view's
@@ -41,14 +41,14 @@ import zlib
 import numpy as np
 
 from calib.errors import DivergenceError, PhotometricError
+from calib.detection.linear_images import read_linear
 from calib.errors import PhotometricWarning  # noqa: F401 (defined with every error class)
 from calib.model import Model
 from calib.photometric import region
-from calib.photometric.images import read_linear
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
 from calib.photometric.model import (INTRINSIC_PARAMS, RenderSettings, ViewData, ViewModel, camera_from_full,
                                      fit_levels, predict)
-from calib.photometric.variance import AffineVariance, fit_affine_variance, sensor_variance
+from calib.detection.pixel_variance import AffineVariance, fit_affine_variance, sensor_variance
 from calib.result import CalibrationResult
 from calib.zhang import calibrate as zhang
 from calib.zhang.problem import ParameterMap

@@ -487,6 +487,20 @@ def calibrate_mrcal(
     return _to_result(observations, model, lensmodel, data, origin_m, image_paths, cost_history, regularization)
 
 
+def point_weights(covariances_px2: np.ndarray) -> np.ndarray:
+    """mrcal's per-point weight ``1 / sigma`` (its residuals are ``weight * (q - q_obs)``) of (N, 2, 2)
+    covariances: mrcal takes one number per point, so ``sigma = sqrt(trace(C) / 2)`` (the mean variance)."""
+    c = np.asarray(covariances_px2, float)
+    return 1.0 / np.sqrt(0.5 * (c[:, 0, 0] + c[:, 1, 1]))
+
+
+def _view_message(view, cells) -> dict:
+    msg = {"cells": np.asarray(cells, int).tolist(), "uv_px": np.asarray(view.image_points, float).tolist()}
+    if getattr(view, "covariances", None) is not None:
+        msg["weights"] = point_weights(view.covariances).tolist()
+    return msg
+
+
 def _solve_resident(observations, lensmodel, layout, image_paths, python, regularization, timeout_s,
                     board_warp=False) -> dict:
     """The problem sent to this process's resident server (:mod:`calib.calibrators.mrcal.server`); its answer."""
@@ -503,8 +517,7 @@ def _solve_resident(observations, lensmodel, layout, image_paths, python, regula
         "regularization": bool(regularization),
         "board_warp": bool(board_warp),
         "imagepaths": image_paths,
-        "views": [{"cells": np.asarray(c, int).tolist(), "uv_px": np.asarray(v.image_points, float).tolist()}
-                  for v, c in zip(observations.views, cells)],
+        "views": [_view_message(v, c) for v, c in zip(observations.views, cells)],
     }
     server = mrcal_resident.get_server(python, clean_env())
     try:
@@ -576,6 +589,8 @@ def _solve_subprocess(observations, lensmodel, layout, tool, python, regularizat
             raise MrcalFailed(f"reading mrcal's camera model with {python} failed: {tail}")
         data = json.loads(ext.stdout.strip().splitlines()[-1])
         data["runner"] = MRCAL_TOOL
+        if getattr(observations, "has_covariances", False):  # its corners file has levels, not weights
+            data["runner"] += " (unweighted: the CLI's corners file cannot carry per-point weights)"
     finally:
         if tmp is not None:
             tmp.cleanup()

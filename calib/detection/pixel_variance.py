@@ -10,7 +10,7 @@ Two sources:
         var(y) = (F y + sigma_r^2) / F^2  +  var_quantisation(y)
 
     (Poisson shot noise in electrons, Gaussian read noise, then the rounding
-    of the sRGB codes, :meth:`calib.photometric.images.LinearImage.quantisation_variance`).
+    of the sRGB codes, :meth:`calib.detection.linear_images.LinearImage.quantisation_variance`).
 :class:`AffineVariance`
     No spec (a folder of a user's images): ``var(y) = a + b y + var_quantisation(y)``,
     the same form, with ``a`` (read noise) and ``b`` (gain) fitted to the
