@@ -103,6 +103,10 @@ def _base_metrics() -> list[Metric]:
         Metric("render_error_shift_std", "", "shift of an efficient estimate by the rendering error [bound stds]",
                "lower"),
     ]
+    for a in "xy":  # results that fit the board's bow (--board-warp; benchmarks.score.board_scores)
+        out.append(Metric(f"board_warp_{a}_m", "m", f"board bow {a}_m found", "none"))
+        out += _signed_and_abs(f"board_warp_{a}_err_m", "m", f"board bow {a}_m error")
+        out.append(Metric(f"board_warp_{a}_z", "", f"board bow {a}_m error / reported standard deviation", "none"))
     for name in CIRCLE_METRICS:
         unit = "px" if name.endswith("_px") else ("" if not name.endswith("_err") else _circle_err_unit(name))
         label = name.replace("_", " ")

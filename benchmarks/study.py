@@ -53,6 +53,10 @@ Factors (each value is checked by building the cell's dataset spec):
     (its poses and its noise; the base spec is not used for the views).
 ``image_width``
     The same lens on a sensor of this width, pixels (aspect kept; :meth:`scenes.camera.Camera.scaled_to`).
+``error_source``
+    ``"none"`` or one physical error source at one level (``"board_bow=0.5"``), each alone;
+    ``"all"`` or a source's name expands to its three levels (:mod:`benchmarks.error_sources`,
+    one entry per source). The report then starts with what each source costs.
 
 ``bound = true`` (top level) adds each trial's Cramér–Rao bound (``crlb_<param>``,
 ``crlb_field_rms_px``, ``render_error_rel_noise``, ``render_error_shift_std``; :mod:`benchmarks.bound`), and the
@@ -84,6 +88,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks import error_sources
 from benchmarks.metrics import KNOWN_CALIBRATORS, known_metrics  # noqa: F401 (known_metrics: the parser's list)
 from calib import plugins
 from calib.calibrators.plugins import calibrator_names
@@ -105,7 +110,7 @@ SHORTHANDS = {
     "spp": ("render", "spp"),
 }
 NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distortion_scale", "plane_angle_deg",
-                 "case", "target", "image_width") + tuple(
+                 "case", "target", "image_width", "error_source") + tuple(
     SHORTHANDS
 )
 TOP_KEYS = {
@@ -480,7 +485,7 @@ def _check_cells(study: Study, where: str, detectors: list, bound: bool) -> None
     renders = any(d != "oracle" for d in detectors)
     for cell in study.cells():
         spec = study.cell_spec(cell)
-        unmodelled = image_source_keys(spec) if bound else []
+        unmodelled = (image_source_keys(spec) + [f"target.{k}" for k in spec.board_shape.to_spec()]) if bound else []
         if unmodelled:
             raise StudyError(f"{where}: cell {cell}: bound = true, but the spec sets {', '.join(unmodelled)}, which the "
                              "bound does not model (benchmarks.bound: a grey PNG of a sharp, evenly lit diffuse board)")
@@ -539,6 +544,8 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
                 load_spec(v)
             except SpecError as exc:
                 raise StudyError(f"{where}: {key}: {exc}") from None
+    elif name == error_sources.FACTOR:
+        pass  # parsed by error_sources.expand; each cell's spec is validated when it is built
     elif name == "image_width":
         for v in values:
             if isinstance(v, bool) or not isinstance(v, int) or v < 16:
@@ -575,6 +582,8 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
         cam = Camera.from_json(d["camera"])
         w0, h0 = cam.image_size
         d["camera"] = cam.scaled_to((int(value), max(1, round(int(value) * h0 / w0)))).to_json()
+    elif name == error_sources.FACTOR:
+        error_sources.apply(d, value)
     elif name in SHORTHANDS:
         section, key = SHORTHANDS[name]
         d[section][key] = value
@@ -659,9 +668,15 @@ def _factor_table(data: dict, where: str) -> dict:
     factors = data.get("factors", {})
     if not isinstance(factors, dict):
         raise StudyError(f"{where}: [factors] must be a table, got {factors!r}")
+    factors = dict(factors)
     for fname, values in factors.items():
         if not isinstance(values, list) or not values:
             raise StudyError(f"{where}: factors.{fname} must be a non-empty list of values, got {values!r}")
+        if fname == error_sources.FACTOR:  # "all" and source names: their three levels
+            try:
+                factors[fname] = error_sources.expand(values)
+            except ValueError as exc:
+                raise StudyError(f"{where}: factors.{fname}: {exc}") from None
     return factors
 
 

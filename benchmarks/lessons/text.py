@@ -287,6 +287,10 @@ def _refined(T, r: dict | None, refused: dict | None) -> Section:
     s.para(T("s5_final"))
     names = [n for n in r if n in _ALL_VALUE_NAMES]  # the camera's own parameters, in its table's order
     s.pre(_values_table(T, r, names, r.get("truth"), r.get("error"), stddev=r["stddev"]))
+    if "board_warp_m" in r:
+        sd = r.get("board_warp_stddev_m", [math.nan, math.nan])
+        s.para(T("s5_warp", x=num(1e3 * r["board_warp_m"][0]), sx=num(1e3 * sd[0]),
+                 y=num(1e3 * r["board_warp_m"][1]), sy=num(1e3 * sd[1])))
     s.para(T("s5_rms", rms=num(r["rms_px"])))
     s.para(T("s5_twin"))
     if "proj_rms_px" in r:

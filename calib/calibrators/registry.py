@@ -109,6 +109,15 @@ def _unweighted(observations: Observations) -> Observations:
     return dataclasses.replace(observations, views=views)
 
 
+def _zhang_warp(observations: Observations, model: Model) -> CalibrationResult:
+    """Zhang with the board's bow fitted (``calibrate --method zhang --board-warp``), whatever ``model.board_warp`` says."""
+    flags = {**dict(model), "board_warp": True}
+    result = calibrate_zhang(observations.object_points, observations.image_points, observations.image_size,
+                       view_names=observations.names, **flags)
+    result.method = "zhang_warp"
+    return result
+
+
 def _opencv(observations: Observations, model: Model) -> CalibrationResult:
     return calibrate_opencv(observations.object_points, observations.image_points, observations.image_size,
                      view_names=observations.names, **model)
@@ -120,6 +129,8 @@ def _mrcal(observations: Observations, model: Model) -> CalibrationResult:
     # covariances are passed as sigma = sqrt(trace(C) / 2) (calib.calibrators.mrcal.client); its
     # covariance below whitens by the full 2 x 2 covariances.
     result = calibrate_mrcal(observations, model)
+    if model.board_warp:  # covariance_at models a flat board; mrcal's own stddev (warp included) stand
+        return result
     try:
         return dataclasses.replace(result, covariance=covariance_at(result, observations, sigma_rule="mrcal"))
     except np.linalg.LinAlgError:
@@ -137,6 +148,7 @@ def _opencv_available() -> tuple[bool, str]:
 #: name -> Calibrator. One line per calibrator.
 METHODS: dict[str, Calibrator] = {
     "zhang": Calibrator("calib.calibrators.registry:_zhang", supports="calib.zhang.pipeline:SUPPORTS"),
+    "zhang_warp": Calibrator("calib.calibrators.registry:_zhang_warp", supports="calib.zhang.pipeline:SUPPORTS"),
     "opencv": Calibrator("calib.calibrators.registry:_opencv", "calib.calibrators.registry:_opencv_available", "calib.calibrators.opencv:SUPPORTS"),
     "mrcal": Calibrator("calib.calibrators.registry:_mrcal", "calib.calibrators.mrcal.client:is_available", "calib.calibrators.mrcal.client:SUPPORTS"),
     "photometric": Calibrator("calib.photometric:calibrate_photometric", needs_images=True),
