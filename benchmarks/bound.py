@@ -11,11 +11,30 @@ Output file ``zhangbench.bound/1``::
      "field_rms_px", "views", "board_model", "texels_per_square", "spp", "jacobian_spp",
      "render_error_rel_noise", "render_error_shift_std", "render_error_shift", "nuisances"}
 
-The bound (:mod:`calib.uncertainty.bound`) is for the pixels the board covers completely
-(its outline against the background carries no modelled information) and for
-the ``bilinear`` board model (:mod:`renderer.jacobian`): a dataset rendered
-with the ``exact`` model gets the bound of the bilinear board with its spec's
-``texels_per_square`` (``board_model`` says which).
+The bound (:mod:`calib.uncertainty.bound`) is for the dataset's own board
+(``board_model`` says which):
+
+``exact`` (sharp edges, the default)
+    the sharp board integrated over each pixel's area, its Jacobians analytic
+    (:mod:`calib.photometric.coverage`: the pixel's area inside the projected
+    squares and the board's outline, and its derivative by the motion of the
+    edges), nothing rendered; ``jacobian_spp`` is 0. Every pixel of the
+    board's window counts, the outline's too (the board's edge against the
+    background, which the scene fixes: black for ``emissive``, the
+    environment's radiance for ``uniform``). A thin lens
+    (``render.aperture_radius_m > 0``) blurs the edges beyond that model: such
+    a dataset gets the bilinear board's bound.
+``bilinear``
+    the band-limited board's Jacobians by forward AD of renders
+    (:mod:`renderer.jacobian`), with the spec's ``texels_per_square``, on the
+    pixels the board covers completely (AD has no derivative of the outline's
+    silhouette).
+
+A sharp edge carries more information than a ramp one texel wide: on 6 views
+of the default spec at 640 x 480 (``zhangbench render --views 6 --size 640x480``)
+the sharp board's bound on fx, fy, cx, cy is 0.0070, 0.0069, 0.0061, 0.0056 px,
+the bilinear board's 0.0266, 0.0260, 0.0219, 0.0193 (without the outline's
+pixels the sharp board's would be 0.0121, 0.0120, 0.0091, 0.0081).
 
 Rendering error: each view is rendered twice more by the dataset's own renderer
 (:class:`renderer.scene.BoardScene`, the dataset's board model, sampler and
@@ -107,6 +126,38 @@ def error_rel_noise(errors, jacobians, variances, masks) -> float:
     return math.sqrt(err2 / n_edge) if n_edge else math.nan
 
 
+def jacobian_board_model(target, render) -> str:
+    """The board whose Jacobians the bound of a dataset uses: ``"exact"`` or ``"bilinear"``.
+
+    An ``exact`` (sharp) chessboard seen through a pinhole (no thin lens: its
+    defocus is not in the analytic model) gets the analytic edge-coverage
+    Jacobians of the sharp board (:mod:`calib.photometric.coverage`); any other
+    the bilinear board's, rendered by AD (:mod:`renderer.jacobian`).
+    """
+    aperture = float(getattr(render, "aperture_radius_m", 0.0) or 0.0)
+    return "exact" if getattr(target, "model", "exact") == "exact" and aperture == 0.0 else "bilinear"
+
+
+def sharp_view_jacobian(camera, target, rvec, tvec_m, *, lighting, params, window):
+    """The sharp board's :class:`renderer.jacobian.ViewJacobian` of one view: analytic pixel-area coverage.
+
+    The two radiances are the reflectances times ``lighting.radiance`` (the
+    expected value of both presets the Jacobians support, as :mod:`renderer.jacobian`).
+    """
+    from calib.photometric.coverage import sharp_board  # noqa: PLC0415
+    from renderer.jacobian import JACOBIAN_PRESETS, JacobianError, ViewJacobian  # noqa: PLC0415
+
+    if str(lighting.preset) not in JACOBIAN_PRESETS:
+        raise JacobianError(f"lighting.preset {lighting.preset!r}: image Jacobians support "
+                            f"{', '.join(JACOBIAN_PRESETS)} only")
+    radiance = float(lighting.radiance)
+    levels = (float(target.dark) * radiance, float(target.light) * radiance)
+    background = radiance if str(lighting.preset) == "uniform" else 0.0  # the constant environment; emissive: black
+    image, jac, coverage = sharp_board(camera, target, rvec, tvec_m, levels=levels, window=window, params=params,
+                                       background=background)
+    return ViewJacobian(image=image, jacobian=jac, names=tuple(params), window=tuple(window), coverage=coverage)
+
+
 #: The Jacobians' samples per pixel, at most: their Monte-Carlo error barely matters (on the photometric
 #: study's views the bound from 16-spp Jacobians is within 0.5 % of that from 1024, from 64 within 0.1 %),
 #: while the rendering error is measured at the dataset's own spp.
@@ -122,7 +173,8 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     camera : scenes.camera.Camera
         The true camera.
     target : scenes.target.Chessboard
-        Rendered with the ``bilinear`` model (its ``texels_per_square``) whatever its ``model``.
+        Its ``model`` chooses the Jacobians (:func:`jacobian_board_model`): ``exact``, the analytic
+        sharp board; ``bilinear``, AD renders of the bilinear board (its ``texels_per_square``).
     poses : sequence of (rvec, tvec_m)
     render, lighting, sensor : the spec's sections
     model : dict, optional
@@ -139,7 +191,7 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     Returns
     -------
     dict
-        :func:`calib.uncertainty.bound.crlb`'s keys plus ``"render_error_rel_noise"``, ``"render_error_shift_std"``
+        :func:`calib.uncertainty.bound.crlb`'s keys plus ``"board_model"``, ``"render_error_rel_noise"``, ``"render_error_shift_std"``
         (NaN if not measured) and ``"render_error_shift"`` {name: shift / std}.
     """
     from tqdm import tqdm
@@ -154,7 +206,8 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     names = free_intrinsics(m)
     if m["fix_aspect"]:
         names = ("fx",) + names
-    board = dataclasses.replace(target, model="bilinear")
+    sharp = jacobian_board_model(target, render) == "exact"
+    board = target if sharp else dataclasses.replace(target, model="bilinear")
     scene = BoardScene(camera, target, lighting, render) if render_error else None
     if jacobian_spp is None:
         jacobian_spp = min(int(render.spp), JACOBIAN_SPP)
@@ -165,10 +218,17 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     bar = tqdm(list(poses), desc=desc, unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
     for i, (rvec, tvec) in enumerate(bar):
         win = board_window(camera, board, rvec, tvec)
-        vj = render_view_jacobian(camera, board, rvec, tvec, render=jac_render, lighting=lighting,
-                                  params=names + POSE_PARAMS, window=win, seed=seed + 7919 * i)
+        if sharp:
+            vj = sharp_view_jacobian(camera, board, rvec, tvec, lighting=lighting, params=names + POSE_PARAMS,
+                                     window=win)
+        else:
+            vj = render_view_jacobian(camera, board, rvec, tvec, render=jac_render, lighting=lighting,
+                                      params=names + POSE_PARAMS, window=win, seed=seed + 7919 * i)
         var = noise.linear_variance(vj.image, sensor)
-        mask = vj.coverage >= 1.0
+        # The bilinear board's AD lacks the outline's (silhouette's) derivative: its pixels are left
+        # out. The sharp model has it exactly (the board's edge against the known background), so
+        # every pixel of the window counts.
+        mask = np.ones(vj.image.shape, bool) if sharp else vj.coverage >= 1.0
         jacs.append(vj)
         variances.append(var)
         masks.append(mask)
@@ -177,7 +237,8 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     bar.close()
     out = crlb(jacs, variances, m, camera=camera, nuisances=nuisances, masks=masks,
                residuals=errors if render_error else None)
-    out["jacobian_spp"] = int(jacobian_spp)
+    out["jacobian_spp"] = 0 if sharp else int(jacobian_spp)
+    out["board_model"] = "exact" if sharp else "bilinear"
     out["render_error_rel_noise"] = error_rel_noise(errors, jacs, variances, masks) if render_error else math.nan
     shift = out.pop("shift_std", None)
     out["render_error_shift"] = shift or {}
@@ -213,7 +274,7 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
         "crlb_std": res["crlb_std"],
         "field_rms_px": res["field_rms_px"],
         "views": len(truth.views),
-        "board_model": "bilinear",
+        "board_model": res["board_model"],
         "dataset_board_model": spec.target.model,
         "texels_per_square": spec.target.texels_per_square,
         "spp": spec.render.spp,

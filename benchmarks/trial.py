@@ -231,7 +231,10 @@ def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
     from scenes.truth import make_ground_truth  # noqa: PLC0415
 
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
-    key = hashlib.sha256(json.dumps([spec.content_hash(), trial.model], sort_keys=True).encode()).hexdigest()[:32]
+    # "sharp-coverage": an exact board's bound is the sharp board's (benchmarks.bound), not the
+    # bilinear board's that older caches hold
+    key = hashlib.sha256(json.dumps([spec.content_hash(), trial.model, "sharp-coverage"],
+                                    sort_keys=True).encode()).hexdigest()[:32]
     path = Path(cache_dir) / "bounds" / f"{key}.json" if cache_dir else None
     if path is not None and path.is_file():
         return read_json(path, "bound cache")

@@ -14,7 +14,7 @@ import shutil
 import numpy as np
 import pytest
 
-from calib.photometric import DivergenceError, PhotometricOptions, calibrate_photometric
+from calib.photometric import DivergenceError, PhotometricError, PhotometricOptions, calibrate_photometric
 from calib.photometric import images as pimages
 from calib.photometric import lm as plm
 from calib.photometric import region
@@ -254,3 +254,61 @@ def test_dataset_folder_uses_its_sensor_model_and_a_diverging_fit_writes_nothing
     err = capsys.readouterr().err
     assert rc == 2 and "not finite at the initial estimate" in err
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def clean_exact_dataset(tmp_path_factory, variant_llvm):
+    """The clean dataset's views with the default sharp (``exact``) board, 256 spp, 16 bit, no noise."""
+    from renderer.dataset import render_dataset
+    from scenes.spec import parse_spec
+
+    d = _spec(False, 16, 256).to_dict()
+    d["target"].pop("model", None)
+    d["target"].pop("texels_per_square", None)
+    out = tmp_path_factory.mktemp("phot_exact") / "ds"
+    render_dataset(parse_spec(d), out, progress=False)
+    return out
+
+
+def test_sharp_board_model_fits_an_exact_board_render(clean_exact_dataset):
+    """``board = "sharp"`` (the analytic pixel-area board) on renders of the sharp board, noise-free.
+
+    The bilinear model on such renders is biased by about 0.5 px in cx (README,
+    photometric_efficiency); the sharp one is the renderer's board, so only the
+    renders' own Monte-Carlo error (256 spp, chi-square x 1e-6 ~ 3e-6 linear^2
+    here) moves it: measured 0.04 px in cx, 0.01 px elsewhere, 3e-5 in k1. The
+    tolerances (0.1 px, 0.02 % of f, 1e-4 in k1) are well above that and well
+    below the bilinear model's bias and the start's error.
+    """
+    from calib.calibrators.registry import ImageSet
+    from calib.result import CalibrationResult
+    from scenes.spec import parse_spec
+
+    truth = _truth(clean_exact_dataset)
+    d = _spec(False, 16, 256).to_dict()
+    d["target"].pop("model", None)
+    d["target"].pop("texels_per_square", None)
+    target = parse_spec(d).target
+    assert target.model == "exact"
+    obs = _detect(clean_exact_dataset / "images", target)
+    cam = truth.camera
+    start_cam = dataclasses.replace(cam, fx=cam.fx * 1.004, fy=cam.fy * 0.997, cx=cam.cx + 0.4, cy=cam.cy - 0.3,
+                                    dist=(cam.dist[0] + 0.01, 0.0, 0.0, 0.0, 0.0))
+    names = [v.name for v in truth.views]
+    start = CalibrationResult("start", MODEL, start_cam, 0.0, names,
+                              [np.asarray(v.rvec) + 1e-3 for v in truth.views],
+                              [np.asarray(v.tvec) * 1.002 for v in truth.views], np.zeros(len(names)))
+    images = ImageSet({n: clean_exact_dataset / "images" / f"{n}.png" for n in names}, target, None)
+    opts = PhotometricOptions(initial=start, variance=AffineVariance(1e-6, 0.0), board="sharp")
+    res = calibrate_photometric(obs, MODEL, images, opts)
+    assert res.converged and res.stages["photometric"]["board_model"].startswith("sharp")
+    assert abs(res.camera.cx - cam.cx) < 0.1 and abs(res.camera.cy - cam.cy) < 0.1
+    assert abs(res.camera.fx / cam.fx - 1) < 2e-4 and abs(res.camera.fy / cam.fy - 1) < 2e-4
+    assert abs(res.camera.dist[0] - cam.dist[0]) < 1e-4
+
+
+def test_unknown_board_model_is_refused():
+    from calib.photometric.calibrate import _model_target
+
+    with pytest.raises(PhotometricError, match="board must be one of"):
+        _model_target(Chessboard(4, 3, 0.02), "smooth")

@@ -10,12 +10,14 @@ starting from Zhang's method on detected corners. Modules, one job each:
 - :mod:`~calib.photometric.region`: the window per view and the mask of
   pixels whose appearance the squares fix;
 - :mod:`~calib.photometric.model`: the forward model ``black + (white - black) * render``;
+- :mod:`~calib.photometric.coverage`: the sharp board over the pixel area, analytic (its image and Jacobian);
 - :mod:`~calib.photometric.variance`: the weights (sensor model or fitted);
 - :mod:`~calib.photometric.lm`: Levenberg-Marquardt with the Schur complement;
 - :mod:`~calib.photometric.calibrate`: the chain of these stages.
 """
 
-from calib.photometric.calibrate import PhotometricOptions, PhotometricWarning, calibrate_photometric
+from calib.photometric.calibrate import (PhotometricOptions, PhotometricWarning, calibrate_photometric,
+                                         calibrate_photometric_sharp)
 from calib.errors import DivergenceError, PhotometricError
 
-__all__ = ["calibrate_photometric", "PhotometricOptions", "PhotometricWarning", "PhotometricError", "DivergenceError"]
+__all__ = ["calibrate_photometric", "calibrate_photometric_sharp", "PhotometricOptions", "PhotometricWarning", "PhotometricError", "DivergenceError"]

@@ -92,7 +92,14 @@ class PhotometricOptions:
         Start from this calibration (camera and poses of the same views)
         instead of Zhang's method on the corners.
     progress : bool
-        A progress bar on stderr.
+        A progress bar on stderr (one tick per Jacobian: chi-square, step, damping, ETA).
+    board : "bilinear" or "sharp"
+        The board model. ``bilinear``: AD renders of the band-limited bilinear
+        board (:mod:`renderer.jacobian`). ``sharp``: the board with sharp edges
+        integrated over each pixel's area, its image and Jacobian analytic
+        (:mod:`calib.photometric.coverage`, the one model shared with the bound
+        of an exact-board dataset): no render, no sampling error, so ``spp``
+        and the coarse stage do not apply. It has no PSF (a sharp lens).
     """
 
     spp: int = 1024
@@ -108,6 +115,7 @@ class PhotometricOptions:
     max_passes: int = 6
     initial: CalibrationResult | None = None
     progress: bool = False
+    board: str = "bilinear"
 
 
 def _render_settings(spp: int, jacobian_spp: int) -> RenderSettings:
@@ -122,13 +130,23 @@ def _render_settings(spp: int, jacobian_spp: int) -> RenderSettings:
     return RenderSettings(render, jac, LightingSpec("emissive", 1.0))
 
 
-def _model_target(target):
-    """The board the model renders: the user's squares, drawn with the differentiable bilinear board model."""
-    return dataclasses.replace(target, model="bilinear")
+BOARD_MODELS = ("bilinear", "sharp")
+
+
+def _model_target(target, board: str = "bilinear"):
+    """The board the model draws: the user's squares, as the bilinear board (AD renders) or the sharp one (analytic)."""
+    if board not in BOARD_MODELS:
+        raise PhotometricError(f"photometric option board must be one of {list(BOARD_MODELS)}, got {board!r}")
+    return dataclasses.replace(target, model="bilinear" if board == "bilinear" else "exact")
 
 
 def _margin_px(camera, target, rvec, tvec, slack_px: float) -> float:
-    """The mask's margin: footprint + half a texel of the bilinear board (at its largest in this view) + slack."""
+    """The mask's margin: footprint + half a texel of the bilinear board (at its largest in this view) + slack.
+
+    The sharp board has no texel: footprint + slack.
+    """
+    if target.model == "exact":
+        return region.FOOTPRINT_PX + float(slack_px)
     _, sq_max = region.square_size_px(camera, target, rvec, tvec)
     return region.FOOTPRINT_PX + 0.5 * sq_max / float(target.texels_per_square) + float(slack_px)
 
@@ -304,9 +322,10 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     pmap = ParameterMap(Model.from_dict(flags), aspect_ratio=1.0, principal_point=(0.5 * (w - 1), 0.5 * (h - 1)))
     cam0 = init.camera
     full0 = cam0.to_vector()  # scenes.conventions.PARAM_NAMES order
-    target = _model_target(images.target)
+    target = _model_target(images.target, options.board)
     fine = _render_settings(options.spp, options.jacobian_spp)
-    coarse = _render_settings(options.coarse_spp, options.coarse_jacobian_spp) if options.coarse_spp else None
+    sharp = target.model == "exact"  # analytic: no render, so no coarse (low-spp) stage either
+    coarse = _render_settings(options.coarse_spp, options.coarse_jacobian_spp) if options.coarse_spp and not sharp else None
     settings = coarse or fine
 
     dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
@@ -358,7 +377,9 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     if options.progress:
         from tqdm import tqdm  # noqa: PLC0415
 
-        bar = tqdm(total=None, desc="photometric", unit="it", file=sys.stderr, dynamic_ncols=True)
+        # total: the most Jacobians the two stages may take, so the ETA is an upper bound (a fit that
+        # meets its stopping rule ends sooner; the bar then closes early)
+        bar = tqdm(total=2 * options.max_iter, desc="photometric", unit="jac", file=sys.stderr, dynamic_ncols=True)
     try:
         # Stage "coarse" (low spp; unit weights when the noise model is to be fitted), then stage
         # "fine" (the fitted or known noise model). A pass that the board would leave its mask ends
@@ -474,7 +495,8 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
             "dropped": [list(d) for d in dropped],
             "elapsed_s": elapsed_s,
             "pose_stddev": np.sqrt(np.maximum(C_p[:, :6], 0.0)),
-            "board_model": f"bilinear, {target.texels_per_square} texels per square",
+            "board_model": ("sharp, analytic pixel-area coverage" if target.model == "exact"
+                            else f"bilinear, {target.texels_per_square} texels per square"),
         },
         "initial": init,
     }
@@ -494,3 +516,9 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
         cost_history=[float(c) for c in history],
         stages=stages,
     )
+
+
+def calibrate_photometric_sharp(observations, model: dict, images, options: PhotometricOptions | None = None):
+    """:func:`calibrate_photometric` with the sharp board model (``board = "sharp"``): the registry's ``photometric_sharp``."""
+    return calibrate_photometric(observations, model, images, dataclasses.replace(options or PhotometricOptions(),
+                                                                                  board="sharp"))

@@ -189,7 +189,8 @@ def levenberg_marquardt(
         mask again at the current point before going on). A point refused
         before any accepted step only raises the damping.
     progress : tqdm-like, optional
-        Updated once per accepted step, with the cost as postfix.
+        Ticked once per Jacobian (trial point), its postfix the chi-square, the step's predicted
+        decrease and the damping.
 
     Raises
     ------
@@ -225,6 +226,10 @@ def levenberg_marquardt(
         if reason is None:
             trial = linearise(g_new, P_new)
             evaluations += 1
+            if progress is not None:  # one tick per Jacobian (the unit of cost): chi-square, step, damping
+                progress.update(1)
+                progress.set_postfix(chi2=f"{min(b.cost, trial.cost):.6g}", step_decrease=f"{pred:.3g}",
+                                     lam=f"{lam:.2g}", refresh=False)
         elif interrupt is not None and it > 0 and interrupt():
             # Only after a step was accepted: at the starting point the caller's remedy (make the
             # mask again here) would change nothing, and the same step would be refused again;
@@ -239,9 +244,6 @@ def levenberg_marquardt(
                 b = reweight()
             it += 1
             history.append(b.cost)
-            if progress is not None:
-                progress.update(1)
-                progress.set_postfix(chi2=f"{b.cost:.6g}")
             continue
         if trial is not None and trial.finite() and pred <= stop_decrease:
             # The model predicts less than the tolerance and the cost does not go down: done.

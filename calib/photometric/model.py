@@ -6,7 +6,9 @@ Predicted linear intensity of pixel ``i`` of view ``v``::
 
 ``R`` is the noise-free render of the board (:mod:`renderer.jacobian`: the
 board's reflectance pattern, emissive, unit radiance, the band-limited
-``bilinear`` board model, so that it is differentiable), ``black`` and
+``bilinear`` board model, so that it is differentiable; or, for a target
+whose ``model`` is ``exact``, the sharp board integrated over each pixel's
+area with its analytic Jacobian, :mod:`calib.photometric.coverage`), ``black`` and
 ``white`` are the view's photometric nuisances: the intensity the image
 would have where the render is 0 and where it is 1 (exposure, gain and
 offset of that shot together). Their derivatives are analytic,
@@ -98,10 +100,22 @@ class ViewModel:
         self.settings = settings
         self.image_size = tuple(image_size)
 
+    def _sharp(self, full, pose, names):
+        """The sharp board's ``R`` (H_w, W_w) and ``dR/d names`` (H_w, W_w, P), analytic (:mod:`calib.photometric.coverage`)."""
+        from calib.photometric.coverage import sharp_board  # noqa: PLC0415
+
+        cam = camera_from_full(self.image_size, full)
+        levels = (float(self.target.dark), float(self.target.light))  # emissive at unit radiance, as the renders
+        image, jac, _ = sharp_board(cam, self.target, pose[:3], pose[3:6], levels=levels, window=self.data.window,
+                                    params=names)
+        return image, jac
+
     def render(self, full: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """(N,) render ``R`` at the masked pixels."""
         from renderer.jacobian import render_view_linear  # noqa: PLC0415
 
+        if self.target.model == "exact":
+            return self._sharp(full, pose, ())[0][self.data.mask]
         cam = camera_from_full(self.image_size, full)
         img = render_view_linear(cam, self.target, pose[:3], pose[3:6], render=self.settings.render,
                                  lighting=self.settings.lighting, window=self.data.window, seed=self.data.seed)
@@ -113,6 +127,9 @@ class ViewModel:
 
         cam = camera_from_full(self.image_size, full)
         names = tuple(INTRINSIC_PARAMS[i] for i in intrinsic_rows) + POSE_PARAMS
+        if self.target.model == "exact":
+            R, J = self._sharp(full, pose, names)
+            return R[self.data.mask], J[self.data.mask]
         vj = render_view_jacobian(cam, self.target, pose[:3], pose[3:6], render=self.settings.jacobian_render,
                                   lighting=self.settings.lighting, params=names, window=self.data.window,
                                   seed=self.data.seed)
