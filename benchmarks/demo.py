@@ -39,7 +39,8 @@ def configure(parser) -> None:
     parser.add_argument("--spp", type=int, default=16, help="samples per pixel (default: 16)")
     parser.add_argument("--detector", default="sb", choices=["sb", "classic"], help="corner detector (default: sb)")
     parser.add_argument("--bound", action="store_true",
-                        help="also print the Cramér–Rao bound (zhangbench bound; renders image Jacobians, ~1 min)")
+                        help="also print the Cramér–Rao bound (zhangbench bound; an exact board's Jacobians "
+                             "are analytic, a bilinear one's rendered, ~1 min)")
 
 
 def _parse_size(text: str) -> tuple[int, int]:
@@ -137,9 +138,10 @@ def run(args) -> int:
         bound = dataset_bound(d["dataset"], dict(DEFAULT_MODEL))
     print(comparison_table(d["truth"].camera, d["columns"], d["detection"], d["agreement"], bound=bound))
     if bound:
+        board = ("exact (sharp edges, analytic pixel-area coverage)" if bound["board_model"] == "exact"
+                 else f"{bound['board_model']}, {bound['texels_per_square']} texels per square")
         print(f"crlb_std: the bound on each parameter's std from these images' pixels (board model "
-              f"{bound['board_model']}, {bound['texels_per_square']} texels per square; the dataset's board: "
-              f"{bound['dataset_board_model']}); rendering error / sensor noise {bound['render_error_rel_noise']:.2g}, "
+              f"{board}; the dataset's board: {bound['dataset_board_model']}); rendering error / sensor noise {bound['render_error_rel_noise']:.2g}, "
               f"moving an efficient estimate by up to {bound['render_error_shift_std']:.2g} crlb_std")
     print(f"\n(dataset {d['dataset']}, files in {args.out}; {time.perf_counter() - t0:.1f} s)")
     print(f"score again: zhangbench score {d['dataset']} {args.out}/calibration_*.json "

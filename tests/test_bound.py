@@ -204,14 +204,14 @@ def test_misfit_shift_is_the_estimate_that_misfit_moves_to(views):
 
 
 def test_render_error_is_measured_with_the_datasets_renderer():
-    # two renders of the dataset's own renderer (its exact board here, not the bilinear one the
-    # Jacobians use): an exact board's edges are discontinuous, so its render error is larger
+    # two renders of the dataset's own renderer (its exact board here, whose bound is the sharp
+    # board's, analytic): an exact board's edges are discontinuous, so its render error is larger
     exact = dataclasses.replace(TARGET, model="exact")
     rb = bound_mod.bound_of_views(CAMERA, TARGET, POSES_A[:2], render=RENDER, lighting=LIGHT, sensor=SensorSpec(),
                                   model=MODEL)
     re = bound_mod.bound_of_views(CAMERA, exact, POSES_A[:2], render=RENDER, lighting=LIGHT, sensor=SensorSpec(),
                                   model=MODEL)
-    assert rb["crlb_std"] == re["crlb_std"]  # the bound itself is the bilinear board's
+    assert (rb["board_model"], re["board_model"]) == ("bilinear", "exact")
     assert 0 < rb["render_error_rel_noise"] < re["render_error_rel_noise"]
     assert set(rb["render_error_shift"]) == set(rb["crlb_std"])
     assert rb["render_error_shift_std"] == max(abs(v) for v in rb["render_error_shift"].values()) > 0

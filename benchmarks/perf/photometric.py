@@ -1,0 +1,104 @@
+"""Speed of the photometric calibrator (sharp board model) against Zhang on SB corners, on one folder.
+
+Renders (once, into a temporary folder) ``--views`` views of the default spec
+at ``--size`` with its exact (sharp) board and its sensor noise, then times,
+on the same images:
+
+- Zhang on SB: SB detection of every image (``calib.detection.detect``) plus
+  ``calib.zhang.calibrate``;
+- photometric: ``calibrate_photometric`` with ``board = "sharp"`` (the
+  analytic pixel-area model, :mod:`calib.photometric.coverage`), started from
+  that Zhang result, weights from the spec's sensor model.
+
+Prints both wall-clock times, the photometric fit's Jacobians, the ratio,
+and each result's projection-field error against the truth. The target
+(issue 19) is at most 60 s for 12 views at 640 x 480 on 2 cores.
+
+Run: ``python benchmarks/perf/photometric.py [--views 12] [--size 640x480] [--profile]``
+(``--profile``: cProfile of the photometric fit, top 15 by cumulative time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--views", type=int, default=12)
+    parser.add_argument("--size", default="640x480")
+    parser.add_argument("--spp", type=int, default=64)
+    parser.add_argument("--profile", action="store_true")
+    args = parser.parse_args(argv)
+    w, h = (int(x) for x in args.size.lower().split("x"))
+
+    import warnings
+
+    from calib.calibrators.registry import ImageSet
+    from calib.detection.detect import detect_image_folder
+    from calib.photometric import PhotometricOptions, calibrate_photometric
+    from calib.zhang import calibrate as zhang
+    from renderer.dataset import render_dataset
+    from scenes.spec import load_spec, parse_spec
+    from scenes.truth import read_ground_truth
+
+    d = load_spec().to_dict()
+    d["poses"]["views"] = args.views
+    d["render"]["spp"] = args.spp
+    spec = parse_spec(d)
+    spec = parse_spec({**spec.to_dict(), "camera": spec.camera.scaled_to((w, h)).to_json()})
+    with tempfile.TemporaryDirectory() as tmp:
+        ds = Path(tmp) / "ds"
+        t0 = time.perf_counter()
+        render_dataset(spec, ds, progress=False, exr=False)
+        print(f"rendered {args.views} views {w}x{h} at {args.spp} spp in {time.perf_counter() - t0:.1f} s")
+        truth = read_ground_truth(ds / "ground_truth.json")
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            obs = detect_image_folder(ds / "images", spec.target.cols, spec.target.rows, spec.target.square_m)
+        res_z = zhang(obs.object_points, obs.image_points, obs.image_size, view_names=obs.names)
+        t_zhang = time.perf_counter() - t0
+        images = ImageSet({n: ds / "images" / f"{n}.png" for n in obs.names}, spec.target, spec.sensor)
+        opts = PhotometricOptions(initial=res_z, board="sharp", progress=True)
+        t0 = time.perf_counter()
+        if args.profile:
+            import cProfile
+            import pstats
+
+            prof = cProfile.Profile()
+            res_p = prof.runcall(calibrate_photometric, obs, dict(res_z.model), images, opts)
+        else:
+            res_p = calibrate_photometric(obs, dict(res_z.model), images, opts)
+        t_phot = time.perf_counter() - t0
+        if args.profile:
+            pstats.Stats(prof, stream=sys.stdout).sort_stats("cumulative").print_stats(15)
+        err = {}
+        for name, res in (("zhang", res_z), ("photometric", res_p)):
+            err[name] = _field_error(truth.camera, res.camera)
+    print(f"Zhang on SB (detection + calibration): {t_zhang:.2f} s, projection-field RMS error {err['zhang']:.4f} px")
+    print(f"photometric (sharp board): {t_phot:.2f} s, {res_p.iterations} accepted steps, "
+          f"converged {res_p.converged}, projection-field RMS error {err['photometric']:.4f} px")
+    print(f"ratio photometric / Zhang on SB: {t_phot / t_zhang:.1f}  (target: photometric <= 60 s)")
+    return 0
+
+
+def _field_error(true_camera, camera) -> float:
+    """RMS over the score's grid of the true rays projected by ``camera`` minus the truth, pixels."""
+    import numpy as np
+
+    from scenes.camera import project_points
+    from scenes.grid import pixel_grid, true_rays
+
+    _, uv = pixel_grid(true_camera.image_size, 64)
+    _, X, ok = true_rays(true_camera, 64)
+    d = project_points(X[ok], camera) - uv[ok]
+    return float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
