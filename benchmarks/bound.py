@@ -249,7 +249,7 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
 def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool = True) -> dict:
     """The ``zhangbench.bound/1`` object of a dataset folder."""
     from calib.calibrators.registry import check_model
-    from scenes.spec import load_spec
+    from scenes.spec import image_source_keys, load_spec
     from scenes.truth import read_ground_truth
 
     ds = Path(dataset)
@@ -262,6 +262,10 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
     if spec.motion.active:
         raise InputError(f"{ds}: the bound models a still board, and this dataset's spec has [motion] (a moving "
                          "board, its blur and rolling shutter are not in the image Jacobians)")
+    unmodelled = image_source_keys(spec)
+    if unmodelled:
+        raise InputError(f"{ds}/spec.toml sets {', '.join(unmodelled)}: the bound models a grey sensor's PNG of a "
+                         "sharp, evenly lit diffuse board (no PSF, vignetting, gloss, mosaic or JPEG)")
     truth = read_ground_truth(ds / "ground_truth.json")
     m = check_model(model)
     res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,

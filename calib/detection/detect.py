@@ -56,16 +56,22 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+from pathlib import Path
 import sys
 import warnings
-from pathlib import Path
 
 import numpy as np
 
+from calib.detection import targets as detect_targets
+from calib.detection.plugins import external_detector
+from calib.detection.plugins import is_external_detector
+from calib.errors import DetectionError, DetectionWarning  # noqa: F401 (defined with every error class)
 from calib.observations import Observations, ViewObservation
 from scenes.errors import InputError
+from scenes.spec import dataset_record, rng_for
 from scenes.target import Chessboard
-from calib.errors import DetectionError, DetectionWarning  # noqa: F401 (defined with every error class)
+from scenes.truth import read_ground_truth
+
 
 #: Detector names accepted by :func:`detect_image` and :func:`detect_dataset`.
 IMAGE_DETECTORS = ("sb", "classic", "charuco", "circles", "auto")
@@ -73,6 +79,10 @@ DETECTORS = IMAGE_DETECTORS + ("oracle",)
 
 #: Target type -> the image detectors that can find it, the default (``"auto"``) first.
 TARGET_DETECTORS = {"chessboard": ("sb", "classic"), "charuco": ("charuco",), "circles": ("circles",)}
+
+#: Detector -> the fewest inner corners a chessboard may have along each side for it (OpenCV's
+#: findChessboardCorners[SB] assert "both width and height of the pattern should be bigger than 2").
+MIN_CHESSBOARD_SIDE = {"sb": 3, "classic": 3}
 
 #: Image file suffixes read by :func:`detect_image_folder`.
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
@@ -111,7 +121,7 @@ class DetectedObservations(Observations):
 
 def _to_gray(image: np.ndarray, where: str = "image") -> tuple[np.ndarray, np.ndarray]:
     """(H, W[, C]) image -> (8-bit gray for OpenCV, float gray in [0, 1] for sampling)."""
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] == 1:
@@ -140,7 +150,7 @@ def _to_gray(image: np.ndarray, where: str = "image") -> tuple[np.ndarray, np.nd
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
     """Read an image file as stored (8/16 bit, gray or BGR); an unreadable file raises naming it."""
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     path = Path(path)
     if not path.is_file():
@@ -163,7 +173,7 @@ def _min_spacing_px(grid: np.ndarray) -> float:
 
 
 def _opencv_corners(gray8: np.ndarray, cols: int, rows: int, detector: str) -> np.ndarray:
-    import cv2
+    import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     if detector == "sb":
         # No CALIB_CB_NORMALIZE_IMAGE: on renders with a dark background its histogram
@@ -336,19 +346,38 @@ def order_corners(corners_px: np.ndarray, gray: np.ndarray, cols: int, rows: int
 # --------------------------------------------------------------------------
 
 
+def check_board_for_detector(target, detector: str) -> None:
+    """Refuse a board smaller than ``detector`` accepts (:data:`MIN_CHESSBOARD_SIDE`), before any image is read.
+
+    Raises
+    ------
+    InputError
+        Naming the board, the detector and its minimum.
+    """
+    least = MIN_CHESSBOARD_SIDE.get(detector)
+    if least is None or getattr(target, "type", "chessboard") != "chessboard":
+        return  # ChArUco and circle grids check their own minimum (scenes.target); plug-ins say theirs
+    if min(int(target.cols), int(target.rows)) < least:
+        raise InputError(f"a {target.cols}x{target.rows} chessboard is too small for the {detector!r} detector: "
+                         f"it needs at least {least}x{least} inner corners")
+
+
 def resolve_detector(target, detector: str) -> str:
-    """The image detector to run on ``target`` (``"auto"`` resolved); refuses one that cannot find it."""
+    """The image detector to run on ``target`` (``"auto"`` resolved); refuses one that cannot find it.
+
+    A board too small for the detector is refused too (:func:`check_board_for_detector`).
+    """
     allowed = TARGET_DETECTORS.get(getattr(target, "type", "chessboard"), ())
     if detector == "auto":
+        check_board_for_detector(target, allowed[0])
         return allowed[0]
     if detector not in IMAGE_DETECTORS:
-        from calib.detection.plugins import is_external_detector  # noqa: PLC0415
-
         if is_external_detector(detector):  # a plug-in says itself which targets it finds
             return detector
         raise InputError(f"detector must be one of {list(IMAGE_DETECTORS)} for images, got {detector!r}")
     if detector not in allowed:
         raise InputError(f"detector {detector!r} cannot find a {target.type} target; use one of {list(allowed)} or 'auto'")
+    check_board_for_detector(target, detector)
     return detector
 
 
@@ -377,7 +406,6 @@ def detect_points(image: np.ndarray, target, detector: str = "auto", *, require_
     if detector in ("sb", "classic"):
         uv = detect_image(image, target, detector, require_orientation=require_orientation)
         return np.arange(len(uv)), uv
-    from calib.detection import targets as detect_targets  # noqa: PLC0415
 
     gray8, _ = _to_gray(image)
     if detector == "charuco":
@@ -415,6 +443,7 @@ def detect_image(image: np.ndarray, target: Chessboard, detector: str = "sb", *,
         if len(ids) != target.n_points:
             raise DetectionError(f"found {len(ids)} of the {target.n_points} points (a partial view: use detect_points)")
         return uv
+    check_board_for_detector(target, detector)
     gray8, gray = _to_gray(image)
     corners = _opencv_corners(gray8, target.cols, target.rows, detector)
     if corners.shape != (target.n_points, 2) or not np.all(np.isfinite(corners)):
@@ -442,23 +471,31 @@ def oracle_observations(ground_truth, sigma_px: float, rng: np.random.Generator)
 
     Returns
     -------
-    Observations
+    DetectedObservations
         Only the corners marked visible; ``detector`` is ``"oracle(sigma=...px)"``.
+        A view with no visible corner is dropped with the reason, as a
+        detector drops a view without the board.
     """
     sigma_px = float(sigma_px)
     if not math.isfinite(sigma_px) or sigma_px < 0:
         raise InputError(f"sigma_px must be a finite number >= 0 (pixels), got {sigma_px!r}")
-    views = []
+    views, dropped = [], []
     for v in ground_truth.views:
         vis = np.asarray(v.visible, bool)
         uv = np.asarray(v.image_points, float)[vis]
         noise = rng.normal(0.0, 1.0, uv.shape) * sigma_px  # always drawn: same stream for every sigma
+        if not len(uv):
+            dropped.append((v.name, f"no corner of the board is visible (0 of the {len(vis)})"))
+            continue
         views.append(ViewObservation(v.name, np.asarray(v.object_points, float)[vis].copy(), uv + noise))
-    return Observations(tuple(ground_truth.camera.image_size), detector_label("oracle", sigma_px), views)
+    return DetectedObservations(tuple(ground_truth.camera.image_size), detector_label("oracle", sigma_px), views,
+                                dropped=dropped, total_views=len(ground_truth.views))
 
 
 def _image_path(dataset_dir: Path, name: str) -> Path:
-    return dataset_dir / "images" / f"{name}.png"
+    from scenes.truth import view_image_path  # noqa: PLC0415
+
+    return view_image_path(dataset_dir, name)
 
 
 def detect_dataset(
@@ -495,9 +532,6 @@ def detect_dataset(
         Missing dataset or ground truth, unreadable or wrongly sized image
         (naming the file), unknown detector, or no view detected at all.
     """
-    from scenes.spec import dataset_record, rng_for
-    from scenes.truth import read_ground_truth
-
     dataset_dir = Path(dataset_dir)
     _check_detector(detector, DETECTORS)
     if not dataset_dir.is_dir():
@@ -508,7 +542,11 @@ def detect_dataset(
     dataset = dataset_record(dataset_dir)
     if detector == "oracle":
         obs = oracle_observations(gt, sigma_px, rng_for(seed, "oracle"))
-        return DetectedObservations(obs.image_size, obs.detector, obs.views, dataset=dataset, dropped=[],
+        for name, reason in obs.dropped:
+            warnings.warn(f"{dataset_dir}: view {name!r} dropped: {reason}", DetectionWarning, stacklevel=2)
+        if not obs.views:
+            raise DetectionError(f"{dataset_dir}: no corner is visible in any of the {len(gt.views)} views")
+        return DetectedObservations(obs.image_size, obs.detector, obs.views, dataset=dataset, dropped=obs.dropped,
                                     total_views=len(gt.views))
 
     items = [(v.name, _image_path(dataset_dir, v.name)) for v in gt.views]
@@ -523,8 +561,6 @@ def detect_dataset(
 
 def _check_detector(detector: str, builtin: tuple) -> None:
     """Refuse a detector that is neither built in nor a plug-in (:mod:`calib.plugins`)."""
-    from calib.detection.plugins import is_external_detector  # noqa: PLC0415
-
     if detector not in builtin and not is_external_detector(detector):
         raise InputError(f"detector must be one of {list(builtin)}, an installed zhangbench.detectors entry point "
                          f"or cmd:'PROGRAM {{image}} {{output}}', got {detector!r}")
@@ -549,11 +585,10 @@ def _detect_views(items, target, detector, require_orientation, image_size, prog
     bar = None
     external = None
     if detector not in DETECTORS:  # a plug-in (calib.plugins): entry point or cmd: program
-        from calib.detection.plugins import external_detector  # noqa: PLC0415
 
         external = external_detector(detector)
     if progress:
-        from tqdm import tqdm
+        from tqdm import tqdm  # noqa: PLC0415 (measured cost: ~0.3 s to import; only for a progress bar)
 
         bar = tqdm(total=len(items), desc=f"detect ({detector})", unit="view", file=sys.stderr)
     try:
@@ -627,6 +662,8 @@ def detect_image_folder(
         raise InputError(f"image folder not found: {folder}")
     target = Chessboard(int(cols), int(rows), float(square_m))
     _check_detector(detector, IMAGE_DETECTORS)
+    if detector in IMAGE_DETECTORS:
+        detector = resolve_detector(target, detector)  # a board too small for it is refused before any image is read
     paths = sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
     if not paths:
         raise InputError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
