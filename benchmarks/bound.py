@@ -67,6 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.photometric.coverage import sharp_board
 from scenes.errors import InputError
 
 FORMAT = "zhangbench.bound/1"
@@ -144,8 +145,7 @@ def sharp_view_jacobian(camera, target, rvec, tvec_m, *, lighting, params, windo
     The two radiances are the reflectances times ``lighting.radiance`` (the
     expected value of both presets the Jacobians support, as :mod:`renderer.jacobian`).
     """
-    from calib.photometric.coverage import sharp_board  # noqa: PLC0415
-    from renderer.jacobian import JACOBIAN_PRESETS, JacobianError, ViewJacobian  # noqa: PLC0415
+    from renderer.jacobian import JACOBIAN_PRESETS, JacobianError, ViewJacobian  # noqa: PLC0415 (Mitsuba and drjit load)
 
     if str(lighting.preset) not in JACOBIAN_PRESETS:
         raise JacobianError(f"lighting.preset {lighting.preset!r}: image Jacobians support "

@@ -312,3 +312,13 @@ def test_unknown_board_model_is_refused():
 
     with pytest.raises(PhotometricError, match="board must be one of"):
         _model_target(Chessboard(4, 3, 0.02), "smooth")
+
+
+def test_distance_beyond_is_the_exact_distance_test():
+    # the coarse-then-exact test of the mask must give the exact test's answer, point for point
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 2 * np.pi, 401)
+    poly = np.c_[300 + 200 * np.cos(t) + 5 * np.sin(7 * t), 240 + 150 * np.sin(t)]
+    p = rng.uniform(50, 550, (20000, 2))
+    for thr in (0.5, 2.0, 3.7):
+        assert np.array_equal(region.distance_beyond(p, poly, thr), region._distance_to_polyline(p, poly) >= thr)

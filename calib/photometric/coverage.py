@@ -160,8 +160,13 @@ def _accumulate(poly_uv: list, poly_J: list, window, n_params: int):
     w0 = np.einsum("kcp,kc->kp", Js0, mm)
     w1 = np.einsum("kcp,kc->kp", Js1 - Js0, mm)
     contrib = w0 * dt[inside, None] + w1 * dt2[inside, None]
-    dcov = np.stack([np.bincount(flat, weights=contrib[:, p], minlength=H * W) for p in range(n_params)]
-                    + [np.zeros(H * W)] * (n_params == 0), axis=1)[:, :n_params]
+    # sum the sub-pieces of each pixel: sort by pixel, one reduceat over all the columns
+    dcov = np.zeros((H * W, n_params))
+    if len(flat) and n_params:
+        order = np.argsort(flat, kind="stable")
+        fs = flat[order]
+        starts = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]])
+        dcov[fs[starts]] = np.add.reduceat(contrib[order], starts, axis=0)
     return cover.reshape(H, W), dcov.reshape(H, W, n_params)
 
 

@@ -31,6 +31,7 @@ import dataclasses
 import numpy as np
 
 from calib.errors import PhotometricError
+from calib.photometric.coverage import sharp_board
 from scenes.camera import Camera, CameraError
 
 #: The full intrinsic vector, in the renderer's and calib.zhang's order.
@@ -102,8 +103,6 @@ class ViewModel:
 
     def _sharp(self, full, pose, names):
         """The sharp board's ``R`` (H_w, W_w) and ``dR/d names`` (H_w, W_w, P), analytic (:mod:`calib.photometric.coverage`)."""
-        from calib.photometric.coverage import sharp_board  # noqa: PLC0415
-
         cam = camera_from_full(self.image_size, full)
         levels = (float(self.target.dark), float(self.target.light))  # emissive at unit radiance, as the renders
         image, jac, _ = sharp_board(cam, self.target, pose[:3], pose[3:6], levels=levels, window=self.data.window,

@@ -102,15 +102,49 @@ def _board_xy_of_pixels(camera: Camera, rvec, tvec_m, uv_px: np.ndarray):
 
 def _distance_to_polyline(p: np.ndarray, poly: np.ndarray, chunk: int = 4096) -> np.ndarray:
     """(N,) distance from each point of ``p`` (N, 2) to the closed polyline ``poly`` (M, 2), same unit."""
+    out = np.empty(len(p))
+    for s in range(0, len(p), chunk):
+        out[s:s + chunk] = _segment_distance(p[s:s + chunk], poly)
+    return out
+
+
+def _segment_distance(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """(N,) distance from the points ``p`` (N, 2) to the polyline ``poly`` (M, 2), all pairs at once."""
     a = poly[:-1]
     ab = poly[1:] - a
     ab2 = np.maximum(np.sum(ab * ab, axis=1), 1e-300)
-    out = np.empty(len(p))
-    for s in range(0, len(p), chunk):
-        q = p[s:s + chunk, None, :] - a[None]
-        tt = np.clip(np.sum(q * ab[None], axis=2) / ab2[None], 0.0, 1.0)
-        d = q - tt[..., None] * ab[None]
-        out[s:s + chunk] = np.sqrt(np.min(np.sum(d * d, axis=2), axis=1))
+    q = p[:, None, :] - a[None]
+    tt = np.clip(np.sum(q * ab[None], axis=2) / ab2[None], 0.0, 1.0)
+    d = q - tt[..., None] * ab[None]
+    return np.sqrt(np.min(np.sum(d * d, axis=2), axis=1))
+
+
+def distance_beyond(p: np.ndarray, poly: np.ndarray, threshold: float, step: int = 8) -> np.ndarray:
+    """(N,) bool: is each point's distance to the closed polyline ``poly`` at least ``threshold``?
+
+    The same answer as ``_distance_to_polyline(p, poly) >= threshold``, faster: a
+    coarse polyline (every ``step``-th vertex) is within ``e`` (its Hausdorff
+    distance to ``poly``, measured) of the fine one, so a point whose coarse
+    distance is more than ``e`` away from ``threshold`` is decided by it, and
+    only the others get the exact distance.
+    """
+    idx = np.unique(np.r_[np.arange(0, len(poly) - 1, step), len(poly) - 1])
+    coarse = poly[idx]
+    if len(coarse) < 3:
+        return _distance_to_polyline(p, poly) >= threshold
+    # e: the largest distance of a fine vertex from its own chord. Every point of a chord is then within
+    # e of the fine polyline (its perpendicular meets the fine arc between the chord's ends) and every
+    # fine point within e of the chord, so the two distances of any point differ by at most e.
+    k = np.clip(np.searchsorted(idx, np.arange(len(poly)), side="right") - 1, 0, len(idx) - 2)
+    a, b = coarse[k], coarse[k + 1]
+    ab = b - a
+    tt = np.clip(np.sum((poly - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-300), 0.0, 1.0)
+    e = float(np.max(np.linalg.norm(poly - a - tt[:, None] * ab, axis=1))) * (1.0 + 1e-9) + 1e-12
+    dc = _distance_to_polyline(p, coarse)
+    out = dc - e >= threshold
+    near = np.flatnonzero(np.abs(dc - threshold) <= e)
+    if len(near):
+        out[near] = _distance_to_polyline(p[near], poly) >= threshold
     return out
 
 
@@ -141,7 +175,7 @@ def board_mask(camera: Camera, target, rvec, tvec_m, window, margin_px: float) -
     keep = np.zeros(len(uv), bool)
     if len(idx):
         poly = outline_px(camera, target, rvec, tvec_m)
-        keep[idx] = _distance_to_polyline(uv[idx], poly) >= margin_px
+        keep[idx] = distance_beyond(uv[idx], poly, margin_px)
     return keep.reshape(v1 - v0, u1 - u0)
 
 
