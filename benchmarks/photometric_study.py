@@ -40,7 +40,9 @@ from pathlib import Path
 import numpy as np
 
 DEFAULT_STUDY = "photometric_efficiency"
-METHODS = ("zhang", "opencv", "photometric")
+METHODS = ("zhang", "opencv", "photometric", "photometric_sharp")
+#: The photometric fits and their board models (PhotometricOptions.board).
+PHOTOMETRIC_BOARDS = {"photometric": "bilinear", "photometric_sharp": "sharp"}
 
 
 def _scores(result, truth, field_cols: int) -> dict:
@@ -55,8 +57,8 @@ def _scores(result, truth, field_cols: int) -> dict:
     }
 
 
-def run_trial(trial, cache_dir=None) -> dict:
-    """One trial: render (cached), detect, calibrate with the three methods, score. Never raises."""
+def run_trial(trial, cache_dir=None, methods=METHODS) -> dict:
+    """One trial: render (cached), detect, calibrate with ``methods``, score. Never raises."""
     from benchmarks.cache import dataset_for  # noqa: PLC0415
     from calib.detection.detect import detect_dataset  # noqa: PLC0415
     from calib.photometric import PhotometricOptions, calibrate_photometric  # noqa: PLC0415
@@ -80,21 +82,22 @@ def run_trial(trial, cache_dir=None) -> dict:
         return rec
     model = check_model(trial.model)
     results = {}
-    for method in METHODS:
+    for method in methods:
         t = time.perf_counter()
         try:
-            if method == "photometric":
+            if method in PHOTOMETRIC_BOARDS:
                 images = ImageSet({v.name: view_image_path(folder, v.name) for v in obs.views}, spec.target, spec.sensor)
+                opts = PhotometricOptions(initial=results.get("zhang"), board=PHOTOMETRIC_BOARDS[method])
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    res = calibrate_photometric(obs, model, images, PhotometricOptions(initial=results.get("zhang")))
+                    res = calibrate_photometric(obs, model, images, opts)
             else:
                 res = calibrate_observations(method, obs, model)
             results[method] = res
             out = _scores(res, truth, trial.field_cols)
             out.update(status="ok", time_s=time.perf_counter() - t, iterations=int(res.iterations),
                        converged=bool(res.converged))
-            if method == "photometric":
+            if method in PHOTOMETRIC_BOARDS:
                 out["chi2_dof"] = float(res.stages["photometric"]["chi2_dof"])
         except Exception as exc:  # noqa: BLE001 (a failing calibrator is a result)
             out = {"status": "failed", "error": f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}",
@@ -113,7 +116,8 @@ def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
     own renderer at its own spp (:func:`benchmarks.bound.bound_of_views` explains
     the two numbers), on the fit's pixels.
     """
-    from benchmarks.bound import board_window, error_rel_noise, render_error_image  # noqa: PLC0415
+    from benchmarks.bound import (board_window, error_rel_noise, jacobian_board_model,  # noqa: PLC0415
+                                  render_error_image, sharp_view_jacobian)
     from calib.uncertainty.bound import POSE_PARAMS, crlb, free_intrinsics  # noqa: PLC0415
     from calib.photometric import region  # noqa: PLC0415
     from calib.photometric.calibrate import PhotometricOptions, _margin_px  # noqa: PLC0415
@@ -135,23 +139,31 @@ def cell_bound(study, cell_index: int, spp: int = 64) -> dict:
     opts = PhotometricOptions()
     scene = BoardScene(spec.camera, spec.target, spec.lighting, spec.render)  # the datasets' own renderer
     jacs, variances, masks, covered, errors = [], [], [], [], []
+    sharp = jacobian_board_model(spec.target, spec.render) == "exact"
+    if sharp:  # the sharp board's own bound (analytic pixel-area Jacobians), on the sharp fit's mask
+        board = spec.target
     for i, v in enumerate(truth.views):
         win = board_window(truth.camera, board, v.rvec, v.tvec)
-        vj = render_view_jacobian(truth.camera, board, v.rvec, v.tvec, render=render, lighting=lighting,
-                                  params=names + POSE_PARAMS, window=win, seed=9173 + i)
+        if sharp:
+            vj = sharp_view_jacobian(truth.camera, board, v.rvec, v.tvec, lighting=lighting,
+                                     params=names + POSE_PARAMS, window=win)
+        else:
+            vj = render_view_jacobian(truth.camera, board, v.rvec, v.tvec, render=render, lighting=lighting,
+                                      params=names + POSE_PARAMS, window=win, seed=9173 + i)
         margin = _margin_px(truth.camera, board, v.rvec, v.tvec, opts.slack_px)
         mask = region.board_mask(truth.camera, board, v.rvec, v.tvec, win, margin)
         # in the units of the Jacobian's image (unit radiance), as crlb wants them
         variances.append(noise.linear_variance(vj.image * spec.lighting.radiance, spec.sensor) / spec.lighting.radiance**2)
         errors.append(render_error_image(scene, v.rvec, v.tvec, win, 5501 + 2 * i) / spec.lighting.radiance)
         masks.append(mask)
-        covered.append(vj.coverage >= 1.0)
+        covered.append(vj.coverage >= 1.0 - 1e-9)
         jacs.append(vj)
     used = crlb(jacs, variances, model, camera=truth.camera, nuisances=("black", "white"), masks=masks,
                 field_cols=study.field_cols, residuals=errors)
     full = crlb(jacs, variances, model, camera=truth.camera, nuisances=("black", "white"), masks=covered,
                 field_cols=study.field_cols)
-    return {"cell": cell_index, "factors": cell, "spp": spp, "dataset_spp": spec.render.spp,
+    return {"cell": cell_index, "factors": cell, "spp": 0 if sharp else spp, "dataset_spp": spec.render.spp,
+            "board_model": "exact" if sharp else "bilinear",
             "photometric_pixels": {"crlb_std": used["crlb_std"], "field_rms_px": used["field_rms_px"],
                                    "pixels": int(sum(int(m.sum()) for m in masks))},
             "all_covered_pixels": {"crlb_std": full["crlb_std"], "field_rms_px": full["field_rms_px"]},
@@ -199,58 +211,61 @@ def report(study, records: list[dict], bounds: dict) -> str:
         if not recs or b is None:
             lines += ["(no trials yet)", ""]
             continue
-        ok = {m: [r["methods"][m] for r in recs if r["methods"].get(m, {}).get("status") == "ok"] for m in METHODS}
+        ran = [m for m in METHODS if any(m in r["methods"] for r in recs)]
+        ok = {m: [r["methods"][m] for r in recs if r["methods"].get(m, {}).get("status") == "ok"] for m in ran}
+        # the photometric fit the bias columns describe: the sharp one where it ran, else the bilinear one
+        fit = "photometric_sharp" if "photometric_sharp" in ran else "photometric"
         failed = {m: [r["methods"][m].get("error", "") for r in recs if r["methods"].get(m, {}).get("status") == "failed"]
-                  for m in METHODS}
-        n = {m: len(ok[m]) for m in METHODS}
+                  for m in ran}
+        n = {m: len(ok[m]) for m in ran}
         bu = b["photometric_pixels"]
-        lines += [f"{len(recs)} trials; succeeded: " + ", ".join(f"{m} {n[m]}" for m in METHODS)
+        lines += [f"{len(recs)} trials; succeeded: " + ", ".join(f"{m} {n[m]}" for m in ran)
                   + (f". Failures: " + "; ".join(f"{m}: {e[0]}" for m, e in failed.items() if e) if any(failed.values()) else ""),
                   "",
-                  f"Bound: {bu['pixels']} pixels inside the squares by the photometric fit's margin, black and white "
-                  f"levels per view as nuisances, Jacobians at {b['spp']} spp. For reference, on every pixel the board "
+                  f"Bound ({b.get('board_model', 'bilinear')} board): {bu['pixels']} pixels inside the squares by the photometric fit's margin, black and white "
+                  f"levels per view as nuisances, Jacobians at {b['spp']} spp (0: analytic). For reference, on every pixel the board "
                   f"covers (its outer edge and border too) the field bound is {b['all_covered_pixels']['field_rms_px']:.4g} px "
                   f"against {bu['field_rms_px']:.4g} px here.", "",
                   _render_error_text(b), ""]
-        mc = {m: math.sqrt(2.0 / n[m]) if n[m] else float("nan") for m in METHODS}
+        mc = {m: math.sqrt(2.0 / n[m]) if n[m] else float("nan") for m in ran}
         lines += ["Mean squared error over the trials divided by the bound's variance (1 = efficient; "
-                  "Monte-Carlo relative error sqrt(2/n): " + ", ".join(f"{m} {mc[m]:.2f}" for m in METHODS) + "); "
+                  "Monte-Carlo relative error sqrt(2/n): " + ", ".join(f"{m} {mc[m]:.2f}" for m in ran) + "); "
                   "bias in units of the bound's standard deviation; then the photometric fit's reported standard "
                   "deviation over the bound's, and how many times smaller its mean squared error is than Zhang's and "
                   "OpenCV's on SB corners.", ""]
-        lines += ["| parameter | CRLB std | " + " | ".join(f"{m} MSE/CRLB" for m in METHODS)
-                  + " | photometric bias / CRLB std | photometric var/CRLB | reported/CRLB | zhang MSE / photometric MSE"
-                  " | opencv MSE / photometric MSE |",
+        lines += ["| parameter | CRLB std | " + " | ".join(f"{m} MSE/CRLB" for m in ran)
+                  + f" | {fit} bias / CRLB std | {fit} var/CRLB | reported/CRLB | zhang MSE / {fit} MSE"
+                  f" | opencv MSE / {fit} MSE |",
                   "| --- | --- | " + " | ".join("---" for _ in METHODS) + " | --- | --- | --- | --- | --- |"]
         for p in names + ["field"]:
             if p == "field":
                 crlb_var = bu["field_rms_px"] ** 2
-                vals = {m: np.array([o["proj_rms_px"] for o in ok[m]]) for m in METHODS}
-                mse = {m: float(np.mean(vals[m] ** 2)) if n[m] else float("nan") for m in METHODS}
+                vals = {m: np.array([o["proj_rms_px"] for o in ok[m]]) for m in ran}
+                mse = {m: float(np.mean(vals[m] ** 2)) if n[m] else float("nan") for m in ran}
                 label, std_txt = "projection field (px)", f"{bu['field_rms_px']:.4g}"
                 bias_txt = var_txt = rep_txt = ""
             else:
                 crlb_std = bu["crlb_std"][p]
                 crlb_var = crlb_std**2
-                vals = {m: np.array([o["errors"][p] for o in ok[m]]) for m in METHODS}
-                mse = {m: float(np.mean(vals[m] ** 2)) if n[m] else float("nan") for m in METHODS}
+                vals = {m: np.array([o["errors"][p] for o in ok[m]]) for m in ran}
+                mse = {m: float(np.mean(vals[m] ** 2)) if n[m] else float("nan") for m in ran}
                 label, std_txt = p, f"{crlb_std:.4g}"
-                ph = vals["photometric"]
+                ph = vals[fit]
                 bias_txt = f"{np.mean(ph) / crlb_std:+.2f}" if len(ph) else ""
                 var_txt = f"{np.var(ph, ddof=1) / crlb_var:.2f}" if len(ph) > 1 else ""
-                rep = [o["stddev"].get(p, np.nan) for o in ok["photometric"]]
+                rep = [o["stddev"].get(p, np.nan) for o in ok[fit]]
                 rep_txt = f"{np.nanmean(rep) / crlb_std:.2f}" if rep else ""
-            cells = " | ".join(f"{mse[m] / crlb_var:.3g}" for m in METHODS)
-            gain = " | ".join(f"{mse[m] / mse['photometric']:.3g}" if mse["photometric"] > 0 else "–"
+            cells = " | ".join(f"{mse[m] / crlb_var:.3g}" for m in ran)
+            gain = " | ".join(f"{mse[m] / mse[fit]:.3g}" if mse[fit] > 0 else "–"
                               for m in ("zhang", "opencv"))
             lines.append(f"| {label} | {std_txt} | {cells} | {bias_txt} | {var_txt} | {rep_txt} | {gain} |")
         lines.append("")
-        ph = ok["photometric"]
-        if ph:
+        ph = ok.get(fit, [])
+        if ph and "zhang" in ok and "opencv" in ok:
             times = np.array([o["time_s"] for o in ph])
             its = np.array([o["iterations"] for o in ph])
             chi = np.array([o.get("chi2_dof", np.nan) for o in ph])
-            lines += [f"Photometric fit: {np.median(times):.1f} s per calibration (median; min {times.min():.1f}, max "
+            lines += [f"{fit} fit: {np.median(times):.1f} s per calibration (median; min {times.min():.1f}, max "
                       f"{times.max():.1f}) on this machine, {np.mean(its):.1f} accepted steps on average, chi-square/dof "
                       f"{np.mean(chi):.3f}; Zhang {np.median([o['time_s'] for o in ok['zhang']]):.3f} s, OpenCV "
                       f"{np.median([o['time_s'] for o in ok['opencv']]):.3f} s.", ""]
@@ -267,8 +282,15 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     ap.add_argument("--out", help="output folder (default results/<study>)")
     ap.add_argument("--report-only", action="store_true", help="write the report from the trials done so far")
+    ap.add_argument("--methods", default=",".join(METHODS),
+                    help=f"comma list of calibrators per trial (default: all of {', '.join(METHODS)})")
     args = ap.parse_args(argv)
     study = load_study(args.study)
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    bad = [m for m in methods if m not in METHODS]
+    if bad or not {"zhang", "opencv"} <= set(methods):
+        ap.error(f"--methods: unknown {bad} (known: {', '.join(METHODS)}); zhang and opencv are needed (the fits "
+                 "start from zhang, and the report compares with both)")
     out = Path(args.out or Path("results") / study.name)
     out.mkdir(parents=True, exist_ok=True)
     trials_path = out / "trials.jsonl"
@@ -303,11 +325,11 @@ def main(argv=None) -> int:
                 from concurrent.futures import ProcessPoolExecutor, as_completed  # noqa: PLC0415
 
                 with ProcessPoolExecutor(args.workers) as pool:
-                    for fut in as_completed([pool.submit(run_trial, t) for t in todo]):
+                    for fut in as_completed([pool.submit(run_trial, t, None, methods) for t in todo]):
                         keep(fut.result())
             else:
                 for t in todo:
-                    keep(run_trial(t))
+                    keep(run_trial(t, None, methods))
         bar.close()
     atomic_write_text(out / "report.md", report(study, records, bounds))
     print(f"wrote {out / 'report.md'} ({len(records)} trials)")

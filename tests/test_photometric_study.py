@@ -71,9 +71,11 @@ def test_cell_bound_on_the_fits_pixels_and_the_render_error(tiny, variant_llvm):
             assert used["crlb_std"][n] >= full["crlb_std"][n] * (1 - 1e-9), n
         assert used["field_rms_px"] >= full["field_rms_px"] and used["pixels"] > 500
         assert b["dataset_spp"] == 16 and b["render_error_rel_noise"] > 0
-    # the bound is the bilinear board's in both cells; the exact board's render error (discontinuous
-    # edges, 16 spp) is larger than the bilinear one's
-    assert b0["photometric_pixels"]["crlb_std"] == b1["photometric_pixels"]["crlb_std"]
+    # each cell's bound is its own board's: the exact cell's the sharp board's (analytic), whose edges carry
+    # more information than the bilinear ramps; the exact board's render error (discontinuous edges,
+    # 16 spp) is larger than the bilinear one's
+    assert (b0["board_model"], b1["board_model"]) == ("bilinear", "exact")
+    assert all(b1["photometric_pixels"]["crlb_std"][n] < b0["photometric_pixels"]["crlb_std"][n] for n in names)
     assert b1["render_error_rel_noise"] > b0["render_error_rel_noise"]
     assert "moves an efficient estimate by up to" in ps._render_error_text(b1)
 
@@ -81,7 +83,9 @@ def test_cell_bound_on_the_fits_pixels_and_the_render_error(tiny, variant_llvm):
 def _record(cell, i, errs, proj):
     out = {"errors": errs, "proj_rms_px": proj, "proj_aligned_rms_px": proj, "stddev": {k: 2.0 for k in errs},
            "status": "ok", "time_s": 1.0, "iterations": 3, "converged": True, "chi2_dof": 1.0}
-    return {"trial_id": f"{cell:04d}/sb/{i:05d}", "cell": cell, "methods": {m: dict(out) for m in ps.METHODS}}
+    # the three calibrators of the original study: the report then describes the bilinear photometric fit
+    return {"trial_id": f"{cell:04d}/sb/{i:05d}", "cell": cell,
+            "methods": {m: dict(out) for m in ("zhang", "opencv", "photometric")}}
 
 
 def test_report_divides_mean_squared_error_by_the_bounds_variance(tiny):
