@@ -236,7 +236,7 @@ def report(study, records: list[dict], bounds: dict) -> str:
         lines += ["| parameter | CRLB std | " + " | ".join(f"{m} MSE/CRLB" for m in ran)
                   + f" | {fit} bias / CRLB std | {fit} var/CRLB | reported/CRLB | zhang MSE / {fit} MSE"
                   f" | opencv MSE / {fit} MSE |",
-                  "| --- | --- | " + " | ".join("---" for _ in METHODS) + " | --- | --- | --- | --- | --- |"]
+                  "| --- | --- | " + " | ".join("---" for _ in ran) + " | --- | --- | --- | --- | --- |"]
         for p in names + ["field"]:
             if p == "field":
                 crlb_var = bu["field_rms_px"] ** 2
