@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from scenes.errors import InputError, OutputError  # noqa: F401 (OutputError lived here: still importable)
-from scenes.io import atomic_write_bytes, atomic_write_text, make_dir, os_error, owner_tag, sweep_stale
+from scenes.io import atomic_write_bytes, atomic_write_text, make_dir, os_error, owner_tag, sweep_stale, temp_prefix
 
 
 def exr_bytes(linear: np.ndarray) -> bytes:
@@ -157,18 +157,19 @@ class StagedFolder:
         The staging folder to write into.
     """
 
-    def __init__(self, target: str | os.PathLike):
+    def __init__(self, target: str | os.PathLike, not_ours=None, kind: str = "a dataset of ours"):
         self.target = Path(os.path.abspath(target))
-        check_output_folder(self.target)
+        self._rule = {"not_ours": not_ours, "kind": kind}  # which non-empty folder may be replaced
+        check_output_folder(self.target, **self._rule)
         self.path: Path | None = None
 
     def __enter__(self) -> "StagedFolder":
         parent = self.target.parent
         make_dir(parent)
-        sweep_stale(parent, f".{self.target.name}.", PARTIAL_SUFFIX)
+        prefix = temp_prefix(self.target.name, parent, PARTIAL_SUFFIX)  # cut to fit beside a 255-byte name
+        sweep_stale(parent, prefix[:-len(owner_tag()) - 1], PARTIAL_SUFFIX)
         try:
-            self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{owner_tag()}.", suffix=PARTIAL_SUFFIX,
-                                              dir=parent))
+            self.path = Path(tempfile.mkdtemp(prefix=prefix, suffix=PARTIAL_SUFFIX, dir=parent))
         except OSError as exc:
             raise os_error(self.target, exc, "create a folder beside") from None
         umask = os.umask(0)
@@ -188,10 +189,10 @@ class StagedFolder:
             return
         old = None
         try:
-            check_output_folder(self.target)  # the user may have put files there while we rendered
+            check_output_folder(self.target, **self._rule)  # the user may have put files there while we rendered
             if os.path.lexists(self.target):
-                old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.{owner_tag()}.", suffix=".old",
-                                            dir=self.path.parent))
+                old = Path(tempfile.mkdtemp(prefix=temp_prefix(self.target.name, self.path.parent, ".old"),
+                                            suffix=".old", dir=self.path.parent))
                 os.rmdir(old)
                 os.replace(self.target, old)
             os.replace(self.path, self.target)
@@ -206,15 +207,17 @@ class StagedFolder:
             shutil.rmtree(old, ignore_errors=True)
 
 
-def check_output_folder(target: str | os.PathLike) -> None:
+def check_output_folder(target: str | os.PathLike, not_ours=None, kind: str = "a dataset of ours") -> None:
     """Refuse an output folder whose replacement could lose anything of the user's.
 
     Accepted: a path that does not exist (its parent creatable), an empty
-    folder, or a folder that is provably a complete dataset of ours
-    (:func:`not_our_dataset`). Refused, with the reason: a file, a symbolic
-    link, the current folder or one holding it, a file-system root, or a
-    folder holding anything else.
+    folder, or a folder that is provably ours: ``not_ours(folder)`` returns
+    ``""`` (default :func:`not_our_dataset`; ``explain -o`` passes its lesson
+    rule); ``kind`` names what ours is in the message. Refused, with the
+    reason: a file, a symbolic link, the current folder or one holding it, a
+    file-system root, or a folder holding anything else.
     """
+    not_ours = not_our_dataset if not_ours is None else not_ours
     given = target
     target = Path(os.path.abspath(target))
     if target.parent == target:
@@ -239,9 +242,9 @@ def check_output_folder(target: str | os.PathLike) -> None:
         raise os_error(target, exc, "list") from None
     if empty:
         return
-    why = not_our_dataset(target)
+    why = not_ours(target)
     if why:
         raise OutputError(
-            f"output folder {given} is not empty and is not a dataset of ours with nothing else in it ({why}); "
-            "refusing to replace it: choose another --out, or move its contents away"
+            f"output folder {given} is not empty and is not {kind} with nothing else in it ({why}); "
+            "refusing to replace it: choose another output folder, or move its contents away"
         )

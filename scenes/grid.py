@@ -14,6 +14,11 @@ import numpy as np
 
 from scenes.camera import Camera, pixel_rays
 
+#: The densest grid a study may ask for (``field_cols``), as ``uncertainty --cols``: 1024 columns sample a
+#: 640-px image every 0.6 px, finer than any lens varies; the projection field's arrays then take ~0.2 GB
+#: (about 200 B per grid point at 1024 x 768). 100000 asked for 56 GiB and failed every trial.
+MAX_FIELD_COLS = 1024
+
 #: How many cameras' true rays :func:`true_rays` keeps.
 RAYS_CACHED = 8
 _RAYS: OrderedDict = OrderedDict()

@@ -366,7 +366,7 @@ def test_a_study_sweeps_motion_keys():
 @pytest.mark.parametrize("field,value,needle", [
     ("velocity_mps", [0.0, float("nan"), 0.0], "velocity_mps"),
     ("times_s", [0.0], "times_s"),
-    ("angular_velocity_radps", [0.0, 1.0], "bad or missing field"),
+    ("angular_velocity_radps", [0.0, 1.0], "angular_velocity_radps.* must have 3 entries"),  # the key is named
 ])
 def test_a_truth_file_with_bad_motion_is_refused(field, value, needle):
     from scenes.truth import GroundTruthError
