@@ -67,6 +67,7 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.cli import add_model_flags
 from calib.photometric.coverage import sharp_board
 from scenes.errors import InputError
 
@@ -110,7 +111,7 @@ def render_error_image(scene, rvec, tvec_m, window, seed: int) -> np.ndarray:
     (H_w, W_w) float64 ndarray
         Radiance units; its variance is that of one render's error.
     """
-    from renderer.noise import to_mono  # noqa: PLC0415
+    from renderer.noise import to_mono  # noqa: PLC0415 (renderer: its package imports OpenCV)
 
     u0, v0, u1, v1 = window
     a, b = (to_mono(scene.render_view(rvec, tvec_m, (int(seed) + k) & 0x7FFFFFFF))[v0:v1, u0:u1] for k in (0, 1))
@@ -200,6 +201,11 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     from calib.result import DEFAULT_MODEL
     from renderer import noise
     from renderer.jacobian import render_view_jacobian
+
+    if camera.model != "brown_conrady" or (model or {}).get("lens", "brown_conrady") != "brown_conrady":
+        raise InputError(f"the image-level bound is implemented for the brown_conrady lens only (the image "
+                         f"Jacobians of renderer.jacobian are), not camera.model = {camera.model!r} / model "
+                         f"lens = {(model or {}).get('lens', 'brown_conrady')!r}")
     from renderer.scene import BoardScene
 
     m = {**DEFAULT_MODEL, **(model or {})}
@@ -316,8 +322,6 @@ def table(bound: dict, truth_camera=None) -> str:
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from calib.cli import add_model_flags  # noqa: PLC0415
-
     parser.add_argument("dataset", help="a dataset folder (spec.toml, ground_truth.json)")
     add_model_flags(parser)  # those of calibrate
     parser.add_argument("--nuisances", action="store_true",

@@ -92,7 +92,7 @@ STORED_SUFFIXES = (".png", ".jpg")
 PARTIAL_SUFFIX = ".partial"
 
 
-def not_our_dataset(folder: str | os.PathLike) -> str:
+def not_our_dataset(folder: str | os.PathLike, also: tuple = ()) -> str:
     """Why ``folder`` is not provably a complete dataset written by :mod:`renderer.dataset`; ``""`` when it is.
 
     Provably ours means: exactly ``spec.toml``, ``ground_truth.json`` (readable)
@@ -100,7 +100,9 @@ def not_our_dataset(folder: str | os.PathLike) -> str:
     ``images/`` exactly one ``<view>.png`` or ``<view>.jpg`` (and at most one ``<view>.exr``) for
     every view of the ground truth, nothing else. Anything more (an
     ``observations_*.json`` that ``zhangbench detect`` wrote, a user's notes)
-    makes it not ours to replace.
+    makes it not ours to replace. ``also``: names a caller's own folder type
+    allows beside them at the top (the twin's report, :mod:`benchmarks.twin`),
+    which the caller checks.
     """
     from scenes.truth import read_ground_truth  # noqa: PLC0415
 
@@ -109,7 +111,7 @@ def not_our_dataset(folder: str | os.PathLike) -> str:
         top = sorted(os.listdir(folder))
     except OSError as exc:
         return f"cannot list it ({exc.strerror or exc})"
-    extra = [n for n in top if n not in DATASET_FILES + (DATASET_IMAGES,)]
+    extra = [n for n in top if n not in DATASET_FILES + (DATASET_IMAGES,) + tuple(also)]
     if extra:
         more = f" and {len(extra) - 3} more" if len(extra) > 3 else ""
         return f"it holds {', '.join(extra[:3])}{more}, which a dataset does not"

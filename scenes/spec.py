@@ -3,7 +3,8 @@
 Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
 
     name, seed
-    [camera]   image_size, fx, fy, cx, cy, skew, dist      (scenes.camera.Camera)
+    [camera]   image_size, fx, fy, cx, cy, skew, dist, model  (scenes.camera.Camera; model a key of
+               scenes.lenses.LENSES, default brown_conrady; dist has that model's length)
     [target]   type = "chessboard", cols, rows, square, border, dark, light,
                model = "exact" | "bilinear", texels_per_square (scenes.target.BOARD_MODELS)
                type = "charuco", squares = [nx, ny], square, marker, dictionary, border, dark, light
@@ -48,7 +49,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-from scenes.camera import Camera, CameraError
+from scenes.camera import Camera, CameraError, pixel_rays_3d
 from scenes.errors import InputError
 from scenes.io import is_finite_number, load_toml, short_repr
 from scenes.motion import DEFAULT_FRAME_TIME_S, MotionSpec
@@ -295,7 +296,7 @@ class DatasetSpec:
 # ---------------------------------------------------------------------- input
 _SCHEMA = {
     "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor", "motion", "optics"},
-    "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist"},
+    "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist", "model"},
     "target": set().union(*TARGET_KEYS.values()),  # narrowed per type by scenes.target
     "poses": {"list", "views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction",
               "min_visible"},
@@ -433,6 +434,9 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         aperture_radius_m=_float(rd, "aperture_radius_m", where, 0.0, lo=0.0, section="render"),
         focus_distance_m=_float(rd, "focus_distance_m", where, 0.5, lo=1e-6, section="render"),
     )
+    if render.aperture_radius_m > 0 and camera.lens.family != "pinhole":
+        raise SpecError(f"{where}: render.aperture_radius_m = {render.aperture_radius_m:g}: a thin lens is modelled "
+                        f"for the pinhole-family lenses only, not camera.model = {camera.model!r}; use 0")
 
     sn = data.get("sensor", {})
     noise = sn.get("noise", True)
@@ -501,7 +505,11 @@ def check_camera_plausible(camera: Camera, where: str = "spec") -> None:
                 f"{where}: camera.{key} = {c:g} lies outside the image (-0.5 .. {side - 0.5:g} px for "
                 f"camera.image_size {w}x{h}); the principal point must be inside it"
             )
+    if camera.lens.family == "angle":
+        _check_fisheye_field(camera, where)
     for key, f, side, axis in (("fx", camera.fx, w, "horizontal"), ("fy", camera.fy, h, "vertical")):
+        if camera.lens.family == "angle":
+            break  # a fisheye's field is checked by angle, above
         fov = math.degrees(2.0 * math.atan2(side / 2.0, f))
         if not MIN_FOV_DEG <= fov <= MAX_FOV_DEG:
             raise SpecError(
@@ -516,6 +524,20 @@ def check_camera_plausible(camera: Camera, where: str = "spec") -> None:
         raise SpecError(
             f"{where}: camera.skew = {camera.skew:g} px is more than {MAX_SKEW_RATIO} x camera.fx "
             f"({MAX_SKEW_RATIO * camera.fx:g} px); real skew is near 0"
+        )
+
+
+def _check_fisheye_field(camera: Camera, where: str) -> None:
+    """Every pixel of a fisheye's image must see a ray: its corners inside the model's one-to-one field."""
+    w, h = camera.image_size
+    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
+    _, ok = pixel_rays_3d(corners, camera)
+    if not ok.all():
+        field = math.degrees(camera.lens.field_radius(camera.dist))
+        raise SpecError(
+            f"{where}: camera.dist = {list(camera.dist)} with camera.fx = {camera.fx:g}, camera.fy = {camera.fy:g}: "
+            f"the {camera.image_size[0]}x{camera.image_size[1]} image's corners lie beyond the fisheye's field of view "
+            f"(its theta_d(theta) is one-to-one only to {field:.4g} deg from the axis); raise fx and fy or change dist"
         )
 
 

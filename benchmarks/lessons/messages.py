@@ -33,8 +33,6 @@ EN = {
     "col_error": "error",
     "col_stddev": "std. dev.",
     "col_view": "view",
-    "yes": "yes",
-    "no": "no",
     "fixed": "(fixed)",
     "converged": "converged",
     "not_converged": "NOT converged",
@@ -97,6 +95,11 @@ EN = {
                "equations in k1 and k2; the other terms start at 0.",
     "s4_rms": "Reprojection RMS after the linear radial estimate: {rms} px.",
     "s4_proj": "Projection error field after the linear radial estimate: RMS {proj} px.",
+    "fe_title": "1-4. A fisheye's start: an equidistant initialisation",
+    "fe_text": ("Zhang's closed form assumes a pinhole camera, so it does not apply to the raw points of a fisheye "
+                "(a board far off the axis lands much nearer the centre than a pinhole would put it). The pipeline "
+                "starts instead from the equidistant lens r = f theta, the fisheye closest to every real one."),
+    "fe_method": "Initialisation used: {method}. Its focal length: f = {f} px; the start:",
     "s5_title": "5. Maximum likelihood by Levenberg-Marquardt",
     "s5_cite": "Zhang: eq. (10), with the distortion of Section 3.3 (the complete maximum likelihood "
                "estimation). Seed: (0.22).",
@@ -106,10 +109,12 @@ EN = {
     "s5_stop": "{iterations} iterations, {status}; the optimiser says: {message}",
     "s5_final": "Final values with their standard deviations:",
     "s5_rms": "RMS reprojection error: {rms} px.",
+    "s5_twin": "What limits this RMS? zhangbench twin IMAGES/ --board COLSxROWS:SQUARE_M renders a twin of the "
+               "calibration (its camera and poses, with the levels, noise, blur, light falloff and JPEG quality "
+               "measured in your images) and splits the RMS into what those explain and what they leave.",
     "s5_true": "RMS against the true (noise-free) corners: {rms_true} px; projection error field: RMS {proj} px, "
                "max {pmax} px.",
     "s5_refused": "The refinement refuses:",
-    "agree": "The stages that calib.zhang.calibrate computed itself are the ones shown: {agree}.",
     "reason": "Why: {reason}",
     "detail": "Detail (from the calibrator): {message}",
     # --------------------------------------------------------------------- reasons
@@ -211,8 +216,6 @@ ZH = {
     "col_error": "误差",
     "col_stddev": "标准差",
     "col_view": "视图",
-    "yes": "是",
-    "no": "否",
     "fixed": "(固定)",
     "converged": "已收敛",
     "not_converged": "未收敛",
@@ -267,6 +270,10 @@ ZH = {
     "s4_text": "利用第 2-3 步得到的理想(无畸变)像素,每个观测点给出关于 k1、k2 的两个线性方程;其余畸变系数从 0 开始。",
     "s4_rms": "径向线性估计之后的重投影均方根误差:{rms} 像素。",
     "s4_proj": "径向线性估计之后的投影误差场:均方根 {proj} 像素。",
+    "fe_title": "1-4. 鱼眼镜头的初值:等距模型初始化",
+    "fe_text": ("张正友的闭式解假设针孔相机,不适用于鱼眼镜头的原始角点(远离光轴的标定板成像比针孔模型近得多)。"
+                "流程改从等距模型 r = f theta 出发,它是最接近一切实际鱼眼镜头的模型。"),
+    "fe_method": "所用初始化:{method}。其焦距 f = {f} 像素;初值:",
     "s5_title": "5. 最大似然估计:列文伯格-马夸尔特法",
     "s5_cite": "张正友:式 (10),加上第 3.3 节的畸变(完整的最大似然估计)。种子文档:(0.22)。",
     "s5_text": "通过最小化重投影误差的平方和,同时优化全部内参与全部位姿;每一步用舒尔补消去位姿。",
@@ -274,9 +281,11 @@ ZH = {
     "s5_stop": "{iterations} 次迭代,{status};优化器的说明:{message}",
     "s5_final": "最终数值及其标准差:",
     "s5_rms": "重投影误差(均方根):{rms} 像素。",
+    "s5_twin": "是什么限制了这个均方根?zhangbench twin IMAGES/ --board COLSxROWS:SQUARE_M 渲染这次标定的数字孪生"
+               "(同样的相机和位姿,以及从你的图像中测得的黑白电平、噪声、模糊、光照衰减和 JPEG 质量),"
+               "并把均方根分成这些因素能解释的部分和解释不了的部分。",
     "s5_true": "相对真实(无噪声)角点的均方根:{rms_true} 像素;投影误差场:均方根 {proj} 像素,最大 {pmax} 像素。",
     "s5_refused": "优化拒绝了:",
-    "agree": "calib.zhang.calibrate 自己计算的各步与这里显示的一致:{agree}。",
     "reason": "原因:{reason}",
     "detail": "详情(标定程序的原话):{message}",
     "reason_too_few_points": "点或残差太少,不足以确定自由参数",

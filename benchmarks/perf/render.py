@@ -8,6 +8,12 @@ from other processes hits both alike. Each timer is read after
 so it is the cost floor a pinhole ray generator sets; the target is that ours
 costs at most 15% more.
 
+``--fisheye`` compares instead a fisheye view (the lens table's Kannala-Brandt
+model through the same sensor: Newton on the angle) with the Brown-Conrady
+view of the same size, spp, scene and poses; the fisheye is
+``scenes/library/fisheye.toml``'s lens scaled to the image (180 degrees across
+the diagonal). Target: at most 1.3 x.
+
 ``--error-sources`` times issue 16's image sources instead, each against the
 plain dataset view of the same poses, spp and sensor noise (alternating, so load
 hits both alike): ``bayer_jpeg`` (render, RGGB mosaic, noise, OpenCV's EA
@@ -25,6 +31,7 @@ Usage::
     .venv/bin/python benchmarks/perf/render.py [--spec SPEC] [--size WxH] [--spp N] [--repeats N] [--lighting PRESET]
     .venv/bin/python benchmarks/perf/render.py --error-sources [--size WxH] [--spp N] [--repeats N]
     .venv/bin/python benchmarks/perf/render.py --motion [--size WxH] [--spp N] [--repeats N]
+    .venv/bin/python benchmarks/perf/render.py --fisheye [--size WxH] [--spp N] [--repeats N]
 """
 
 from __future__ import annotations
@@ -97,6 +104,7 @@ def main(argv=None) -> int:
     parser.add_argument("--spp", type=int, default=None)
     parser.add_argument("--repeats", type=int, default=9, help="timed views per sensor")
     parser.add_argument("--lighting", default=None, choices=("emissive", "uniform", "area"))
+    parser.add_argument("--fisheye", action="store_true", help="fisheye vs Brown-Conrady (target 1.3) instead")
     parser.add_argument("--error-sources", action="store_true", help="time Bayer + JPEG and the PSF (issue 16)")
     parser.add_argument("--motion", action="store_true", help="time a moving board (rolling shutter + motion blur) "
                         "against the still render instead")
@@ -118,10 +126,20 @@ def main(argv=None) -> int:
     from renderer.scene import BoardScene, mi, dr
 
     truth = make_ground_truth(spec)
-    scenes = {
-        kind: BoardScene(spec.camera, spec.target, lighting, spec.render, sensor=kind)
-        for kind in ("brown_conrady", "perspective")
-    }
+    if args.fisheye:
+        from scenes.spec import LIBRARY  # noqa: PLC0415
+
+        fe = load_spec(LIBRARY / "fisheye.toml").camera
+        fe = fe.scaled_to(spec.camera.image_size) if fe.image_size != spec.camera.image_size else fe
+        cams = {"brown_conrady": spec.camera, "fisheye": fe}
+        scenes = {k: BoardScene(c, spec.target, lighting, spec.render, sensor="brown_conrady") for k, c in cams.items()}
+        ref, base, target = "fisheye", "brown_conrady", 1.3
+    else:
+        scenes = {
+            kind: BoardScene(spec.camera, spec.target, lighting, spec.render, sensor=kind)
+            for kind in ("brown_conrady", "perspective")
+        }
+        ref, base, target = "brown_conrady", "perspective", 1.15
 
     def timed(kind, view, seed):
         scene = scenes[kind]
@@ -146,8 +164,24 @@ def main(argv=None) -> int:
         t = times[kind]
         print(f"  {kind:14s} first (compile) {warm[kind]:.3f} s   median {statistics.median(t):.4f} s/image   "
               f"min {min(t):.4f}   mean {statistics.mean(t):.4f}")
-    # ray generation alone (the sensors' own cost): one ray per sample of a whole image
-    n = w * h * spec.render.spp
+    ray_ns = _ray_generation_ns(scenes, w, h, spec.render.spp)
+    print(f"  ray generation alone: {ref} {ray_ns[ref]:.2f} ns/ray, "
+          f"{base} {ray_ns[base]:.2f} ns/ray (best of 3, {w * h * spec.render.spp} rays)")
+    # each view is rendered by both sensors back to back, so a pair shares the machine's load
+    pair = [a / b for a, b in zip(times[ref], times[base])]
+    ratio = statistics.median(pair)
+    ratio_min = min(times[ref]) / min(times[base])
+    verdict = "within" if ratio <= target else "ABOVE"
+    print(f"  ratio {ref} / {base}: {ratio:.3f} (median of {len(pair)} back-to-back pairs; "
+          f"ratio of minima {ratio_min:.3f}), {verdict} the {target} target")
+    return 0
+
+
+def _ray_generation_ns(scenes: dict, w: int, h: int, spp: int) -> dict:
+    """Ray generation alone (the sensors' own cost), ns per ray: one ray per sample of a whole image, best of 3."""
+    from renderer.scene import dr, mi  # noqa: PLC0415 (Mitsuba/drjit: seconds to load, only when timing)
+
+    n = w * h * spp
     ray_ns = {}
     for kind, scene in scenes.items():
         sensor = scene.scene.sensors()[0]
@@ -164,16 +198,7 @@ def main(argv=None) -> int:
             dr.sync_thread()
             best = min(best, time.perf_counter() - t0)
         ray_ns[kind] = best / n * 1e9
-    print(f"  ray generation alone: brown_conrady {ray_ns['brown_conrady']:.2f} ns/ray, "
-          f"perspective {ray_ns['perspective']:.2f} ns/ray (best of 3, {n} rays)")
-    # each view is rendered by both sensors back to back, so a pair shares the machine's load
-    pair = [a / b for a, b in zip(times["brown_conrady"], times["perspective"])]
-    ratio = statistics.median(pair)
-    ratio_min = min(times["brown_conrady"]) / min(times["perspective"])
-    verdict = "within" if ratio <= 1.15 else "ABOVE"
-    print(f"  ratio brown_conrady / perspective: {ratio:.3f} (median of {len(pair)} back-to-back pairs; "
-          f"ratio of minima {ratio_min:.3f}), {verdict} the 1.15 target")
-    return 0
+    return ray_ns
 
 
 #: Issue 16's cases: name -> (changes to the spec, what is timed: "view" = render + sensor + encoding, "render").

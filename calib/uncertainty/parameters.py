@@ -80,4 +80,5 @@ def covariance_of_views(packed, model, camera, rvecs, tvecs, *, sigma_rule: str 
     else:
         sigma = math.sqrt(float(np.sum(e * e)) / dof)
     return ParameterCovariance.from_normal_blocks(blocks.U, blocks.W, blocks.Vb, pmap.A, sigma, dof, sigma_rule,
-                                                  observed_px=packed.uv_px[packed.mask > 0])
+                                                  observed_px=packed.uv_px[packed.mask > 0],
+                                                  params=model.param_names)
