@@ -31,10 +31,10 @@ _SCORE_ROWS = [
 _CONVERT = {("m", "mm"): 1000.0}
 
 
-def _score_rows() -> list[tuple[str, str, float]]:
-    """``(metric, label with unit, scale)`` of every score row."""
+def _score_rows(rows=None) -> list[tuple[str, str, float]]:
+    """``(metric, label with unit, scale)`` of every score row (of ``rows``, default :data:`_SCORE_ROWS`)."""
     out = []
-    for name, text, *shown in _SCORE_ROWS:
+    for name, text, *shown in _SCORE_ROWS if rows is None else rows:
         unit = metric(name).unit
         show = shown[0] if shown else unit
         scale = 1.0 if show == unit else _CONVERT[(unit, show)]
@@ -43,6 +43,15 @@ def _score_rows() -> list[tuple[str, str, float]]:
 
 
 SCORE_ROWS = _score_rows()
+#: Rows of the board's error, shown when a result fitted the board (``--board-warp``; benchmarks.score.board_scores).
+BOARD_ROWS = _score_rows([
+    ("board_warp_x_m", "board warp x", "mm"),
+    ("board_warp_x_err_m", "  error", "mm"),
+    ("board_warp_x_z", "  error / reported std"),
+    ("board_warp_y_m", "board warp y", "mm"),
+    ("board_warp_y_err_m", "  error", "mm"),
+    ("board_warp_y_z", "  error / reported std"),
+])
 
 
 def _num(v, digits: int = 6) -> str:
@@ -104,8 +113,9 @@ def comparison_table(truth_camera, columns: list[dict], detection: dict | None =
             cells.append(_value(c["camera"], key))
         lines.append(f"{label:{label_w}s}" + "".join(f"{x:>{width}s}" for x in cells))
     lines.append("")
-    for key, label, scale in SCORE_ROWS:
-        cells = ["0" if key != "views_matched" else "-"]
+    board = [r for r in BOARD_ROWS if any(c["status"] == "ok" and r[0] in c["scores"] for c in columns)]
+    for key, label, scale in SCORE_ROWS + board:
+        cells = ["0" if key not in ("views_matched", "board_warp_x_m", "board_warp_y_m") else "-"]
         if bound:
             cells.append(_num(bound["field_rms_px"], 3) if key == "proj_rms_px" else "")
         for c in columns:
@@ -113,7 +123,7 @@ def comparison_table(truth_camera, columns: list[dict], detection: dict | None =
                 cells.append(c["status"])
                 continue
             v = c["scores"].get(key)
-            cells.append(_num(v * scale if isinstance(v, float) else v, 4))
+            cells.append("-" if v is None else _num(v * scale if isinstance(v, float) else v, 4))
         lines.append(f"{label:{label_w}s}" + "".join(f"{x:>{width}s}" for x in cells))
     notes = [f"{c['method']}: {c['status']}: {c['error']}" for c in columns if c["status"] != "ok"]
     if detection:

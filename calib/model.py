@@ -12,8 +12,14 @@ The flags (OpenCV's default model when none is given)::
     lens                 the lens model, a key of scenes.lenses.LENSES (default brown_conrady;
                          it appears in the flags only when it is not the default, so the
                          default model's files and hashes are unchanged)
+    board_warp           also fit the board's bow, mrcal's two ``calobject_warp`` parameters
+                         (``scenes.board_shape``); off: the board is taken as flat and true to size
 
 A thin prism's s1..s4 are always estimated.
+
+``board_warp`` is a flag of the board, not of the camera: when it is false it is
+left out of the mapping (``dict(model)``, ``**model``, ``to_dict()``), so
+calibrators and files that predate it see exactly the camera flags.
 
 A :class:`Model` is checked once, where it is made (:meth:`Model.from_dict`
 for files, CLI flags and studies); every calibrator receives a valid one. It
@@ -42,8 +48,10 @@ from calib.errors import ModelError, UnsupportedModel  # noqa: F401 (defined wit
 
 __all__ = ["Model", "ModelError", "PARAM_NAMES", "Supports", "UnsupportedModel"]
 
-#: The flags, in the order they are printed and stored (``lens`` only when it is not the default).
+#: The camera flags, in the order they are printed and stored (``lens`` only when it is not the default).
 FLAGS = ("skew", "radial", "tangential", "fix_aspect", "fix_principal_point", "lens")
+#: Flags of the board, in the mapping only when true (module docstring).
+BOARD_FLAGS = ("board_warp",)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +70,7 @@ class Model(Mapping):
     fix_aspect: bool = False
     fix_principal_point: bool = False
     lens: str = lenses.DEFAULT
+    board_warp: bool = False
 
     def __post_init__(self) -> None:
         try:
@@ -72,7 +81,7 @@ class Model(Mapping):
             object.__setattr__(self, "tangential", bool(lens.tangential))
         if self.radial is None:
             object.__setattr__(self, "radial", len(lens.radial))
-        for name in ("skew", "tangential", "fix_aspect", "fix_principal_point"):
+        for name in ("skew", "tangential", "fix_aspect", "fix_principal_point", "board_warp"):
             value = getattr(self, name)
             if isinstance(value, np.bool_):  # numpy's bool: accepted, stored as bool
                 object.__setattr__(self, name, bool(value))
@@ -93,11 +102,12 @@ class Model(Mapping):
         return lenses.LENSES[self.lens]
 
     def _keys(self) -> tuple[str, ...]:
-        return FLAGS if self.lens != lenses.DEFAULT else FLAGS[:-1]
+        camera = FLAGS if self.lens != lenses.DEFAULT else FLAGS[:-1]
+        return camera + tuple(f for f in BOARD_FLAGS if getattr(self, f))
 
     # -- a read-only mapping of the flags ------------------------------------------------------
     def __getitem__(self, key: str) -> Any:
-        if key not in FLAGS:
+        if key not in self._keys():
             raise KeyError(key)
         return getattr(self, key)
 
@@ -128,9 +138,9 @@ class Model(Mapping):
         if isinstance(flags, Model):
             return flags
         flags = dict(flags or {})
-        unknown = sorted(set(flags) - set(FLAGS))
+        unknown = sorted(set(flags) - set(FLAGS + BOARD_FLAGS))
         if unknown:
-            raise ModelError(f"{where}: unknown flag(s) {unknown}; the flags are {sorted(FLAGS)}")
+            raise ModelError(f"{where}: unknown flag(s) {unknown}; the flags are {sorted(FLAGS + BOARD_FLAGS)}")
         try:
             return cls(**flags)
         except ModelError as exc:
@@ -173,8 +183,9 @@ class Supports:
 
     Attributes
     ----------
-    skew, fix_aspect, fix_principal_point : str or None
+    skew, fix_aspect, fix_principal_point, board_warp : str or None
         Why ``flag = true`` is refused, or None if it is supported (``false`` always is).
+        ``board_warp`` is refused unless a calibrator says it fits the board's shape.
     distortion : frozenset of (int, bool)
         The ``(radial, tangential)`` combinations supported for brown_conrady.
     distortion_why : str
@@ -194,6 +205,7 @@ class Supports:
     skew: str | None = None
     fix_aspect: str | None = None
     fix_principal_point: str | None = None
+    board_warp: str | None = "it fits a flat board (no board shape parameters)"
     distortion: frozenset = ALL_DISTORTION
     distortion_why: str = ""
     lenses: frozenset = frozenset({lenses.DEFAULT})
@@ -212,7 +224,7 @@ class Supports:
                        or (flag not in ("radial", "tangential") and value))
             if why is not None and refused:
                 return f"model {flag}={str(value).lower()} with lens={model.lens} is not supported by {method}: {why}"
-        for flag in ("skew", "fix_aspect", "fix_principal_point"):
+        for flag in ("skew", "fix_aspect", "fix_principal_point", "board_warp"):
             why = getattr(self, flag)
             if getattr(model, flag) and why is not None and not (flag in rules and rules[flag] is None):
                 return f"model {flag}=true is not supported by {method}: {why}"

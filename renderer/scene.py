@@ -55,6 +55,7 @@ from typing import Any
 
 import numpy as np
 
+from renderer.board_mesh import board_mesh
 from renderer.llvm import mitsuba_llvm
 from renderer import sensor as bc_sensor
 from renderer.targets import charuco_texture, circles_texture
@@ -335,7 +336,7 @@ def _look_at(origin, target) -> "mi.ScalarTransform4f":
 
 
 def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_conrady", motion=None,
-               optics=None) -> dict[str, Any]:
+               optics=None, shape=None) -> dict[str, Any]:
     """The Mitsuba scene dictionary (camera at the identity pose; move it with :meth:`BoardScene.set_pose`).
 
     Parameters
@@ -352,6 +353,9 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
         :meth:`BoardScene.set_motion`). None or inactive: a still board.
     optics : scenes.spec.OpticsSpec or None
         PSF and vignetting (:func:`renderer.sensor.film_response`); brown_conrady only.
+    shape : scenes.board_shape.BoardShape, optional
+        The board as built; unless it is the design, the board is its mesh
+        (:func:`renderer.board_mesh.board_mesh`) instead of the flat rectangle.
     """
     preset = str(lighting.preset)
     if preset not in PRESETS:
@@ -388,6 +392,8 @@ def scene_dict(camera: Camera, target, lighting, render, sensor: str = "brown_co
                 "to_world": mi.ScalarTransform4f().translate(light_centre.tolist()).scale([half, half, 1.0]),
                 "emitter": {"type": "area", "radiance": radiance * math.pi / _irradiance_per_radiance(light_centre, half, centre)},
             }
+    if shape is not None and not shape.is_design:
+        board = board_mesh(target, shape, board)
     scene["board"] = board
     return scene
 
@@ -414,7 +420,7 @@ class BoardScene:
 
     Parameters
     ----------
-    camera, target, lighting, render, sensor, motion
+    camera, target, lighting, render, sensor, motion, shape
         As for :func:`scene_dict`.
 
     Attributes
@@ -425,13 +431,13 @@ class BoardScene:
     """
 
     def __init__(self, camera: Camera, target, lighting, render, sensor: str = "brown_conrady", motion=None,
-                 optics=None):
+                 optics=None, shape=None):
         self.camera = camera
         self.spp = int(render.spp)
         self.lighting = lighting
         self.moving = motion is not None and motion.active
         try:
-            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor, motion, optics))
+            self.scene = mi.load_dict(scene_dict(camera, target, lighting, render, sensor, motion, optics, shape))
         except RuntimeError as exc:  # a Mitsuba parser error: say which scene, keep it one line
             raise SceneError(f"Mitsuba could not build the scene: {str(exc).splitlines()[0]}") from None
         self.params = mi.traverse(self.scene)

@@ -7,6 +7,8 @@ Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
                scenes.lenses.LENSES, default brown_conrady; dist has that model's length)
     [target]   type = "chessboard", cols, rows, square, border, dark, light,
                model = "exact" | "bilinear", texels_per_square (scenes.target.BOARD_MODELS)
+               warp = { model = "mrcal", x_m, y_m } | { model = "grid", heights_m = [[..]] }, scale = [sx, sy]
+               (any type: the board as built, scenes.board_shape; off by default)
                type = "charuco", squares = [nx, ny], square, marker, dictionary, border, dark, light
                type = "circles", cols, rows, spacing, diameter, asymmetric, border, dark, light
     [poses]    views, set, distance_m, tilt_deg, inplane_deg, margin_px, center_fraction,
@@ -49,6 +51,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from scenes.board_shape import DESIGN, BoardShape, BoardShapeError, shape_from_spec
 from scenes.camera import Camera, CameraError, pixel_rays_3d
 from scenes.errors import InputError
 from scenes.io import is_finite_number, load_toml, short_repr
@@ -231,6 +234,8 @@ class DatasetSpec:
     sensor: SensorSpec = SensorSpec()
     motion: MotionSpec = MotionSpec()
     optics: OpticsSpec = OpticsSpec()
+    #: The board as built (``[target] warp``, ``scale``); the design board by default.
+    board_shape: BoardShape = DESIGN
 
     # ------------------------------------------------------------------ output
     def to_dict(self) -> dict[str, Any]:
@@ -241,7 +246,7 @@ class DatasetSpec:
             "name": self.name,
             "seed": self.seed,
             "camera": self.camera.to_json(),
-            "target": tgt.to_spec(),
+            "target": {**tgt.to_spec(), **self.board_shape.to_spec()},
             "poses": {
                 **({"list": [{"rvec": list(r), "tvec": list(t)} for r, t in self.poses.explicit]}
                    if self.poses.explicit else {}),
@@ -297,7 +302,7 @@ class DatasetSpec:
 _SCHEMA = {
     "": {"name", "seed", "camera", "target", "poses", "lighting", "render", "sensor", "motion", "optics"},
     "camera": {"image_size", "fx", "fy", "cx", "cy", "skew", "dist", "model"},
-    "target": set().union(*TARGET_KEYS.values()),  # narrowed per type by scenes.target
+    "target": set().union(*TARGET_KEYS.values(), {"warp", "scale"}),  # narrowed per type by scenes.target
     "poses": {"list", "views", "set", "distance_m", "tilt_deg", "inplane_deg", "margin_px", "center_fraction",
               "min_visible"},
     "lighting": {"preset", "radiance", "position_m", "intensity_w_sr", "target_m", "cutoff_deg", "beam_width_deg",
@@ -370,9 +375,12 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
     check_camera_plausible(camera, where)
     tgt = data["target"]
     try:
-        target = target_from_json(tgt, where="target")
+        target = target_from_json({k: v for k, v in tgt.items() if k not in ("warp", "scale")}, where="target")
+        board_shape = shape_from_spec(tgt, target, where)
     except TargetError as exc:
         raise SpecError(f"{where}: {exc}") from None
+    except BoardShapeError as exc:
+        raise SpecError(str(exc)) from None
 
     p = data.get("poses", {})
     set_name = p.get("set", "random")
@@ -462,7 +470,8 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
         )
     motion = _motion(data.get("motion", {}), where)
     optics = _optics(data.get("optics", {}), camera, where)
-    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor, motion, optics)
+    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor, motion, optics,
+                       board_shape=board_shape)
 
 
 def dataset_record(folder: str | os.PathLike) -> dict | None:

@@ -6,6 +6,11 @@ never render. File format ``zhangbench.ground_truth/1`` (``../shared/DESIGN.md``
     {"format": "zhangbench.ground_truth/1", "camera", "target",
      "views": [{"name", "rvec", "tvec", "object_points", "image_points", "visible", "ids"}]}
 
+With a built board (``[target] warp`` or ``scale``, :mod:`scenes.board_shape`)
+every view also has ``board_points_m``: the points as built, in the board
+frame; ``object_points`` stay the design (what observations carry), and
+``image_points`` are the exact projection of ``board_points_m``.
+
 With ``[motion]`` (:mod:`scenes.motion`) the file adds ``"motion": {"exposure_s",
 "rolling_shutter_s"}`` and each view its drawn ``velocity_mps``,
 ``angular_velocity_radps`` and ``times_s`` (when each point is imaged); ``rvec``
@@ -33,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from scenes.board_shape import check_view
 from scenes.camera import Camera, CameraError, project
 from scenes.errors import InputError
 from scenes.io import integer, number, numbers, read_json, write_json
@@ -68,6 +74,9 @@ class ViewTruth:
         inside the pixel areas ``-0.5 <= u <= w - 0.5``).
     ids : (N,) int ndarray, optional
         The points' ids (ChArUco corner ids; ``0..N-1``, the default).
+    board_points_m : (N, 3) ndarray, metres, board frame, optional
+        The points of the board as built (:mod:`scenes.board_shape`); None for a board built as designed,
+        whose points are ``object_points``. ``image_points`` project these.
     motion : scenes.motion.ViewMotion, optional
         The view's velocities and shutter times (None: a still board).
     times_s : (N,) ndarray, seconds, optional
@@ -81,6 +90,7 @@ class ViewTruth:
     image_points: np.ndarray
     visible: np.ndarray
     ids: np.ndarray | None = None
+    board_points_m: np.ndarray | None = None
     motion: ViewMotion | None = None
     times_s: np.ndarray | None = None
 
@@ -115,6 +125,8 @@ class GroundTruth:
                     "image_points": np.asarray(v.image_points, float).tolist(),
                     "visible": [bool(b) for b in v.visible],
                     "ids": [int(i) for i in v.ids],
+                    **({"board_points_m": np.asarray(v.board_points_m, float).tolist()}
+                       if v.board_points_m is not None else {}),
                     **_motion_json(v),
                 }
                 for v in self.views
@@ -138,6 +150,9 @@ class GroundTruth:
             vt = _view_from_json(v, f"{where}: view {i}", obj.get("motion"))
             if not (len(vt.object_points) == len(vt.image_points) == len(vt.visible) == len(vt.ids)):
                 raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): object_points, image_points, visible, ids differ in length")
+            if vt.board_points_m is not None and len(vt.board_points_m) != len(vt.object_points):
+                raise GroundTruthError(f"{where}: view {i} ({vt.name!r}): board_points_m must have one (x, y, z) "
+                                       "per object point")
             if vt.motion is not None:
                 _check_motion(vt, f"{where}: view {i} ({vt.name!r})")
             views.append(vt)
@@ -173,6 +188,8 @@ def _view_from_json(v: Any, where: str, shutter=None) -> ViewTruth:
         image_points=numbers(v["image_points"], f"{where}: 'image_points'", (None, 2), error=GroundTruthError),
         visible=np.array(visible, bool).reshape(-1),
         ids=ids,
+        board_points_m=(numbers(v["board_points_m"], f"{where}: 'board_points_m'", (None, 3), error=GroundTruthError)
+                        if "board_points_m" in v else None),
         **_motion_from_json(v, shutter, where),
     )
 
@@ -182,24 +199,41 @@ def view_name(index: int) -> str:
 
 
 def make_ground_truth(spec: DatasetSpec) -> GroundTruth:
-    """Sample the spec's poses (seeded by ``rng_for(spec.seed, "poses")``) and project the corners."""
-    cam, tgt = spec.camera, spec.target
+    """Sample the spec's poses (seeded by ``rng_for(spec.seed, "poses")``) and project the corners.
+
+    With a built board (``spec.board_shape``) the corners projected are the built ones, and each
+    view is checked to see the whole built board in front of the camera, from the front
+    (:func:`scenes.board_shape.check_view`: a :class:`scenes.board_shape.BoardShapeError` naming
+    ``target.warp`` and the view otherwise).
+    """
+    cam, tgt, shape = spec.camera, spec.target, spec.board_shape
     if spec.poses.explicit:  # [poses] list: given, not sampled
         poses = [(np.array(r, float), np.array(t, float)) for r, t in spec.poses.explicit]
     else:
         poses = sample_poses(cam, tgt, spec.poses.views, spec.poses.ranges, rng_for(spec.seed, "poses"),
                              min_visible=spec.poses.min_visible)
     obj = tgt.object_points()
+    built = None if shape.is_design else shape.built_points_m(tgt, obj)
+    pts = obj if built is None else built
     motions = spec.motion.draw(len(poses), rng_for(spec.seed, "motion")) if spec.motion.active else None
     views = []
     for i, (rvec, tvec) in enumerate(poses):
+        R = rvec_to_matrix(rvec)
+        check_view(shape, tgt, R, tvec, view_name(i), where=_shape_key(shape))
         if motions is not None:  # a moving board: scenes.motion
-            views.append(_moving_view(spec, view_name(i), obj, obj, rvec, tvec, motions[i]))
-            continue
-        uv = project(obj, rvec, tvec, cam)
-        visible, _ = in_view(cam, obj @ rvec_to_matrix(rvec).T + tvec)
-        views.append(ViewTruth(view_name(i), rvec, tvec, obj.copy(), uv, visible))
+            view = _moving_view(spec, view_name(i), obj, pts, rvec, tvec, motions[i])
+        else:
+            uv = project(pts, rvec, tvec, cam)
+            visible, _ = in_view(cam, pts @ R.T + tvec)
+            view = ViewTruth(view_name(i), rvec, tvec, obj.copy(), uv, visible)
+        view.board_points_m = None if built is None else built.copy()
+        views.append(view)
     return GroundTruth(cam, tgt, views)
+
+
+def _shape_key(shape) -> str:
+    """The spec key a built board's per-view error names."""
+    return "target.warp" if shape.warp is not None else "target.scale"
 
 
 def _moving_view(spec: DatasetSpec, name: str, object_points, points_m, rvec, tvec, motion: ViewMotion) -> ViewTruth:

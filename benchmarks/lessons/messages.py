@@ -109,6 +109,9 @@ EN = {
     "s5_stop": "{iterations} iterations, {status}; the optimiser says: {message}",
     "s5_final": "Final values with their standard deviations:",
     "s5_rms": "RMS reprojection error: {rms} px.",
+    "s5_warp": "With --board-warp the board is not taken as flat: mrcal's bow z = x_m (1 - u^2) + y_m (1 - v^2) "
+               "(u, v in [-1, 1] across the corner grid) adds two columns to the Jacobian, shared by every view like "
+               "the intrinsics. Fitted: x_m = {x} +- {sx} mm, y_m = {y} +- {sy} mm.",
     "s5_twin": "What limits this RMS? zhangbench twin IMAGES/ --board COLSxROWS:SQUARE_M renders a twin of the "
                "calibration (its camera and poses, with the levels, noise, blur, light falloff and JPEG quality "
                "measured in your images) and splits the RMS into what those explain and what they leave.",
@@ -281,6 +284,9 @@ ZH = {
     "s5_stop": "{iterations} 次迭代,{status};优化器的说明:{message}",
     "s5_final": "最终数值及其标准差:",
     "s5_rms": "重投影误差(均方根):{rms} 像素。",
+    "s5_warp": "使用 --board-warp 时不再假定标定板是平的:mrcal 的弯曲模型 z = x_m (1 - u^2) + y_m (1 - v^2)"
+               "(u, v 在角点网格上取 [-1, 1])为雅可比矩阵增加两列,像内参一样为所有视图共享。"
+               "拟合结果:x_m = {x} +- {sx} 毫米,y_m = {y} +- {sy} 毫米。",
     "s5_twin": "是什么限制了这个均方根?zhangbench twin IMAGES/ --board COLSxROWS:SQUARE_M 渲染这次标定的数字孪生"
                "(同样的相机和位姿,以及从你的图像中测得的黑白电平、噪声、模糊、光照衰减和 JPEG 质量),"
                "并把均方根分成这些因素能解释的部分和解释不了的部分。",

@@ -13,6 +13,10 @@ model through the same sensor: Newton on the angle) with the Brown-Conrady
 view of the same size, spp, scene and poses; the fisheye is
 ``scenes/library/fisheye.toml``'s lens scaled to the image (180 degrees across
 the diagonal). Target: at most 1.3 x.
+``--warp``: instead, a built board (``[target] warp``, a 1 mm x
+0.5 mm mrcal bow and a 0.3 % mis-scale: the textured mesh of
+:mod:`renderer.board_mesh`) against the plain flat rectangle of the same views,
+same sensor, spp and seeds; the target is at most 1.5 times.
 
 ``--error-sources`` times issue 16's image sources instead, each against the
 plain dataset view of the same poses, spp and sensor noise (alternating, so load
@@ -29,6 +33,7 @@ same spp, both with our sensor; the target is at most 3x.
 Usage::
 
     .venv/bin/python benchmarks/perf/render.py [--spec SPEC] [--size WxH] [--spp N] [--repeats N] [--lighting PRESET]
+    .venv/bin/python benchmarks/perf/render.py --warp [--size WxH] [--spp N] [--repeats N]
     .venv/bin/python benchmarks/perf/render.py --error-sources [--size WxH] [--spp N] [--repeats N]
     .venv/bin/python benchmarks/perf/render.py --motion [--size WxH] [--spp N] [--repeats N]
     .venv/bin/python benchmarks/perf/render.py --fisheye [--size WxH] [--spp N] [--repeats N]
@@ -105,6 +110,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=9, help="timed views per sensor")
     parser.add_argument("--lighting", default=None, choices=("emissive", "uniform", "area"))
     parser.add_argument("--fisheye", action="store_true", help="fisheye vs Brown-Conrady (target 1.3) instead")
+    parser.add_argument("--warp", action="store_true", help="time a warped, mis-scaled board (a mesh) against the "
+                        "flat one instead")
     parser.add_argument("--error-sources", action="store_true", help="time Bayer + JPEG and the PSF (issue 16)")
     parser.add_argument("--motion", action="store_true", help="time a moving board (rolling shutter + motion blur) "
                         "against the still render instead")
@@ -125,6 +132,8 @@ def main(argv=None) -> int:
 
     from renderer.scene import BoardScene, mi, dr
 
+    if args.warp:
+        return warp_case(spec, lighting, args.repeats)
     truth = make_ground_truth(spec)
     if args.fisheye:
         from scenes.spec import LIBRARY  # noqa: PLC0415
@@ -200,6 +209,51 @@ def _ray_generation_ns(scenes: dict, w: int, h: int, spp: int) -> dict:
         ray_ns[kind] = best / n * 1e9
     return ray_ns
 
+
+def _timed(scene, view, seed) -> float:
+    """Seconds of one render of ``view`` (timer read after ``dr.sync_thread()``)."""
+    from renderer.scene import dr, mi
+
+    scene.set_pose(view.rvec, view.tvec)
+    dr.sync_thread()
+    t0 = time.perf_counter()
+    image = mi.render(scene.scene, spp=scene.spp, seed=seed)
+    dr.eval(image)
+    dr.sync_thread()
+    return time.perf_counter() - t0
+
+
+def warp_case(spec, lighting, repeats: int) -> int:
+    """A warped, mis-scaled board (mesh) against the flat rectangle, alternating per view; prints the ratio."""
+    from renderer.board_mesh import mesh_arrays
+    from renderer.scene import BoardScene, mi
+    from scenes.spec import parse_spec
+    from scenes.truth import make_ground_truth
+
+    d = spec.to_dict()
+    d["target"]["warp"] = {"model": "mrcal", "x_m": 0.001, "y_m": 0.0005}
+    d["target"]["scale"] = [1.003, 0.998]
+    warped = parse_spec(d, where="warp case")
+    truth = make_ground_truth(spec)
+    scenes = {"flat": BoardScene(spec.camera, spec.target, lighting, spec.render),
+              "warped": BoardScene(spec.camera, spec.target, lighting, spec.render, shape=warped.board_shape)}
+    warm = {kind: _timed(scene, truth.views[0], 0) for kind, scene in scenes.items()}
+    times = {kind: [] for kind in scenes}
+    for i, view in enumerate(truth.views[1:], start=1):
+        for kind, scene in scenes.items():
+            times[kind].append(_timed(scene, view, i))
+    w, h = spec.camera.image_size
+    n_tri = len(mesh_arrays(spec.target, warped.board_shape)[2])
+    print(f"render benchmark, warped board: {w}x{h}, {spec.render.spp} spp, lighting {lighting.preset}, "
+          f"{repeats} views each, mesh of {n_tri} triangles, variant {mi.variant()}")
+    for kind in scenes:
+        t = times[kind]
+        print(f"  {kind:7s} first (compile) {warm[kind]:.3f} s   median {statistics.median(t):.4f} s/image   "
+              f"min {min(t):.4f}")
+    ratio = statistics.median(a / b for a, b in zip(times["warped"], times["flat"]))
+    verdict = "within" if ratio <= 1.5 else "ABOVE"
+    print(f"  ratio warped / flat: {ratio:.3f} (median of {len(times['flat'])} back-to-back pairs), "
+          f"{verdict} the 1.5 target")
 
 #: Issue 16's cases: name -> (changes to the spec, what is timed: "view" = render + sensor + encoding, "render").
 ERROR_SOURCE_CASES = {

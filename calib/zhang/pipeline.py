@@ -58,6 +58,7 @@ import numpy as np
 from calib.covariance import ParameterCovariance
 from calib.model import ALL_LENSES, Model, ModelError, Supports
 from calib.result import CalibrationResult
+from calib.zhang import board_warp as bw
 from calib.zhang.closed_form import (ClosedForm, check_normals_not_parallel, conditioning, constraint_matrix,
                                      ill_conditioned, initial_intrinsics, unknowns)
 from calib.zhang.distortion_init import initial_radial
@@ -80,8 +81,8 @@ from scenes.rotation import rvec_to_matrix
 #: 1e-14 px), and stops 3e-4 px above it at 100.
 MAX_ITER = {"brown_conrady": 100, "rational": 1000, "thin_prism": 1000, "fisheye": 100}
 
-#: Every model flag and every lens model is supported.
-SUPPORTS = Supports(lenses=ALL_LENSES)
+#: Every model flag, every lens model and the board's bow are supported.
+SUPPORTS = Supports(lenses=ALL_LENSES, board_warp=None)
 
 
 def calibrate(
@@ -97,6 +98,7 @@ def calibrate(
     lens: str = "brown_conrady",
     aspect_ratio: float = 1.0,
     principal_point=None,
+    board_warp: bool = False,
     max_iter: int | None = None,
     ftol: float = 1e-15,
     xtol: float = 1e-10,
@@ -136,6 +138,9 @@ def calibrate(
         ``fx / fy`` when ``fix_aspect``.
     principal_point : (2,) array_like, pixels, optional
         When ``fix_principal_point``; default ``((w - 1) / 2, (h - 1) / 2)``.
+    board_warp : bool
+        Also fit the board's bow, mrcal's two ``calobject_warp`` parameters
+        (:mod:`calib.zhang.board_warp`); the result then carries ``board_warp``.
     max_iter : int, optional
         Levenberg-Marquardt iterations at most (accepted steps; the refused
         trials of an iteration do not count, see :mod:`calib.zhang.lm`);
@@ -165,7 +170,8 @@ def calibrate(
     """
     record = calibrate_stages(object_points, image_points, image_size, skew=skew, radial=radial,
                               tangential=tangential, fix_aspect=fix_aspect, fix_principal_point=fix_principal_point,
-                              lens=lens, aspect_ratio=aspect_ratio, principal_point=principal_point, max_iter=max_iter,
+                              lens=lens, aspect_ratio=aspect_ratio, principal_point=principal_point,
+                              board_warp=board_warp, max_iter=max_iter,
                               ftol=ftol, xtol=xtol, gtol=gtol, view_names=view_names,
                               point_covariances=point_covariances)
     if record.error is not None:
@@ -175,7 +181,8 @@ def calibrate(
 
 def calibrate_stages(object_points, image_points, image_size, *, skew=False, radial=None, tangential=None,
                      fix_aspect=False, fix_principal_point=False, lens="brown_conrady", aspect_ratio=1.0,
-                     principal_point=None, max_iter=None, ftol=1e-15, xtol=1e-10, gtol=1e-10, view_names=None,
+                     principal_point=None, board_warp=False, max_iter=None, ftol=1e-15, xtol=1e-10, gtol=1e-10,
+                     view_names=None,
                      point_covariances=None) -> StageRecord:
     """Zhang's method stage by stage, as :func:`calibrate`, keeping every stage's :class:`StageRecord`.
 
@@ -189,9 +196,15 @@ def calibrate_stages(object_points, image_points, image_size, *, skew=False, rad
     CalibrationError
         Bad options or input (before stage 1).
     """
-    model = _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens)
+    model = _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens, board_warp)
     max_iter = MAX_ITER.get(model.lens, MAX_ITER["brown_conrady"]) if max_iter is None else max_iter
     _check_options(aspect_ratio, max_iter)
+    if board_warp and model.lens != "brown_conrady":
+        raise CalibrationError("bad_option", f"board_warp is fitted with the brown_conrady lens only, not "
+                               f"lens={model.lens} (calib.zhang.board_warp's Jacobians are Brown-Conrady's)")
+    if board_warp and point_covariances is not None:
+        raise CalibrationError("bad_option", "board_warp does not take per-corner covariances (its problem, "
+                               "calib.zhang.board_warp, weighs every corner alike)")
     views = with_covariances(pack_views(object_points, image_points, image_size, view_names), point_covariances)
     params = ParameterMap(model, aspect_ratio=aspect_ratio,
                           principal_point=_principal_point(model, principal_point, views.image_size))
@@ -457,7 +470,10 @@ def refine(record: StageRecord, model: Model, params: ParameterMap, *, max_iter:
         full0[COEFF0:] = record.distortion_init.dist
         poses0 = np.concatenate([ext.rvecs, ext.tvecs], axis=1)
     problem = ReprojectionProblem(views, params)                          # the ML problem
-    _check_enough_residuals(problem, views)
+    _check_enough_residuals(problem, views, extra=2 if model.board_warp else 0)
+    if model.board_warp:                                                  # ... with the board's bow
+        return _warped_result(views, model, params, full0, poses0, _stages(record),
+                              max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
     lm = levenberg_marquardt(problem, params.free(full0), poses0,         # ... and its minimum
                              max_iter=max_iter, ftol=ftol, xtol=xtol, gtol=gtol)
     _check_fallback_refined(lm, params, views, None if eq is not None else closed.result.failure)
@@ -489,10 +505,10 @@ def _stages(record: StageRecord) -> dict:
 # --------------------------------------------------------------------------
 
 
-def _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens) -> Model:
+def _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens, board_warp=False) -> Model:
     try:
         return Model(skew=skew, radial=radial, tangential=tangential, fix_aspect=fix_aspect,
-                     fix_principal_point=fix_principal_point, lens=lens)
+                     fix_principal_point=fix_principal_point, lens=lens, board_warp=board_warp)
     except ModelError as exc:
         raise CalibrationError("bad_option", str(exc).replace("model.", "", 1)) from None
 
@@ -515,13 +531,35 @@ def _principal_point(model: Model, principal_point, image_size):
     return pp
 
 
-def _check_enough_residuals(problem: ReprojectionProblem, views: PackedViews) -> None:
-    if problem.n_free >= 2 * views.n_points:
+def _check_enough_residuals(problem: ReprojectionProblem, views: PackedViews, extra: int = 0) -> None:
+    if problem.n_free + extra >= 2 * views.n_points:
         raise CalibrationError(
             "too_few_points",
-            f"{problem.n_free} free parameters but only {2 * views.n_points} residuals (2 per point); "
+            f"{problem.n_free + extra} free parameters but only {2 * views.n_points} residuals (2 per point); "
             "add points or views",
         )
+
+
+def _warped_result(views: PackedViews, model: Model, params: ParameterMap, full0, poses0, stages, **lm_options):
+    """Stage 5 with the board's bow (:mod:`calib.zhang.board_warp`), and its outputs."""
+    lm, warp = bw.refine_with_warp(views, params, params.free(full0), poses0, **lm_options)
+    result = _result(views, model, params, lm, stages)
+    dof = 2 * views.n_points - warp["n_free"]
+    result.board_warp = {"board_warp_m": warp["board_warp_m"]}
+    if warp["blocks_full"] is None or dof <= 0:
+        return result
+    try:
+        cov, cov_w = bw.marginal_covariance(warp, params, np.sqrt(lm.cost / dof), dof,
+                                            views.uv_px[views.mask > 0])
+    except np.linalg.LinAlgError:
+        stages["covariance_error"] = "J^T J is singular at the optimum: the board's bow is not determined"
+        return result
+    result.covariance = cov
+    result.stddev = bw.intrinsic_stddev(cov, params, model.fix_aspect)
+    result.board_warp.update(board_warp_stddev_m=np.sqrt(np.maximum(np.diag(cov_w), 0.0)),
+                             board_warp_covariance_m2=cov_w)
+    stages["pose_stddev"] = np.sqrt(np.maximum(cov.pose_variances(), 0.0))
+    return result
 
 
 def _check_fallback_refined(lm: LMResult, params: ParameterMap, views: PackedViews,
