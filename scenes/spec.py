@@ -351,17 +351,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
     """Validate a spec given as nested dicts (from TOML); errors name ``where`` and the key."""
     if not isinstance(data, dict):
         raise SpecError(f"{where}: a spec must be a table")
-    for section, allowed in _SCHEMA.items():
-        table = data if section == "" else data.get(section, {})
-        if not isinstance(table, dict):
-            raise SpecError(f"{where}: [{section}] must be a table, got {table!r}")
-        unknown = sorted(set(table) - allowed)
-        if unknown:
-            key = unknown[0] if section == "" else f"{section}.{unknown[0]}"
-            raise SpecError(f"{where}: unknown key '{key}' (allowed: {', '.join(sorted(allowed))})")
-    for section in ("camera", "target"):
-        if section not in data:
-            raise SpecError(f"{where}: missing table [{section}]")
+    _check_tables(data, where)
 
     name = data.get("name", "dataset")
     if not isinstance(name, str) or not name:
@@ -382,7 +372,40 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
     except BoardShapeError as exc:
         raise SpecError(str(exc)) from None
 
-    p = data.get("poses", {})
+    poses = _poses(data.get("poses", {}), where, camera, target)
+
+    lt = data.get("lighting", {})
+    preset = lt.get("preset", "emissive")
+    if preset not in LIGHTING_PRESETS:
+        raise SpecError(f"{where}: lighting.preset must be one of {list(LIGHTING_PRESETS)}, got {preset!r}")
+    lighting = _lighting(lt, preset, where)
+
+    render = _render(data.get("render", {}), where, camera)
+
+    sensor = _sensor(data.get("sensor", {}), where, lighting)
+    motion = _motion(data.get("motion", {}), where)
+    optics = _optics(data.get("optics", {}), camera, where)
+    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor, motion, optics,
+                       board_shape=board_shape)
+
+
+def _check_tables(data: dict, where: str) -> None:
+    """Every table of :data:`_SCHEMA` is a table of known keys; [camera] and [target] are there."""
+    for section, allowed in _SCHEMA.items():
+        table = data if section == "" else data.get(section, {})
+        if not isinstance(table, dict):
+            raise SpecError(f"{where}: [{section}] must be a table, got {table!r}")
+        unknown = sorted(set(table) - allowed)
+        if unknown:
+            key = unknown[0] if section == "" else f"{section}.{unknown[0]}"
+            raise SpecError(f"{where}: unknown key '{key}' (allowed: {', '.join(sorted(allowed))})")
+    for section in ("camera", "target"):
+        if section not in data:
+            raise SpecError(f"{where}: missing table [{section}]")
+
+
+def _poses(p: dict, where: str, camera: Camera, target) -> PoseSpec:
+    """``[poses]``: the pose set and its ranges, or an explicit list; how many views; how much must be seen."""
     set_name = p.get("set", "random")
     if set_name not in POSE_SETS:
         raise SpecError(f"{where}: poses.set must be one of {sorted(POSE_SETS)}, got {set_name!r}")
@@ -412,14 +435,11 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
     if min_visible <= 0.0:
         raise SpecError(f"{where}: poses.min_visible must be in (0, 1], got {min_visible}")
     poses = PoseSpec(views=views, set=set_name, ranges=ranges, min_visible=min_visible, explicit=explicit)
+    return poses
 
-    lt = data.get("lighting", {})
-    preset = lt.get("preset", "emissive")
-    if preset not in LIGHTING_PRESETS:
-        raise SpecError(f"{where}: lighting.preset must be one of {list(LIGHTING_PRESETS)}, got {preset!r}")
-    lighting = _lighting(lt, preset, where)
 
-    rd = data.get("render", {})
+def _render(rd: dict, where: str, camera: Camera) -> RenderSpec:
+    """``[render]``: the sampler, samples per pixel it can stratify, the thin lens (pinhole family only)."""
     sampler = rd.get("sampler", "stratified")
     if sampler not in SAMPLERS:
         raise SpecError(f"{where}: render.sampler must be one of {list(SAMPLERS)}, got {sampler!r}")
@@ -445,8 +465,11 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
     if render.aperture_radius_m > 0 and camera.lens.family != "pinhole":
         raise SpecError(f"{where}: render.aperture_radius_m = {render.aperture_radius_m:g}: a thin lens is modelled "
                         f"for the pinhole-family lenses only, not camera.model = {camera.model!r}; use 0")
+    return render
 
-    sn = data.get("sensor", {})
+
+def _sensor(sn: dict, where: str, lighting) -> SensorSpec:
+    """``[sensor]``: noise, bits, exposure and well, the colour pipeline; the signal within the noise model's range."""
     noise = sn.get("noise", True)
     if not isinstance(noise, bool):
         raise SpecError(f"{where}: sensor.noise must be true or false, got {noise!r}")
@@ -468,10 +491,7 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
             f"the noise model's limit of {MAX_SIGNAL_E:g} (numpy's Poisson draws means up to 9.2e18); lower "
             "sensor.exposure or sensor.full_well_e"
         )
-    motion = _motion(data.get("motion", {}), where)
-    optics = _optics(data.get("optics", {}), camera, where)
-    return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor, motion, optics,
-                       board_shape=board_shape)
+    return sensor
 
 
 def dataset_record(folder: str | os.PathLike) -> dict | None:
