@@ -154,12 +154,7 @@ def calibrate(
     if not (np.isfinite(aspect_ratio) and aspect_ratio > 0):
         raise CalibrationError("bad_option", f"aspect_ratio must be a positive number (fx / fy), got {aspect_ratio!r}")
     views = pack_views(object_points, image_points, image_size, view_names)
-    # OpenCV 4.x accepts only float32 points (its collectCalibrationData asserts CV_32FC3 / CV_32FC2);
-    # OpenCV 5 takes float64, which we keep there so that it sees the same numbers as calib.zhang.
-    dtype = np.float64 if int(cv2.__version__.split(".")[0]) >= 5 else np.float32
-    obj = [np.concatenate([views.board_xy[i, :n], np.zeros((n, 1))], axis=1).astype(dtype)
-           for i, n in enumerate(views.counts)]
-    img = [np.ascontiguousarray(views.uv_px[i, :n], dtype=dtype) for i, n in enumerate(views.counts)]
+    obj, img = _cv_points(views, cv2.__version__)
     size = tuple(views.image_size)
     K0 = np.diag([float(aspect_ratio), 1.0, 1.0])
     guess = False
@@ -182,13 +177,7 @@ def calibrate(
     dist = np.asarray(dist, float).ravel()[:model.lens_model.n_coeffs]
     if not (np.all(np.isfinite(K)) and np.all(np.isfinite(dist)) and np.isfinite(rms)):
         raise CalibrationError("degenerate_views", "cv2.calibrateCameraExtended returned non-finite parameters")
-    sd = np.asarray(sd_int, float).ravel()
-    free = model.free_parameters()
-    cv_order = tuple(n for n in model.param_names if n != "skew")  # stdDeviationsIntrinsics: ours without skew
-    stddev = {name: float(sd[i]) for i, name in enumerate(cv_order) if name in free}
-    if fix_aspect:
-        stddev["fx"] = float(aspect_ratio) * stddev["fy"]
-    stddev = {n: stddev[n] for n in model.param_names if n in stddev}
+    stddev = _stddev(sd_int, model, fix_aspect, aspect_ratio)
     try:
         camera = Camera(size, K[0, 0], K[1, 1], K[0, 2], K[1, 2], 0.0, tuple(dist), model.lens)
     except InputError as exc:
@@ -234,6 +223,28 @@ def fisheye_flags_for(model: Model, use_intrinsic_guess: bool = False) -> int:
     if use_intrinsic_guess:
         flags |= cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
     return flags
+
+
+def _cv_points(views, cv2_version: str) -> tuple[list, list]:
+    """The views' (N, 3) board points and (N, 2) pixels as the lists OpenCV takes, in the dtype it accepts."""
+    # OpenCV 4.x accepts only float32 points (its collectCalibrationData asserts CV_32FC3 / CV_32FC2);
+    # OpenCV 5 takes float64, which we keep there so that it sees the same numbers as calib.zhang.
+    dtype = np.float64 if int(cv2_version.split(".")[0]) >= 5 else np.float32
+    obj = [np.concatenate([views.board_xy[i, :n], np.zeros((n, 1))], axis=1).astype(dtype)
+           for i, n in enumerate(views.counts)]
+    img = [np.ascontiguousarray(views.uv_px[i, :n], dtype=dtype) for i, n in enumerate(views.counts)]
+    return obj, img
+
+
+def _stddev(sd_int, model: Model, fix_aspect: bool, aspect_ratio: float) -> dict:
+    """OpenCV's ``stdDeviationsIntrinsics`` by our parameter names (the free ones; ``fx = a fy`` with a fixed aspect)."""
+    sd = np.asarray(sd_int, float).ravel()
+    free = model.free_parameters()
+    cv_order = tuple(n for n in model.param_names if n != "skew")  # stdDeviationsIntrinsics: ours without skew
+    stddev = {name: float(sd[i]) for i, name in enumerate(cv_order) if name in free}
+    if fix_aspect:
+        stddev["fx"] = float(aspect_ratio) * stddev["fy"]
+    return {n: stddev[n] for n in model.param_names if n in stddev}
 
 
 def calibrate_fisheye(object_points, image_points, image_size, model: Model, *, principal_point=None, criteria=None,
