@@ -190,9 +190,11 @@ def test_board_warp_hypothesis(twin_run, tmp_path):
     assert abs(h["real_rms_drop_fraction"]) < 0.2 and h["twin_rms_px"] is not None
 
 
-#: OpenCV's sample webcam, from Debian's opencv-doc (``apt-get download opencv-doc``, ``dpkg -x``; never committed):
-#: ``ZHANGBENCH_OPENCV_SAMPLES`` names the folder holding left01.jpg .. left14.jpg.
-OPENCV_SAMPLES = os.environ.get("ZHANGBENCH_OPENCV_SAMPLES", "/usr/share/doc/opencv-doc/examples/data")
+#: OpenCV's sample webcam, from Debian's opencv-doc (``.ci/setup`` downloads it into ``.cache/opencv-samples``;
+#: never committed): ``ZHANGBENCH_OPENCV_SAMPLES`` names another folder holding left01.jpg .. left14.jpg.
+_CACHED_SAMPLES = Path(__file__).resolve().parents[1] / ".cache" / "opencv-samples"
+OPENCV_SAMPLES = os.environ.get("ZHANGBENCH_OPENCV_SAMPLES", str(_CACHED_SAMPLES) if _CACHED_SAMPLES.is_dir()
+                                else "/usr/share/doc/opencv-doc/examples/data")
 
 
 def test_twin_on_opencv_sample_webcam(tmp_path):
