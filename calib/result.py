@@ -199,23 +199,7 @@ class CalibrationResult:
             camera = Camera.from_json(obj["camera"], where=f"{where}: camera")
         except CameraError as exc:
             raise CalibrationFileError(str(exc)) from None
-        views = obj["views"]
-        if not isinstance(views, list) or not views:
-            raise CalibrationFileError(f"{where}: 'views' must be a non-empty list")
-        names, rvecs, tvecs, per_view = [], [], [], []
-        for i, v in enumerate(views):
-            vw = f"{where}: views[{i}]"
-            if not isinstance(v, dict) or not isinstance(v.get("name"), str) or not v["name"]:
-                raise CalibrationFileError(f"{vw} must be an object with a 'name' string, rvec [3], tvec [3]")
-            vw = f"{where}: view {v['name']!r}"
-            names.append(v["name"])
-            rvecs.append(_finite_vector(v.get("rvec"), 3, f"{vw} 'rvec'"))
-            tvecs.append(_finite_vector(v.get("tvec"), 3, f"{vw} 'tvec'"))
-            per_view.append(_finite_number(v["rms_px"], f"{vw} 'rms_px'", lo=0.0) if "rms_px" in v else np.nan)
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise CalibrationFileError(f"{where}: duplicate view name(s) {dup}")
-        per_view = np.array(per_view, float)
+        names, rvecs, tvecs, per_view = _views(obj["views"], where)
         rms = _finite_number(obj["rms_px"], f"{where}: 'rms_px'", lo=0.0)
         stddev = obj.get("stddev", {})
         if not isinstance(stddev, dict):
@@ -229,22 +213,8 @@ class CalibrationResult:
             dataset = check_dataset_record(obj.get("dataset"), where)
         except InputError as exc:
             raise CalibrationFileError(str(exc)) from None
-        try:
-            model = Model.from_dict(obj.get("model", {}), where=f"{where}: model")
-        except ModelError as exc:
-            raise CalibrationFileError(str(exc)) from None
-        if model.lens != camera.model:
-            raise CalibrationFileError(f"{where}: model.lens is {model.lens!r} but camera.model is {camera.model!r}; "
-                                       "a calibration's camera has the lens model it was fitted with")
-        covariance = None
-        if obj.get("covariance") is not None:
-            try:
-                covariance = ParameterCovariance.from_json(obj["covariance"], len(names), where=f"{where}: covariance")
-            except CovarianceFileError as exc:
-                raise CalibrationFileError(str(exc)) from None
-            if covariance.params != camera.param_names:
-                raise CalibrationFileError(f"{where}: covariance.params {list(covariance.params)} are not the "
-                                           f"parameters of camera.model {camera.model!r} {list(camera.param_names)}")
+        model = _model(obj, camera, where)
+        covariance = _covariance(obj, camera, len(names), where)
         if not isinstance(obj["method"], str) or not obj["method"]:
             raise CalibrationFileError(f"{where}: 'method' must be a non-empty string, got {obj['method']!r:.40}")
         message = obj.get("message", "")
@@ -269,6 +239,62 @@ class CalibrationResult:
             covariance=covariance,
             board_warp=board_warp,
         )
+
+
+def _views(views: Any, where: str) -> tuple:
+    """The ``views`` list of a result file, checked: names, rvecs, tvecs, per-view RMS.
+
+    Returns
+    -------
+    names : list of str
+    rvecs, tvecs : list of (3,) float arrays
+        Board-to-camera rotation vectors (rad) and translations (m).
+    per_view : (V,) float array
+        Per-view RMS reprojection error (px), NaN where the file has none.
+    """
+    if not isinstance(views, list) or not views:
+        raise CalibrationFileError(f"{where}: 'views' must be a non-empty list")
+    names, rvecs, tvecs, per_view = [], [], [], []
+    for i, v in enumerate(views):
+        vw = f"{where}: views[{i}]"
+        if not isinstance(v, dict) or not isinstance(v.get("name"), str) or not v["name"]:
+            raise CalibrationFileError(f"{vw} must be an object with a 'name' string, rvec [3], tvec [3]")
+        vw = f"{where}: view {v['name']!r}"
+        names.append(v["name"])
+        rvecs.append(_finite_vector(v.get("rvec"), 3, f"{vw} 'rvec'"))
+        tvecs.append(_finite_vector(v.get("tvec"), 3, f"{vw} 'tvec'"))
+        per_view.append(_finite_number(v["rms_px"], f"{vw} 'rms_px'", lo=0.0) if "rms_px" in v else np.nan)
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise CalibrationFileError(f"{where}: duplicate view name(s) {dup}")
+    per_view = np.array(per_view, float)
+    return names, rvecs, tvecs, per_view
+
+
+def _model(obj: dict, camera: Camera, where: str) -> Model:
+    """The result file's ``model`` record, checked against the camera's lens model."""
+    try:
+        model = Model.from_dict(obj.get("model", {}), where=f"{where}: model")
+    except ModelError as exc:
+        raise CalibrationFileError(str(exc)) from None
+    if model.lens != camera.model:
+        raise CalibrationFileError(f"{where}: model.lens is {model.lens!r} but camera.model is {camera.model!r}; "
+                                   "a calibration's camera has the lens model it was fitted with")
+    return model
+
+
+def _covariance(obj: dict, camera: Camera, n_views: int, where: str) -> "ParameterCovariance | None":
+    """The result file's optional ``covariance``, checked against the camera's parameters."""
+    covariance = None
+    if obj.get("covariance") is not None:
+        try:
+            covariance = ParameterCovariance.from_json(obj["covariance"], n_views, where=f"{where}: covariance")
+        except CovarianceFileError as exc:
+            raise CalibrationFileError(str(exc)) from None
+        if covariance.params != camera.param_names:
+            raise CalibrationFileError(f"{where}: covariance.params {list(covariance.params)} are not the "
+                                       f"parameters of camera.model {camera.model!r} {list(camera.param_names)}")
+    return covariance
 
 
 #: The board-warp fields of a result file and their shapes.
