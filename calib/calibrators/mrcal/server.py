@@ -137,27 +137,19 @@ class _CapturedFds:
         return False
 
 
-def solve(problem):
-    """Solve one calibration problem as ``mrcal-calibrate-cameras`` does, then :func:`analyse` it.
+def _observations(problem):
+    """The problem's views as mrcal's board observations.
 
-    The steps and settings are the CLI's (mrcal 2.2), for one camera and a
-    seed from ``--focal``: ``seed_stereographic``; a geometry-only and a
-    core-only ``LENSMODEL_STEREOGRAPHIC`` solve (no regularisation, no outlier
-    rejection); the distortions expanded by uniform ``+-1e-6`` values; a solve
-    of everything with regularisation; the final solve with the requested
-    regularisation (without it, after one more regularised solve, as the CLI
-    does). Board warp is solved only when the problem asks (``board_warp``: then,
-    as the CLI without ``--skip-calobject-warp-solve``, the final solves start from a
-    flat board and fit mrcal's two ``calobject_warp`` parameters too); outlier rejection is off. The expanded
-    distortions are drawn from a fixed seed here (the CLI's are unseeded; they
-    move its optimum by ~1e-13 relative).
+    Returns
+    -------
+    observations : (nobs, H, W, 3) float array
+        x, y (px) and weight per corner; -1 everywhere for a corner not seen.
+    indices_frame_camera : (nobs, 2) int32 array
+        Frame i seen by camera 0.
+    imagersizes : (1, 2) int32 array
+        (width, height) px.
     """
-    import mrcal
-    import numpysane as nps
-
-    lensmodel = str(problem["lensmodel"])
     W, H = int(problem["width_n"]), int(problem["height_n"])
-    spacing = float(problem["spacing_m"])
     views = problem["views"]
     nobs = len(views)
     # As mrcal.compute_chessboard_corners builds them from a corners.vnl: a full
@@ -173,7 +165,22 @@ def solve(problem):
     observations = observations.reshape(nobs, H, W, 3)
     indices_frame_camera = np.array([[i, 0] for i in range(nobs)], dtype=np.int32).reshape(nobs, 2)
     imagersizes = np.array([problem["imagersize"]], dtype=np.int32)
-    t0 = time.perf_counter()
+    return observations, indices_frame_camera, imagersizes
+
+
+def _initial_solve(problem, observations, indices_frame_camera, imagersizes):
+    """mrcal-calibrate-cameras' seed and first solves; the optimization_inputs after them.
+
+    ``seed_stereographic``, a geometry-only and a core-only
+    ``LENSMODEL_STEREOGRAPHIC`` solve, the distortions expanded by seeded
+    uniform ``+-1e-6`` values, then one regularised solve of everything (flat
+    board). Returns the ``mrcal.optimize`` keyword arguments (dict), solved.
+    """
+    import mrcal
+    import numpysane as nps
+
+    lensmodel = str(problem["lensmodel"])
+    spacing = float(problem["spacing_m"])
 
     # mrcal-calibrate-cameras: solve_initial(), no seed models.
     indices_fce = nps.glue(indices_frame_camera, indices_frame_camera[:, (1,)] - 1, axis=-1)
@@ -217,6 +224,52 @@ def solve(problem):
         imagepaths=[str(p) for p in problem["imagepaths"]],
     )
     mrcal.optimize(**oi)
+    return oi
+
+
+def _projected(problem, oi, observations):
+    """Where the solved model sends ``problem["project_points"]``, and its RMS (px) over the seen corners.
+
+    Returns a dict with ``projected_px`` (list of [u, v] px, None where not
+    finite) and ``rms_px``.
+    """
+    import mrcal
+
+    lensmodel = str(problem["lensmodel"])
+    P = np.asarray(problem["project_points"], float).reshape(-1, 3)
+    if problem.get("true_rvecs") is not None:  # mean-pcam: carried by the true poses, back by the solved ones
+        R_true = np.array([mrcal.R_from_r(np.asarray(r, float)) for r in problem["true_rvecs"]])
+        R_est = np.array([mrcal.R_from_r(rt[:3]) for rt in np.asarray(oi["frames_rt_toref"], float)])
+        dM = np.mean((R_est - R_true) @ np.transpose(R_true, (0, 2, 1)), axis=0)
+        P = P + P @ dM.T
+    q = np.asarray(mrcal.project(P, lensmodel, oi["intrinsics"][0]), float)
+    projected_px = [None if not np.all(np.isfinite(r)) else r.tolist() for r in q]
+    res = mrcal.residuals_chessboard(oi).reshape(-1, 2)
+    seen = observations.reshape(-1, 3)[:, 2] > 0
+    rms_px = float(np.sqrt(np.sum(res[seen] ** 2) / max(int(seen.sum()), 1)))
+    return {"projected_px": projected_px, "rms_px": rms_px}
+
+
+def solve(problem):
+    """Solve one calibration problem as ``mrcal-calibrate-cameras`` does, then :func:`analyse` it.
+
+    The steps and settings are the CLI's (mrcal 2.2), for one camera and a
+    seed from ``--focal``: ``seed_stereographic``; a geometry-only and a
+    core-only ``LENSMODEL_STEREOGRAPHIC`` solve (no regularisation, no outlier
+    rejection); the distortions expanded by uniform ``+-1e-6`` values; a solve
+    of everything with regularisation; the final solve with the requested
+    regularisation (without it, after one more regularised solve, as the CLI
+    does). Board warp is solved only when the problem asks (``board_warp``: then,
+    as the CLI without ``--skip-calobject-warp-solve``, the final solves start from a
+    flat board and fit mrcal's two ``calobject_warp`` parameters too); outlier rejection is off. The expanded
+    distortions are drawn from a fixed seed here (the CLI's are unseeded; they
+    move its optimum by ~1e-13 relative).
+    """
+    import mrcal
+
+    observations, indices_frame_camera, imagersizes = _observations(problem)
+    t0 = time.perf_counter()
+    oi = _initial_solve(problem, observations, indices_frame_camera, imagersizes)
 
     # The final, full optimisation (--skip-outlier-rejection; --skip-calobject-warp-solve unless board_warp).
     if problem.get("board_warp"):
@@ -239,17 +292,7 @@ def solve(problem):
     out["log"] = captured.text
     out["solve_s"] = solve_s
     if problem.get("project_points") is not None:  # where the solved model sends given rays (splined models)
-        P = np.asarray(problem["project_points"], float).reshape(-1, 3)
-        if problem.get("true_rvecs") is not None:  # mean-pcam: carried by the true poses, back by the solved ones
-            R_true = np.array([mrcal.R_from_r(np.asarray(r, float)) for r in problem["true_rvecs"]])
-            R_est = np.array([mrcal.R_from_r(rt[:3]) for rt in np.asarray(oi["frames_rt_toref"], float)])
-            dM = np.mean((R_est - R_true) @ np.transpose(R_true, (0, 2, 1)), axis=0)
-            P = P + P @ dM.T
-        q = np.asarray(mrcal.project(P, lensmodel, oi["intrinsics"][0]), float)
-        out["projected_px"] = [None if not np.all(np.isfinite(r)) else r.tolist() for r in q]
-        res = mrcal.residuals_chessboard(oi).reshape(-1, 2)
-        seen = observations.reshape(-1, 3)[:, 2] > 0
-        out["rms_px"] = float(np.sqrt(np.sum(res[seen] ** 2) / max(int(seen.sum()), 1)))
+        out.update(_projected(problem, oi, observations))
     return out
 
 
