@@ -675,23 +675,23 @@ def _solve_subprocess(observations, lensmodel, layout, tool, python, regularizat
     return data, cost_history, image_paths
 
 
-def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history, regularization) -> CalibrationResult:
-    if data["lensmodel"] != lensmodel:
-        raise MrcalFailed(f"mrcal returned lens model {data['lensmodel']} but {lensmodel} was requested")
-    if data["extrinsics_rt_fromref"]:
-        raise MrcalFailed("mrcal returned extrinsics for more than one camera; expected a single camera")
-    intr = np.asarray(data["intrinsics"], float)
-    w, h = obs.image_size
-    camera = Camera((w, h), intr[0], intr[1], intr[2], intr[3], 0.0, _dist_from_intrinsics(lensmodel, intr),
-                    _lens_of(lensmodel))
+def _poses_and_rms(obs, image_paths, frame_of, frames, origin_m, camera, warp):
+    """mrcal's board poses in our board frame, and the residuals of the solve by our projection.
 
-    # mrcal's observation order is its sorted image list; map it back by path.
-    frame_of = {p: i for i, p in enumerate(data["imagepaths"])}
-    missing = [obs.views[i].name for i, p in enumerate(image_paths) if p not in frame_of]
-    if missing:
-        raise MrcalFailed(f"mrcal dropped view(s) {missing} from the solve")
-    frames = np.asarray(data["frames_rt_toref"], float).reshape(-1, 6)
-    warp = _board_warp(obs, data) if model.board_warp else None
+    ``frames`` (F, 6) are mrcal's ``frames_rt_toref`` and ``frame_of`` maps each
+    view's image path to its row; ``origin_m`` (3,) is mrcal's board origin in
+    our board frame (m: ``X_ours = X_mrcal + origin_m``); ``warp`` is
+    :func:`_board_warp`'s answer or None.
+
+    Returns
+    -------
+    rvecs, tvecs : list of (3,) arrays
+        Board-to-camera rotation vectors (rad) and translations (m), per view.
+    per_view : list of float
+        Each view's RMS reprojection error (px).
+    rms : float
+        The RMS over all points (px).
+    """
     rvecs, tvecs, per_view = [], [], []
     sq_sum, n_pts = 0.0, 0
     for v, p in zip(obs.views, image_paths):
@@ -711,16 +711,43 @@ def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history,
         tvecs.append(t)
         per_view.append(math.sqrt(float(e2.mean())))
     rms = math.sqrt(sq_sum / n_pts)
+    return rvecs, tvecs, per_view, rms
 
+
+def _stddev(data, lensmodel):
+    """The intrinsics' standard deviations from mrcal's covariance (or none), and a note saying which."""
     stddev = {}
-    notes = []
     cov = data.get("intrinsics_cov")
     if cov is not None:
         sd = np.sqrt(np.clip(np.diag(np.asarray(cov, float)), 0.0, None))
         stddev = {name: float(s) for name, s in zip(_intrinsic_names(_lens_of(lensmodel)), sd)}
-        notes.append(f"stddev from mrcal's uncertainty propagation (sigma = std(residuals) = {data['sigma_px']:.4g} px)")
+        note = f"stddev from mrcal's uncertainty propagation (sigma = std(residuals) = {data['sigma_px']:.4g} px)"
     else:
-        notes.append(f"no stddev: {data.get('cov_error') or 'mrcal gave no covariance'}")
+        note = f"no stddev: {data.get('cov_error') or 'mrcal gave no covariance'}"
+    return stddev, note
+
+
+def _to_result(obs, model, lensmodel, data, origin_m, image_paths, cost_history, regularization) -> CalibrationResult:
+    if data["lensmodel"] != lensmodel:
+        raise MrcalFailed(f"mrcal returned lens model {data['lensmodel']} but {lensmodel} was requested")
+    if data["extrinsics_rt_fromref"]:
+        raise MrcalFailed("mrcal returned extrinsics for more than one camera; expected a single camera")
+    intr = np.asarray(data["intrinsics"], float)
+    w, h = obs.image_size
+    camera = Camera((w, h), intr[0], intr[1], intr[2], intr[3], 0.0, _dist_from_intrinsics(lensmodel, intr),
+                    _lens_of(lensmodel))
+
+    # mrcal's observation order is its sorted image list; map it back by path.
+    frame_of = {p: i for i, p in enumerate(data["imagepaths"])}
+    missing = [obs.views[i].name for i, p in enumerate(image_paths) if p not in frame_of]
+    if missing:
+        raise MrcalFailed(f"mrcal dropped view(s) {missing} from the solve")
+    frames = np.asarray(data["frames_rt_toref"], float).reshape(-1, 6)
+    warp = _board_warp(obs, data) if model.board_warp else None
+    rvecs, tvecs, per_view, rms = _poses_and_rms(obs, image_paths, frame_of, frames, origin_m, camera, warp)
+
+    stddev, note = _stddev(data, lensmodel)
+    notes = [note]
 
     step = data.get("gn_step_packed")
     # A Gauss-Newton step this small in mrcal's unitless state (O(1) per variable) is converged
