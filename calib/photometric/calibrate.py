@@ -306,26 +306,51 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     options = options or PhotometricOptions()
     t_start = time.perf_counter()
     flags = {k: model[k] for k in ("skew", "radial", "tangential", "fix_aspect", "fix_principal_point")}
+    init = _initial_estimate(observations, flags, options)
+    image_size = tuple(observations.image_size)
+    w, h = image_size
+    pmap = ParameterMap(Model.from_dict(flags), aspect_ratio=1.0, principal_point=(0.5 * (w - 1), 0.5 * (h - 1)))
+    full0 = init.camera.to_vector()  # scenes.conventions.PARAM_NAMES order
+    target = _model_target(images.target, options.board)
+    fine = _render_settings(options.spp, options.jacobian_spp)
+    sharp = target.model == "exact"  # analytic: no render, so no coarse (low-spp) stage either
+    coarse = _render_settings(options.coarse_spp, options.coarse_jacobian_spp) if options.coarse_spp and not sharp else None
+
+    dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
+    datas, P0 = _view_data(init, images, target, options, image_size, dropped)
+    models = [ViewModel(d, target, coarse or fine, image_size) for d in datas]
+    _initial_levels(models, full0, P0)
+    known = options.variance
+    if known is None and images.sensor is not None:
+        known = sensor_variance(images.sensor)
+    g, P, result_lm, history, iterations, noise = _fit_stages(models, pmap, pmap.free(full0), P0, known, coarse, fine,
+                                                              images, target, options, image_size)
+    return _result(init, pmap, flags, image_size, g, P, result_lm, history, iterations, models, noise, dropped,
+                   observations, time.perf_counter() - t_start, target)
+
+
+def _initial_estimate(observations, flags: dict, options: PhotometricOptions) -> CalibrationResult:
+    """The given initial calibration (checked against the observations' views), else Zhang's on the corners."""
     if options.initial is not None:
         init = options.initial
         missing = sorted(set(init.view_names) - set(observations.names))
         if missing:
             raise PhotometricError(f"the initial calibration has views {missing} that the observations do not")
-    else:
-        init = zhang(observations.object_points, observations.image_points, observations.image_size,
-                     view_names=observations.names, **flags)
-    image_size = tuple(observations.image_size)
-    w, h = image_size
-    pmap = ParameterMap(Model.from_dict(flags), aspect_ratio=1.0, principal_point=(0.5 * (w - 1), 0.5 * (h - 1)))
-    cam0 = init.camera
-    full0 = cam0.to_vector()  # scenes.conventions.PARAM_NAMES order
-    target = _model_target(images.target, options.board)
-    fine = _render_settings(options.spp, options.jacobian_spp)
-    sharp = target.model == "exact"  # analytic: no render, so no coarse (low-spp) stage either
-    coarse = _render_settings(options.coarse_spp, options.coarse_jacobian_spp) if options.coarse_spp and not sharp else None
-    settings = coarse or fine
+        return init
+    return zhang(observations.object_points, observations.image_points, observations.image_size,
+                 view_names=observations.names, **flags)
 
-    dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
+
+def _view_data(init, images, target, options, image_size, dropped: list) -> tuple[list, np.ndarray]:
+    """The window, mask and observed pixels of every usable view and its starting parameters.
+
+    Views whose board leaves the image or whose mask is empty are appended to
+    ``dropped`` (with a :class:`PhotometricWarning`); fewer than 2 usable
+    views raise. Returns the :class:`ViewData` list and ``P0`` (V, 8): pose,
+    then levels ``(0, 1)``.
+    """
+    w, h = image_size
+    cam0 = init.camera
     # Windows around every board (pad: the outline may move by slack_px in each of the two passes),
     # grown to one size so the Jacobian kernels compile once.
     found = []
@@ -338,7 +363,8 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
             win = region.board_window(cam0, target, rvec, tvec, pad_px=2.0 * options.slack_px + 1.0, where=where)
         except PhotometricError as exc:
             dropped.append((name, str(exc)))
-            warnings.warn(f"photometric: {exc}; view dropped", PhotometricWarning, stacklevel=2)
+            # stacklevel 3: the warning points at calibrate_photometric's caller (this helper is one level down)
+            warnings.warn(f"photometric: {exc}; view dropped", PhotometricWarning, stacklevel=3)
             continue
         found.append((name, rvec, tvec, path, where, win))
     windows = region.common_size_windows([f[5] for f in found], image_size) if found else []
@@ -351,36 +377,44 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
             data = _prepare_view(name, img, cam0, target, rvec, tvec, win, options, where)
         except PhotometricError as exc:
             dropped.append((name, str(exc)))
-            warnings.warn(f"photometric: {exc}; view dropped", PhotometricWarning, stacklevel=2)
+            warnings.warn(f"photometric: {exc}; view dropped", PhotometricWarning, stacklevel=3)
             continue
         datas.append(data)
         P0.append(np.concatenate([rvec, tvec, [0.0, 1.0]]))
     if len(datas) < 2:
         raise PhotometricError(f"photometric calibration needs at least 2 usable views, got {len(datas)}"
                                + (f" (dropped: {'; '.join(f'{n}: {r}' for n, r in dropped[:3])})" if dropped else ""))
-    models = [ViewModel(d, target, settings, image_size) for d in datas]
-    P0 = np.array(P0)
-    g0 = pmap.free(full0)
+    return datas, np.array(P0)
 
-    # Levels from the initial render, by linear least squares.
+
+def _initial_levels(models, full0: np.ndarray, P0: np.ndarray) -> None:
+    """Each view's levels ``(black, white)`` in ``P0[:, 6:8]`` from the initial render, by linear least squares."""
     for v, vm in enumerate(models):
         R = vm.render(full0, P0[v])
         P0[v, 6:8] = fit_levels(R, vm.data.observed)
 
-    known = options.variance
-    if known is None and images.sensor is not None:
-        known = sensor_variance(images.sensor)
-    bar = None
-    if options.progress:
-        from tqdm import tqdm  # noqa: PLC0415 (measured cost: ~0.3 s to import; only for a progress bar)
 
-        # total: the most Jacobians the two stages may take, so the ETA is an upper bound (a fit that
-        # meets its stopping rule ends sooner; the bar then closes early)
-        bar = tqdm(total=2 * options.max_iter, desc="photometric", unit="jac", file=sys.stderr, dynamic_ncols=True)
+def _progress_bar(options: PhotometricOptions):
+    """The fit's tqdm bar on stderr, or None when ``options.progress`` is off."""
+    if not options.progress:
+        return None
+    from tqdm import tqdm  # noqa: PLC0415 (measured cost: ~0.3 s to import; only for a progress bar)
+
+    # total: the most Jacobians the two stages may take, so the ETA is an upper bound (a fit that
+    # meets its stopping rule ends sooner; the bar then closes early)
+    return tqdm(total=2 * options.max_iter, desc="photometric", unit="jac", file=sys.stderr, dynamic_ncols=True)
+
+
+def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, options, image_size):
+    """Levenberg-Marquardt in stages; returns ``(g, P, last LMResult, cost history, iterations, noise model)``.
+
+    Stage "coarse" (low spp; unit weights when the noise model is to be
+    fitted), then stage "fine" (the fitted or ``known`` noise model). A pass
+    that the board would leave its mask ends early; the mask and window are
+    made again and the stage goes on.
+    """
+    bar = _progress_bar(options)
     try:
-        # Stage "coarse" (low spp; unit weights when the noise model is to be fitted), then stage
-        # "fine" (the fitted or known noise model). A pass that the board would leave its mask ends
-        # early; the mask and window are made again and the stage goes on.
         g, P = g0, P0
         history, iterations, passes = [], 0, 0
         noise = known if known is not None else AffineVariance(1.0, 0.0, "unit weights (first pass)")
@@ -402,7 +436,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
             iterations += result_lm.iterations
             refit_noise = known is None and noise.source.startswith("unit")
             if not (result_lm.interrupted or stage == "coarse" or refit_noise):
-                break
+                return g, P, result_lm, history, iterations, noise
             if passes >= options.max_passes:
                 raise DivergenceError(f"photometric fit diverged: after {passes} passes the board still moves more "
                                       f"than {options.slack_px:g} px per pass ({result_lm.message})")
@@ -415,8 +449,6 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     finally:
         if bar is not None:
             bar.close()
-    return _result(init, pmap, flags, image_size, g, P, result_lm, history, iterations, models, noise, dropped,
-                   observations, time.perf_counter() - t_start, target)
 
 
 def _remask(models, images, camera, target, P, options, image_size) -> None:
