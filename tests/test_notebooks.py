@@ -27,8 +27,8 @@ def test_there_are_at_least_three_lessons():
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_runs(path, tmp_path, monkeypatch, request):
     nb = nbformat.read(path, as_version=4)
-    # a notebook that renders ("render" through the CLI, or the gallery's rendered case) needs libLLVM
-    if any('"render"' in c.source or '"noise_growing"' in c.source for c in nb.cells if c.cell_type == "code"):
+    # a notebook that renders ("render" or "twin" through the CLI, or the gallery's rendered case) needs libLLVM
+    if any(word in c.source for c in nb.cells if c.cell_type == "code" for word in ('"render"', '"twin"', '"noise_growing"')):
         request.getfixturevalue("variant_llvm")  # a notebook that renders skips, saying why, without libLLVM
     for cell in nb.cells:
         if cell.cell_type == "code":
