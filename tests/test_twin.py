@@ -224,3 +224,46 @@ def test_twin_on_opencv_sample_webcam(tmp_path):
     assert med(twin, "noise_std_white_code") == pytest.approx(med(real, "noise_std_white_code"), rel=0.35)
     assert med(twin, "psf_centre_px") == pytest.approx(med(real, "psf_centre_px"), rel=0.25)
     assert med(twin, "psf_corner_px") == pytest.approx(med(real, "psf_corner_px"), rel=0.25)
+
+
+def test_richer_lens_hypothesis(twin_run):
+    """The real observations calibrated with zhang's rational lens and mrcal's splined model, their RMS in the report."""
+    root, photos, report = twin_run
+    h = next(h for h in report["hypotheses"] if h["name"] == "richer lens model")
+    assert h["tested"], h
+    obs = load_source(str(photos), BOARD)
+    flags = {"skew": False, "fix_aspect": False, "fix_principal_point": False, "lens": "rational"}
+    rational = calibrate_observations("zhang", obs, flags).rms
+    assert h["zhang_rational"]["rms_px"] == pytest.approx(rational, rel=1e-6)  # the same call on the same observations
+    # the stand-in's lens is brown-conrady (k1, k2): the rational model nests it, so the RMS cannot rise (beyond the
+    # optimiser's tolerance) and its 3 extra coefficients fit noise alone, a few % of 6 views x 54 corners x 2
+    assert -0.01 < h["zhang_rational"]["real_rms_drop_fraction"] < 0.1
+    assert h["zhang_rational"]["twin_rms_drop_fraction"] is not None
+    if "skipped" in h["mrcal_splined"]:
+        assert "mrcal" in h["mrcal_splined"]["skipped"]
+        pytest.skip(f"mrcal's splined model not checked: {h['mrcal_splined']['skipped']}")
+    m = h["mrcal_splined"]
+    assert m["lensmodel"].startswith("LENSMODEL_SPLINED_STEREOGRAPHIC")
+    # a perfect lens: the splined model's hundreds of knots fit noise only; the real (stand-in) drop and the twin's
+    # perfect-lens drop are alike, within 0.15 (the verdict's margin for "explains" is 0.1 beyond the twin's drop)
+    assert 0 < m["rms_px"] < report["real_rms_px"]
+    assert abs(m["real_rms_drop_fraction"] - m["twin_rms_drop_fraction"]) < 0.15
+    assert "richer lens model" in report["verdict"] or "splined" in report["verdict"]
+
+
+def test_richer_lens_hypothesis_without_mrcal(twin_run, monkeypatch):
+    """Without mrcal the splined fit is skipped with the reason; zhang's rational fit still runs."""
+    import calib.calibrators.mrcal.client as client  # noqa: PLC0415
+    from benchmarks.twin.lens import describe, lens_explains, richer_lens_hypothesis  # noqa: PLC0415
+    from benchmarks.twin.run import Calibrated  # noqa: PLC0415
+
+    root, photos, report = twin_run
+    monkeypatch.setattr(client, "is_available", lambda: (False, "no mrcal on this test's PATH"))
+    model = {"skew": False, "radial": 3, "tangential": True, "fix_aspect": False, "fix_principal_point": False}
+    obs = load_source(str(photos), BOARD)
+    real = Calibrated(obs, calibrate_observations("zhang", obs, model))
+    h = richer_lens_hypothesis(real, real, model)
+    assert h["mrcal_splined"] == {"skipped": "mrcal is unavailable: no mrcal on this test's PATH"}
+    assert h["tested"] and "rms_px" in h["zhang_rational"]
+    assert "mrcal's splined model not run (mrcal is unavailable" in describe(h)
+    assert not lens_explains(h)  # the same observations as real and twin: no drop beyond the twin's

@@ -13,6 +13,7 @@ import argparse
 
 from pathlib import Path
 
+from benchmarks.twin.lens import describe as describe_lens
 from benchmarks.twin.run import run_twin
 from calib.cli import add_detector_flag, add_model_flags, model_from_args, parse_board
 from scenes.errors import InputError
@@ -57,6 +58,8 @@ def format_report(r: dict) -> str:
             lines.append(f"hypothesis board warp: fitted bow {1e3 * h['fitted_warp_m'][0]:+.3f}, {1e3 * h['fitted_warp_m'][1]:+.3f} mm; "
                          f"real RMS with it {h['real_rms_with_warp_px']:.4f} px ({100 * h['real_rms_drop_fraction']:.1f} % lower); "
                          f"a twin of that bowed board calibrated as flat: {tw}")
+        elif h["tested"] and h["name"] == "richer lens model":
+            lines.append(f"hypothesis richer lens model: {describe_lens(h).split(': ', 1)[1]}")
         else:
             lines.append(f"hypothesis {h['name']}: not tested ({h['why']})")
     p = r["twin_projection_error_px"]

@@ -23,6 +23,7 @@ from benchmarks.score import detection_errors, predicted_projection_std, project
 from benchmarks.twin import measure as M
 from benchmarks.twin.build import budget_specs, sensor_noise, twin_spec_dict
 from benchmarks.twin.jpeg import jpeg_quality
+from benchmarks.twin.lens import describe as describe_lens, lens_explains, richer_lens_hypothesis
 from calib.calibrators.registry import calibrate_observations
 from calib.detection.detect import IMAGE_SUFFIXES, _to_gray, read_image
 from calib.detection.folders import detect_folder
@@ -208,21 +209,20 @@ def board_warp_hypothesis(real: Calibrated, model: dict, full: dict, folder: Pat
             "twin_rms_px": float(cal.result.rms) if cal else None, **({"error": why} if why else {})}
 
 
-def hypotheses(real, twin, truth, names, warp: dict) -> list[dict]:
+def hypotheses(real, twin, truth, names, warp: dict, lens: dict | None = None) -> list[dict]:
     """The explanations tested (and those not yet testable here, said so)."""
     det = detection_errors(twin.observations, truth)
     out = [{"name": "detector", "tested": True,
             "what": "the twin's own corner detection error against its truth (the detector's share of the RMS)",
             "twin_detection_rms_px": _rms(det), "twin_detection_median_px": _median_norm(det)},
            warp,
-           {"name": "richer lens model", "tested": False,
-            "why": "mrcal's splined model and the lens-model table are not wired into the twin yet"},
+           lens or {"name": "richer lens model", "tested": False, "why": "not run"},
            {"name": "rolling shutter and motion", "tested": False,
             "why": "the readout time and per-view velocities are not fitted yet"}]
     return out
 
 
-def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, warp: dict) -> str:
+def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, warp: dict, lens: dict | None = None) -> str:
     """A plain-words reading of the budget."""
     twin_rms = budget[-1]["rms_px"]
     parts = [f"the twin (the measured noise, blur, light falloff and JPEG on a perfect board and lens) gives "
@@ -235,10 +235,13 @@ def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, 
         bow_mm = 1e3 * max(abs(x) for x in warp["fitted_warp_m"])
         parts.append(f"a board bow of {bow_mm:.2f} mm fitted on the real images lowers their RMS by "
                      f"{100 * warp['real_rms_drop_fraction']:.0f} %" + (" (it explains little)" if warp["real_rms_drop_fraction"] < 0.1 else ""))
+    if lens and lens.get("tested"):
+        parts.append(describe_lens(lens))
     bow_explains = warp.get("tested") and warp["real_rms_drop_fraction"] >= 0.1
-    suspects = ("the lens model (a richer or splined model) and motion during exposure (a rolling shutter with a "
-                "hand-held board)") if warp.get("tested") and not bow_explains else \
-        "the board's flatness, the lens model, and motion during exposure (a rolling shutter with a hand-held board)"
+    lens_ruled_out = bool(lens and lens.get("tested")) and not lens_explains(lens)
+    suspects = [s for s, ruled_out in (("the board's flatness", warp.get("tested") and not bow_explains),
+                                       ("the lens model (a richer or splined model)", lens_ruled_out)) if not ruled_out]
+    suspects = ", ".join(suspects + ["motion during exposure (a rolling shutter with a hand-held board)"])
     if unexplained > 0.5 * real_rms:
         parts.append(f"{unexplained:.3f} px remain unexplained: most of the real RMS is not image quality; look at {suspects}")
     elif unexplained > 0:
@@ -334,11 +337,13 @@ def run_twin(images: Path, board, model: dict, detector: str, out: Path, spp: in
             raise InputError(f"the twin's own images could not be calibrated ({why})")
         bar.set_postfix_str("board warp")
         warp = board_warp_hypothesis(real, model, full, stage.path / "budget" / "5_board_warp", board, detector)
+        bar.set_postfix_str("richer lens model")
+        lens = richer_lens_hypothesis(real, twin, model)
         bar.update(1)
         truth = read_ground_truth(stage.path / "ground_truth.json")
         write_observations(stage.path / "real_observations.json", real.observations)
         write_calibration(stage.path / "real_calibration.json", real.result)
-        report = make_report(real, twin, truth, names, measured, budget, dropped, warp)
+        report = make_report(real, twin, truth, names, measured, budget, dropped, warp, lens)
         write_json(stage.path / "twin_report.json", report)
         bar.update(1)
     bar.close()
@@ -349,12 +354,12 @@ def _slug(source: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in source).strip("_").lower()[:40].rstrip("_")
 
 
-def make_report(real, twin, truth, names, measured, budget, dropped, warp: dict) -> dict:
+def make_report(real, twin, truth, names, measured, budget, dropped, warp: dict, lens: dict | None = None) -> dict:
     """The ``zhangbench.twin/1`` report (DESIGN.md)."""
     real_rms, twin_rms = float(real.result.rms), float(twin.result.rms)
     unexplained = math.sqrt(max(real_rms**2 - twin_rms**2, 0.0))
     field = projection_field(twin.result.camera, truth.camera)
-    hyp = hypotheses(real, twin, truth, names, warp)
+    hyp = hypotheses(real, twin, truth, names, warp, lens)
     corners = detection_errors(_renamed(real.observations, names), truth)
     twin_view_rms = dict(zip(twin.result.view_names, twin.result.per_view_rms))
     ok = [b for b in budget if b["rms_px"] is not None]
@@ -370,7 +375,7 @@ def make_report(real, twin, truth, names, measured, budget, dropped, warp: dict)
         "budget": budget,
         "unexplained_rms_px": unexplained,
         "hypotheses": hyp,
-        "verdict": verdict(real_rms, ok, unexplained, hyp[0], warp) if len(ok) == len(budget) else
+        "verdict": verdict(real_rms, ok, unexplained, hyp[0], warp, lens) if len(ok) == len(budget) else
         "the budget is incomplete: " + "; ".join(b.get("error", "") for b in budget if b["rms_px"] is None),
         "twin_projection_error_px": {"rms": field.rms_px, "max": field.max_px,
                                      "reported_std_twin_px": predicted_projection_std(twin.result),
