@@ -20,7 +20,7 @@ import tomli_w
 
 from benchmarks.cli import main
 from scenes.spec import load_spec
-from tests._fake_dataset import fake_dataset, snapshot
+from tests._fake_dataset import assert_one_line_error_touching_nothing, fake_dataset, snapshot
 
 ORACLE_STUDY = {"name": "tiny", "base": "default", "seed": 1, "trials": 2, "calibrators": ["zhang"],
                 "detectors": ["oracle"], "overrides": {"poses": {"views": 4}}}
@@ -278,26 +278,7 @@ CASES = {name[2:]: f for name, f in sorted(globals().items()) if name.startswith
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_hostile_input_is_one_line_and_touches_nothing(case, tmp_path, monkeypatch, capsys):
-    work = tmp_path / "work"
-    work.mkdir()
-    monkeypatch.chdir(work)
-    monkeypatch.setenv("ZHANGBENCH_CACHE", str(tmp_path / "cache"))
-    monkeypatch.delenv("ZHANGBENCH_DEBUG", raising=False)
-    argv, needles = CASES[case](work)
-    capsys.readouterr()
-    before = snapshot(tmp_path)
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    assert code == 2, (code, cap.err)
-    lines = cap.err.strip().splitlines()
-    assert len(lines) == 1, cap.err
-    assert lines[0].startswith(f"zhangbench {argv[0]}: error: "), lines[0]
-    assert "Traceback" not in cap.err and "Traceback" not in cap.out
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
-    after = snapshot(tmp_path)
-    owned = {k for k in set(after) - set(before) if Path(k).name == ".lock"}  # a study's own lock file
-    assert {k: v for k, v in after.items() if k not in owned} == before
+    assert_one_line_error_touching_nothing(CASES[case], tmp_path, monkeypatch, capsys)
 
 
 def test_a_second_study_run_is_refused_and_touches_nothing(tmp_path, monkeypatch, capsys):

@@ -25,7 +25,7 @@ from calib.covariance import CovarianceFileError, ParameterCovariance, check_cov
 from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 from scenes.io import atomic_write_text, integer, number, numbers, output_target, parse_json, temp_prefix
-from tests._fake_dataset import fake_dataset, snapshot
+from tests._fake_dataset import assert_one_line_error_touching_nothing, fake_dataset
 from tests.test_hostile import dataset_with_files, edited_json, spec_file, study_file
 
 DEEP = "[" * 100_000
@@ -362,27 +362,8 @@ CASES = {name[2:]: f for name, f in sorted(globals().items()) if name.startswith
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_hostile_input_is_one_line_and_touches_nothing(case, tmp_path, monkeypatch, capsys):
-    work = tmp_path / "work"
-    work.mkdir()
-    monkeypatch.chdir(work)
-    monkeypatch.setenv("ZHANGBENCH_CACHE", str(tmp_path / "cache"))
-    monkeypatch.delenv("ZHANGBENCH_DEBUG", raising=False)
-    argv, needles = CASES[case](work)
-    capsys.readouterr()
-    before = snapshot(tmp_path)
-    code = main([str(a) for a in argv])
-    cap = capsys.readouterr()
-    assert code == 2, (code, cap.err)
-    lines = cap.err.strip().splitlines()
-    assert len(lines) == 1, cap.err
-    assert lines[0].startswith(f"zhangbench {argv[0]}: error: "), lines[0]
-    assert "Traceback" not in cap.err and "Traceback" not in cap.out
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
-    assert len(lines[0]) < 600, lines[0]  # a 400-digit number is cut, not printed whole
-    after = snapshot(tmp_path)
-    owned = {k for k in set(after) - set(before) if Path(k).name == ".lock"}
-    assert {k: v for k, v in after.items() if k not in owned} == before
+    # a 400-digit number is cut, not printed whole
+    assert_one_line_error_touching_nothing(CASES[case], tmp_path, monkeypatch, capsys, max_line=600)
 
 
 # ---------------------------------------------------------------- what is accepted
