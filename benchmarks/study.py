@@ -243,7 +243,7 @@ class Study:
         """The dataset spec of one cell (and trial seed)."""
         d = self.base_spec().to_dict()
         for name, value in cell.items():
-            _apply_factor(d, name, value)
+            _apply_factor(d, name, value, self.path)
         if seed is not None:
             d["seed"] = int(seed)
         try:
@@ -370,7 +370,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         raise StudyError(f"{where}: [overrides] must be a table, got {overrides!r}")
 
     for fname, values in factors.items():
-        _check_factor(fname, values, where, detectors, truth)
+        _check_factor(fname, values, where, detectors, truth, path)
 
     plot = _plot(data, where, factors, calibrators)
 
@@ -485,6 +485,7 @@ def _check_cells(study: Study, where: str, detectors: list, bound: bool) -> None
     """Build every cell's dataset spec now, so a bad value fails before any trial runs."""
     study.base_spec()
     renders = any(d != "oracle" for d in detectors)
+    refused: dict[str, list] = {}
     for cell in study.cells():
         spec = study.cell_spec(cell)
         unmodelled = (image_source_keys(spec) + [f"target.{k}" for k in spec.board_shape.to_spec()]) if bound else []
@@ -496,15 +497,23 @@ def _check_cells(study: Study, where: str, detectors: list, bound: bool) -> None
 
             try:
                 check_render_budget(spec)
-                _check_detectors_find(spec.target, detectors)
             except InputError as exc:
                 raise StudyError(f"{where}: cell {cell}: {exc}") from None
+            for det, reason in _detectors_refused(spec.target, detectors).items():
+                refused.setdefault(det, []).append((cell, reason))
+    # A detector that cannot find some cells' board (mrgingham on a 9 x 6 board in a study that also has
+    # a 10 x 10 one) is refused in those cells' trials, with its reason (benchmarks.trial.prepare);
+    # one that can find no cell's board is a mistake in the study.
+    for det, cells in refused.items():
+        if len(cells) == len(study.cells()):
+            cell, reason = cells[0]
+            raise StudyError(f"{where}: cell {cell}: {reason}")
 
 
 # -------------------------------------------------------------------- factors
 
 
-def _check_factor(name: str, values: list, where: str, detectors: list, truth: str) -> None:
+def _check_factor(name: str, values: list, where: str, detectors: list, truth: str, path: Path | None = None) -> None:
     key = f"factors.{name}"
     if name == "oracle_sigma_px":
         if detectors != ["oracle"]:
@@ -541,7 +550,7 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
             if not isinstance(v, str) or not v:
                 raise StudyError(f"{where}: {key}: {v!r} is not the name of a library spec (whose [target] is used)")
             try:
-                load_spec(v)
+                _load_base(v, path, key)
             except SpecError as exc:
                 raise StudyError(f"{where}: {key}: {exc}") from None
     elif name == error_sources.FACTOR:
@@ -562,8 +571,8 @@ def _check_factor(name: str, values: list, where: str, detectors: list, truth: s
         )
 
 
-def _apply_factor(d: dict, name: str, value: Any) -> None:
-    """Set one factor's value in a spec dict (``DatasetSpec.to_dict()`` layout)."""
+def _apply_factor(d: dict, name: str, value: Any, path: Path | None = None) -> None:
+    """Set one factor's value in a spec dict (``DatasetSpec.to_dict()`` layout); ``path``: the study file."""
     if name in ("oracle_sigma_px", "plane_angle_deg", "case"):
         return
     if name == "views":
@@ -575,7 +584,7 @@ def _apply_factor(d: dict, name: str, value: Any) -> None:
     elif name == "distortion_scale":
         d["camera"]["dist"] = [float(value) * k for k in d["camera"]["dist"]]
     elif name == "target":
-        d["target"] = load_spec(value).target.to_spec()
+        d["target"] = _load_base(value, path, "factors.target").target.to_spec()
     elif name == "image_width":  # the same lens on a resampled sensor, aspect kept
         cam = Camera.from_json(d["camera"])
         w0, h0 = cam.image_size
@@ -620,13 +629,14 @@ def _plugin(name: str, kind: str, where: str) -> bool:
     return name in names
 
 
-def _load_base(base: str, path: Path | None) -> DatasetSpec:
+def _load_base(base: str, path: Path | None, key: str = "base") -> DatasetSpec:
+    """A spec named ``base``: a path relative to the study file ``path``, else a path or a library name."""
     if path is not None and (path.parent / base).is_file():
         return load_spec(path.parent / base)
     try:
         return load_spec(base)
     except SpecError as exc:
-        raise StudyError(f"{path or 'study'}: base: {exc}") from None
+        raise StudyError(f"{path or 'study'}: {key}: {exc}") from None
 
 
 def _merge(dst: dict, src: dict) -> None:
@@ -654,11 +664,16 @@ def _check_integers(obj: Any, where: str, key: str = "") -> None:
                          "(TOML integers are 64-bit)")
 
 
-def _check_detectors_find(target, detectors) -> None:
-    """Refuse a built-in image detector that cannot find ``target`` (its type, or a board too small for it)."""
+def _detectors_refused(target, detectors) -> dict:
+    """``{detector: reason}`` of the built-in image detectors that cannot find ``target`` (its type, its shape)."""
+    out = {}
     for det in detectors:
         if det in IMAGE_DETECTORS:
-            resolve_detector(target, det)
+            try:
+                resolve_detector(target, det)
+            except InputError as exc:
+                out[det] = str(exc)
+    return out
 
 
 def _factor_table(data: dict, where: str) -> dict:

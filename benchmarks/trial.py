@@ -34,7 +34,7 @@ from benchmarks.study import Trial
 from benchmarks.zhang1999 import paper_ground_truth
 from calib.calibrators.plugins import is_external_calibrator
 from calib.calibrators.registry import ImageSet, available_methods, calibrate_observations, needs_images
-from calib.detection.detect import detect_dataset, oracle_observations
+from calib.detection.detect import IMAGE_DETECTORS, detect_dataset, oracle_observations, resolve_detector
 from scenes.errors import InputError
 from scenes.io import number, read_json, write_json
 from scenes.spec import parse_spec, rng_for
@@ -68,6 +68,8 @@ def prepare(trial: Trial, cache_dir: str | os.PathLike | None):
         obs = oracle_observations(truth, trial.oracle_sigma_px, rng_for(trial.seed, "oracle"))
         return truth, obs
 
+    if trial.detector in IMAGE_DETECTORS:  # refused on this cell's board (mrgingham on 9 x 6): its reason, no render
+        resolve_detector(spec.target, trial.detector)
     folder = dataset_for(spec, cache_dir)
     with warnings.catch_warnings():  # dropped views are counted in the trial's metrics, not printed
         warnings.simplefilter("ignore")
