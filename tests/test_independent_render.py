@@ -155,3 +155,25 @@ def test_agrees_with_mitsuba(variant_llvm, tmp_path):
         assert np.array_equal(a[~near], b[~near])
         assert np.abs(a - b)[edge].mean() < 2.0
         assert np.sqrt(np.mean((la - lb)[edge] ** 2)) < 0.012
+
+
+def test_acceptance_checks_on_a_small_independent_dataset(tmp_path):
+    """benchmarks.independent_acceptance on 4 views at 400 x 300 (default spec, its noise): issue 19's targets.
+
+    The bound against the edge-integral one: the two differ by the pieces' assignment (~0.3 % of a column),
+    the independent render's pixel values in the noise (8 x 8 samples) and the extra row and column of dark
+    squares that calib/photometric/coverage.py draws in the border (range(-1, cols + 1): more edges, a smaller
+    bound). Measured 0.955-0.997 here and 0.99-1.03 on 12 views at 800 x 600; the issue's band is 0.7-1.6,
+    0.9-1.1 is held. Refined corners: 0.013 px measured, against a 0.03 px target (their error is the
+    refiner's model, deterministic, not the noise draw). The photometric fit against zhang on SB: 0.10 px
+    against 0.74 px measured; SB's 0.1 px corner errors are systematic, so one draw does not reorder them.
+    """
+    from benchmarks.independent_acceptance import run  # noqa: PLC0415
+
+    spec = load_spec().with_overrides(views=4, size=(400, 300), seed=19)
+    ds = render_independent(spec, tmp_path / "ds", side=8, progress=False, exr=False)
+    m = run(ds, side=8)
+    ratios = {p: m["bound"]["crlb_std"][p] / m["independent"]["crlb_std"][p] for p in ("fx", "fy", "cx", "cy")}
+    assert all(0.9 < r < 1.1 for r in ratios.values()), ratios
+    assert m["det"]["refine"]["det_rms_px"] <= 0.03 < m["det"]["SB"]["det_rms_px"]
+    assert m["scores"]["photometric_sharp"]["proj_rms_px"] < m["scores"]["zhang on SB"]["proj_rms_px"]
