@@ -32,7 +32,9 @@ Truth
 Each velocity component is a number or a range ``[low, high]``; a range gives
 each view its own draw from the dataset's ``rng_for(seed, "motion")`` stream
 (:meth:`MotionSpec.draw`), so the poses' stream (and every spec without
-motion) is unchanged.
+motion) is unchanged. A ``[poses] list`` entry may carry its own
+``velocity_mps`` / ``angular_velocity_radps``: they replace that view's draw
+(every view is still drawn, so the others' velocities do not shift).
 """
 
 from __future__ import annotations

@@ -14,7 +14,9 @@ Sections (see ``scenes/library/default.toml`` for a complete, commented one)::
     [poses]    views, set, distance_m, tilt_deg, inplane_deg, margin_px, center_fraction,
                min_visible (ChArUco only: the fraction of corners a view must show),
                or list = [{ rvec = [..], tvec = [..] }, ...] (explicit board-to-camera poses, radians and
-               metres; the ranges are then ignored and views is the list's length)
+               metres; the ranges are then ignored and views is the list's length); an entry may add
+               velocity_mps = [..], angular_velocity_radps = [..] (that view's own velocities, replacing
+               its [motion] draw; needs an active [motion]; off by default)
     [lighting] preset = "emissive" | "uniform" | "area" | "point" | "spot", radiance,
                position_m, intensity_w_sr (point, spot), target_m, cutoff_deg, beam_width_deg (spot),
                roughness (a glossy board: Mitsuba's roughplastic; 0 = diffuse)
@@ -101,6 +103,9 @@ class PoseSpec:
     min_visible: float = 1.0
     #: Explicit board-to-camera poses ``((rvec, tvec), ...)`` (radians, metres), or None to sample.
     explicit: tuple | None = None
+    #: Per explicit pose, its own ``{"velocity_mps": (3,), "angular_velocity_radps": (3,)}`` (either key, camera
+    #: frame, m/s and rad/s; ``{}`` for none), or None when no entry of ``poses.list`` gives one.
+    explicit_motion: tuple | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -248,8 +253,7 @@ class DatasetSpec:
             "camera": self.camera.to_json(),
             "target": {**tgt.to_spec(), **self.board_shape.to_spec()},
             "poses": {
-                **({"list": [{"rvec": list(r), "tvec": list(t)} for r, t in self.poses.explicit]}
-                   if self.poses.explicit else {}),
+                **({"list": self._pose_list()} if self.poses.explicit else {}),
                 "views": self.poses.views,
                 "set": self.poses.set,
                 "distance_m": list(r.distance_m),
@@ -266,6 +270,12 @@ class DatasetSpec:
             **({"motion": self.motion.to_dict()} if self.motion.active else {}),
             **({"optics": self.optics.to_dict()} if self.optics.active else {}),
         }
+
+    def _pose_list(self) -> list[dict]:
+        """``poses.list`` as written: an entry's own velocities only where it has them (the others' hashes unchanged)."""
+        own = self.poses.explicit_motion or ({},) * len(self.poses.explicit)
+        return [{"rvec": list(r), "tvec": list(t), **{k: list(v) for k, v in m.items()}}
+                for (r, t), m in zip(self.poses.explicit, own)]
 
     def to_toml(self) -> str:
         return tomli_w.dumps(self.to_dict())
@@ -384,6 +394,11 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> DatasetSpec:
 
     sensor = _sensor(data.get("sensor", {}), where, lighting)
     motion = _motion(data.get("motion", {}), where)
+    if poses.explicit_motion is not None and not motion.active:
+        i = next(k for k, m in enumerate(poses.explicit_motion) if m)
+        raise SpecError(f"{where}: poses.list[{i}] gives its own velocities but [motion] has no exposure_s, "
+                        "rolling_shutter_s or velocity: a still shutter images a moving board as a still one; set "
+                        "motion.rolling_shutter_s or motion.exposure_s")
     optics = _optics(data.get("optics", {}), camera, where)
     return DatasetSpec(name, seed, camera, target, poses, lighting, render, sensor, motion, optics,
                        board_shape=board_shape)
@@ -417,7 +432,7 @@ def _poses(p: dict, where: str, camera: Camera, target) -> PoseSpec:
         margin_px=_float(p, "margin_px", where, base.margin_px, lo=0.0, section="poses"),
         center_fraction=_float(p, "center_fraction", where, base.center_fraction, lo=0.0, hi=1.0, section="poses"),
     )
-    explicit = _pose_list(p, where, camera) if "list" in p else None
+    explicit, explicit_motion = _pose_list(p, where, camera) if "list" in p else (None, None)
     views = _int(p, "views", where, len(explicit) if explicit else 15, minimum=1, section="poses")
     if explicit and views != len(explicit):
         raise SpecError(f"{where}: poses.views is {views} but poses.list has {len(explicit)} poses (leave views out)")
@@ -434,7 +449,8 @@ def _poses(p: dict, where: str, camera: Camera, target) -> PoseSpec:
         )
     if min_visible <= 0.0:
         raise SpecError(f"{where}: poses.min_visible must be in (0, 1], got {min_visible}")
-    poses = PoseSpec(views=views, set=set_name, ranges=ranges, min_visible=min_visible, explicit=explicit)
+    poses = PoseSpec(views=views, set=set_name, ranges=ranges, min_visible=min_visible, explicit=explicit,
+                     explicit_motion=explicit_motion)
     return poses
 
 
@@ -589,31 +605,42 @@ def rng_for(seed: int, *keys: str | int) -> np.random.Generator:
 
 
 # -------------------------------------------------------------------- helpers
-def _pose_list(p: dict, where: str, camera: Camera) -> tuple:
-    """``poses.list``: ``[{rvec = [3 radians], tvec = [3 metres]}, ...]``, board to camera, validated."""
+#: The keys a ``poses.list`` entry may carry beyond ``rvec`` and ``tvec``: that view's own velocities.
+POSE_MOTION_KEYS = ("velocity_mps", "angular_velocity_radps")
+
+
+def _pose_list(p: dict, where: str, camera: Camera) -> tuple[tuple, tuple | None]:
+    """``poses.list``: ``[{rvec = [3 radians], tvec = [3 metres]}, ...]``, board to camera, validated.
+
+    Returns the poses ``((rvec, tvec), ...)`` and, when any entry carries
+    :data:`POSE_MOTION_KEYS`, each entry's own velocities (``{}`` for none), else None.
+    """
     items = p["list"]
     if not isinstance(items, list) or not items:
         raise SpecError(f"{where}: poses.list must be a non-empty array of {{ rvec = [..], tvec = [..] }} tables")
-    out = []
+    out, motion = [], []
     for i, item in enumerate(items):
         name = f"poses.list[{i}]"
         if not isinstance(item, dict):
             raise SpecError(f"{where}: {name} must be a table {{ rvec = [..], tvec = [..] }}, got {item!r}")
-        extra = sorted(set(item) - {"rvec", "tvec"})
+        extra = sorted(set(item) - {"rvec", "tvec", *POSE_MOTION_KEYS})
         if extra or "rvec" not in item or "tvec" not in item:
-            raise SpecError(f"{where}: {name} must have exactly the keys rvec and tvec, got {sorted(item)}")
-        vecs = []
-        for key in ("rvec", "tvec"):
-            v = item[key]
-            if (not isinstance(v, list) or len(v) != 3
-                    or not all(is_finite_number(x) for x in v)):
-                raise SpecError(f"{where}: {name}.{key} must be 3 finite numbers, got {short_repr(v)}")
-            vecs.append(tuple(float(x) for x in v))
-        rvec, tvec = vecs
+            raise SpecError(f"{where}: {name} must have the keys rvec and tvec (and optionally "
+                            f"{' and '.join(POSE_MOTION_KEYS)}), got {sorted(item)}")
+        vecs = {key: _three(item[key], f"{name}.{key}", where) for key in ("rvec", "tvec", *POSE_MOTION_KEYS) if key in item}
+        rvec, tvec = vecs.pop("rvec"), vecs.pop("tvec")
         if not tvec[2] > 0:
             raise SpecError(f"{where}: {name}.tvec puts the board's origin at z = {tvec[2]} m, not in front of the camera")
         out.append((rvec, tvec))
-    return tuple(out)
+        motion.append(vecs)
+    return tuple(out), (tuple(motion) if any(motion) else None)
+
+
+def _three(v, name: str, where: str) -> tuple:
+    """Three finite numbers (``name`` in the error)."""
+    if not isinstance(v, list) or len(v) != 3 or not all(is_finite_number(x) for x in v):
+        raise SpecError(f"{where}: {name} must be 3 finite numbers, got {short_repr(v)}")
+    return tuple(float(x) for x in v)
 
 
 def _motion(table: dict, where: str) -> MotionSpec:

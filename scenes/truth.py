@@ -216,6 +216,9 @@ def make_ground_truth(spec: DatasetSpec) -> GroundTruth:
     built = None if shape.is_design else shape.built_points_m(tgt, obj)
     pts = obj if built is None else built
     motions = spec.motion.draw(len(poses), rng_for(spec.seed, "motion")) if spec.motion.active else None
+    if motions is not None and spec.poses.explicit_motion is not None:  # a poses.list entry's own velocities
+        motions = [dataclasses.replace(m, **{k: np.array(v, float) for k, v in own.items()})
+                   for m, own in zip(motions, spec.poses.explicit_motion)]
     views = []
     for i, (rvec, tvec) in enumerate(poses):
         R = rvec_to_matrix(rvec)

@@ -14,6 +14,7 @@ import argparse
 from pathlib import Path
 
 from benchmarks.twin.lens import describe as describe_lens
+from benchmarks.twin.motion import NAME as MOTION, describe as describe_motion
 from benchmarks.twin.run import run_twin
 from calib.cli import add_detector_flag, add_model_flags, model_from_args, parse_board
 from scenes.errors import InputError
@@ -60,6 +61,9 @@ def format_report(r: dict) -> str:
                          f"a twin of that bowed board calibrated as flat: {tw}")
         elif h["tested"] and h["name"] == "richer lens model":
             lines.append(f"hypothesis richer lens model: {describe_lens(h).split(': ', 1)[1]}")
+        elif h["tested"] and h["name"] == MOTION:
+            lines.append(f"hypothesis {MOTION}: {describe_motion(h)}; real RMS with it {h['real_rms_with_motion_px']:.4f} px"
+                         + (f" (its twin failed: {h['error']})" if h.get("error") else ""))
         else:
             lines.append(f"hypothesis {h['name']}: not tested ({h['why']})")
     p = r["twin_projection_error_px"]

@@ -24,6 +24,7 @@ from benchmarks.twin import measure as M
 from benchmarks.twin.build import budget_specs, sensor_noise, twin_spec_dict
 from benchmarks.twin.jpeg import jpeg_quality
 from benchmarks.twin.lens import describe as describe_lens, lens_explains, richer_lens_hypothesis
+from benchmarks.twin import motion as MO
 from calib.calibrators.registry import calibrate_observations
 from calib.detection.detect import IMAGE_SUFFIXES, _to_gray, read_image
 from calib.detection.folders import detect_folder
@@ -209,7 +210,41 @@ def board_warp_hypothesis(real: Calibrated, model: dict, full: dict, folder: Pat
             "twin_rms_px": float(cal.result.rms) if cal else None, **({"error": why} if why else {})}
 
 
-def hypotheses(real, twin, truth, names, warp: dict, lens: dict | None = None) -> list[dict]:
+def motion_hypothesis(real: Calibrated, twin: Calibrated, model: dict, full: dict, folder: Path, board, detector: str) -> dict:
+    """Fit a rolling shutter with a per-view motion on the real images and render a twin of that motion
+    (:mod:`benchmarks.twin.motion`).
+
+    The same fit on the twin's observations (no motion in them) is the baseline of
+    what noise and the detector let 6 parameters per view remove. The twin of the
+    fitted motion is calibrated as the real images were (as still): its RMS is what
+    that motion alone leaves on a calibration that ignores it.
+    """
+    try:
+        still, fit, real_drop = MO.fit_both(real.observations, real.result)
+        _, _, twin_drop = MO.fit_both(twin.observations, twin.result)
+    except InputError as exc:  # a model the fit cannot take (a camera it cannot make, ...)
+        return {"name": MO.NAME, "tested": False, "why": f"the motion fit failed ({exc})"}
+    per_view = MO.per_view_report(still, fit, real.observations, real.result)
+    h = {"name": MO.NAME, "tested": True,
+         "what": "a rolling shutter with each view's board moving at its own constant velocity during the readout, fitted "
+                 "jointly with the intrinsics and poses on the real observations; only velocity x readout is identifiable, "
+                 "so the velocities are stated for readout_s (one 30 fps frame: the slowest motion that explains the fit)",
+         "readout_s": MO.REPORT_READOUT_S, "per_view": per_view,
+         "median_motion_effect_px": float(np.median([v["motion_effect_px"] for v in per_view])),
+         "real_rms_static_refit_px": real_drop["rms_static_px"], "real_rms_with_motion_px": real_drop["rms_with_motion_px"],
+         "real_rms_drop_fraction": real_drop["rms_drop_fraction"],
+         "real_rms2_drop_fraction": real_drop["rms2_drop_fraction"],
+         "noise_rms2_drop_fraction": real_drop["noise_rms2_drop_fraction"],
+         "twin_rms2_drop_fraction": twin_drop["rms2_drop_fraction"], **MO.judge(real_drop, twin_drop)}
+    try:
+        cal, why = twin_one(parse_spec(MO.motion_spec_dict(full, fit), where="twin (motion)"), folder, board, detector, model)
+    except InputError as exc:  # a fitted motion the renderer or the truth cannot follow (MotionError, ...)
+        cal, why = None, str(exc)
+    h["twin_rms_px"] = float(cal.result.rms) if cal else None
+    return {**h, **({"error": why} if why else {})}
+
+
+def hypotheses(real, twin, truth, names, warp: dict, lens: dict | None = None, motion: dict | None = None) -> list[dict]:
     """The explanations tested (and those not yet testable here, said so)."""
     det = detection_errors(twin.observations, truth)
     out = [{"name": "detector", "tested": True,
@@ -217,13 +252,31 @@ def hypotheses(real, twin, truth, names, warp: dict, lens: dict | None = None) -
             "twin_detection_rms_px": _rms(det), "twin_detection_median_px": _median_norm(det)},
            warp,
            lens or {"name": "richer lens model", "tested": False, "why": "not run"},
-           {"name": "rolling shutter and motion", "tested": False,
-            "why": "the readout time and per-view velocities are not fitted yet"}]
+           motion or {"name": MO.NAME, "tested": False, "why": "not run"}]
     return out
 
 
-def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, warp: dict, lens: dict | None = None) -> str:
-    """A plain-words reading of the budget."""
+#: What the verdict says to look at for each hypothesis not ruled out.
+SUSPECTS = {"board warp": "the board's flatness", "richer lens model": "the lens model (a richer or splined model)",
+            MO.NAME: "motion during exposure (a rolling shutter with a hand-held board)"}
+
+
+def _suspects(warp: dict, lens: dict | None, motion: dict | None) -> str:
+    """The hypotheses not ruled out, in words: those that explain first, then the untested ones."""
+    bow_explains = bool(warp.get("tested")) and warp["real_rms_drop_fraction"] >= 0.1
+    explains = {"board warp": bow_explains, "richer lens model": bool(lens) and lens_explains(lens),
+                MO.NAME: bool(motion) and MO.motion_explains(motion)}
+    tested = {"board warp": bool(warp.get("tested")), "richer lens model": bool(lens and lens.get("tested")),
+              MO.NAME: bool(motion and motion.get("tested"))}
+    order = [k for k in SUSPECTS if explains[k]] + [k for k in SUSPECTS if not tested[k]]
+    if not order:
+        return "what none of the tested hypotheses covers (the board's bow, a richer lens, motion were ruled out)"
+    return ", ".join(SUSPECTS[k] for k in order)
+
+
+def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, warp: dict, lens: dict | None = None,
+            motion: dict | None = None) -> str:
+    """A plain-words reading of the budget and of each hypothesis (explained or ruled out)."""
     twin_rms = budget[-1]["rms_px"]
     parts = [f"the twin (the measured noise, blur, light falloff and JPEG on a perfect board and lens) gives "
              f"{twin_rms:.3f} px of the real {real_rms:.3f} px"]
@@ -237,11 +290,9 @@ def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, 
                      f"{100 * warp['real_rms_drop_fraction']:.0f} %" + (" (it explains little)" if warp["real_rms_drop_fraction"] < 0.1 else ""))
     if lens and lens.get("tested"):
         parts.append(describe_lens(lens))
-    bow_explains = warp.get("tested") and warp["real_rms_drop_fraction"] >= 0.1
-    lens_ruled_out = bool(lens and lens.get("tested")) and not lens_explains(lens)
-    suspects = [s for s, ruled_out in (("the board's flatness", warp.get("tested") and not bow_explains),
-                                       ("the lens model (a richer or splined model)", lens_ruled_out)) if not ruled_out]
-    suspects = ", ".join(suspects + ["motion during exposure (a rolling shutter with a hand-held board)"])
+    if motion and motion.get("tested"):
+        parts.append(MO.describe(motion))
+    suspects = _suspects(warp, lens, motion)
     if unexplained > 0.5 * real_rms:
         parts.append(f"{unexplained:.3f} px remain unexplained: most of the real RMS is not image quality; look at {suspects}")
     elif unexplained > 0:
@@ -303,7 +354,7 @@ def run_twin(images: Path, board, model: dict, detector: str, out: Path, spp: in
     images = Path(images)
     check_twin_output(out)
     stages = ["calibrate the real images", "measure them"]
-    bar = tqdm(total=9, desc="twin", unit="stage", file=sys.stderr, disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=10, desc="twin", unit="stage", file=sys.stderr, disable=not progress, dynamic_ncols=True)
     bar.set_postfix_str(stages[0])
     real = detect_and_calibrate(images, board, detector, model)
     dropped = list(getattr(real.observations, "dropped", []))
@@ -340,10 +391,13 @@ def run_twin(images: Path, board, model: dict, detector: str, out: Path, spp: in
         bar.set_postfix_str("richer lens model")
         lens = richer_lens_hypothesis(real, twin, model)
         bar.update(1)
+        bar.set_postfix_str("rolling shutter and motion")
+        motion = motion_hypothesis(real, twin, model, full, stage.path / "budget" / "6_motion", board, detector)
+        bar.update(1)
         truth = read_ground_truth(stage.path / "ground_truth.json")
         write_observations(stage.path / "real_observations.json", real.observations)
         write_calibration(stage.path / "real_calibration.json", real.result)
-        report = make_report(real, twin, truth, names, measured, budget, dropped, warp, lens)
+        report = make_report(real, twin, truth, names, measured, budget, dropped, warp, lens, motion)
         write_json(stage.path / "twin_report.json", report)
         bar.update(1)
     bar.close()
@@ -354,12 +408,13 @@ def _slug(source: str) -> str:
     return "".join(c if c.isalnum() else "_" for c in source).strip("_").lower()[:40].rstrip("_")
 
 
-def make_report(real, twin, truth, names, measured, budget, dropped, warp: dict, lens: dict | None = None) -> dict:
+def make_report(real, twin, truth, names, measured, budget, dropped, warp: dict, lens: dict | None = None,
+                motion: dict | None = None) -> dict:
     """The ``zhangbench.twin/1`` report (DESIGN.md)."""
     real_rms, twin_rms = float(real.result.rms), float(twin.result.rms)
     unexplained = math.sqrt(max(real_rms**2 - twin_rms**2, 0.0))
     field = projection_field(twin.result.camera, truth.camera)
-    hyp = hypotheses(real, twin, truth, names, warp, lens)
+    hyp = hypotheses(real, twin, truth, names, warp, lens, motion)
     corners = detection_errors(_renamed(real.observations, names), truth)
     twin_view_rms = dict(zip(twin.result.view_names, twin.result.per_view_rms))
     ok = [b for b in budget if b["rms_px"] is not None]
@@ -375,7 +430,7 @@ def make_report(real, twin, truth, names, measured, budget, dropped, warp: dict,
         "budget": budget,
         "unexplained_rms_px": unexplained,
         "hypotheses": hyp,
-        "verdict": verdict(real_rms, ok, unexplained, hyp[0], warp, lens) if len(ok) == len(budget) else
+        "verdict": verdict(real_rms, ok, unexplained, hyp[0], warp, lens, motion) if len(ok) == len(budget) else
         "the budget is incomplete: " + "; ".join(b.get("error", "") for b in budget if b["rms_px"] is None),
         "twin_projection_error_px": {"rms": field.rms_px, "max": field.max_px,
                                      "reported_std_twin_px": predicted_projection_std(twin.result),
