@@ -224,6 +224,17 @@ def test_twin_on_opencv_sample_webcam(tmp_path):
     assert med(twin, "noise_std_white_code") == pytest.approx(med(real, "noise_std_white_code"), rel=0.35)
     assert med(twin, "psf_centre_px") == pytest.approx(med(real, "psf_centre_px"), rel=0.25)
     assert med(twin, "psf_corner_px") == pytest.approx(med(real, "psf_corner_px"), rel=0.25)
+    # the rolling-shutter and motion hypothesis is tested on the photographs: a fit per view, its penalty, its twin
+    h = next(h for h in report["hypotheses"] if h["name"] == "rolling shutter and motion")
+    assert h["tested"], h
+    assert len(h["per_view"]) == len(report["per_view"])
+    # the still refit is zhang's minimum again; 6 more parameters per view cannot raise the RMS of a converged fit
+    assert h["real_rms_static_refit_px"] == pytest.approx(report["real_rms_px"], rel=1e-4)
+    assert 0 < h["real_rms_with_motion_px"] <= h["real_rms_static_refit_px"]
+    assert 0 < h["noise_rms2_drop_fraction"] < 0.2 and h["twin_rms2_drop_fraction"] is not None
+    assert h["explains"] == (h["excess_rms2_drop_fraction"] >= 0.1)
+    assert h["twin_rms_px"] is not None and h["twin_rms_px"] > 0
+    assert "rolling shutter" in report["verdict"] and ("ruled out" in report["verdict"]) != h["explains"]
 
 
 def test_richer_lens_hypothesis(twin_run):

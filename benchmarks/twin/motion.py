@@ -65,6 +65,10 @@ EXPLAINS_MARGIN = 0.1
 #: Residual (pixels) given to every corner of a view whose motion the fixed point cannot follow (a rejected step).
 FAILED_RESIDUAL_PX = 1e3
 NAME = "rolling shutter and motion"
+#: A motion component shared by the views (:func:`common_motion`): its mean over the views is this many standard
+#: errors from zero (a hand-held board's motions have no preferred direction, so a shared one is a camera-wide pattern).
+COMMON_T = 3.0
+COMPONENTS = ("velocity x", "velocity y", "velocity z", "angular velocity x", "angular velocity y", "angular velocity z")
 #: Central-difference steps of :meth:`_Problem.jac`: intrinsics (relative, floor 1), pose and motion (rad, m).
 INTRINSIC_STEP = 1e-6
 POSE_STEP = 1e-7
@@ -308,6 +312,19 @@ def motion_spec_dict(full: dict, fit: MotionFit) -> dict:
             "motion": {"rolling_shutter_s": REPORT_READOUT_S, "frame_time_s": DEFAULT_FRAME_TIME_S}}
 
 
+def common_motion(per_view: list[dict]) -> list[dict]:
+    """The motion components the views share: mean over the views at least :data:`COMMON_T` standard errors from zero.
+
+    Each is ``{"component", "mean", "t"}`` (m/s or rad/s for :data:`REPORT_READOUT_S`; ``t = mean / (sd / sqrt(V))``).
+    """
+    values = np.array([v["velocity_mps"] + v["angular_velocity_radps"] for v in per_view])  # (V, 6)
+    if len(values) < 3:
+        return []
+    mean, se = values.mean(axis=0), values.std(axis=0, ddof=1) / math.sqrt(len(values))
+    t = np.divide(mean, se, out=np.zeros(6), where=se > 0)
+    return [{"component": c, "mean": float(m), "t": float(tt)} for c, m, tt in zip(COMPONENTS, mean, t) if abs(tt) >= COMMON_T]
+
+
 def judge(real_drop: dict, twin_drop: dict | None) -> dict:
     """The rule of :func:`motion_explains` applied: the RMS² drop beyond the noise-fitting baseline, and what it explains.
 
@@ -336,6 +353,13 @@ def describe(h: dict) -> str:
              f"({100 * h['noise_rms2_drop_fraction']:.0f} % expected from fitting noise with 6 parameters per view"
              + (f", {100 * h['twin_rms2_drop_fraction']:.0f} % on the twin" if h.get("twin_rms2_drop_fraction") is not None else "")
              + ")" + (f"; a twin rendered with that motion, calibrated as still, gives {tw:.3f} px" if tw is not None else ""))
-    if motion_explains(h):
-        return words + f": it explains {h['explained_rms_px']:.3f} px"
-    return words + ": no more than fitting noise (ruled out)"
+    if not motion_explains(h):
+        return words + ": no more than fitting noise (ruled out)"
+    words += f": it explains {h['explained_rms_px']:.3f} px"
+    shared = h.get("common_motion") or []
+    if shared:
+        words += (" (but the views share " + ", ".join(f"{c['component']} {c['mean']:+.2f} {'rad/s' if c['component'].startswith('angular') else 'm/s'}"
+                                               for c in shared)
+                  + ": a camera-wide pattern, not a hand-held board's random motion, so it may stand for another "
+                  "systematic error)")
+    return words

@@ -231,6 +231,7 @@ def motion_hypothesis(real: Calibrated, twin: Calibrated, model: dict, full: dic
                  "so the velocities are stated for readout_s (one 30 fps frame: the slowest motion that explains the fit)",
          "readout_s": MO.REPORT_READOUT_S, "per_view": per_view,
          "median_motion_effect_px": float(np.median([v["motion_effect_px"] for v in per_view])),
+         "common_motion": MO.common_motion(per_view),
          "real_rms_static_refit_px": real_drop["rms_static_px"], "real_rms_with_motion_px": real_drop["rms_with_motion_px"],
          "real_rms_drop_fraction": real_drop["rms_drop_fraction"],
          "real_rms2_drop_fraction": real_drop["rms2_drop_fraction"],
