@@ -41,6 +41,16 @@ Penalty (the rule of :func:`motion_explains`)
     larger of the two by :data:`EXPLAINS_MARGIN` of the real RMS² (a tenth:
     the pure-noise drop's own scatter is ``sqrt(12 V) / (2 N - P)``, under 0.01 for
     13 views of 54 corners, so the margin is about the size that matters, not chance).
+
+Reading it
+    The turn and shift are poorly determined one by one (a still pose of the
+    first row and a faster motion, or another focal length, image much alike:
+    their standard deviations say how much), but the corners each fit predicts
+    are well determined: :func:`motion_effect_px` is how far the motion fit
+    moves each view's corners from the still fit's. A motion component the
+    views share (:func:`common_motion`) is named: a hand-held board has no
+    preferred direction, so a shared one is a camera-wide pattern that the
+    per-view motion may only stand in for.
 """
 
 from __future__ import annotations
@@ -55,7 +65,7 @@ from calib.model import Model
 from calib.zhang.problem import ParameterMap
 from scenes.camera import Camera, project, project_points
 from scenes.errors import InputError
-from scenes.motion import (DEFAULT_FRAME_TIME_S, DERIVATIVE_STEP_S, MotionError, ViewMotion, points_cam_at, pose_at,
+from scenes.motion import (DEFAULT_FRAME_TIME_S, DERIVATIVE_STEP_S, MotionError, ViewMotion, points_cam_at,
                            rolling_shutter_points)
 
 #: The readout the fitted velocities are reported for, seconds (see the module's "What is identifiable").
