@@ -147,3 +147,15 @@ def test_pose_list_velocities_replace_the_draw_and_keep_other_hashes():
     own["poses"]["list"][0]["velocity_mps"] = [0.0, "fast", 0.0]
     with pytest.raises(InputError, match=r"poses.list\[0\].velocity_mps must be 3 finite numbers"):
         parse_spec(own)
+
+
+def test_common_motion_names_a_component_every_view_shares():
+    """A hand-held board's motions scatter about zero; a turn all views share is named (t >= 3 standard errors)."""
+    rng = np.random.default_rng(0)
+    per_view = [{"velocity_mps": rng.normal(0.0, 0.1, 3).tolist(),
+                 "angular_velocity_radps": [*rng.normal(0.0, 0.5, 2), -2.0 + rng.normal(0.0, 0.3)]} for _ in range(12)]
+    shared = MO.common_motion(per_view)
+    assert [c["component"] for c in shared] == ["angular velocity z"] and shared[0]["mean"] == pytest.approx(-2.0, abs=0.3)
+    for v in per_view:
+        v["angular_velocity_radps"][2] += 2.0  # the shared turn removed: nothing is named
+    assert MO.common_motion(per_view) == []

@@ -272,7 +272,10 @@ def _suspects(warp: dict, lens: dict | None, motion: dict | None) -> str:
     order = [k for k in SUSPECTS if explains[k]] + [k for k in SUSPECTS if not tested[k]]
     if not order:
         return "what none of the tested hypotheses covers (the board's bow, a richer lens, motion were ruled out)"
-    return ", ".join(SUSPECTS[k] for k in order)
+    words = dict(SUSPECTS)
+    if explains[MO.NAME] and motion.get("common_motion"):
+        words[MO.NAME] += " or a camera-wide effect it stands in for (the views share part of the fitted motion)"
+    return ", ".join(words[k] for k in order)
 
 
 def verdict(real_rms: float, budget: list[dict], unexplained: float, det: dict, warp: dict, lens: dict | None = None,
