@@ -65,8 +65,8 @@ from calib.model import Model
 from calib.zhang.problem import ParameterMap
 from scenes.camera import Camera, project, project_points
 from scenes.errors import InputError
-from scenes.motion import (DEFAULT_FRAME_TIME_S, DERIVATIVE_STEP_S, MotionError, ViewMotion, points_cam_at,
-                           rolling_shutter_points)
+from scenes.motion import DEFAULT_FRAME_TIME_S, DERIVATIVE_STEP_S, MotionError, ViewMotion, rolling_shutter_points
+from scenes.rotation import rvec_to_matrix
 
 #: The readout the fitted velocities are reported for, seconds (see the module's "What is identifiable").
 REPORT_READOUT_S = DEFAULT_FRAME_TIME_S
@@ -167,11 +167,6 @@ class _Problem:
         return J
 
 
-def _at_time(X, cam: Camera, p: np.ndarray, t_s) -> np.ndarray:
-    """(N, 2) the corners' images with the pose of ``p`` (rvec, tvec, turn, shift) taken at fixed times ``t_s``."""
-    return project_points(points_cam_at(X, p[:3], p[3:6], view_motion(p[6:9], p[9:12]), t_s), cam)
-
-
 def _view_residual(view, cam: Camera, p: np.ndarray, moving: bool) -> tuple[np.ndarray, np.ndarray]:
     """One view's ``(projection - observation)`` as ``[u0, v0, u1, ...]`` (pixels) and each corner's row time (s)."""
     X, uv = view.object_points, view.image_points
@@ -188,28 +183,56 @@ def _view_jacobian(view, cam: Camera, shifted, p: np.ndarray, moving: bool):
     """``(d e / d intrinsics, d e / d (rvec, tvec, turn, shift))`` of one view, each ``(2 n, .)``.
 
     With the row times ``t*`` of the solution held, a central difference of
-    :func:`_at_time` gives ``dQ/dθ``; the time of corner ``i`` follows its row,
-    ``v* = Q_v(θ, τ(v*))`` with ``τ(v) = readout v / (H - 1)``, so
-    ``dv*/dθ = (dQ_v/dθ) / (1 - g')`` with ``g' = dQ_v/dt τ'`` and
-    ``dq*/dθ = dQ/dθ + dQ/dt τ' dv*/dθ``.
+    the corners' images at those times (:class:`_AtTimes`) gives ``dQ/dθ``; the
+    time of corner ``i`` follows its row, ``v* = Q_v(θ, τ(v*))`` with
+    ``τ(v) = readout v / (H - 1)``, so ``dv*/dθ = (dQ_v/dθ) / (1 - g')`` with
+    ``g' = dQ_v/dt τ'`` and ``dq*/dθ = dQ/dθ + dQ/dt τ' dv*/dθ``.
     """
-    X = view.object_points
     p = np.concatenate([p[:6], np.zeros(6)]) if len(p) == 6 else p
-    t = _view_residual(view, cam, p, moving)[1]
-    Jg = np.stack([(_at_time(X, hi, p, t) - _at_time(X, lo, p, t)).ravel() / (2 * h) for lo, hi, h in shifted], axis=1)
-    cols = []
-    for j in range(12 if moving else 6):
-        d = np.zeros(12)
-        d[j] = POSE_STEP
-        cols.append((_at_time(X, cam, p + d, t) - _at_time(X, cam, p - d, t)).ravel() / (2 * POSE_STEP))
-    Jp = np.stack(cols, axis=1)
+    at = _AtTimes(view.object_points, p, _view_residual(view, cam, p, moving)[1])
+    Jg = np.stack([(project_points(at.base, hi) - project_points(at.base, lo)).ravel() / (2 * h) for lo, hi, h in shifted],
+                  axis=1)
+    Jp = np.stack([(project_points(at.moved(j, POSE_STEP), cam) - project_points(at.moved(j, -POSE_STEP), cam)).ravel()
+                   / (2 * POSE_STEP) for j in range(12 if moving else 6)], axis=1)
     if moving:
         tau = REPORT_READOUT_S / max(cam.image_size[1] - 1, 1)
-        dq_dt = (_at_time(X, cam, p, t + DERIVATIVE_STEP_S) - _at_time(X, cam, p, t - DERIVATIVE_STEP_S)) / (2 * DERIVATIVE_STEP_S)
+        dq_dt = (project_points(at.points(dt=DERIVATIVE_STEP_S), cam)
+                 - project_points(at.points(dt=-DERIVATIVE_STEP_S), cam)) / (2 * DERIVATIVE_STEP_S)
         gain = (dq_dt * tau / (1.0 - dq_dt[:, 1:2] * tau)).ravel()  # (2 n,): dQ/dt tau / (1 - g'), per row of J
-        v_rows = np.repeat(np.arange(1, 2 * len(X), 2), 2)  # each residual row's corner's v row
+        v_rows = np.repeat(np.arange(1, 2 * len(view.object_points), 2), 2)  # each residual row's corner's v row
         Jg, Jp = Jg + gain[:, None] * Jg[v_rows], Jp + gain[:, None] * Jp[v_rows]
     return Jg, Jp
+
+
+class _AtTimes:
+    """A view's board points in the camera frame at fixed times ``t_s``, ``exp([w]x t) R0 X + T0 + vel t``
+    (:func:`scenes.motion.pose_at`), and with one parameter of ``p`` (rvec, tvec, turn, shift) moved; the turns
+    ``exp([w]x t)`` are computed once and reused where the parameter moved leaves them."""
+
+    def __init__(self, X, p: np.ndarray, t_s: np.ndarray) -> None:
+        self.X, self.p, self.t = np.asarray(X, float), p, np.asarray(t_s, float)
+        self.turn = rvec_to_matrix(self.t[:, None] * (p[6:9] / REPORT_READOUT_S))
+        self.base = self.points()
+
+    def points(self, R0=None, turn=None, dt: float = 0.0) -> np.ndarray:
+        """(N, 3) metres: the points with the given ``R0`` / turns (default the view's), at times ``t_s + dt``."""
+        p, t = self.p, self.t + dt
+        R0 = rvec_to_matrix(p[:3]) if R0 is None else R0
+        if turn is None:
+            turn = self.turn if dt == 0.0 else rvec_to_matrix(t[:, None] * (p[6:9] / REPORT_READOUT_S))
+        return np.einsum("nij,nj->ni", turn, self.X @ R0.T) + p[3:6] + t[:, None] * (p[9:12] / REPORT_READOUT_S)
+
+    def moved(self, j: int, step: float) -> np.ndarray:
+        """(N, 3) metres: the points with parameter ``j`` of ``p`` moved by ``step``."""
+        e = np.zeros(3)
+        e[j % 3] = step
+        if j < 3:
+            return self.points(R0=rvec_to_matrix(self.p[:3] + e))
+        if j < 6:
+            return self.base + e
+        if j < 9:
+            return self.points(turn=rvec_to_matrix(self.t[:, None] * ((self.p[6:9] + e) / REPORT_READOUT_S)))
+        return self.base + self.t[:, None] * (e / REPORT_READOUT_S)
 
 
 def fit_motion(observations, result, moving: bool = True) -> MotionFit:
