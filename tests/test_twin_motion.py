@@ -159,3 +159,24 @@ def test_common_motion_names_a_component_every_view_shares():
     for v in per_view:
         v["angular_velocity_radps"][2] += 2.0  # the shared turn removed: nothing is named
     assert MO.common_motion(per_view) == []
+
+
+def test_the_fit_jacobian_is_the_derivative_of_its_residuals(renders):
+    """The implicit-function Jacobian against scipy's 3-point differences of the rolling-shutter residuals themselves."""
+    from scipy.optimize._numdiff import approx_derivative  # noqa: PLC0415 (scipy's own differences, a test reference)
+
+    from calib.zhang.problem import ParameterMap  # noqa: PLC0415
+
+    _, r = renders
+    real = r["moving"][1]
+    cam = real.result.camera
+    pmap = ParameterMap(real.result.model, aspect_ratio=cam.fx / cam.fy, principal_point=(cam.cx, cam.cy))
+    views = MO._views_of(real.observations, real.result)[:3]
+    problem = MO._Problem(views, pmap, cam.image_size, moving=True)
+    motion = [0.01, -0.02, 0.01, 0.002, 0.001, -0.003]  # a 10-20 mrad turn and a few mm over the readout
+    x = np.concatenate([pmap.free(cam.to_vector())] + [np.concatenate([r_, t_, motion])
+                                                       for r_, t_ in zip(real.result.rvecs[:3], real.result.tvecs[:3])])
+    J, Jn = problem.jac(x), approx_derivative(problem, x, method="3-point")
+    # 3-point differences of a Newton fixed point solved to 1e-9 px: ~1e-6 of the largest entry (~1.7e3 px per unit)
+    assert np.max(np.abs(J - Jn)) < 1e-5 * np.max(np.abs(Jn))
+    assert np.max(np.abs(J[:, -6:] - Jn[:, -6:])) < 1e-5 * np.max(np.abs(Jn[:, -6:]))  # the motion's own columns
