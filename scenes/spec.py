@@ -625,7 +625,7 @@ def _pose_list(p: dict, where: str, camera: Camera) -> tuple[tuple, tuple | None
             raise SpecError(f"{where}: {name} must be a table {{ rvec = [..], tvec = [..] }}, got {item!r}")
         extra = sorted(set(item) - {"rvec", "tvec", *POSE_MOTION_KEYS})
         if extra or "rvec" not in item or "tvec" not in item:
-            raise SpecError(f"{where}: {name} must have the keys rvec and tvec (and optionally "
+            raise SpecError(f"{where}: {name} must have exactly the keys rvec and tvec (optionally also "
                             f"{' and '.join(POSE_MOTION_KEYS)}), got {sorted(item)}")
         vecs = {key: _three(item[key], f"{name}.{key}", where) for key in ("rvec", "tvec", *POSE_MOTION_KEYS) if key in item}
         rvec, tvec = vecs.pop("rvec"), vecs.pop("tvec")
