@@ -245,7 +245,7 @@ def test_dataset_folder_uses_its_sensor_model_and_a_diverging_fit_writes_nothing
 
     def broken(self, full, pose, rows):
         R = self.render(full, pose)
-        return R, np.full((len(R), len(rows) + 6), np.nan)
+        return R, np.full((len(R), len(rows) + 6), np.nan), None  # no PSF nuisance (the bilinear board)
 
     monkeypatch.setattr(pmodel.ViewModel, "render_jacobian", broken)
     out = tmp_path / "result.json"

@@ -45,9 +45,10 @@ from calib.detection.linear_images import read_linear
 from calib.errors import PhotometricWarning  # noqa: F401 (defined with every error class)
 from calib.model import Model
 from calib.photometric import region
+from calib.photometric.coverage import MIN_VAR_PX2
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
-from calib.photometric.model import (INTRINSIC_PARAMS, RenderSettings, ViewData, ViewModel, camera_from_full,
-                                     fit_levels, predict)
+from calib.photometric.model import (INTRINSIC_PARAMS, RenderSettings, ViewData, ViewLayout, ViewModel,
+                                     camera_from_full, fit_levels, level_basis, level_fields, level_jacobian, predict)
 from calib.detection.pixel_variance import AffineVariance, fit_affine_variance, sensor_variance
 from calib.result import CalibrationResult
 from calib.zhang import calibrate as zhang
@@ -104,7 +105,24 @@ class PhotometricOptions:
         integrated over each pixel's area, its image and Jacobian analytic
         (:mod:`calib.photometric.coverage`, the one model shared with the bound
         of an exact-board dataset): no render, no sampling error, so ``spp``
-        and the coarse stage do not apply. It has no PSF (a sharp lens).
+        and the coarse stage do not apply.
+    psf : bool
+        With the sharp board: fit a Gaussian PSF per view, its variance
+        ``sigma^2`` a nuisance of the view (:func:`calib.photometric.coverage.sharp_board_psf`,
+        :class:`calib.photometric.model.ViewLayout` for why the variance),
+        started at ``psf_sigma0_px``; the fitted sigmas are in
+        ``stages["photometric"]["psf_sigma_px"]``, the variances (signed) and their
+        standard deviations beside them. On a sharp image the variance goes to
+        about 0, where the model is the pixel-area board itself. The bilinear
+        board has no PSF nuisance (its texture is its own blur).
+    psf_sigma0_px : float
+        The PSF's starting sigma, pixels.
+    psf_max_px : float
+        A trial point with a larger sigma is refused (a blur that wide has no edge left to fit).
+    levels : "constant" or "affine"
+        The black and white levels of a view: constant, or planar fields over
+        the image (:func:`calib.photometric.model.level_basis`: the lighting's
+        falloff and vignetting of a photograph).
     """
 
     spp: int = 1024
@@ -121,6 +139,10 @@ class PhotometricOptions:
     initial: CalibrationResult | None = None
     progress: bool = False
     board: str = "bilinear"
+    psf: bool = True
+    psf_sigma0_px: float = 0.5
+    psf_max_px: float = 10.0
+    levels: str = "constant"
 
 
 def _render_settings(spp: int, jacobian_spp: int) -> RenderSettings:
@@ -143,13 +165,17 @@ def _model_target(target, board: str = "bilinear"):
     return dataclasses.replace(target, model="bilinear" if board == "bilinear" else "exact")
 
 
-def _margin_px(camera, target, rvec, tvec, slack_px: float) -> float:
+#: How far a PSF's blur reaches, in sigmas, for the mask's margin (the Gaussian's tail beyond: 0.1 %).
+PSF_REACH_SIGMAS = 3.0
+
+
+def _margin_px(camera, target, rvec, tvec, slack_px: float, sigma_px: float = 0.0) -> float:
     """The mask's margin: footprint + half a texel of the bilinear board (at its largest in this view) + slack.
 
-    The sharp board has no texel: footprint + slack.
+    The sharp board has no texel: footprint + the PSF's reach (:data:`PSF_REACH_SIGMAS` sigmas) + slack.
     """
     if target.model == "exact":
-        return region.FOOTPRINT_PX + float(slack_px)
+        return region.FOOTPRINT_PX + PSF_REACH_SIGMAS * float(sigma_px) + float(slack_px)
     _, sq_max = region.square_size_px(camera, target, rvec, tvec)
     return region.FOOTPRINT_PX + 0.5 * sq_max / float(target.texels_per_square) + float(slack_px)
 
@@ -158,9 +184,9 @@ def _view_seed(name: str) -> int:
     return zlib.crc32(f"photometric/{name}".encode()) & 0x7FFFFFFF
 
 
-def _prepare_view(name, image, camera, target, rvec, tvec, window, options, where) -> ViewData:
+def _prepare_view(name, image, camera, target, rvec, tvec, window, options, where, layout, sigma_px=0.0) -> ViewData:
     """Mask and observed pixels of one view in ``window`` (PhotometricError with the reason if unusable)."""
-    margin = _margin_px(camera, target, rvec, tvec, options.slack_px)
+    margin = _margin_px(camera, target, rvec, tvec, options.slack_px, sigma_px)
     mask = region.board_mask(camera, target, rvec, tvec, window, margin)
     n = int(mask.sum())
     if n < options.min_pixels:
@@ -169,7 +195,9 @@ def _prepare_view(name, image, camera, target, rvec, tvec, window, options, wher
     u0, v0, u1, v1 = window
     obs = image.y[v0:v1, u0:u1][mask]
     q = np.broadcast_to(image.quantisation_variance(), image.y.shape)[v0:v1, u0:u1][mask]
-    return ViewData(name, window, mask, np.ascontiguousarray(obs), np.ascontiguousarray(q, dtype=float), _view_seed(name))
+    basis = level_basis(window, mask, (image.y.shape[1], image.y.shape[0]), layout.n_basis)
+    return ViewData(name, window, mask, np.ascontiguousarray(obs), np.ascontiguousarray(q, dtype=float), _view_seed(name),
+                    basis)
 
 
 class _Problem:
@@ -180,8 +208,10 @@ class _Problem:
     point (``1 / (var(predicted y) + quantisation)``) without rendering again.
     """
 
-    def __init__(self, models, pmap, image_size, noise, outlines0, slack_px):
+    def __init__(self, models, pmap, image_size, noise, outlines0, slack_px, psf_max_px=np.inf):
         self.models = models
+        self.layout = models[0].layout
+        self.psf_max_px = psf_max_px
         self.pmap = pmap
         self.image_size = image_size
         self.noise = noise
@@ -200,7 +230,7 @@ class _Problem:
         sw = []
         for v, vm in enumerate(self.models):
             R = renders[v] if renders is not None else vm.render(full, P[v])
-            y = predict(R, P[v][6:8])
+            y = self.predict(v, R, P[v])
             sw.append(1.0 / np.sqrt(self.noise(y) + vm.data.quant_var))
         self.sw = sw
 
@@ -210,6 +240,10 @@ class _Problem:
         except CameraError as exc:
             return f"not a camera ({exc})"
         for vm, p, o0 in zip(self.models, P, self.outlines0):
+            var = vm.layout.var_px2(p)
+            if not MIN_VAR_PX2 <= var <= self.psf_max_px ** 2:
+                return (f"view {vm.data.name!r}: a PSF variance of {var:.3g} px^2 (outside [{MIN_VAR_PX2:g}, "
+                        f"{self.psf_max_px ** 2:g}])")
             o = region.outline_px(cam, vm.target, p[:3], p[3:6])
             shift = float(np.max(np.linalg.norm(o - o0, axis=1))) if np.all(np.isfinite(o)) else np.inf
             if not shift <= self.slack_px:
@@ -217,8 +251,11 @@ class _Problem:
                 return f"view {vm.data.name!r}: the squares' outline moved {shift:.2f} px from where its mask was made (> {self.slack_px:g} px)"
         return None
 
+    def predict(self, v, R, p):
+        return predict(R, p[self.layout.levels], self.models[v].data.basis)
+
     def residual(self, v, R, p):
-        return (self.models[v].data.observed - predict(R, p[6:8])) * self.sw[v]
+        return (self.models[v].data.observed - self.predict(v, R, p)) * self.sw[v]
 
     def cost(self, g, P) -> float:
         full = self.pmap.full(g)
@@ -246,19 +283,24 @@ class _Problem:
         V = len(self.models)
         U = np.zeros((ng, ng))
         ga = np.zeros(ng)
-        W = np.zeros((V, ng, 8))
-        Vb = np.zeros((V, 8, 8))
-        gb = np.zeros((V, 8))
+        lay = self.layout
+        W = np.zeros((V, ng, lay.m))
+        Vb = np.zeros((V, lay.m, lay.m))
+        gb = np.zeros((V, lay.m))
         F = 0.0
         nr = len(self.rows)
-        for v, (R, JR) in enumerate(renders):
+        for v, (R, JR, dsig) in enumerate(renders):
             p = P[v]
             e = self.residual(v, R, p)
             sw = self.sw[v][:, None]
-            contrast = float(p[7] - p[6])
+            black, white = level_fields(p[lay.levels], self.models[v].data.basis)
+            contrast = np.reshape(white - black, (-1, 1))  # (N, 1): dy/dR
             Jg = JR[:, :nr] if self.map is None else JR[:, :nr] @ self.map
             Jg = Jg * (contrast * sw)
-            Jp = np.concatenate([JR[:, nr:] * contrast, (1.0 - R)[:, None], R[:, None]], axis=1) * sw
+            parts = [JR[:, nr:] * contrast, level_jacobian(R, self.models[v].data.basis)]
+            if lay.psf:
+                parts.append(dsig[:, None] * contrast)
+            Jp = np.concatenate(parts, axis=1) * sw
             U += Jg.T @ Jg
             ga += Jg.T @ e
             W[v] = Jg.T @ Jp
@@ -269,7 +311,7 @@ class _Problem:
 
     def predictions(self, g, P):
         full = self.pmap.full(g)
-        return [predict(vm.render(full, P[v]), P[v][6:8]) for v, vm in enumerate(self.models)]
+        return [self.predict(v, vm.render(full, P[v]), P[v]) for v, vm in enumerate(self.models)]
 
 
 def calibrate_photometric(observations, model: dict, images, options: PhotometricOptions | None = None) -> CalibrationResult:
@@ -316,9 +358,13 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     sharp = target.model == "exact"  # analytic: no render, so no coarse (low-spp) stage either
     coarse = _render_settings(options.coarse_spp, options.coarse_jacobian_spp) if options.coarse_spp and not sharp else None
 
+    layout = ViewLayout.of(options.levels, sharp and options.psf)
+    if layout.psf and not (math.isfinite(options.psf_sigma0_px) and 0.0 < options.psf_sigma0_px < options.psf_max_px):
+        raise PhotometricError(f"photometric option psf_sigma0_px must be > 0 and < psf_max_px "
+                               f"({options.psf_max_px:g}), got {options.psf_sigma0_px!r}")
     dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
-    datas, P0 = _view_data(init, images, target, options, image_size, dropped)
-    models = [ViewModel(d, target, coarse or fine, image_size) for d in datas]
+    datas, P0 = _view_data(init, images, target, options, image_size, dropped, layout)
+    models = [ViewModel(d, target, coarse or fine, image_size, layout) for d in datas]
     _initial_levels(models, full0, P0)
     known = options.variance
     if known is None and images.sensor is not None:
@@ -341,13 +387,13 @@ def _initial_estimate(observations, flags: dict, options: PhotometricOptions) ->
                  view_names=observations.names, **flags)
 
 
-def _view_data(init, images, target, options, image_size, dropped: list) -> tuple[list, np.ndarray]:
+def _view_data(init, images, target, options, image_size, dropped: list, layout: ViewLayout) -> tuple[list, np.ndarray]:
     """The window, mask and observed pixels of every usable view and its starting parameters.
 
     Views whose board leaves the image or whose mask is empty are appended to
     ``dropped`` (with a :class:`PhotometricWarning`); fewer than 2 usable
-    views raise. Returns the :class:`ViewData` list and ``P0`` (V, 8): pose,
-    then levels ``(0, 1)``.
+    views raise. Returns the :class:`ViewData` list and ``P0`` (V, m): pose,
+    then levels ``(0, 1)``, then the PSF's start (:meth:`ViewLayout.initial`).
     """
     w, h = image_size
     cam0 = init.camera
@@ -374,13 +420,14 @@ def _view_data(init, images, target, options, image_size, dropped: list) -> tupl
         if (img.y.shape[1], img.y.shape[0]) != image_size:
             raise PhotometricError(f"{path}: image is {img.y.shape[1]}x{img.y.shape[0]}, the observations say {w}x{h}")
         try:
-            data = _prepare_view(name, img, cam0, target, rvec, tvec, win, options, where)
+            data = _prepare_view(name, img, cam0, target, rvec, tvec, win, options, where, layout,
+                                 options.psf_sigma0_px if layout.psf else 0.0)
         except PhotometricError as exc:
             dropped.append((name, str(exc)))
             warnings.warn(f"photometric: {exc}; view dropped", PhotometricWarning, stacklevel=3)
             continue
         datas.append(data)
-        P0.append(np.concatenate([rvec, tvec, [0.0, 1.0]]))
+        P0.append(layout.initial(np.concatenate([rvec, tvec]), options.psf_sigma0_px))
     if len(datas) < 2:
         raise PhotometricError(f"photometric calibration needs at least 2 usable views, got {len(datas)}"
                                + (f" (dropped: {'; '.join(f'{n}: {r}' for n, r in dropped[:3])})" if dropped else ""))
@@ -388,10 +435,10 @@ def _view_data(init, images, target, options, image_size, dropped: list) -> tupl
 
 
 def _initial_levels(models, full0: np.ndarray, P0: np.ndarray) -> None:
-    """Each view's levels ``(black, white)`` in ``P0[:, 6:8]`` from the initial render, by linear least squares."""
+    """Each view's levels (``black``, ``white`` terms) in ``P0`` from the initial render, by linear least squares."""
     for v, vm in enumerate(models):
         R = vm.render(full0, P0[v])
-        P0[v, 6:8] = fit_levels(R, vm.data.observed)
+        P0[v, vm.layout.levels] = fit_levels(R, vm.data.observed, basis=vm.data.basis)
 
 
 def _progress_bar(options: PhotometricOptions):
@@ -426,7 +473,7 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
                 vm.settings = coarse if stage == "coarse" else fine
             cam = camera_from_full(image_size, pmap.full(g))
             outlines = [region.outline_px(cam, target, p[:3], p[3:6]) for p in P]
-            prob = _Problem(models, pmap, image_size, noise, outlines, options.slack_px)
+            prob = _Problem(models, pmap, image_size, noise, outlines, options.slack_px, options.psf_max_px)
             stop = options.coarse_stop_decrease if stage == "coarse" else options.stop_decrease
             result_lm = levenberg_marquardt(prob.linearise, g, P, reweight=prob.reweight, max_iter=options.max_iter,
                                             stop_decrease=stop, valid=prob.valid,
@@ -460,7 +507,7 @@ def _remask(models, images, camera, target, P, options, image_size) -> None:
         img = read_linear(images.paths[vm.data.name])
         try:
             vm.data = _prepare_view(vm.data.name, img, camera, target, p[:3], p[3:6], win, options,
-                                    f"view {vm.data.name!r}")
+                                    f"view {vm.data.name!r}", vm.layout, vm.layout.sigma_px(p))
         except PhotometricError as exc:
             raise DivergenceError(f"photometric fit diverged: {exc} at the current estimate") from None
 
@@ -471,7 +518,7 @@ def _fitted_noise(unit: _Problem, models, g, P) -> AffineVariance:
     ys, rs, qs, flats = [], [], [], []
     for v, vm in enumerate(models):
         R = vm.render(full, P[v])
-        y = predict(R, P[v][6:8])
+        y = unit.predict(v, R, P[v])
         lo, hi = np.percentile(R, [1, 99])
         tol = 0.02 * (hi - lo)
         flats.append((np.abs(R - lo) < tol) | (np.abs(R - hi) < tol))
@@ -509,7 +556,8 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
         sq += s
         npts += len(e)
     n_pix = int(sum(len(vm.data.observed) for vm in models))
-    dof = n_pix - (len(g) + 8 * len(models))
+    lay = models[0].layout
+    dof = n_pix - (len(g) + lay.m * len(models))
     chi2_dof = lm.blocks.cost / dof
     message = (f"{lm.message}; chi-square / dof = {chi2_dof:.3f} over {n_pix} pixels in {len(models)} views "
                f"(noise model: {noise.source})")
@@ -519,13 +567,20 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
         "photometric": {
             "chi2_dof": chi2_dof,
             "pixels": n_pix,
-            "levels": {n: [float(p[6]), float(p[7])] for n, p in zip(names, P)},
+            # constant: [black, white]; affine: [b_0, b_u, b_v, w_0, w_u, w_v] (calib.photometric.model.level_basis)
+            "levels": {n: [float(x) for x in p[lay.levels]] for n, p in zip(names, P)},
+            "level_field": "constant" if lay.n_basis == 1 else "affine",
+            # the PSF: sigma = sqrt(max(variance, 0)); the variance itself (signed: a sharp image's scatters about 0)
+            "psf_sigma_px": ({n: lay.sigma_px(p) for n, p in zip(names, P)} if lay.psf else None),
+            "psf_var_px2": ({n: lay.var_px2(p) for n, p in zip(names, P)} if lay.psf else None),
+            "psf_var_stddev_px2": ({n: float(np.sqrt(max(c[lay.psf_index], 0.0))) for n, c in zip(names, C_p)}
+                                   if lay.psf else None),
             "noise_model": {"read_var": noise.read_var, "gain": noise.gain, "source": noise.source},
             "dropped": [list(d) for d in dropped],
             "elapsed_s": elapsed_s,
             "pose_stddev": np.sqrt(np.maximum(C_p[:, :6], 0.0)),
-            "board_model": ("sharp, analytic pixel-area coverage" if target.model == "exact"
-                            else f"bilinear, {target.texels_per_square} texels per square"),
+            "board_model": (("sharp, analytic pixel-area coverage" + (", Gaussian PSF per view" if lay.psf else ""))
+                            if target.model == "exact" else f"bilinear, {target.texels_per_square} texels per square"),
         },
         "initial": init,
     }

@@ -185,6 +185,47 @@ def _project_polys(polys_m: list, camera, rvec, tvec_m, rows: list, pose: bool):
     return np.split(uv, cuts), np.split(J, cuts)
 
 
+def _board_polylines(camera, target, rvec, tvec_m, params: tuple, seg_px: float):
+    """The dark squares' and the board outline's projected polylines, pixels, and their Jacobians.
+
+    Returns
+    -------
+    uv : list of (K, 2) ndarray
+    J : list of (K, 2, P) ndarray
+        ``d uv / d params``.
+    n_dark : int
+        The first ``n_dark`` polylines are the dark squares, the rest the board's outline.
+    """
+    bad = [p for p in params if p not in ALL_NAMES]
+    if bad:
+        raise ValueError(f"unknown parameter(s) {bad}; known: {', '.join(ALL_NAMES)}")
+    rows = list(range(len(INTRINSIC_NAMES)))
+    dark, outline = square_polygons_m(target)
+    # pieces of at most seg_px: the longest image of a square side (its corners) sets the subdivision
+    corners = np.concatenate([dark[:, [0, 1]], dark[:, [2, 1]], dark[:, [2, 3]], dark[:, [0, 3]]])
+    cuv, _ = _project_polys([corners], camera, rvec, tvec_m, rows, pose=True)
+    q = cuv[0].reshape(4, -1, 2)
+    side_px = np.max(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=2))
+    n = max(1, int(math.ceil(side_px / float(seg_px))))
+    dark_polys = _rectangle_vertices(dark, np.full(len(dark), n))
+    outline_n = [max(1, int(math.ceil(n * (r[2] - r[0]) / target.square_m))) for r in outline]
+    outline_polys = _rectangle_vertices(outline, outline_n)
+    uv, J = _project_polys(dark_polys + outline_polys, camera, rvec, tvec_m, rows, pose=True)
+    idx = [ALL_NAMES.index(p) for p in params]
+    return uv, [j[:, :, idx] for j in J], len(dark_polys)
+
+
+def _radiance(uv, J, n_dark: int, window, levels, background: float, n_params: int):
+    """Radiance (H, W), its Jacobian (H, W, P) and the board's coverage (H, W) from projected polylines."""
+    dark_r, light_r = (float(x) for x in levels)
+    a_dark, d_dark = _accumulate(uv[:n_dark], J[:n_dark], window, n_params)
+    a_board, d_board = _accumulate(uv[n_dark:], J[n_dark:], window, n_params)
+    bg = float(background)
+    image = bg + (light_r - bg) * a_board + (dark_r - light_r) * a_dark
+    jac = (light_r - bg) * d_board + (dark_r - light_r) * d_dark
+    return image, jac, a_board
+
+
 def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], window,
                 params: Sequence[str] = ALL_NAMES, seg_px: float = 1.0, background: float = 0.0):
     """The sharp board's pixel-area image of one view and its analytic Jacobian.
@@ -216,28 +257,138 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
         Area of each pixel on the board (1: fully on it).
     """
     params = tuple(params)
-    bad = [p for p in params if p not in ALL_NAMES]
-    if bad:
-        raise ValueError(f"unknown parameter(s) {bad}; known: {', '.join(ALL_NAMES)}")
-    dark_r, light_r = (float(x) for x in levels)
-    rows = list(range(len(INTRINSIC_NAMES)))
-    dark, outline = square_polygons_m(target)
-    # pieces of at most seg_px: the longest image of a square side (its corners) sets the subdivision
-    corners = np.concatenate([dark[:, [0, 1]], dark[:, [2, 1]], dark[:, [2, 3]], dark[:, [0, 3]]])
-    cuv, _ = _project_polys([corners], camera, rvec, tvec_m, rows, pose=True)
-    q = cuv[0].reshape(4, -1, 2)
-    side_px = np.max(np.linalg.norm(q - np.roll(q, -1, axis=0), axis=2))
-    n = max(1, int(math.ceil(side_px / float(seg_px))))
-    dark_polys = _rectangle_vertices(dark, np.full(len(dark), n))
-    outline_n = [max(1, int(math.ceil(n * (r[2] - r[0]) / target.square_m))) for r in outline]
-    outline_polys = _rectangle_vertices(outline, outline_n)
-    uv, J = _project_polys(dark_polys + outline_polys, camera, rvec, tvec_m, rows, pose=True)
-    idx = [ALL_NAMES.index(p) for p in params]
-    J = [j[:, :, idx] for j in J]
-    nd = len(dark_polys)
-    a_dark, d_dark = _accumulate(uv[:nd], J[:nd], window, len(params))
-    a_board, d_board = _accumulate(uv[nd:], J[nd:], window, len(params))
-    bg = float(background)
-    image = bg + (light_r - bg) * a_board + (dark_r - light_r) * a_dark
-    jac = (light_r - bg) * d_board + (dark_r - light_r) * d_dark
-    return image, jac, a_board
+    uv, J, nd = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
+    return _radiance(uv, J, nd, window, levels, background, len(params))
+
+
+# ---------------------------------------------------------------------------------------------
+# The sharp board seen through a Gaussian PSF
+# ---------------------------------------------------------------------------------------------
+#
+# The model: the sharp board's radiance convolved with an isotropic Gaussian PSF of standard
+# deviation sigma (pixels), integrated over the pixel's box:
+#
+#     L_p = (I * G_sigma * box)(p)
+#
+# ``I * box`` is what :func:`sharp_board` computes exactly. The Gaussian is applied on a grid
+# of ``s x s`` sub-pixels per pixel: the sub-pixels' areas are exact (the same edge-coverage
+# model at ``s`` times the resolution; a pixel's value is the sum of its sub-pixels', so the
+# box is exact), and the blur is the band-limited Gaussian of that grid, the separable kernel
+# whose discrete-time Fourier transform is ``exp(-t w^2 / 2)`` for ``|w| <= pi``,
+# ``t = (sigma s)^2`` (sub-pixels^2): the Gaussian itself below the grid's Nyquist frequency,
+# of variance ``sigma^2`` pixel^2, the identity at sigma = 0, and smooth there (its derivative
+# in ``t`` is the spectral Laplacian, not 0), so the model goes continuously to
+# :func:`sharp_board` as sigma -> 0 and a fit on a sharp image can drive sigma to 0.
+#
+# Its error: the sub-pixel areas are integrals over cells of side 1 / s, and an edge inside a
+# cell moves its area's centroid off the cell's centre; the blur treats it as at the centre.
+# The error falls as 1 / s^2 and is largest at the squares' corners. Against a numerical
+# convolution at 16 x 16 sub-pixels (tests/test_coverage_psf.py), the largest error over a
+# view at s = 2 is 3.3 % of the contrast at sigma = 0.3 px, 1.7 % at 0.5, 0.55 % at 1, 0.13 %
+# at 2, and 0 at sigma = 0 (a few pixels at the corners; the RMS over edge pixels is far
+# smaller, and the fitted sigma absorbs most of it: the tests measure both).
+# The derivative with respect to the PSF's variance ``sigma^2`` is analytic: the kernel's
+# transform times ``-w^2 / 2``, times ``dt / dsigma^2 = s^2``. It is not 0 at sigma = 0, so
+# the variance can be fitted through 0 as an ordinary parameter; a slightly negative variance
+# (the transform ``exp(+|t| w^2 / 2)``, a mild sharpening) is defined too, which lets a fit on
+# a sharp image scatter around 0 instead of piling up at a boundary.
+
+#: The most negative PSF variance, pixels^2: a sharpening whose gain at the sub-pixel grid's
+#: Nyquist frequency is ``exp(0.05 (s pi)^2 / 2)``, 2.7 at s = 2 (a fit on a sharp image stays
+#: within a few hundredths of 0).
+MIN_VAR_PX2 = -0.05
+
+#: Sub-pixels per pixel side of the PSF model (see the comment above and tests/test_coverage_psf.py).
+PSF_SUBSAMPLES = 2
+
+
+def gaussian_kernel(t: float, radius: int) -> tuple[np.ndarray, np.ndarray]:
+    """The band-limited Gaussian of the grid, ``k_n``, and ``dk_n / dt``, ``n = -radius..radius``.
+
+    ``k`` is the inverse discrete Fourier transform of ``exp(-t w^2 / 2)`` on ``2 radius + 1``
+    frequencies ``w`` in ``[-pi, pi)``: it sums to 1, is the identity at ``t = 0``, and its
+    derivative there is the spectral Laplacian (see the comment above).
+
+    Returns
+    -------
+    k, dk_dt : (2 radius + 1,) ndarray
+    """
+    n = 2 * int(radius) + 1
+    w = 2.0 * np.pi * np.fft.fftfreq(n)
+    c = -0.5 * w * w
+    spec = np.exp(float(t) * c)
+    k = np.fft.fftshift(np.real(np.fft.ifft(spec)))
+    dk = np.fft.fftshift(np.real(np.fft.ifft(c * spec)))
+    return k, dk
+
+
+def psf_radius_px(sigma_px: float) -> int:
+    """Pixels the blur reaches: 6 sigma plus one (the Gaussian's mass beyond is below 1e-9)."""
+    return int(math.ceil(6.0 * float(sigma_px))) + 1
+
+
+def _strided_filter(a: np.ndarray, taps: np.ndarray, s: int, n_out: int, axis: int) -> np.ndarray:
+    """``out[i] = sum_m taps[m] a[s i + m]`` along ``axis`` (a filter, then every ``s``-th sample)."""
+    a = np.moveaxis(a, axis, 0)
+    out = np.zeros((n_out,) + a.shape[1:])
+    for m, c in enumerate(taps):
+        if c != 0.0:
+            out += c * a[m:m + s * (n_out - 1) + 1:s]
+    return np.moveaxis(out, 0, axis)
+
+
+def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float], window, var_px2: float,
+                    params: Sequence[str] = ALL_NAMES, seg_px: float = 1.0, background: float = 0.0,
+                    subsamples: int = PSF_SUBSAMPLES):
+    """The sharp board through a Gaussian PSF, integrated over the pixel area, and its analytic Jacobian.
+
+    Parameters
+    ----------
+    camera, target, rvec, tvec_m, levels, window, params, seg_px, background
+        As :func:`sharp_board`.
+    var_px2 : float
+        The PSF's variance ``sigma^2``, pixels^2 (0 is :func:`sharp_board`'s model; at least
+        :data:`MIN_VAR_PX2`, a mild sharpening, see the comment above).
+    subsamples : int
+        Sub-pixels per pixel side of the blur's grid (the comment above this function).
+
+    Returns
+    -------
+    image : (H_w, W_w) ndarray
+    jacobian : (H_w, W_w, P) ndarray
+        ``d image / d params``.
+    d_var : (H_w, W_w) ndarray
+        ``d image / d var_px2``, per pixel^2.
+    """
+    var = float(var_px2)
+    if not (math.isfinite(var) and var >= MIN_VAR_PX2):
+        raise ValueError(f"the PSF variance must be finite and >= {MIN_VAR_PX2} pixels^2, got {var_px2!r}")
+    s = int(subsamples)
+    u0, v0, u1, v1 = window
+    W, H = u1 - u0, v1 - v0
+    rp = psf_radius_px(math.sqrt(max(var, 0.0)))
+    rs = rp * s
+    t = var * s * s
+    k, dk = gaussian_kernel(t, rs)
+    box = np.ones(s)
+    taps, dtaps = np.convolve(box, k), np.convolve(box, dk)
+    # the sub-pixel grid of the window widened by rp pixels, in its own units: sub-pixel (i, j) is
+    # [i, i + 1] x [j, j + 1] about the origin (u0 - rp - 1/2, v0 - rp - 1/2) pixels, side 1 / s
+    params = tuple(params)
+    uv, J, nd = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
+    origin = np.array([u0 - rp - 0.5, v0 - rp - 0.5])
+    uv_sub = [s * (q - origin) - 0.5 for q in uv]  # _accumulate's pixel (i, j) covers [i -+ 1/2] x [j -+ 1/2]
+    J_sub = [s * j for j in J]
+    sub_window = (0, 0, (W + 2 * rp) * s, (H + 2 * rp) * s)
+    # each sub-pixel's radiance integral in pixel^2 (its area is 1 / s^2): the box taps sum s x s of them
+    image_sub, jac_sub, _ = _radiance(uv_sub, J_sub, nd, sub_window, levels, background, len(params))
+    image_sub = image_sub / s**2
+    jac_sub = jac_sub / s**2
+
+    def blur(a, tx, ty):
+        return _strided_filter(_strided_filter(a, tx, s, W, axis=1), ty, s, H, axis=0)
+
+    image = blur(image_sub, taps, taps)
+    jac = blur(jac_sub, taps, taps)
+    d_t = blur(image_sub, dtaps, taps) + blur(image_sub, taps, dtaps)
+    return image, jac, s * s * d_t

@@ -16,8 +16,25 @@ offset of that shot together). Their derivatives are analytic,
 pose are ``(white - black) dR/dtheta`` from the renderer's AD.
 
 A view's parameters are ``p_v = (rvec_x, rvec_y, rvec_z, tvec_x_m, tvec_y_m,
-tvec_z_m, black, white)`` (:data:`VIEW_PARAMS`); the shared ones are the free
-intrinsics of the model flags (:class:`calib.zhang.problem.ParameterMap`).
+tvec_z_m, black, white)`` (:data:`VIEW_PARAMS`), laid out by :class:`ViewLayout`, which
+may add two nuisances:
+
+- ``levels = "affine"``: ``black`` and ``white`` are planar fields over the image,
+  ``black(u, v) = b_0 + b_u xi + b_v eta`` (and ``white`` alike), ``xi = (u - (w - 1) / 2) / (w / 2)``,
+  ``eta = (v - (h - 1) / 2) / (h / 2)`` (fixed image coordinates, so the
+  parameters keep their meaning when the window moves): the lighting's falloff
+  and the lens's vignetting across the board, which a photograph has and a
+  constant pair cannot follow (:func:`level_basis`);
+- ``psf``: the variance ``sigma^2`` (pixels^2) of the view's Gaussian PSF (sharp
+  board only, :func:`calib.photometric.coverage.sharp_board_psf`),
+  ``dy/dsigma^2 = (white - black) dR/dsigma^2``. The variance, not ``log sigma``:
+  its derivative is not 0 at sigma = 0, so on a sharp image it is fitted through
+  0 (its estimate scatters around 0, down to the model's mild sharpening
+  :data:`~calib.photometric.coverage.MIN_VAR_PX2`) instead of running to
+  ``log sigma -> -inf`` with a vanishing Jacobian column, and no boundary biases
+  it or, through it, the intrinsics.
+
+The shared parameters are the free intrinsics of the model flags (:class:`calib.zhang.problem.ParameterMap`).
 The model is rendered only over the view's window and evaluated only at the
 pixels of its mask (:mod:`calib.photometric.region`). Every render of a view
 uses the same sampler seed, so the cost is a deterministic function of the
@@ -31,7 +48,7 @@ import dataclasses
 import numpy as np
 
 from calib.errors import PhotometricError
-from calib.photometric.coverage import sharp_board
+from calib.photometric.coverage import sharp_board, sharp_board_psf
 from scenes.camera import Camera, CameraError
 from scenes.conventions import PARAM_NAMES
 
@@ -40,6 +57,79 @@ INTRINSIC_PARAMS = PARAM_NAMES
 POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
 LEVEL_PARAMS = ("black", "white")
 VIEW_PARAMS = POSE_PARAMS + LEVEL_PARAMS
+
+
+LEVEL_FIELDS = ("constant", "affine")
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewLayout:
+    """Where each of a view's parameters sits in its vector ``p_v``: pose, black, white, PSF.
+
+    Attributes
+    ----------
+    n_basis : int
+        Terms of each level field: 1 (constant) or 3 (affine, :func:`level_basis`).
+    psf : bool
+        Whether the last entry is the variance ``sigma^2`` (pixels^2) of the view's PSF.
+    """
+
+    n_basis: int = 1
+    psf: bool = False
+
+    @classmethod
+    def of(cls, levels: str, psf: bool) -> "ViewLayout":
+        if levels not in LEVEL_FIELDS:
+            raise PhotometricError(f"photometric option levels must be one of {list(LEVEL_FIELDS)}, got {levels!r}")
+        return cls(1 if levels == "constant" else 3, bool(psf))
+
+    @property
+    def m(self) -> int:
+        return 6 + 2 * self.n_basis + int(self.psf)
+
+    @property
+    def black(self) -> slice:
+        return slice(6, 6 + self.n_basis)
+
+    @property
+    def white(self) -> slice:
+        return slice(6 + self.n_basis, 6 + 2 * self.n_basis)
+
+    @property
+    def levels(self) -> slice:
+        return slice(6, 6 + 2 * self.n_basis)
+
+    @property
+    def psf_index(self) -> int:
+        return 6 + 2 * self.n_basis
+
+    def var_px2(self, p: np.ndarray) -> float:
+        """The view's PSF variance, pixels^2 (0 without a PSF nuisance; may be slightly negative)."""
+        return float(p[self.psf_index]) if self.psf else 0.0
+
+    def sigma_px(self, p: np.ndarray) -> float:
+        """The view's PSF sigma, pixels: ``sqrt(max(variance, 0))``."""
+        return float(np.sqrt(max(self.var_px2(p), 0.0)))
+
+    def initial(self, pose: np.ndarray, sigma0_px: float) -> np.ndarray:
+        """A starting vector: the pose, levels (0, 1) (flat), the PSF at ``sigma0_px``."""
+        p = np.zeros(self.m)
+        p[:6] = pose
+        p[self.white.start] = 1.0
+        if self.psf:
+            p[self.psf_index] = float(sigma0_px) ** 2
+        return p
+
+
+def level_basis(window, mask: np.ndarray, image_size, n_basis: int) -> np.ndarray:
+    """(N, n_basis) basis of the level fields at the masked pixels: ``1`` or ``(1, xi, eta)`` (module docstring)."""
+    u0, v0, u1, v1 = window
+    vv, uu = np.mgrid[v0:v1, u0:u1]
+    w, h = image_size
+    cols = [np.ones(int(mask.sum()))]
+    if n_basis == 3:
+        cols += [(uu[mask] - 0.5 * (w - 1)) / (0.5 * w), (vv[mask] - 0.5 * (h - 1)) / (0.5 * h)]
+    return np.stack(cols, axis=1)
 
 
 def camera_from_full(image_size, full: np.ndarray) -> Camera:
@@ -82,6 +172,8 @@ class ViewData:
         Quantisation variance of those pixels, linear units^2.
     seed : int
         Sampler seed of this view's model renders.
+    basis : (N, n_basis) ndarray
+        The level fields' basis at the masked pixels (:func:`level_basis`).
     """
 
     name: str
@@ -90,27 +182,36 @@ class ViewData:
     observed: np.ndarray
     quant_var: np.ndarray
     seed: int
+    basis: np.ndarray
 
 
 class ViewModel:
     """Renders of one view's model at given parameters (a thin layer over :mod:`renderer.jacobian`)."""
 
-    def __init__(self, data: ViewData, target, settings: RenderSettings, image_size):
+    def __init__(self, data: ViewData, target, settings: RenderSettings, image_size, layout: ViewLayout = ViewLayout()):
         self.data = data
         self.target = target
         self.settings = settings
         self.image_size = tuple(image_size)
+        self.layout = layout
 
-    def _sharp(self, full, pose, names):
-        """The sharp board's ``R`` (H_w, W_w) and ``dR/d names`` (H_w, W_w, P), analytic (:mod:`calib.photometric.coverage`)."""
+    def _sharp(self, full, p, names):
+        """The sharp board's ``R`` (H_w, W_w), ``dR/d names`` (H_w, W_w, P) and ``dR/dsigma^2`` (or None), analytic.
+
+        :mod:`calib.photometric.coverage`: without a PSF nuisance the pixel-area model, with one the same through
+        the view's Gaussian PSF.
+        """
         cam = camera_from_full(self.image_size, full)
         levels = (float(self.target.dark), float(self.target.light))  # emissive at unit radiance, as the renders
-        image, jac, _ = sharp_board(cam, self.target, pose[:3], pose[3:6], levels=levels, window=self.data.window,
-                                    params=names)
-        return image, jac
+        if not self.layout.psf:
+            image, jac, _ = sharp_board(cam, self.target, p[:3], p[3:6], levels=levels, window=self.data.window,
+                                        params=names)
+            return image, jac, None
+        return sharp_board_psf(cam, self.target, p[:3], p[3:6], levels=levels, window=self.data.window,
+                               var_px2=self.layout.var_px2(p), params=names)
 
     def render(self, full: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        """(N,) render ``R`` at the masked pixels."""
+        """(N,) render ``R`` at the masked pixels (``pose``: the view's vector, pose first)."""
         from renderer.jacobian import render_view_linear  # noqa: PLC0415 (measured cost: Mitsuba and drjit load, ~0.4 s and LLVM)
 
         if self.target.model == "exact":
@@ -121,14 +222,15 @@ class ViewModel:
         return np.asarray(img, np.float64)[self.data.mask]
 
     def render_jacobian(self, full: np.ndarray, pose: np.ndarray, intrinsic_rows):
-        """``R`` (N,) and ``dR/d(intrinsics[rows], pose)`` (N, len(rows) + 6) at the masked pixels."""
+        """``R`` (N,), ``dR/d(intrinsics[rows], pose)`` (N, len(rows) + 6) and ``dR/dsigma^2`` (N,) or None, masked."""
         from renderer.jacobian import render_view_jacobian, render_view_linear  # noqa: PLC0415 (measured cost: Mitsuba and drjit load, ~0.4 s and LLVM)
 
         cam = camera_from_full(self.image_size, full)
         names = tuple(INTRINSIC_PARAMS[i] for i in intrinsic_rows) + POSE_PARAMS
         if self.target.model == "exact":
-            R, J = self._sharp(full, pose, names)
-            return R[self.data.mask], J[self.data.mask]
+            R, J, dsig = self._sharp(full, pose, names)
+            m = self.data.mask
+            return R[m], J[m], (None if dsig is None else dsig[m])
         vj = render_view_jacobian(cam, self.target, pose[:3], pose[3:6], render=self.settings.jacobian_render,
                                   lighting=self.settings.lighting, params=names, window=self.data.window,
                                   seed=self.data.seed)
@@ -144,17 +246,32 @@ class ViewModel:
                                               lighting=self.settings.lighting, window=self.data.window,
                                               seed=self.data.seed), np.float64)
         m = self.data.mask
-        return R[m], J[m]
+        return R[m], J[m], None
 
 
-def predict(R: np.ndarray, levels: np.ndarray) -> np.ndarray:
-    """``black + (white - black) R``."""
-    black, white = float(levels[0]), float(levels[1])
+def level_fields(levels: np.ndarray, basis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(black, white)`` at the pixels: (N,) each, or scalars without a basis (constant levels)."""
+    levels = np.asarray(levels, float)
+    k = len(levels) // 2
+    if basis is None:
+        return float(levels[0]), float(levels[1])
+    return basis @ levels[:k], basis @ levels[k:]
+
+
+def predict(R: np.ndarray, levels: np.ndarray, basis: np.ndarray | None = None) -> np.ndarray:
+    """``black + (white - black) R`` (the level fields at the pixels with a ``basis``, :func:`level_basis`)."""
+    black, white = level_fields(levels, basis)
     return black + (white - black) * R
 
 
-def fit_levels(R: np.ndarray, observed: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-    """Weighted least-squares ``(black, white)`` of ``observed ~ black + (white - black) R``.
+def level_jacobian(R: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """(N, 2 n_basis): ``d y / d (black terms, white terms)`` = ``(basis (1 - R), basis R)``."""
+    return np.concatenate([basis * (1.0 - R)[:, None], basis * R[:, None]], axis=1)
+
+
+def fit_levels(R: np.ndarray, observed: np.ndarray, weights: np.ndarray | None = None,
+               basis: np.ndarray | None = None) -> np.ndarray:
+    """Weighted least-squares levels of ``observed ~ black + (white - black) R``: ``(black, white)``, or the fields' terms.
 
     Raises
     ------
@@ -162,7 +279,7 @@ def fit_levels(R: np.ndarray, observed: np.ndarray, weights: np.ndarray | None =
         When the render has no contrast over the pixels (no edge and no two colours seen).
     """
     w = np.ones_like(R) if weights is None else weights
-    A = np.stack([1.0 - R, R], axis=1) * np.sqrt(w)[:, None]
+    A = level_jacobian(R, np.ones((len(R), 1)) if basis is None else basis) * np.sqrt(w)[:, None]
     if np.ptp(R) < 1e-6:
         raise PhotometricError("the board's squares show no contrast in this view's window")
     return np.linalg.lstsq(A, observed * np.sqrt(w), rcond=None)[0]
