@@ -322,9 +322,20 @@ def gaussian_kernel(t: float, radius: int) -> tuple[np.ndarray, np.ndarray]:
     return k, dk
 
 
+#: The blur's smallest reach, pixels (see :func:`psf_radius_px`).
+PSF_MIN_RADIUS_PX = 3
+
+
 def psf_radius_px(sigma_px: float) -> int:
-    """Pixels the blur reaches: 6 sigma plus one (the Gaussian's mass beyond is below 1e-9)."""
-    return int(math.ceil(6.0 * float(sigma_px))) + 1
+    """Pixels the blur reaches: 6 sigma plus one (the Gaussian's mass beyond is below 1e-9), at least 3.
+
+    The kernel is computed on ``2 radius + 1`` points, and a different length is a slightly
+    different kernel (its band-limited tails wrap differently): the fixed least reach keeps
+    the model a smooth function of the variance through 0 and up to sigma = 1/3 px; beyond,
+    the length grows with sigma, and each step changes the image by the kernel's tail there,
+    under ``exp(-pi^2 (sigma s)^2 / 2) / (6 sigma s)^2``, 1e-5 of the contrast at s = 2.
+    """
+    return max(PSF_MIN_RADIUS_PX, int(math.ceil(6.0 * float(sigma_px))) + 1)
 
 
 def _strided_filter(a: np.ndarray, taps: np.ndarray, s: int, n_out: int, axis: int) -> np.ndarray:
