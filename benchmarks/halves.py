@@ -14,7 +14,13 @@ view, where both halves have data nearby). The RMS of the field, pixels, is
 the disagreement. With several observation files, ``--common`` keeps only the
 views every file has, so the detectors are compared on the same photographs.
 
-Run: ``python -m benchmarks.halves OBS.json [OBS.json ...] [--method zhang] [--weights auto|none]``.
+A calibrator that fits the images (``--method photometric_sharp``) needs them:
+``--images FOLDER --board COLSxROWS:SQUARE_M`` (the folder the observations
+were detected in; :func:`calib.cli.image_set`). Each half then runs with the
+calibrator's default options, as ``zhangbench calibrate FOLDER --method ...``.
+
+Run: ``python -m benchmarks.halves OBS.json [OBS.json ...] [--method zhang] [--weights auto|none]
+[--images FOLDER --board 9x6:0.025]``.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from scenes.camera import pixel_rays, project_points
 from scenes.rotation import rvec_to_matrix
 from calib.observations import Observations, read_observations
 from calib.calibrators.registry import calibrate_observations
+from calib.cli import image_set
 from scenes.errors import InputError
 
 
@@ -42,8 +49,9 @@ def split_halves(obs: Observations) -> tuple[Observations, Observations]:
 
 
 def halves_difference(obs: Observations, method: str = "zhang", model: dict | None = None,
-                      weights: str = "auto") -> dict:
-    """Calibrate each half and compare.
+                      weights: str = "auto", images=None) -> dict:
+    """Calibrate each half and compare (``images``: the :class:`~calib.calibrators.registry.ImageSet`, for a
+    calibrator that fits the images).
 
     Returns
     -------
@@ -53,8 +61,8 @@ def halves_difference(obs: Observations, method: str = "zhang", model: dict | No
         the two cameras.
     """
     a, b = split_halves(obs)
-    ra = calibrate_observations(method, a, model or {}, weights=weights)
-    rb = calibrate_observations(method, b, model or {}, weights=weights)
+    ra = calibrate_observations(method, a, model or {}, weights=weights, images=images)
+    rb = calibrate_observations(method, b, model or {}, weights=weights, images=images)
     aligned, _ = aligned_field(ra.camera, rb.camera)
     plain = projection_field(ra.camera, rb.camera)
     rms = lambda f: float(np.sqrt(np.nanmean(np.sum(f.error_px[f.valid] ** 2, axis=1))))  # noqa: E731
@@ -91,6 +99,8 @@ def main(argv=None) -> int:
     parser.add_argument("--weights", default="auto", choices=("auto", "none"))
     parser.add_argument("--common", action="store_true", help="only the views every file has")
     parser.add_argument("--radial", type=int, default=3, choices=(0, 1, 2, 3), help="radial coefficients (default 3)")
+    parser.add_argument("--images", metavar="FOLDER", help="the images (for a --method that fits them)")
+    parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M", help="the board of --images")
     args = parser.parse_args(argv)
     try:
         all_obs = [read_observations(p) for p in args.observations]
@@ -98,7 +108,8 @@ def main(argv=None) -> int:
             names = set.intersection(*(set(o.names) for o in all_obs))
             all_obs = [dataclasses.replace(o, views=[v for v in o.views if v.name in names]) for o in all_obs]
         for path, obs in zip(args.observations, all_obs):
-            d = halves_difference(obs, args.method, {"radial": args.radial}, weights=args.weights)
+            images = image_set(args.images, args.board, obs) if args.images else None
+            d = halves_difference(obs, args.method, {"radial": args.radial}, weights=args.weights, images=images)
             print(f"{path}: {obs.detector}, {len(obs.views)} views -> halves differ by {d['observed_rms_px']:.4f} px "
                   f"RMS where corners were seen, {d['aligned_rms_px']:.4f} px over the whole image (aligned; "
                   f"{d['rms_px']:.4f} px as is); reprojection RMS {d['rms_a_px']:.4f} / {d['rms_b_px']:.4f} px")

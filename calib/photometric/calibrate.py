@@ -92,8 +92,10 @@ class PhotometricOptions:
         The noise model; None: the spec's sensor model if known, else fitted.
     max_passes : int
         Passes at most: a pass ends when the fit converges, or when the board
-        would move more than ``slack_px`` from where its mask was made (the
-        mask and window are then made again at the current estimate).
+        would move more than the pass's slack from where its mask was made (the
+        mask and window are then made again at the current estimate, with
+        twice the slack; a converged pass with a widened slack is followed by
+        one at ``slack_px``: :func:`_fit_stages`).
     initial : CalibrationResult or None
         Start from this calibration (camera and poses of the same views)
         instead of Zhang's method on the corners.
@@ -135,7 +137,7 @@ class PhotometricOptions:
     stop_decrease: float = 1e-2
     min_pixels: int = 200
     variance: AffineVariance | None = None
-    max_passes: int = 6
+    max_passes: int = 8
     initial: CalibrationResult | None = None
     progress: bool = False
     board: str = "bilinear"
@@ -164,6 +166,12 @@ def _model_target(target, board: str = "bilinear"):
         raise PhotometricError(f"photometric option board must be one of {list(BOARD_MODELS)}, got {board!r}")
     return dataclasses.replace(target, model="bilinear" if board == "bilinear" else "exact")
 
+
+#: A PSF's reach that changed by more than this, pixels, makes the mask again (:func:`_psf_reach_changed`).
+PSF_REACH_MOVE_PX = 0.5
+
+#: The widest slack a pass may get, in units of ``slack_px`` (:func:`_fit_stages`).
+MAX_SLACK_FACTOR = 8.0
 
 #: How far a PSF's blur reaches, in sigmas, for the mask's margin (the Gaussian's tail beyond: 0.1 %).
 PSF_REACH_SIGMAS = 3.0
@@ -197,7 +205,7 @@ def _prepare_view(name, image, camera, target, rvec, tvec, window, options, wher
     q = np.broadcast_to(image.quantisation_variance(), image.y.shape)[v0:v1, u0:u1][mask]
     basis = level_basis(window, mask, (image.y.shape[1], image.y.shape[0]), layout.n_basis)
     return ViewData(name, window, mask, np.ascontiguousarray(obs), np.ascontiguousarray(q, dtype=float), _view_seed(name),
-                    basis)
+                    basis, float(sigma_px))
 
 
 class _Problem:
@@ -458,7 +466,13 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
     Stage "coarse" (low spp; unit weights when the noise model is to be
     fitted), then stage "fine" (the fitted or ``known`` noise model). A pass
     that the board would leave its mask ends early; the mask and window are
-    made again and the stage goes on.
+    made again and the stage goes on, with twice the slack (up to
+    :data:`MAX_SLACK_FACTOR` times ``slack_px``): a board that must move
+    several pixels from the start (photographs: Zhang on SB corners is off by
+    more than a pixel at the squares' outline in some views) gets there in a
+    few passes, not one per pixel. A pass that ends by the stopping rule with a
+    widened slack is followed by one with the mask made again at ``slack_px``,
+    so the result always comes from the standard mask.
     """
     bar = _progress_bar(options)
     try:
@@ -467,13 +481,14 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
         noise = known if known is not None else AffineVariance(1.0, 0.0, "unit weights (first pass)")
         stage = "coarse" if coarse is not None else "fine"
         result_lm = None
+        slack = float(options.slack_px)
         while True:
             passes += 1
             for vm in models:
                 vm.settings = coarse if stage == "coarse" else fine
             cam = camera_from_full(image_size, pmap.full(g))
             outlines = [region.outline_px(cam, target, p[:3], p[3:6]) for p in P]
-            prob = _Problem(models, pmap, image_size, noise, outlines, options.slack_px, options.psf_max_px)
+            prob = _Problem(models, pmap, image_size, noise, outlines, slack, options.psf_max_px)
             stop = options.coarse_stop_decrease if stage == "coarse" else options.stop_decrease
             result_lm = levenberg_marquardt(prob.linearise, g, P, reweight=prob.reweight, max_iter=options.max_iter,
                                             stop_decrease=stop, valid=prob.valid,
@@ -482,20 +497,35 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
             history += result_lm.cost_history
             iterations += result_lm.iterations
             refit_noise = known is None and noise.source.startswith("unit")
-            if not (result_lm.interrupted or stage == "coarse" or refit_noise):
+            done = not (result_lm.interrupted or stage == "coarse" or refit_noise)
+            if done and slack == options.slack_px and not _psf_reach_changed(models, P):
                 return g, P, result_lm, history, iterations, noise
             if passes >= options.max_passes:
                 raise DivergenceError(f"photometric fit diverged: after {passes} passes the board still moves more "
-                                      f"than {options.slack_px:g} px per pass ({result_lm.message})")
-            if not result_lm.interrupted:
+                                      f"than {slack:g} px per pass ({result_lm.message})")
+            if result_lm.interrupted:
+                slack = min(2.0 * slack, MAX_SLACK_FACTOR * float(options.slack_px))
+            else:
                 if refit_noise:
                     noise = _fitted_noise(prob, models, g, P)
                 stage = "fine"
+                slack = float(options.slack_px)
             cam = camera_from_full(image_size, pmap.full(g))
-            _remask(models, images, cam, target, P, options, image_size)
+            _remask(models, images, cam, target, P, dataclasses.replace(options, slack_px=slack), image_size)
     finally:
         if bar is not None:
             bar.close()
+
+
+def _psf_reach_changed(models, P) -> bool:
+    """Whether a view's fitted PSF reaches :data:`PSF_REACH_MOVE_PX` further or less far than its mask allowed for.
+
+    The mask's margin holds ``PSF_REACH_SIGMAS`` sigmas of the PSF (:func:`_margin_px`), made with the
+    sigma of its time (the start's ``psf_sigma0_px`` at first): once the fit has its own sigma, the mask
+    is made again with it, so the pixels used are those the fitted blur allows.
+    """
+    return any(vm.layout.psf and abs(vm.layout.sigma_px(p) - vm.data.mask_sigma_px) * PSF_REACH_SIGMAS > PSF_REACH_MOVE_PX
+               for vm, p in zip(models, P))
 
 
 def _remask(models, images, camera, target, P, options, image_size) -> None:

@@ -338,14 +338,37 @@ def psf_radius_px(sigma_px: float) -> int:
     return max(PSF_MIN_RADIUS_PX, int(math.ceil(6.0 * float(sigma_px))) + 1)
 
 
+#: Output samples per block of the banded filter (each block one matrix product over only the input it needs).
+_FILTER_BLOCK = 32
+
+
 def _strided_filter(a: np.ndarray, taps: np.ndarray, s: int, n_out: int, axis: int) -> np.ndarray:
-    """``out[i] = sum_m taps[m] a[s i + m]`` along ``axis`` (a filter, then every ``s``-th sample)."""
-    a = np.moveaxis(a, axis, 0)
-    out = np.zeros((n_out,) + a.shape[1:])
-    for m, c in enumerate(taps):
-        if c != 0.0:
-            out += c * a[m:m + s * (n_out - 1) + 1:s]
-    return np.moveaxis(out, 0, axis)
+    """``out[i] = sum_m taps[m] a[s i + m]`` along ``axis`` 0 or 1 (a filter, then every ``s``-th sample).
+
+    Blocks of :data:`_FILTER_BLOCK` outputs, each one matrix product (BLAS) of its piece of the
+    banded filter matrix with the input rows it reaches: a few times the taps' work, far faster in
+    numpy than one shifted addition of the whole array per tap.
+    """
+    if a.ndim == 2:
+        return _strided_filter(a[..., None], taps, s, n_out, axis)[..., 0]
+    L = len(taps)
+    b = min(_FILTER_BLOCK, n_out)
+    n_in = s * (b - 1) + L
+    T = np.zeros((b, n_in))
+    T[np.repeat(np.arange(b), L), ((s * np.arange(b))[:, None] + np.arange(L)).ravel()] = np.tile(taps, b)
+    shape = list(a.shape)
+    shape[axis] = n_out
+    out = np.empty(shape)
+    for i0 in range(0, n_out, b):
+        nb = min(b, n_out - i0)
+        k = s * (nb - 1) + L
+        Tb = T[:nb, :k]
+        if axis == 0:
+            piece = a[s * i0:s * i0 + k]
+            out[i0:i0 + nb] = (Tb @ piece.reshape(k, -1)).reshape((nb,) + a.shape[1:])
+        else:
+            out[:, i0:i0 + nb] = np.matmul(Tb, a[:, s * i0:s * i0 + k])
+    return out
 
 
 def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float], window, var_px2: float,
@@ -396,8 +419,8 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
     image_sub = image_sub / s**2
     jac_sub = jac_sub / s**2
 
-    def blur(a, tx, ty):
-        return _strided_filter(_strided_filter(a, tx, s, W, axis=1), ty, s, H, axis=0)
+    def blur(a, tx, ty):  # rows first: the larger array is reduced by s before the columns' pass
+        return _strided_filter(_strided_filter(a, ty, s, H, axis=0), tx, s, W, axis=1)
 
     image = blur(image_sub, taps, taps)
     jac = blur(jac_sub, taps, taps)

@@ -174,6 +174,8 @@ class ViewData:
         Sampler seed of this view's model renders.
     basis : (N, n_basis) ndarray
         The level fields' basis at the masked pixels (:func:`level_basis`).
+    mask_sigma_px : float
+        The PSF sigma the mask's margin allowed for (pixels; 0 without a PSF nuisance).
     """
 
     name: str
@@ -183,6 +185,7 @@ class ViewData:
     quant_var: np.ndarray
     seed: int
     basis: np.ndarray
+    mask_sigma_px: float = 0.0
 
 
 class ViewModel:
