@@ -43,10 +43,11 @@ def reference(sigma_px: float, S: int = 16) -> np.ndarray:
 
 def test_zero_variance_is_the_pixel_area_board():
     # the kernel is the identity at sigma = 0 and the sub-pixel areas sum to the pixel's: rounding only
+    # (the Jacobian is blurred in single precision: 1e-6 of its largest entry, ~10 float32 roundings)
     a = sharp_board(CAMERA, TARGET, RVEC, TVEC, levels=LEVELS, window=WINDOW)
     b = sharp_board_psf(CAMERA, TARGET, RVEC, TVEC, levels=LEVELS, window=WINDOW, var_px2=0.0)
     assert np.abs(a[0] - b[0]).max() < 1e-12
-    assert np.abs(a[1] - b[1]).max() < 1e-9 * np.abs(a[1]).max()
+    assert np.abs(a[1] - b[1]).max() < 1e-6 * np.abs(a[1]).max()
 
 
 # The largest error over the window, as a fraction of the contrast (the values stated in

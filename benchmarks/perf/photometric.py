@@ -7,8 +7,9 @@ on the same images:
 - Zhang on SB: SB detection of every image (``calib.detection.detect``) plus
   ``calib.zhang.calibrate``;
 - photometric: ``calibrate_photometric`` with ``board = "sharp"`` (the
-  analytic pixel-area model, :mod:`calib.photometric.coverage`), started from
-  that Zhang result, weights from the spec's sensor model.
+  analytic pixel-area model, :mod:`calib.photometric.coverage`), with its
+  default PSF nuisance per view (``--no-psf``: without), started from that
+  Zhang result, weights from the spec's sensor model.
 
 Prints both wall-clock times, the photometric fit's Jacobians, the ratio,
 and each result's projection-field error against the truth. The target
@@ -33,6 +34,8 @@ def main(argv=None) -> int:
     parser.add_argument("--size", default="640x480")
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--no-psf", action="store_true", help="without the PSF nuisance (PhotometricOptions.psf)")
+    parser.add_argument("--levels", default="constant", choices=("constant", "affine"), help="PhotometricOptions.levels")
     args = parser.parse_args(argv)
     w, h = (int(x) for x in args.size.lower().split("x"))
 
@@ -64,7 +67,7 @@ def main(argv=None) -> int:
         res_z = zhang(obs.object_points, obs.image_points, obs.image_size, view_names=obs.names)
         t_zhang = time.perf_counter() - t0
         images = ImageSet({n: ds / "images" / f"{n}.png" for n in obs.names}, spec.target, spec.sensor)
-        opts = PhotometricOptions(initial=res_z, board="sharp", progress=True)
+        opts = PhotometricOptions(initial=res_z, board="sharp", progress=True, psf=not args.no_psf, levels=args.levels)
         t0 = time.perf_counter()
         if args.profile:
             import cProfile
@@ -83,6 +86,9 @@ def main(argv=None) -> int:
     print(f"Zhang on SB (detection + calibration): {t_zhang:.2f} s, projection-field RMS error {err['zhang']:.4f} px")
     print(f"photometric (sharp board): {t_phot:.2f} s, {res_p.iterations} accepted steps, "
           f"converged {res_p.converged}, projection-field RMS error {err['photometric']:.4f} px")
+    sig = res_p.stages["photometric"]["psf_sigma_px"]
+    if sig:
+        print(f"fitted PSF sigma per view (the renders have none): {min(sig.values()):.3f}-{max(sig.values()):.3f} px")
     print(f"ratio photometric / Zhang on SB: {t_phot / t_zhang:.1f}  (target: photometric <= 60 s)")
     return 0
 

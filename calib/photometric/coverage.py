@@ -116,12 +116,14 @@ def _pieces(P0: np.ndarray, P1: np.ndarray):
     return sid[:-1][same], t[:-1][same], t[1:][same]
 
 
-def _accumulate(poly_uv: list, poly_J: list, window, n_params: int):
+def _accumulate(poly_uv: list, poly_J: list, window, n_params: int, weights=None):
     """Coverage (H, W) and its derivative (H, W, P) of a set of closed projected polylines.
 
     ``poly_uv[i]`` (K, 2) pixel coordinates, ``poly_J[i]`` (K, 2, P) their
     derivatives. The orientation is taken from the first polyline's signed
     area (a projection of a board in front of the camera keeps one orientation).
+    ``weights`` (one per polyline): the sum of the polylines' coverages times
+    their weights instead (the radiance of several regions in one pass).
     """
     u0, v0, u1, v1 = window
     W, H = u1 - u0, v1 - v0
@@ -134,6 +136,8 @@ def _accumulate(poly_uv: list, poly_J: list, window, n_params: int):
     area = 0.5 * np.sum(first[:, 0] * np.roll(first[:, 1], -1) - np.roll(first[:, 0], -1) * first[:, 1])
     orient = -1.0 if area > 0 else 1.0  # so that the interior counts +1 (see the module docstring)
     seg, ta, tb = _pieces(P0, P1)
+    if weights is not None:  # a polyline's weight scales its crossings (dy) and its boundary's motion (m)
+        orient = orient * np.repeat(np.asarray(weights, float), [len(p) for p in poly_uv])[seg]
     d = P1[seg] - P0[seg]
     Pa = P0[seg] + ta[:, None] * d
     Pb = P0[seg] + tb[:, None] * d
@@ -152,7 +156,7 @@ def _accumulate(poly_uv: list, poly_J: list, window, n_params: int):
     part = dy[inside] * (col[inside] + 1.0 - mid[inside, 0])
     cover = cover.reshape(-1) + np.bincount(flat, weights=part, minlength=H * W)
     # d A / d theta: the integral over the sub-piece of (J(t) . n) ds, n ds = orient' (dy, -dx) dt
-    m = np.stack([d[:, 1], -d[:, 0]], axis=1) * (-orient)
+    m = np.stack([d[:, 1], -d[:, 0]], axis=1) * (-np.reshape(orient, (-1, 1)))
     dt = tb - ta
     dt2 = 0.5 * (tb * tb - ta * ta)
     Js0, Js1 = J0[seg[inside]], J1[seg[inside]]
@@ -356,9 +360,10 @@ def _strided_filter(a: np.ndarray, taps: np.ndarray, s: int, n_out: int, axis: i
     n_in = s * (b - 1) + L
     T = np.zeros((b, n_in))
     T[np.repeat(np.arange(b), L), ((s * np.arange(b))[:, None] + np.arange(L)).ravel()] = np.tile(taps, b)
+    T = T.astype(a.dtype)
     shape = list(a.shape)
     shape[axis] = n_out
-    out = np.empty(shape)
+    out = np.empty(shape, dtype=a.dtype)
     for i0 in range(0, n_out, b):
         nb = min(b, n_out - i0)
         k = s * (nb - 1) + L
@@ -415,14 +420,20 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
     J_sub = [s * j for j in J]
     sub_window = (0, 0, (W + 2 * rp) * s, (H + 2 * rp) * s)
     # each sub-pixel's radiance integral in pixel^2 (its area is 1 / s^2): the box taps sum s x s of them
-    image_sub, jac_sub, _ = _radiance(uv_sub, J_sub, nd, sub_window, levels, background, len(params))
-    image_sub = image_sub / s**2
-    jac_sub = jac_sub / s**2
+    # one pass over every polyline, each weighted by its radiance step (_radiance's sum, without the coverage)
+    dark_r, light_r = (float(x) for x in levels)
+    bg = float(background)
+    w = np.r_[np.full(nd, dark_r - light_r), np.full(len(uv) - nd, light_r - bg)] / s**2
+    image_sub, jac_sub = _accumulate(uv_sub, J_sub, sub_window, len(params), weights=w)
+    image_sub += bg / s**2
 
     def blur(a, tx, ty):  # rows first: the larger array is reduced by s before the columns' pass
         return _strided_filter(_strided_filter(a, ty, s, H, axis=0), tx, s, W, axis=1)
 
     image = blur(image_sub, taps, taps)
-    jac = blur(jac_sub, taps, taps)
+    # the Jacobian's blur in single precision (half the memory traffic, twice the BLAS rate): its
+    # relative error, ~1e-7, changes an LM step and the normal equations' inverse by as little; the
+    # image (the residual, the cost) stays in double
+    jac = blur(jac_sub.astype(np.float32), taps.astype(np.float32), taps.astype(np.float32))
     d_t = blur(image_sub, dtaps, taps) + blur(image_sub, taps, dtaps)
     return image, jac, s * s * d_t
