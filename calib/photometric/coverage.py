@@ -342,37 +342,24 @@ def psf_radius_px(sigma_px: float) -> int:
     return max(PSF_MIN_RADIUS_PX, int(math.ceil(6.0 * float(sigma_px))) + 1)
 
 
-#: Output samples per block of the banded filter (each block one matrix product over only the input it needs).
-_FILTER_BLOCK = 32
-
-
 def _strided_filter(a: np.ndarray, taps: np.ndarray, s: int, n_out: int, axis: int) -> np.ndarray:
     """``out[i] = sum_m taps[m] a[s i + m]`` along ``axis`` 0 or 1 (a filter, then every ``s``-th sample).
 
-    Blocks of :data:`_FILTER_BLOCK` outputs, each one matrix product (BLAS) of its piece of the
-    banded filter matrix with the input rows it reaches: a few times the taps' work, far faster in
-    numpy than one shifted addition of the whole array per tap.
+    One scaled addition of a strided slice per tap, along the first axis of a contiguous array (a
+    filter along axis 1 transposes first). Not a matrix product: BLAS's threads, on a machine whose
+    cores are busy, made the banded products 4 to 5 times slower than these additions.
     """
-    if a.ndim == 2:
-        return _strided_filter(a[..., None], taps, s, n_out, axis)[..., 0]
-    L = len(taps)
-    b = min(_FILTER_BLOCK, n_out)
-    n_in = s * (b - 1) + L
-    T = np.zeros((b, n_in))
-    T[np.repeat(np.arange(b), L), ((s * np.arange(b))[:, None] + np.arange(L)).ravel()] = np.tile(taps, b)
-    T = T.astype(a.dtype)
-    shape = list(a.shape)
-    shape[axis] = n_out
-    out = np.empty(shape, dtype=a.dtype)
-    for i0 in range(0, n_out, b):
-        nb = min(b, n_out - i0)
-        k = s * (nb - 1) + L
-        Tb = T[:nb, :k]
-        if axis == 0:
-            piece = a[s * i0:s * i0 + k]
-            out[i0:i0 + nb] = (Tb @ piece.reshape(k, -1)).reshape((nb,) + a.shape[1:])
-        else:
-            out[:, i0:i0 + nb] = np.matmul(Tb, a[:, s * i0:s * i0 + k])
+    if axis == 1:
+        t = np.ascontiguousarray(np.swapaxes(a, 0, 1))
+        return np.ascontiguousarray(np.swapaxes(_strided_filter(t, taps, s, n_out, 0), 0, 1))
+    out = np.zeros((n_out,) + a.shape[1:], dtype=a.dtype)
+    tmp = np.empty_like(out)
+    stop = s * (n_out - 1) + 1
+    taps = np.asarray(taps, dtype=a.dtype)
+    big = np.abs(taps) > 1e-12 * np.abs(taps).max()  # a tap below this changes no pixel by 1e-12 of the contrast
+    for m in np.flatnonzero(big):
+        np.multiply(a[m:m + stop:s], taps[m], out=tmp)
+        out += tmp
     return out
 
 
