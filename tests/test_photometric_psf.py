@@ -109,3 +109,25 @@ def test_sharp_render_gives_a_psf_near_zero_and_the_same_intrinsics(sharp):
         va = getattr(res.camera, p) if p != "k1" else res.camera.dist[0]
         vb = getattr(ref.camera, p) if p != "k1" else ref.camera.dist[0]
         assert abs(va - vb) < 0.3 * ref.stddev[p], (p, va, vb, ref.stddev[p])
+
+
+def test_affine_level_fields_are_recovered_and_their_jacobian_is_exact():
+    # pure numpy: a render R in [0, 1] seen through planar black and white fields; the linear least squares of
+    # fit_levels recovers the six terms to rounding (no noise), and level_jacobian is d predict / d levels
+    from calib.photometric.model import ViewLayout, fit_levels, level_basis, level_jacobian, predict
+
+    rng = np.random.default_rng(3)
+    window, image_size = (10, 20, 90, 70), (120, 90)
+    mask = rng.random((50, 80)) < 0.6
+    basis = level_basis(window, mask, image_size, 3)
+    assert basis.shape == (int(mask.sum()), 3) and np.all(np.abs(basis[:, 1:]) <= 1.0)
+    R = rng.random(len(basis))
+    levels = np.array([0.05, 0.01, -0.02, 0.8, -0.06, 0.04])
+    y = predict(R, levels, basis)
+    assert np.allclose(fit_levels(R, y, basis=basis), levels, atol=1e-12)
+    h = 1e-6
+    fd = np.stack([(predict(R, levels + h * e, basis) - predict(R, levels - h * e, basis)) / (2 * h)
+                   for e in np.eye(6)], axis=1)
+    assert np.allclose(level_jacobian(R, basis), fd, atol=1e-8)
+    lay = ViewLayout.of("affine", True)
+    assert lay.m == 6 + 6 + 1 and lay.psf_index == 12 and lay.white == slice(9, 12)

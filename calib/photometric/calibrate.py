@@ -7,15 +7,19 @@ The chain (each stage one module):
 2. per view, the window around the board and the mask of pixels whose
    appearance the squares fix (:mod:`calib.photometric.region`), the observed
    linear intensities there (:mod:`calib.detection.linear_images`);
-3. per view, the photometric nuisances ``black``, ``white`` by linear least
-   squares on the initial render (:mod:`calib.photometric.model`);
+3. per view, the photometric nuisances ``black``, ``white`` (constants, or
+   planar fields with ``levels = "affine"``) by linear least squares on the
+   initial render (:mod:`calib.photometric.model`), and, for the sharp board,
+   the PSF's variance ``sigma^2`` (started at ``psf_sigma0_px``);
 4. the weights ``1 / var(y)`` (:mod:`calib.detection.pixel_variance`): the
    dataset's sensor model when its spec is known, else given, else fitted to
    the residuals of a first, unweighted pass;
 5. Levenberg-Marquardt over the free intrinsics, every pose and every view's
    nuisances with the Schur complement over the views
-   (:mod:`calib.photometric.lm`), in two passes: the second with the weights
-   and the mask recomputed at the first pass's estimate;
+   (:mod:`calib.photometric.lm`), in passes: the next with the weights and
+   the mask recomputed at the last pass's estimate (when the noise model was
+   fitted, when the board left its mask, or when the fitted PSF reaches
+   differently than the mask allowed for; :func:`_fit_stages`);
 6. standard deviations from the normal equations of the last pass
    (residuals in units of their standard deviation, so ``(J^T W J)^-1``
    itself, not rescaled: with the sensor model this is the inverse Fisher
