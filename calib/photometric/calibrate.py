@@ -7,15 +7,19 @@ The chain (each stage one module):
 2. per view, the window around the board and the mask of pixels whose
    appearance the squares fix (:mod:`calib.photometric.region`), the observed
    linear intensities there (:mod:`calib.detection.linear_images`);
-3. per view, the photometric nuisances ``black``, ``white`` by linear least
-   squares on the initial render (:mod:`calib.photometric.model`);
+3. per view, the photometric nuisances ``black``, ``white`` (constants, or
+   planar fields with ``levels = "affine"``) by linear least squares on the
+   initial render (:mod:`calib.photometric.model`), and, for the sharp board,
+   the PSF's variance ``sigma^2`` (started at ``psf_sigma0_px``);
 4. the weights ``1 / var(y)`` (:mod:`calib.detection.pixel_variance`): the
    dataset's sensor model when its spec is known, else given, else fitted to
    the residuals of a first, unweighted pass;
 5. Levenberg-Marquardt over the free intrinsics, every pose and every view's
    nuisances with the Schur complement over the views
-   (:mod:`calib.photometric.lm`), in two passes: the second with the weights
-   and the mask recomputed at the first pass's estimate;
+   (:mod:`calib.photometric.lm`), in passes: the next with the weights and
+   the mask recomputed at the last pass's estimate (when the noise model was
+   fitted, when the board left its mask, or when the fitted PSF reaches
+   differently than the mask allowed for; :func:`_fit_stages`);
 6. standard deviations from the normal equations of the last pass
    (residuals in units of their standard deviation, so ``(J^T W J)^-1``
    itself, not rescaled: with the sensor model this is the inverse Fisher
@@ -45,9 +49,10 @@ from calib.detection.linear_images import read_linear
 from calib.errors import PhotometricWarning  # noqa: F401 (defined with every error class)
 from calib.model import Model
 from calib.photometric import region
+from calib.photometric.coverage import MIN_VAR_PX2
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
-from calib.photometric.model import (INTRINSIC_PARAMS, RenderSettings, ViewData, ViewModel, camera_from_full,
-                                     fit_levels, predict)
+from calib.photometric.model import (INTRINSIC_PARAMS, RenderSettings, ViewData, ViewLayout, ViewModel,
+                                     camera_from_full, fit_levels, level_basis, level_fields, level_jacobian, predict)
 from calib.detection.pixel_variance import AffineVariance, fit_affine_variance, sensor_variance
 from calib.result import CalibrationResult
 from calib.zhang import calibrate as zhang
@@ -91,8 +96,10 @@ class PhotometricOptions:
         The noise model; None: the spec's sensor model if known, else fitted.
     max_passes : int
         Passes at most: a pass ends when the fit converges, or when the board
-        would move more than ``slack_px`` from where its mask was made (the
-        mask and window are then made again at the current estimate).
+        would move more than the pass's slack from where its mask was made (the
+        mask and window are then made again at the current estimate, with
+        twice the slack; a converged pass with a widened slack is followed by
+        one at ``slack_px``: :func:`_fit_stages`).
     initial : CalibrationResult or None
         Start from this calibration (camera and poses of the same views)
         instead of Zhang's method on the corners.
@@ -104,7 +111,24 @@ class PhotometricOptions:
         integrated over each pixel's area, its image and Jacobian analytic
         (:mod:`calib.photometric.coverage`, the one model shared with the bound
         of an exact-board dataset): no render, no sampling error, so ``spp``
-        and the coarse stage do not apply. It has no PSF (a sharp lens).
+        and the coarse stage do not apply.
+    psf : bool
+        With the sharp board: fit a Gaussian PSF per view, its variance
+        ``sigma^2`` a nuisance of the view (:func:`calib.photometric.coverage.sharp_board_psf`,
+        :class:`calib.photometric.model.ViewLayout` for why the variance),
+        started at ``psf_sigma0_px``; the fitted sigmas are in
+        ``stages["photometric"]["psf_sigma_px"]``, the variances (signed) and their
+        standard deviations beside them. On a sharp image the variance goes to
+        about 0, where the model is the pixel-area board itself. The bilinear
+        board has no PSF nuisance (its texture is its own blur).
+    psf_sigma0_px : float
+        The PSF's starting sigma, pixels.
+    psf_max_px : float
+        A trial point with a larger sigma is refused (a blur that wide has no edge left to fit).
+    levels : "constant" or "affine"
+        The black and white levels of a view: constant, or planar fields over
+        the image (:func:`calib.photometric.model.level_basis`: the lighting's
+        falloff and vignetting of a photograph).
     """
 
     spp: int = 1024
@@ -117,10 +141,14 @@ class PhotometricOptions:
     stop_decrease: float = 1e-2
     min_pixels: int = 200
     variance: AffineVariance | None = None
-    max_passes: int = 6
+    max_passes: int = 8
     initial: CalibrationResult | None = None
     progress: bool = False
     board: str = "bilinear"
+    psf: bool = True
+    psf_sigma0_px: float = 0.5
+    psf_max_px: float = 10.0
+    levels: str = "constant"
 
 
 def _render_settings(spp: int, jacobian_spp: int) -> RenderSettings:
@@ -143,13 +171,23 @@ def _model_target(target, board: str = "bilinear"):
     return dataclasses.replace(target, model="bilinear" if board == "bilinear" else "exact")
 
 
-def _margin_px(camera, target, rvec, tvec, slack_px: float) -> float:
+#: A PSF's reach that changed by more than this, pixels, makes the mask again (:func:`_psf_reach_changed`).
+PSF_REACH_MOVE_PX = 0.5
+
+#: The widest slack a pass may get, in units of ``slack_px`` (:func:`_fit_stages`).
+MAX_SLACK_FACTOR = 8.0
+
+#: How far a PSF's blur reaches, in sigmas, for the mask's margin (the Gaussian's tail beyond: 0.1 %).
+PSF_REACH_SIGMAS = 3.0
+
+
+def _margin_px(camera, target, rvec, tvec, slack_px: float, sigma_px: float = 0.0) -> float:
     """The mask's margin: footprint + half a texel of the bilinear board (at its largest in this view) + slack.
 
-    The sharp board has no texel: footprint + slack.
+    The sharp board has no texel: footprint + the PSF's reach (:data:`PSF_REACH_SIGMAS` sigmas) + slack.
     """
     if target.model == "exact":
-        return region.FOOTPRINT_PX + float(slack_px)
+        return region.FOOTPRINT_PX + PSF_REACH_SIGMAS * float(sigma_px) + float(slack_px)
     _, sq_max = region.square_size_px(camera, target, rvec, tvec)
     return region.FOOTPRINT_PX + 0.5 * sq_max / float(target.texels_per_square) + float(slack_px)
 
@@ -158,9 +196,9 @@ def _view_seed(name: str) -> int:
     return zlib.crc32(f"photometric/{name}".encode()) & 0x7FFFFFFF
 
 
-def _prepare_view(name, image, camera, target, rvec, tvec, window, options, where) -> ViewData:
+def _prepare_view(name, image, camera, target, rvec, tvec, window, options, where, layout, sigma_px=0.0) -> ViewData:
     """Mask and observed pixels of one view in ``window`` (PhotometricError with the reason if unusable)."""
-    margin = _margin_px(camera, target, rvec, tvec, options.slack_px)
+    margin = _margin_px(camera, target, rvec, tvec, options.slack_px, sigma_px)
     mask = region.board_mask(camera, target, rvec, tvec, window, margin)
     n = int(mask.sum())
     if n < options.min_pixels:
@@ -169,7 +207,9 @@ def _prepare_view(name, image, camera, target, rvec, tvec, window, options, wher
     u0, v0, u1, v1 = window
     obs = image.y[v0:v1, u0:u1][mask]
     q = np.broadcast_to(image.quantisation_variance(), image.y.shape)[v0:v1, u0:u1][mask]
-    return ViewData(name, window, mask, np.ascontiguousarray(obs), np.ascontiguousarray(q, dtype=float), _view_seed(name))
+    basis = level_basis(window, mask, (image.y.shape[1], image.y.shape[0]), layout.n_basis)
+    return ViewData(name, window, mask, np.ascontiguousarray(obs), np.ascontiguousarray(q, dtype=float), _view_seed(name),
+                    basis, float(sigma_px))
 
 
 class _Problem:
@@ -180,8 +220,10 @@ class _Problem:
     point (``1 / (var(predicted y) + quantisation)``) without rendering again.
     """
 
-    def __init__(self, models, pmap, image_size, noise, outlines0, slack_px):
+    def __init__(self, models, pmap, image_size, noise, outlines0, slack_px, psf_max_px=np.inf):
         self.models = models
+        self.layout = models[0].layout
+        self.psf_max_px = psf_max_px
         self.pmap = pmap
         self.image_size = image_size
         self.noise = noise
@@ -200,7 +242,7 @@ class _Problem:
         sw = []
         for v, vm in enumerate(self.models):
             R = renders[v] if renders is not None else vm.render(full, P[v])
-            y = predict(R, P[v][6:8])
+            y = self.predict(v, R, P[v])
             sw.append(1.0 / np.sqrt(self.noise(y) + vm.data.quant_var))
         self.sw = sw
 
@@ -210,6 +252,10 @@ class _Problem:
         except CameraError as exc:
             return f"not a camera ({exc})"
         for vm, p, o0 in zip(self.models, P, self.outlines0):
+            var = vm.layout.var_px2(p)
+            if not MIN_VAR_PX2 <= var <= self.psf_max_px ** 2:
+                return (f"view {vm.data.name!r}: a PSF variance of {var:.3g} px^2 (outside [{MIN_VAR_PX2:g}, "
+                        f"{self.psf_max_px ** 2:g}])")
             o = region.outline_px(cam, vm.target, p[:3], p[3:6])
             shift = float(np.max(np.linalg.norm(o - o0, axis=1))) if np.all(np.isfinite(o)) else np.inf
             if not shift <= self.slack_px:
@@ -217,8 +263,11 @@ class _Problem:
                 return f"view {vm.data.name!r}: the squares' outline moved {shift:.2f} px from where its mask was made (> {self.slack_px:g} px)"
         return None
 
+    def predict(self, v, R, p):
+        return predict(R, p[self.layout.levels], self.models[v].data.basis)
+
     def residual(self, v, R, p):
-        return (self.models[v].data.observed - predict(R, p[6:8])) * self.sw[v]
+        return (self.models[v].data.observed - self.predict(v, R, p)) * self.sw[v]
 
     def cost(self, g, P) -> float:
         full = self.pmap.full(g)
@@ -246,19 +295,24 @@ class _Problem:
         V = len(self.models)
         U = np.zeros((ng, ng))
         ga = np.zeros(ng)
-        W = np.zeros((V, ng, 8))
-        Vb = np.zeros((V, 8, 8))
-        gb = np.zeros((V, 8))
+        lay = self.layout
+        W = np.zeros((V, ng, lay.m))
+        Vb = np.zeros((V, lay.m, lay.m))
+        gb = np.zeros((V, lay.m))
         F = 0.0
         nr = len(self.rows)
-        for v, (R, JR) in enumerate(renders):
+        for v, (R, JR, dsig) in enumerate(renders):
             p = P[v]
             e = self.residual(v, R, p)
             sw = self.sw[v][:, None]
-            contrast = float(p[7] - p[6])
+            black, white = level_fields(p[lay.levels], self.models[v].data.basis)
+            contrast = np.reshape(white - black, (-1, 1))  # (N, 1): dy/dR
             Jg = JR[:, :nr] if self.map is None else JR[:, :nr] @ self.map
             Jg = Jg * (contrast * sw)
-            Jp = np.concatenate([JR[:, nr:] * contrast, (1.0 - R)[:, None], R[:, None]], axis=1) * sw
+            parts = [JR[:, nr:] * contrast, level_jacobian(R, self.models[v].data.basis)]
+            if lay.psf:
+                parts.append(dsig[:, None] * contrast)
+            Jp = np.concatenate(parts, axis=1) * sw
             U += Jg.T @ Jg
             ga += Jg.T @ e
             W[v] = Jg.T @ Jp
@@ -269,7 +323,7 @@ class _Problem:
 
     def predictions(self, g, P):
         full = self.pmap.full(g)
-        return [predict(vm.render(full, P[v]), P[v][6:8]) for v, vm in enumerate(self.models)]
+        return [self.predict(v, vm.render(full, P[v]), P[v]) for v, vm in enumerate(self.models)]
 
 
 def calibrate_photometric(observations, model: dict, images, options: PhotometricOptions | None = None) -> CalibrationResult:
@@ -316,9 +370,13 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     sharp = target.model == "exact"  # analytic: no render, so no coarse (low-spp) stage either
     coarse = _render_settings(options.coarse_spp, options.coarse_jacobian_spp) if options.coarse_spp and not sharp else None
 
+    layout = ViewLayout.of(options.levels, sharp and options.psf)
+    if layout.psf and not (math.isfinite(options.psf_sigma0_px) and 0.0 < options.psf_sigma0_px < options.psf_max_px):
+        raise PhotometricError(f"photometric option psf_sigma0_px must be > 0 and < psf_max_px "
+                               f"({options.psf_max_px:g}), got {options.psf_sigma0_px!r}")
     dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
-    datas, P0 = _view_data(init, images, target, options, image_size, dropped)
-    models = [ViewModel(d, target, coarse or fine, image_size) for d in datas]
+    datas, P0 = _view_data(init, images, target, options, image_size, dropped, layout)
+    models = [ViewModel(d, target, coarse or fine, image_size, layout) for d in datas]
     _initial_levels(models, full0, P0)
     known = options.variance
     if known is None and images.sensor is not None:
@@ -341,13 +399,13 @@ def _initial_estimate(observations, flags: dict, options: PhotometricOptions) ->
                  view_names=observations.names, **flags)
 
 
-def _view_data(init, images, target, options, image_size, dropped: list) -> tuple[list, np.ndarray]:
+def _view_data(init, images, target, options, image_size, dropped: list, layout: ViewLayout) -> tuple[list, np.ndarray]:
     """The window, mask and observed pixels of every usable view and its starting parameters.
 
     Views whose board leaves the image or whose mask is empty are appended to
     ``dropped`` (with a :class:`PhotometricWarning`); fewer than 2 usable
-    views raise. Returns the :class:`ViewData` list and ``P0`` (V, 8): pose,
-    then levels ``(0, 1)``.
+    views raise. Returns the :class:`ViewData` list and ``P0`` (V, m): pose,
+    then levels ``(0, 1)``, then the PSF's start (:meth:`ViewLayout.initial`).
     """
     w, h = image_size
     cam0 = init.camera
@@ -374,13 +432,14 @@ def _view_data(init, images, target, options, image_size, dropped: list) -> tupl
         if (img.y.shape[1], img.y.shape[0]) != image_size:
             raise PhotometricError(f"{path}: image is {img.y.shape[1]}x{img.y.shape[0]}, the observations say {w}x{h}")
         try:
-            data = _prepare_view(name, img, cam0, target, rvec, tvec, win, options, where)
+            data = _prepare_view(name, img, cam0, target, rvec, tvec, win, options, where, layout,
+                                 options.psf_sigma0_px if layout.psf else 0.0)
         except PhotometricError as exc:
             dropped.append((name, str(exc)))
             warnings.warn(f"photometric: {exc}; view dropped", PhotometricWarning, stacklevel=3)
             continue
         datas.append(data)
-        P0.append(np.concatenate([rvec, tvec, [0.0, 1.0]]))
+        P0.append(layout.initial(np.concatenate([rvec, tvec]), options.psf_sigma0_px))
     if len(datas) < 2:
         raise PhotometricError(f"photometric calibration needs at least 2 usable views, got {len(datas)}"
                                + (f" (dropped: {'; '.join(f'{n}: {r}' for n, r in dropped[:3])})" if dropped else ""))
@@ -388,10 +447,10 @@ def _view_data(init, images, target, options, image_size, dropped: list) -> tupl
 
 
 def _initial_levels(models, full0: np.ndarray, P0: np.ndarray) -> None:
-    """Each view's levels ``(black, white)`` in ``P0[:, 6:8]`` from the initial render, by linear least squares."""
+    """Each view's levels (``black``, ``white`` terms) in ``P0`` from the initial render, by linear least squares."""
     for v, vm in enumerate(models):
         R = vm.render(full0, P0[v])
-        P0[v, 6:8] = fit_levels(R, vm.data.observed)
+        P0[v, vm.layout.levels] = fit_levels(R, vm.data.observed, basis=vm.data.basis)
 
 
 def _progress_bar(options: PhotometricOptions):
@@ -411,7 +470,13 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
     Stage "coarse" (low spp; unit weights when the noise model is to be
     fitted), then stage "fine" (the fitted or ``known`` noise model). A pass
     that the board would leave its mask ends early; the mask and window are
-    made again and the stage goes on.
+    made again and the stage goes on, with twice the slack (up to
+    :data:`MAX_SLACK_FACTOR` times ``slack_px``): a board that must move
+    several pixels from the start (photographs: Zhang on SB corners is off by
+    more than a pixel at the squares' outline in some views) gets there in a
+    few passes, not one per pixel. A pass that ends by the stopping rule with a
+    widened slack is followed by one with the mask made again at ``slack_px``,
+    so the result always comes from the standard mask.
     """
     bar = _progress_bar(options)
     try:
@@ -420,13 +485,14 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
         noise = known if known is not None else AffineVariance(1.0, 0.0, "unit weights (first pass)")
         stage = "coarse" if coarse is not None else "fine"
         result_lm = None
+        slack = float(options.slack_px)
         while True:
             passes += 1
             for vm in models:
                 vm.settings = coarse if stage == "coarse" else fine
             cam = camera_from_full(image_size, pmap.full(g))
             outlines = [region.outline_px(cam, target, p[:3], p[3:6]) for p in P]
-            prob = _Problem(models, pmap, image_size, noise, outlines, options.slack_px)
+            prob = _Problem(models, pmap, image_size, noise, outlines, slack, options.psf_max_px)
             stop = options.coarse_stop_decrease if stage == "coarse" else options.stop_decrease
             result_lm = levenberg_marquardt(prob.linearise, g, P, reweight=prob.reweight, max_iter=options.max_iter,
                                             stop_decrease=stop, valid=prob.valid,
@@ -435,20 +501,35 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
             history += result_lm.cost_history
             iterations += result_lm.iterations
             refit_noise = known is None and noise.source.startswith("unit")
-            if not (result_lm.interrupted or stage == "coarse" or refit_noise):
+            done = not (result_lm.interrupted or stage == "coarse" or refit_noise)
+            if done and slack == options.slack_px and not _psf_reach_changed(models, P):
                 return g, P, result_lm, history, iterations, noise
             if passes >= options.max_passes:
                 raise DivergenceError(f"photometric fit diverged: after {passes} passes the board still moves more "
-                                      f"than {options.slack_px:g} px per pass ({result_lm.message})")
-            if not result_lm.interrupted:
+                                      f"than {slack:g} px per pass ({result_lm.message})")
+            if result_lm.interrupted:
+                slack = min(2.0 * slack, MAX_SLACK_FACTOR * float(options.slack_px))
+            else:
                 if refit_noise:
                     noise = _fitted_noise(prob, models, g, P)
                 stage = "fine"
+                slack = float(options.slack_px)
             cam = camera_from_full(image_size, pmap.full(g))
-            _remask(models, images, cam, target, P, options, image_size)
+            _remask(models, images, cam, target, P, dataclasses.replace(options, slack_px=slack), image_size)
     finally:
         if bar is not None:
             bar.close()
+
+
+def _psf_reach_changed(models, P) -> bool:
+    """Whether a view's fitted PSF reaches :data:`PSF_REACH_MOVE_PX` further or less far than its mask allowed for.
+
+    The mask's margin holds ``PSF_REACH_SIGMAS`` sigmas of the PSF (:func:`_margin_px`), made with the
+    sigma of its time (the start's ``psf_sigma0_px`` at first): once the fit has its own sigma, the mask
+    is made again with it, so the pixels used are those the fitted blur allows.
+    """
+    return any(vm.layout.psf and abs(vm.layout.sigma_px(p) - vm.data.mask_sigma_px) * PSF_REACH_SIGMAS > PSF_REACH_MOVE_PX
+               for vm, p in zip(models, P))
 
 
 def _remask(models, images, camera, target, P, options, image_size) -> None:
@@ -460,7 +541,7 @@ def _remask(models, images, camera, target, P, options, image_size) -> None:
         img = read_linear(images.paths[vm.data.name])
         try:
             vm.data = _prepare_view(vm.data.name, img, camera, target, p[:3], p[3:6], win, options,
-                                    f"view {vm.data.name!r}")
+                                    f"view {vm.data.name!r}", vm.layout, vm.layout.sigma_px(p))
         except PhotometricError as exc:
             raise DivergenceError(f"photometric fit diverged: {exc} at the current estimate") from None
 
@@ -471,7 +552,7 @@ def _fitted_noise(unit: _Problem, models, g, P) -> AffineVariance:
     ys, rs, qs, flats = [], [], [], []
     for v, vm in enumerate(models):
         R = vm.render(full, P[v])
-        y = predict(R, P[v][6:8])
+        y = unit.predict(v, R, P[v])
         lo, hi = np.percentile(R, [1, 99])
         tol = 0.02 * (hi - lo)
         flats.append((np.abs(R - lo) < tol) | (np.abs(R - hi) < tol))
@@ -509,7 +590,8 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
         sq += s
         npts += len(e)
     n_pix = int(sum(len(vm.data.observed) for vm in models))
-    dof = n_pix - (len(g) + 8 * len(models))
+    lay = models[0].layout
+    dof = n_pix - (len(g) + lay.m * len(models))
     chi2_dof = lm.blocks.cost / dof
     message = (f"{lm.message}; chi-square / dof = {chi2_dof:.3f} over {n_pix} pixels in {len(models)} views "
                f"(noise model: {noise.source})")
@@ -519,13 +601,20 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
         "photometric": {
             "chi2_dof": chi2_dof,
             "pixels": n_pix,
-            "levels": {n: [float(p[6]), float(p[7])] for n, p in zip(names, P)},
+            # constant: [black, white]; affine: [b_0, b_u, b_v, w_0, w_u, w_v] (calib.photometric.model.level_basis)
+            "levels": {n: [float(x) for x in p[lay.levels]] for n, p in zip(names, P)},
+            "level_field": "constant" if lay.n_basis == 1 else "affine",
+            # the PSF: sigma = sqrt(max(variance, 0)); the variance itself (signed: a sharp image's scatters about 0)
+            "psf_sigma_px": ({n: lay.sigma_px(p) for n, p in zip(names, P)} if lay.psf else None),
+            "psf_var_px2": ({n: lay.var_px2(p) for n, p in zip(names, P)} if lay.psf else None),
+            "psf_var_stddev_px2": ({n: float(np.sqrt(max(c[lay.psf_index], 0.0))) for n, c in zip(names, C_p)}
+                                   if lay.psf else None),
             "noise_model": {"read_var": noise.read_var, "gain": noise.gain, "source": noise.source},
             "dropped": [list(d) for d in dropped],
             "elapsed_s": elapsed_s,
             "pose_stddev": np.sqrt(np.maximum(C_p[:, :6], 0.0)),
-            "board_model": ("sharp, analytic pixel-area coverage" if target.model == "exact"
-                            else f"bilinear, {target.texels_per_square} texels per square"),
+            "board_model": (("sharp, analytic pixel-area coverage" + (", Gaussian PSF per view" if lay.psf else ""))
+                            if target.model == "exact" else f"bilinear, {target.texels_per_square} texels per square"),
         },
         "initial": init,
     }
