@@ -200,20 +200,18 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     from calib.uncertainty.bound import POSE_PARAMS, crlb, free_intrinsics
     from calib.result import DEFAULT_MODEL
     from renderer import noise
-    from renderer.jacobian import render_view_jacobian
+    from renderer.jacobian import check_params, render_view_jacobian
 
-    if camera.model != "brown_conrady" or (model or {}).get("lens", "brown_conrady") != "brown_conrady":
-        raise InputError(f"the image-level bound is implemented for the brown_conrady lens only (the image "
-                         f"Jacobians of renderer.jacobian are), not camera.model = {camera.model!r} / model "
-                         f"lens = {(model or {}).get('lens', 'brown_conrady')!r}")
     from renderer.scene import BoardScene
 
-    m = {**DEFAULT_MODEL, **(model or {})}
+    m = {**DEFAULT_MODEL, **lens_flags(camera, model)}
     names = free_intrinsics(m)
     if m["fix_aspect"]:
         names = ("fx",) + names
     sharp = jacobian_board_model(target, render) == "exact"
     board = target if sharp else dataclasses.replace(target, model="bilinear")
+    if not sharp:
+        check_params(names + POSE_PARAMS, camera)  # what the AD renders can differentiate, before the first view
     scene = BoardScene(camera, target, lighting, render) if render_error else None
     if jacobian_spp is None:
         jacobian_spp = min(int(render.spp), JACOBIAN_SPP)
@@ -252,6 +250,27 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     return out
 
 
+def lens_flags(camera, model=None) -> dict:
+    """The model flags with the lens of the true camera: the bound differentiates the dataset's own lens.
+
+    Without a ``lens`` flag the flags take ``camera.model`` (and, without ``radial``,
+    all its radial terms); a ``lens`` flag naming another model is refused: the
+    images have no derivative with respect to a lens that did not make them.
+    """
+    flags = dict(model or {})
+    lens = flags.get("lens")
+    if lens is None:
+        flags["lens"] = camera.model
+        if camera.model != "brown_conrady":
+            flags.setdefault("radial", len(camera.lens.radial))
+            flags.setdefault("tangential", bool(camera.lens.tangential))
+    elif lens != camera.model:
+        raise InputError(f"the bound is of the dataset's own lens, camera.model = {camera.model}; model lens {lens} "
+                         f"names another (its images have no derivative with respect to {lens}'s coefficients): "
+                         f"drop --lens or give --lens {camera.model}")
+    return flags
+
+
 def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool = True) -> dict:
     """The ``zhangbench.bound/1`` object of a dataset folder."""
     from calib.calibrators.registry import check_model
@@ -278,7 +297,7 @@ def dataset_bound(dataset: str | Path, model=None, nuisances=(), progress: bool 
         raise InputError(f"{ds}/spec.toml sets {', '.join(unmodelled)}: the bound models a grey sensor's PNG of a "
                          "sharp, evenly lit diffuse board (no PSF, vignetting, gloss, mosaic or JPEG)")
     truth = read_ground_truth(ds / "ground_truth.json")
-    m = check_model(model)
+    m = check_model(lens_flags(truth.camera, model))
     res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,
                          lighting=spec.lighting, sensor=spec.sensor, model=m, nuisances=tuple(nuisances),
                          seed=spec.seed, progress=progress)
@@ -309,9 +328,7 @@ def table(bound: dict, truth_camera=None) -> str:
     for name, std in bound["crlb_std"].items():
         true = ""
         if truth_camera is not None:
-            from scenes.conventions import DIST_NAMES
-
-            value = truth_camera.dist[DIST_NAMES.index(name)] if name in DIST_NAMES else getattr(truth_camera, name)
+            value = truth_camera.to_vector()[truth_camera.param_names.index(name)]
             true = f"{value:14.6f}"
         lines.append(f"  {name:>6}  {true:>14}  {std:12.4g}")
     lines.append(f"  projection field RMS std: {bound['field_rms_px']:.4g} px")
@@ -324,9 +341,14 @@ def table(bound: dict, truth_camera=None) -> str:
     return "\n".join(lines)
 
 
+def _is_dataset(path) -> bool:
+    return Path(path).is_dir() and all((Path(path) / f).is_file() for f in ("spec.toml", "ground_truth.json"))
+
+
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", help="a dataset folder (spec.toml, ground_truth.json)")
     add_model_flags(parser)  # those of calibrate
+    parser.set_defaults(lens=None)  # the dataset's own lens (lens_flags), unless --lens names it
     parser.add_argument("--nuisances", action="store_true",
                         help="per-view black and white levels estimated too (the photometric calibrator's bound)")
     parser.add_argument("-o", "--output", metavar="BOUND.json", help="write the zhangbench.bound/1 file here")
@@ -338,9 +360,12 @@ def run(args: argparse.Namespace) -> int:
     from scenes.truth import dataset_inputs, read_ground_truth
 
     check_output_file(args.output, "-o", inputs=dataset_inputs(args.dataset))  # before rendering the Jacobians
+    truth = read_ground_truth(Path(args.dataset) / "ground_truth.json") if _is_dataset(args.dataset) else None
+    if args.lens is None:  # the dataset's own lens (lens_flags); a folder that is not a dataset is refused below
+        args.lens = truth.camera.model if truth is not None else "brown_conrady"
     bound = dataset_bound(args.dataset, model_from_args(args), ("black", "white") if args.nuisances else (),
                           progress=True)
-    truth = read_ground_truth(Path(args.dataset) / "ground_truth.json")
+    truth = truth or read_ground_truth(Path(args.dataset) / "ground_truth.json")
     print(table(bound, truth.camera))
     if args.output:
         write_json(args.output, bound)

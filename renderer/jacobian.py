@@ -2,11 +2,16 @@
 
 API (shared with :mod:`calib.photometric` and :mod:`calib.uncertainty.bound`)::
 
-    INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
+    all_params(camera) = camera.param_names + POSE_PARAMS   # the lens table's layout (scenes.lenses), then
     POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")   # board -> camera
+    INTRINSIC_PARAMS = brown_conrady's ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
 
     render_view_jacobian(camera, target, rvec, tvec_m, *, render, lighting,
-                         params=INTRINSIC_PARAMS + POSE_PARAMS, window=None, seed=0) -> ViewJacobian
+                         params=all_params(camera), window=None, seed=0) -> ViewJacobian
+
+The intrinsics' derivatives are those of the pinhole-family lenses (brown_conrady,
+rational, thin_prism: the sensor's implicit-function gradient of its Newton
+inverse); a fisheye camera has the pose's only (a JacobianError names the lens).
     render_view_linear(camera, target, rvec, tvec_m, *, render, lighting, window=None, seed=0)
         -> (H_w, W_w) float64
 
@@ -65,8 +70,8 @@ import math
 import numpy as np
 
 from renderer.llvm import mitsuba_llvm
+from scenes import lenses
 from scenes.camera import Camera
-from scenes.conventions import DIST_NAMES
 from scenes.errors import InputError
 
 mi = mitsuba_llvm()
@@ -75,9 +80,15 @@ import drjit as dr  # noqa: E402
 from renderer import sensor as bc_sensor  # noqa: E402
 from renderer.scene import BoardScene, SceneError, board_texture, check_pose  # noqa: E402
 
-INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew") + tuple(DIST_NAMES)
+#: The intrinsics of a brown_conrady camera; any camera's are its lens's ``param_names`` (:func:`all_params`).
+INTRINSIC_PARAMS = lenses.LENSES[lenses.DEFAULT].param_names
 POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
 ALL_PARAMS = INTRINSIC_PARAMS + POSE_PARAMS
+
+
+def all_params(camera: Camera) -> tuple[str, ...]:
+    """The Jacobian's parameters of ``camera``: its lens's ``param_names`` (:data:`scenes.lenses.LENSES`), the pose."""
+    return tuple(camera.param_names) + POSE_PARAMS
 
 #: Lighting presets the Jacobian supports.
 JACOBIAN_PRESETS = ("emissive", "uniform")
@@ -151,7 +162,7 @@ class _Context:
             raise JacobianError("internal: camera image size changed within a context")
         for name in ("fx", "fy", "cx", "cy", "skew"):
             self.params[f"sensor.{name}"] = float(getattr(camera, name))
-        for name, value in zip(DIST_NAMES, camera.dist):
+        for name, value in zip(camera.lens.coeff_names, camera.dist):
             self.params[f"sensor.{name}"] = float(value)
         self.params.update()
         self.camera = camera
@@ -162,7 +173,7 @@ _MAX_CONTEXTS = 4
 
 
 def _context(camera: Camera, target, lighting, render) -> _Context:
-    key = (camera.image_size, target, lighting.preset, float(lighting.radiance), int(render.spp), str(render.sampler),
+    key = (camera.image_size, camera.model, target, lighting.preset, float(lighting.radiance), int(render.spp), str(render.sampler),
            float(getattr(render, "aperture_radius_m", 0.0) or 0.0), float(getattr(render, "focus_distance_m", 0.5)))
     ctx = _CONTEXTS.get(key)
     if ctx is None:
@@ -304,11 +315,16 @@ def _pose_c2w(rvec, tvec_m, grad_indices=()):
     return c2w, leaves
 
 
-def _check_params(params) -> tuple[str, ...]:
+def check_params(params, camera: Camera) -> tuple[str, ...]:
     names = tuple(params)
-    bad = [p for p in names if p not in ALL_PARAMS]
+    known = all_params(camera)
+    bad = [p for p in names if p not in known]
     if bad:
-        raise JacobianError(f"unknown Jacobian parameter(s) {bad}; known: {', '.join(ALL_PARAMS)}")
+        raise JacobianError(f"unknown Jacobian parameter(s) {bad} of a {camera.model} camera; known: {', '.join(known)}")
+    if camera.lens.family != "pinhole" and any(p in camera.param_names for p in names):
+        raise JacobianError(f"image Jacobians with respect to the intrinsics are implemented for the pinhole-family "
+                            f"lenses (the sensor's implicit-function gradient), not lens {camera.model}; use the "
+                            f"sharp board (target.model = \"exact\") for a {camera.model} camera's bound")
     if len(set(names)) != len(names):
         raise JacobianError(f"Jacobian parameters repeated: {list(names)}")
     return names
@@ -351,21 +367,21 @@ def render_view_linear(camera: Camera, target, rvec, tvec_m, *, render, lighting
 
 
 def render_view_jacobian(camera: Camera, target, rvec, tvec_m, *, render, lighting,
-                         params=ALL_PARAMS, window=None, seed: int = 0) -> ViewJacobian:
+                         params=None, window=None, seed: int = 0) -> ViewJacobian:
     """The noise-free render of one view and its Jacobian w.r.t. ``params``, by forward-mode AD.
 
     Parameters
     ----------
     camera, target, rvec, tvec_m, render, lighting, window, seed
         As for :func:`render_view_linear`.
-    params : sequence of str
-        Names from :data:`INTRINSIC_PARAMS` and :data:`POSE_PARAMS`.
+    params : sequence of str, optional
+        Names from :func:`all_params` of the camera (its lens's intrinsics, the pose); default all.
 
     Returns
     -------
     ViewJacobian
     """
-    names = _check_params(params)
+    names = check_params(all_params(camera) if params is None else params, camera)
     ctx, win = _prepare(camera, target, rvec, tvec_m, render, lighting, window)
     spp, sampler = int(render.spp), str(render.sampler)
     u0, v0, u1, v1 = win
@@ -401,7 +417,8 @@ def _edge_gradients(ctx: _Context, names, rvec, tvec_m, win, spp, seed, sampler,
     n_pix = dr.width(pixels)
     sums = []
     for name in names:
-        if name in INTRINSIC_PARAMS:
+        intrinsic = name not in POSE_PARAMS
+        if intrinsic:
             orig = getattr(sensor, name)
             leaf = mi.Float(orig)
             dr.enable_grad(leaf)
@@ -416,7 +433,7 @@ def _edge_gradients(ctx: _Context, names, rvec, tvec_m, win, spp, seed, sampler,
             dr.scatter_reduce(dr.ReduceOp.Add, total, dr.grad(value), slot)
             sums.append(total)
         finally:
-            if name in INTRINSIC_PARAMS:
+            if intrinsic:
                 setattr(sensor, name, orig)
             else:
                 sensor.c2w_opencv = saved_pose
@@ -433,11 +450,12 @@ def apply_step(camera: Camera, rvec, tvec_m, name: str, delta: float):
     """
     rvec = np.array(rvec, dtype=float).reshape(3)
     tvec_m = np.array(tvec_m, dtype=float).reshape(3)
-    if name in DIST_NAMES:
+    coeffs = camera.lens.coeff_names
+    if name in coeffs:
         dist = list(camera.dist)
-        dist[DIST_NAMES.index(name)] += delta
+        dist[coeffs.index(name)] += delta
         return dataclasses.replace(camera, dist=tuple(dist)), rvec, tvec_m
-    if name in INTRINSIC_PARAMS:
+    if name in camera.param_names:
         return dataclasses.replace(camera, **{name: getattr(camera, name) + delta}), rvec, tvec_m
     i = POSE_PARAMS.index(name)
     if i < 3:
@@ -465,7 +483,7 @@ def fd_step(camera: Camera, target, rvec, tvec_m, name: str, motion_px: float = 
     gx, gy = np.meshgrid(np.linspace(x0, x1, n), np.linspace(y0, y1, m))
     obj = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], 1)
     base = project(obj, np.asarray(rvec, float), np.asarray(tvec_m, float), camera)
-    probe = {"p1": 1e-5, "p2": 1e-5}.get(name, 1e-4 if name in INTRINSIC_PARAMS else 1e-6)
+    probe = {"p1": 1e-5, "p2": 1e-5}.get(name, 1e-4 if name in camera.param_names else 1e-6)
     c, r, t = apply_step(camera, rvec, tvec_m, name, probe)
     moved = np.max(np.linalg.norm(project(obj, r, t, c) - base, axis=1)) / probe
     if not moved > 0:

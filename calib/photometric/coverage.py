@@ -53,7 +53,13 @@ import numpy as np
 from calib.zhang.jacobians import INTRINSIC_NAMES, project_views
 
 POSE_NAMES = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
+#: The parameters of a brown_conrady camera; any other lens's are :func:`all_names` of it.
 ALL_NAMES = tuple(INTRINSIC_NAMES) + POSE_NAMES
+
+
+def all_names(camera) -> tuple[str, ...]:
+    """The Jacobian's parameters of ``camera``: its lens's ``param_names`` (:data:`scenes.lenses.LENSES`), then the pose."""
+    return tuple(camera.param_names) + POSE_NAMES
 
 
 def square_polygons_m(target) -> tuple[np.ndarray, np.ndarray]:
@@ -175,7 +181,7 @@ def _project_polys(polys_m: list, camera, rvec, tvec_m, rows: list, pose: bool):
     sizes = [len(p) for p in polys_m]
     xy = np.concatenate(polys_m)[None]
     uv, J = project_views(xy, camera.to_vector(), np.asarray(rvec, float)[None], np.asarray(tvec_m, float)[None],
-                          jacobian=True, rows=rows, combined=True)
+                          jacobian=True, rows=rows, combined=True, lens=camera.lens)
     uv = uv[0].T  # (N, 2)
     J = J[0]  # (len(rows) + 6, 2, N)
     if not pose:
@@ -186,7 +192,7 @@ def _project_polys(polys_m: list, camera, rvec, tvec_m, rows: list, pose: bool):
 
 
 def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], window,
-                params: Sequence[str] = ALL_NAMES, seg_px: float = 1.0, background: float = 0.0):
+                params: Sequence[str] | None = None, seg_px: float = 1.0, background: float = 0.0):
     """The sharp board's pixel-area image of one view and its analytic Jacobian.
 
     Parameters
@@ -199,8 +205,9 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
         The two radiances of the board (linear units of the image).
     window : (u0, v0, u1, v1)
         Pixel index box, end exclusive.
-    params : sequence of str
-        Names from :data:`ALL_NAMES` (the renderer's names), in column order.
+    params : sequence of str, optional
+        Names from :func:`all_names` of the camera (its lens's parameters, then the pose), in column order;
+        default all of them.
     seg_px : float
         Longest straight piece of an edge, pixels (the chord approximation of a distorted edge).
     background : float
@@ -215,12 +222,13 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
     coverage : (H_w, W_w) ndarray
         Area of each pixel on the board (1: fully on it).
     """
-    params = tuple(params)
-    bad = [p for p in params if p not in ALL_NAMES]
+    names = all_names(camera)
+    params = names if params is None else tuple(params)
+    bad = [p for p in params if p not in names]
     if bad:
-        raise ValueError(f"unknown parameter(s) {bad}; known: {', '.join(ALL_NAMES)}")
+        raise ValueError(f"unknown parameter(s) {bad} of a {camera.model} camera; known: {', '.join(names)}")
     dark_r, light_r = (float(x) for x in levels)
-    rows = list(range(len(INTRINSIC_NAMES)))
+    rows = list(range(len(camera.param_names)))
     dark, outline = square_polygons_m(target)
     # pieces of at most seg_px: the longest image of a square side (its corners) sets the subdivision
     corners = np.concatenate([dark[:, [0, 1]], dark[:, [2, 1]], dark[:, [2, 3]], dark[:, [0, 3]]])
@@ -232,7 +240,7 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
     outline_n = [max(1, int(math.ceil(n * (r[2] - r[0]) / target.square_m))) for r in outline]
     outline_polys = _rectangle_vertices(outline, outline_n)
     uv, J = _project_polys(dark_polys + outline_polys, camera, rvec, tvec_m, rows, pose=True)
-    idx = [ALL_NAMES.index(p) for p in params]
+    idx = [names.index(p) for p in params]
     J = [j[:, :, idx] for j in J]
     nd = len(dark_polys)
     a_dark, d_dark = _accumulate(uv[:nd], J[:nd], window, len(params))

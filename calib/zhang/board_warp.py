@@ -43,7 +43,6 @@ from calib.zhang.inputs import PackedViews
 from calib.zhang.jacobians import project_views, rodrigues_jacobian
 from calib.zhang.lm import NormalBlocks, levenberg_marquardt
 from calib.zhang.problem import ParameterMap
-from scenes.conventions import PARAM_NAMES
 
 #: Names of the two warp parameters (metres), in the order of the global block's tail.
 WARP_NAMES = ("board_warp_x_m", "board_warp_y_m")
@@ -83,7 +82,7 @@ class WarpedProblem:
         self._basis = warp_basis(views.board_xy, views.mask)
         self._obs = views.uv_px.transpose(0, 2, 1).reshape(V, 2 * N)  # component-major, as ReprojectionProblem
         self.mask_uv = np.concatenate([views.mask, views.mask], axis=1)
-        self._rows = params.selection if params.selection is not None else list(range(10))
+        self._rows = params.selection if params.selection is not None else list(range(params.n_full))
 
     def jacobian(self, g: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Projections and Jacobians at ``(g, poses)``.
@@ -105,7 +104,7 @@ class WarpedProblem:
         t_point = poses[:, None, 3:] + z[..., None] * r3[:, None, :]  # (V, N, 3): t' = t + z r_3
         uv, J_i, J_p = project_views(self._xy.reshape(V * N, 1, 2), full,
                                      np.repeat(poses[:, :3], N, axis=0), t_point.reshape(V * N, 3),
-                                     jacobian=True, rows=self._rows)
+                                     jacobian=True, rows=self._rows, lens=self.params.lens)
         # per point: (V N, k, 2) -> (V, k, 2, N) -> (V, k, 2 N), component-major
         def per_view(a):
             return a[..., 0].reshape(V, N, a.shape[1], 2).transpose(0, 2, 3, 1).reshape(V, a.shape[1], 2 * N)
@@ -173,11 +172,11 @@ def marginal_covariance(warp: dict, params: ParameterMap, sigma_px: float, dof: 
     C_full = A @ C[:ng, :ng] @ A.T
     G_full = G[:, :, :ng] @ np.linalg.pinv(A)
     cov = ParameterCovariance(sigma_px=float(sigma_px), dof=int(dof), intrinsics=s2 * C_full, poses=s2 * Vinv,
-                              pose_gain=G_full, observed_px=observed_px)
+                              pose_gain=G_full, observed_px=observed_px, params=params.lens.param_names)
     return cov, s2 * C[ng:, ng:]
 
 
 def intrinsic_stddev(cov: ParameterCovariance, params: ParameterMap, fix_aspect: bool) -> dict:
     """Standard deviations of the estimated intrinsics (as :func:`calib.zhang.pipeline._result` reports them)."""
     sd = cov.stddev()
-    return {n: sd.get(n, 0.0) for n in PARAM_NAMES if n in params.names or (n == "fx" and fix_aspect)}
+    return {n: sd.get(n, 0.0) for n in params.lens.param_names if n in params.names or (n == "fx" and fix_aspect)}

@@ -199,9 +199,6 @@ def calibrate_stages(object_points, image_points, image_size, *, skew=False, rad
     model = _model(skew, radial, tangential, fix_aspect, fix_principal_point, lens, board_warp)
     max_iter = MAX_ITER.get(model.lens, MAX_ITER["brown_conrady"]) if max_iter is None else max_iter
     _check_options(aspect_ratio, max_iter)
-    if board_warp and model.lens != "brown_conrady":
-        raise CalibrationError("bad_option", f"board_warp is fitted with the brown_conrady lens only, not "
-                               f"lens={model.lens} (calib.zhang.board_warp's Jacobians are Brown-Conrady's)")
     if board_warp and point_covariances is not None:
         raise CalibrationError("bad_option", "board_warp does not take per-corner covariances (its problem, "
                                "calib.zhang.board_warp, weighs every corner alike)")
