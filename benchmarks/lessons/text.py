@@ -66,6 +66,18 @@ EQUATIONS = {
 }
 
 
+def equations(key: str, coeff_names=lenses.LENSES[lenses.DEFAULT].coeff_names) -> list[str]:
+    """The equations of stage ``key``, the refinement's written with the lens's own coefficients (the table's)."""
+    bc = ", ".join(lenses.LENSES[lenses.DEFAULT].coeff_names)
+    return [e.replace(bc, ", ".join(coeff_names)) if key == "refined" else e for e in EQUATIONS[key]]
+
+
+def _lens(walked_or_model: dict) -> lenses.LensModel:
+    """The lens model of a walk's ``model`` flags (brown_conrady when they name none)."""
+    model = walked_or_model.get("model", walked_or_model)
+    return lenses.LENSES[model.get("lens", lenses.DEFAULT)]
+
+
 @dataclasses.dataclass
 class Section:
     """One stage: ``blocks`` are ``("para", str)`` or ``("pre", [lines])``."""
@@ -155,17 +167,18 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     T = Messages(lang)
     st = walked["stages"]
     view = walked["view"]
+    lens = _lens(walked)
     if "initialisation" in st:  # a lens whose closed form does not apply (a fisheye): the pipeline's own start
-        return [_head(T, walked, source), _initialisation(T, st["initialisation"], walked["refused"]),
-                _refined(T, st.get("refined"), walked["refused"])]
+        return [_head(T, walked, source), _initialisation(T, st["initialisation"], walked["refused"], lens),
+                _refined(T, st.get("refined"), walked["refused"], lens)]
     out = [_head(T, walked, source), _homographies(T, st["homographies"], view)]
     closed, done = _closed_form(T, st["closed_form"], view)
     out.append(closed)
     if done:
         return out
     out.append(_extrinsics(T, st["extrinsics"], view))
-    out.append(_distortion_init(T, st["distortion_init"]))
-    out.append(_refined(T, st.get("refined"), walked["refused"]))
+    out.append(_distortion_init(T, st["distortion_init"], lens))
+    out.append(_refined(T, st.get("refined"), walked["refused"], lens))
     return out
 
 
@@ -176,6 +189,10 @@ def _head(T, walked: dict, source: str) -> Section:
     head = Section(T("title", source=source or "-"), key="head")
     head.para(T("input", n_views=walked["n_views"], n_points=walked["n_points"], width=walked["image_size"][0],
                 height=walked["image_size"][1], model=model))
+    if "initialisation" in st:  # no homography or V is shown; the truth stands beside the refined values
+        if "proj_rms_px" in st.get("refined", {}):
+            head.para(T("truth_known"))
+        return head
     if "truth" in st.get("homographies", [{}])[0] or "truth" in st.get("closed_form", {}):
         head.para(T("truth_known"))
     head.para(T("view_chosen", view=walked["view"]))
@@ -250,10 +267,14 @@ def _extrinsics(T, ext: list, view: str) -> Section:
     return s
 
 
-def _distortion_init(T, d: dict) -> Section:
-    """Stage 4: k1, k2 and the RMS they leave."""
+def _distortion_init(T, d: dict, lens: lenses.LensModel) -> Section:
+    """Stage 4: k1, k2 and the RMS they leave (a lens other than brown_conrady: which of its coefficients start at 0)."""
     s = Section(T("s4_title"), T("s4_cite"), T("s4_text"), key="distortion_init")
     s.pre(_values_table(T, d, ("k1", "k2"), d.get("truth"), d.get("error")))
+    if lens.name != lenses.DEFAULT:
+        estimated = ("k1", "k2")[:max(0, min(2, int(d.get("n_radial", 2))))]
+        s.para(T("s4_lens", lens=lens.name, coeffs=" ".join(lens.coeff_names), estimated=" ".join(estimated) or "-",
+                 zero=" ".join(n for n in lens.coeff_names if n not in estimated)))
     s.para(T("s4_rms", rms=num(d["rms_px"])))
     if "proj_rms_px" in d:
         s.para(T("s4_proj", proj=num(d["proj_rms_px"])))
@@ -261,9 +282,13 @@ def _distortion_init(T, d: dict) -> Section:
 
 
 
-def _initialisation(T, ini: dict | None, refused: dict | None) -> Section:
-    """Stages 2-4 for a lens whose closed form does not apply (a fisheye): the pipeline's own start."""
-    s = Section(T("fe_title"), "", T("fe_text"), key="initialisation")
+def _initialisation(T, ini: dict | None, refused: dict | None, lens: lenses.LensModel) -> Section:
+    """Stages 2-4 for a lens whose closed form does not apply (a fisheye, or a wide lens's raw points the closed
+    form refused): the pipeline's own start."""
+    if lens.family == "angle":
+        s = Section(T("fe_title"), "", T("fe_text"), key="initialisation")
+    else:
+        s = Section(T("fe_title_refused"), "", T("fe_text_refused", lens=lens.name), key="initialisation")
     if ini is None:
         _refusal(T, s, refused)
         return s
@@ -273,9 +298,10 @@ def _initialisation(T, ini: dict | None, refused: dict | None) -> Section:
     return s
 
 
-def _refined(T, r: dict | None, refused: dict | None) -> Section:
+def _refined(T, r: dict | None, refused: dict | None, lens: lenses.LensModel) -> Section:
     """Stage 5: the cost per iteration, the stopping rule, the final values (or the refusal); any lens."""
-    s = Section(T("s5_title"), T("s5_cite"), T("s5_text"), key="refined")
+    s = Section(T("s5_title"), T("s5_cite"), T("s5_text"), key="refined",
+                blocks=[("pre", ["  " + e for e in equations("refined", lens.coeff_names)])])
     if r is None:
         s.para(T("s5_refused"))
         _refusal(T, s, refused)

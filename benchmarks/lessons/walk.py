@@ -203,6 +203,10 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     cam_di = _camera(views.image_size, cs.K_model, record.distortion_init.dist, model.get("lens", lenses.DEFAULT))
     res_di = residuals(cam_di, ext.rvecs, ext.tvecs, object_points, image_points) if cam_di is not None else None
     stages["distortion_init"] = _distortion_init(record.distortion_init, res_di, true_values)
+    lens = lenses.get(model.get("lens", lenses.DEFAULT))
+    if lens.name != lenses.DEFAULT:  # which of the lens's coefficients the linear estimate leaves at 0
+        est = ("k1", "k2")[:max(0, min(2, int(record.distortion_init.n_radial)))]
+        stages["distortion_init"]["start_at_zero"] = [n for n in lens.coeff_names if n not in est]
     arrays["residuals"]["distortion_init"] = res_di
     arrays["fields"]["distortion_init"] = _field(cam_di, truth, field_cols)
 
@@ -345,6 +349,10 @@ def _walk_equidistant(record, object_points, image_points, model, truth, field_c
         refined["truth"] = _camera_values(truth.camera)
         refined["error"] = _errors(vals, refined["truth"])
     if truth is not None:
+        if all(n in truth.poses for n in names):  # the fitted camera and poses against the true corners
+            refined["rms_true_px"] = _rms(residuals(res.camera, res.rvecs, res.tvecs, object_points,
+                                                    [project(X, *truth.poses[n], truth.camera)
+                                                     for X, n in zip(object_points, names)]))
         fld = _field(res.camera, truth, field_cols)
         refined["proj_rms_px"] = fld.rms_px
         refined["proj_max_px"] = fld.max_px
