@@ -28,7 +28,7 @@ from pathlib import Path
 
 from calib.calibrators.registry import ImageSet
 from calib.calibrators.registry import METHODS
-from calib.calibrators.registry import calibrate_observations, needs_images
+from calib.calibrators.registry import calibrate_observations, check_model, needs_images, supports_of
 from calib.detection.detect import IMAGE_SUFFIXES
 from calib.detection.folders import _folder_target, detect_folder, parse_board  # noqa: F401 (parse_board: the CLI's)
 from calib.observations import Observations, read_observations
@@ -174,9 +174,12 @@ def run(args: argparse.Namespace) -> int:
     if needs_images(args.method) and not Path(args.source).is_dir():
         raise InputError(f"--method {args.method} fits the images themselves: give a folder of images (with --board) "
                          f"or a dataset folder, not {args.source}")
+    model = model_from_args(args)
+    if args.method in METHODS:  # a model the calibrator cannot estimate is refused before anything is detected
+        supports_of(args.method).check(check_model(model), args.method)
     obs = load_source(args.source, args.board, args.detector)
     images = image_set(args.source, args.board, obs) if needs_images(args.method) else None
-    result = calibrate_observations(args.method, obs, model_from_args(args), images=images, weights=args.weights)
+    result = calibrate_observations(args.method, obs, model, images=images, weights=args.weights)
     to_stdout = args.output == STDOUT
     print(summary(result, args.source), file=sys.stderr if to_stdout else sys.stdout)
     for s in result.suspect_views:

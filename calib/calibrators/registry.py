@@ -151,8 +151,10 @@ METHODS: dict[str, Calibrator] = {
     "zhang_warp": Calibrator("calib.calibrators.registry:_zhang_warp", supports="calib.zhang.pipeline:SUPPORTS"),
     "opencv": Calibrator("calib.calibrators.registry:_opencv", "calib.calibrators.registry:_opencv_available", "calib.calibrators.opencv:SUPPORTS"),
     "mrcal": Calibrator("calib.calibrators.registry:_mrcal", "calib.calibrators.mrcal.client:is_available", "calib.calibrators.mrcal.client:SUPPORTS"),
-    "photometric": Calibrator("calib.photometric:calibrate_photometric", needs_images=True),
-    "photometric_sharp": Calibrator("calib.photometric:calibrate_photometric_sharp", needs_images=True),
+    "photometric": Calibrator("calib.photometric:calibrate_photometric", supports="calib.photometric.model:SUPPORTS",
+                              needs_images=True),
+    "photometric_sharp": Calibrator("calib.photometric:calibrate_photometric_sharp",
+                                    supports="calib.photometric.model:SUPPORTS", needs_images=True),
 }
 
 

@@ -31,6 +31,7 @@ import dataclasses
 import numpy as np
 
 from calib.errors import PhotometricError
+from calib.model import Supports
 from calib.photometric.coverage import sharp_board
 from scenes.camera import Camera, CameraError
 from scenes.conventions import PARAM_NAMES
@@ -40,6 +41,11 @@ INTRINSIC_PARAMS = PARAM_NAMES
 POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
 LEVEL_PARAMS = ("black", "white")
 VIEW_PARAMS = POSE_PARAMS + LEVEL_PARAMS
+
+#: What the photometric fit estimates (the registry's check, before any detection): the brown_conrady lens only.
+SUPPORTS = Supports(lens_why="its fit is written for the brown_conrady intrinsic vector (calib.photometric.model."
+                             "INTRINSIC_PARAMS: fx fy cx cy skew k1 k2 p1 p2 k3) and its start, camera and result take "
+                             "no other lens's coefficients; calibrate with --method zhang")
 
 
 def camera_from_full(image_size, full: np.ndarray) -> Camera:
