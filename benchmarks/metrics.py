@@ -26,7 +26,10 @@ import dataclasses
 from functools import lru_cache
 
 from benchmarks.circle_bias import METRICS as CIRCLE_METRICS
-from scenes.conventions import PARAM_NAMES
+from scenes.lenses import LENSES
+
+#: Every intrinsic of every lens model (scenes.lenses.LENSES), each once: brown_conrady's first, in its order.
+PARAM_NAMES = tuple(dict.fromkeys(n for lens in LENSES.values() for n in lens.param_names))
 
 #: The calibrators a study may name whose agreement is scored (``agree_<name>_px``).
 KNOWN_CALIBRATORS = ("zhang", "opencv", "mrcal")

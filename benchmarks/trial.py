@@ -121,11 +121,11 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
         return {**out, "status": "failed", "error": f"scoring failed: {_error_text(exc)}", "elapsed_s": elapsed}
     metrics["iterations"] = int(res.iterations)
     metrics["converged"] = 1.0 if res.converged else 0.0
-    for name in score.PARAM_NAMES:
+    for name in res.camera.param_names:  # its lens's (scenes.lenses), brown_conrady's score.PARAM_NAMES
         std = res.stddev.get(name)
         if std is not None and math.isfinite(std):
             metrics[f"{name}_std"] = float(std)
-            if std > 0:  # error in units of the reported stddev: ~N(0, 1) over trials when honest
+            if std > 0 and f"{name}_err" in metrics:  # error / reported stddev: ~N(0, 1) over trials when honest
                 metrics[f"{name}_z"] = metrics[f"{name}_err"] / float(std)
     return {**out, "metrics": metrics, "result": res, "elapsed_s": elapsed}
 

@@ -96,8 +96,9 @@ class CalibrationResult:
         Per-view board-to-camera pose (radians; metres, or the unit of the object points).
     per_view_rms : (V,) ndarray, pixels
     stddev : dict of str to float
-        Standard deviations of the estimated intrinsics and distortion
-        (``fx fy cx cy skew k1 k2 p1 p2 k3``), pixels or dimensionless;
+        Standard deviations of the estimated intrinsics and distortion, named as the camera's
+        lens model names them (:attr:`scenes.lenses.LensModel.param_names`; brown_conrady's
+        ``fx fy cx cy skew k1 k2 p1 p2 k3``), pixels or dimensionless;
         parameters held fixed are absent.
     iterations : int
     converged : bool
@@ -152,7 +153,7 @@ class CalibrationResult:
 
     @property
     def dist(self) -> np.ndarray:
-        """(5,) ndarray: ``(k1, k2, p1, p2, k3)``."""
+        """(n,) ndarray: the lens coefficients in the table's order (brown_conrady ``(k1, k2, p1, p2, k3)``)."""
         return self.camera.dist_array
 
     def to_json(self) -> dict[str, Any]:

@@ -28,7 +28,8 @@ from calib.solve.arrow import schur_complement
 from calib.zhang import closed_form as cf_mod
 from calib.zhang.homography import estimate_homographies
 from calib.zhang.inputs import pack_views
-from calib.zhang.jacobians import INTRINSIC_NAMES, project_views
+from calib.zhang.jacobians import project_views
+from scenes import lenses
 from scenes.camera import pixel_rays
 from scenes.grid import pixel_grid
 
@@ -66,7 +67,7 @@ def _rank(sv: np.ndarray) -> int:
 
 
 def free_intrinsics(model: dict) -> list[str]:
-    """The free intrinsic names of a model (the pipeline's order, :data:`INTRINSIC_NAMES`)."""
+    """The free intrinsic names of a model: K's, then its lens's radial, tangential and prism terms (scenes.lenses)."""
     names = [] if model.get("fix_aspect") else ["fx", "fy"]
     if model.get("fix_aspect"):
         names.append("f")
@@ -74,10 +75,11 @@ def free_intrinsics(model: dict) -> list[str]:
         names += ["cx", "cy"]
     if model.get("skew"):
         names.append("skew")
-    names += ["k1", "k2", "k3"][: int(model.get("radial", 3))]
+    lens = lenses.get(model.get("lens", lenses.DEFAULT), where="model.lens")
+    names += list(lens.radial[: int(model.get("radial", len(lens.radial)))])
     if model.get("tangential", True):
-        names += ["p1", "p2"]
-    return names
+        names += list(lens.tangential)
+    return names + list(lens.prism)
 
 
 def v_analysis(object_points, image_points, image_size, model: dict, K_true=None) -> dict:
@@ -142,9 +144,9 @@ def jacobian(camera, rvecs, tvecs, object_points, model: dict):
         ``fx ... k1 ..``, then ``view_000.rx .. view_000.tz``, ...
     n_g : int
     """
-    intr = np.array([camera.fx, camera.fy, camera.cx, camera.cy, camera.skew, *camera.dist], float)
-    free = free_intrinsics(model)
-    rows = [INTRINSIC_NAMES.index(n) for n in free if n != "f"]
+    intr = camera.to_vector()
+    free = free_intrinsics({**dict(model), "lens": camera.model})
+    rows = [camera.param_names.index(n) for n in free if n != "f"]
     if "f" in free:
         rows = [0, 1] + rows
     V = len(object_points)
@@ -153,7 +155,7 @@ def jacobian(camera, rvecs, tvecs, object_points, model: dict):
     for v in range(V):
         X = np.asarray(object_points[v], float)[None, :, :2]
         _, Jg, Jp = project_views(X, intr, np.asarray(rvecs[v], float)[None], np.asarray(tvecs[v], float)[None],
-                                  jacobian=True, rows=rows)
+                                  jacobian=True, rows=rows, lens=camera.lens)
         Jg = Jg[0].reshape(len(rows), -1).T  # (2N, rows)
         if "f" in free:  # fx = fy = f: one column, the sum
             Jg = np.concatenate([Jg[:, :1] + Jg[:, 1:2], Jg[:, 2:]], axis=1)

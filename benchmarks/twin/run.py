@@ -153,10 +153,9 @@ def _std_code(a: float, b: float, y: float) -> float:
 
 
 def _params(result) -> dict:
+    """Every intrinsic of the result's camera by its lens's names (scenes.lenses; PARAMS for brown_conrady): value, std."""
     cam = result.camera
-    values = {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "skew": cam.skew,
-              **dict(zip(("k1", "k2", "p1", "p2", "k3"), cam.dist))}
-    return {k: {"value": float(values[k]), "std": result.stddev.get(k)} for k in PARAMS}
+    return {k: {"value": float(v), "std": result.stddev.get(k)} for k, v in zip(cam.param_names, cam.to_vector())}
 
 
 def _renamed(obs: Observations, names: dict[str, str]) -> Observations:

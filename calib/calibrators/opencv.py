@@ -48,7 +48,6 @@ from calib.zhang.inputs import pack_views
 from calib.zhang.jacobians import project_views
 from scenes import lenses
 from scenes.camera import Camera
-from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 
 #: OpenCV's default termination: 30 iterations or a step below machine epsilon.
@@ -62,9 +61,6 @@ RICH_CRITERIA = (3, 1000, float(np.finfo(float).eps))
 #: ``cv2.fisheye.calibrate``: its relative parameter change reaches 1e-12 within 100 iterations
 #: (at machine epsilon it never stops and runs all 1000: 27 s for 27 views).
 FISHEYE_CRITERIA = (3, 100, 1e-12)
-
-#: Order of OpenCV's ``stdDeviationsIntrinsics`` (its first 9 entries): ours without skew.
-_CV_INTRINSIC_ORDER = tuple(n for n in PARAM_NAMES if n != "skew")
 
 #: What OpenCV can estimate (:class:`calib.model.Supports`): everything but skew.
 SUPPORTS = Supports(

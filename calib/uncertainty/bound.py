@@ -24,8 +24,9 @@ at their true values ``black = 0``, ``white = 1``, so ``d mu / d black = 1 - L``
 compared with the bound that includes them.
 
 Model flags (:data:`calib.result.DEFAULT_MODEL`) choose the free intrinsics as
-the calibrators do: ``skew`` false holds the skew, ``radial = N`` frees k1..kN,
-``tangential`` false holds p1, p2, ``fix_principal_point`` holds cx, cy,
+the calibrators do, for the true camera's lens (:data:`scenes.lenses.LENSES`: every
+name and column is that lens's ``param_names``): ``skew`` false holds the skew,
+``radial = N`` frees the lens's first N radial terms, ``tangential`` false holds p1, p2, ``fix_principal_point`` holds cx, cy,
 ``fix_aspect`` ties ``fx = (fx/fy)_true fy`` (fy is free, its column is
 ``J_fy + (fx/fy) J_fx``, and fx is not reported).
 
@@ -54,12 +55,10 @@ from calib.model import Model
 from calib.result import DEFAULT_MODEL
 from calib.solve.arrow import schur_complement
 from scenes.camera import Camera, project_jacobians
-from scenes.conventions import DIST_NAMES
 from scenes.errors import InputError
 from scenes.grid import true_rays
 
 
-INTRINSIC_PARAMS = ("fx", "fy", "cx", "cy", "skew") + tuple(DIST_NAMES)
 POSE_PARAMS = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
 NUISANCES = ("black", "white")
 

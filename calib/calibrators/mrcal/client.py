@@ -112,16 +112,12 @@ from calib.result import CalibrationResult
 from scenes import lenses
 from scenes.board_shape import mrcal_warp_basis
 from scenes.camera import Camera, project
-from scenes.conventions import PARAM_NAMES
 from scenes.errors import InputError
 from scenes.rotation import matrix_to_rvec, rvec_to_matrix
 
 
 #: The CLI we drive; found on a PATH cleaned of the virtual environment.
 MRCAL_TOOL = "mrcal-calibrate-cameras"
-
-#: Names of the intrinsics in mrcal's order for the OpenCV models (same as OpenCV's): brown_conrady's.
-_INTRINSIC_NAMES = tuple(n for n in PARAM_NAMES if n != "skew")
 
 
 def _intrinsic_names(lens: str) -> tuple[str, ...]:
