@@ -9,9 +9,9 @@ API (shared with :mod:`calib.photometric` and :mod:`calib.uncertainty.bound`)::
     render_view_jacobian(camera, target, rvec, tvec_m, *, render, lighting,
                          params=all_params(camera), window=None, seed=0) -> ViewJacobian
 
-The intrinsics' derivatives are those of the pinhole-family lenses (brown_conrady,
-rational, thin_prism: the sensor's implicit-function gradient of its Newton
-inverse); a fisheye camera has the pose's only (a JacobianError names the lens).
+The intrinsics' derivatives, for every lens, are the sensor's implicit-function
+gradients of its Newton inverse (of the distortion for the pinhole family, of
+``theta_d(theta)`` for the fisheye).
     render_view_linear(camera, target, rvec, tvec_m, *, render, lighting, window=None, seed=0)
         -> (H_w, W_w) float64
 
@@ -321,10 +321,6 @@ def check_params(params, camera: Camera) -> tuple[str, ...]:
     bad = [p for p in names if p not in known]
     if bad:
         raise JacobianError(f"unknown Jacobian parameter(s) {bad} of a {camera.model} camera; known: {', '.join(known)}")
-    if camera.lens.family != "pinhole" and any(p in camera.param_names for p in names):
-        raise JacobianError(f"image Jacobians with respect to the intrinsics are implemented for the pinhole-family "
-                            f"lenses (the sensor's implicit-function gradient), not lens {camera.model}; use the "
-                            f"sharp board (target.model = \"exact\") for a {camera.model} camera's bound")
     if len(set(names)) != len(names):
         raise JacobianError(f"Jacobian parameters repeated: {list(names)}")
     return names

@@ -657,7 +657,7 @@ class BrownConradySensor(mi.Sensor):
         xd = dr.fma(position_sample.x, a_x, dr.fma(yd, c_x, b_x))
         dist = tuple(getattr(self, n) for n in self.lens.coeff_names)
         if self.lens.family == "angle":
-            return self._fisheye_ray(xd, yd, dist)
+            return self._fisheye_ray(xd, yd, dist, position_sample)
         if not self._tracks_grad():
             x, y, ok = invert_dr(xd, yd, dist, self.r_mono, g=self.g, steps=self.newton_steps,
                                  distort=self._distort)
@@ -689,14 +689,36 @@ class BrownConradySensor(mi.Sensor):
         inv_dz = n2 * inv_norm / dz  # 1 / d_z of the unit direction (dz is 1 for a pinhole)
         return o, d, inv_dz, ok
 
-    def _fisheye_ray(self, xd, yd, k):
-        """A fisheye's unit ray (any angle inside its field): Newton on ``theta``, the same code as numpy's."""
-        if self._tracks_grad():
-            raise NotImplementedError("image Jacobians (renderer.jacobian) are implemented for the pinhole family")
-        X, Y, Z, theta, slope = lenses.fisheye_unproject_xp(xd, yd, k, self.newton_steps, xp=dr)
-        td, _ = lenses.fisheye_theta_d(theta, k, dr)
+    def _fisheye_ray(self, xd, yd, k, position_sample):
+        """A fisheye's unit ray (any angle inside its field): Newton on ``theta``, the same code as numpy's.
+
+        With an intrinsic grad-enabled (:mod:`renderer.jacobian`) the values are the same and the
+        ray carries the implicit function's derivative: ``theta`` solves ``theta_d(theta; k) = r_d``,
+        so ``d theta = (d r_d - d_k theta_d) / theta_d'(theta)``, which one Newton step from the
+        detached solution has as its gradient (its value moves by the step, ~0 at convergence, and
+        is replaced by the solution's: ``dr.replace_grad``); ``x_d, y_d`` from ``K^-1`` as for the pinhole family.
+        """
+        grad = self._tracks_grad()
+        if grad:
+            w, h = self.film_size.x, self.film_size.y
+            yd_g = (position_sample.y * h - 0.5 - self.cy) / self.fy
+            xd_g = (position_sample.x * w - 0.5 - self.cx - self.skew * yd_g) / self.fx
+            xd, yd = dr.replace_grad(xd, xd_g), dr.replace_grad(yd, yd_g)
+            k_plain = [dr.detach(c) for c in k]
+            X, Y, Z, theta, slope = lenses.fisheye_unproject_xp(dr.detach(xd), dr.detach(yd), k_plain,
+                                                                self.newton_steps, xp=dr)
+        else:
+            X, Y, Z, theta, slope = lenses.fisheye_unproject_xp(xd, yd, k, self.newton_steps, xp=dr)
+        td, _ = lenses.fisheye_theta_d(theta, k_plain if grad else k, dr)
         rd = dr.sqrt(xd * xd + yd * yd)
-        ok = (theta < self.r_mono) & (slope > 0.0) & (dr.abs(td - rd) < FISHEYE_THETA_TOL * (1.0 + rd))
+        ok = (theta < self.r_mono) & (slope > 0.0) & (dr.abs(td - dr.detach(rd)) < FISHEYE_THETA_TOL * (1.0 + rd))
+        if grad:
+            f, _ = lenses.fisheye_theta_d(theta, k, dr)  # attached to k; theta detached
+            theta_g = theta - (f - rd) / slope
+            scale = dr.sin(theta_g) / dr.maximum(rd, 1e-30)
+            X = dr.replace_grad(X, xd * scale)
+            Y = dr.replace_grad(Y, yd * scale)
+            Z = dr.replace_grad(Z, dr.cos(theta_g))
         X, Y, Z = (dr.select(ok, c, 0.0) for c in (X, Y, Z))
         Z = dr.select(ok, Z, 1.0)
         return None, [X, Y, Z], None, ok

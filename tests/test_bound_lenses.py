@@ -158,16 +158,31 @@ def _assert_refused(argv, needle, capsys):
     assert len(err) == 1 and err[0].startswith(f"zhangbench {argv[0]}: error: ") and needle in err[0], err
 
 
-def test_bound_refuses_another_lens_and_a_fisheye_bilinear_board(fisheye_dataset, tmp_path, capsys):
+def test_bound_refuses_another_lens(fisheye_dataset, capsys):
     _assert_refused(["bound", str(fisheye_dataset), "--lens", "rational"], "camera.model = fisheye", capsys)
-    # a bilinear board's bound needs the sensor's AD of the intrinsics, which a fisheye does not have
+
+
+def test_a_fisheye_bilinear_boards_bound_is_looser_than_the_sharp_boards(fisheye_dataset, tmp_path, capsys):
+    # the bilinear board's Jacobians are the sensor's AD of the fisheye (tests/test_jacobian_lenses.py checks
+    # them against central differences); a ramp one texel wide carries less information than a sharp edge
+    # (benchmarks/bound.py: 2-4x the sharp board's std on the default spec), so every std is larger
+    from benchmarks.cli import main  # noqa: PLC0415
+
     bil = tmp_path / "bil"
     bil.mkdir()
     spec = (fisheye_dataset / "spec.toml").read_text().replace("[target]\n", '[target]\nmodel = "bilinear"\n')
     assert 'model = "bilinear"' in spec
     (bil / "spec.toml").write_text(spec)
     (bil / "ground_truth.json").write_text((fisheye_dataset / "ground_truth.json").read_text())
-    _assert_refused(["bound", str(bil)], "pinhole-family", capsys)
+    outs = {}
+    for name, ds in (("sharp", fisheye_dataset), ("bilinear", bil)):
+        outs[name] = tmp_path / f"{name}.json"
+        assert main(["bound", str(ds), "-o", str(outs[name])]) == 0
+    sharp, bilinear = (json.loads(outs[n].read_text()) for n in ("sharp", "bilinear"))
+    assert bilinear["board_model"] == "bilinear" and bilinear["jacobian_spp"] == 4
+    assert list(bilinear["crlb_std"]) == list(sharp["crlb_std"]) == ["fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"]
+    ratios = {n: bilinear["crlb_std"][n] / sharp["crlb_std"][n] for n in sharp["crlb_std"]}
+    assert all(1.2 < r < 6 for r in ratios.values()), ratios
 
 
 def test_rendered_jacobian_params_follow_the_lens():
@@ -180,9 +195,9 @@ def test_rendered_jacobian_params_follow_the_lens():
     assert J.INTRINSIC_PARAMS == ("fx", "fy", "cx", "cy", "skew", "k1", "k2", "p1", "p2", "k3")
     stepped, _, _ = J.apply_step(cam, (0, 0, 0), (0, 0, 0.3), "k5", 0.01)
     assert stepped.dist[6] == pytest.approx(_RATIONAL[6] + 0.01) and stepped.dist[:6] == cam.dist[:6]
-    with pytest.raises(J.JacobianError, match="fisheye"):
-        J.check_params(("fx",), CAMERAS["fisheye"])
-    assert J.check_params(("rvec_x",), CAMERAS["fisheye"]) == ("rvec_x",)
+    with pytest.raises(J.JacobianError, match="of a fisheye camera"):
+        J.check_params(("p1",), CAMERAS["fisheye"])
+    assert J.check_params(("k4", "rvec_x"), CAMERAS["fisheye"]) == ("k4", "rvec_x")
 
 
 def test_dataset_with_another_lens_in_the_model_dict_is_refused():
