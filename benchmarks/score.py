@@ -2,7 +2,8 @@
 
 The errors of ``../shared/DESIGN.md`` "What a score means":
 
-- parameter errors (estimated minus true ``fx fy cx cy skew k1 k2 p1 p2 k3``),
+- parameter errors (estimated minus true, by the lens table's names: ``fx fy cx cy skew`` then the
+  lens's coefficients, :data:`scenes.lenses.LENSES`; only K's when the two lens models differ),
 - the projection error field over a dense pixel grid,
 - pose errors per view (rotation angle in degrees, translation in metres),
 - the reported RMS against the RMS to the true corners,
@@ -34,12 +35,8 @@ from scenes.board_shape import fit_mrcal_warp, mrcal_warp_basis
 from calib.uncertainty.projection import projection_covariance, rms_stdev
 from scenes.camera import Camera, pixel_rays, project, project_points  # noqa: F401 (pixel_rays: re-exported)
 from scenes.grid import pixel_grid, true_rays  # noqa: F401 (re-exported: callers of benchmarks.score)
-from scenes.conventions import PARAM_NAMES
 from scenes.lenses import INTRINSIC_K_NAMES
 from scenes.rotation import rotation_angle_deg, rvec_to_matrix
-
-# PARAM_NAMES (imported above): the intrinsic parameter names, in the order they are reported.
-
 
 # --------------------------------------------------------------------------
 # Parameters
@@ -52,7 +49,7 @@ def parameter_errors(estimated: Camera, true: Camera) -> dict[str, float]:
     Returns
     -------
     errors : dict
-        ``<name>_err`` for every name in :data:`PARAM_NAMES` (pixels for
+        ``<name>_err`` for every name of ``true.param_names`` (the lens table's; pixels for
         ``fx fy cx cy skew``, dimensionless for the distortion), plus
         ``fx_rel_pct`` and ``fy_rel_pct``: the relative focal length errors in
         percent, as Zhang (1999) reports them.

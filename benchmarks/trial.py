@@ -121,7 +121,7 @@ def calibrate_and_score(method: str, obs, truth, model, field_cols: int = 64, av
         return {**out, "status": "failed", "error": f"scoring failed: {_error_text(exc)}", "elapsed_s": elapsed}
     metrics["iterations"] = int(res.iterations)
     metrics["converged"] = 1.0 if res.converged else 0.0
-    for name in res.camera.param_names:  # its lens's (scenes.lenses), brown_conrady's score.PARAM_NAMES
+    for name in res.camera.param_names:  # its lens's names (scenes.lenses)
         std = res.stddev.get(name)
         if std is not None and math.isfinite(std):
             metrics[f"{name}_std"] = float(std)
