@@ -118,3 +118,22 @@ def test_explain_cli_json_of_a_fisheye_dataset(tmp_path, capsys):
     assert set(doc["stages"]) == {"initialisation", "refined"}
     assert {"k1", "k2", "k3", "k4"} <= set(doc["stages"]["refined"]["stddev"])
     assert doc["stages"]["refined"]["rms_true_px"] > 0
+
+
+def test_a_fisheye_board_warp_fit_states_its_bow():
+    # the equidistant walk carries the bow as the pinhole one does (tests/test_zhang_board_warp.py): a
+    # 2 x -1 mm bow, exact corners plus 0.1 px noise, found within 4 of its reported stds (Gaussian noise)
+    d = load_spec(LIBRARY / "fisheye.toml").to_dict()
+    d["target"]["warp"] = {"model": "mrcal", "x_m": 0.002, "y_m": -0.001}
+    d["poses"]["views"] = 12
+    spec = parse_spec(d)
+    gt = make_ground_truth(spec)
+    rng = np.random.default_rng(5)
+    img = [v.image_points + rng.normal(0.0, 0.1, v.image_points.shape) for v in gt.views]
+    w = walk([v.object_points for v in gt.views], img, spec.camera.image_size, {"lens": "fisheye", "board_warp": True},
+             view_names=[v.name for v in gt.views])
+    r = w["stages"]["refined"]
+    bow, sd = np.array(r["board_warp_m"]), np.array(r["board_warp_stddev_m"])
+    assert np.all(np.abs(bow - [0.002, -0.001]) < 4 * sd) and np.all(sd < 1e-4)
+    for lang, word in (("en", "adds two columns to the Jacobian"), ("zh", "为雅可比矩阵增加两列")):
+        assert word in render(sections(w, lang))

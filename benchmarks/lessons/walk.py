@@ -303,10 +303,7 @@ def _refined(res, object_points, truth: Truth | None, true_poses, true_values, f
                "views": [{"view": n, "rvec": np.asarray(r).tolist(), "tvec": np.asarray(tt).tolist(),
                           "rms_px": float(e)} for n, r, tt, e in zip(res.view_names, res.rvecs, res.tvecs,
                                                                       res.per_view_rms)]}
-    if res.board_warp:  # --board-warp: mrcal's two bow parameters were two more columns of the LM
-        refined["board_warp_m"] = np.asarray(res.board_warp["board_warp_m"]).tolist()
-        if "board_warp_stddev_m" in res.board_warp:
-            refined["board_warp_stddev_m"] = np.asarray(res.board_warp["board_warp_stddev_m"]).tolist()
+    refined.update(_board_warp(res))
     if truth is not None:
         refined["truth"] = true_values
         refined["error"] = _errors(vals, true_values)
@@ -318,6 +315,17 @@ def _refined(res, object_points, truth: Truth | None, true_poses, true_values, f
         refined["proj_rms_px"] = fld.rms_px
         refined["proj_max_px"] = fld.max_px
     return refined
+
+
+def _board_warp(res) -> dict:
+    """``board_warp_m`` (and its std) of a ``--board-warp`` result: mrcal's two bow parameters were two more
+    columns of the LM; nothing for a flat board."""
+    if not res.board_warp:
+        return {}
+    out = {"board_warp_m": np.asarray(res.board_warp["board_warp_m"]).tolist()}
+    if "board_warp_stddev_m" in res.board_warp:
+        out["board_warp_stddev_m"] = np.asarray(res.board_warp["board_warp_stddev_m"]).tolist()
+    return out
 
 
 def _walk_equidistant(record, object_points, image_points, model, truth, field_cols) -> dict:
@@ -344,7 +352,7 @@ def _walk_equidistant(record, object_points, image_points, model, truth, field_c
     vals = _camera_values(res.camera)
     refined = {**vals, "stddev": dict(res.stddev), "cost_history": [float(c) for c in res.cost_history],
                "rms_px": float(res.rms), "iterations": int(res.iterations), "converged": bool(res.converged),
-               "message": res.message}
+               "message": res.message, **_board_warp(res)}
     if truth is not None and truth.camera.model == res.camera.model:
         refined["truth"] = _camera_values(truth.camera)
         refined["error"] = _errors(vals, refined["truth"])
