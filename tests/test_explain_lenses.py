@@ -92,9 +92,15 @@ def test_a_rational_lens_whose_closed_form_refused_says_so(monkeypatch):
 
     monkeypatch.setattr(pipeline, "initial_intrinsics", refuse)
     w = _walk("rational")
-    assert list(w["stages"]) == ["initialisation", "refined"]
+    # stages 1 and 2 ran (the homographies, V and the refusal), then the equidistant start and stage 5
+    assert list(w["stages"]) == ["homographies", "closed_form", "initialisation", "refined"]
+    assert w["stages"]["closed_form"]["refused"]["reason"] == "not_positive_definite"
+    assert w["refused"] is None  # the calibration itself did not refuse
     text = render(sections(w, "en"))
-    assert "1-4. The closed form refused this lens's raw points: an equidistant start" in text
+    for title in ("1. Homographies", "2. The closed form", "The closed form refuses these views:",
+                  "3-4. The closed form refused this lens's raw points: an equidistant start", "5. Maximum likelihood"):
+        assert title in text
+    assert "4. Linear estimate" not in text
     assert "with the rational coefficients at 0" in text and "A fisheye's start" not in text
     assert "m^(K, k1, k2, p1, p2, k3, k4, k5, k6, R_i, t_i, M_j)" in text
 

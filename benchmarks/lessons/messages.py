@@ -98,7 +98,7 @@ EN = {
     "s4_lens": "Lens {lens}, coefficients {coeffs}: the linear estimate gives {estimated}; {zero} start at 0 "
                "(with them at 0 the model is Zhang's two-term radial one) and are found by stage 5.",
     "fe_title": "1-4. A fisheye's start: an equidistant initialisation",
-    "fe_title_refused": "1-4. The closed form refused this lens's raw points: an equidistant start",
+    "fe_title_refused": "3-4. The closed form refused this lens's raw points: an equidistant start",
     "fe_text_refused": ("Zhang's closed form found B not positive definite on the raw points (a wide lens bends them "
                         "too far from one homography per view), so the pipeline starts from the equidistant lens "
                         "r = f theta instead, with the {lens} coefficients at 0."),
@@ -282,7 +282,7 @@ ZH = {
     "s4_lens": "镜头模型 {lens},系数 {coeffs}:线性估计给出 {estimated};{zero} 从 0 开始"
                "(它们为 0 时模型就是张正友的两项径向模型),由第 5 步求得。",
     "fe_title": "1-4. 鱼眼镜头的初值:等距模型初始化",
-    "fe_title_refused": "1-4. 闭式解拒绝了该镜头的原始角点:改用等距模型初值",
+    "fe_title_refused": "3-4. 闭式解拒绝了该镜头的原始角点:改用等距模型初值",
     "fe_text_refused": ("张正友的闭式解在原始角点上得到的 B 不正定(广角镜头把角点弯得离每视图一个单应矩阵太远),"
                         "所以流程改从等距模型 r = f theta 出发,{lens} 的系数从 0 开始。"),
     "fe_text": ("张正友的闭式解假设针孔相机,不适用于鱼眼镜头的原始角点(远离光轴的标定板成像比针孔模型近得多)。"

@@ -169,7 +169,10 @@ def sections(walked: dict, lang: str = "en", source: str = "") -> list[Section]:
     view = walked["view"]
     lens = _lens(walked)
     if "initialisation" in st:  # a lens whose closed form does not apply (a fisheye): the pipeline's own start
-        return [_head(T, walked, source), _initialisation(T, st["initialisation"], walked["refused"], lens),
+        shown = []
+        if "closed_form" in st:  # a wide lens: the homographies and the closed form's refusal come first
+            shown = [_homographies(T, st["homographies"], view), _closed_form(T, st["closed_form"], view)[0]]
+        return [_head(T, walked, source), *shown, _initialisation(T, st["initialisation"], walked["refused"], lens),
                 _refined(T, st.get("refined"), walked["refused"], lens)]
     out = [_head(T, walked, source), _homographies(T, st["homographies"], view)]
     closed, done = _closed_form(T, st["closed_form"], view)
@@ -189,7 +192,7 @@ def _head(T, walked: dict, source: str) -> Section:
     head = Section(T("title", source=source or "-"), key="head")
     head.para(T("input", n_views=walked["n_views"], n_points=walked["n_points"], width=walked["image_size"][0],
                 height=walked["image_size"][1], model=model))
-    if "initialisation" in st:  # no homography or V is shown; the truth stands beside the refined values
+    if "initialisation" in st and "homographies" not in st:  # no homography or V shown; the truth beside the refined
         if "proj_rms_px" in st.get("refined", {}):
             head.para(T("truth_known"))
         return head

@@ -344,6 +344,16 @@ def _walk_equidistant(record, object_points, image_points, model, truth, field_c
     if res is None:
         out["refused"] = {"stage": record.refused_at, "reason": record.error.reason, "message": str(record.error)}
         return out
+    cs = record.closed_form
+    if cs is not None and cs.error is not None:  # a wide lens's raw points: stages 1-2 ran, and the closed form refused
+        true_poses = None
+        if truth is not None and all(n in truth.poses for n in names):
+            true_poses = [truth.poses[n] for n in names]
+        out["stages"]["homographies"] = _homographies(record.homographies, views, 0, truth, true_poses)
+        refusal = {"stage": "closed_form", "reason": cs.error.reason, "message": str(cs.error)}
+        out["stages"]["closed_form"] = {"refused": refusal, **_v_block(cs.V, cs.P, cs.VP_singular_values, 0,
+                                                                        len(names))}
+        arrays["V"] = cs.V
     out["stages"]["initialisation"] = {
         "method": st["initialisation"], "equidistant_focal_px": _f(st["equidistant_focal_px"]),
         **_intrinsics(st["K_initial"]),
