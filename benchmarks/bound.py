@@ -197,7 +197,7 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
     """
     from tqdm import tqdm
 
-    from calib.uncertainty.bound import POSE_PARAMS, crlb, free_intrinsics
+    from calib.uncertainty.bound import POSE_PARAMS, BoundError, crlb, free_intrinsics
     from calib.result import DEFAULT_MODEL
     from renderer import noise
     from renderer.jacobian import check_params, render_view_jacobian
@@ -239,8 +239,14 @@ def bound_of_views(camera, target, poses, *, render, lighting, sensor, model=Non
         if render_error:
             errors.append(render_error_image(scene, rvec, tvec, win, seed + 7919 * i + 1))
     bar.close()
-    out = crlb(jacs, variances, m, camera=camera, nuisances=nuisances, masks=masks,
-               residuals=errors if render_error else None)
+    try:
+        out = crlb(jacs, variances, m, camera=camera, nuisances=nuisances, masks=masks,
+                   residuals=errors if render_error else None)
+    except BoundError as exc:
+        if "singular" in str(exc) and len(camera.lens.radial) > 3:  # the rational family's numerator and denominator
+            raise BoundError(f"{exc} (lens {camera.model}: its numerator's k1 k2 k3 and denominator's k4 k5 k6 "
+                             "trade off where the views see a small field; hold some with --radial N)") from None
+        raise
     out["jacobian_spp"] = 0 if sharp else int(jacobian_spp)
     out["board_model"] = "exact" if sharp else "bilinear"
     out["render_error_rel_noise"] = error_rel_noise(errors, jacs, variances, masks) if render_error else math.nan

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -149,12 +151,15 @@ def test_bound_cli_takes_the_datasets_lens(fisheye_dataset, tmp_path, capsys):
     assert list(json.loads(out2.read_text())["crlb_std"]) == ["fx", "fy", "cx", "cy", "k1", "k2"]
 
 
-def _assert_refused(argv, needle, capsys):
-    """One line on stderr naming ``needle``, exit 2, no traceback."""
+def _assert_refused(argv, needle, capsys, after_progress: bool = False):
+    """One line on stderr naming ``needle``, exit 2, no traceback (``after_progress``: besides the progress bar
+    of work that had to be done to find the problem)."""
     from benchmarks.cli import main  # noqa: PLC0415
 
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
+    if after_progress:
+        err = [e for e in err if not e.startswith(f"{argv[0]}:")]
     assert len(err) == 1 and err[0].startswith(f"zhangbench {argv[0]}: error: ") and needle in err[0], err
 
 
@@ -211,3 +216,26 @@ def test_dataset_with_another_lens_in_the_model_dict_is_refused():
         lens_flags(cam, {"lens": "brown_conrady"})
     bc = dataclasses.replace(cam, model="brown_conrady", dist=(0.0,) * 5)
     assert lens_flags(bc, {"radial": 3}) == {"radial": 3, "lens": "brown_conrady"}
+
+
+def test_a_rational_datasets_bound(tmp_path, capsys):
+    # scenes/library/default.toml with a rational lens (k4..k6 small), 320 x 240, 5 views: all six radial
+    # terms are not determined (numerator and denominator trade off on this field): one line that says
+    # so and how to hold some; with k4..k6 held the bound has every other column
+    from benchmarks.cli import main  # noqa: PLC0415
+
+    text = (Path(__file__).resolve().parents[1] / "scenes" / "library" / "default.toml").read_text()
+    text, n = re.subn(r"\ndist = \[[^]]*\]", '\nmodel = "rational"\ndist = [-0.25, 0.08, 0.0006, -0.0004, -0.01, '
+                      '0.02, -0.01, 0.003]', text, count=1)
+    assert n == 1
+    spec = tmp_path / "rational.toml"
+    spec.write_text(text)
+    ds = tmp_path / "ds"
+    assert main(["render", str(spec), "--out", str(ds), "--views", "5", "--size", "320x240", "--spp", "4",
+                 "--no-exr", "--quiet"]) == 0
+    _assert_refused(["bound", str(ds)], "hold some with --radial N", capsys, after_progress=True)
+    out = tmp_path / "b.json"
+    assert main(["bound", str(ds), "--radial", "3", "-o", str(out)]) == 0
+    b = json.loads(out.read_text())
+    assert b["model"]["lens"] == "rational" and b["model"]["radial"] == 3
+    assert list(b["crlb_std"]) == ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"]
