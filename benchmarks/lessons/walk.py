@@ -45,7 +45,6 @@ from scenes.rotation import rvec_to_matrix
 #: Names of ``b``'s entries (Zhang's eq. (6)).
 B_NAMES = ("B11", "B12", "B22", "B13", "B23", "B33")
 K_NAMES = lenses.INTRINSIC_K_NAMES
-DIST_NAMES = lenses.LENSES[lenses.DEFAULT].coeff_names
 
 
 @dataclasses.dataclass
