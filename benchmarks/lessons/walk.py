@@ -45,7 +45,6 @@ from scenes.rotation import rvec_to_matrix
 #: Names of ``b``'s entries (Zhang's eq. (6)).
 B_NAMES = ("B11", "B12", "B22", "B13", "B23", "B33")
 K_NAMES = lenses.INTRINSIC_K_NAMES
-DIST_NAMES = lenses.LENSES[lenses.DEFAULT].coeff_names
 
 
 @dataclasses.dataclass
@@ -203,6 +202,10 @@ def walk(object_points, image_points, image_size, model: dict | None = None, *, 
     cam_di = _camera(views.image_size, cs.K_model, record.distortion_init.dist, model.get("lens", lenses.DEFAULT))
     res_di = residuals(cam_di, ext.rvecs, ext.tvecs, object_points, image_points) if cam_di is not None else None
     stages["distortion_init"] = _distortion_init(record.distortion_init, res_di, true_values)
+    lens = lenses.get(model.get("lens", lenses.DEFAULT))
+    if lens.name != lenses.DEFAULT:  # which of the lens's coefficients the linear estimate leaves at 0
+        est = ("k1", "k2")[:max(0, min(2, int(record.distortion_init.n_radial)))]
+        stages["distortion_init"]["start_at_zero"] = [n for n in lens.coeff_names if n not in est]
     arrays["residuals"]["distortion_init"] = res_di
     arrays["fields"]["distortion_init"] = _field(cam_di, truth, field_cols)
 
@@ -299,10 +302,7 @@ def _refined(res, object_points, truth: Truth | None, true_poses, true_values, f
                "views": [{"view": n, "rvec": np.asarray(r).tolist(), "tvec": np.asarray(tt).tolist(),
                           "rms_px": float(e)} for n, r, tt, e in zip(res.view_names, res.rvecs, res.tvecs,
                                                                       res.per_view_rms)]}
-    if res.board_warp:  # --board-warp: mrcal's two bow parameters were two more columns of the LM
-        refined["board_warp_m"] = np.asarray(res.board_warp["board_warp_m"]).tolist()
-        if "board_warp_stddev_m" in res.board_warp:
-            refined["board_warp_stddev_m"] = np.asarray(res.board_warp["board_warp_stddev_m"]).tolist()
+    refined.update(_board_warp(res))
     if truth is not None:
         refined["truth"] = true_values
         refined["error"] = _errors(vals, true_values)
@@ -314,6 +314,17 @@ def _refined(res, object_points, truth: Truth | None, true_poses, true_values, f
         refined["proj_rms_px"] = fld.rms_px
         refined["proj_max_px"] = fld.max_px
     return refined
+
+
+def _board_warp(res) -> dict:
+    """``board_warp_m`` (and its std) of a ``--board-warp`` result: mrcal's two bow parameters were two more
+    columns of the LM; nothing for a flat board."""
+    if not res.board_warp:
+        return {}
+    out = {"board_warp_m": np.asarray(res.board_warp["board_warp_m"]).tolist()}
+    if "board_warp_stddev_m" in res.board_warp:
+        out["board_warp_stddev_m"] = np.asarray(res.board_warp["board_warp_stddev_m"]).tolist()
+    return out
 
 
 def _walk_equidistant(record, object_points, image_points, model, truth, field_cols) -> dict:
@@ -332,6 +343,16 @@ def _walk_equidistant(record, object_points, image_points, model, truth, field_c
     if res is None:
         out["refused"] = {"stage": record.refused_at, "reason": record.error.reason, "message": str(record.error)}
         return out
+    cs = record.closed_form
+    if cs is not None and cs.error is not None:  # a wide lens's raw points: stages 1-2 ran, and the closed form refused
+        true_poses = None
+        if truth is not None and all(n in truth.poses for n in names):
+            true_poses = [truth.poses[n] for n in names]
+        out["stages"]["homographies"] = _homographies(record.homographies, views, 0, truth, true_poses)
+        refusal = {"stage": "closed_form", "reason": cs.error.reason, "message": str(cs.error)}
+        out["stages"]["closed_form"] = {"refused": refusal, **_v_block(cs.V, cs.P, cs.VP_singular_values, 0,
+                                                                        len(names))}
+        arrays["V"] = cs.V
     out["stages"]["initialisation"] = {
         "method": st["initialisation"], "equidistant_focal_px": _f(st["equidistant_focal_px"]),
         **_intrinsics(st["K_initial"]),
@@ -340,11 +361,15 @@ def _walk_equidistant(record, object_points, image_points, model, truth, field_c
     vals = _camera_values(res.camera)
     refined = {**vals, "stddev": dict(res.stddev), "cost_history": [float(c) for c in res.cost_history],
                "rms_px": float(res.rms), "iterations": int(res.iterations), "converged": bool(res.converged),
-               "message": res.message}
+               "message": res.message, **_board_warp(res)}
     if truth is not None and truth.camera.model == res.camera.model:
         refined["truth"] = _camera_values(truth.camera)
         refined["error"] = _errors(vals, refined["truth"])
     if truth is not None:
+        if all(n in truth.poses for n in names):  # the fitted camera and poses against the true corners
+            refined["rms_true_px"] = _rms(residuals(res.camera, res.rvecs, res.tvecs, object_points,
+                                                    [project(X, *truth.poses[n], truth.camera)
+                                                     for X, n in zip(object_points, names)]))
         fld = _field(res.camera, truth, field_cols)
         refined["proj_rms_px"] = fld.rms_px
         refined["proj_max_px"] = fld.max_px

@@ -53,7 +53,13 @@ import numpy as np
 from calib.zhang.jacobians import INTRINSIC_NAMES, project_views
 
 POSE_NAMES = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
+#: The parameters of a brown_conrady camera; any other lens's are :func:`all_names` of it.
 ALL_NAMES = tuple(INTRINSIC_NAMES) + POSE_NAMES
+
+
+def all_names(camera) -> tuple[str, ...]:
+    """The Jacobian's parameters of ``camera``: its lens's ``param_names`` (:data:`scenes.lenses.LENSES`), then the pose."""
+    return tuple(camera.param_names) + POSE_NAMES
 
 
 def square_polygons_m(target) -> tuple[np.ndarray, np.ndarray]:
@@ -179,7 +185,7 @@ def _project_polys(polys_m: list, camera, rvec, tvec_m, rows: list, pose: bool):
     sizes = [len(p) for p in polys_m]
     xy = np.concatenate(polys_m)[None]
     uv, J = project_views(xy, camera.to_vector(), np.asarray(rvec, float)[None], np.asarray(tvec_m, float)[None],
-                          jacobian=True, rows=rows, combined=True)
+                          jacobian=True, rows=rows, combined=True, lens=camera.lens)
     uv = uv[0].T  # (N, 2)
     J = J[0]  # (len(rows) + 6, 2, N)
     if not pose:
@@ -200,10 +206,11 @@ def _board_polylines(camera, target, rvec, tvec_m, params: tuple, seg_px: float)
     n_dark : int
         The first ``n_dark`` polylines are the dark squares, the rest the board's outline.
     """
-    bad = [p for p in params if p not in ALL_NAMES]
+    names = all_names(camera)
+    bad = [p for p in params if p not in names]
     if bad:
-        raise ValueError(f"unknown parameter(s) {bad}; known: {', '.join(ALL_NAMES)}")
-    rows = list(range(len(INTRINSIC_NAMES)))
+        raise ValueError(f"unknown parameter(s) {bad} of a {camera.model} camera; known: {', '.join(names)}")
+    rows = list(range(len(camera.param_names)))
     dark, outline = square_polygons_m(target)
     # pieces of at most seg_px: the longest image of a square side (its corners) sets the subdivision
     corners = np.concatenate([dark[:, [0, 1]], dark[:, [2, 1]], dark[:, [2, 3]], dark[:, [0, 3]]])
@@ -215,7 +222,7 @@ def _board_polylines(camera, target, rvec, tvec_m, params: tuple, seg_px: float)
     outline_n = [max(1, int(math.ceil(n * (r[2] - r[0]) / target.square_m))) for r in outline]
     outline_polys = _rectangle_vertices(outline, outline_n)
     uv, J = _project_polys(dark_polys + outline_polys, camera, rvec, tvec_m, rows, pose=True)
-    idx = [ALL_NAMES.index(p) for p in params]
+    idx = [names.index(p) for p in params]
     return uv, [j[:, :, idx] for j in J], len(dark_polys)
 
 
@@ -231,7 +238,7 @@ def _radiance(uv, J, n_dark: int, window, levels, background: float, n_params: i
 
 
 def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], window,
-                params: Sequence[str] = ALL_NAMES, seg_px: float = 1.0, background: float = 0.0):
+                params: Sequence[str] | None = None, seg_px: float = 1.0, background: float = 0.0):
     """The sharp board's pixel-area image of one view and its analytic Jacobian.
 
     Parameters
@@ -244,8 +251,9 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
         The two radiances of the board (linear units of the image).
     window : (u0, v0, u1, v1)
         Pixel index box, end exclusive.
-    params : sequence of str
-        Names from :data:`ALL_NAMES` (the renderer's names), in column order.
+    params : sequence of str, optional
+        Names from :func:`all_names` of the camera (its lens's parameters, then the pose), in column order;
+        default all of them.
     seg_px : float
         Longest straight piece of an edge, pixels (the chord approximation of a distorted edge).
     background : float
@@ -260,7 +268,7 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
     coverage : (H_w, W_w) ndarray
         Area of each pixel on the board (1: fully on it).
     """
-    params = tuple(params)
+    params = all_names(camera) if params is None else tuple(params)
     uv, J, nd = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
     return _radiance(uv, J, nd, window, levels, background, len(params))
 
@@ -364,7 +372,7 @@ def _strided_filter(a: np.ndarray, taps: np.ndarray, s: int, n_out: int, axis: i
 
 
 def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float], window, var_px2: float,
-                    params: Sequence[str] = ALL_NAMES, seg_px: float = 1.0, background: float = 0.0,
+                    params: Sequence[str] | None = None, seg_px: float = 1.0, background: float = 0.0,
                     subsamples: int = PSF_SUBSAMPLES):
     """The sharp board through a Gaussian PSF, integrated over the pixel area, and its analytic Jacobian.
 
@@ -400,7 +408,7 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
     taps, dtaps = np.convolve(box, k), np.convolve(box, dk)
     # the sub-pixel grid of the window widened by rp pixels, in its own units: sub-pixel (i, j) is
     # [i, i + 1] x [j, j + 1] about the origin (u0 - rp - 1/2, v0 - rp - 1/2) pixels, side 1 / s
-    params = tuple(params)
+    params = all_names(camera) if params is None else tuple(params)
     uv, J, nd = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
     origin = np.array([u0 - rp - 0.5, v0 - rp - 0.5])
     uv_sub = [s * (q - origin) - 0.5 for q in uv]  # _accumulate's pixel (i, j) covers [i -+ 1/2] x [j -+ 1/2]
