@@ -43,9 +43,12 @@ Factors (each value is checked by building the cell's dataset spec):
 ``distortion_scale``
     Multiplies the base camera's ``dist`` (0 = no distortion).
 ``target``
-    The name of a spec in ``scenes/library`` (or a path) whose ``[target]``
-    table replaces the base's, e.g. ``["default", "charuco", "circles"]``; use
-    ``detectors = ["auto"]`` so each cell's images get their target's detector.
+    The name of a spec in ``scenes/library`` (or a path, relative to the study
+    file first) whose ``[target]`` table replaces the base's, e.g.
+    ``["default", "charuco", "circles"]``; use ``detectors = ["auto"]`` so each
+    cell's images get their target's detector. A built-in detector that cannot
+    find some cells' board (mrgingham on a 9 x 6 board) is refused in those
+    cells' trials with its reason; one that can find no cell's board fails the study.
 ``plane_angle_deg``
     ``truth = "zhang1999"`` only: the angle of the three planes to the image plane.
 ``case``
