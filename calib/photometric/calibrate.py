@@ -128,7 +128,11 @@ class PhotometricOptions:
     levels : "constant" or "affine"
         The black and white levels of a view: constant, or planar fields over
         the image (:func:`calib.photometric.model.level_basis`: the lighting's
-        falloff and vignetting of a photograph).
+        falloff and vignetting of a photograph). Default ``affine``: on OpenCV's
+        sample photographs two disjoint halves of the views agree to 0.37 px
+        with it and 0.53 px with constant levels (chi-square/dof 1.12 against
+        1.51; README). The 48-trial efficiency study on the exact board ran
+        with constant levels (a render's emissive board has none).
     """
 
     spp: int = 1024
@@ -148,7 +152,7 @@ class PhotometricOptions:
     psf: bool = True
     psf_sigma0_px: float = 0.5
     psf_max_px: float = 10.0
-    levels: str = "constant"
+    levels: str = "affine"
 
 
 def _render_settings(spp: int, jacobian_spp: int) -> RenderSettings:
@@ -378,6 +382,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     datas, P0 = _view_data(init, images, target, options, image_size, dropped, layout)
     models = [ViewModel(d, target, coarse or fine, image_size, layout) for d in datas]
     _initial_levels(models, full0, P0)
+    _initial_psf(models, full0, P0, options.psf_max_px)
     known = options.variance
     if known is None and images.sensor is not None:
         known = sensor_variance(images.sensor)
@@ -451,6 +456,35 @@ def _initial_levels(models, full0: np.ndarray, P0: np.ndarray) -> None:
     for v, vm in enumerate(models):
         R = vm.render(full0, P0[v])
         P0[v, vm.layout.levels] = fit_levels(R, vm.data.observed, basis=vm.data.basis)
+
+
+#: Gauss-Newton steps of each view's starting PSF variance and levels (:func:`_initial_psf`).
+PSF_START_STEPS = 3
+
+
+def _initial_psf(models, full0: np.ndarray, P0: np.ndarray, psf_max_px: float) -> None:
+    """Each view's starting PSF variance (and levels) by a few Gauss-Newton steps at the initial geometry.
+
+    The PSF changes the image much more than a fraction of a pixel of the geometry does, so left at
+    ``psf_sigma0_px`` it would take the first LM steps to itself; fitted here, alone with the levels
+    (no geometry Jacobian: a render of the view each step), the LM starts near its value. Kept in
+    ``[0, psf_max_px^2]`` (a start, so no sharpening).
+    """
+    for v, vm in enumerate(models):
+        lay = vm.layout
+        if not lay.psf:
+            continue
+        for _ in range(PSF_START_STEPS):
+            R, _, dvar = vm._sharp(full0, P0[v], ())
+            R, dvar = R[vm.data.mask], dvar[vm.data.mask]
+            black, white = level_fields(P0[v][lay.levels], vm.data.basis)
+            e = vm.data.observed - predict(R, P0[v][lay.levels], vm.data.basis)
+            A = np.concatenate([level_jacobian(R, vm.data.basis), (dvar * (white - black))[:, None]], axis=1)
+            step = np.linalg.lstsq(A, e, rcond=None)[0]
+            if not np.all(np.isfinite(step)):
+                break
+            P0[v, lay.levels] += step[:-1]
+            P0[v, lay.psf_index] = float(np.clip(P0[v, lay.psf_index] + step[-1], 0.0, psf_max_px ** 2))
 
 
 def _progress_bar(options: PhotometricOptions):
