@@ -35,7 +35,8 @@ def main(argv=None) -> int:
     parser.add_argument("--spp", type=int, default=64)
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--no-psf", action="store_true", help="without the PSF nuisance (PhotometricOptions.psf)")
-    parser.add_argument("--levels", default="constant", choices=("constant", "affine"), help="PhotometricOptions.levels")
+    parser.add_argument("--levels", default=None, choices=("constant", "affine"),
+                        help="PhotometricOptions.levels (default: the calibrator's)")
     args = parser.parse_args(argv)
     w, h = (int(x) for x in args.size.lower().split("x"))
 
@@ -67,7 +68,8 @@ def main(argv=None) -> int:
         res_z = zhang(obs.object_points, obs.image_points, obs.image_size, view_names=obs.names)
         t_zhang = time.perf_counter() - t0
         images = ImageSet({n: ds / "images" / f"{n}.png" for n in obs.names}, spec.target, spec.sensor)
-        opts = PhotometricOptions(initial=res_z, board="sharp", progress=True, psf=not args.no_psf, levels=args.levels)
+        levels = {"levels": args.levels} if args.levels else {}
+        opts = PhotometricOptions(initial=res_z, board="sharp", progress=True, psf=not args.no_psf, **levels)
         t0 = time.perf_counter()
         if args.profile:
             import cProfile
@@ -89,6 +91,7 @@ def main(argv=None) -> int:
     sig = res_p.stages["photometric"]["psf_sigma_px"]
     if sig:
         print(f"fitted PSF sigma per view (the renders have none): {min(sig.values()):.3f}-{max(sig.values()):.3f} px")
+    print(f"options: psf {opts.psf}, levels {opts.levels}")
     print(f"ratio photometric / Zhang on SB: {t_phot / t_zhang:.1f}  (target: photometric <= 60 s)")
     return 0
 

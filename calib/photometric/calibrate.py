@@ -383,6 +383,8 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     models = [ViewModel(d, target, coarse or fine, image_size, layout) for d in datas]
     _initial_levels(models, full0, P0)
     _initial_psf(models, full0, P0, options.psf_max_px)
+    if _psf_reach_changed(models, P0):  # the masks were made for psf_sigma0_px: again, for the views' own start
+        _remask(models, images, init.camera, target, P0, options, image_size)
     known = options.variance
     if known is None and images.sensor is not None:
         known = sensor_variance(images.sensor)
