@@ -86,11 +86,11 @@ def test_sharp_render_gives_a_psf_near_zero_and_the_same_intrinsics(sharp):
 
     The variance is fitted through 0 (it may be slightly negative: no boundary, so no bias from one):
     within 4 of its standard deviations of 0 plus the renders' own pixel-area error (measured |var| <=
-    2.5e-4 px^2 with sd 1.4-1.9e-4). The intrinsics: within 0.3 of their std of the fit without the
-    nuisance on the same images. Both fits use the same pixels but for the few within the fitted blur's
-    3 sigma of the outline (the mask is made again with the fitted sigma), and an efficient estimate
+    2.7e-4 px^2 with sd 1.4-1.9e-4). The intrinsics: within 0.3 of their std of the fit without the
+    nuisance on the same images. Both fits use the same pixels but for the few (< 1 %) within the blur's
+    3 sigma of the outline (the mask is made again when the fitted sigma reaches differently), and an efficient estimate
     changes by a random ``sqrt(sd_with^2 - sd_without^2)`` when a nuisance is added, here below the
-    reported stds' third digit: measured differences 0.03-0.14 std (before the mask was made again with
+    reported stds' third digit: measured differences 0.06-0.09 std (before the mask was made again with
     the fitted sigma, with 7 % fewer pixels, up to 0.6 std). A bias of 0.3 std, the scale the issue's
     0.5-std target is about, fails.
     """
@@ -99,8 +99,10 @@ def test_sharp_render_gives_a_psf_near_zero_and_the_same_intrinsics(sharp):
     ref, _ = _fit(ds, spec, psf=False)
     st = res.stages["photometric"]
     assert ref.stages["photometric"]["psf_var_px2"] is None
-    # the same pixels but for those within the fitted blur's reach (3 sigma, a few hundredths of a px) of the outline
-    assert 0 <= ref.stages["photometric"]["pixels"] - st["pixels"] < 1e-3 * st["pixels"]
+    # the same pixels but for those within the blur's reach of the outline: 3 sigma of the PSF's start (its
+    # first Gauss-Newton steps at Zhang's geometry, whose error looks like a little blur), the mask made again
+    # only when that reach is 0.5 px off the fitted one (calibrate.PSF_REACH_MOVE_PX): under 1 % of the pixels
+    assert 0 <= ref.stages["photometric"]["pixels"] - st["pixels"] < 1e-2 * st["pixels"]
     for name, var in st["psf_var_px2"].items():
         sd = st["psf_var_stddev_px2"][name]
         assert abs(var) < 4 * sd + 0.002, (name, var, sd)
