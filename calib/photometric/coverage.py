@@ -406,8 +406,8 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
     uv_sub = [s * (q - origin) - 0.5 for q in uv]  # _accumulate's pixel (i, j) covers [i -+ 1/2] x [j -+ 1/2]
     J_sub = [s * j for j in J]
     sub_window = (0, 0, (W + 2 * rp) * s, (H + 2 * rp) * s)
-    # each sub-pixel's radiance integral in pixel^2 (its area is 1 / s^2): the box taps sum s x s of them
-    # one pass over every polyline, each weighted by its radiance step (_radiance's sum, without the coverage)
+    # each sub-pixel's radiance integral in pixel^2 (its area is 1 / s^2; the box taps sum s x s of them),
+    # in one pass over every polyline, each weighted by its radiance step (_radiance's sum, no coverage)
     dark_r, light_r = (float(x) for x in levels)
     bg = float(background)
     w = np.r_[np.full(nd, dark_r - light_r), np.full(len(uv) - nd, light_r - bg)] / s**2
@@ -418,9 +418,9 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
         return _strided_filter(_strided_filter(a, ty, s, H, axis=0), tx, s, W, axis=1)
 
     image = blur(image_sub, taps, taps)
-    # the Jacobian's blur in single precision (half the memory traffic, twice the BLAS rate): its
-    # relative error, ~1e-7, changes an LM step and the normal equations' inverse by as little; the
-    # image (the residual, the cost) stays in double
+    # the Jacobian's blur in single precision (half the memory traffic): its relative error, ~1e-7,
+    # changes an LM step and the normal equations' inverse by as little; the image (the residual,
+    # the cost) and its derivative in the variance stay in double
     jac = blur(jac_sub.astype(np.float32), taps.astype(np.float32), taps.astype(np.float32))
     d_t = blur(image_sub, dtaps, taps) + blur(image_sub, taps, dtaps)
     return image, jac, s * s * d_t
