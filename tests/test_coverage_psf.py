@@ -69,8 +69,8 @@ def test_fitted_sigma_of_the_reference_is_the_true_one(sigma):
     """The model's shape error moves the best-fitting sigma only a little (what a fit's sigma would carry).
 
     Gauss-Newton on the variance alone (levels and geometry exact) against the reference image.
-    Measured: 0.6 px -> +0.4 %, 1.3 px -> +0.1 %; bound 1 %, the tolerance of the render's PSF
-    recovery in tests/test_photometric.py is wider.
+    Measured: 0.6 px -> +0.25 %, 1.3 px -> +0.05 % (and 0.3 px -> +0.9 %, 1 px -> +0.09 %, 2 px -> +0.02 %);
+    bound 1 %; the tolerance of the render's PSF recovery in tests/test_photometric_psf.py is wider.
     """
     ref = reference(sigma)
     var = 0.25

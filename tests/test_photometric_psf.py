@@ -62,7 +62,7 @@ def _fit(ds, spec, **opts):
 def test_recovers_the_renders_psf(blurred):
     """Each view's fitted sigma^2 is the render's 1 px^2 within 4 of its standard deviations plus the model's bias.
 
-    The model's own shape error moves the best sigma by at most 0.4 % (tests/test_coverage_psf.py), 0.008 px^2
+    The model's own shape error moves the best sigma by 0.09 % at 1 px (tests/test_coverage_psf.py), 0.002 px^2
     in the variance; the renders' PSF is sampled by 256 rays a pixel (the measured ESF sigma matched the spec's
     to 0.3 %, 0.006 px^2). 4 standard deviations: a false alarm below 1e-4 per view.
     """

@@ -290,7 +290,8 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
 # convolution at 16 x 16 sub-pixels (tests/test_coverage_psf.py), the largest error over a
 # view at s = 2 is 3.3 % of the contrast at sigma = 0.3 px, 1.7 % at 0.5, 0.55 % at 1, 0.13 %
 # at 2, and 0 at sigma = 0 (a few pixels at the corners; the RMS over edge pixels is far
-# smaller, and the fitted sigma absorbs most of it: the tests measure both).
+# smaller, and the fitted sigma absorbs most of it: it moves the best-fitting sigma by 0.9 % at
+# 0.3 px, 0.25 % at 0.6, 0.09 % at 1).
 # The derivative with respect to the PSF's variance ``sigma^2`` is analytic: the kernel's
 # transform times ``-w^2 / 2``, times ``dt / dsigma^2 = s^2``. It is not 0 at sigma = 0, so
 # the variance can be fitted through 0 as an ordinary parameter; a slightly negative variance
