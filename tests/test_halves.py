@@ -37,3 +37,18 @@ def test_disagreement_grows_with_the_corner_noise():
     large = halves_difference(_obs(0.2, seed=3))
     assert small["observed_rms_px"] > 1e-3
     assert 7 < large["observed_rms_px"] / small["observed_rms_px"] < 13
+
+
+def test_a_method_that_fits_the_images_needs_them(tmp_path, capsys):
+    # photometric_sharp on an observations file: one error line naming what to give, exit 2 (nothing run);
+    # --images of a folder with no spec and no --board: the board is asked for
+    from benchmarks.halves import main
+    from calib.observations import write_observations
+
+    path = write_observations(tmp_path / "obs.json", _obs(0.0))
+    assert main([str(path), "--method", "photometric_sharp"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "fits the images themselves" in err[0]
+    assert main([str(path), "--method", "photometric_sharp", "--images", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--board" in err[0]
