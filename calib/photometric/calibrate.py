@@ -129,7 +129,7 @@ class PhotometricOptions:
         The black and white levels of a view: constant, or planar fields over
         the image (:func:`calib.photometric.model.level_basis`: the lighting's
         falloff and vignetting of a photograph). Default ``affine``: on OpenCV's
-        sample photographs two disjoint halves of the views agree to 0.37 px
+        sample photographs two disjoint halves of the views agree to 0.367 px
         with it and 0.53 px with constant levels (chi-square/dof 1.12 and 1.44
         against 1.51 and 1.40; README). The 48-trial efficiency study on the exact board ran
         with constant levels (a render's emissive board has none).
