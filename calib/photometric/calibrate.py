@@ -131,8 +131,9 @@ class PhotometricOptions:
         falloff and vignetting of a photograph). Default ``affine``: on OpenCV's
         sample photographs two disjoint halves of the views agree to 0.367 px
         with it and 0.53 px with constant levels (chi-square/dof 1.12 and 1.44
-        against 1.51 and 1.40; README). The 48-trial efficiency study on the exact board ran
-        with constant levels (a render's emissive board has none).
+        against 1.51 and 1.40; README). On the exact board's renders (an emissive board: no
+        falloff) the 48-trial efficiency study gives the same reported
+        standard deviations as the bound's (README).
     """
 
     spp: int = 1024
