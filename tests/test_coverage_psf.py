@@ -30,7 +30,7 @@ def reference(sigma_px: float, S: int = 16) -> np.ndarray:
     u0, v0, u1, v1 = WINDOW
     W, H = u1 - u0, v1 - v0
     rp = int(np.ceil(6 * sigma_px)) + 1
-    uv, J, nd = _board_polylines(CAMERA, TARGET, RVEC, TVEC, (), 1.0)
+    uv, J, nd, _ = _board_polylines(CAMERA, TARGET, RVEC, TVEC, (), 1.0)
     origin = np.array([u0 - rp - 0.5, v0 - rp - 0.5])
     uvs = [S * (q - origin) - 0.5 for q in uv]
     img, _, _ = _radiance(uvs, [np.zeros((len(q), 2, 0)) for q in uv], nd, (0, 0, (W + 2 * rp) * S, (H + 2 * rp) * S),
@@ -69,8 +69,8 @@ def test_fitted_sigma_of_the_reference_is_the_true_one(sigma):
     """The model's shape error moves the best-fitting sigma only a little (what a fit's sigma would carry).
 
     Gauss-Newton on the variance alone (levels and geometry exact) against the reference image.
-    Measured: 0.6 px -> +0.4 %, 1.3 px -> +0.1 %; bound 1 %, the tolerance of the render's PSF
-    recovery in tests/test_photometric.py is wider.
+    Measured: 0.6 px -> +0.25 %, 1.3 px -> +0.05 % (and 0.3 px -> +0.9 %, 1 px -> +0.09 %, 2 px -> +0.02 %);
+    bound 1 %; the tolerance of the render's PSF recovery in tests/test_photometric_psf.py is wider.
     """
     ref = reference(sigma)
     var = 0.25

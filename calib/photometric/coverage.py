@@ -195,7 +195,7 @@ def _project_polys(polys_m: list, camera, rvec, tvec_m, rows: list, pose: bool):
     return np.split(uv, cuts), np.split(J, cuts)
 
 
-def _board_polylines(camera, target, rvec, tvec_m, params: tuple, seg_px: float):
+def _board_polylines(camera, target, rvec, tvec_m, params, seg_px: float):
     """The dark squares' and the board outline's projected polylines, pixels, and their Jacobians.
 
     Returns
@@ -205,8 +205,11 @@ def _board_polylines(camera, target, rvec, tvec_m, params: tuple, seg_px: float)
         ``d uv / d params``.
     n_dark : int
         The first ``n_dark`` polylines are the dark squares, the rest the board's outline.
+    params : tuple of str
+        The names of ``J``'s columns (``params``, or all of :func:`all_names` when None).
     """
     names = all_names(camera)
+    params = names if params is None else tuple(params)
     bad = [p for p in params if p not in names]
     if bad:
         raise ValueError(f"unknown parameter(s) {bad} of a {camera.model} camera; known: {', '.join(names)}")
@@ -223,7 +226,7 @@ def _board_polylines(camera, target, rvec, tvec_m, params: tuple, seg_px: float)
     outline_polys = _rectangle_vertices(outline, outline_n)
     uv, J = _project_polys(dark_polys + outline_polys, camera, rvec, tvec_m, rows, pose=True)
     idx = [names.index(p) for p in params]
-    return uv, [j[:, :, idx] for j in J], len(dark_polys)
+    return uv, [j[:, :, idx] for j in J], len(dark_polys), params
 
 
 def _radiance(uv, J, n_dark: int, window, levels, background: float, n_params: int):
@@ -268,8 +271,7 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
     coverage : (H_w, W_w) ndarray
         Area of each pixel on the board (1: fully on it).
     """
-    params = all_names(camera) if params is None else tuple(params)
-    uv, J, nd = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
+    uv, J, nd, params = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
     return _radiance(uv, J, nd, window, levels, background, len(params))
 
 
@@ -298,7 +300,8 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
 # convolution at 16 x 16 sub-pixels (tests/test_coverage_psf.py), the largest error over a
 # view at s = 2 is 3.3 % of the contrast at sigma = 0.3 px, 1.7 % at 0.5, 0.55 % at 1, 0.13 %
 # at 2, and 0 at sigma = 0 (a few pixels at the corners; the RMS over edge pixels is far
-# smaller, and the fitted sigma absorbs most of it: the tests measure both).
+# smaller, and the fitted sigma absorbs most of it: it moves the best-fitting sigma by 0.9 % at
+# 0.3 px, 0.25 % at 0.6, 0.09 % at 1).
 # The derivative with respect to the PSF's variance ``sigma^2`` is analytic: the kernel's
 # transform times ``-w^2 / 2``, times ``dt / dsigma^2 = s^2``. It is not 0 at sigma = 0, so
 # the variance can be fitted through 0 as an ordinary parameter; a slightly negative variance
@@ -408,14 +411,13 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
     taps, dtaps = np.convolve(box, k), np.convolve(box, dk)
     # the sub-pixel grid of the window widened by rp pixels, in its own units: sub-pixel (i, j) is
     # [i, i + 1] x [j, j + 1] about the origin (u0 - rp - 1/2, v0 - rp - 1/2) pixels, side 1 / s
-    params = all_names(camera) if params is None else tuple(params)
-    uv, J, nd = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
+    uv, J, nd, params = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
     origin = np.array([u0 - rp - 0.5, v0 - rp - 0.5])
     uv_sub = [s * (q - origin) - 0.5 for q in uv]  # _accumulate's pixel (i, j) covers [i -+ 1/2] x [j -+ 1/2]
     J_sub = [s * j for j in J]
     sub_window = (0, 0, (W + 2 * rp) * s, (H + 2 * rp) * s)
-    # each sub-pixel's radiance integral in pixel^2 (its area is 1 / s^2): the box taps sum s x s of them
-    # one pass over every polyline, each weighted by its radiance step (_radiance's sum, without the coverage)
+    # each sub-pixel's radiance integral in pixel^2 (its area is 1 / s^2; the box taps sum s x s of them),
+    # in one pass over every polyline, each weighted by its radiance step (_radiance's sum, no coverage)
     dark_r, light_r = (float(x) for x in levels)
     bg = float(background)
     w = np.r_[np.full(nd, dark_r - light_r), np.full(len(uv) - nd, light_r - bg)] / s**2
@@ -426,9 +428,9 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
         return _strided_filter(_strided_filter(a, ty, s, H, axis=0), tx, s, W, axis=1)
 
     image = blur(image_sub, taps, taps)
-    # the Jacobian's blur in single precision (half the memory traffic, twice the BLAS rate): its
-    # relative error, ~1e-7, changes an LM step and the normal equations' inverse by as little; the
-    # image (the residual, the cost) stays in double
+    # the Jacobian's blur in single precision (half the memory traffic): its relative error, ~1e-7,
+    # changes an LM step and the normal equations' inverse by as little; the image (the residual,
+    # the cost) and its derivative in the variance stay in double
     jac = blur(jac_sub.astype(np.float32), taps.astype(np.float32), taps.astype(np.float32))
     d_t = blur(image_sub, dtaps, taps) + blur(image_sub, taps, dtaps)
     return image, jac, s * s * d_t
