@@ -151,3 +151,22 @@ def test_dataset_bound_of_an_exact_board_is_the_sharp_board():
     assert bil["board_model"] == "bilinear"
     # a sharp edge carries more information than a one-texel ramp (here ~2 px wide)
     assert all(out["crlb_std"][n] < bil["crlb_std"][n] for n in ("fx", "fy", "cx", "cy"))
+
+
+@pytest.mark.parametrize("cols, rows", [(5, 4), (9, 6), (10, 10)])
+def test_square_polygons_are_the_targets_dark_squares(cols, rows):
+    """The coverage model's dark rectangles are exactly the board's dark squares (no square in the border).
+
+    Sampled on a grid of points 1/8 square apart over the whole physical board,
+    border included, a point is dark in :meth:`Chessboard.reflectance` if and
+    only if it lies inside one of :func:`square_polygons_m`'s rectangles.
+    """
+    target = Chessboard(cols, rows, 0.02, border_m=0.03)
+    dark, outline = square_polygons_m(target)
+    x0, y0, x1, y1 = outline[0]
+    xs, ys = np.meshgrid(np.arange(x0, x1, 0.02 / 8) + 0.02 / 16, np.arange(y0, y1, 0.02 / 8) + 0.02 / 16)
+    xy = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    inside = np.zeros(len(xy), bool)
+    for a, b, c, d in dark:
+        inside |= (xy[:, 0] > a) & (xy[:, 0] < c) & (xy[:, 1] > b) & (xy[:, 1] < d)
+    np.testing.assert_array_equal(inside, target.reflectance(xy) == target.dark)

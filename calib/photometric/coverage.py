@@ -73,7 +73,7 @@ def square_polygons_m(target) -> tuple[np.ndarray, np.ndarray]:
     outline : (1, 4) ndarray, metres
     """
     s = float(target.square_m)
-    i, j = np.meshgrid(np.arange(-1, target.cols + 1), np.arange(-1, target.rows + 1))
+    i, j = np.meshgrid(np.arange(-1, target.cols), np.arange(-1, target.rows))
     keep = (i + j) % 2 == 0
     i, j = i[keep].astype(float), j[keep].astype(float)
     dark = np.stack([i * s, j * s, (i + 1) * s, (j + 1) * s], axis=1)
