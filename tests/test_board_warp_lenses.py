@@ -15,6 +15,7 @@ from calib.zhang.inputs import pack_views
 from calib.zhang.problem import ParameterMap
 from scenes.spec import load_spec, parse_spec
 from scenes.truth import make_ground_truth
+from tests.test_zhang_board_warp import check_warp_jacobian
 
 LIBRARY = Path(__file__).resolve().parents[1] / "scenes" / "library"
 SIGMA_PX = 0.1
@@ -50,21 +51,7 @@ def test_jacobian_matches_central_differences(lens):
     g = np.concatenate([params.free(spec.camera.to_vector()) * (1 + 1e-3 * rng.normal(size=len(params.names))),
                         [0.0015, -0.0005]])
     poses = np.array([np.concatenate([v.rvec, v.tvec]) for v in gt.views]) + 1e-3 * rng.normal(size=(4, 6))
-    _, Jg, Jp = problem.jacobian(g, poses)
-    for k in range(len(g)):
-        h = 1e-5 * max(abs(g[k]), 1e-3)
-        up, dn = g.copy(), g.copy()
-        up[k] += h
-        dn[k] -= h
-        fd = (problem.jacobian(up, poses)[0] - problem.jacobian(dn, poses)[0]) / (2 * h)
-        np.testing.assert_allclose(Jg[:, k], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
-    for k in range(6):
-        h = 1e-7
-        up, dn = poses.copy(), poses.copy()
-        up[:, k] += h
-        dn[:, k] -= h
-        fd = (problem.jacobian(g, up)[0] - problem.jacobian(g, dn)[0]) / (2 * h)
-        np.testing.assert_allclose(Jp[:, k], fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    check_warp_jacobian(problem, g, poses)
 
 
 @pytest.mark.parametrize("lens", ["rational", "fisheye"])

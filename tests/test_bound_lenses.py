@@ -18,11 +18,9 @@ import pytest
 
 from calib.photometric.coverage import all_names, sharp_board
 from calib.result import DEFAULT_MODEL
-from calib.uncertainty.bound import POSE_PARAMS, crlb, free_intrinsics
+from calib.uncertainty.bound import free_intrinsics
 from scenes.camera import Camera, project
-from scenes.spec import SensorSpec
-from tests._supersampled_board import clipped_values, edge_pixels
-from tests.test_sharp_bound import LEVELS, POSES, TARGET, WINDOW, _VJ
+from tests.test_sharp_bound import LEVELS, POSES, TARGET, WINDOW, _step, analytic_over_clipping_crlb_std
 
 # The cameras of tests/test_sharp_bound.py's Brown-Conrady one, with each other lens: the coefficients
 # of benchmarks/model_mismatch.py's wide rational lens (its k4 0.62 makes the denominator matter) and
@@ -34,18 +32,6 @@ CAMERAS = {
     "thin_prism": Camera(**_K, dist=_RATIONAL + (0.0015, -0.0004, -0.0011, 0.0003), model="thin_prism"),
     "fisheye": Camera(**_K, dist=(-0.013, -0.0054, 0.0012, -0.0005), model="fisheye"),
 }
-
-
-def _step(camera, rvec, tvec, name, delta):
-    """``(camera, rvec, tvec)`` with ``name`` (a name of :func:`all_names`) moved by ``delta``."""
-    r, t = np.array(rvec, float), np.array(tvec, float)
-    if name in POSE_PARAMS:
-        k = POSE_PARAMS.index(name)
-        (r if k < 3 else t)[k % 3] += delta
-        return camera, r, t
-    v = camera.to_vector()
-    v[camera.param_names.index(name)] += delta
-    return Camera.from_vector(camera.image_size, v, camera.model), r, t
 
 
 @pytest.mark.parametrize("lens,name,h", [
@@ -71,17 +57,6 @@ def test_analytic_derivative_is_the_derivative_of_the_area(lens, name, h):
     assert np.linalg.norm(fd - a) <= 2e-5 * np.linalg.norm(a)
 
 
-def _motion_step(camera, rvec, tvec, name, motion_px):
-    """A step of ``name`` that moves the board's image (a grid over the whole board) by at most ``motion_px``."""
-    x0, y0, x1, y1 = TARGET.outline_m()
-    gx, gy = np.meshgrid(np.linspace(x0, x1, 4 * (TARGET.cols + 3)), np.linspace(y0, y1, 4 * (TARGET.rows + 3)))
-    obj = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], 1)
-    base = project(obj, np.array(rvec), np.array(tvec), camera)
-    probe = 1e-6 if name in POSE_PARAMS or name in ("p1", "p2") else 1e-4
-    c, r, t = _step(camera, rvec, tvec, name, probe)
-    return motion_px * probe / np.max(np.linalg.norm(project(obj, r, t, c) - base, axis=1))
-
-
 @pytest.mark.parametrize("lens,flags", [
     ("fisheye", {"radial": 2}),                              # k1 k2 of Kannala-Brandt
     ("thin_prism", {"radial": 2, "tangential": False}),     # k1 k2 through the rational denominator, s1..s4
@@ -93,32 +68,11 @@ def test_sharp_bound_matches_an_independent_clipping_bound(lens, flags):
     # that test's (chords 0.6-2 % on the outer columns, kinks, the probe's missed 0.5 %), so the same
     # 0.9-1.1; a lens column of the wrong layout or a wrong lens derivative is off by far more (a
     # swapped coefficient moves the edges by a different pattern: the Schur complement changes by O(1)).
-    from renderer import noise  # noqa: PLC0415 (renderer: its package imports Mitsuba)
-
     camera = CAMERAS[lens]
-    sensor = SensorSpec()
     model = {**DEFAULT_MODEL, "lens": lens, "tangential": bool(camera.lens.tangential), **flags}
     names = free_intrinsics(model)
     assert set(names) - {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"} == set(camera.lens.prism)
-    params = names + POSE_PARAMS
-    ana, ind, var_a, var_i = [], [], [], []
-    for rvec, tvec in POSES[:2]:
-        image, jac, _ = sharp_board(camera, TARGET, rvec, tvec, levels=LEVELS, window=WINDOW, params=params)
-        ana.append(_VJ(image, jac, params))
-        var_a.append(noise.linear_variance(image, sensor))
-        pix = edge_pixels(camera, TARGET, rvec, tvec, WINDOW, dilate=1)
-        base = clipped_values(camera, TARGET, rvec, tvec, pix, LEVELS)
-        cols = []
-        for name in params:
-            h = _motion_step(camera, rvec, tvec, name, 1e-3)
-            (cp, rp, tp), (cm, rm, tm) = (_step(camera, rvec, tvec, name, s * h) for s in (1, -1))
-            cols.append((clipped_values(cp, TARGET, rp, tp, pix, LEVELS)
-                         - clipped_values(cm, TARGET, rm, tm, pix, LEVELS)) / (2 * h))
-        ind.append(_VJ(base[:, None], np.stack(cols, 1)[:, None, :], params))
-        var_i.append(noise.linear_variance(base[:, None], sensor))
-    a = crlb(ana, var_a, model, camera=camera)["crlb_std"]
-    b = crlb(ind, var_i, model, camera=camera)["crlb_std"]
-    ratios = {n: a[n] / b[n] for n in names}
+    ratios = analytic_over_clipping_crlb_std(camera, model)
     print(f"{lens}: analytic / clipping crlb_std:", {n: round(r, 3) for n, r in ratios.items()})
     assert all(0.9 < r < 1.1 for r in ratios.values()), ratios
 

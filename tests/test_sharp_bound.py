@@ -25,16 +25,15 @@ WINDOW = (0, 0, 200, 150)
 
 
 def _step(camera, rvec, tvec, name, delta):
-    k = ALL_NAMES.index(name)
+    """``(camera, rvec, tvec)`` with ``name`` (a name of :func:`all_names`) moved by ``delta``."""
     r, t = np.array(rvec, float), np.array(tvec, float)
-    if k < 5:
-        return dataclasses.replace(camera, **{name: getattr(camera, name) + delta}), r, t
-    if k < 10:
-        dist = list(camera.dist)
-        dist[k - 5] += delta
-        return dataclasses.replace(camera, dist=tuple(dist)), r, t
-    (r if k < 13 else t)[(k - 10) % 3] += delta
-    return camera, r, t
+    if name in POSE_PARAMS:
+        k = POSE_PARAMS.index(name)
+        (r if k < 3 else t)[k % 3] += delta
+        return camera, r, t
+    v = camera.to_vector()
+    v[camera.param_names.index(name)] += delta
+    return Camera.from_vector(camera.image_size, v, camera.model), r, t
 
 
 def test_coverage_is_the_area_inside_the_projected_squares():
@@ -104,30 +103,8 @@ def test_sharp_bound_matches_an_independent_clipping_bound():
     # misses. Measured ratios 0.98-1.03; the issue's target is 0.7-1.6, we hold them to 0.9-1.1.
     # (A point-sampled check, 16 x 16 points a pixel, was tried first: its ~10 % per-pixel noise is
     # spurious information that this near-degenerate 2-view problem takes at face value, 5 x too small.)
-    from renderer import noise  # noqa: PLC0415
-
-    sensor = SensorSpec()
     model = {**DEFAULT_MODEL, "radial": 2, "tangential": False}  # fewer columns: each costs 2 evaluations
-    names = free_intrinsics(model)
-    params = names + POSE_PARAMS
-    ana, ind, var_a, var_i = [], [], [], []
-    for rvec, tvec in POSES[:2]:
-        image, jac, _ = sharp_board(CAMERA, TARGET, rvec, tvec, levels=LEVELS, window=WINDOW, params=params)
-        ana.append(_VJ(image, jac, params))
-        var_a.append(noise.linear_variance(image, sensor))
-        pix = edge_pixels(CAMERA, TARGET, rvec, tvec, WINDOW, dilate=1)
-        base = clipped_values(CAMERA, TARGET, rvec, tvec, pix, LEVELS)
-        cols = []
-        for name in params:
-            h = _motion_step(CAMERA, rvec, tvec, name, 1e-3)
-            (cp, rp, tp), (cm, rm, tm) = (_step(CAMERA, rvec, tvec, name, s * h) for s in (1, -1))
-            cols.append((clipped_values(cp, TARGET, rp, tp, pix, LEVELS)
-                         - clipped_values(cm, TARGET, rm, tm, pix, LEVELS)) / (2 * h))
-        ind.append(_VJ(base[:, None], np.stack(cols, 1)[:, None, :], params))
-        var_i.append(noise.linear_variance(base[:, None], sensor))
-    a = crlb(ana, var_a, model, camera=CAMERA)["crlb_std"]
-    b = crlb(ind, var_i, model, camera=CAMERA)["crlb_std"]
-    ratios = {n: a[n] / b[n] for n in names}
+    ratios = analytic_over_clipping_crlb_std(CAMERA, model)
     print("analytic / clipping crlb_std:", {n: round(r, 3) for n, r in ratios.items()})
     assert all(0.9 < r < 1.1 for r in ratios.values()), ratios
 
@@ -170,3 +147,35 @@ def test_square_polygons_are_the_targets_dark_squares(cols, rows):
     for a, b, c, d in dark:
         inside |= (xy[:, 0] > a) & (xy[:, 0] < c) & (xy[:, 1] > b) & (xy[:, 1] < d)
     np.testing.assert_array_equal(inside, target.reflectance(xy) == target.dark)
+
+
+def analytic_over_clipping_crlb_std(camera, model) -> dict:
+    """Per free intrinsic: the bound's std from :func:`sharp_board` over the independent clipping bound's.
+
+    The independent bound: each edge pixel's radiance by clipping every projected square by the pixel
+    (tests/_polygon.py), derivatives by central differences moving the board's image by 1e-3 px, on the
+    first two of :data:`POSES` (also used by tests/test_bound_lenses.py for the other lenses).
+    """
+    from renderer import noise  # noqa: PLC0415 (renderer: its package imports Mitsuba)
+
+    sensor = SensorSpec()
+    names = free_intrinsics(model)
+    params = names + POSE_PARAMS
+    ana, ind, var_a, var_i = [], [], [], []
+    for rvec, tvec in POSES[:2]:
+        image, jac, _ = sharp_board(camera, TARGET, rvec, tvec, levels=LEVELS, window=WINDOW, params=params)
+        ana.append(_VJ(image, jac, params))
+        var_a.append(noise.linear_variance(image, sensor))
+        pix = edge_pixels(camera, TARGET, rvec, tvec, WINDOW, dilate=1)
+        base = clipped_values(camera, TARGET, rvec, tvec, pix, LEVELS)
+        cols = []
+        for name in params:
+            h = _motion_step(camera, rvec, tvec, name, 1e-3)
+            (cp, rp, tp), (cm, rm, tm) = (_step(camera, rvec, tvec, name, s * h) for s in (1, -1))
+            cols.append((clipped_values(cp, TARGET, rp, tp, pix, LEVELS)
+                         - clipped_values(cm, TARGET, rm, tm, pix, LEVELS)) / (2 * h))
+        ind.append(_VJ(base[:, None], np.stack(cols, 1)[:, None, :], params))
+        var_i.append(noise.linear_variance(base[:, None], sensor))
+    a = crlb(ana, var_a, model, camera=camera)["crlb_std"]
+    b = crlb(ind, var_i, model, camera=camera)["crlb_std"]
+    return {n: a[n] / b[n] for n in names}

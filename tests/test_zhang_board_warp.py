@@ -37,23 +37,7 @@ def test_jacobian_matches_central_differences(fix_aspect):
     g = np.concatenate([params.free(spec.camera.to_vector()) * (1 + 1e-3 * rng.normal(size=len(params.names))),
                         [0.0015, -0.0005]])
     poses = np.array([np.concatenate([v.rvec, v.tvec]) for v in gt.views]) + 1e-3 * rng.normal(size=(4, 6))
-    _, Jg, Jp = problem.jacobian(g, poses)
-    # central differences, steps scaled to each parameter: truncation O(h^2) and round-off O(eps / h)
-    # both stay near 1e-8 relative, far below the tolerance (a wrong term is off by O(1))
-    for k in range(len(g)):
-        h = 1e-5 * max(abs(g[k]), 1e-3)
-        up, dn = g.copy(), g.copy()
-        up[k] += h
-        dn[k] -= h
-        fd = (problem.jacobian(up, poses)[0] - problem.jacobian(dn, poses)[0]) / (2 * h)
-        np.testing.assert_allclose(Jg[:, k], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
-    for k in range(6):
-        h = 1e-7
-        up, dn = poses.copy(), poses.copy()
-        up[:, k] += h
-        dn[:, k] -= h
-        fd = (problem.jacobian(g, up)[0] - problem.jacobian(g, dn)[0]) / (2 * h)
-        np.testing.assert_allclose(Jp[:, k], fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+    check_warp_jacobian(problem, g, poses)
 
 
 def test_board_warp_recovers_a_1mm_bow_and_an_unbiased_fx():
@@ -168,3 +152,24 @@ def test_a_result_files_board_warp_is_validated(field, value):
     obj[field] = value
     with pytest.raises(CalibrationFileError, match=field):
         CalibrationResult.from_json(obj, where="r.json")
+
+
+def check_warp_jacobian(problem, g, poses):
+    """``problem.jacobian`` against central differences of itself, in ``g`` (intrinsics + warp) and the poses."""
+    _, Jg, Jp = problem.jacobian(g, poses)
+    # central differences, steps scaled to each parameter: truncation O(h^2) and round-off O(eps / h)
+    # both stay near 1e-8 relative, far below the tolerance (a wrong term is off by O(1))
+    for k in range(len(g)):
+        h = 1e-5 * max(abs(g[k]), 1e-3)
+        up, dn = g.copy(), g.copy()
+        up[k] += h
+        dn[k] -= h
+        fd = (problem.jacobian(up, poses)[0] - problem.jacobian(dn, poses)[0]) / (2 * h)
+        np.testing.assert_allclose(Jg[:, k], fd, rtol=1e-6, atol=1e-7 * np.abs(fd).max())
+    for k in range(6):
+        h = 1e-7
+        up, dn = poses.copy(), poses.copy()
+        up[:, k] += h
+        dn[:, k] -= h
+        fd = (problem.jacobian(g, up)[0] - problem.jacobian(g, dn)[0]) / (2 * h)
+        np.testing.assert_allclose(Jp[:, k], fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
