@@ -3,13 +3,17 @@
 Model (per corner, in the image's linear intensities)
 ------------------------------------------------------
 Near an inner corner the board is four squares bounded by two straight lines
-through the corner: a homography maps lines to lines, so whatever the pose,
-the sharp board inside those four squares is *exactly* an X-junction (lens
-distortion bends the lines by far less than a pixel over the window). With
-``c = (cu, cv)`` the corner (pixels, :mod:`scenes.conventions`), ``a1, a2`` the
-angles of the two lines' normals, and ``x`` a point of the image plane::
+through the corner: a homography maps lines to lines, so without lens
+distortion the sharp board inside those four squares is exactly an
+X-junction. Distortion bends each line: over a 12 px window the default
+lens's bend moves the corner of a straight-line fit by ~0.009 px RMS, so each line
+is a parabola in its own frame (its curvature ``kappa_k``, 1/pixels, fitted).
+With ``c = (cu, cv)`` the corner (pixels, :mod:`scenes.conventions`), ``a1,
+a2`` the angles of the two lines' normals at ``c``, and ``x`` a point of the
+image plane::
 
-    d_k(x) = cos(a_k) (u - cu) + sin(a_k) (v - cv)          signed distance to line k, pixels
+    t_k(x) = -sin(a_k) (u - cu) + cos(a_k) (v - cv)                         coordinate along line k, pixels
+    d_k(x) = cos(a_k) (u - cu) + sin(a_k) (v - cv) + kappa_k t_k^2 / 2      signed distance to line k, pixels
     I(x)   = m + h * erf(d_1 / (sqrt(2) s)) * erf(d_2 / (sqrt(2) s))
 
 ``m = (black + white) / 2`` and ``h = (white - black) / 2`` are the fitted
@@ -18,8 +22,9 @@ and each erf is a sharp edge convolved with a Gaussian PSF of sigma ``s``
 (fitted). The product of the two blurred edges is the blurred junction when
 the lines are perpendicular; for oblique lines it is the junction blurred by
 a Gaussian whose covariance is diagonal in the lines' frame (a slightly
-anisotropic PSF). Every version is point-symmetric about ``c``, as the true
-junction is, so the mismatch moves no corner.
+anisotropic PSF). With the lines straight every version is point-symmetric about ``c``, as
+the true junction is, so the mismatch moves no corner; the bent lines are not
+point-symmetric, which is why their curvature is fitted rather than ignored.
 
 A pixel's value is ``I`` integrated over its area (a box filter, the
 renderer's and a sensor's): the mean of ``I`` over ``K x K`` sub-pixel
@@ -36,7 +41,7 @@ noise, shot noise; ``y`` the model's linear value) plus the quantisation of
 its code (:mod:`calib.detection.pixel_variance`): from the dataset's sensor spec
 when it is known, otherwise ``a, b`` are fitted to the residuals of the flat
 pixels (far from both lines) of an unweighted first pass over all corners of
-the image. The 7 parameters ``(cu, cv, a1, a2, sigma_psf^2, m, h)`` are
+the image. The 9 parameters ``(cu, cv, a1, a2, sigma_psf^2, m, h, kappa1, kappa2)`` are
 fitted by Levenberg-Marquardt per corner (all corners of an image at once,
 in numpy), and the corner's 2 x 2 covariance is the ``(cu, cv)`` block of
 ``(J^T W J)^-1`` at the optimum, pixels^2.
@@ -58,17 +63,24 @@ from calib.errors import DetectionError
 from calib.detection.pixel_variance import AffineVariance, fit_affine_variance, sensor_variance
 from scenes.errors import InputError
 
-#: Sub-pixel points per pixel side for the pixel-area integral.
-SUBSAMPLES = 2
+#: Sub-pixel points per pixel side for the pixel-area integral. A 1/K-wide box taken as a Gaussian is not
+#: one: on noise-free exact-board renders (3 views of the default spec, 32 x 32 samples a pixel) K = 2 leaves 0.007 px
+#: RMS of corner error, K = 3 0.004 px, K = 4 0.003 px. 3, not 4: a sharp image supersampled on a grid of
+#: 4 x 4 points a pixel (tests/_synthetic_board.py) is a staircase in the corner's position with the same
+#: steps as a K = 4 model, the fit's cost then has a flat bottom and walls, and the covariance from its
+#: curvature overstates the scatter twice over (tests/test_refine.py's covariance test: 0.51, at K = 3 0.90).
+SUBSAMPLES = 3
 #: Largest window radius, pixels (information grows with the edges' length; 12 px of edge is plenty).
 MAX_RADIUS_PX = 12.0
-#: Smallest usable window radius, pixels: below it a corner has too few pixels for 7 parameters.
+#: Smallest usable window radius, pixels: below it a corner has too few pixels for 9 parameters.
 MIN_RADIUS_PX = 2.0
 #: A refined corner farther than this from its start is a failed fit (start detectors are within ~0.5 px).
 MAX_SHIFT_PX = 2.0
 #: Levenberg-Marquardt iterations and stopping rule: stop when every corner's step is below XTOL_PX.
 MAX_ITERATIONS = 10
 XTOL_PX = 1e-4
+#: Parameters per corner: (cu, cv, a1, a2, sigma_psf^2, m, h, kappa1, kappa2).
+NPARAM = 9
 
 _SQRT2 = math.sqrt(2.0)
 
@@ -175,9 +187,10 @@ def _windows(img: LinearImage, uv0: np.ndarray, radii: np.ndarray) -> _Windows:
 
 
 def _model(p: np.ndarray, win: _Windows, jac: bool):
-    """Pixel values (N, P) of the model and, with ``jac``, their Jacobian (N, P, 7).
+    """Pixel values (N, P) of the model and, with ``jac``, their Jacobian (N, P, NPARAM).
 
-    ``p`` is (N, 7): ``(cu - cu0, cv - cv0, a1, a2, sigma_psf^2, m, h)`` (``sigma_psf^2 >= 0``: a bound, held by projected steps).
+    ``p`` is (N, NPARAM): ``(cu - cu0, cv - cv0, a1, a2, sigma_psf^2, m, h, kappa1, kappa2)``
+    (``sigma_psf^2 >= 0``: a bound, held by projected steps).
     """
     k = SUBSAMPLES
     sub = (np.arange(k) + 0.5) / k - 0.5
@@ -187,9 +200,12 @@ def _model(p: np.ndarray, win: _Windows, jac: bool):
     dv = win.dv0[:, :, None] + sv - p[:, 1, None, None]
     c1, s1 = np.cos(p[:, 2])[:, None, None], np.sin(p[:, 2])[:, None, None]
     c2, s2 = np.cos(p[:, 3])[:, None, None], np.sin(p[:, 3])[:, None, None]
+    k1, k2 = p[:, 7, None, None], p[:, 8, None, None]
     se = np.sqrt(p[:, 4, None, None] + 1.0 / (12.0 * k * k))
-    d1 = c1 * du + s1 * dv
-    d2 = c2 * du + s2 * dv
+    t1 = -s1 * du + c1 * dv  # coordinate along line k, pixels
+    t2 = -s2 * du + c2 * dv
+    d1 = c1 * du + s1 * dv + 0.5 * k1 * t1 * t1  # distance to the bent line (a parabola), pixels
+    d2 = c2 * du + s2 * dv + 0.5 * k2 * t2 * t2
     z1, z2 = d1 / (_SQRT2 * se), d2 / (_SQRT2 * se)
     e1, e2 = _erf(z1), _erf(z2)
     m, hh = p[:, 5, None], p[:, 6, None]
@@ -200,15 +216,18 @@ def _model(p: np.ndarray, win: _Windows, jac: bool):
     g2 = math.sqrt(2.0 / math.pi) / se * np.exp(-z2 * z2)
     a = g1 * e2  # d(e1 e2) / d d1
     b = e1 * g2  # d(e1 e2) / d d2
-    J = np.empty(val.shape + (7,))
+    J = np.empty(val.shape + (NPARAM,))
     hm = hh[:, :, None]
-    J[..., 0] = np.mean(hm * (-(a * c1) - b * c2), axis=2)
-    J[..., 1] = np.mean(hm * (-(a * s1) - b * s2), axis=2)
-    J[..., 2] = np.mean(hm * a * (-s1 * du + c1 * dv), axis=2)
-    J[..., 3] = np.mean(hm * b * (-s2 * du + c2 * dv), axis=2)
+    # d d_k / d cu = -c_k + kappa_k t_k s_k;  d d_k / d cv = -s_k - kappa_k t_k c_k;  d d_k / d a_k = t_k (1 - kappa_k (d_k - kappa_k t_k^2 / 2))
+    J[..., 0] = np.mean(hm * (a * (-c1 + k1 * t1 * s1) + b * (-c2 + k2 * t2 * s2)), axis=2)
+    J[..., 1] = np.mean(hm * (a * (-s1 - k1 * t1 * c1) + b * (-s2 - k2 * t2 * c2)), axis=2)
+    J[..., 2] = np.mean(hm * a * t1 * (1.0 - k1 * (d1 - 0.5 * k1 * t1 * t1)), axis=2)
+    J[..., 3] = np.mean(hm * b * t2 * (1.0 - k2 * (d2 - 0.5 * k2 * t2 * t2)), axis=2)
     J[..., 4] = np.mean(hm * (a * d1 + b * d2) * (-0.5 / (se * se)), axis=2)  # d se / d sigma^2 = 1 / (2 se)
     J[..., 5] = 1.0
     J[..., 6] = np.mean(e1 * e2, axis=2)
+    J[..., 7] = np.mean(hm * a * 0.5 * t1 * t1, axis=2)
+    J[..., 8] = np.mean(hm * b * 0.5 * t2 * t2, axis=2)
     return val, J
 
 
@@ -274,7 +293,7 @@ def _subset(win: _Windows, idx: np.ndarray) -> _Windows:
 def _damped_step(A, g, D, lam, at_bound):
     """LM steps ``(A + lam diag(A)) step = g``; where sigma_psf^2 sits on its bound 0 and the step would
     leave it, the step is taken with sigma_psf^2 held (projected Gauss-Newton), so it does not stall there."""
-    M = A + lam[:, None, None] * D[:, :, None] * np.eye(7)
+    M = A + lam[:, None, None] * D[:, :, None] * np.eye(NPARAM)
     step = np.linalg.solve(M, g[..., None])[..., 0]
     hold = at_bound & (step[:, 4] < 0.0)
     if hold.any():
@@ -322,7 +341,7 @@ def refine_corners(image: np.ndarray, grid_px: np.ndarray, sensor=None) -> Refin
     uv0 = grid.reshape(-1, 2)
     radii = window_radii(grid)
     win = _windows(img, uv0, radii)
-    p = np.zeros((len(uv0), 7))
+    p = np.zeros((len(uv0), NPARAM))
     p[:, 2:4] = _initial_angles(grid)
     p[:, 4] = 0.25  # sigma_psf = 0.5 px
     _initial_levels(p, win)
@@ -334,7 +353,7 @@ def refine_corners(image: np.ndarray, grid_px: np.ndarray, sensor=None) -> Refin
             noise = _flat_noise(p, win)
         except InputError:  # too few flat pixels: one variance for all, from every residual
             val, _ = _model(p, win, jac=False)
-            r2 = np.sum(np.where(win.mask, (win.y - val) ** 2, 0.0)) / max(int(win.mask.sum()) - 7 * len(p), 1)
+            r2 = np.sum(np.where(win.mask, (win.y - val) ** 2, 0.0)) / max(int(win.mask.sum()) - NPARAM * len(p), 1)
             noise = AffineVariance(max(float(r2), 1e-12), 0.0, "fitted to residuals (one variance)")
     val, _ = _model(p, win, jac=False)
     weights = 1.0 / (noise(np.clip(val, 0.0, None)) + win.qvar)
@@ -347,7 +366,7 @@ def _finish(p, A, uv0, radii, win, weights, noise) -> RefinedCorners:
     with np.errstate(all="ignore"):
         cov = np.full((len(p), 2, 2), np.nan)
         good_a = np.all(np.isfinite(A), axis=(1, 2))
-        cond = np.linalg.cond(np.where(good_a[:, None, None], A, np.eye(7)))
+        cond = np.linalg.cond(np.where(good_a[:, None, None], A, np.eye(NPARAM)))
         good_a &= cond < 1e14
         cov[good_a] = np.linalg.inv(A[good_a])[:, :2, :2]
     sigma = np.sqrt(np.maximum(p[:, 4], 0.0))
