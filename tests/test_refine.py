@@ -15,13 +15,15 @@ import cv2
 import numpy as np
 import pytest
 
-from calib.detection.corner_refine import refine_corners
+from benchmarks.independent_render import levels_of, render_linear
+from calib.detection.corner_refine import NPARAM, _model, _Windows, refine_corners
 from calib.detection.detect import detect_image
 from calib.observations import Observations, ObservationsError, ViewObservation
 from renderer.noise import simulate
 from scenes.camera import Camera, project
-from scenes.spec import SensorSpec
+from scenes.spec import SensorSpec, load_spec
 from scenes.target import Chessboard
+from scenes.truth import make_ground_truth
 from tests._synthetic_board import render_board
 from tests.synthetic import make_views
 
@@ -175,3 +177,54 @@ def test_bad_covariances_are_refused(bad, msg):
     obj["views"][0]["covariances"] = bad
     with pytest.raises(ObservationsError, match=msg):
         Observations.from_json(obj, "obs.json")
+
+
+def test_jacobian_matches_central_differences():
+    """The model's analytic Jacobian (9 parameters, bent lines included) against central differences.
+
+    At a step of 1e-6 the central difference's truncation error is ~1e-12 x the
+    third derivative (<= ~1e3 here: curvature terms carry t^2 ~ 36) and its rounding
+    error ~1e-16 / 1e-6 = 1e-10, so 1e-7 absolute is a wide bound that still
+    catches any wrong term (the entries are 0.1-15).
+    """
+    off = np.arange(-6, 7)
+    ou, ov = np.meshgrid(off, off)
+    n, npx = 3, ou.size
+    win = _Windows(np.tile(ou.ravel() + 0.2, (n, 1)).astype(float), np.tile(ov.ravel() - 0.1, (n, 1)).astype(float),
+                   np.zeros((n, npx)), np.zeros((n, npx)), np.ones((n, npx), bool))
+    p = np.array([[0.1, -0.2, 0.3, 1.9, 0.2, 0.5, 0.4, 0.02, -0.03]] * n)
+    p += np.random.default_rng(0).normal(0.0, 0.01, p.shape)
+    _, J = _model(p, win, jac=True)
+    assert J.shape == (n, npx, NPARAM)
+    for j in range(NPARAM):
+        e = np.zeros(NPARAM)
+        e[j] = 1e-6
+        numeric = (_model(p + e, win, jac=False)[0] - _model(p - e, win, jac=False)[0]) / 2e-6
+        np.testing.assert_allclose(J[..., j], numeric, rtol=0, atol=1e-7, err_msg=f"parameter {j}")
+
+
+def test_noise_free_exact_board_error_is_small_and_unbiased():
+    """Noise-free linear renders of the default spec's exact board (its lens, 800 x 600, the independent
+    renderer, 16 x 16 samples on edge pixels): the refined corners against the truth.
+
+    Without noise the error is the model's own plus the renderer's stratification
+    (measured: 0.0026 px RMS, mean <= 0.0003 px). The straight-line model this one
+    replaced left 0.0096 px RMS and a mean of -0.0065 px in u on these views (the
+    lens bending the lines inside the window is not point-symmetric, so its bias
+    does not average out); 0.005 px RMS and 0.002 px of mean per axis separate
+    the two with a margin of 2 and 3 either way.
+    """
+    spec = load_spec().with_overrides(views=2, size=(800, 600), seed=19)
+    truth = make_ground_truth(spec)
+    rows, cols = spec.target.rows, spec.target.cols
+    levels = levels_of(spec)
+    err = []
+    for v in truth.views:
+        lin = render_linear(spec.camera, spec.target, v.rvec, v.tvec, levels, side=16) / max(levels)
+        uv = np.asarray(v.image_points, float)
+        rc = refine_corners(lin, (uv + 0.3).reshape(rows, cols, 2), None)
+        assert rc.ok.all()
+        err.append(rc.uv_px - uv)
+    e = np.concatenate(err)
+    assert float(np.sqrt(np.mean(np.sum(e**2, axis=1)))) <= 0.005
+    assert np.all(np.abs(e.mean(axis=0)) <= 0.002), e.mean(axis=0)
