@@ -28,3 +28,15 @@ def test_the_registry_refuses_it_too_and_keeps_brown_conrady():
         s.check(Model(lens="fisheye"), "photometric")
     assert s.problem(Model(), "photometric") is None
     assert s.problem(Model(skew=True, radial=2, tangential=False), "photometric") is None  # as before: any BC flags
+
+
+@pytest.mark.parametrize("lens", ["rational", "fisheye"])
+def test_a_direct_call_is_refused_too_not_fitted_as_brown_conrady(lens):
+    # calibrate_photometric called from Python, past the registry: before this check it dropped the lens
+    # flag and fitted Brown-Conrady; it must refuse before touching the (here absent) images
+    from calib.errors import PhotometricError
+    from calib.photometric.calibrate import calibrate_photometric
+    from calib.result import DEFAULT_MODEL
+
+    with pytest.raises(PhotometricError, match=f"lens={lens} is not supported by photometric"):
+        calibrate_photometric(None, {**DEFAULT_MODEL, "lens": lens, "tangential": lens != "fisheye"}, None)

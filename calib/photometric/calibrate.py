@@ -51,7 +51,7 @@ from calib.model import Model
 from calib.photometric import region
 from calib.photometric.coverage import MIN_VAR_PX2
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
-from calib.photometric.model import (INTRINSIC_PARAMS, RenderSettings, ViewData, ViewLayout, ViewModel,
+from calib.photometric.model import (INTRINSIC_PARAMS, SUPPORTS, RenderSettings, ViewData, ViewLayout, ViewModel,
                                      camera_from_full, fit_levels, level_basis, level_fields, level_jacobian, predict)
 from calib.detection.pixel_variance import AffineVariance, fit_affine_variance, sensor_variance
 from calib.result import CalibrationResult
@@ -364,6 +364,9 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     """
     options = options or PhotometricOptions()
     t_start = time.perf_counter()
+    problem = SUPPORTS.problem(Model.from_dict(model), "photometric")
+    if problem:  # the registry refuses it before detection; a direct call is refused here, not dropped
+        raise PhotometricError(problem)
     flags = {k: model[k] for k in ("skew", "radial", "tangential", "fix_aspect", "fix_principal_point")}
     init = _initial_estimate(observations, flags, options)
     image_size = tuple(observations.image_size)
