@@ -63,7 +63,7 @@ def time_motion(spec, lighting, repeats: int) -> float:
     """
     from scenes.spec import parse_spec
     from scenes.truth import make_ground_truth
-    from renderer.scene import BoardScene, mi, dr
+    from renderer.scene import BoardScene
 
     moving_spec = parse_spec({**spec.to_dict(), "motion": MOTION})
     truth = make_ground_truth(moving_spec)  # the poses are the still spec's (motion has its own stream)
@@ -73,22 +73,11 @@ def time_motion(spec, lighting, repeats: int) -> float:
     }
 
     def timed(kind, view, seed):
-        scene = scenes[kind]
         if kind == "moving":
-            scene.set_motion(view.motion.velocity_mps, view.motion.angular_velocity_radps)
-        scene.set_pose(view.rvec, view.tvec)
-        dr.sync_thread()
-        t0 = time.perf_counter()
-        image = mi.render(scene.scene, spp=scene.spp, seed=seed)
-        dr.eval(image)
-        dr.sync_thread()
-        return time.perf_counter() - t0
+            scenes[kind].set_motion(view.motion.velocity_mps, view.motion.angular_velocity_radps)
+        return _timed(scenes[kind], view, seed)
 
-    warm = {kind: timed(kind, truth.views[0], 0) for kind in scenes}
-    times = {kind: [] for kind in scenes}
-    for i, view in enumerate(truth.views[1:], start=1):
-        for kind in scenes:
-            times[kind].append(timed(kind, view, i))
+    warm, times = _alternating(scenes, truth.views, timed)
     w, h = spec.camera.image_size
     print(f"motion benchmark: {w}x{h}, {spec.render.spp} spp ({spec.render.sampler}), lighting {lighting.preset}, "
           f"{repeats} views, motion {MOTION}")
@@ -130,7 +119,7 @@ def main(argv=None) -> int:
         time_motion(spec, lighting, args.repeats)
         return 0
 
-    from renderer.scene import BoardScene, mi, dr
+    from renderer.scene import BoardScene, mi
 
     if args.warp:
         return warp_case(spec, lighting, args.repeats)
@@ -150,21 +139,7 @@ def main(argv=None) -> int:
         }
         ref, base, target = "brown_conrady", "perspective", 1.15
 
-    def timed(kind, view, seed):
-        scene = scenes[kind]
-        scene.set_pose(view.rvec, view.tvec)
-        dr.sync_thread()
-        t0 = time.perf_counter()
-        image = mi.render(scene.scene, spp=scene.spp, seed=seed)
-        dr.eval(image)
-        dr.sync_thread()
-        return time.perf_counter() - t0
-
-    warm = {kind: timed(kind, truth.views[0], 0) for kind in scenes}
-    times = {kind: [] for kind in scenes}
-    for i, view in enumerate(truth.views[1:], start=1):
-        for kind in scenes:
-            times[kind].append(timed(kind, view, i))
+    warm, times = _alternating(scenes, truth.views, lambda kind, view, seed: _timed(scenes[kind], view, seed))
 
     w, h = spec.camera.image_size
     print(f"render benchmark: {w}x{h}, {spec.render.spp} spp ({spec.render.sampler}), lighting {lighting.preset}, "
@@ -223,6 +198,20 @@ def _timed(scene, view, seed) -> float:
     return time.perf_counter() - t0
 
 
+def _alternating(kinds, views, timed) -> tuple[dict, dict]:
+    """``timed(kind, view, seed)`` of every kind on the first view (warm-up: kernel compilation), then on each
+    further view every kind in turn, so that load from other processes hits all alike.
+
+    Returns ``(warm, times)``: seconds of the warm-up per kind, and the list of timed seconds per kind.
+    """
+    warm = {kind: timed(kind, views[0], 0) for kind in kinds}
+    times = {kind: [] for kind in kinds}
+    for i, view in enumerate(views[1:], start=1):
+        for kind in kinds:
+            times[kind].append(timed(kind, view, i))
+    return warm, times
+
+
 def warp_case(spec, lighting, repeats: int) -> int:
     """A warped, mis-scaled board (mesh) against the flat rectangle, alternating per view; prints the ratio."""
     from renderer.board_mesh import mesh_arrays
@@ -237,11 +226,7 @@ def warp_case(spec, lighting, repeats: int) -> int:
     truth = make_ground_truth(spec)
     scenes = {"flat": BoardScene(spec.camera, spec.target, lighting, spec.render),
               "warped": BoardScene(spec.camera, spec.target, lighting, spec.render, shape=warped.board_shape)}
-    warm = {kind: _timed(scene, truth.views[0], 0) for kind, scene in scenes.items()}
-    times = {kind: [] for kind in scenes}
-    for i, view in enumerate(truth.views[1:], start=1):
-        for kind, scene in scenes.items():
-            times[kind].append(_timed(scene, view, i))
+    warm, times = _alternating(scenes, truth.views, lambda kind, view, seed: _timed(scenes[kind], view, seed))
     w, h = spec.camera.image_size
     n_tri = len(mesh_arrays(spec.target, warped.board_shape)[2])
     print(f"render benchmark, warped board: {w}x{h}, {spec.render.spp} spp, lighting {lighting.preset}, "
@@ -295,12 +280,7 @@ def error_sources(args) -> int:
                 pipeline.encode_view(image, spec.sensor)
             return time.perf_counter() - t0
 
-        for kind in specs:
-            timed(kind, truth.views[0], 0)  # compile
-        times = {kind: [] for kind in specs}
-        for i, view in enumerate(truth.views[1:], start=1):
-            for kind in specs:
-                times[kind].append(timed(kind, view, i))
+        _, times = _alternating(specs, truth.views, timed)
         ratio = statistics.median(a / b for a, b in zip(times[name], times["plain"]))
         verdict = "" if target is None else f", {'within' if ratio <= target else 'ABOVE'} the {target}x target"
         print(f"  {name:11s} ({what}) median {statistics.median(times[name]):.4f} s against plain "
