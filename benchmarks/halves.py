@@ -6,12 +6,23 @@ detector makes calibrations from *different* views agree better. The views
 is calibrated alone, and the two cameras are compared by their projection
 field: the ray of one model through a pixel, projected by the other, after
 the best rotation of the camera frame is taken out (as mrcal's
-``show-projection-diff`` removes the implied transformation). Two regions:
-the whole image (:func:`benchmarks.score.aligned_field`, where the corners of
-few views leave the image's corners to extrapolation of the distortion), and
-the pixels where corners were observed (``observed``: every corner of every
-view, where both halves have data nearby). The RMS of the field, pixels, is
-the disagreement. With several observation files, ``--common`` keeps only the
+``show-projection-diff`` removes the implied transformation). Three regions:
+
+- ``common`` (the score): the corners that lie where *both* halves saw
+  corners, cells of the image one corner spacing wide (the median distance
+  between neighbouring corners) holding corners of each half
+  (:func:`common_corners`). Like mrcal's ``show-projection-diff``, which
+  compares two models only where both have data, it leaves out the
+  image regions that one half saw and the other does not: there one model
+  extrapolates its distortion (a weakly determined k3 can take a half's
+  model anywhere), which measures the model's extrapolation, not the
+  detector;
+- ``observed``: every corner of every view (including those extrapolated
+  regions);
+- the whole image (:func:`benchmarks.score.aligned_field`, where the corners of
+  few views leave the image's corners to extrapolation of the distortion).
+
+The RMS of the field, pixels, is the disagreement. With several observation files, ``--common`` keeps only the
 views every file has, so the detectors are compared on the same photographs.
 
 A calibrator that fits the images (``--method photometric_sharp``) needs them:
@@ -67,9 +78,58 @@ def halves_difference(obs: Observations, method: str = "zhang", model: dict | No
     plain = projection_field(ra.camera, rb.camera)
     rms = lambda f: float(np.sqrt(np.nanmean(np.sum(f.error_px[f.valid] ** 2, axis=1))))  # noqa: E731
     observed = np.concatenate([v.image_points for v in obs.views])
+    common, cell_px = common_corners(a, b)
     return {"aligned_rms_px": rms(aligned), "rms_px": rms(plain), "observed_rms_px": observed_difference(
-            ra.camera, rb.camera, observed), "rms_a_px": ra.rms, "rms_b_px": rb.rms,
-            "camera_a": ra.camera, "camera_b": rb.camera}
+            ra.camera, rb.camera, observed), "common_rms_px": observed_difference(ra.camera, rb.camera, common),
+            "common_fraction": len(common) / len(observed), "cell_px": cell_px,
+            "rms_a_px": ra.rms, "rms_b_px": rb.rms, "camera_a": ra.camera, "camera_b": rb.camera}
+
+
+def corner_spacing_px(obs: Observations) -> float:
+    """The median distance from each corner to its nearest neighbour in the same view, pixels."""
+    d = []
+    for v in obs.views:
+        q = np.asarray(v.image_points, float)
+        if len(q) < 2:
+            continue
+        dd = np.linalg.norm(q[:, None, :] - q[None, :, :], axis=2)
+        np.fill_diagonal(dd, np.inf)
+        d.append(dd.min(axis=1))
+    if not d:
+        raise InputError("no view has two corners: no corner spacing to compare the halves on")
+    return float(np.median(np.concatenate(d)))
+
+
+def common_corners(a: Observations, b: Observations, cell_px: float | None = None) -> tuple[np.ndarray, float]:
+    """The corners of both halves that lie in image cells where each half saw corners.
+
+    Parameters
+    ----------
+    a, b : Observations
+        The two halves.
+    cell_px : float, optional
+        The cells' side, pixels; default :func:`corner_spacing_px` of both halves
+        together (a cell then holds about one corner of a view: "nearby" means
+        within about a square).
+
+    Returns
+    -------
+    uv_px : (M, 2) ndarray
+        The corners, pixels (those of ``a``, then those of ``b``).
+    cell_px : float
+    """
+    if cell_px is None:
+        cell_px = corner_spacing_px(dataclasses.replace(a, views=list(a.views) + list(b.views)))
+    pa = np.concatenate([v.image_points for v in a.views])
+    pb = np.concatenate([v.image_points for v in b.views])
+    ca, cb = (np.floor(p / cell_px).astype(np.int64) for p in (pa, pb))
+    both = set(map(tuple, ca)) & set(map(tuple, cb))
+    pts = np.concatenate([pa, pb])
+    keep = np.array([tuple(c) in both for c in np.concatenate([ca, cb])], bool)
+    if not keep.any():
+        raise InputError(f"the two halves saw corners in no common {cell_px:.0f}-pixel cell of the image: "
+                         "nothing to compare them on")
+    return pts[keep], float(cell_px)
 
 
 def observed_difference(cam_a, cam_b, uv_px: np.ndarray, iterations: int = 10) -> float:
@@ -110,9 +170,11 @@ def main(argv=None) -> int:
         for path, obs in zip(args.observations, all_obs):
             images = image_set(args.images, args.board, obs) if args.images else None
             d = halves_difference(obs, args.method, {"radial": args.radial}, weights=args.weights, images=images)
-            print(f"{path}: {obs.detector}, {len(obs.views)} views -> halves differ by {d['observed_rms_px']:.4f} px "
-                  f"RMS where corners were seen, {d['aligned_rms_px']:.4f} px over the whole image (aligned; "
-                  f"{d['rms_px']:.4f} px as is); reprojection RMS {d['rms_a_px']:.4f} / {d['rms_b_px']:.4f} px")
+            print(f"{path}: {obs.detector}, {len(obs.views)} views -> halves differ by {d['common_rms_px']:.4f} px "
+                  f"RMS where both halves saw corners ({100 * d['common_fraction']:.0f} % of the corners, "
+                  f"{d['cell_px']:.0f}-pixel cells), {d['observed_rms_px']:.4f} px at every corner, "
+                  f"{d['aligned_rms_px']:.4f} px over the whole image (aligned; {d['rms_px']:.4f} px as is); "
+                  f"reprojection RMS {d['rms_a_px']:.4f} / {d['rms_b_px']:.4f} px")
     except InputError as exc:
         print(f"halves: error: {exc}", file=sys.stderr)
         return 2

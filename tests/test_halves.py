@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from benchmarks.halves import halves_difference, split_halves
+from calib.cli import image_set
+from calib.detection.folders import detect_folder
 from calib.observations import Observations, ViewObservation
 from scenes.camera import Camera
 from scenes.errors import InputError
@@ -52,3 +57,81 @@ def test_a_method_that_fits_the_images_needs_them(tmp_path, capsys):
     assert main([str(path), "--method", "photometric_sharp", "--images", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--board" in err[0]
+
+
+def test_common_corners_are_where_both_halves_saw_corners():
+    """A corner counts only if its cell (one corner spacing wide) also holds a corner of the other half:
+    half a sees only the left of the image, so b's corners on the right are left out, and so is a
+    corner of a whose cell b never reached."""
+    from benchmarks.halves import common_corners
+
+    grid = np.stack(np.meshgrid(np.arange(10.0, 640.0, 20.0), np.arange(10.0, 480.0, 20.0)), -1).reshape(-1, 2)
+    left = grid[grid[:, 0] < 300]
+    lone = np.array([[5.0, 475.0]])  # a's only corner in the bottom-left cell, which b does not reach
+    b_pts = grid[grid[:, 1] < 460]
+    a = Observations(CAM.image_size, "oracle", [ViewObservation("a", np.zeros((len(left) + 1, 3)), np.r_[left, lone])])
+    b = Observations(CAM.image_size, "oracle", [ViewObservation("b", np.zeros((len(b_pts), 3)), b_pts)])
+    pts, cell = common_corners(a, b)
+    assert cell == 20.0  # the median nearest-neighbour spacing
+    assert np.all(pts[:, 0] < 300) and np.all(pts[:, 1] < 460)
+    assert len(pts) == 2 * int(np.sum((left[:, 1] < 460)))  # each of a's kept corners, and b's corner in its cell
+
+
+def test_a_half_that_extrapolates_is_not_scored_outside_the_common_region():
+    """Two cameras that agree on the left of the image and differ far to the right: the corners of the
+    right (seen by one half only) do not enter the common score, but do enter the every-corner one."""
+    from benchmarks.halves import common_corners, observed_difference
+
+    grid = np.stack(np.meshgrid(np.arange(10.0, 640.0, 20.0), np.arange(10.0, 480.0, 20.0)), -1).reshape(-1, 2)
+    a = Observations(CAM.image_size, "oracle", [ViewObservation("a", np.zeros((len(grid), 3)), grid)])
+    inner = grid[np.hypot(grid[:, 0] - 320, grid[:, 1] - 240) < 150]
+    b = Observations(CAM.image_size, "oracle", [ViewObservation("b", np.zeros((len(inner), 3)), inner)])
+    # the same camera but for k3: r^6 is tiny near the centre (r < 0.3: < 1e-3 of it), large in the corners
+    other = Camera(CAM.image_size, CAM.fx, CAM.fy, CAM.cx, CAM.cy, 0.0, CAM.dist[:4] + (0.5,))
+    pts, _ = common_corners(a, b)
+    assert observed_difference(CAM, other, pts) < 0.05 < 1.0 < observed_difference(CAM, other, grid)
+
+
+#: OpenCV's sample photographs of its stereo pair's two webcams (Debian's opencv-doc; ``.ci/setup`` puts them in
+#: ``.cache/opencv-samples`` and ``.cache/opencv-right``, never committed): two real cameras, 9x6 board, JPEG.
+_CACHE = Path(__file__).resolve().parents[1] / ".cache"
+REAL_CAMERAS = {"left": _CACHE / "opencv-samples", "right": _CACHE / "opencv-right"}
+
+
+def _real_folder(camera: str, tmp_path) -> Path:
+    src = REAL_CAMERAS[camera]
+    files = sorted(src.glob(f"{camera}[01][0-9].jpg")) if src.is_dir() else []
+    if len(files) < 10:
+        pytest.skip(f"OpenCV's sample photographs {camera}01..14.jpg are not in {src} (.ci/setup downloads them "
+                    "from Debian's opencv-doc)")
+    folder = tmp_path / camera
+    folder.mkdir()
+    for f in files:
+        shutil.copy(f, folder / f.name)
+    return folder
+
+
+@pytest.mark.parametrize("camera", ["left", "right"])
+def test_refined_corners_halves_agree_better_than_sb_on_real_photographs(camera, tmp_path):
+    """Two real webcams: zhang's halves agree better on refined corners than on SB's, where both halves saw corners.
+
+    No truth, no noise draw: the photographs are fixed, so the numbers are deterministic. Measured: left
+    0.165 px (refine) against 0.364 px (SB), right 0.172 against 0.211; the test asks for refine below SB
+    and under 0.25 px (SB's corners scatter by 0.2-0.3 px about the refined ones on these images)."""
+    folder = _real_folder(camera, tmp_path)
+    got = {}
+    for det in ("sb", "refine"):
+        obs = detect_folder(folder, "9x6:0.025", det, progress=False)
+        got[det] = halves_difference(obs)["common_rms_px"]
+    assert got["refine"] < got["sb"] and got["refine"] < 0.25, got
+
+
+def test_photometric_halves_agree_better_than_refined_corners_on_real_photographs(tmp_path):
+    """The right webcam (13 views): photometric_sharp's halves agree better than zhang's on refined corners.
+
+    Measured 0.100 px against 0.172 px (left camera, not run here for time: 0.136 against 0.165, README)."""
+    folder = _real_folder("right", tmp_path)
+    obs = detect_folder(folder, "9x6:0.025", "sb", progress=False)
+    refined = halves_difference(detect_folder(folder, "9x6:0.025", "refine", progress=False))["common_rms_px"]
+    photo = halves_difference(obs, "photometric_sharp", images=image_set(str(folder), "9x6:0.025", obs))
+    assert photo["common_rms_px"] < refined, (photo["common_rms_px"], refined)
