@@ -15,7 +15,13 @@ Prints both wall-clock times, the photometric fit's Jacobians, the ratio,
 and each result's projection-field error against the truth. The target
 (issue 19) is at most 60 s for 12 views at 640 x 480 on 2 cores.
 
+With ``--images FOLDER --board COLSxROWS:SQUARE_M`` it times a folder of the
+user's own photographs instead (nothing rendered, no truth: the projection
+errors are not printed; the noise model is fitted, as ``zhangbench calibrate
+FOLDER --method photometric_sharp`` does).
+
 Run: ``python benchmarks/perf/photometric.py [--views 12] [--size 640x480] [--profile]``
+``[--images FOLDER --board 9x6:0.025]``
 (``--profile``: cProfile of the photometric fit, top 15 by cumulative time).
 """
 
@@ -37,14 +43,18 @@ def main(argv=None) -> int:
     parser.add_argument("--no-psf", action="store_true", help="without the PSF nuisance (PhotometricOptions.psf)")
     parser.add_argument("--levels", default=None, choices=("constant", "affine"),
                         help="PhotometricOptions.levels (default: the calibrator's)")
+    parser.add_argument("--images", metavar="FOLDER", help="time a folder of photographs instead of a render")
+    parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M", help="the board of --images")
+    parser.add_argument("--start", default="sb", help="with --images: the detector whose corners Zhang starts the fit from")
     args = parser.parse_args(argv)
+    if args.images:
+        return _photographs(args)
     w, h = (int(x) for x in args.size.lower().split("x"))
 
     import warnings
 
     from calib.calibrators.registry import ImageSet
     from calib.detection.detect import detect_image_folder
-    from calib.photometric import PhotometricOptions, calibrate_photometric
     from calib.zhang import calibrate as zhang
     from renderer.dataset import render_dataset
     from scenes.spec import load_spec, parse_spec
@@ -68,20 +78,7 @@ def main(argv=None) -> int:
         res_z = zhang(obs.object_points, obs.image_points, obs.image_size, view_names=obs.names)
         t_zhang = time.perf_counter() - t0
         images = ImageSet({n: ds / "images" / f"{n}.png" for n in obs.names}, spec.target, spec.sensor)
-        levels = {"levels": args.levels} if args.levels else {}
-        opts = PhotometricOptions(initial=res_z, board="sharp", progress=True, psf=not args.no_psf, **levels)
-        t0 = time.perf_counter()
-        if args.profile:
-            import cProfile
-            import pstats
-
-            prof = cProfile.Profile()
-            res_p = prof.runcall(calibrate_photometric, obs, dict(res_z.model), images, opts)
-        else:
-            res_p = calibrate_photometric(obs, dict(res_z.model), images, opts)
-        t_phot = time.perf_counter() - t0
-        if args.profile:
-            pstats.Stats(prof, stream=sys.stdout).sort_stats("cumulative").print_stats(15)
+        res_p, t_phot, opts = _fit(obs, res_z, images, args)
         err = {}
         for name, res in (("zhang", res_z), ("photometric", res_p)):
             err[name] = _field_error(truth.camera, res.camera)
@@ -91,6 +88,52 @@ def main(argv=None) -> int:
     sig = res_p.stages["photometric"]["psf_sigma_px"]
     if sig:
         print(f"fitted PSF sigma per view (the renders have none): {min(sig.values()):.3f}-{max(sig.values()):.3f} px")
+    print(f"options: psf {opts.psf}, levels {opts.levels}")
+    print(f"ratio photometric / Zhang on SB: {t_phot / t_zhang:.1f}  (target: photometric <= 60 s)")
+    return 0
+
+
+def _fit(obs, res_z, images, args):
+    """The photometric fit from ``res_z``, timed (and profiled with ``--profile``): ``(result, seconds, options)``."""
+    from calib.photometric import PhotometricOptions, calibrate_photometric
+
+    levels = {"levels": args.levels} if args.levels else {}
+    opts = PhotometricOptions(initial=res_z, board="sharp", progress=True, psf=not args.no_psf, **levels)
+    t0 = time.perf_counter()
+    if args.profile:
+        import cProfile
+        import pstats
+
+        prof = cProfile.Profile()
+        res_p = prof.runcall(calibrate_photometric, obs, dict(res_z.model), images, opts)
+    else:
+        res_p = calibrate_photometric(obs, dict(res_z.model), images, opts)
+    t_phot = time.perf_counter() - t0
+    if args.profile:
+        pstats.Stats(prof, stream=sys.stdout).sort_stats("cumulative").print_stats(15)
+    return res_p, t_phot, opts
+
+
+def _photographs(args) -> int:
+    """``--images``: SB + Zhang, then the photometric fit from it, on a folder of photographs."""
+    import warnings
+
+    from calib.cli import image_set
+    from calib.detection.folders import detect_folder
+    from calib.zhang import calibrate as zhang
+
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        obs = detect_folder(Path(args.images), args.board, args.start, progress=False)
+    res_z = zhang(obs.object_points, obs.image_points, obs.image_size, view_names=obs.names)
+    t_zhang = time.perf_counter() - t0
+    res_p, t_phot, opts = _fit(obs, res_z, image_set(args.images, args.board, obs), args)
+    st = res_p.stages["photometric"]
+    print(f"{args.images}: {len(obs.views)} views {obs.image_size[0]}x{obs.image_size[1]}")
+    print(f"Zhang on {args.start} (detection + calibration): {t_zhang:.2f} s, reprojection RMS {res_z.rms:.4f} px")
+    print(f"photometric (sharp board): {t_phot:.2f} s, {res_p.iterations} accepted steps, converged {res_p.converged}, "
+          f"chi-square/dof {st['chi2_dof']:.3f} over {st['pixels']} pixels")
     print(f"options: psf {opts.psf}, levels {opts.levels}")
     print(f"ratio photometric / Zhang on SB: {t_phot / t_zhang:.1f}  (target: photometric <= 60 s)")
     return 0
