@@ -190,45 +190,83 @@ def _model(p: np.ndarray, win: _Windows, jac: bool):
     """Pixel values (N, P) of the model and, with ``jac``, their Jacobian (N, P, NPARAM).
 
     ``p`` is (N, NPARAM): ``(cu - cu0, cv - cv0, a1, a2, sigma_psf^2, m, h, kappa1, kappa2)``
-    (``sigma_psf^2 >= 0``: a bound, held by projected steps).
+    (``sigma_psf^2 >= 0``: a bound, held by projected steps). The sub-pixel
+    integral is evaluated only at the pixels within :data:`FLAT_MARGIN_SE` blur
+    sigmas (plus a pixel and a half) of a line; farther, both erfs are +-1 to
+    within 1e-6 and the pixel is ``m +- h`` (its Jacobian: 1 and +-1 for ``m, h``,
+    0 for the rest).
     """
+    se = np.sqrt(p[:, 4] + 1.0 / (12.0 * SUBSAMPLES * SUBSAMPLES))  # (N,)
+    d1, d2 = _distances(p, win.du0 - p[:, :1], win.dv0 - p[:, 1:2])
+    sign = np.where(d1 >= 0.0, 1.0, -1.0) * np.where(d2 >= 0.0, 1.0, -1.0)
+    margin = (FLAT_MARGIN_SE * se + 1.5)[:, None]
+    ni, pi = np.nonzero(win.mask & ((np.abs(d1) <= margin) | (np.abs(d2) <= margin)))
+    m, hh = p[:, 5, None], p[:, 6, None]
+    val = m + hh * sign
+    prod, Je = _edge_pixels(p[ni], win.du0[ni, pi], win.dv0[ni, pi], se[ni], jac)
+    val[ni, pi] = p[ni, 5] + p[ni, 6] * prod
+    if not jac:
+        return val, None
+    J = np.zeros(val.shape + (NPARAM,))
+    J[..., 5] = 1.0
+    J[..., 6] = sign
+    J[ni, pi] = Je
+    return val, J
+
+
+#: Pixels farther than this many blur sigmas (plus 1.5 px: the pixel's half diagonal and a bend) from both
+#: lines are flat: erf(5 / sqrt 2) = 1 - 6e-7.
+FLAT_MARGIN_SE = 5.0
+
+
+def _distances(p: np.ndarray, du: np.ndarray, dv: np.ndarray):
+    """Signed distances (pixels) of points ``(du, dv)`` (offsets from each corner, (N, ...)) to its two bent lines."""
+    shape = (len(p),) + (1,) * (du.ndim - 1)
+    c1, s1 = np.cos(p[:, 2]).reshape(shape), np.sin(p[:, 2]).reshape(shape)
+    c2, s2 = np.cos(p[:, 3]).reshape(shape), np.sin(p[:, 3]).reshape(shape)
+    t1, t2 = -s1 * du + c1 * dv, -s2 * du + c2 * dv
+    return (c1 * du + s1 * dv + 0.5 * p[:, 7].reshape(shape) * t1 * t1,
+            c2 * du + s2 * dv + 0.5 * p[:, 8].reshape(shape) * t2 * t2)
+
+
+def _edge_pixels(p: np.ndarray, du0: np.ndarray, dv0: np.ndarray, se: np.ndarray, jac: bool):
+    """The sub-pixel mean of ``e1 e2`` at K pixels (each with its corner's parameters ``p``, (K, NPARAM)),
+    and with ``jac`` the pixels' Jacobian (K, NPARAM); ``du0, dv0`` (K,): pixel centre minus start corner."""
     k = SUBSAMPLES
     sub = (np.arange(k) + 0.5) / k - 0.5
     su, sv = np.meshgrid(sub, sub)
-    su, sv = su.ravel(), sv.ravel()  # (S,)
-    du = win.du0[:, :, None] + su - p[:, 0, None, None]  # (N, P, S)
-    dv = win.dv0[:, :, None] + sv - p[:, 1, None, None]
-    c1, s1 = np.cos(p[:, 2])[:, None, None], np.sin(p[:, 2])[:, None, None]
-    c2, s2 = np.cos(p[:, 3])[:, None, None], np.sin(p[:, 3])[:, None, None]
-    k1, k2 = p[:, 7, None, None], p[:, 8, None, None]
-    se = np.sqrt(p[:, 4, None, None] + 1.0 / (12.0 * k * k))
+    du = du0[:, None] + su.ravel() - p[:, 0, None]  # (K, S)
+    dv = dv0[:, None] + sv.ravel() - p[:, 1, None]
+    c1, s1 = np.cos(p[:, 2])[:, None], np.sin(p[:, 2])[:, None]
+    c2, s2 = np.cos(p[:, 3])[:, None], np.sin(p[:, 3])[:, None]
+    k1, k2 = p[:, 7, None], p[:, 8, None]
+    se = se[:, None]
     t1 = -s1 * du + c1 * dv  # coordinate along line k, pixels
     t2 = -s2 * du + c2 * dv
     d1 = c1 * du + s1 * dv + 0.5 * k1 * t1 * t1  # distance to the bent line (a parabola), pixels
     d2 = c2 * du + s2 * dv + 0.5 * k2 * t2 * t2
     z1, z2 = d1 / (_SQRT2 * se), d2 / (_SQRT2 * se)
     e1, e2 = _erf(z1), _erf(z2)
-    m, hh = p[:, 5, None], p[:, 6, None]
-    val = m + hh * np.mean(e1 * e2, axis=2)
+    prod = np.mean(e1 * e2, axis=1)
     if not jac:
-        return val, None
+        return prod, None
     g1 = math.sqrt(2.0 / math.pi) / se * np.exp(-z1 * z1)  # d erf(d / (sqrt2 se)) / d d
     g2 = math.sqrt(2.0 / math.pi) / se * np.exp(-z2 * z2)
-    a = g1 * e2  # d(e1 e2) / d d1
-    b = e1 * g2  # d(e1 e2) / d d2
-    J = np.empty(val.shape + (NPARAM,))
-    hm = hh[:, :, None]
+    hm = p[:, 6, None]
+    a = hm * g1 * e2  # h d(e1 e2) / d d1
+    b = hm * e1 * g2  # h d(e1 e2) / d d2
+    J = np.empty((len(p), NPARAM))
     # d d_k / d cu = -c_k + kappa_k t_k s_k;  d d_k / d cv = -s_k - kappa_k t_k c_k;  d d_k / d a_k = t_k (1 - kappa_k (d_k - kappa_k t_k^2 / 2))
-    J[..., 0] = np.mean(hm * (a * (-c1 + k1 * t1 * s1) + b * (-c2 + k2 * t2 * s2)), axis=2)
-    J[..., 1] = np.mean(hm * (a * (-s1 - k1 * t1 * c1) + b * (-s2 - k2 * t2 * c2)), axis=2)
-    J[..., 2] = np.mean(hm * a * t1 * (1.0 - k1 * (d1 - 0.5 * k1 * t1 * t1)), axis=2)
-    J[..., 3] = np.mean(hm * b * t2 * (1.0 - k2 * (d2 - 0.5 * k2 * t2 * t2)), axis=2)
-    J[..., 4] = np.mean(hm * (a * d1 + b * d2) * (-0.5 / (se * se)), axis=2)  # d se / d sigma^2 = 1 / (2 se)
-    J[..., 5] = 1.0
-    J[..., 6] = np.mean(e1 * e2, axis=2)
-    J[..., 7] = np.mean(hm * a * 0.5 * t1 * t1, axis=2)
-    J[..., 8] = np.mean(hm * b * 0.5 * t2 * t2, axis=2)
-    return val, J
+    J[:, 0] = np.mean(a * (-c1 + k1 * t1 * s1) + b * (-c2 + k2 * t2 * s2), axis=1)
+    J[:, 1] = np.mean(a * (-s1 - k1 * t1 * c1) + b * (-s2 - k2 * t2 * c2), axis=1)
+    J[:, 2] = np.mean(a * t1 * (1.0 - k1 * (d1 - 0.5 * k1 * t1 * t1)), axis=1)
+    J[:, 3] = np.mean(b * t2 * (1.0 - k2 * (d2 - 0.5 * k2 * t2 * t2)), axis=1)
+    J[:, 4] = np.mean((a * d1 + b * d2) * (-0.5 / (se * se)), axis=1)  # d se / d sigma^2 = 1 / (2 se)
+    J[:, 5] = 1.0
+    J[:, 6] = prod
+    J[:, 7] = np.mean(a * 0.5 * t1 * t1, axis=1)
+    J[:, 8] = np.mean(b * 0.5 * t2 * t2, axis=1)
+    return prod, J
 
 
 def _erf(x: np.ndarray) -> np.ndarray:
@@ -240,21 +278,24 @@ def _erf(x: np.ndarray) -> np.ndarray:
 def _initial_levels(p: np.ndarray, win: _Windows) -> None:
     """Set ``m, h`` (columns 5, 6 of ``p``) by linear least squares given the geometry."""
     p[:, 5], p[:, 6] = 0.0, 1.0
-    _, J = _model(p, win, jac=True)
-    basis = J[..., 6]
+    basis, _ = _model(p, win, jac=False)  # m = 0, h = 1: the mean of e1 e2
     for i in range(len(p)):
         msk = win.mask[i]
         A = np.stack([np.ones(msk.sum()), basis[i, msk]], axis=1)
         p[i, 5:7] = np.linalg.lstsq(A, win.y[i, msk], rcond=None)[0]
 
 
-def _lm(p: np.ndarray, win: _Windows, weights: np.ndarray, max_iterations: int = MAX_ITERATIONS):
+def _lm(p: np.ndarray, win: _Windows, weights: np.ndarray, max_iterations: int = MAX_ITERATIONS,
+        held: np.ndarray | None = None):
     """Levenberg-Marquardt on every corner at once; returns ``(p, J^T W J)`` at the optimum.
 
     Each corner has its own damping; a corner stops when its accepted step
     moves the corner by less than :data:`XTOL_PX` (or no damping helps), and
-    only the corners still running are evaluated.
+    only the corners still running are evaluated. ``held`` (N, NPARAM) bool:
+    parameters kept at their values in ``p``.
     """
+    if held is None:
+        held = np.zeros(p.shape, bool)
     p = p.copy()
     lam = np.full(len(p), 1e-3)
     wm = np.where(win.mask, weights, 0.0)
@@ -268,7 +309,7 @@ def _lm(p: np.ndarray, win: _Windows, weights: np.ndarray, max_iterations: int =
         A = np.matmul(JW.transpose(0, 2, 1), Ja)
         g = np.matmul(JW.transpose(0, 2, 1), ra[..., None])[..., 0]
         D = np.einsum("nii->ni", A) + 1e-30
-        step = _damped_step(A, g, D, lam[active], at_bound=p[active, 4] <= 0.0)
+        step = _damped_step(A, g, D, lam[active], at_bound=p[active, 4] <= 0.0, held=held[active])
         trial = p[active] + step
         trial[:, 4] = np.maximum(trial[:, 4], 0.0)
         val_t, J_t = _model(trial, _subset(win, active), jac=True)
@@ -290,18 +331,27 @@ def _subset(win: _Windows, idx: np.ndarray) -> _Windows:
     return _Windows(win.du0[idx], win.dv0[idx], win.y[idx], win.qvar[idx], win.mask[idx])
 
 
-def _damped_step(A, g, D, lam, at_bound):
+def _damped_step(A, g, D, lam, at_bound, held=None):
     """LM steps ``(A + lam diag(A)) step = g``; where sigma_psf^2 sits on its bound 0 and the step would
-    leave it, the step is taken with sigma_psf^2 held (projected Gauss-Newton), so it does not stall there."""
+    leave it, the step is taken with sigma_psf^2 held (projected Gauss-Newton), so it does not stall there.
+    ``held`` (N, NPARAM) bool: parameters that never move (their rows and columns taken out of the system)."""
     M = A + lam[:, None, None] * D[:, :, None] * np.eye(NPARAM)
-    step = np.linalg.solve(M, g[..., None])[..., 0]
-    hold = at_bound & (step[:, 4] < 0.0)
-    if hold.any():
-        Mh, gh = M[hold].copy(), g[hold].copy()
-        Mh[:, 4, :], Mh[:, :, 4], gh[:, 4] = 0.0, 0.0, 0.0
-        Mh[:, 4, 4] = 1.0
-        step[hold] = np.linalg.solve(Mh, gh[..., None])[..., 0]
+    hold = np.zeros(g.shape, bool) if held is None else held.copy()
+    step = _held_solve(M, g, hold)
+    bound = at_bound & (step[:, 4] < 0.0)
+    if bound.any():
+        hold[bound, 4] = True
+        step[bound] = _held_solve(M[bound], g[bound], hold[bound])
     return step
+
+
+def _held_solve(M, g, hold):
+    """Solve ``M step = g`` per corner with the ``hold`` (N, NPARAM) entries of ``step`` fixed at 0."""
+    if not hold.any():
+        return np.linalg.solve(M, g[..., None])[..., 0]
+    keep = ~hold
+    Mh = np.where(keep[:, :, None] & keep[:, None, :], M, 0.0) + hold[:, :, None] * np.eye(NPARAM)
+    return np.linalg.solve(Mh, np.where(keep, g, 0.0)[..., None])[..., 0]
 
 
 def _flat_noise(p: np.ndarray, win: _Windows) -> AffineVariance:
@@ -358,11 +408,95 @@ def refine_corners(image: np.ndarray, grid_px: np.ndarray, sensor=None) -> Refin
     val, _ = _model(p, win, jac=False)
     weights = 1.0 / (noise(np.clip(val, 0.0, None)) + win.qvar)
     p, A = _lm(p, win, weights)
-    return _finish(p, A, uv0, radii, win, weights, noise)
+    first = _finish(p, A, uv0, radii, win, weights, noise)
+    # Second pass: each line's curvature from the refined grid (a parabola through three corners of its row or
+    # column), held, so the corner is not traded against it (see the module docstring, "Curvature").
+    kappa, known = grid_curvatures(first.uv_px.reshape(grid.shape), p[:, 2:4], first.ok.reshape(grid.shape[:2]))
+    held = np.zeros(p.shape, bool)
+    held[:, 7:9] = known
+    p2 = _conditional_optimum(p, A, np.where(known, kappa, p[:, 7:9]), held)
+    return _finish(p2, A, uv0, radii, win, weights, noise, held)
 
 
-def _finish(p, A, uv0, radii, win, weights, noise) -> RefinedCorners:
-    """Covariances and the checks that decide which corners were refined."""
+def _conditional_optimum(p: np.ndarray, A: np.ndarray, kappa: np.ndarray, held: np.ndarray) -> np.ndarray:
+    """The optimum of the other parameters with the curvatures moved to ``kappa`` (N, 2), to first order.
+
+    At the fit's optimum the gradient is zero, so moving the held parameters by
+    ``dk`` moves the free ones by ``-A_ff^-1 A_fk dk`` (Gauss-Newton from there,
+    with ``A = J^T W J`` of the fit; no new model evaluation). The curvature
+    moves by about its own standard error (~1e-4 / px), the corner by ~0.003 px,
+    where the Jacobian changes by ~0.3 %: the linearisation's error is ~1e-5 px.
+    """
+    out = p.copy()
+    dk = np.zeros(p.shape)
+    dk[:, 7:9] = np.where(held[:, 7:9], kappa - p[:, 7:9], 0.0)
+    out[:, 7:9] += dk[:, 7:9]
+    keep = ~held
+    with np.errstate(all="ignore"):
+        rhs = -np.matmul(A, dk[..., None])[..., 0]
+        step = _held_solve(A, rhs, held)
+    step = np.where(np.isfinite(step) & keep, step, 0.0)
+    out += step
+    out[:, 4] = np.maximum(out[:, 4], 0.0)
+    return out
+
+
+def grid_curvatures(grid_px: np.ndarray, angles: np.ndarray, usable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each corner's two lines' curvatures from its neighbours in the grid, 1/pixels.
+
+    Line 1 of a corner runs along its grid row (board x), line 2 along its column
+    (board y); the sharp board's edge there is the image of that row's (column's)
+    board line, which passes through every corner of it. In the frame of the
+    corner's fitted line (normal angle ``a_k``, :func:`_model`'s ``t_k`` and
+    normal offset) the parabola ``offset = beta + alpha t + gamma t^2`` through
+    the three nearest corners of the row (centred on the corner; the end
+    corners use the first or last three) gives ``kappa_k = -2 gamma``.
+
+    Parameters
+    ----------
+    grid_px : (rows, cols, 2) ndarray, pixels
+        Refined corners in board order.
+    angles : (rows * cols, 2) ndarray, radians
+        The lines' normal angles ``(a1, a2)`` at each corner.
+    usable : (rows, cols) bool ndarray
+        Corners whose position may be used.
+
+    Returns
+    -------
+    kappa : (rows * cols, 2) ndarray, 1/pixels
+    known : (rows * cols, 2) bool ndarray
+        Whether the three corners exist and are usable (where false, ``kappa`` is 0).
+    """
+    g = np.asarray(grid_px, float)
+    rows, cols = g.shape[:2]
+    kappa = np.zeros((rows * cols, 2))
+    known = np.zeros((rows * cols, 2), bool)
+    r_idx, c_idx = np.meshgrid(np.arange(rows), np.arange(cols), indexing="ij")
+    for k, (n_along, along) in enumerate(((cols, c_idx), (rows, r_idx))):
+        if n_along < 3:
+            continue
+        start = np.clip(along - 1, 0, n_along - 3).ravel()
+        trip = start[:, None] + np.arange(3)  # (N, 3) indices along the line
+        rr = np.broadcast_to(r_idx.ravel()[:, None], trip.shape) if k == 0 else trip
+        cc = trip if k == 0 else np.broadcast_to(c_idx.ravel()[:, None], trip.shape)
+        d = g[rr, cc] - g.reshape(-1, 2)[:, None, :]  # (N, 3, 2) from the corner, pixels
+        a = angles[:, k, None]
+        t = -np.sin(a) * d[..., 0] + np.cos(a) * d[..., 1]
+        off = np.cos(a) * d[..., 0] + np.sin(a) * d[..., 1]
+        V = np.stack([np.ones_like(t), t, t * t], axis=-1)  # (N, 3, 3)
+        ok = usable[rr, cc].all(axis=1) & (np.abs(np.linalg.det(V)) > 1e-9)
+        if ok.any():
+            coef = np.linalg.solve(V[ok], off[ok][..., None])[..., 0]
+            kappa[ok, k] = -2.0 * coef[:, 2]
+        known[:, k] = ok
+    return kappa, known
+
+
+def _finish(p, A, uv0, radii, win, weights, noise, held=None) -> RefinedCorners:
+    """Covariances (of the parameters not ``held``) and the checks that decide which corners were refined."""
+    if held is not None and held.any():  # held parameters are known: their rows and columns out, (cu, cv) given them
+        keep = ~held
+        A = np.where(keep[:, :, None] & keep[:, None, :], A, 0.0) + held[:, :, None] * np.eye(NPARAM)
     with np.errstate(all="ignore"):
         cov = np.full((len(p), 2, 2), np.nan)
         good_a = np.all(np.isfinite(A), axis=(1, 2))
