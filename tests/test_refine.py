@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from benchmarks.independent_render import levels_of, render_linear
-from calib.detection.corner_refine import NPARAM, _model, _Windows, refine_corners
+from calib.detection.corner_refine import NPARAM, _model, _Windows, grid_curvatures, refine_corners
 from calib.detection.detect import detect_image
 from calib.observations import Observations, ObservationsError, ViewObservation
 from renderer.noise import simulate
@@ -228,3 +228,51 @@ def test_noise_free_exact_board_error_is_small_and_unbiased():
     e = np.concatenate(err)
     assert float(np.sqrt(np.mean(np.sum(e**2, axis=1)))) <= 0.005
     assert np.all(np.abs(e.mean(axis=0)) <= 0.002), e.mean(axis=0)
+
+
+def test_grid_curvatures_recover_the_lines_parabolas():
+    """Corners placed on each line's parabola (the model's own frame: offset = -kappa t^2 / 2 along the normal)
+    give back that kappa, with the model's sign, at the middle and the end corners (exact up to rounding)."""
+    a = np.array([0.3, 0.3 + np.pi / 2 + 0.2])  # normal angles of line 1 (rows) and line 2 (columns)
+    kappa = np.array([0.004, -0.007])
+    n = np.stack([np.cos(a), np.sin(a)], axis=1)
+    tau = np.stack([-np.sin(a), np.cos(a)], axis=1)
+    t = np.array([-30.0, 0.0, 30.0, 61.0])  # uneven spacing, as under perspective
+    # rows along line 1 through a corner, columns along line 2: grid[r, c] = c0 + P1(t_c) + P2(t_r), with the
+    # other line's offset only at the centre row/column checked below
+    P1 = t[:, None] * tau[0] - 0.5 * kappa[0] * t[:, None] ** 2 * n[0]
+    P2 = t[:, None] * tau[1] - 0.5 * kappa[1] * t[:, None] ** 2 * n[1]
+    grid = np.array([[np.array([100.0, 200.0]) + P1[c] + P2[r] for c in range(4)] for r in range(4)])
+    angles = np.tile(a, (16, 1))
+    k, known = grid_curvatures(grid, angles, np.ones((4, 4), bool))
+    assert known.all()
+    # Along row r the points are P1(t_c) + const: line 1's curvature everywhere on it (end corners included);
+    # along each column, line 2's.
+    np.testing.assert_allclose(k[:, 0], kappa[0], rtol=1e-9)
+    np.testing.assert_allclose(k[:, 1], kappa[1], rtol=1e-9)
+    # A corner whose neighbour failed is not known (its curvature stays fitted)
+    usable = np.ones((4, 4), bool)
+    usable[0, 1] = False
+    _, known = grid_curvatures(grid, angles, usable)
+    assert not known[[0, 1, 2, 3], 0].any() and known[4:, 0].all()  # row 0 (every triple holds column 1), rows 1-3
+    assert not known[1, 1] and known[0, 1] and known[2, 1]  # column 1 (its triple holds (0, 1)); columns 0, 2
+
+
+def test_curvature_from_the_grid_halves_the_corner_variance(scenes):
+    """The corners' scatter over 20 noise draws of one image, pooled over 54 corners x 2 coordinates.
+
+    With each line's curvature fitted per corner, the curvature trades against
+    the corner's offset along the normal (the window's mean t^2 / 2 makes them
+    correlated) and the corner's variance was ~2.1 x larger (measured on this
+    image, per coordinate: 7.5e-6 px^2 fitted, 3.5e-6 px^2 with the curvature
+    from the grid). The pooled variance over 19 x 108 degrees of freedom has a
+    relative error of ~3 % (neighbouring windows share pixels: say 5 %), so the
+    bound 5.1e-6 px^2, the two values' geometric mean (37 % from each), is many
+    errors from either.
+    """
+    lin, _ = scenes[1]
+    grid = _grid(_image(lin, 200))
+    uv = np.array([refine_corners(_image(lin, 2000 + k), grid, SENSOR).uv_px for k in range(20)])
+    d = uv - uv.mean(axis=0)
+    var = float(np.sum(d**2) / ((len(uv) - 1) * d.shape[1] * 2))
+    assert var < 5.1e-6, var

@@ -43,8 +43,24 @@ when it is known, otherwise ``a, b`` are fitted to the residuals of the flat
 pixels (far from both lines) of an unweighted first pass over all corners of
 the image. The 9 parameters ``(cu, cv, a1, a2, sigma_psf^2, m, h, kappa1, kappa2)`` are
 fitted by Levenberg-Marquardt per corner (all corners of an image at once,
-in numpy), and the corner's 2 x 2 covariance is the ``(cu, cv)`` block of
-``(J^T W J)^-1`` at the optimum, pixels^2.
+in numpy).
+
+Curvature
+---------
+Fitted per corner, a line's curvature trades against the corner's offset
+along its normal (``kappa t^2 / 2`` has a non-zero mean over the window), which
+inflated the corner's variance 2.1-2.4 times. But line 1 through a corner is
+the image of the board row through it, which passes through every corner of
+that row (line 2: the column), so once all corners are refined each line's
+curvature is the parabola through the three nearest corners of its row
+(column) (:func:`grid_curvatures`; a corner's own error moves it by ~1e-5 /
+px, its corner by ~2e-4 px). The curvatures are then held at those values
+and the other parameters moved to their optimum given them, to first order
+from the fit's ``J^T W J`` (:func:`_conditional_optimum`; a full second fit
+gives the same corners within 3e-5 px RMS). A corner whose row or column
+lacks three refined corners keeps its fitted curvature. The corner's 2 x 2
+covariance is the ``(cu, cv)`` block of ``(J^T W J)^-1`` over the parameters
+not held, at the optimum, pixels^2 (the grid's curvatures taken as known).
 
 A corner whose fit fails (moves more than :data:`MAX_SHIFT_PX` from its start,
 loses its contrast, or blurs beyond its window) is left out of the view with
