@@ -120,7 +120,7 @@ NAMED_FACTORS = ("oracle_sigma_px", "views", "tilt_deg", "tilt_max_deg", "distor
 )
 TOP_KEYS = {
     "name", "description", "base", "seed", "trials", "calibrators", "detectors", "oracle_sigma_px",
-    "truth", "model", "overrides", "factors", "plot", "field_cols", "cell_model", "bound",
+    "truth", "model", "overrides", "factors", "plot", "field_cols", "cell_model", "bound", "render_error_trials",
 }
 #: A study name is a plain file name: it names the results folder OUT/<name>/.
 NAME_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
@@ -161,6 +161,8 @@ class Trial:
     field_cols : int
     bound : bool
         Also compute the dataset's Cramér–Rao bound (``crlb_*`` metrics; :mod:`benchmarks.bound`).
+    render_error : bool
+        With ``bound``: also measure the render's Monte-Carlo error (two more renders per view).
     """
 
     trial_id: str
@@ -177,6 +179,7 @@ class Trial:
     model: dict
     field_cols: int
     bound: bool = False
+    render_error: bool = True
 
     @property
     def renders(self) -> bool:
@@ -206,6 +209,8 @@ class Study:
     raw: dict
     cell_model: tuple = ()
     bound: bool = False
+    #: With ``bound``: the render error is measured on the first this many trials of each cell (None: all).
+    render_error_trials: int | None = None
 
     def model_for(self, cell: dict) -> dict:
         """The model flags of one cell: ``[model]`` updated by every ``[[cell_model]]`` whose ``when`` matches."""
@@ -287,6 +292,7 @@ class Study:
                             model=self.model_for(cell),
                             field_cols=self.field_cols,
                             bound=self.bound,
+                            render_error=self.render_error_trials is None or i < self.render_error_trials,
                         )
                     )
 
@@ -359,6 +365,11 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         raise StudyError(f"{where}: 'bound' must be true or false, got {bound!r}")
     if bound and data.get("truth", "spec") != "spec":
         raise StudyError(f"{where}: bound = true needs truth = 'spec' (the bound renders the spec's views)")
+    render_error_trials = None
+    if "render_error_trials" in data:
+        if not bound:
+            raise StudyError(f"{where}: 'render_error_trials' needs bound = true (the render error is the bound's)")
+        render_error_trials = _int(data, "render_error_trials", where, 1, 1)
 
     factors = _factor_table(data, where)  # first: the checks below look values up in it
     calibrators, detectors = _methods(data, where)
@@ -396,6 +407,7 @@ def parse_study(data: dict[str, Any], path: Path | None = None) -> Study:
         raw=data,
         cell_model=cell_model,
         bound=bound,
+        render_error_trials=render_error_trials,
     )
     if study.n_trials() > MAX_TRIALS:
         raise StudyError(

@@ -30,6 +30,12 @@ def configure(parser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS", help="run on an existing Dask cluster")
     parser.add_argument("--cache", default=None, help="render cache folder (default: $ZHANGBENCH_CACHE or .cache/renders)")
     parser.add_argument("--trials", type=int, default=None, help="override the study's trials per cell")
+    parser.add_argument("--detectors", default=None, metavar="A,B,...",
+                        help="run only these of the study's detectors (a results folder of its own: the study's hash changes)")
+    parser.add_argument("--only", action="append", default=[], metavar="FACTOR=VALUE",
+                        help="keep only the cells whose factor has this value (as written in the study; repeatable)")
+    parser.add_argument("--render-error-trials", type=int, default=None, metavar="N",
+                        help="with bound = true: measure the render error on the first N trials of each cell only")
     parser.add_argument("--fresh", action="store_true",
                         help="discard stored results of this study (only the files a study writes) and start over")
     parser.add_argument("--retry-failed", action="store_true",
@@ -41,6 +47,32 @@ def configure(parser) -> None:
 def _with_trials(study, trials: int):
     raw = dict(study.raw)
     raw["trials"] = trials
+    return parse_study(raw, path=study.path)
+
+
+def _restricted(study, detectors: str | None, only: list, render_error_trials: int | None):
+    """The study with ``--detectors``, ``--only`` and ``--render-error-trials`` applied to its spec (then re-validated)."""
+    raw = dict(study.raw)
+    if detectors is not None:
+        names = [d.strip() for d in detectors.split(",") if d.strip()]
+        bad = [d for d in names if d not in study.detectors]
+        if not names or bad:
+            raise InputError(f"--detectors: {bad[0] if bad else detectors!r} is not one of the study's detectors "
+                             f"{list(study.detectors)}")
+        raw["detectors"] = names
+    factors = dict(raw.get("factors", {}))
+    for item in only:
+        name, sep, value = item.partition("=")
+        if not sep or name not in factors:
+            raise InputError(f"--only {item!r}: give FACTOR=VALUE with one of the study's factors {list(factors)}")
+        kept = [v for v in factors[name] if str(v) == value]
+        if not kept:
+            raise InputError(f"--only {item!r}: {value!r} is not one of factors.{name} = {factors[name]}")
+        factors[name] = kept
+    if only:
+        raw["factors"] = factors
+    if render_error_trials is not None:
+        raw["render_error_trials"] = render_error_trials
     return parse_study(raw, path=study.path)
 
 
@@ -62,6 +94,8 @@ def run(args) -> int:
         if args.trials < 1:
             raise InputError("--trials must be >= 1")
         study = _with_trials(study, args.trials)
+    if args.detectors is not None or args.only or args.render_error_trials is not None:
+        study = _restricted(study, args.detectors, args.only, args.render_error_trials)
     from benchmarks.cache import check_cache_dir  # noqa: PLC0415
     from benchmarks.store import StudyLock, clear_results  # noqa: PLC0415
     from scenes.io import make_dir  # noqa: PLC0415

@@ -218,7 +218,8 @@ def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
     spec = parse_spec(trial.spec, where=f"trial {trial.trial_id}")
     # "sharp-coverage": an exact board's bound is the sharp board's (benchmarks.bound), not the
     # bilinear board's that older caches hold
-    key = hashlib.sha256(json.dumps([spec.content_hash(), trial.model, "sharp-coverage"],
+    tag = ["sharp-coverage"] if trial.render_error else ["sharp-coverage", "no-render-error"]
+    key = hashlib.sha256(json.dumps([spec.content_hash(), trial.model, *tag],
                                     sort_keys=True).encode()).hexdigest()[:32]
     path = Path(cache_dir) / "bounds" / f"{key}.json" if cache_dir else None
     if path is not None and path.is_file():
@@ -229,11 +230,13 @@ def bound_metrics(trial: Trial, cache_dir: str | os.PathLike | None) -> dict:
             pass
     truth = make_ground_truth(spec)
     res = bound_of_views(truth.camera, spec.target, [(v.rvec, v.tvec) for v in truth.views], render=spec.render,
-                         lighting=spec.lighting, sensor=spec.sensor, model=trial.model, seed=spec.seed)
+                         lighting=spec.lighting, sensor=spec.sensor, model=trial.model, seed=spec.seed,
+                         render_error=trial.render_error)
     out = {f"crlb_{k}": float(v) for k, v in res["crlb_std"].items()}
     out["crlb_field_rms_px"] = float(res["field_rms_px"])
-    out["render_error_rel_noise"] = float(res["render_error_rel_noise"])
-    out["render_error_shift_std"] = float(res["render_error_shift_std"])
+    if trial.render_error:  # not measured: left out (the report's medians are over the trials that have it)
+        out["render_error_rel_noise"] = float(res["render_error_rel_noise"])
+        out["render_error_shift_std"] = float(res["render_error_shift_std"])
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         write_json(path, out)
