@@ -447,12 +447,12 @@ def _conditional_optimum(p: np.ndarray, A: np.ndarray, kappa: np.ndarray, held: 
     dk = np.zeros(p.shape)
     dk[:, 7:9] = np.where(held[:, 7:9], kappa - p[:, 7:9], 0.0)
     out[:, 7:9] += dk[:, 7:9]
-    keep = ~held
+    fixed = held.copy()
+    fixed[:, 4] |= p[:, 4] <= 0.0  # sigma_psf^2 on its bound stays there, as in the fit's projected steps
     with np.errstate(all="ignore"):
         rhs = -np.matmul(A, dk[..., None])[..., 0]
-        step = _held_solve(A, rhs, held)
-    step = np.where(np.isfinite(step) & keep, step, 0.0)
-    out += step
+        step = _held_solve(A, rhs, fixed)
+    out += np.where(np.isfinite(step) & ~fixed, step, 0.0)
     out[:, 4] = np.maximum(out[:, 4], 0.0)
     return out
 
