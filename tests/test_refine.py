@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from benchmarks.independent_render import levels_of, render_linear
-from calib.detection.corner_refine import NPARAM, _model, _Windows, grid_curvatures, refine_corners
+from calib.detection.corner_refine import NPARAM, _edge_pixels, _model, _Windows, grid_curvatures, refine_corners
 from calib.detection.detect import detect_image
 from calib.observations import Observations, ObservationsError, ViewObservation
 from renderer.noise import simulate
@@ -276,3 +276,24 @@ def test_curvature_from_the_grid_halves_the_corner_variance(scenes):
     d = uv - uv.mean(axis=0)
     var = float(np.sum(d**2) / ((len(uv) - 1) * d.shape[1] * 2))
     assert var < 5.1e-6, var
+
+
+def test_flat_pixels_shortcut_matches_the_full_integral():
+    """The model evaluates the sub-pixel integral only near the lines; everywhere else it says ``m +- h``.
+    Against the integral at every pixel: a far pixel's erfs are within 1 - erf(5 / sqrt 2) = 6e-7 of +-1, so the
+    values agree within 2 x 6e-7 x |h| (bound 2e-6 x |h|), and the Jacobian's columns there are at most
+    |h| sqrt(2 / pi) exp(-12.5) / se x (a distance or t^2 ~ 100) ~ 3e-4 x |h| x 1e-2 / se (bound 1e-5 |h| / se)."""
+    off = np.arange(-12, 13)
+    ou, ov = np.meshgrid(off, off)
+    n, npx = 4, ou.size
+    win = _Windows(np.tile(ou.ravel() + 0.3, (n, 1)).astype(float), np.tile(ov.ravel() - 0.2, (n, 1)).astype(float),
+                   np.zeros((n, npx)), np.zeros((n, npx)), np.ones((n, npx), bool))
+    p = np.array([[0.1, -0.2, 0.3, 1.9, 0.01, 0.5, 0.4, 0.003, -0.004]] * n)
+    p[:, 4] = [0.0, 0.01, 0.25, 1.0]  # sharp to blurred
+    val, J = _model(p, win, jac=True)
+    se = np.sqrt(p[:, 4] + 1.0 / 108.0)
+    ni, pi = np.nonzero(win.mask)
+    prod, Je = _edge_pixels(p[ni], win.du0[ni, pi], win.dv0[ni, pi], se[ni], True)
+    full = (p[ni, 5] + p[ni, 6] * prod).reshape(n, npx)
+    assert np.abs(val - full).max() <= 2e-6 * 0.4
+    np.testing.assert_allclose(J.reshape(-1, NPARAM), Je, rtol=0, atol=1e-5 * 0.4 / se.min())

@@ -208,14 +208,14 @@ def _model(p: np.ndarray, win: _Windows, jac: bool):
     ``p`` is (N, NPARAM): ``(cu - cu0, cv - cv0, a1, a2, sigma_psf^2, m, h, kappa1, kappa2)``
     (``sigma_psf^2 >= 0``: a bound, held by projected steps). The sub-pixel
     integral is evaluated only at the pixels within :data:`FLAT_MARGIN_SE` blur
-    sigmas (plus a pixel and a half) of a line; farther, both erfs are +-1 to
+    sigmas (plus a pixel) of a line; farther, both erfs are +-1 to
     within 1e-6 and the pixel is ``m +- h`` (its Jacobian: 1 and +-1 for ``m, h``,
     0 for the rest).
     """
     se = np.sqrt(p[:, 4] + 1.0 / (12.0 * SUBSAMPLES * SUBSAMPLES))  # (N,)
     d1, d2 = _distances(p, win.du0 - p[:, :1], win.dv0 - p[:, 1:2])
     sign = np.where(d1 >= 0.0, 1.0, -1.0) * np.where(d2 >= 0.0, 1.0, -1.0)
-    margin = (FLAT_MARGIN_SE * se + 1.5)[:, None]
+    margin = (FLAT_MARGIN_SE * se + 1.0)[:, None]
     ni, pi = np.nonzero(win.mask & ((np.abs(d1) <= margin) | (np.abs(d2) <= margin)))
     m, hh = p[:, 5, None], p[:, 6, None]
     val = m + hh * sign
@@ -230,8 +230,8 @@ def _model(p: np.ndarray, win: _Windows, jac: bool):
     return val, J
 
 
-#: Pixels farther than this many blur sigmas (plus 1.5 px: the pixel's half diagonal and a bend) from both
-#: lines are flat: erf(5 / sqrt 2) = 1 - 6e-7.
+#: Pixels farther than this many blur sigmas plus 1 px from both lines are flat: erf(5 / sqrt 2) = 1 - 6e-7 (the 1 px:
+#: a sub-cell centre is within sqrt(2) / 3 = 0.47 px of its pixel's centre, and a line's bend over it < 0.1 px).
 FLAT_MARGIN_SE = 5.0
 
 
