@@ -64,6 +64,8 @@ Factors (each value is checked by building the cell's dataset spec):
 ``bound = true`` (top level) adds each trial's Cramér–Rao bound (``crlb_<param>``,
 ``crlb_field_rms_px``, ``render_error_rel_noise``, ``render_error_shift_std``; :mod:`benchmarks.bound`), and the
 summary an ``efficiency_<param>`` = CRLB variance / mean squared error per cell.
+``render_error_trials = N`` (with ``bound``) measures the render's Monte-Carlo error (two more renders
+per view) on each cell's first N trials only; the others have no ``render_error_*`` metrics.
 ``read_noise_e``, ``exposure``, ``full_well_e``, ``spp``
     Shorthands for ``sensor.*`` and ``render.spp``.
 ``<section>.<key>``
