@@ -116,7 +116,7 @@ def test_refined_corners_halves_agree_better_than_sb_on_real_photographs(camera,
     """Two real webcams: zhang's halves agree better on refined corners than on SB's, where both halves saw corners.
 
     No truth, no noise draw: the photographs are fixed, so the numbers are deterministic. Measured: left
-    0.165 px (refine) against 0.364 px (SB), right 0.172 against 0.211; the test asks for refine below SB
+    0.129 px (refine) against 0.364 px (SB), right 0.121 against 0.211; the test asks for refine below SB
     and under 0.25 px (SB's corners scatter by 0.2-0.3 px about the refined ones on these images)."""
     folder = _real_folder(camera, tmp_path)
     got = {}
@@ -129,7 +129,7 @@ def test_refined_corners_halves_agree_better_than_sb_on_real_photographs(camera,
 def test_photometric_halves_agree_better_than_refined_corners_on_real_photographs(tmp_path):
     """The right webcam (13 views): photometric_sharp's halves agree better than zhang's on refined corners.
 
-    Measured 0.100 px against 0.172 px (left camera, not run here for time: 0.136 against 0.165, README)."""
+    Measured 0.100 px against 0.121 px (the left camera is not checked: 0.136 against 0.129 there, README)."""
     folder = _real_folder("right", tmp_path)
     obs = detect_folder(folder, "9x6:0.025", "sb", progress=False)
     refined = halves_difference(detect_folder(folder, "9x6:0.025", "refine", progress=False))["common_rms_px"]
