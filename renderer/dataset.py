@@ -16,8 +16,14 @@ half-written.
 
 Seeds: the poses come from ``rng_for(seed, "poses")`` (scenes.truth), a moving board's velocities
 from ``rng_for(seed, "motion")`` (scenes.motion), each
-view's Mitsuba sampler seed from ``rng_for(seed, "render", view)`` and its
-sensor noise from ``rng_for(seed, "noise", view)``.
+view's Mitsuba sampler seed from ``rng_for(seed, "render", view)`` (``rng_for(render.seed,
+"render", view)`` when the spec sets ``render.seed``) and its sensor noise from
+``rng_for(seed, "noise", view)``.
+
+A caller that already holds the linear renders of a spec's views (made by the
+same renderer with the same sampler seeds: with ``render.seed`` set, those of
+any spec that differs only in ``seed``) passes them as ``linear``; the sensor
+simulation and everything written are then exactly what rendering would give.
 """
 
 from __future__ import annotations
@@ -28,6 +34,8 @@ import os
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 from scenes.spec import DatasetSpec, rng_for
 from scenes.truth import GroundTruth, make_ground_truth
@@ -174,8 +182,55 @@ class RenderSummary:
 
 
 def render_seed(spec: DatasetSpec, view_name: str) -> int:
-    """Mitsuba sampler seed of one view."""
-    return int(rng_for(spec.seed, "render", view_name).integers(0, 2**31 - 1))
+    """Mitsuba sampler seed of one view: from ``render.seed`` when the spec sets it, else from ``seed``."""
+    base = spec.seed if spec.render.seed is None else spec.render.seed
+    return int(rng_for(base, "render", view_name).integers(0, 2**31 - 1))
+
+
+def _board_scene(spec: DatasetSpec, sensor: str):
+    """The Mitsuba scene of ``spec`` (:class:`renderer.scene.BoardScene`) with the camera plugin ``sensor``."""
+    from renderer.scene import BoardScene  # noqa: PLC0415 (Mitsuba only when rendering)
+
+    return BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor, motion=spec.motion,
+                      optics=spec.optics, shape=spec.board_shape)
+
+
+def render_linear_views(spec: DatasetSpec, progress: bool = False, sensor: str = "brown_conrady") -> dict:
+    """The linear renders of every view of ``spec``, as :func:`render_dataset` makes them (nothing written).
+
+    Returns
+    -------
+    dict of str -> ndarray
+        View name -> the renderer's linear image ((H, W, C) float32, radiance).
+    """
+    check_render_budget(spec)
+    truth = make_ground_truth(spec)
+    from renderer.scene import check_pose  # noqa: PLC0415 (Mitsuba only when rendering)
+    from tqdm import tqdm  # noqa: PLC0415
+
+    for v in truth.views:
+        check_pose(v.rvec, v.tvec, where=v.name)
+    board = _board_scene(spec, sensor)
+    out = {}
+    for v in tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True):
+        if v.motion is not None:
+            board.set_motion(v.motion.velocity_mps, v.motion.angular_velocity_radps)
+        out[v.name] = board.render_view(v.rvec, v.tvec, render_seed(spec, v.name))
+    return out
+
+
+def _check_linear(linear, truth: GroundTruth, image_size) -> None:
+    """Refuse given linear renders that do not match the views (names, shape) or hold non-finite values."""
+    names = [v.name for v in truth.views]
+    if sorted(linear) != sorted(names):
+        raise InputError(f"linear renders given for views {sorted(linear)}, the spec has {names}")
+    w, h = image_size
+    for name in names:
+        a = np.asarray(linear[name])
+        if a.shape[:2] != (h, w) or a.ndim not in (2, 3):
+            raise InputError(f"linear render of {name}: shape {a.shape}, the camera's image is {h} x {w}")
+        if not np.all(np.isfinite(a)):
+            raise InputError(f"linear render of {name}: holds values that are not finite")
 
 
 def render_dataset(
@@ -184,6 +239,7 @@ def render_dataset(
     progress: bool = True,
     exr: bool = True,
     sensor: str = "brown_conrady",
+    linear: dict | None = None,
 ) -> RenderSummary:
     """Render every view of ``spec`` and write the dataset folder ``out_dir``.
 
@@ -199,6 +255,11 @@ def render_dataset(
         Also write the linear ``.exr`` of each view.
     sensor : {"brown_conrady", "perspective"}
         ``perspective`` (Mitsuba's pinhole, no skew, no distortion) is for comparisons only.
+    linear : dict of str -> ndarray, optional
+        The views' linear renders, already made by :func:`render_linear_views` of this spec
+        (or of one differing only in ``seed``, when ``render.seed`` is set); used instead
+        of rendering. The caller vouches that they are this spec's renders; their view
+        names, shapes and finiteness are checked.
 
     Returns
     -------
@@ -217,11 +278,13 @@ def render_dataset(
     truth: GroundTruth = make_ground_truth(spec)
 
     from renderer import noise, pipeline
-    from renderer.scene import BoardScene, check_pose
+    from renderer.scene import check_pose
     from renderer.writers import exr_bytes
 
     for v in truth.views:
         check_pose(v.rvec, v.tvec, where=v.name)
+    if linear is not None:
+        _check_linear(linear, truth, spec.camera.image_size)
 
     from tqdm import tqdm
     from scenes.truth import write_ground_truth
@@ -229,25 +292,27 @@ def render_dataset(
     render_s = first_s = 0.0
     # The (hidden) staging folder first: an output the OS refuses fails before Mitsuba builds the scene.
     with StagedFolder(out_dir) as stage:
-        board = BoardScene(spec.camera, spec.target, spec.lighting, spec.render, sensor=sensor, motion=spec.motion,
-                           optics=spec.optics, shape=spec.board_shape)
+        board = None if linear is not None else _board_scene(spec, sensor)
         setup_s = time.perf_counter() - t0
         stage.write_text("spec.toml", spec.to_toml())
         bar = tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
         for i, v in enumerate(bar):
             t = time.perf_counter()
-            if v.motion is not None:
-                board.set_motion(v.motion.velocity_mps, v.motion.angular_velocity_radps)
-            linear = board.render_view(v.rvec, v.tvec, render_seed(spec, v.name))
+            if board is None:
+                view_linear = linear[v.name]
+            else:
+                if v.motion is not None:
+                    board.set_motion(v.motion.velocity_mps, v.motion.angular_velocity_radps)
+                view_linear = board.render_view(v.rvec, v.tvec, render_seed(spec, v.name))
             dt = time.perf_counter() - t
             render_s += dt
             if i == 0:
                 first_s = dt
-            image = pipeline.simulate_view(linear, spec.sensor, rng_for(spec.seed, "noise", v.name))
+            image = pipeline.simulate_view(view_linear, spec.sensor, rng_for(spec.seed, "noise", v.name))
             suffix, data = pipeline.encode_view(image, spec.sensor)
             stage.write_bytes(f"images/{v.name}{suffix}", data)
             if exr:
-                stage.write_bytes(f"images/{v.name}.exr", exr_bytes(noise.to_mono(linear)))
+                stage.write_bytes(f"images/{v.name}.exr", exr_bytes(noise.to_mono(view_linear)))
         bar.close()
         write_ground_truth(stage.path / "ground_truth.json", truth)
     total_s = time.perf_counter() - t0

@@ -149,12 +149,27 @@ class LightingSpec:
 
 @dataclasses.dataclass(frozen=True)
 class RenderSpec:
-    """Samples per pixel, the sampler, and the thin lens (``aperture_radius_m = 0`` is a pinhole)."""
+    """Samples per pixel, the sampler, and the thin lens (``aperture_radius_m = 0`` is a pinhole).
+
+    ``seed`` (off: None) seeds the Mitsuba sampler apart from the dataset's seed:
+    each view's sampler seed is then ``rng_for(render.seed, "render", view)``
+    instead of ``rng_for(seed, "render", view)``, so datasets that differ only in
+    ``seed`` share their linear renders, sample for sample, and differ only in the
+    sensor noise (``rng_for(seed, "noise", view)``) and, with random poses, the poses.
+    """
 
     spp: int = 64
     sampler: str = "stratified"
     aperture_radius_m: float = 0.0
     focus_distance_m: float = 0.5
+    seed: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Resolved keys: ``seed`` only when set (hashes of the specs without it stay)."""
+        d: dict[str, Any] = {k: getattr(self, k) for k in ("spp", "sampler", "aperture_radius_m", "focus_distance_m")}
+        if self.seed is not None:
+            d["seed"] = self.seed
+        return d
 
 
 @dataclasses.dataclass(frozen=True)
@@ -264,7 +279,7 @@ class DatasetSpec:
                 **({"min_visible": self.poses.min_visible} if self.poses.min_visible != 1.0 else {}),
             },
             "lighting": self.lighting.to_dict(),
-            "render": dataclasses.asdict(self.render),
+            "render": self.render.to_dict(),
             "sensor": self.sensor.to_dict(),
             # only when something moves: the specs (and hashes) without motion stay as they were
             **({"motion": self.motion.to_dict()} if self.motion.active else {}),
@@ -317,7 +332,7 @@ _SCHEMA = {
               "min_visible"},
     "lighting": {"preset", "radiance", "position_m", "intensity_w_sr", "target_m", "cutoff_deg", "beam_width_deg",
                  "roughness"},
-    "render": {"spp", "sampler", "aperture_radius_m", "focus_distance_m"},
+    "render": {"spp", "sampler", "aperture_radius_m", "focus_distance_m", "seed"},
     "sensor": {"noise", "exposure", "full_well_e", "read_noise_e", "bits", "bayer", "demosaic", "channel_response",
                "jpeg_quality"},
     "motion": {"velocity_mps", "angular_velocity_radps", "exposure_s", "rolling_shutter_s", "frame_time_s"},
@@ -477,6 +492,7 @@ def _render(rd: dict, where: str, camera: Camera) -> RenderSpec:
         sampler=sampler,
         aperture_radius_m=_float(rd, "aperture_radius_m", where, 0.0, lo=0.0, section="render"),
         focus_distance_m=_float(rd, "focus_distance_m", where, 0.5, lo=1e-6, section="render"),
+        seed=None if rd.get("seed") is None else _int(rd, "seed", where, 0, minimum=0, section="render"),
     )
     if render.aperture_radius_m > 0 and camera.lens.family != "pinhole":
         raise SpecError(f"{where}: render.aperture_radius_m = {render.aperture_radius_m:g}: a thin lens is modelled "

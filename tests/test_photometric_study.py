@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import tomllib
 
 import pytest
 
@@ -106,3 +107,59 @@ def test_report_divides_mean_squared_error_by_the_bounds_variance(tiny):
     assert f"| projection field (px) | 0.1 | {0.09 / 0.01:.3g} | {0.09 / 0.01:.3g} |" in text
     assert "Monte-Carlo relative error sqrt(2/n): zhang " + f"{math.sqrt(2 / 4):.2f}" in text
     assert "## Cell 1" in text and "(no trials yet)" in text
+
+
+def test_render_once_cell_bound_measures_the_fixed_renders_shift(tiny, variant_llvm, tmp_path):
+    """Render once (16 spp here): the cell's one render is kept, and on the exact board its error against the
+    analytic image and the fixed shift it gives are measured. 16 spp leaves an error of order the noise
+    (the study's 1024 spp gives 0.28 of it; a stratified edge's error falls about as spp^-0.75), so the
+    16384-spp render of the same views must be several times closer (spp^-0.5 at least, 32 times)."""
+    once = ps.RenderOnce(16, tiny.seed, tmp_path / "linear")
+    path = once.render_cell(tiny, 1)
+    assert path == once.path(tiny, 1) and path.parent == tmp_path / "linear"
+    linear = ps.load_linear(path)
+    assert sorted(linear) == ["view_000", "view_001", "view_002"]
+    b = ps.cell_bound(tiny, 1, spp=16, linear=linear, once_spp=16)
+    ro = b["render_once"]
+    assert ro["spp"] == 16 and set(ro["shift"]) == set(b["render_error_shift"])
+    assert 0.05 < ro["error_rel_noise"] < 20
+    better = ps.RenderOnce(1024, tiny.seed, tmp_path / "linear")
+    b2 = ps.cell_bound(tiny, 1, spp=16, linear=ps.load_linear(better.render_cell(tiny, 1)), once_spp=1024)
+    assert b2["render_once"]["error_rel_noise"] < ro["error_rel_noise"] / 4
+    assert "Render once" in ps._render_once_text(b2) and "column 'render shift'" in ps._render_once_text(b2)
+    # on the bilinear board (no analytic image) the error is not measured, and said so
+    b0 = ps.cell_bound(tiny, 0, spp=16, linear=ps.load_linear(once.render_cell(tiny, 0)), once_spp=16)
+    assert b0["render_once"]["shift"] is None and "not measured" in ps._render_once_text(b0)
+
+
+def test_render_once_trial_is_the_once_specs_dataset(tiny, variant_llvm, tmp_path):
+    """A trial in render-once mode scores the dataset of its spec with render.spp and render.seed set (cached
+    under that spec's key), written from the cell's one render: its linear renders are the cell's."""
+    from benchmarks.cache import cached_path  # noqa: PLC0415
+    from scenes.spec import parse_spec  # noqa: PLC0415
+
+    once = ps.RenderOnce(16, tiny.seed, tmp_path / "linear")
+    path = once.render_cell(tiny, 1)
+    trial = next(t for t in tiny.trial_list() if t.cell == 1 and t.index == 1)
+    rec = ps.run_trial(trial, tmp_path / "cache", ("zhang", "opencv"), once, path)
+    assert rec["render_once_spp"] == 16 and "error" not in rec, rec.get("error")
+    spec = once.spec(parse_spec(trial.spec))
+    assert (spec.render.spp, spec.render.seed, spec.seed) == (16, tiny.seed, trial.seed)
+    folder = cached_path(spec, tmp_path / "cache")
+    assert (folder / "ground_truth.json").is_file()
+    assert parse_spec(tomllib.loads((folder / "spec.toml").read_text())) == spec
+
+
+def test_an_output_folder_of_the_other_mode_is_refused(tmp_path):
+    recs = [{"trial_id": "0001/sb/00000", "cell": 1, "methods": {}}]
+    ps._check_mode(recs, 0, tmp_path / "t.jsonl")  # the same mode: fine
+    with pytest.raises(ps.InputError, match="rendered per trial; this run's are rendered once at 4096 spp"):
+        ps._check_mode(recs, 4096, tmp_path / "t.jsonl")
+    with pytest.raises(ps.InputError, match="rendered once at 4096 spp; this run's are rendered per trial"):
+        ps._check_mode([{**recs[0], "render_once_spp": 4096}], 0, tmp_path / "t.jsonl")
+
+
+def test_render_once_spp_that_the_sampler_cannot_take_exits_2(tmp_path, capsys):
+    code = ps.main(["--render-once-spp", "1000", "--out", str(tmp_path / "o"), "--trials", "0,1"])
+    assert code == 2 and "render.spp must be a perfect square" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()  # refused before anything is written
