@@ -189,7 +189,8 @@ def run_trial(trial, cache_dir=None, methods=METHODS, once: RenderOnce | None = 
     return rec
 
 
-def cell_bound(study, cell_index: int, spp: int = 64, linear: dict | None = None, once_spp: int | None = None) -> dict:
+def cell_bound(study, cell_index: int, spp: int = 64, linear: dict | None = None, once_spp: int | None = None,
+               render_draws: int = 0) -> dict:
     """The bound of one cell at its true camera and poses, and what the datasets' render error does to it.
 
     The bound (Jacobians at ``spp``) on the photometric fit's pixels (its mask at the
@@ -203,6 +204,11 @@ def cell_bound(study, cell_index: int, spp: int = 64, linear: dict | None = None
     measured exactly, as the render minus the analytic pixel-area image (the
     model the sharp fit and the bound share), and with it the fixed first-order
     shift it gives every trial's estimate (``"render_once"``).
+
+    ``render_draws`` (exact board): that many more independent renders of the views at
+    the datasets' own spp, each against the analytic image: the spread of the shifts
+    they give is what a fresh render per trial adds to the variance ratios
+    (``"render_draws"``, :func:`_render_draws`).
     """
     from renderer import noise  # noqa: PLC0415 (renderer: Mitsuba/drjit and OpenCV, only for the bound)
     from renderer.jacobian import render_view_jacobian  # noqa: PLC0415
@@ -249,18 +255,42 @@ def cell_bound(study, cell_index: int, spp: int = 64, linear: dict | None = None
            "all_covered_pixels": {"crlb_std": full["crlb_std"], "field_rms_px": full["field_rms_px"]},
            "render_error_rel_noise": error_rel_noise(errors, jacs, variances, masks),
            "render_error_shift": used["shift_std"]}
+    def shift_of(images: dict):  # a render's error against the analytic image, and the shift it gives
+        fixed = []
+        for v, vj in zip(truth.views, jacs):
+            u0, v0, u1, v1 = vj.window
+            fixed.append(noise.to_mono(images[v.name])[v0:v1, u0:u1] / spec.lighting.radiance - vj.image)
+        shifted = crlb(jacs, variances, model, camera=truth.camera, nuisances=("black", "white"), masks=masks,
+                       field_cols=study.field_cols, residuals=fixed)
+        return error_rel_noise(fixed, jacs, variances, masks), shifted["shift_std"]
+
     if linear is not None:
         out["render_once"] = {"spp": int(once_spp), "error_rel_noise": None, "shift": None}
-        if sharp:  # the once-render against the analytic image of the same pixels (radiance 1 units)
-            fixed = []
-            for v, vj in zip(truth.views, jacs):
-                u0, v0, u1, v1 = vj.window
-                fixed.append(noise.to_mono(linear[v.name])[v0:v1, u0:u1] / spec.lighting.radiance - vj.image)
-            shifted = crlb(jacs, variances, model, camera=truth.camera, nuisances=("black", "white"), masks=masks,
-                           field_cols=study.field_cols, residuals=fixed)
-            out["render_once"].update(error_rel_noise=error_rel_noise(fixed, jacs, variances, masks),
-                                      shift=shifted["shift_std"])
+        if sharp:  # the once-render against the analytic image of the same pixels
+            rel, shift = shift_of(linear)
+            out["render_once"].update(error_rel_noise=rel, shift=shift)
+    if render_draws > 0 and sharp:
+        out["render_draws"] = _render_draws(scene, truth, shift_of, render_draws, spec.render.spp)
     return out
+
+
+def _render_draws(scene, truth, shift_of, draws: int, spp: int) -> dict:
+    """The shifts that ``draws`` independent renders of the views at the datasets' ``spp`` give an efficient
+    estimate (in bound stds): their mean (the render's systematic error) and variance over the renders
+    (what a fresh render per trial adds to a variance ratio, to first order)."""
+    from tqdm import tqdm  # noqa: PLC0415
+
+    shifts, rels = [], []
+    for k in tqdm(range(draws), desc="render draws", unit="render", file=sys.stderr, dynamic_ncols=True):
+        images = {v.name: scene.render_view(v.rvec, v.tvec, 60013 + 16 * k + i) for i, v in enumerate(truth.views)}
+        rel, shift = shift_of(images)
+        shifts.append(shift)
+        rels.append(rel)
+    names = list(shifts[0])
+    table = np.array([[s[n] for n in names] for s in shifts])
+    return {"spp": int(spp), "draws": int(draws), "error_rel_noise": float(np.sqrt(np.mean(np.square(rels)))),
+            "shift_mean": dict(zip(names, table.mean(axis=0).tolist())),
+            "shift_var": dict(zip(names, table.var(axis=0, ddof=1).tolist() if draws > 1 else [math.nan] * len(names)))}
 
 
 def _load(path: Path) -> list[dict]:
@@ -306,6 +336,18 @@ def _render_once_text(b: dict) -> str:
             + _render_error_text(b).split(": ", 1)[1])
 
 
+def _render_draws_text(d: dict) -> str:
+    """What a fresh render per trial does, from :func:`_render_draws`."""
+    var = ", ".join(f"{k} {v:.3f}" for k, v in d["shift_var"].items())
+    mean = ", ".join(f"{k} {v:+.3f}" for k, v in d["shift_mean"].items())
+    return (f"Renders per trial, measured: {d['draws']} independent renders of the views at {d['spp']} spp, each "
+            f"against the analytic image ({d['error_rel_noise']:.3g} of the sensor noise on the edge pixels, RMS). "
+            f"Variance of the shift each gives an efficient estimate, in bound variances (what a fresh render per "
+            f"trial adds to a variance ratio, to first order; relative uncertainty sqrt(2/{d['draws'] - 1}) = "
+            f"{math.sqrt(2 / max(d['draws'] - 1, 1)):.2f}): {var}. Mean shift over the renders, in bound stds "
+            f"(their systematic part): {mean}.")
+
+
 def report(study, records: list[dict], bounds: dict) -> str:
     """The report's markdown (see the module docstring)."""
     names = list(free_intrinsics(study.model))
@@ -333,6 +375,8 @@ def report(study, records: list[dict], bounds: dict) -> str:
                   f"covers (its outer edge and border too) the field bound is {b['all_covered_pixels']['field_rms_px']:.4g} px "
                   f"against {bu['field_rms_px']:.4g} px here.", "",
                   _render_once_text(b) if "render_once" in b else _render_error_text(b), ""]
+        if b.get("render_draws"):
+            lines += [_render_draws_text(b["render_draws"]), ""]
         fixed = (b.get("render_once") or {}).get("shift") or {}
         mc = {m: math.sqrt(2.0 / n[m]) if n[m] else float("nan") for m in ran}
         lines += ["Mean squared error over the trials divided by the bound's variance (1 = efficient; "
@@ -394,6 +438,9 @@ def main(argv=None) -> int:
     ap.add_argument("--render-once-spp", type=int, default=0, metavar="N",
                     help="render each cell's views once at N spp (render.seed fixed) and draw only the sensor noise "
                          "per trial (module docstring); default off")
+    ap.add_argument("--render-draws", type=int, default=0, metavar="K",
+                    help="exact board: K more independent renders at the datasets' spp, for the spread of the shift "
+                         "a fresh render per trial gives (cell_bound); default 0")
     args = ap.parse_args(argv)
     try:
         return _run(ap, args)
@@ -418,6 +465,8 @@ def _run(ap, args) -> int:
     if bad or not {"zhang", "opencv"} <= set(methods):
         ap.error(f"--methods: unknown {bad} (known: {', '.join(METHODS)}); zhang and opencv are needed (the fits "
                  "start from zhang, and the report compares with both)")
+    if args.render_draws < 0 or args.render_draws == 1:
+        ap.error(f"--render-draws must be 0 or at least 2 (a spread needs two renders), got {args.render_draws}")
     if args.render_once_spp < 0:
         ap.error(f"--render-once-spp must be a positive number of samples per pixel, got {args.render_once_spp}")
     once_spp = int(args.render_once_spp)
@@ -449,8 +498,13 @@ def _run(ap, args) -> int:
             if once is not None and caps[c] > 0:
                 linear_paths[c] = once.render_cell(study, c)
                 linear = load_linear(linear_paths[c])
-            if caps[c] > 0 and (str(c) not in bounds or (linear is not None and "render_once" not in bounds[str(c)])):
-                bounds[str(c)] = cell_bound(study, c, linear=linear, once_spp=once_spp or None)
+            have = bounds.get(str(c), {})
+            missing = (not have or (linear is not None and "render_once" not in have)
+                       or (args.render_draws and have.get("render_draws", {}).get("draws", 0) < args.render_draws
+                           and have.get("board_model") == "exact"))
+            if caps[c] > 0 and missing:
+                bounds[str(c)] = cell_bound(study, c, linear=linear, once_spp=once_spp or None,
+                                            render_draws=args.render_draws)
                 write_json(bounds_path, bounds)
         todo = sorted((t for t in study.trial_list() if t.index < caps[t.cell] and t.trial_id not in done),
                       key=lambda t: (t.index, t.cell))

@@ -163,3 +163,16 @@ def test_render_once_spp_that_the_sampler_cannot_take_exits_2(tmp_path, capsys):
     code = ps.main(["--render-once-spp", "1000", "--out", str(tmp_path / "o"), "--trials", "0,1"])
     assert code == 2 and "render.spp must be a perfect square" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()  # refused before anything is written
+
+
+def test_render_draws_measure_the_spread_of_a_fresh_renders_shift(tiny, variant_llvm):
+    """``render_draws``: independent renders at the datasets' spp (16 here), each against the analytic image.
+    Their mean square shift is the spread plus the mean squared, and a 16-spp render's error is of order the
+    noise (module test above), so the spread is not zero; the bilinear board has no analytic image: none."""
+    b = ps.cell_bound(tiny, 1, spp=16, render_draws=3)
+    d = b["render_draws"]
+    assert (d["spp"], d["draws"]) == (16, 3) and set(d["shift_var"]) == set(b["render_error_shift"])
+    assert all(v > 0 for v in d["shift_var"].values()) and d["error_rel_noise"] > 0.05
+    text = ps._render_draws_text(d)
+    assert "3 independent renders of the views at 16 spp" in text and "sqrt(2/2) = 1.00" in text
+    assert "render_draws" not in ps.cell_bound(tiny, 0, spp=16, render_draws=3)
