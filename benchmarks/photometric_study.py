@@ -3,7 +3,7 @@
 ::
 
     python -m benchmarks.photometric_study [STUDY] [--trials N] [--out DIR] [--report-only]
-                                           [--render-once-spp N]
+                                           [--render-once-spp N] [--render-draws K]
 
 ``STUDY`` (default ``photometric_efficiency``, ``benchmarks/studies/``) must give
 the poses explicitly (``[poses] list``), so that every trial of a cell sees the
@@ -40,6 +40,13 @@ minus the analytic pixel-area image, through the bound's first-order shift)
 and the report states it. Records carry ``render_once_spp``; an output folder
 holding trials of the other kind is refused (default folder:
 ``results/<study>_render_once_<N>``).
+
+Render draws (``--render-draws K``, exact board): the other half of that
+decomposition. ``K`` independent renders of the views at the datasets' own spp,
+each against the analytic image; the variance over them of the shift each
+gives an efficient estimate is what a fresh render per trial adds to a
+variance ratio (to first order), and their mean is the render's systematic
+error.
 
 Report (``DIR/report.md``): per parameter and for the projection field, the
 mean squared error over the trials of each calibrator, the ratio to the bound's
@@ -316,8 +323,9 @@ def _render_error_text(b: dict) -> str:
     return (f"Rendering error of the datasets ({b.get('dataset_spp', '?')} spp, two renders with other seeds): "
             f"{b['render_error_rel_noise']:.3g} of the sensor noise (RMS over the edge pixels); one render's error "
             f"moves an efficient estimate by up to {abs(shift[worst]):.2g} of the bound's std ({worst}), a shift "
-            f"that changes from trial to trial (each trial renders with its own seed), so it adds about "
-            f"{max(abs(v) for v in shift.values()) ** 2:.2g} to a variance ratio, at most.")
+            f"that changes from trial to trial (each trial renders with its own seed), so it adds to a variance "
+            f"ratio the mean square of such shifts ({max(abs(v) for v in shift.values()) ** 2:.2g} for this one "
+            f"render's largest; one draw: --render-draws K measures their spread).")
 
 
 def _render_once_text(b: dict) -> str:
