@@ -211,12 +211,15 @@ def render_linear_views(spec: DatasetSpec, progress: bool = False, sensor: str =
     for v in truth.views:
         check_pose(v.rvec, v.tvec, where=v.name)
     board = _board_scene(spec, sensor)
-    out = {}
-    for v in tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True):
-        if v.motion is not None:
-            board.set_motion(v.motion.velocity_mps, v.motion.angular_velocity_radps)
-        out[v.name] = board.render_view(v.rvec, v.tvec, render_seed(spec, v.name))
-    return out
+    bar = tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
+    return {v.name: _render_view(board, spec, v) for v in bar}
+
+
+def _render_view(board, spec: DatasetSpec, view):
+    """One view's linear render (its motion set first, its own sampler seed)."""
+    if view.motion is not None:
+        board.set_motion(view.motion.velocity_mps, view.motion.angular_velocity_radps)
+    return board.render_view(view.rvec, view.tvec, render_seed(spec, view.name))
 
 
 def _check_linear(linear, truth: GroundTruth, image_size) -> None:
@@ -298,12 +301,7 @@ def render_dataset(
         bar = tqdm(truth.views, desc="render", unit="view", file=sys.stderr, disable=not progress, dynamic_ncols=True)
         for i, v in enumerate(bar):
             t = time.perf_counter()
-            if board is None:
-                view_linear = linear[v.name]
-            else:
-                if v.motion is not None:
-                    board.set_motion(v.motion.velocity_mps, v.motion.angular_velocity_radps)
-                view_linear = board.render_view(v.rvec, v.tvec, render_seed(spec, v.name))
+            view_linear = linear[v.name] if board is None else _render_view(board, spec, v)
             dt = time.perf_counter() - t
             render_s += dt
             if i == 0:
