@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from calib.photometric.coverage import (ALL_NAMES, _board_polylines, _radiance, _strided_filter, sharp_board,
-                                        sharp_board_psf)
+from calib.photometric.coverage import (ALL_NAMES, PSF_SUBSAMPLES, _accumulate, _board_polylines, _radiance,
+                                        _strided_filter, gaussian_kernel, psf_radius_px, sharp_board, sharp_board_psf)
 from scenes.camera import Camera
 from scenes.target import Chessboard
 
@@ -43,11 +43,32 @@ def reference(sigma_px: float, S: int = 16) -> np.ndarray:
 
 def test_zero_variance_is_the_pixel_area_board():
     # the kernel is the identity at sigma = 0 and the sub-pixel areas sum to the pixel's: rounding only
-    # (the Jacobian is blurred in single precision: 1e-6 of its largest entry, ~10 float32 roundings)
     a = sharp_board(CAMERA, TARGET, RVEC, TVEC, levels=LEVELS, window=WINDOW)
     b = sharp_board_psf(CAMERA, TARGET, RVEC, TVEC, levels=LEVELS, window=WINDOW, var_px2=0.0)
     assert np.abs(a[0] - b[0]).max() < 1e-12
-    assert np.abs(a[1] - b[1]).max() < 1e-6 * np.abs(a[1]).max()
+    assert np.abs(a[1] - b[1]).max() < 1e-12 * np.abs(a[1]).max()
+
+
+@pytest.mark.parametrize("var", [0.0, 0.3, 2.5])
+def test_sparse_jacobian_blur_is_the_dense_filter(var):
+    # the Jacobian's blur runs over the sub-pixels the edges cross only (_sparse_blur); the dense
+    # separable filter of the whole sub-pixel array (what the image's blur does) must give the same
+    # numbers, rounding only, also where the window cuts the board (its edge pixels)
+    s = PSF_SUBSAMPLES
+    for window in (WINDOW, (0, 0, 200, 150), (95, 70, 180, 140)):
+        u0, v0, u1, v1 = window
+        W, H = u1 - u0, v1 - v0
+        rp = psf_radius_px(np.sqrt(var))
+        taps = np.convolve(np.ones(s), gaussian_kernel(var * s * s, rp * s)[0])
+        uv, J, nd, params = _board_polylines(CAMERA, TARGET, RVEC, TVEC, None, 1.0)
+        origin = np.array([u0 - rp - 0.5, v0 - rp - 0.5])
+        w = np.r_[np.full(nd, LEVELS[0] - LEVELS[1]), np.full(len(uv) - nd, LEVELS[1])] / s**2
+        _, dense = _accumulate([s * (q - origin) - 0.5 for q in uv], [s * j for j in J],
+                               (0, 0, (W + 2 * rp) * s, (H + 2 * rp) * s), len(params), weights=w)
+        ref = _strided_filter(_strided_filter(dense, taps, s, H, axis=0), taps, s, W, axis=1)
+        jac = sharp_board_psf(CAMERA, TARGET, RVEC, TVEC, levels=LEVELS, window=window, var_px2=var)[1]
+        assert jac.shape == ref.shape
+        assert np.abs(jac - ref).max() < 1e-12 * np.abs(ref).max()
 
 
 # The largest error over the window, as a fraction of the contrast (the values stated in

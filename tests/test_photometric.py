@@ -118,6 +118,38 @@ def test_mask_keeps_only_pixels_inside_the_squares_by_the_margin():
     assert not np.any(region.board_mask(cam, tgt, rvec, tvec, win, margin_px=1e6))
 
 
+def test_mask_in_the_image_is_the_back_projected_one():
+    # board_mask decides in the image (the projected outline's coverage, distances only near it); the
+    # definition, every pixel centre back-projected to the board and its distance to the outline, must
+    # give the same pixels: random poses and lenses, margins from the footprint to tens of pixels
+    rng = np.random.default_rng(7)
+    tgt = Chessboard(9, 6, 0.025)
+    checked = 0
+    for _ in range(12):
+        cam = Camera((320, 240), 250.0, 251.0, 159.2, 120.4, 0.0, (rng.uniform(-0.4, 0.2), 0.05, 0.001, -0.002, 0.0))
+        rvec = rng.normal(0.0, 0.4, 3)
+        tvec = np.r_[-0.1 + rng.normal(0.0, 0.05, 2), rng.uniform(0.3, 0.7)]
+        try:
+            win = region.board_window(cam, tgt, rvec, tvec, pad_px=3.0)
+        except PhotometricError:
+            continue
+        margin = float(rng.uniform(region.FOOTPRINT_PX, 25.0))
+        u0, v0, u1, v1 = win
+        vv, uu = np.mgrid[v0:v1, u0:u1]
+        uv = np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float)
+        xy, ok = region._board_xy_of_pixels(cam, rvec, tvec, uv)
+        x0, y0, x1, y1 = tgt.squares_outline_m()
+        inside = ok & (xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1)
+        d = region._distance_to_polyline(uv, region.outline_px(cam, tgt, rvec, tvec))
+        want = (inside & (d >= margin)).reshape(v1 - v0, u1 - u0)
+        got = region.board_mask(cam, tgt, rvec, tvec, win, margin)
+        assert np.array_equal(got, want)
+        checked += int(want.sum() > 0)
+    assert checked >= 8
+    with pytest.raises(ValueError, match="footprint"):
+        region.board_mask(cam, tgt, rvec, tvec, win, 0.5)
+
+
 def test_lm_raises_when_the_cost_becomes_non_finite():
     # A least-squares problem whose model returns NaN away from its start: the loop must say so.
     def blocks(g, P):

@@ -182,6 +182,21 @@ PSF_REACH_MOVE_PX = 0.5
 #: The widest slack a pass may get, in units of ``slack_px`` (:func:`_fit_stages`).
 MAX_SLACK_FACTOR = 8.0
 
+#: The unit-weights pass (before the noise model is fitted to its residuals) stops when a step would
+#: lower its cost by at most this fraction (its chi-square has no unit to give ``stop_decrease`` a
+#: meaning): it only brings the fit near the optimum and gives the residuals for the noise model. On
+#: OpenCV's left webcam, the noise model fitted there and the one fitted after that pass had gone on
+#: to converge by ``stop_decrease`` differ by 1.3 % in gain and 0.2 % in read variance.
+UNIT_PASS_STOP = 1e-4
+
+#: The unit-weights pass's slack, in units of ``slack_px``: it starts from corners (Zhang on SB's
+#: squares' outline is off by 1-3 px in photographs), and with the standard slack its board leaves its
+#: mask after a step or two, each time costing a new mask and a Jacobian. Its wider margin drops a few
+#: pixels by the outline from that pass only: the noise model is fitted to the residuals on the masks
+#: made again at ``slack_px`` (the pixels the weighted pass uses; on the wider ones, which leave out the
+#: misfit by the outline, the fitted gain is 1.7 times smaller on OpenCV's left webcam).
+UNIT_PASS_SLACK = 4.0
+
 #: How far a PSF's blur reaches, in sigmas, for the mask's margin (the Gaussian's tail beyond: 0.1 %).
 PSF_REACH_SIGMAS = 3.0
 
@@ -310,17 +325,23 @@ class _Problem:
             p = P[v]
             e = self.residual(v, R, p)
             sw = self.sw[v][:, None]
-            black, white = level_fields(p[lay.levels], self.models[v].data.basis)
-            contrast = np.reshape(white - black, (-1, 1))  # (N, 1): dy/dR
-            Jg = JR[:, :nr] if self.map is None else JR[:, :nr] @ self.map
-            Jg = Jg * (contrast * sw)
-            parts = [JR[:, nr:] * contrast, level_jacobian(R, self.models[v].data.basis)]
+            basis = self.models[v].data.basis
+            black, white = level_fields(p[lay.levels], basis)
+            cw = np.reshape(white - black, (-1, 1)) * sw  # (N, 1): dy/dR, weighted
+            # the geometry's derivatives are 0 away from the edges (by the PSF's reach): only those rows
+            nz = np.flatnonzero(JR.any(axis=1))
+            Jg = JR[nz, :nr] if self.map is None else JR[nz, :nr] @ self.map
+            Jg *= cw[nz]
+            # the view's block, filled in place: pose, levels, then the PSF (ViewLayout's order)
+            Jp = np.empty((len(e), lay.m))
+            np.multiply(JR[:, nr:], cw, out=Jp[:, :6])
+            Jp[:, lay.levels] = level_jacobian(R, basis)
+            Jp[:, lay.levels] *= sw
             if lay.psf:
-                parts.append(dsig[:, None] * contrast)
-            Jp = np.concatenate(parts, axis=1) * sw
+                np.multiply(dsig[:, None], cw, out=Jp[:, lay.psf_index:lay.psf_index + 1])
             U += Jg.T @ Jg
-            ga += Jg.T @ e
-            W[v] = Jg.T @ Jp
+            ga += Jg.T @ e[nz]
+            W[v] = Jg.T @ Jp[nz]
             Vb[v] = Jp.T @ Jp
             gb[v] = Jp.T @ e
             F += float(e @ e)
@@ -382,18 +403,20 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     if layout.psf and not (math.isfinite(options.psf_sigma0_px) and 0.0 < options.psf_sigma0_px < options.psf_max_px):
         raise PhotometricError(f"photometric option psf_sigma0_px must be > 0 and < psf_max_px "
                                f"({options.psf_max_px:g}), got {options.psf_sigma0_px!r}")
+    known = options.variance
+    if known is None and images.sensor is not None:
+        known = sensor_variance(images.sensor)
+    # the first pass's slack: wider for the unit-weights pass (UNIT_PASS_SLACK)
+    first = dataclasses.replace(options, slack_px=options.slack_px * (UNIT_PASS_SLACK if known is None else 1.0))
     dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
-    datas, P0 = _view_data(init, images, target, options, image_size, dropped, layout)
+    datas, P0 = _view_data(init, images, target, first, image_size, dropped, layout)
     models = [ViewModel(d, target, coarse or fine, image_size, layout) for d in datas]
     _initial_levels(models, full0, P0)
     _initial_psf(models, full0, P0, options.psf_max_px)
     if _psf_reach_changed(models, P0):  # the masks were made for psf_sigma0_px: again, for the views' own start
-        _remask(models, images, init.camera, target, P0, options, image_size)
-    known = options.variance
-    if known is None and images.sensor is not None:
-        known = sensor_variance(images.sensor)
+        _remask(models, images, init.camera, target, P0, first, image_size)
     g, P, result_lm, history, iterations, noise = _fit_stages(models, pmap, pmap.free(full0), P0, known, coarse, fine,
-                                                              images, target, options, image_size)
+                                                              images, target, options, image_size, first.slack_px)
     return _result(init, pmap, flags, image_size, g, P, result_lm, history, iterations, models, noise, dropped,
                    observations, time.perf_counter() - t_start, target)
 
@@ -421,7 +444,7 @@ def _view_data(init, images, target, options, image_size, dropped: list, layout:
     w, h = image_size
     cam0 = init.camera
     # Windows around every board (pad: the outline may move by slack_px in each of the two passes),
-    # grown to one size so the Jacobian kernels compile once.
+    # for the bilinear board grown to one size so the Jacobian kernels compile once (_common_windows).
     found = []
     for name, rvec, tvec in zip(init.view_names, init.rvecs, init.tvecs):
         path = images.paths.get(name)
@@ -436,7 +459,7 @@ def _view_data(init, images, target, options, image_size, dropped: list, layout:
             warnings.warn(f"photometric: {exc}; view dropped", PhotometricWarning, stacklevel=3)
             continue
         found.append((name, rvec, tvec, path, where, win))
-    windows = region.common_size_windows([f[5] for f in found], image_size) if found else []
+    windows = _common_windows([f[5] for f in found], image_size, target)
     datas, P0 = [], []
     for (name, rvec, tvec, path, where, _), win in zip(found, windows):
         img = read_linear(path)
@@ -504,7 +527,7 @@ def _progress_bar(options: PhotometricOptions):
     return tqdm(total=2 * options.max_iter, desc="photometric", unit="jac", file=sys.stderr, dynamic_ncols=True)
 
 
-def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, options, image_size):
+def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, options, image_size, first_slack_px):
     """Levenberg-Marquardt in stages; returns ``(g, P, last LMResult, cost history, iterations, noise model)``.
 
     Stage "coarse" (low spp; unit weights when the noise model is to be
@@ -517,6 +540,12 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
     few passes, not one per pixel. A pass that ends by the stopping rule with a
     widened slack is followed by one with the mask made again at ``slack_px``,
     so the result always comes from the standard mask.
+
+    When the noise model is to be fitted, the first pass has unit weights, the
+    slack :data:`UNIT_PASS_SLACK` times ``slack_px`` (``first_slack_px``: the
+    models' masks were made with it) and the relative stopping rule
+    :data:`UNIT_PASS_STOP`; the noise model is then fitted to its residuals on
+    the masks made again at ``slack_px``.
     """
     bar = _progress_bar(options)
     try:
@@ -525,7 +554,7 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
         noise = known if known is not None else AffineVariance(1.0, 0.0, "unit weights (first pass)")
         stage = "coarse" if coarse is not None else "fine"
         result_lm = None
-        slack = float(options.slack_px)
+        slack = float(first_slack_px)  # the slack the models' masks were made with
         while True:
             passes += 1
             for vm in models:
@@ -534,8 +563,10 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
             outlines = [region.outline_px(cam, target, p[:3], p[3:6]) for p in P]
             prob = _Problem(models, pmap, image_size, noise, outlines, slack, options.psf_max_px)
             stop = options.coarse_stop_decrease if stage == "coarse" else options.stop_decrease
+            unit = known is None and noise.source.startswith("unit")
             result_lm = levenberg_marquardt(prob.linearise, g, P, reweight=prob.reweight, max_iter=options.max_iter,
-                                            stop_decrease=stop, valid=prob.valid,
+                                            stop_decrease=stop, stop_relative=UNIT_PASS_STOP if unit else 0.0,
+                                            valid=prob.valid,
                                             interrupt=lambda: prob.moved_too_far, progress=bar)
             g, P = result_lm.g, result_lm.P
             history += result_lm.cost_history
@@ -550,12 +581,13 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
             if result_lm.interrupted:
                 slack = min(2.0 * slack, MAX_SLACK_FACTOR * float(options.slack_px))
             else:
-                if refit_noise:
-                    noise = _fitted_noise(prob, models, g, P)
                 stage = "fine"
                 slack = float(options.slack_px)
             cam = camera_from_full(image_size, pmap.full(g))
             _remask(models, images, cam, target, P, dataclasses.replace(options, slack_px=slack), image_size)
+            if refit_noise and not result_lm.interrupted:
+                # fitted on the masks the weighted pass uses, not the unit pass's wider ones (UNIT_PASS_SLACK)
+                noise = _fitted_noise(prob, models, g, P)
     finally:
         if bar is not None:
             bar.close()
@@ -572,11 +604,22 @@ def _psf_reach_changed(models, P) -> bool:
                for vm, p in zip(models, P))
 
 
+def _common_windows(windows, image_size, target) -> list:
+    """The bilinear board's windows grown to one size (its AD kernels compile once per size); the sharp board's as they are.
+
+    The sharp board's model is analytic (:mod:`calib.photometric.coverage`): nothing is compiled,
+    and its cost grows with the window's area, so each view keeps its own.
+    """
+    if target.model == "exact" or not windows:
+        return list(windows)
+    return region.common_size_windows(windows, image_size)
+
+
 def _remask(models, images, camera, target, P, options, image_size) -> None:
     """Windows and masks made again at the current estimate (a view that becomes unusable stops the fit)."""
     wins = [region.board_window(camera, target, p[:3], p[3:6], pad_px=2.0 * options.slack_px + 1.0,
                                 where=f"view {vm.data.name!r}") for vm, p in zip(models, P)]
-    wins = region.common_size_windows(wins, image_size)
+    wins = _common_windows(wins, image_size, target)
     for vm, p, win in zip(models, P, wins):
         img = read_linear(images.paths[vm.data.name])
         try:

@@ -122,7 +122,7 @@ def _pieces(P0: np.ndarray, P1: np.ndarray):
     return sid[:-1][same], t[:-1][same], t[1:][same]
 
 
-def _accumulate(poly_uv: list, poly_J: list, window, n_params: int, weights=None):
+def _accumulate(poly_uv: list, poly_J: list, window, n_params: int, weights=None, sparse: bool = False):
     """Coverage (H, W) and its derivative (H, W, P) of a set of closed projected polylines.
 
     ``poly_uv[i]`` (K, 2) pixel coordinates, ``poly_J[i]`` (K, 2, P) their
@@ -130,6 +130,9 @@ def _accumulate(poly_uv: list, poly_J: list, window, n_params: int, weights=None
     area (a projection of a board in front of the camera keeps one orientation).
     ``weights`` (one per polyline): the sum of the polylines' coverages times
     their weights instead (the radiance of several regions in one pass).
+    ``sparse``: the derivative as ``(flat, values)`` instead, the row-major
+    indices (M,) of the pixels the boundary crosses (the only ones whose
+    derivative is not 0, by the transport theorem) and their rows (M, P).
     """
     u0, v0, u1, v1 = window
     W, H = u1 - u0, v1 - v0
@@ -171,12 +174,17 @@ def _accumulate(poly_uv: list, poly_J: list, window, n_params: int, weights=None
     w1 = np.einsum("kcp,kc->kp", Js1 - Js0, mm)
     contrib = w0 * dt[inside, None] + w1 * dt2[inside, None]
     # sum the sub-pieces of each pixel: sort by pixel, one reduceat over all the columns
-    dcov = np.zeros((H * W, n_params))
     if len(flat) and n_params:
         order = np.argsort(flat, kind="stable")
         fs = flat[order]
         starts = np.flatnonzero(np.r_[True, fs[1:] != fs[:-1]])
-        dcov[fs[starts]] = np.add.reduceat(contrib[order], starts, axis=0)
+        idx, vals = fs[starts], np.add.reduceat(contrib[order], starts, axis=0)
+    else:
+        idx, vals = np.zeros(0, np.int64), np.zeros((0, n_params))
+    if sparse:
+        return cover.reshape(H, W), (idx, vals)
+    dcov = np.zeros((H * W, n_params))
+    dcov[idx] = vals
     return cover.reshape(H, W), dcov.reshape(H, W, n_params)
 
 
@@ -376,7 +384,7 @@ def _strided_filter(a: np.ndarray, taps: np.ndarray, s: int, n_out: int, axis: i
 
 def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float], window, var_px2: float,
                     params: Sequence[str] | None = None, seg_px: float = 1.0, background: float = 0.0,
-                    subsamples: int = PSF_SUBSAMPLES):
+                    subsamples: int = PSF_SUBSAMPLES, var_derivative: bool = True):
     """The sharp board through a Gaussian PSF, integrated over the pixel area, and its analytic Jacobian.
 
     Parameters
@@ -388,14 +396,16 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
         :data:`MIN_VAR_PX2`, a mild sharpening, see the comment above).
     subsamples : int
         Sub-pixels per pixel side of the blur's grid (the comment above this function).
+    var_derivative : bool
+        Compute ``d_var`` (two more blurs of the sub-pixel image); False: ``d_var`` is None.
 
     Returns
     -------
     image : (H_w, W_w) ndarray
     jacobian : (H_w, W_w, P) ndarray
         ``d image / d params``.
-    d_var : (H_w, W_w) ndarray
-        ``d image / d var_px2``, per pixel^2.
+    d_var : (H_w, W_w) ndarray or None
+        ``d image / d var_px2``, per pixel^2 (None without ``var_derivative``).
     """
     var = float(var_px2)
     if not (math.isfinite(var) and var >= MIN_VAR_PX2):
@@ -421,16 +431,52 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
     dark_r, light_r = (float(x) for x in levels)
     bg = float(background)
     w = np.r_[np.full(nd, dark_r - light_r), np.full(len(uv) - nd, light_r - bg)] / s**2
-    image_sub, jac_sub = _accumulate(uv_sub, J_sub, sub_window, len(params), weights=w)
+    image_sub, (idx_sub, jac_sub) = _accumulate(uv_sub, J_sub, sub_window, len(params), weights=w, sparse=True)
     image_sub += bg / s**2
 
-    def blur(a, tx, ty):  # rows first: the larger array is reduced by s before the columns' pass
-        return _strided_filter(_strided_filter(a, ty, s, H, axis=0), tx, s, W, axis=1)
+    def rows(ty):  # rows first: the larger array is reduced by s before the columns' pass
+        return _strided_filter(image_sub, ty, s, H, axis=0)
 
-    image = blur(image_sub, taps, taps)
-    # the Jacobian's blur in single precision (half the memory traffic): its relative error, ~1e-7,
-    # changes an LM step and the normal equations' inverse by as little; the image (the residual,
-    # the cost) and its derivative in the variance stay in double
-    jac = blur(jac_sub.astype(np.float32), taps.astype(np.float32), taps.astype(np.float32))
-    d_t = blur(image_sub, dtaps, taps) + blur(image_sub, taps, dtaps)
+    def cols(a, tx):
+        return _strided_filter(a, tx, s, W, axis=1)
+
+    rows_taps = rows(taps)
+    image = cols(rows_taps, taps)
+    # the Jacobian is not 0 only at the sub-pixels the edges cross (a band one or two sub-pixels
+    # wide): its blur is a sparse product, each such sub-pixel spread over the pixels its taps reach
+    jac = _sparse_blur(idx_sub, jac_sub, (W + 2 * rp) * s, taps, s, (H, W)).reshape(H, W, len(params))
+    if not var_derivative:
+        return image, jac, None
+    d_t = cols(rows(dtaps), taps) + cols(rows_taps, dtaps)
     return image, jac, s * s * d_t
+
+
+def _sparse_blur(idx: np.ndarray, values: np.ndarray, width: int, taps: np.ndarray, s: int, out_shape) -> np.ndarray:
+    """The separable strided filter of :func:`sharp_board_psf`'s ``blur`` applied to a sparse array.
+
+    ``out[i, j] = sum_{a, b} taps[a] taps[b] sub[s i + a, s j + b]``, where ``sub`` (rows, ``width``)
+    is 0 except at the row-major indices ``idx`` (M,), whose rows are ``values`` (M, P): the same
+    sums as two dense passes, over the non-zero sub-pixels only. Returns (H W, P), row-major.
+    """
+    H, W = out_shape
+    n_params = values.shape[1]
+    if not len(idx):
+        return np.zeros((H * W, n_params))
+    import scipy.sparse  # noqa: PLC0415 (a dependency; loaded only with the PSF model)
+
+    L = len(taps)
+    r, c = np.divmod(idx, width)
+    n = (L - 1) // s + 1  # output rows (columns) one sub-pixel reaches
+    d = np.arange(n)
+    i = (r // s)[:, None] - d[None]  # (M, n): candidate output rows, their taps' index a = r - s i
+    j = (c // s)[:, None] - d[None]
+    a, b = r[:, None] - s * i, c[:, None] - s * j
+    ok_i = (i >= 0) & (i < H) & (a < L)
+    ok_j = (j >= 0) & (j < W) & (b < L)
+    wt = taps[np.minimum(a, L - 1)][:, :, None] * taps[np.minimum(b, L - 1)][:, None, :]  # (M, n, n)
+    ok = ok_i[:, :, None] & ok_j[:, None, :]
+    # the spreading matrix (H W, M) built by columns, one per sub-pixel, in order: no sort
+    pix = (i[:, :, None] * W + j[:, None, :])[ok].astype(np.int32)  # scipy's index type: no conversion
+    indptr = np.r_[0, np.cumsum(ok.reshape(len(idx), -1).sum(axis=1))].astype(np.int32)
+    B = scipy.sparse.csc_matrix((wt[ok], pix, indptr), shape=(H * W, len(idx)))
+    return B @ values

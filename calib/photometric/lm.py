@@ -138,6 +138,7 @@ def levenberg_marquardt(
     reweight: Callable[[], Blocks] | None = None,
     max_iter: int = 20,
     stop_decrease: float = 1e-2,
+    stop_relative: float = 0.0,
     valid: Callable[[np.ndarray, np.ndarray], str | None] | None = None,
     interrupt: Callable[[], bool] | None = None,
     progress=None,
@@ -157,6 +158,9 @@ def levenberg_marquardt(
         least squares: the variance depends on the predicted intensity).
     g0 : (n_g,) ndarray
     P0 : (V, m) ndarray
+    stop_relative : float
+        Also stop when the predicted decrease is at most this fraction of the cost (for a pass whose
+        weights are not the noise's, where ``stop_decrease`` has no unit: 0, off, by default).
     valid : callable ``(g, P) -> None or reason``, optional
         A trial point for which this returns a reason is refused without rendering.
     interrupt : callable ``() -> bool``, optional
@@ -193,6 +197,8 @@ def levenberg_marquardt(
             raise DivergenceError(f"photometric fit: the step is not finite at iteration {it}")
         if pred <= stop_decrease and lam <= 1e-2:
             return LMResult(g, P, b, it, True, f"predicted decrease {pred:.3g} <= {stop_decrease:g} (chi-square units)", history)
+        if pred <= stop_relative * b.cost and lam <= 1e-2:
+            return LMResult(g, P, b, it, True, f"predicted decrease {pred:.3g} <= {stop_relative:g} of the cost", history)
         if evaluations > max_iter:
             return LMResult(g, P, b, it, False, f"{max_iter} Jacobians without meeting the stopping rule "
                             f"(last predicted decrease {pred:.3g})", history)

@@ -204,7 +204,7 @@ class ViewModel:
         self.image_size = tuple(image_size)
         self.layout = layout
 
-    def _sharp(self, full, p, names):
+    def _sharp(self, full, p, names, var_derivative: bool = True):
         """The sharp board's ``R`` (H_w, W_w), ``dR/d names`` (H_w, W_w, P) and ``dR/dsigma^2`` (or None), analytic.
 
         :mod:`calib.photometric.coverage`: without a PSF nuisance the pixel-area model, with one the same through
@@ -217,14 +217,14 @@ class ViewModel:
                                         params=names)
             return image, jac, None
         return sharp_board_psf(cam, self.target, p[:3], p[3:6], levels=levels, window=self.data.window,
-                               var_px2=self.layout.var_px2(p), params=names)
+                               var_px2=self.layout.var_px2(p), params=names, var_derivative=var_derivative)
 
     def render(self, full: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """(N,) render ``R`` at the masked pixels (``pose``: the view's vector, pose first)."""
         from renderer.jacobian import render_view_linear  # noqa: PLC0415 (measured cost: Mitsuba and drjit load, ~0.4 s and LLVM)
 
         if self.target.model == "exact":
-            return self._sharp(full, pose, ())[0][self.data.mask]
+            return self._sharp(full, pose, (), var_derivative=False)[0][self.data.mask]
         cam = camera_from_full(self.image_size, full)
         img = render_view_linear(cam, self.target, pose[:3], pose[3:6], render=self.settings.render,
                                  lighting=self.settings.lighting, window=self.data.window, seed=self.data.seed)

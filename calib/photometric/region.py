@@ -151,6 +151,14 @@ def distance_beyond(p: np.ndarray, poly: np.ndarray, threshold: float, step: int
 def board_mask(camera: Camera, target, rvec, tvec_m, window, margin_px: float) -> np.ndarray:
     """Pixels of ``window`` whose footprint lies inside the squares' outline by at least ``margin_px``.
 
+    Made in the image, from the outline projected through the camera
+    (:func:`outline_px`): a pixel is kept when its centre lies inside that
+    polygon and at least ``margin_px`` from it. The centre's side is read from
+    the polygon's exact area in each pixel (:func:`calib.photometric.coverage._accumulate`,
+    the board model's own coverage): a pixel at least :data:`FOOTPRINT_PX` from
+    the polygon has its whole box on one side, area 1 inside and 0 outside, so
+    no pixel is back-projected.
+
     Parameters
     ----------
     camera : scenes.camera.Camera
@@ -159,24 +167,61 @@ def board_mask(camera: Camera, target, rvec, tvec_m, window, margin_px: float) -
         Board-to-camera pose (radians, metres).
     window : (u0, v0, u1, v1)
     margin_px : float
-        Distance from the pixel centre to the projected outline, pixels (see the module docstring).
+        Distance from the pixel centre to the projected outline, pixels, at
+        least :data:`FOOTPRINT_PX` (see the module docstring).
 
     Returns
     -------
     (v1 - v0, u1 - u0) bool ndarray
     """
+    from calib.photometric.coverage import _accumulate  # noqa: PLC0415 (coverage imports the projection; region stays light)
+
+    if not margin_px >= FOOTPRINT_PX:
+        raise ValueError(f"the mask's margin must be at least the pixel footprint ({FOOTPRINT_PX:.4f} px), got {margin_px!r}")
     u0, v0, u1, v1 = window
-    vv, uu = np.mgrid[v0:v1, u0:u1]
-    uv = np.stack([uu.ravel(), vv.ravel()], axis=1).astype(np.float64)
-    xy_b, ok = _board_xy_of_pixels(camera, rvec, tvec_m, uv)
-    bx0, by0, bx1, by1 = target.squares_outline_m()
-    inside = ok & (xy_b[:, 0] > bx0) & (xy_b[:, 0] < bx1) & (xy_b[:, 1] > by0) & (xy_b[:, 1] < by1)
-    idx = np.flatnonzero(inside)
-    keep = np.zeros(len(uv), bool)
-    if len(idx):
-        poly = outline_px(camera, target, rvec, tvec_m)
-        keep[idx] = distance_beyond(uv[idx], poly, margin_px)
-    return keep.reshape(v1 - v0, u1 - u0)
+    keep = np.zeros((v1 - v0, u1 - u0), bool)
+    poly = outline_px(camera, target, rvec, tvec_m)
+    if not np.all(np.isfinite(poly)):
+        return keep
+    inside = _accumulate([poly[:-1]], [np.zeros((len(poly) - 1, 2, 0))], window, 0)[0] > 0.5
+    near = _near_polyline(poly, window, margin_px)
+    keep = inside & ~near
+    vv, uu = np.nonzero(inside & near)
+    if len(vv):
+        uv = np.stack([uu + u0, vv + v0], axis=1).astype(np.float64)
+        keep[vv, uu] = distance_beyond(uv, poly, margin_px)
+    return keep
+
+
+def _near_polyline(poly: np.ndarray, window, dist_px: float) -> np.ndarray:
+    """(H_w, W_w) bool: pixels whose centre may lie within ``dist_px`` of the polyline (a superset).
+
+    The polyline sampled every half pixel, the pixels holding a sample, grown by
+    ``ceil(dist_px + 1)`` pixels in each direction: a centre within ``dist_px``
+    of the polyline is within ``dist_px + 1/4`` of a sample, and the centre of
+    the sample's pixel within ``sqrt(2)/2`` of the sample. Only these pixels'
+    distances need computing.
+    """
+    import scipy.ndimage  # noqa: PLC0415 (a dependency)
+
+    u0, v0, u1, v1 = window
+    a, b = poly[:-1], poly[1:]
+    n = np.maximum(np.ceil(2.0 * np.linalg.norm(b - a, axis=1)).astype(np.int64), 1)
+    seg = np.repeat(np.arange(len(a)), n)
+    t = (np.arange(len(seg)) - np.repeat(np.cumsum(n) - n, n)) / n[seg]
+    pts = a[seg] + t[:, None] * (b - a)[seg]
+    H, W = v1 - v0, u1 - u0
+    if not dist_px + 1.0 < max(H, W):  # a reach past the window's size: every pixel (the superset)
+        return np.ones((H, W), bool)
+    r = int(math.ceil(dist_px + 1.0))
+    cu = np.rint(pts[:, 0]).astype(np.int64) - u0  # the pixel holding the sample (integer centres)
+    cv = np.rint(pts[:, 1]).astype(np.int64) - v0
+    # samples up to r pixels outside the window still reach into it: a grid padded by r, cropped after
+    pad = np.zeros((H + 2 * r, W + 2 * r), bool)
+    ok = (cu >= -r) & (cu < W + r) & (cv >= -r) & (cv < H + r)
+    pad[cv[ok] + r, cu[ok] + r] = True
+    grown = scipy.ndimage.maximum_filter(pad, size=2 * r + 1, mode="constant", cval=False)  # separable: a row, then a column pass
+    return grown[r:r + H, r:r + W]
 
 
 def common_size_windows(windows, image_size) -> list[tuple[int, int, int, int]]:
