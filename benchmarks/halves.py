@@ -25,6 +25,12 @@ the best rotation of the camera frame is taken out (as mrcal's
 The RMS of the field, pixels, is the disagreement. With several observation files, ``--common`` keeps only the
 views every file has, so the detectors are compared on the same photographs.
 
+One split is one draw: which views fall in a half sets how well its distortion is pinned down where
+the other half saw corners, and on OpenCV's webcams the score of one method moves by a factor of 3-4
+from split to split, more than methods differ. ``--splits K`` scores K splits (the first the even and
+odd views, the others seeded random halves, :func:`split_halves`) and gives their mean and spread;
+methods compared on the same K splits are paired.
+
 A calibrator that fits the images (``--method photometric_sharp``) needs them:
 ``--images FOLDER --board COLSxROWS:SQUARE_M`` (the folder the observations
 were detected in; :func:`calib.cli.image_set`). Each half then runs with the
@@ -41,6 +47,7 @@ import dataclasses
 import sys
 
 import numpy as np
+from tqdm import tqdm
 
 from benchmarks.score import aligned_field, projection_field
 from scenes.camera import pixel_rays, project_points
@@ -51,16 +58,29 @@ from calib.cli import image_set
 from scenes.errors import InputError
 
 
-def split_halves(obs: Observations) -> tuple[Observations, Observations]:
-    """The even- and odd-numbered views (sorted by name), as two observations."""
+def split_halves(obs: Observations, split: int = 0) -> tuple[Observations, Observations]:
+    """Two disjoint halves of the views (sorted by name), as two observations.
+
+    ``split`` 0: the even- and odd-numbered views; ``k > 0``: a random half of them (seed ``k``,
+    ``numpy.random.default_rng``) and the rest, each half in name order.
+    """
     views = sorted(obs.views, key=lambda v: v.name)
     if len(views) < 6:
         raise InputError(f"{len(views)} views: two halves need at least 3 views each")
-    return dataclasses.replace(obs, views=views[0::2]), dataclasses.replace(obs, views=views[1::2])
+    if isinstance(split, bool) or not isinstance(split, (int, np.integer)) or split < 0:
+        raise InputError(f"split must be an integer >= 0, got {split!r}")
+    if split == 0:
+        a, b = views[0::2], views[1::2]
+    else:
+        perm = np.random.default_rng(int(split)).permutation(len(views))
+        half = set(perm[:len(views) // 2].tolist())
+        a = [v for i, v in enumerate(views) if i in half]
+        b = [v for i, v in enumerate(views) if i not in half]
+    return dataclasses.replace(obs, views=a), dataclasses.replace(obs, views=b)
 
 
 def halves_difference(obs: Observations, method: str = "zhang", model: dict | None = None,
-                      weights: str = "auto", images=None) -> dict:
+                      weights: str = "auto", images=None, split: int = 0) -> dict:
     """Calibrate each half and compare (``images``: the :class:`~calib.calibrators.registry.ImageSet`, for a
     calibrator that fits the images).
 
@@ -71,7 +91,7 @@ def halves_difference(obs: Observations, method: str = "zhang", model: dict | No
         (as is), ``rms_a_px`` / ``rms_b_px`` (each half's reprojection RMS) and
         the two cameras.
     """
-    a, b = split_halves(obs)
+    a, b = split_halves(obs, split)
     ra = calibrate_observations(method, a, model or {}, weights=weights, images=images)
     rb = calibrate_observations(method, b, model or {}, weights=weights, images=images)
     aligned, _ = aligned_field(ra.camera, rb.camera)
@@ -161,7 +181,11 @@ def main(argv=None) -> int:
     parser.add_argument("--radial", type=int, default=3, choices=(0, 1, 2, 3), help="radial coefficients (default 3)")
     parser.add_argument("--images", metavar="FOLDER", help="the images (for a --method that fits them)")
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M", help="the board of --images")
+    parser.add_argument("--splits", type=int, default=1, metavar="K",
+                        help="score K splits (the even/odd one, then seeded random halves) and their mean (default 1)")
     args = parser.parse_args(argv)
+    if args.splits < 1:
+        parser.error(f"--splits must be >= 1, got {args.splits}")
     try:
         all_obs = [read_observations(p) for p in args.observations]
         if args.common:
@@ -169,12 +193,26 @@ def main(argv=None) -> int:
             all_obs = [dataclasses.replace(o, views=[v for v in o.views if v.name in names]) for o in all_obs]
         for path, obs in zip(args.observations, all_obs):
             images = image_set(args.images, args.board, obs) if args.images else None
-            d = halves_difference(obs, args.method, {"radial": args.radial}, weights=args.weights, images=images)
-            print(f"{path}: {obs.detector}, {len(obs.views)} views -> halves differ by {d['common_rms_px']:.4f} px "
-                  f"RMS where both halves saw corners ({100 * d['common_fraction']:.0f} % of the corners, "
-                  f"{d['cell_px']:.0f}-pixel cells), {d['observed_rms_px']:.4f} px at every corner, "
-                  f"{d['aligned_rms_px']:.4f} px over the whole image (aligned; {d['rms_px']:.4f} px as is); "
-                  f"reprojection RMS {d['rms_a_px']:.4f} / {d['rms_b_px']:.4f} px")
+            scores = []
+            bar = tqdm(range(args.splits), desc="halves", unit="split", file=sys.stderr, dynamic_ncols=True,
+                       disable=args.splits == 1)
+            for k in bar:
+                d = halves_difference(obs, args.method, {"radial": args.radial}, weights=args.weights, images=images,
+                                      split=k)
+                scores.append([d["common_rms_px"], d["observed_rms_px"]])
+                tag = f" split {k}" if args.splits > 1 else ""
+                bar.write(f"{path}{tag}: {obs.detector}, {len(obs.views)} views -> halves differ by "
+                          f"{d['common_rms_px']:.4f} px RMS where both halves saw corners "
+                          f"({100 * d['common_fraction']:.0f} % of the corners, {d['cell_px']:.0f}-pixel cells), "
+                          f"{d['observed_rms_px']:.4f} px at every corner, {d['aligned_rms_px']:.4f} px over the whole "
+                          f"image (aligned; {d['rms_px']:.4f} px as is); reprojection RMS {d['rms_a_px']:.4f} / "
+                          f"{d['rms_b_px']:.4f} px", file=sys.stdout)
+            bar.close()
+            if args.splits > 1:
+                c, o = np.array(scores).T
+                print(f"{path}: over {args.splits} splits, where both halves saw corners: mean {c.mean():.4f} px "
+                      f"(median {np.median(c):.4f}, {c.min():.4f}-{c.max():.4f}); at every corner: mean "
+                      f"{o.mean():.4f} px")
     except InputError as exc:
         print(f"halves: error: {exc}", file=sys.stderr)
         return 2

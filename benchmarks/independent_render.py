@@ -121,7 +121,9 @@ def board_radiance(x_n, y_n, R_cam_board, t_cam_board_m, target, levels) -> np.n
     """Radiance seen along normalised rays ``(x, y, 1)``: the board's square (dark, light, border) or the background.
 
     ``levels = (dark, light, background)``; squares ``(i, j)`` with ``i + j`` even are dark, the squares span
-    ``[-s, cols s] x [-s, rows s]`` (``s`` the square), the light border ``border_m`` around them.
+    ``target.squares_outline_m()`` (``[-s, cols s] x [-s, rows s]``, ``s`` the square; a trimmed board's
+    outer squares narrower, :class:`calib.photometric.trim.TrimmedChessboard`), the light border
+    ``target.outline_m()`` around them.
     """
     dark_L, light_L, back_L = levels
     Rt = np.asarray(R_cam_board).T
@@ -133,11 +135,12 @@ def board_radiance(x_n, y_n, R_cam_board, t_cam_board_m, target, levels) -> np.n
         lam = t_b[2] / dz  # z_board = lam dz - t_b[2] = 0
         bx = lam * dx - t_b[0]
         by = lam * dy - t_b[1]
-    s, b = float(target.square_m), float(target.border_m)
-    cols, rows = int(target.cols), int(target.rows)
+    s = float(target.square_m)
+    x0, y0, x1, y1 = (float(c) for c in target.squares_outline_m())
+    bx0, by0, bx1, by1 = (float(c) for c in target.outline_m())
     hit = (lam > 0) & np.isfinite(bx) & np.isfinite(by)
-    on_board = hit & (bx >= -s - b) & (bx <= cols * s + b) & (by >= -s - b) & (by <= rows * s + b)
-    in_squares = on_board & (bx >= -s) & (bx < cols * s) & (by >= -s) & (by < rows * s)
+    on_board = hit & (bx >= bx0) & (bx <= bx1) & (by >= by0) & (by <= by1)
+    in_squares = on_board & (bx >= x0) & (bx < x1) & (by >= y0) & (by < y1)
     with np.errstate(invalid="ignore"):
         parity = (np.floor(bx / s) + np.floor(by / s)) % 2 == 0
     out = np.full(np.shape(x_n), float(back_L))

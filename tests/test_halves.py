@@ -126,12 +126,44 @@ def test_refined_corners_halves_agree_better_than_sb_on_real_photographs(camera,
     assert got["refine"] < got["sb"] and got["refine"] < 0.25, got
 
 
-def test_photometric_halves_agree_better_than_refined_corners_on_real_photographs(tmp_path):
-    """The right webcam (13 views): photometric_sharp's halves agree better than zhang's on refined corners.
+#: Splits the real-photograph photometric test scores (benchmarks.halves --splits): one split is one draw of
+#: which views pin a half's distortion down, and moves a method's score by a factor of 3-4 (README).
+REAL_SPLITS = 8
 
-    Measured 0.100 px against 0.121 px (the left camera is not checked: 0.136 against 0.129 there, README)."""
-    folder = _real_folder("right", tmp_path)
+
+@pytest.mark.parametrize("camera", ["left", "right"])
+def test_photometric_halves_on_real_photographs(camera, tmp_path):
+    """Both webcams, 8 splits: photometric_sharp's halves agree as well as zhang's on refined corners, and far better than on SB.
+
+    Means over the 8 splits where both halves saw corners, measured: left 0.248 px (photometric) against
+    0.240 (refine) and 0.647 (SB); right 0.176 against 0.211 and 0.393. Photometric is better than refine
+    in 4 of 8 splits on the left and 5 of 8 on the right: the split-to-split spread (0.10-0.46 px for one
+    method) is larger than the methods' difference, so the test asks for what holds on both cameras,
+    photometric within 1.1 times refine's mean and under half SB's. Deterministic (fixed photographs).
+    """
+    folder = _real_folder(camera, tmp_path)
     obs = detect_folder(folder, "9x6:0.025", "sb", progress=False)
-    refined = halves_difference(detect_folder(folder, "9x6:0.025", "refine", progress=False))["common_rms_px"]
-    photo = halves_difference(obs, "photometric_sharp", images=image_set(str(folder), "9x6:0.025", obs))
-    assert photo["common_rms_px"] < refined, (photo["common_rms_px"], refined)
+    refined = detect_folder(folder, "9x6:0.025", "refine", progress=False)
+    images = image_set(str(folder), "9x6:0.025", obs)
+    mean = lambda f: float(np.mean([f(k)["common_rms_px"] for k in range(REAL_SPLITS)]))  # noqa: E731
+    photo = mean(lambda k: halves_difference(obs, "photometric_sharp", images=images, split=k))
+    ref = mean(lambda k: halves_difference(refined, split=k))
+    sb = mean(lambda k: halves_difference(obs, split=k))
+    assert photo < 1.1 * ref and photo < 0.5 * sb, (photo, ref, sb)
+
+
+def test_splits_are_disjoint_halves_of_every_view():
+    obs = _obs(0.0, n=11)
+    names = lambda halves: tuple(h.names for h in halves)  # noqa: E731
+    assert names(split_halves(obs)) == names(split_halves(obs, 0))
+    seen = set()
+    for k in range(1, 6):
+        a, b = split_halves(obs, k)
+        assert sorted(a.names + b.names) == obs.names and not set(a.names) & set(b.names)
+        assert len(a.names) == 5 and a.names == sorted(a.names) and b.names == sorted(b.names)
+        assert names(split_halves(obs, k)) == (a.names, b.names)  # seeded: the same split every time
+        seen.add(tuple(a.names))
+    assert len(seen) > 1
+    for bad in (-1, 1.5, True):
+        with pytest.raises(InputError, match="split"):
+            split_halves(obs, bad)

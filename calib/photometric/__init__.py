@@ -9,6 +9,7 @@ starting from Zhang's method on detected corners. Modules, one job each:
 - :mod:`~calib.detection.linear_images`: image files -> linear intensities;
 - :mod:`~calib.photometric.region`: the window per view and the mask of
   pixels whose appearance the squares fix;
+- :mod:`~calib.photometric.trim`: a board trimmed through its outer squares (the widths measured in the images);
 - :mod:`~calib.photometric.model`: the forward model ``black + (white - black) * render``;
 - :mod:`~calib.photometric.coverage`: the sharp board over the pixel area, analytic (its image and Jacobian);
 - :mod:`~calib.detection.pixel_variance`: the weights (sensor model or fitted);

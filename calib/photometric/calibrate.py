@@ -5,8 +5,10 @@ The chain (each stage one module):
 1. initial estimate: :func:`calib.zhang.calibrate` on the detected corners
    (OpenCV's SB detector, :mod:`calib.detection.detect`);
 2. per view, the window around the board and the mask of pixels whose
-   appearance the squares fix (:mod:`calib.photometric.region`), the observed
-   linear intensities there (:mod:`calib.detection.linear_images`);
+   appearance the squares fix (:mod:`calib.photometric.region`), inside the
+   outer squares as the images show them (a board trimmed through its outer
+   squares, :mod:`calib.photometric.trim`), the observed linear intensities
+   there (:mod:`calib.detection.linear_images`);
 3. per view, the photometric nuisances ``black``, ``white`` (constants, or
    planar fields with ``levels = "affine"``) by linear least squares on the
    initial render (:mod:`calib.photometric.model`), and, for the sharp board,
@@ -49,6 +51,7 @@ from calib.detection.linear_images import read_linear
 from calib.errors import PhotometricWarning  # noqa: F401 (defined with every error class)
 from calib.model import Model
 from calib.photometric import region
+from calib.photometric.trim import OUTER_NAMES, TrimmedChessboard, measure_outer_widths_m, outer_widths_m
 from calib.photometric.coverage import MIN_VAR_PX2
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
 from calib.photometric.model import (INTRINSIC_PARAMS, SUPPORTS, RenderSettings, ViewData, ViewLayout, ViewModel,
@@ -59,6 +62,7 @@ from calib.zhang import calibrate as zhang
 from calib.zhang.problem import ParameterMap
 from scenes.camera import CameraError, project
 from scenes.spec import LightingSpec, RenderSpec
+from scenes.target import Chessboard
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,6 +138,14 @@ class PhotometricOptions:
         against 1.51 and 1.40; README). On the exact board's renders (an emissive board: no
         falloff) the 48-trial efficiency study gives the same reported
         standard deviations as the bound's (README).
+    outer_squares : "measured" or "whole"
+        A chessboard's outer squares: their widths measured in the images
+        (:mod:`calib.photometric.trim`: a printed board trimmed through its
+        outer squares, as OpenCV's sample webcam board is at both x ends to
+        about half a square) and the masks made inside them, or taken as
+        whole squares. Measured again whenever the masks are made, at the
+        current estimate; the widths are in ``stages["photometric"]["outer_squares_m"]``.
+        On whole-square boards they are measured as whole and nothing changes.
     """
 
     spp: int = 1024
@@ -154,6 +166,7 @@ class PhotometricOptions:
     psf_sigma0_px: float = 0.5
     psf_max_px: float = 10.0
     levels: str = "affine"
+    outer_squares: str = "measured"
 
 
 def _render_settings(spp: int, jacobian_spp: int) -> RenderSettings:
@@ -212,14 +225,38 @@ def _margin_px(camera, target, rvec, tvec, slack_px: float, sigma_px: float = 0.
     return region.FOOTPRINT_PX + 0.5 * sq_max / float(target.texels_per_square) + float(slack_px)
 
 
+OUTER_SQUARES = ("measured", "whole")
+
+
+def _trimmed(target, image_y, camera, rvec, tvec, options):
+    """The board with its outer squares as measured in one view's image at ``camera`` and its pose (``target`` when whole).
+
+    Only a chessboard's are measured (``options.outer_squares``, :mod:`calib.photometric.trim`); per
+    view, since a detector may put the board's origin at either end of a side from view to view.
+    """
+    if options.outer_squares != "measured" or not isinstance(target, Chessboard):
+        return target
+    w = measure_outer_widths_m([image_y], camera, target, [rvec], [tvec])
+    return target if np.all(w == target.square_m) else TrimmedChessboard.of(target, w)
+
+
+def _drawn(board, target):
+    """The board a view's model draws: the sharp one trimmed as ``board`` (masks), the bilinear one whole (its renderer's)."""
+    return board if target.model == "exact" else target
+
+
 def _view_seed(name: str) -> int:
     return zlib.crc32(f"photometric/{name}".encode()) & 0x7FFFFFFF
 
 
 def _prepare_view(name, image, camera, target, rvec, tvec, window, options, where, layout, sigma_px=0.0) -> ViewData:
-    """Mask and observed pixels of one view in ``window`` (PhotometricError with the reason if unusable)."""
-    margin = _margin_px(camera, target, rvec, tvec, options.slack_px, sigma_px)
-    mask = region.board_mask(camera, target, rvec, tvec, window, margin)
+    """Mask and observed pixels of one view in ``window`` (PhotometricError with the reason if unusable).
+
+    The mask lies inside the outer squares as the image shows them (:func:`_trimmed`, ``ViewData.board``).
+    """
+    board = _trimmed(target, image.y, camera, rvec, tvec, options)
+    margin = _margin_px(camera, board, rvec, tvec, options.slack_px, sigma_px)
+    mask = region.board_mask(camera, board, rvec, tvec, window, margin)
     n = int(mask.sum())
     if n < options.min_pixels:
         raise PhotometricError(f"{where}: only {n} pixels lie inside the squares by the margin of {margin:.2f} px "
@@ -229,7 +266,7 @@ def _prepare_view(name, image, camera, target, rvec, tvec, window, options, wher
     q = np.broadcast_to(image.quantisation_variance(), image.y.shape)[v0:v1, u0:u1][mask]
     basis = level_basis(window, mask, (image.y.shape[1], image.y.shape[0]), layout.n_basis)
     return ViewData(name, window, mask, np.ascontiguousarray(obs), np.ascontiguousarray(q, dtype=float), _view_seed(name),
-                    basis, float(sigma_px))
+                    basis, float(sigma_px), board)
 
 
 class _Problem:
@@ -276,7 +313,7 @@ class _Problem:
             if not MIN_VAR_PX2 <= var <= self.psf_max_px ** 2:
                 return (f"view {vm.data.name!r}: a PSF variance of {var:.3g} px^2 (outside [{MIN_VAR_PX2:g}, "
                         f"{self.psf_max_px ** 2:g}])")
-            o = region.outline_px(cam, vm.target, p[:3], p[3:6])
+            o = region.outline_px(cam, vm.data.board, p[:3], p[3:6])
             shift = float(np.max(np.linalg.norm(o - o0, axis=1))) if np.all(np.isfinite(o)) else np.inf
             if not shift <= self.slack_px:
                 self.moved_too_far = bool(np.isfinite(shift))
@@ -399,6 +436,9 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     sharp = target.model == "exact"  # analytic: no render, so no coarse (low-spp) stage either
     coarse = _render_settings(options.coarse_spp, options.coarse_jacobian_spp) if options.coarse_spp and not sharp else None
 
+    if options.outer_squares not in OUTER_SQUARES:
+        raise PhotometricError(f"photometric option outer_squares must be one of {list(OUTER_SQUARES)}, "
+                               f"got {options.outer_squares!r}")
     layout = ViewLayout.of(options.levels, sharp and options.psf)
     if layout.psf and not (math.isfinite(options.psf_sigma0_px) and 0.0 < options.psf_sigma0_px < options.psf_max_px):
         raise PhotometricError(f"photometric option psf_sigma0_px must be > 0 and < psf_max_px "
@@ -410,7 +450,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     first = dataclasses.replace(options, slack_px=options.slack_px * (UNIT_PASS_SLACK if known is None else 1.0))
     dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
     datas, P0 = _view_data(init, images, target, first, image_size, dropped, layout)
-    models = [ViewModel(d, target, coarse or fine, image_size, layout) for d in datas]
+    models = [ViewModel(d, _drawn(d.board, target), coarse or fine, image_size, layout) for d in datas]
     _initial_levels(models, full0, P0)
     _initial_psf(models, full0, P0, options.psf_max_px)
     if _psf_reach_changed(models, P0):  # the masks were made for psf_sigma0_px: again, for the views' own start
@@ -560,7 +600,7 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
             for vm in models:
                 vm.settings = coarse if stage == "coarse" else fine
             cam = camera_from_full(image_size, pmap.full(g))
-            outlines = [region.outline_px(cam, target, p[:3], p[3:6]) for p in P]
+            outlines = [region.outline_px(cam, vm.data.board, p[:3], p[3:6]) for vm, p in zip(models, P)]
             prob = _Problem(models, pmap, image_size, noise, outlines, slack, options.psf_max_px)
             stop = options.coarse_stop_decrease if stage == "coarse" else options.stop_decrease
             unit = known is None and noise.source.startswith("unit")
@@ -616,7 +656,10 @@ def _common_windows(windows, image_size, target) -> list:
 
 
 def _remask(models, images, camera, target, P, options, image_size) -> None:
-    """Windows and masks made again at the current estimate (a view that becomes unusable stops the fit)."""
+    """Windows and masks made again at the current estimate (a view that becomes unusable stops the fit).
+
+    The outer squares are measured again there (:func:`_trimmed`).
+    """
     wins = [region.board_window(camera, target, p[:3], p[3:6], pad_px=2.0 * options.slack_px + 1.0,
                                 where=f"view {vm.data.name!r}") for vm, p in zip(models, P)]
     wins = _common_windows(wins, image_size, target)
@@ -627,6 +670,7 @@ def _remask(models, images, camera, target, P, options, image_size) -> None:
                                     f"view {vm.data.name!r}", vm.layout, vm.layout.sigma_px(p))
         except PhotometricError as exc:
             raise DivergenceError(f"photometric fit diverged: {exc} at the current estimate") from None
+        vm.target = _drawn(vm.data.board, target)
 
 
 def _fitted_noise(unit: _Problem, models, g, P) -> AffineVariance:
@@ -645,7 +689,8 @@ def _fitted_noise(unit: _Problem, models, g, P) -> AffineVariance:
     return fit_affine_variance(np.concatenate(ys), np.concatenate(rs), np.concatenate(qs), np.concatenate(flats))
 
 
-def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models, noise, dropped, observations, elapsed_s, target):
+def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models, noise, dropped, observations, elapsed_s,
+            target):
     full = pmap.full(g)
     try:
         camera = camera_from_full(image_size, full)
@@ -692,6 +737,9 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
             "psf_var_px2": ({n: lay.var_px2(p) for n, p in zip(names, P)} if lay.psf else None),
             "psf_var_stddev_px2": ({n: float(np.sqrt(max(c[lay.psf_index], 0.0))) for n, c in zip(names, C_p)}
                                    if lay.psf else None),
+            # per view, the outer squares' widths its mask was made for (PhotometricOptions.outer_squares)
+            "outer_squares_m": ({vm.data.name: {n: float(w) for n, w in zip(OUTER_NAMES, outer_widths_m(vm.data.board))}
+                                 for vm in models} if isinstance(target, Chessboard) else None),
             "noise_model": {"read_var": noise.read_var, "gain": noise.gain, "source": noise.source},
             "dropped": [list(d) for d in dropped],
             "elapsed_s": elapsed_s,

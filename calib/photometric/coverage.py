@@ -50,6 +50,7 @@ from typing import Sequence
 
 import numpy as np
 
+from calib.photometric.trim import outer_widths_m
 from calib.zhang.jacobians import INTRINSIC_NAMES, project_views
 
 POSE_NAMES = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
@@ -65,6 +66,9 @@ def all_names(camera) -> tuple[str, ...]:
 def square_polygons_m(target) -> tuple[np.ndarray, np.ndarray]:
     """The dark squares and the board's outline as rectangles in board coordinates.
 
+    The outer squares are :func:`outer_widths_m` wide (a trimmed board, :class:`calib.photometric.trim.TrimmedChessboard`),
+    and the border lies beyond them.
+
     Returns
     -------
     dark : (S, 4) ndarray, metres
@@ -77,6 +81,11 @@ def square_polygons_m(target) -> tuple[np.ndarray, np.ndarray]:
     keep = (i + j) % 2 == 0
     i, j = i[keep].astype(float), j[keep].astype(float)
     dark = np.stack([i * s, j * s, (i + 1) * s, (j + 1) * s], axis=1)
+    ox0, oy0, ox1, oy1 = outer_widths_m(target)
+    dark[i == -1, 0] = -ox0
+    dark[j == -1, 1] = -oy0
+    dark[i == target.cols - 1, 2] = (target.cols - 1) * s + ox1
+    dark[j == target.rows - 1, 3] = (target.rows - 1) * s + oy1
     return dark, np.array([target.outline_m()], dtype=float)
 
 

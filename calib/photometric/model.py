@@ -182,6 +182,9 @@ class ViewData:
         The level fields' basis at the masked pixels (:func:`level_basis`).
     mask_sigma_px : float
         The PSF sigma the mask's margin allowed for (pixels; 0 without a PSF nuisance).
+    board : scenes.target target or None
+        The board the mask was made for: the target, or its outer squares as this view's image shows
+        them (:mod:`calib.photometric.trim`).
     """
 
     name: str
@@ -192,6 +195,7 @@ class ViewData:
     seed: int
     basis: np.ndarray
     mask_sigma_px: float = 0.0
+    board: object = None
 
 
 class ViewModel:

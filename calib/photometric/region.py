@@ -4,7 +4,8 @@ Only the chessboard's squares are known: the width and colour of the border
 around them, and whatever lies behind the board, are not (a user's board may
 have any margin, on any background). So the photometric model uses only the
 pixels whose *whole footprint* lies inside the outer edge of the outermost
-squares, by at least a margin:
+squares (``target.squares_outline_m()``; a trimmed board's as measured,
+:mod:`calib.photometric.trim`), by at least a margin:
 
     margin_px = FOOTPRINT_PX + blur_px + slack_px
 
