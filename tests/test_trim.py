@@ -51,11 +51,11 @@ def test_trimmed_board_geometry():
 
 @pytest.mark.parametrize("widths", [WIDTHS, (1.0, 1.0, 1.0, 1.0)])
 def test_measures_the_outer_widths(widths):
-    """Noise-free renders at the true poses, each view alone: each side's width within 0.01 of a square (0.06 px here).
+    """Noise-free renders at the true poses, each view alone: each side's width from 0.03 of a square inside to 0.005 outside.
 
-    The 0.5 crossing of the pixel-area edge is the edge; the profile's samples are 1/200 of a square apart and
-    interpolated, so the error is the pixel area's asymmetry across an edge seen obliquely, a few hundredths of a
-    pixel. A whole side is measured as whole (within WHOLE_TOL: taken as whole).
+    The quarter point (EDGE_LEVEL) of the pixel-area edge lies inside the edge by a quarter of the pixel's
+    width across it, 0.25-0.35 px (0.0125-0.018 of these 20-pixel squares); the profile's samples are 1/200
+    of a square apart and interpolated. A whole side is measured as whole (within WHOLE_TOL: taken as whole).
     """
     board = _trimmed(widths)
     ims = [render_linear(CAMERA, board, r, t, LEVELS, side=8, rng=np.random.default_rng(k))
@@ -63,7 +63,7 @@ def test_measures_the_outer_widths(widths):
     for im, (r, t) in zip(ims, POSES):
         got = measure_outer_widths_m([im], CAMERA, TARGET, [r], [t]) / TARGET.square_m
         for name, w, g in zip(OUTER_NAMES, widths, got):
-            assert (g == 1.0) if w == 1.0 else abs(g - w) < 0.01, (name, w, g)
+            assert (g == 1.0) if w == 1.0 else -0.03 < g - w < 0.005, (name, w, g)
 
 
 def test_dark_beyond_a_whole_square_is_whole():
@@ -95,10 +95,10 @@ def _fit(ds, spec, outer):
 def test_photometric_fit_of_a_trimmed_board(trimmed_dataset):
     """With the widths measured the fit is the sharp board's; taken as whole squares it is not.
 
-    Measured here, each view's widths 0.000-0.031 of a square from the truth (up to 0.6 px: the fitted
-    pose's error at the outline and the noise; the masks' margin holds ``slack_px`` = 1 px of it, 0.05 of a
-    square at these 20-pixel squares); intrinsics 1.2-2.3 reported stds from the truth with chi-square/dof
-    1.80. The same
+    Measured here, each view's widths within 0.03 of a square of the truth, mostly inside it (the quarter
+    point's offset, the fitted pose's error at the outline and the noise; the masks' margin holds
+    ``slack_px`` = 1 px of error, 0.05 of a square at these 20-pixel squares); intrinsics 1.3-2.2 reported
+    stds from the truth with chi-square/dof 1.80. The same
     views of a whole board give 1.5-3.2 stds and 1.77 (the independent renderer's own 8 x 8 samples per
     pixel and its sensor's codes, the same with or without the trim). Whole squares assumed, the masks hold
     the light strip and the black background beyond the trimmed edges, which the model draws as dark

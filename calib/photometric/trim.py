@@ -19,19 +19,21 @@ other edges would be by a detector, and the masks are made inside it:
     the projections of board points through the current camera and pose,
     normalised by the view's dark and light levels (medians at the centres
     of its inner squares);
-    edge: the first point past 0.1 of a square where a line turns light
-    (above half way), linearly interpolated;
+    edge: the first point past 0.1 of a square where a line rises above
+    ``EDGE_LEVEL`` of the way from dark to light, linearly interpolated;
     width: the median over the side's lines in the views given (the
     photometric fit measures each view alone: a detector may put the board's
     origin at either end of a side from view to view), taken as a whole
     square when within ``WHOLE_TOL`` of one or when fewer than ``MIN_LINES``
     lines were seen.
 
-The 0.5 crossing of an edge blurred by a symmetric PSF is the edge; the
-estimate's error is the pose's error at the outline (the fit makes the masks
-again with the widths measured at its current estimate, so the last ones are
-those of the fitted geometry) plus the median's spread, a fraction of a
-pixel, which the masks' margin (``slack_px``) holds.
+On an edge blurred by a Gaussian PSF of sigma the quarter point lies 0.67
+sigma inside the edge (on the pixel-area edge, at most half a pixel): the
+safe side for a mask. Beyond that, the estimate's error is the pose's error
+at the outline (the fit makes the masks again with the widths measured at
+its current estimate, so the last ones are those of the fitted geometry)
+and the median's spread, a fraction of a pixel, which the masks' margin
+(``slack_px``) holds.
 """
 
 from __future__ import annotations
@@ -61,6 +63,12 @@ SAMPLES_PER_SQUARE = 200
 
 #: The profile's start, in squares from the inner corners' line (past the corners' own blur).
 START = 0.1
+
+#: Where a line turns light, as a fraction of the way from the view's dark level to its light one.
+#: A quarter, not a half: the strip of paper beyond a trimmed edge may be too thin to reach the light
+#: level once blurred (on OpenCV's webcam board, seen obliquely, it peaks at 0.41-0.43 in some views,
+#: with the dark frame beyond at 0.05-0.12), while a dark square's noise stays far below it.
+EDGE_LEVEL = 0.25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,11 +182,11 @@ def measure_outer_widths_m(images_y, camera, target, rvecs, tvecs_m) -> np.ndarr
             for line in n:
                 if not np.all(np.isfinite(line)):
                     continue  # leaves the image
-                up = np.flatnonzero((line[1:] > 0.5) & (line[:-1] <= 0.5))
+                up = np.flatnonzero((line[1:] > EDGE_LEVEL) & (line[:-1] <= EDGE_LEVEL))
                 if not len(up):
                     continue  # dark out to a whole square
                 k = up[0]
-                found.append(d[k] + (0.5 - line[k]) / (line[k + 1] - line[k]) * (d[k + 1] - d[k]))
+                found.append(d[k] + (EDGE_LEVEL - line[k]) / (line[k + 1] - line[k]) * (d[k + 1] - d[k]))
         if len(found) >= MIN_LINES:
             w = float(np.median(found))
             widths[side] = s if w > 1.0 - WHOLE_TOL else w * s
