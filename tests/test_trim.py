@@ -17,9 +17,9 @@ import pytest
 
 from benchmarks.independent_render import render_independent, render_linear
 from calib.calibrators.registry import ImageSet
-from calib.photometric import PhotometricOptions, calibrate_photometric
+from calib.photometric import PhotometricError, PhotometricOptions, calibrate_photometric
 from calib.result import DEFAULT_MODEL
-from calib.photometric.trim import OUTER_NAMES, WHOLE_TOL, TrimmedChessboard, measure_outer_widths_m
+from calib.photometric.trim import OUTER_NAMES, TrimmedChessboard, measure_outer_widths_m
 from scenes.camera import Camera
 from scenes.spec import load_spec
 from scenes.target import Chessboard
@@ -71,7 +71,7 @@ def test_dark_beyond_a_whole_square_is_whole():
     board = dataclasses.replace(TARGET, border_m=0.0)
     ims = [render_linear(CAMERA, board, r, t, LEVELS, side=4) for r, t in POSES]
     got = measure_outer_widths_m(ims, CAMERA, TARGET, [p[0] for p in POSES], [p[1] for p in POSES])
-    assert np.all(got == TARGET.square_m) and WHOLE_TOL < 0.1
+    assert np.all(got == TARGET.square_m)
 
 
 @pytest.fixture(scope="module")
@@ -117,3 +117,9 @@ def test_photometric_fit_of_a_trimmed_board(trimmed_dataset):
     assert all(w == {n: board.square_m for n in OUTER_NAMES} for w in whole.stages["photometric"]["outer_squares_m"].values())
     assert whole.stages["photometric"]["chi2_dof"] > 10 * st["chi2_dof"]
     assert max(abs(getattr(whole.camera, p) - getattr(truth, p)) / whole.stddev[p] for p in ("fx", "fy")) > 10
+
+
+def test_refuses_an_unknown_outer_squares_option(trimmed_dataset):
+    ds, spec, _ = trimmed_dataset
+    with pytest.raises(PhotometricError, match="outer_squares must be one of"):
+        _fit(ds, spec, "cut")
