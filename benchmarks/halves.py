@@ -50,7 +50,7 @@ import numpy as np
 from tqdm import tqdm
 
 from benchmarks.score import aligned_field, projection_field
-from scenes.camera import pixel_rays, project_points
+from scenes.camera import pixel_rays, pixel_rays_3d, project_jacobians, project_points
 from scenes.rotation import rvec_to_matrix
 from calib.observations import Observations, read_observations
 from calib.calibrators.registry import calibrate_observations
@@ -88,8 +88,9 @@ def halves_difference(obs: Observations, method: str = "zhang", model: dict | No
     -------
     dict
         ``aligned_rms_px`` (the field after the implied rotation), ``rms_px``
-        (as is), ``rms_a_px`` / ``rms_b_px`` (each half's reprojection RMS) and
-        the two cameras.
+        (as is), ``common_rms_px`` (the score) and ``common_predicted_px`` (what
+        the halves' noise alone predicts for it, :func:`predicted_difference`),
+        ``rms_a_px`` / ``rms_b_px`` (each half's reprojection RMS) and the two cameras.
     """
     a, b = split_halves(obs, split)
     ra = calibrate_observations(method, a, model or {}, weights=weights, images=images)
@@ -101,8 +102,46 @@ def halves_difference(obs: Observations, method: str = "zhang", model: dict | No
     common, cell_px = common_corners(a, b)
     return {"aligned_rms_px": rms(aligned), "rms_px": rms(plain), "observed_rms_px": observed_difference(
             ra.camera, rb.camera, observed), "common_rms_px": observed_difference(ra.camera, rb.camera, common),
+            "common_predicted_px": predicted_difference(ra, rb, common),
             "common_fraction": len(common) / len(observed), "cell_px": cell_px,
             "rms_a_px": ra.rms, "rms_b_px": rb.rms, "camera_a": ra.camera, "camera_b": rb.camera}
+
+
+def predicted_difference(ra, rb, uv_px: np.ndarray) -> float:
+    """The RMS of the score at ``uv_px`` (N, 2) that the two halves' own noise predicts, pixels.
+
+    Linearised, the aligned difference at a pixel is ``J_a d_a - J_b d_b + J_w w``: the intrinsics'
+    errors ``d`` (covariances ``C_a``, ``C_b`` from each result's ``covariance``) moving the projection
+    of the pixel's ray (``J = d uv / d intrinsics``), and the rotation ``w`` that
+    :func:`observed_difference` fits taken out (``J_w = d uv / d p . [p]_x``, projected out of the
+    stacked columns). So the expected score is ``sqrt(trace(Q (J_a C_a J_a^T + J_b C_b J_b^T) Q) / N)``,
+    ``Q`` the projector orthogonal to ``J_w``. A score well above it is model error (the lens model,
+    the board's shape) that the corners' noise does not account for. NaN when a result has no
+    covariance (the photometric calibrators report standard deviations only).
+    """
+    if getattr(ra, "covariance", None) is None or getattr(rb, "covariance", None) is None:
+        return float("nan")
+    uv = np.asarray(uv_px, float).reshape(-1, 2)
+    rays, ok = pixel_rays_3d(uv, ra.camera)
+    p = rays[ok & (rays[:, 2] > 0)]
+    if not len(p):
+        return float("nan")
+    total = 0.0
+    for r in (ra, rb):
+        _, dq_dp, dq_di = project_jacobians(p, r.camera)  # (N, 2, 3), (N, 2, n) in camera.param_names order
+        cov = r.covariance
+        idx = [list(r.camera.param_names).index(n) for n in cov.params]
+        J = dq_di[:, :, idx].reshape(-1, len(idx))  # (2N, n)
+        px = np.zeros((len(p), 3, 3))  # [p]_x: d(w x p)/dw = -[p]_x
+        px[:, 0, 1], px[:, 0, 2], px[:, 1, 2] = -p[:, 2], p[:, 1], -p[:, 0]
+        px -= np.transpose(px, (0, 2, 1))
+        Jw = np.einsum("nij,njk->nik", dq_dp, -px).reshape(-1, 3)
+        Qb, _ = np.linalg.qr(Jw)
+        w, V = np.linalg.eigh(cov.intrinsics)  # C = L L^T (a fixed parameter's zero row and column allowed)
+        M = J @ (V * np.sqrt(np.clip(w, 0.0, None)))
+        M -= Qb @ (Qb.T @ M)
+        total += float(np.sum(M * M))
+    return float(np.sqrt(total / len(p)))
 
 
 def corner_spacing_px(obs: Observations) -> float:
@@ -199,20 +238,23 @@ def main(argv=None) -> int:
             for k in bar:
                 d = halves_difference(obs, args.method, {"radial": args.radial}, weights=args.weights, images=images,
                                       split=k)
-                scores.append([d["common_rms_px"], d["observed_rms_px"]])
+                scores.append([d["common_rms_px"], d["observed_rms_px"], d["common_predicted_px"]])
                 tag = f" split {k}" if args.splits > 1 else ""
                 bar.write(f"{path}{tag}: {obs.detector}, {len(obs.views)} views -> halves differ by "
-                          f"{d['common_rms_px']:.4f} px RMS where both halves saw corners "
+                          f"{d['common_rms_px']:.4f} px RMS where both halves saw corners (their noise predicts "
+                          f"{d['common_predicted_px']:.4f}) "
                           f"({100 * d['common_fraction']:.0f} % of the corners, {d['cell_px']:.0f}-pixel cells), "
                           f"{d['observed_rms_px']:.4f} px at every corner, {d['aligned_rms_px']:.4f} px over the whole "
                           f"image (aligned; {d['rms_px']:.4f} px as is); reprojection RMS {d['rms_a_px']:.4f} / "
                           f"{d['rms_b_px']:.4f} px", file=sys.stdout)
             bar.close()
             if args.splits > 1:
-                c, o = np.array(scores).T
+                c, o, _ = np.array(scores).T
+                pred = np.array([x[2] for x in scores])
                 print(f"{path}: over {args.splits} splits, where both halves saw corners: mean {c.mean():.4f} px "
-                      f"(median {np.median(c):.4f}, {c.min():.4f}-{c.max():.4f}); at every corner: mean "
-                      f"{o.mean():.4f} px")
+                      f"(median {np.median(c):.4f}, {c.min():.4f}-{c.max():.4f}; RMS {np.sqrt(np.mean(c * c)):.4f} "
+                      f"against {np.sqrt(np.mean(pred * pred)):.4f} predicted by the halves' noise); at every "
+                      f"corner: mean {o.mean():.4f} px")
     except InputError as exc:
         print(f"halves: error: {exc}", file=sys.stderr)
         return 2

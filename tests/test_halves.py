@@ -44,6 +44,24 @@ def test_disagreement_grows_with_the_corner_noise():
     assert 7 < large["observed_rms_px"] / small["observed_rms_px"] < 13
 
 
+def test_noise_predicts_the_score_when_the_model_is_right():
+    """Corners with 0.2 px of Gaussian noise and the true model: over 20 draws the RMS score where both halves saw
+    corners is what the halves' covariances predict (measured 0.470 against 0.474 px).
+
+    One draw's score is a chi-square of a few degrees of freedom (the fitted rotation and the intrinsics'
+    few modes), so single draws scatter by 2-3x; over 20 the mean square's relative standard error is 0.24
+    (measured), 0.12 in the RMS: 0.65-1.35 is about 3 of them. The test fails if the prediction leaves the
+    fitted rotation's directions in (the ratio is then 0.14) or uses one half's covariance only (1.40).
+    """
+    obs, pred = [], []
+    for seed in range(20):
+        d = halves_difference(_obs(0.2, seed=seed))
+        obs.append(d["common_rms_px"])
+        pred.append(d["common_predicted_px"])
+    ratio = np.sqrt(np.mean(np.square(obs)) / np.mean(np.square(pred)))
+    assert 0.65 < ratio < 1.35, ratio
+
+
 def test_a_method_that_fits_the_images_needs_them(tmp_path, capsys):
     # photometric_sharp on an observations file: one error line naming what to give, exit 2 (nothing run);
     # --images of a folder with no spec and no --board: the board is asked for
