@@ -116,8 +116,8 @@ def predicted_difference(ra, rb, uv_px: np.ndarray) -> float:
     :func:`observed_difference` fits taken out (``J_w = d uv / d p . [p]_x``, projected out of the
     stacked columns). So the expected score is ``sqrt(trace(Q (J_a C_a J_a^T + J_b C_b J_b^T) Q) / N)``,
     ``Q`` the projector orthogonal to ``J_w``. A score well above it is model error (the lens model,
-    the board's shape) that the corners' noise does not account for. NaN when a result has no
-    covariance (the photometric calibrators report standard deviations only).
+    the board's shape, a photometric fit's edge model) that the noise does not account for. NaN when a
+    result has no ``covariance``.
     """
     if getattr(ra, "covariance", None) is None or getattr(rb, "covariance", None) is None:
         return float("nan")

@@ -337,6 +337,13 @@ def test_sharp_board_model_fits_an_exact_board_render(clean_exact_dataset):
     assert abs(res.camera.cx - cam.cx) < 0.1 and abs(res.camera.cy - cam.cy) < 0.1
     assert abs(res.camera.fx / cam.fx - 1) < 2e-4 and abs(res.camera.fy / cam.fy - 1) < 2e-4
     assert abs(res.camera.dist[0] - cam.dist[0]) < 1e-4
+    # the result's parameter covariance (its views' levels and PSF marginalised out) gives the reported stds and
+    # every pose's; its projection uncertainty is then what benchmarks.halves predicts from
+    sd = res.covariance.stddev()
+    assert all(np.isclose(sd[p], res.stddev[p], rtol=1e-9) for p in res.stddev)
+    assert res.covariance.n_views == len(res.view_names) and res.covariance.sigma_rule == "whitened"
+    pose_sd = np.sqrt(res.covariance.pose_variances())
+    assert np.allclose(pose_sd, res.stages["photometric"]["pose_stddev"][:, :6], rtol=1e-6)
 
 
 def test_unknown_board_model_is_refused():

@@ -57,6 +57,7 @@ from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
 from calib.photometric.model import (INTRINSIC_PARAMS, SUPPORTS, RenderSettings, ViewData, ViewLayout, ViewModel,
                                      camera_from_full, fit_levels, level_basis, level_fields, level_jacobian, predict)
 from calib.detection.pixel_variance import AffineVariance, fit_affine_variance, sensor_variance
+from calib.covariance import ParameterCovariance
 from calib.result import CalibrationResult
 from calib.zhang import calibrate as zhang
 from calib.zhang.problem import ParameterMap
@@ -689,6 +690,33 @@ def _fitted_noise(unit: _Problem, models, g, P) -> AffineVariance:
     return fit_affine_variance(np.concatenate(ys), np.concatenate(rs), np.concatenate(qs), np.concatenate(flats))
 
 
+def _pose_covariance(blocks, pmap, dof: int, observed_px, params) -> ParameterCovariance | None:
+    """The intrinsics' and poses' covariance, the views' photometric nuisances (levels, PSF) marginalised out.
+
+    Each view's block is ``[pose, nuisances]``; eliminating the nuisances by their Schur complement
+    (``V_pp - V_pq V_qq^-1 V_qp``, and the same for the couplings and the intrinsic block) leaves the
+    normal equations of the intrinsics and poses alone, whose inverse is the marginal covariance
+    (:meth:`calib.covariance.ParameterCovariance.from_normal_blocks`). The residuals are whitened
+    (each pixel divided by its noise model's sigma), so ``sigma = 1``. None if singular.
+    """
+    U, W, Vb = blocks.U, blocks.W, blocks.Vb
+    Wp, Wq = W[:, :, :6], W[:, :, 6:]
+    Vpp, Vpq, Vqq = Vb[:, :6, :6], Vb[:, :6, 6:], Vb[:, 6:, 6:]
+    try:
+        X = np.linalg.solve(Vqq, np.transpose(Vpq, (0, 2, 1)))  # (V, q, 6): V_qq^-1 V_qp
+        Y = np.linalg.solve(Vqq, np.transpose(Wq, (0, 2, 1)))  # (V, q, n_g): V_qq^-1 W_q^T
+    except np.linalg.LinAlgError:
+        return None
+    Vr = Vpp - Vpq @ X
+    Wr = Wp - Wq @ X
+    Ur = U - np.einsum("vgq,vqh->gh", Wq, Y)
+    try:
+        return ParameterCovariance.from_normal_blocks(Ur, Wr, Vr, pmap.A, 1.0, dof, "whitened", observed_px=observed_px,
+                                                      params=tuple(params))
+    except np.linalg.LinAlgError:
+        return None
+
+
 def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models, noise, dropped, observations, elapsed_s,
             target):
     full = pmap.full(g)
@@ -749,6 +777,8 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
         },
         "initial": init,
     }
+    param_cov = _pose_covariance(lm.blocks, pmap, dof, np.concatenate([by_name[n].image_points for n in names]),
+                                  INTRINSIC_PARAMS)
     return CalibrationResult(
         method="photometric",
         model=dict(init.model),
@@ -764,6 +794,7 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
         message=message,
         cost_history=[float(c) for c in history],
         stages=stages,
+        covariance=param_cov,
     )
 
 
