@@ -232,11 +232,12 @@ def _extended_grid(grid: np.ndarray) -> np.ndarray:
     return e
 
 
-def _bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Sample a float image at (N, 2) pixel positions (integers at pixel centres); NaN outside."""
+def bilinear_sample(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Sample a float image at (N, 2) pixel positions (integers at pixel centres); NaN outside or at a non-finite position."""
     h, w = img.shape
     u, v = uv[..., 0], uv[..., 1]
-    ok = (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
+    u, v = np.where(ok, u, 0.0), np.where(ok, v, 0.0)
     u0 = np.clip(np.floor(u).astype(int), 0, w - 2)
     v0 = np.clip(np.floor(v).astype(int), 0, h - 2)
     fu = np.clip(u - u0, 0, 1)
@@ -270,7 +271,7 @@ def square_intensities(gray: np.ndarray, grid: np.ndarray) -> np.ndarray:
     for s in (0.3, 0.5, 0.7):
         for t in (0.3, 0.5, 0.7):
             pt = (1 - s) * (1 - t) * p00 + s * (1 - t) * p10 + (1 - s) * t * p01 + s * t * p11
-            vals.append(_bilinear(gray, pt))
+            vals.append(bilinear_sample(gray, pt))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN squares off the image
         return np.nanmedian(np.stack(vals), axis=0)

@@ -43,6 +43,7 @@ import math
 
 import numpy as np
 
+from calib.detection.detect import bilinear_sample
 from scenes.camera import project
 from scenes.target import Chessboard
 
@@ -107,27 +108,13 @@ def outer_widths_m(target) -> np.ndarray:
     return np.full(4, float(target.square_m)) if o is None else np.asarray(o, dtype=float)
 
 
-def _bilinear(img: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """``img`` (H, W) at pixel coordinates ``uv`` (N, 2) (integer pixel centres); NaN off the image."""
-    h, w = img.shape
-    u, v = uv[:, 0], uv[:, 1]
-    ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u <= w - 1) & (v >= 0) & (v <= h - 1)
-    out = np.full(len(uv), np.nan)
-    u0 = np.clip(np.floor(u[ok]).astype(int), 0, w - 2)
-    v0 = np.clip(np.floor(v[ok]).astype(int), 0, h - 2)
-    fu, fv = u[ok] - u0, v[ok] - v0
-    out[ok] = ((1 - fv) * ((1 - fu) * img[v0, u0] + fu * img[v0, u0 + 1])
-               + fv * ((1 - fu) * img[v0 + 1, u0] + fu * img[v0 + 1, u0 + 1]))
-    return out
-
-
 def _levels(img: np.ndarray, camera, target, rvec, tvec_m) -> tuple[float, float]:
     """The view's dark and light levels: medians at the centres of its inner squares."""
     s = target.square_m
     i, j = np.meshgrid(np.arange(target.cols - 1), np.arange(target.rows - 1))
     i, j = i.ravel(), j.ravel()
     xy = np.stack([(i + 0.5) * s, (j + 0.5) * s, np.zeros(len(i))], axis=1)
-    val = _bilinear(img, project(xy, rvec, tvec_m, camera))
+    val = bilinear_sample(img, project(xy, rvec, tvec_m, camera))
     dark = (i + j) % 2 == 0
     return float(np.nanmedian(val[dark])), float(np.nanmedian(val[~dark]))
 
@@ -178,7 +165,7 @@ def measure_outer_widths_m(images_y, camera, target, rvecs, tvecs_m) -> np.ndarr
             if not light - dark > 0:
                 continue
             uv = project(pts.reshape(-1, 3), r, t, camera)
-            n = ((_bilinear(img, uv) - dark) / (light - dark)).reshape(pts.shape[:2])
+            n = ((bilinear_sample(img, uv) - dark) / (light - dark)).reshape(pts.shape[:2])
             for line in n:
                 if not np.all(np.isfinite(line)):
                     continue  # leaves the image
