@@ -113,6 +113,7 @@ def test_photometric_fit_of_a_trimmed_board(trimmed_dataset):
     errs = {p: (getattr(res.camera, p) - getattr(truth, p)) / res.stddev[p] for p in ("fx", "fy", "cx", "cy")}
     assert all(abs(e) < 4 for e in errs.values()), errs
     assert st["chi2_dof"] < 2.0
+    assert st["tone"] is None  # a dataset: its spec says its codes are sRGB, so tone "auto" fits none
     whole = _fit(ds, spec, "whole")
     assert all(w == {n: board.square_m for n in OUTER_NAMES} for w in whole.stages["photometric"]["outer_squares_m"].values())
     assert whole.stages["photometric"]["chi2_dof"] > 10 * st["chi2_dof"]

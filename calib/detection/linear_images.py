@@ -23,6 +23,11 @@ from calib.errors import PhotometricError
 from scenes.errors import InputError
 
 
+#: Codes from either end of an integer encoding within which a pixel counts as clipped (:meth:`LinearImage.clipped`):
+#: an 8-bit JPEG's ringing spreads a clipped white over 254 and 255.
+CLIP_CODES = 1.5
+
+
 @dataclasses.dataclass(frozen=True)
 class LinearImage:
     """One decoded image.
@@ -54,6 +59,19 @@ class LinearImage:
             return step * step / 12.0
         s = srgb_encode(self.y)
         return (srgb_decode_slope(s) * step) ** 2 / 12.0
+
+
+    def clipped(self, codes: float = CLIP_CODES) -> np.ndarray | bool:
+        """(H, W) bool: pixels within ``codes`` codes of the encoding's ends (0 or full scale), False for float images.
+
+        Such a pixel was clipped by the sensor or the encoder (a saturated white, a black under the
+        offset): its value bounds the light but does not measure it, so a fit to intensities leaves it out.
+        """
+        if self.bits is None:
+            return False
+        full = float((1 << self.bits) - 1)
+        c = (srgb_encode(self.y) if self.srgb else np.clip(self.y, 0.0, 1.0)) * full
+        return (c <= float(codes)) | (c >= full - float(codes))
 
 
 def srgb_decode(s: np.ndarray) -> np.ndarray:

@@ -55,7 +55,8 @@ from calib.photometric.trim import OUTER_NAMES, TrimmedChessboard, measure_outer
 from calib.photometric.coverage import MIN_VAR_PX2
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
 from calib.photometric.model import (INTRINSIC_PARAMS, SUPPORTS, RenderSettings, ViewData, ViewLayout, ViewModel,
-                                     camera_from_full, fit_levels, level_basis, level_fields, level_jacobian, predict)
+                                     camera_from_full, fit_levels, level_basis, level_fields, level_jacobian, predict,
+                                     tone_curve, tone_jacobian, tone_rises)
 from calib.detection.pixel_variance import AffineVariance, fit_affine_variance, sensor_variance
 from calib.covariance import ParameterCovariance
 from calib.result import CalibrationResult
@@ -139,6 +140,15 @@ class PhotometricOptions:
         against 1.51 and 1.40; README). On the exact board's renders (an emissive board: no
         falloff) the 48-trial efficiency study gives the same reported
         standard deviations as the bound's (README).
+    tone : "auto", "none", "quadratic" or "cubic"
+        Each view's tone curve (:class:`calib.photometric.model.ViewLayout`): ``T(R)`` with one
+        (quadratic) or two (cubic) terms fitted per view, or none. ``auto``: cubic for
+        images whose encoding is not known (a user's photographs: the camera's response,
+        not the sRGB curve they are decoded with), none for a dataset's renders (its spec
+        says they are sRGB). On OpenCV's left webcam the quadratic term alone takes the
+        chi-square per degree of freedom from 1.91 to 1.11 at the fitted geometry, the
+        cubic to 1.06; a sharpening halo term, 0.003 (README). The fitted terms are in
+        ``stages["photometric"]["tone"]``.
     outer_squares : "measured" or "whole"
         A chessboard's outer squares: their widths measured in the images
         (:mod:`calib.photometric.trim`: a printed board trimmed through its
@@ -167,6 +177,7 @@ class PhotometricOptions:
     psf_sigma0_px: float = 0.5
     psf_max_px: float = 10.0
     levels: str = "affine"
+    tone: str = "auto"
     outer_squares: str = "measured"
 
 
@@ -228,6 +239,18 @@ def _margin_px(camera, target, rvec, tvec, slack_px: float, sigma_px: float = 0.
 
 OUTER_SQUARES = ("measured", "whole")
 
+#: ``PhotometricOptions.tone`` and the terms of each view's tone curve it fits ("auto": :func:`_tone_terms`).
+TONES = {"none": 0, "quadratic": 1, "cubic": 2}
+
+
+def _tone_terms(tone: str, sensor) -> int:
+    """The tone curve's terms per view: ``TONES[tone]``, or for "auto" none when the encoding is known (a dataset's spec), else quadratic."""
+    if tone == "auto":
+        return 0 if sensor is not None else TONES["quadratic"]
+    if tone not in TONES:
+        raise PhotometricError(f"photometric option tone must be one of {['auto', *TONES]}, got {tone!r}")
+    return TONES[tone]
+
 
 def _trimmed(target, image_y, camera, rvec, tvec, options):
     """The board with its outer squares as measured in one view's image at ``camera`` and its pose (``target`` when whole).
@@ -257,12 +280,15 @@ def _prepare_view(name, image, camera, target, rvec, tvec, window, options, wher
     """
     board = _trimmed(target, image.y, camera, rvec, tvec, options)
     margin = _margin_px(camera, board, rvec, tvec, options.slack_px, sigma_px)
-    mask = region.board_mask(camera, board, rvec, tvec, window, margin)
+    u0, v0, u1, v1 = window
+    # a clipped pixel (saturated white, crushed black) bounds its intensity but does not measure it
+    clipped = np.broadcast_to(image.clipped(), image.y.shape)[v0:v1, u0:u1]
+    mask = region.board_mask(camera, board, rvec, tvec, window, margin) & ~clipped
     n = int(mask.sum())
     if n < options.min_pixels:
         raise PhotometricError(f"{where}: only {n} pixels lie inside the squares by the margin of {margin:.2f} px "
-                               f"(at least {options.min_pixels} needed)")
-    u0, v0, u1, v1 = window
+                               f"(at least {options.min_pixels} needed" + (f"; {int(clipped.sum())} clipped pixels left out"
+                                                                            if clipped.any() else "") + ")")
     obs = image.y[v0:v1, u0:u1][mask]
     q = np.broadcast_to(image.quantisation_variance(), image.y.shape)[v0:v1, u0:u1][mask]
     basis = level_basis(window, mask, (image.y.shape[1], image.y.shape[0]), layout.n_basis)
@@ -310,6 +336,8 @@ class _Problem:
         except CameraError as exc:
             return f"not a camera ({exc})"
         for vm, p, o0 in zip(self.models, P, self.outlines0):
+            if not tone_rises(p[vm.layout.tone]):
+                return f"view {vm.data.name!r}: a tone curve that does not rise (terms {np.round(p[vm.layout.tone], 3).tolist()})"
             var = vm.layout.var_px2(p)
             if not MIN_VAR_PX2 <= var <= self.psf_max_px ** 2:
                 return (f"view {vm.data.name!r}: a PSF variance of {var:.3g} px^2 (outside [{MIN_VAR_PX2:g}, "
@@ -322,7 +350,7 @@ class _Problem:
         return None
 
     def predict(self, v, R, p):
-        return predict(R, p[self.layout.levels], self.models[v].data.basis)
+        return predict(R, p[self.layout.levels], self.models[v].data.basis, p[self.layout.tone])
 
     def residual(self, v, R, p):
         return (self.models[v].data.observed - self.predict(v, R, p)) * self.sw[v]
@@ -365,16 +393,19 @@ class _Problem:
             sw = self.sw[v][:, None]
             basis = self.models[v].data.basis
             black, white = level_fields(p[lay.levels], basis)
-            cw = np.reshape(white - black, (-1, 1)) * sw  # (N, 1): dy/dR, weighted
+            dT = tone_curve(R, p[lay.tone])[1]
+            cw = np.reshape((white - black) * dT, (-1, 1)) * sw  # (N, 1): dy/dR, weighted
             # the geometry's derivatives are 0 away from the edges (by the PSF's reach): only those rows
             nz = np.flatnonzero(JR.any(axis=1))
             Jg = JR[nz, :nr] if self.map is None else JR[nz, :nr] @ self.map
             Jg *= cw[nz]
-            # the view's block, filled in place: pose, levels, then the PSF (ViewLayout's order)
+            # the view's block, filled in place: pose, levels, tone, then the PSF (ViewLayout's order)
             Jp = np.empty((len(e), lay.m))
             np.multiply(JR[:, nr:], cw, out=Jp[:, :6])
-            Jp[:, lay.levels] = level_jacobian(R, basis)
+            Jp[:, lay.levels] = level_jacobian(R, basis, p[lay.tone])
             Jp[:, lay.levels] *= sw
+            if lay.n_tone:
+                Jp[:, lay.tone] = tone_jacobian(R, p[lay.levels], basis, lay.n_tone) * sw
             if lay.psf:
                 np.multiply(dsig[:, None], cw, out=Jp[:, lay.psf_index:lay.psf_index + 1])
             U += Jg.T @ Jg
@@ -440,7 +471,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     if options.outer_squares not in OUTER_SQUARES:
         raise PhotometricError(f"photometric option outer_squares must be one of {list(OUTER_SQUARES)}, "
                                f"got {options.outer_squares!r}")
-    layout = ViewLayout.of(options.levels, sharp and options.psf)
+    layout = ViewLayout.of(options.levels, sharp and options.psf, _tone_terms(options.tone, images.sensor))
     if layout.psf and not (math.isfinite(options.psf_sigma0_px) and 0.0 < options.psf_sigma0_px < options.psf_max_px):
         raise PhotometricError(f"photometric option psf_sigma0_px must be > 0 and < psf_max_px "
                                f"({options.psf_max_px:g}), got {options.psf_sigma0_px!r}")
@@ -453,7 +484,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     datas, P0 = _view_data(init, images, target, first, image_size, dropped, layout)
     models = [ViewModel(d, _drawn(d.board, target), coarse or fine, image_size, layout) for d in datas]
     _initial_levels(models, full0, P0)
-    _initial_psf(models, full0, P0, options.psf_max_px)
+    _initial_nuisances(models, full0, P0, options.psf_max_px)
     if _psf_reach_changed(models, P0):  # the masks were made for psf_sigma0_px: again, for the views' own start
         _remask(models, images, init.camera, target, P0, first, image_size)
     g, P, result_lm, history, iterations, noise = _fit_stages(models, pmap, pmap.free(full0), P0, known, coarse, fine,
@@ -528,33 +559,49 @@ def _initial_levels(models, full0: np.ndarray, P0: np.ndarray) -> None:
         P0[v, vm.layout.levels] = fit_levels(R, vm.data.observed, basis=vm.data.basis)
 
 
-#: Gauss-Newton steps of each view's starting PSF variance and levels (:func:`_initial_psf`).
+#: Gauss-Newton steps of each view's starting PSF variance, tone curve and levels (:func:`_initial_nuisances`).
 PSF_START_STEPS = 3
 
 
-def _initial_psf(models, full0: np.ndarray, P0: np.ndarray, psf_max_px: float) -> None:
-    """Each view's starting PSF variance (and levels) by a few Gauss-Newton steps at the initial geometry.
+def _initial_nuisances(models, full0: np.ndarray, P0: np.ndarray, psf_max_px: float) -> None:
+    """Each view's starting PSF variance and tone curve (and levels) by a few Gauss-Newton steps at the initial geometry.
 
-    The PSF changes the image much more than a fraction of a pixel of the geometry does, so left at
-    ``psf_sigma0_px`` it would take the first LM steps to itself; fitted here, alone with the levels
-    (no geometry Jacobian: a render of the view each step), the LM starts near its value. Kept in
-    ``[0, psf_max_px^2]`` (a start, so no sharpening).
+    The PSF and the tone change the image much more than a fraction of a pixel of the geometry does, so
+    left at ``psf_sigma0_px`` and the identity they would take the first LM steps to themselves; fitted
+    here, alone with the levels (no geometry Jacobian: a render of the view each step), the LM starts
+    near their values. The variance is kept in ``[0, psf_max_px^2]`` (a start, so no sharpening); a
+    step that would make the tone curve fall is halved until it does not (at most 10 times, then dropped).
     """
     for v, vm in enumerate(models):
         lay = vm.layout
-        if not lay.psf:
+        if not (lay.psf or lay.n_tone):
             continue
+        d = vm.data
+        R = dvar = None
         for _ in range(PSF_START_STEPS):
-            R, _, dvar = vm._sharp(full0, P0[v], ())
-            R, dvar = R[vm.data.mask], dvar[vm.data.mask]
-            black, white = level_fields(P0[v][lay.levels], vm.data.basis)
-            e = vm.data.observed - predict(R, P0[v][lay.levels], vm.data.basis)
-            A = np.concatenate([level_jacobian(R, vm.data.basis), (dvar * (white - black))[:, None]], axis=1)
-            step = np.linalg.lstsq(A, e, rcond=None)[0]
+            p = P0[v]
+            if lay.psf:
+                R, _, dvar = vm._sharp(full0, p, ())
+                R, dvar = R[d.mask], dvar[d.mask]
+            elif R is None:  # no PSF: the render does not change with these nuisances
+                R = vm.render(full0, p)
+            black, white = level_fields(p[lay.levels], d.basis)
+            e = d.observed - predict(R, p[lay.levels], d.basis, p[lay.tone])
+            cols = [level_jacobian(R, d.basis, p[lay.tone]), tone_jacobian(R, p[lay.levels], d.basis, lay.n_tone)]
+            if lay.psf:
+                cols.append((dvar * (white - black) * tone_curve(R, p[lay.tone])[1])[:, None])
+            step = np.linalg.lstsq(np.concatenate(cols, axis=1), e, rcond=None)[0]
             if not np.all(np.isfinite(step)):
                 break
-            P0[v, lay.levels] += step[:-1]
-            P0[v, lay.psf_index] = float(np.clip(P0[v, lay.psf_index] + step[-1], 0.0, psf_max_px ** 2))
+            P0[v, lay.levels] += step[lay.levels.start - 6:lay.levels.stop - 6]
+            dk = step[lay.tone.start - 6:lay.tone.stop - 6]
+            for _ in range(10):
+                if tone_rises(p[lay.tone] + dk):
+                    P0[v, lay.tone] += dk
+                    break
+                dk = 0.5 * dk
+            if lay.psf:
+                P0[v, lay.psf_index] = float(np.clip(p[lay.psf_index] + step[-1], 0.0, psf_max_px ** 2))
 
 
 def _progress_bar(options: PhotometricOptions):
@@ -690,6 +737,65 @@ def _fitted_noise(unit: _Problem, models, g, P) -> AffineVariance:
     return fit_affine_variance(np.concatenate(ys), np.concatenate(rs), np.concatenate(qs), np.concatenate(flats))
 
 
+#: Pixel offsets (rows, columns) at which the residuals' correlation is reported (:func:`residual_correlation`).
+CORRELATION_LAGS = ((0, 1), (1, 0), (0, 2), (2, 0), (0, 4), (4, 0))
+
+#: A lag-1 correlation above this is named in the result's message: the standard deviations assume
+#: independent pixels (for a correlation falling as exp(-d / l), ``l = -1 / ln rho_1``, the variance of a
+#: parameter that many pixels determine grows by about the correlation's area, 2 pi l^2: 4 at rho_1 = 0.3,
+#: 24 at 0.6).
+CORRELATED_RHO = 0.3
+
+
+def residual_correlation(models, renders: list, P: np.ndarray, predict_view, weights) -> dict:
+    """The weighted residuals' correlation between pixels ``lag`` apart, pooled over the views' masks.
+
+    The model's standard deviations treat the pixels as independent: a demosaiced, denoised or
+    JPEG-compressed image is not (OpenCV's left webcam: 0.63-0.70 at one pixel, 0.26 at four).
+
+    Parameters
+    ----------
+    models : list of ViewModel
+    renders : list of (N_v,) ndarray
+        Each view's render ``R`` at its masked pixels.
+    P : (V, m) ndarray
+    predict_view : callable ``(v, R, p) -> (N_v,)``
+        The predicted intensities (:meth:`_Problem.predict`).
+    weights : list of (N_v,) ndarray
+        ``1 / sigma`` per pixel.
+
+    Returns
+    -------
+    dict
+        ``"dy,dx"`` -> correlation coefficient, for each lag of :data:`CORRELATION_LAGS`.
+    """
+    acc = {lag: [0, 0.0, 0.0, 0.0, 0.0, 0.0] for lag in CORRELATION_LAGS}  # n, sums of a, b, ab, a^2, b^2
+    for v, vm in enumerate(models):
+        d = vm.data
+        e = np.full(d.mask.shape, np.nan)
+        e[d.mask] = (d.observed - predict_view(v, renders[v], P[v])) * weights[v]
+        H, W = e.shape
+        for dy, dx in CORRELATION_LAGS:
+            a, b = e[:H - dy, :W - dx], e[dy:, dx:]
+            ok = np.isfinite(a) & np.isfinite(b)
+            a, b = a[ok], b[ok]
+            t = acc[(dy, dx)]
+            t[0] += a.size
+            t[1] += a.sum()
+            t[2] += b.sum()
+            t[3] += float(a @ b)
+            t[4] += float(a @ a)
+            t[5] += float(b @ b)
+    out = {}
+    for (dy, dx), (n, sa, sb, sab, saa, sbb) in acc.items():
+        if n < 2:
+            out[f"{dy},{dx}"] = float("nan")
+            continue
+        cov = sab / n - sa * sb / n**2
+        out[f"{dy},{dx}"] = float(cov / math.sqrt(max((saa / n - (sa / n) ** 2) * (sbb / n - (sb / n) ** 2), 1e-300)))
+    return out
+
+
 def _pose_covariance(blocks, pmap, dof: int, observed_px, params) -> ParameterCovariance | None:
     """The intrinsics' and poses' covariance, the views' photometric nuisances (levels, PSF) marginalised out.
 
@@ -751,6 +857,14 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
     chi2_dof = lm.blocks.cost / dof
     message = (f"{lm.message}; chi-square / dof = {chi2_dof:.3f} over {n_pix} pixels in {len(models)} views "
                f"(noise model: {noise.source})")
+    prob = _Problem(models, pmap, image_size, noise, [None] * len(models), np.inf)
+    renders = [vm.render(full, p) for vm, p in zip(models, P)]
+    prob.weigh(g, P, renders)
+    rho = residual_correlation(models, renders, P, prob.predict, prob.sw)
+    rho1 = max(rho["0,1"], rho["1,0"])
+    if rho1 > CORRELATED_RHO:
+        message += (f"; the residuals of neighbouring pixels are correlated ({rho1:.2f}): the standard deviations, "
+                    f"which take the pixels as independent, are too small")
     if dropped:
         message += f"; dropped {len(dropped)} view(s): " + "; ".join(f"{n}: {r}" for n, r in dropped)
     stages = {
@@ -762,12 +876,16 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
             "level_field": "constant" if lay.n_basis == 1 else "affine",
             # the PSF: sigma = sqrt(max(variance, 0)); the variance itself (signed: a sharp image's scatters about 0)
             "psf_sigma_px": ({n: lay.sigma_px(p) for n, p in zip(names, P)} if lay.psf else None),
+            # the tone curve's terms per view, kappa_1 (and kappa_2): T(R) = R + kappa_1 R (1 - R) + kappa_2 R (1 - R) (2 R - 1)
+            "tone": ({n: [float(x) for x in p[lay.tone]] for n, p in zip(names, P)} if lay.n_tone else None),
             "psf_var_px2": ({n: lay.var_px2(p) for n, p in zip(names, P)} if lay.psf else None),
             "psf_var_stddev_px2": ({n: float(np.sqrt(max(c[lay.psf_index], 0.0))) for n, c in zip(names, C_p)}
                                    if lay.psf else None),
             # per view, the outer squares' widths its mask was made for (PhotometricOptions.outer_squares)
             "outer_squares_m": ({vm.data.name: {n: float(w) for n, w in zip(OUTER_NAMES, outer_widths_m(vm.data.board))}
                                  for vm in models} if isinstance(target, Chessboard) else None),
+            # the weighted residuals' correlation at pixel offsets "dy,dx" (residual_correlation)
+            "residual_correlation": rho,
             "noise_model": {"read_var": noise.read_var, "gain": noise.gain, "source": noise.source},
             "dropped": [list(d) for d in dropped],
             "elapsed_s": elapsed_s,

@@ -25,6 +25,14 @@ may add two nuisances:
   parameters keep their meaning when the window moves): the lighting's falloff
   and the lens's vignetting across the board, which a photograph has and a
   constant pair cannot follow (:func:`level_basis`);
+- ``tone``: the view's tone curve to second or third order, ``y = black + (white - black) T(R)``
+  with ``T(R) = R + kappa_1 R (1 - R) + kappa_2 R (1 - R) (2 R - 1)`` (:func:`tone_curve`):
+  a photograph's codes are not sRGB (the decoding of :mod:`calib.detection.linear_images`)
+  but the camera's own response, often adapted frame by frame, and over one view's range
+  of radiance, black to white, any smooth response is this polynomial to its order. ``T``
+  keeps 0 and 1 (the levels keep their meaning) and must rise where the edges are
+  (:func:`tone_rises`). Its terms are 0 at the plateaus and even about an edge, so
+  they take little from the edges' positions;
 - ``psf``: the variance ``sigma^2`` (pixels^2) of the view's Gaussian PSF (sharp
   board only, :func:`calib.photometric.coverage.sharp_board_psf`),
   ``dy/dsigma^2 = (white - black) dR/dsigma^2``. The variance, not ``log sigma``:
@@ -70,7 +78,7 @@ LEVEL_FIELDS = ("constant", "affine")
 
 @dataclasses.dataclass(frozen=True)
 class ViewLayout:
-    """Where each of a view's parameters sits in its vector ``p_v``: pose, black, white, PSF.
+    """Where each of a view's parameters sits in its vector ``p_v``: pose, black, white, tone, PSF.
 
     Attributes
     ----------
@@ -78,20 +86,25 @@ class ViewLayout:
         Terms of each level field: 1 (constant) or 3 (affine, :func:`level_basis`).
     psf : bool
         Whether the last entry is the variance ``sigma^2`` (pixels^2) of the view's PSF.
+    n_tone : int
+        Terms of the view's tone curve after the levels: 0, 1 (``kappa_1``) or 2 (:func:`tone_curve`).
     """
 
     n_basis: int = 1
     psf: bool = False
+    n_tone: int = 0
 
     @classmethod
-    def of(cls, levels: str, psf: bool) -> "ViewLayout":
+    def of(cls, levels: str, psf: bool, n_tone: int = 0) -> "ViewLayout":
         if levels not in LEVEL_FIELDS:
             raise PhotometricError(f"photometric option levels must be one of {list(LEVEL_FIELDS)}, got {levels!r}")
-        return cls(1 if levels == "constant" else 3, bool(psf))
+        if n_tone not in (0, 1, 2):
+            raise PhotometricError(f"a view's tone curve has 0, 1 or 2 terms, got {n_tone!r}")
+        return cls(1 if levels == "constant" else 3, bool(psf), int(n_tone))
 
     @property
     def m(self) -> int:
-        return 6 + 2 * self.n_basis + int(self.psf)
+        return 6 + 2 * self.n_basis + self.n_tone + int(self.psf)
 
     @property
     def black(self) -> slice:
@@ -106,8 +119,12 @@ class ViewLayout:
         return slice(6, 6 + 2 * self.n_basis)
 
     @property
+    def tone(self) -> slice:
+        return slice(6 + 2 * self.n_basis, 6 + 2 * self.n_basis + self.n_tone)
+
+    @property
     def psf_index(self) -> int:
-        return 6 + 2 * self.n_basis
+        return 6 + 2 * self.n_basis + self.n_tone
 
     def var_px2(self, p: np.ndarray) -> float:
         """The view's PSF variance, pixels^2 (0 without a PSF nuisance; may be slightly negative)."""
@@ -262,6 +279,47 @@ class ViewModel:
         return R[m], J[m], None
 
 
+def tone_terms(R: np.ndarray, n_tone: int) -> np.ndarray:
+    """(N, n_tone) the tone curve's terms at ``R``: ``R (1 - R)``, then ``R (1 - R) (2 R - 1)``."""
+    q = R * (1.0 - R)
+    return np.stack([q, q * (2.0 * R - 1.0)][:n_tone], axis=1) if n_tone else np.zeros((len(R), 0))
+
+
+def tone_curve(R: np.ndarray, tone=()) -> tuple[np.ndarray, np.ndarray]:
+    """``T(R) = R + sum_k kappa_k t_k(R)`` and ``dT/dR`` (:func:`tone_terms`; no terms: ``R`` and 1)."""
+    tone = np.asarray(tone, float)
+    if not len(tone):
+        return R, np.ones_like(R)
+    T = R + tone_terms(R, len(tone)) @ tone
+    dT = 1.0 + tone[0] * (1.0 - 2.0 * R)
+    if len(tone) > 1:
+        dT = dT + tone[1] * (6.0 * R * (1.0 - R) - 1.0)
+    return T, dT
+
+
+#: The range of ``R`` over which a view's tone curve must rise (:func:`tone_rises`): the middle half of
+#: an edge, where it is one. Beyond it the slope is left free: a camera's knee towards saturation
+#: flattens the response at the white plateau, which the cubic follows by turning over just before
+#: ``R = 1`` (OpenCV's left webcam, views left08 and left12: by 6e-4 of the contrast, at ``R`` 0.96).
+TONE_RISE_RANGE = (0.25, 0.75)
+
+
+def tone_rises(tone) -> bool:
+    """Whether ``T`` rises over :data:`TONE_RISE_RANGE`: ``dT/dR > 0`` at its ends and, with two terms, at its vertex.
+
+    ``dT/dR = 1 + kappa_1 (1 - 2 R) + kappa_2 (6 R (1 - R) - 1)`` is linear in ``R``, or a parabola
+    whose least value on an interval is at an end or at its vertex ``1/2 - kappa_1 / (6 kappa_2)``.
+    """
+    tone = np.asarray(tone, float)
+    if not len(tone):
+        return True
+    lo, hi = TONE_RISE_RANGE
+    R = [lo, hi]
+    if len(tone) > 1 and tone[1] != 0.0:
+        R.append(float(np.clip(0.5 - tone[0] / (6.0 * tone[1]), lo, hi)))
+    return bool(np.all(tone_curve(np.array(R), tone)[1] > 0.0))
+
+
 def level_fields(levels: np.ndarray, basis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(black, white)`` at the pixels: (N,) each, or scalars without a basis (constant levels)."""
     levels = np.asarray(levels, float)
@@ -271,15 +329,23 @@ def level_fields(levels: np.ndarray, basis: np.ndarray | None = None) -> tuple[n
     return basis @ levels[:k], basis @ levels[k:]
 
 
-def predict(R: np.ndarray, levels: np.ndarray, basis: np.ndarray | None = None) -> np.ndarray:
-    """``black + (white - black) R`` (the level fields at the pixels with a ``basis``, :func:`level_basis`)."""
+def predict(R: np.ndarray, levels: np.ndarray, basis: np.ndarray | None = None, tone=()) -> np.ndarray:
+    """``black + (white - black) T(R)`` (the level fields at the pixels with a ``basis``, :func:`level_basis`;
+    ``T`` the view's tone curve, :func:`tone_curve`, the identity without terms)."""
     black, white = level_fields(levels, basis)
-    return black + (white - black) * R
+    return black + (white - black) * tone_curve(R, tone)[0]
 
 
-def level_jacobian(R: np.ndarray, basis: np.ndarray) -> np.ndarray:
-    """(N, 2 n_basis): ``d y / d (black terms, white terms)`` = ``(basis (1 - R), basis R)``."""
-    return np.concatenate([basis * (1.0 - R)[:, None], basis * R[:, None]], axis=1)
+def level_jacobian(R: np.ndarray, basis: np.ndarray, tone=()) -> np.ndarray:
+    """(N, 2 n_basis): ``d y / d (black terms, white terms)`` = ``(basis (1 - T), basis T)``, ``T = T(R)``."""
+    T = tone_curve(R, tone)[0]
+    return np.concatenate([basis * (1.0 - T)[:, None], basis * T[:, None]], axis=1)
+
+
+def tone_jacobian(R: np.ndarray, levels: np.ndarray, basis: np.ndarray | None, n_tone: int) -> np.ndarray:
+    """(N, n_tone): ``d y / d kappa`` = ``(white - black) t_k(R)`` (:func:`tone_terms`)."""
+    black, white = level_fields(levels, basis)
+    return np.reshape(white - black, (-1, 1)) * tone_terms(R, n_tone)
 
 
 def fit_levels(R: np.ndarray, observed: np.ndarray, weights: np.ndarray | None = None,
