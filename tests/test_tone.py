@@ -101,7 +101,7 @@ def linear_code_folder(tmp_path_factory):
     return folder, spec, truth
 
 
-def _fit(folder, spec, tone):
+def _fit(folder, spec, tone, **options):
     from calib.calibrators.registry import ImageSet
     from calib.photometric import PhotometricOptions, calibrate_photometric
     from calib.result import DEFAULT_MODEL
@@ -109,7 +109,7 @@ def _fit(folder, spec, tone):
 
     obs = _detect(folder, spec.target)
     images = ImageSet({n: folder / f"{n}.png" for n in obs.names}, spec.target, None)
-    return calibrate_photometric(obs, DEFAULT_MODEL, images, PhotometricOptions(board="sharp", tone=tone))
+    return calibrate_photometric(obs, DEFAULT_MODEL, images, PhotometricOptions(board="sharp", tone=tone, **options))
 
 
 def test_photometric_fit_follows_a_response_it_was_not_told(linear_code_folder):
@@ -134,9 +134,29 @@ def test_photometric_fit_follows_a_response_it_was_not_told(linear_code_folder):
     assert kappa.shape == (4, 1) and np.all((-1.2 < kappa) & (kappa < -0.8)), kappa
     assert st["chi2_dof"] < 1.5
     assert all(abs(e) < 4 for e in errs.values()), errs
+    assert st["whitening"] is None and max(abs(r) for r in st["residual_correlation"].values()) < 0.05
     none = _fit(folder, spec, "none")
     assert none.stages["photometric"]["tone"] is None
     assert none.stages["photometric"]["chi2_dof"] > 3 * st["chi2_dof"]
+
+
+def test_whitening_independent_noise_changes_nothing(linear_code_folder):
+    """The renderer's noise is independent (its own Poisson and Gaussian draws): the filter is nearly the identity.
+
+    Measured: coefficients under 0.018, scale 0.999 (2e5 pixels give each coefficient a std of 0.002; the
+    quadratic tone's misfit of the 2.4th power correlates the residuals a little), and the intrinsics
+    within 0.5 of their std of the fit without it (cy 0.46): the whitened fit leaves out the pixels whose
+    filter support leaves the mask, a band two pixels wide inside its border, so its noise is not quite
+    the same draw (dropping a fraction f of the information moves an estimate by sqrt(f / (1 - f)) of its
+    std: 0.27 for the 7 % left out here). The bound is 1 std; the stds themselves agree within 10 %.
+    """
+    folder, spec, _ = linear_code_folder
+    plain, white = _fit(folder, spec, "auto"), _fit(folder, spec, "auto", whiten="ar")
+    w = white.stages["photometric"]["whitening"]
+    assert np.max(np.abs(w["coeffs"])) < 0.05 and abs(w["scale"] - 1.0) < 0.01, w
+    for p in ("fx", "fy", "cx", "cy"):
+        assert abs(getattr(white.camera, p) - getattr(plain.camera, p)) < 1.0 * plain.stddev[p], p
+        assert 0.9 < white.stddev[p] / plain.stddev[p] < 1.1, p
 
 
 def test_refuses_an_unknown_tone(linear_code_folder):
@@ -149,8 +169,6 @@ def test_refuses_an_unknown_tone(linear_code_folder):
 
 def test_residual_correlation_is_the_pixels_correlation():
     """White residuals: about 0 at every lag; a two-tap horizontal sum: 1/2 at (0, 1), 0 elsewhere (std 1/sqrt(n))."""
-    from types import SimpleNamespace
-
     from calib.photometric.calibrate import CORRELATION_LAGS, residual_correlation
 
     rng = np.random.default_rng(7)
@@ -159,8 +177,7 @@ def test_residual_correlation_is_the_pixels_correlation():
     mask[40:60, 50:90] = False  # a hole: the lags pair only pixels both in the mask
     white = rng.normal(size=(H, W + 1))
     for field, want in ((white[:, :W], {}), ((white[:, :W] + white[:, 1:]) / np.sqrt(2), {"0,1": 0.5})):
-        models = [SimpleNamespace(data=SimpleNamespace(mask=mask, observed=field[mask]))]
-        rho = residual_correlation(models, [None], np.zeros((1, 6)), lambda v, R, p: 0.0, [np.ones(mask.sum())])
+        rho = residual_correlation([mask], [field[mask]])
         assert set(rho) == {f"{dy},{dx}" for dy, dx in CORRELATION_LAGS}
         for k, r in rho.items():
             assert abs(r - want.get(k, 0.0)) < 4 / np.sqrt(mask.sum()), (k, r)
@@ -171,20 +188,38 @@ def test_webcam_response_and_correlated_residuals(tmp_path):
 
     Measured: kappa -0.9 to -1.1 in 10 of the 12 views (-0.09 and -0.21 in left08 and left12, whose
     whites reach saturation), chi-square/dof 1.21 (1.91 without the tone curve), and the residuals'
-    correlation 0.63-0.70 between neighbouring pixels, which the result's message names.
+    correlation 0.6-0.7 between neighbouring pixels, which the message names; through the whitening
+    filter (``whiten = "ar"``: 0.76-0.82 between neighbours, 0.53-0.58 four apart, at its optimum) they
+    come within 0.05 of 0 at every lag (its prediction error: 0.43 of the residuals').
     """
     from calib.calibrators.registry import calibrate_observations
     from calib.cli import image_set
     from calib.detection.folders import detect_folder
+    from calib.photometric import PhotometricOptions, calibrate_photometric
+    from calib.result import DEFAULT_MODEL
     from tests.test_halves import _real_folder
 
     folder = _real_folder("left", tmp_path)
     obs = detect_folder(folder, "9x6:0.025", "refine", progress=False)
-    res = calibrate_observations("photometric_sharp", obs, {}, images=image_set(str(folder), "9x6:0.025", obs))
+    images = image_set(str(folder), "9x6:0.025", obs)
+    res = calibrate_observations("photometric_sharp", obs, {}, images=images)
     st = res.stages["photometric"]
     kappa = np.array([t[0] for t in st["tone"].values()])
     assert np.sum((-1.3 < kappa) & (kappa < -0.7)) >= 8 and np.all(kappa < 0.5), kappa
     assert st["chi2_dof"] < 1.5
     rho = st["residual_correlation"]
     assert min(rho["0,1"], rho["1,0"]) > 0.4 and rho["0,4"] < rho["0,1"], rho
-    assert "correlated" in res.message
+    assert "correlated" in res.message and st["whitening"] is None
+    res = calibrate_photometric(obs, DEFAULT_MODEL, images, PhotometricOptions(board="sharp", whiten="ar"))
+    st = res.stages["photometric"]
+    white = st["whitened_residual_correlation"]
+    assert all(abs(r) < 0.1 for r in white.values()), white
+    assert st["whitening"]["scale"] < 0.7 and "whitened" in res.message and "correlated" not in res.message
+
+
+def test_refuses_an_unknown_whiten(linear_code_folder):
+    from calib.photometric import PhotometricError
+
+    folder, spec, _ = linear_code_folder
+    with pytest.raises(PhotometricError, match="whiten must be one of"):
+        _fit(folder, spec, "auto", whiten="ar2")

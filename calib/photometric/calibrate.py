@@ -11,11 +11,15 @@ The chain (each stage one module):
    there (:mod:`calib.detection.linear_images`);
 3. per view, the photometric nuisances ``black``, ``white`` (constants, or
    planar fields with ``levels = "affine"``) by linear least squares on the
-   initial render (:mod:`calib.photometric.model`), and, for the sharp board,
-   the PSF's variance ``sigma^2`` (started at ``psf_sigma0_px``);
+   initial render (:mod:`calib.photometric.model`), the tone curve's terms
+   for images of unknown encoding, and, for the sharp board, the PSF's
+   variance ``sigma^2`` (started at ``psf_sigma0_px``);
 4. the weights ``1 / var(y)`` (:mod:`calib.detection.pixel_variance`): the
    dataset's sensor model when its spec is known, else given, else fitted to
-   the residuals of a first, unweighted pass;
+   the residuals of a first, unweighted pass; with ``whiten = "ar"``, also a
+   whitening filter of the pixels' correlated noise, fitted to the same
+   residuals, through which the later passes fit (generalised least squares,
+   :mod:`calib.photometric.whiten`);
 5. Levenberg-Marquardt over the free intrinsics, every pose and every view's
    nuisances with the Schur complement over the views
    (:mod:`calib.photometric.lm`), in passes: the next with the weights and
@@ -54,6 +58,7 @@ from calib.photometric import region
 from calib.photometric.trim import OUTER_NAMES, TrimmedChessboard, measure_outer_widths_m, outer_widths_m
 from calib.photometric.coverage import MIN_VAR_PX2
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
+from calib.photometric.whiten import ViewFilter, Whitening, fit_whitening
 from calib.photometric.model import (INTRINSIC_PARAMS, SUPPORTS, RenderSettings, ViewData, ViewLayout, ViewModel,
                                      camera_from_full, fit_levels, level_basis, level_fields, level_jacobian, predict,
                                      tone_curve, tone_jacobian, tone_rises)
@@ -149,6 +154,18 @@ class PhotometricOptions:
         chi-square per degree of freedom from 1.91 to 1.11 at the fitted geometry, the
         cubic to 1.06; a sharpening halo term, 0.003 (README). The fitted terms are in
         ``stages["photometric"]["tone"]``.
+    whiten : "none" or "ar"
+        Correlated pixel noise (:mod:`calib.photometric.whiten`). ``none``: the pixels are
+        taken as independent, and the result's message says when their residuals are not
+        (``stages["photometric"]["residual_correlation"]``). ``ar``: a 2-D autoregressive
+        whitening filter is fitted to the weighted residuals (when the noise model is
+        fitted, with it; else after the first converged pass) and the later passes fit
+        by generalised least squares through it; the coefficients are in
+        ``stages["photometric"]["whitening"]``. On OpenCV's webcams it whitens the
+        residuals (0.76-0.82 between neighbours -> within 0.05 of 0) and widens the
+        standard deviations by 1.5 times, but the halves of 8 splits agree no better
+        (left 0.279 px against 0.239 without, right 0.166 against 0.162; README), and
+        it is 2-3 times slower: so not the default.
     outer_squares : "measured" or "whole"
         A chessboard's outer squares: their widths measured in the images
         (:mod:`calib.photometric.trim`: a printed board trimmed through its
@@ -178,6 +195,7 @@ class PhotometricOptions:
     psf_max_px: float = 10.0
     levels: str = "affine"
     tone: str = "auto"
+    whiten: str = "none"
     outer_squares: str = "measured"
 
 
@@ -304,8 +322,12 @@ class _Problem:
     point (``1 / (var(predicted y) + quantisation)``) without rendering again.
     """
 
-    def __init__(self, models, pmap, image_size, noise, outlines0, slack_px, psf_max_px=np.inf):
+    def __init__(self, models, pmap, image_size, noise, outlines0, slack_px, psf_max_px=np.inf,
+                 whitening: Whitening | None = None):
         self.models = models
+        self.whitening = whitening
+        # per view, the whitening filter on its mask's pixels (None: the pixels taken as independent)
+        self.filters = [ViewFilter(vm.data.mask, whitening) for vm in models] if whitening is not None else None
         self.layout = models[0].layout
         self.psf_max_px = psf_max_px
         self.pmap = pmap
@@ -352,8 +374,16 @@ class _Problem:
     def predict(self, v, R, p):
         return predict(R, p[self.layout.levels], self.models[v].data.basis, p[self.layout.tone])
 
-    def residual(self, v, R, p):
-        return (self.models[v].data.observed - self.predict(v, R, p)) * self.sw[v]
+    def residual(self, v, R, p, whiten: bool = True):
+        """The view's weighted residuals, whitened (at its filter's valid pixels) when the problem has a filter."""
+        e = (self.models[v].data.observed - self.predict(v, R, p)) * self.sw[v]
+        return self.filters[v].apply(e) if (whiten and self.filters is not None) else e
+
+    def n_residuals(self) -> int:
+        """Residuals the cost sums: every masked pixel, or the whitening filters' valid ones."""
+        if self.filters is None:
+            return int(sum(len(vm.data.observed) for vm in self.models))
+        return int(sum(f.n for f in self.filters))
 
     def cost(self, g, P) -> float:
         full = self.pmap.full(g)
@@ -400,7 +430,7 @@ class _Problem:
             Jg = JR[nz, :nr] if self.map is None else JR[nz, :nr] @ self.map
             Jg *= cw[nz]
             # the view's block, filled in place: pose, levels, tone, then the PSF (ViewLayout's order)
-            Jp = np.empty((len(e), lay.m))
+            Jp = np.empty((len(R), lay.m))
             np.multiply(JR[:, nr:], cw, out=Jp[:, :6])
             Jp[:, lay.levels] = level_jacobian(R, basis, p[lay.tone])
             Jp[:, lay.levels] *= sw
@@ -408,6 +438,12 @@ class _Problem:
                 Jp[:, lay.tone] = tone_jacobian(R, p[lay.levels], basis, lay.n_tone) * sw
             if lay.psf:
                 np.multiply(dsig[:, None], cw, out=Jp[:, lay.psf_index:lay.psf_index + 1])
+            if self.filters is not None:  # the same linear filter as the residuals (calib.photometric.whiten)
+                full_g = np.zeros((len(R), Jg.shape[1]))
+                full_g[nz] = Jg
+                f = self.filters[v]
+                Jg, Jp = f.apply(full_g), f.apply(Jp)
+                nz = slice(None)
             U += Jg.T @ Jg
             ga += Jg.T @ e[nz]
             W[v] = Jg.T @ Jp[nz]
@@ -478,6 +514,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     known = options.variance
     if known is None and images.sensor is not None:
         known = sensor_variance(images.sensor)
+    _whitens(options.whiten)  # the option checked before any work
     # the first pass's slack: wider for the unit-weights pass (UNIT_PASS_SLACK)
     first = dataclasses.replace(options, slack_px=options.slack_px * (UNIT_PASS_SLACK if known is None else 1.0))
     dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
@@ -487,10 +524,10 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     _initial_nuisances(models, full0, P0, options.psf_max_px)
     if _psf_reach_changed(models, P0):  # the masks were made for psf_sigma0_px: again, for the views' own start
         _remask(models, images, init.camera, target, P0, first, image_size)
-    g, P, result_lm, history, iterations, noise = _fit_stages(models, pmap, pmap.free(full0), P0, known, coarse, fine,
+    g, P, result_lm, history, iterations, noise, whitening = _fit_stages(models, pmap, pmap.free(full0), P0, known, coarse, fine,
                                                               images, target, options, image_size, first.slack_px)
     return _result(init, pmap, flags, image_size, g, P, result_lm, history, iterations, models, noise, dropped,
-                   observations, time.perf_counter() - t_start, target)
+                   observations, time.perf_counter() - t_start, target, whitening)
 
 
 def _initial_estimate(observations, flags: dict, options: PhotometricOptions) -> CalibrationResult:
@@ -616,7 +653,7 @@ def _progress_bar(options: PhotometricOptions):
 
 
 def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, options, image_size, first_slack_px):
-    """Levenberg-Marquardt in stages; returns ``(g, P, last LMResult, cost history, iterations, noise model)``.
+    """Levenberg-Marquardt in stages; returns ``(g, P, last LMResult, cost history, iterations, noise model, whitening)``.
 
     Stage "coarse" (low spp; unit weights when the noise model is to be
     fitted), then stage "fine" (the fitted or ``known`` noise model). A pass
@@ -633,7 +670,9 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
     slack :data:`UNIT_PASS_SLACK` times ``slack_px`` (``first_slack_px``: the
     models' masks were made with it) and the relative stopping rule
     :data:`UNIT_PASS_STOP`; the noise model is then fitted to its residuals on
-    the masks made again at ``slack_px``.
+    the masks made again at ``slack_px``, and with ``options.whiten`` the
+    whitening filter to those residuals weighted by it (:func:`_fitted_whitening`;
+    with a known noise model, to the first converged pass's, then one pass more).
     """
     bar = _progress_bar(options)
     try:
@@ -643,13 +682,14 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
         stage = "coarse" if coarse is not None else "fine"
         result_lm = None
         slack = float(first_slack_px)  # the slack the models' masks were made with
+        whitening = None
         while True:
             passes += 1
             for vm in models:
                 vm.settings = coarse if stage == "coarse" else fine
             cam = camera_from_full(image_size, pmap.full(g))
             outlines = [region.outline_px(cam, vm.data.board, p[:3], p[3:6]) for vm, p in zip(models, P)]
-            prob = _Problem(models, pmap, image_size, noise, outlines, slack, options.psf_max_px)
+            prob = _Problem(models, pmap, image_size, noise, outlines, slack, options.psf_max_px, whitening)
             stop = options.coarse_stop_decrease if stage == "coarse" else options.stop_decrease
             unit = known is None and noise.source.startswith("unit")
             result_lm = levenberg_marquardt(prob.linearise, g, P, reweight=prob.reweight, max_iter=options.max_iter,
@@ -662,7 +702,11 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
             refit_noise = known is None and noise.source.startswith("unit")
             done = not (result_lm.interrupted or stage == "coarse" or refit_noise)
             if done and slack == options.slack_px and not _psf_reach_changed(models, P):
-                return g, P, result_lm, history, iterations, noise
+                if not (_whitens(options.whiten) and whitening is None):
+                    return g, P, result_lm, history, iterations, noise, whitening
+                # a known noise model: the filter from this converged pass's residuals, then a pass through it
+                whitening = _fitted_whitening(models, pmap, image_size, noise, g, P)
+                continue
             if passes >= options.max_passes:
                 raise DivergenceError(f"photometric fit diverged: after {passes} passes the board still moves more "
                                       f"than {slack:g} px per pass ({result_lm.message})")
@@ -676,9 +720,34 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
             if refit_noise and not result_lm.interrupted:
                 # fitted on the masks the weighted pass uses, not the unit pass's wider ones (UNIT_PASS_SLACK)
                 noise = _fitted_noise(prob, models, g, P)
+                if _whitens(options.whiten):
+                    whitening = _fitted_whitening(models, pmap, image_size, noise, g, P)
     finally:
         if bar is not None:
             bar.close()
+
+
+WHITEN = ("none", "ar")
+
+
+def _whitens(whiten: str) -> bool:
+    """Whether the fit whitens its residuals (``PhotometricOptions.whiten``)."""
+    if whiten not in WHITEN:
+        raise PhotometricError(f"photometric option whiten must be one of {list(WHITEN)}, got {whiten!r}")
+    return whiten == "ar"
+
+
+def _fitted_whitening(models, pmap, image_size, noise, g, P) -> Whitening:
+    """The whitening filter fitted to every view's residuals at ``(g, P)``, weighted by ``noise`` (:mod:`calib.photometric.whiten`)."""
+    prob = _Problem(models, pmap, image_size, noise, [None] * len(models), np.inf)
+    full = pmap.full(g)
+    renders = [vm.render(full, p) for vm, p in zip(models, P)]
+    prob.weigh(g, P, renders)
+    residuals = [prob.residual(v, R, p) for v, (R, p) in enumerate(zip(renders, P))]
+    try:
+        return fit_whitening([vm.data.mask for vm in models], residuals)
+    except ValueError as exc:
+        raise PhotometricError(f"photometric fit: cannot fit the whitening filter ({exc}); use whiten='none'") from None
 
 
 def _psf_reach_changed(models, P) -> bool:
@@ -747,33 +816,27 @@ CORRELATION_LAGS = ((0, 1), (1, 0), (0, 2), (2, 0), (0, 4), (4, 0))
 CORRELATED_RHO = 0.3
 
 
-def residual_correlation(models, renders: list, P: np.ndarray, predict_view, weights) -> dict:
-    """The weighted residuals' correlation between pixels ``lag`` apart, pooled over the views' masks.
+def residual_correlation(masks: list, residuals: list) -> dict:
+    """The residuals' correlation between pixels ``lag`` apart, pooled over the views' masks.
 
     The model's standard deviations treat the pixels as independent: a demosaiced, denoised or
     JPEG-compressed image is not (OpenCV's left webcam: 0.63-0.70 at one pixel, 0.26 at four).
 
     Parameters
     ----------
-    models : list of ViewModel
-    renders : list of (N_v,) ndarray
-        Each view's render ``R`` at its masked pixels.
-    P : (V, m) ndarray
-    predict_view : callable ``(v, R, p) -> (N_v,)``
-        The predicted intensities (:meth:`_Problem.predict`).
-    weights : list of (N_v,) ndarray
-        ``1 / sigma`` per pixel.
+    masks : list of (H_v, W_v) bool ndarray
+    residuals : list of (N_v,) ndarray
+        Each view's residuals at its mask's pixels (row-major); NaN where there is none.
 
     Returns
     -------
     dict
-        ``"dy,dx"`` -> correlation coefficient, for each lag of :data:`CORRELATION_LAGS`.
+        ``"dy,dx"`` -> correlation coefficient, for each lag of :data:`CORRELATION_LAGS` (NaN without pairs).
     """
     acc = {lag: [0, 0.0, 0.0, 0.0, 0.0, 0.0] for lag in CORRELATION_LAGS}  # n, sums of a, b, ab, a^2, b^2
-    for v, vm in enumerate(models):
-        d = vm.data
-        e = np.full(d.mask.shape, np.nan)
-        e[d.mask] = (d.observed - predict_view(v, renders[v], P[v])) * weights[v]
+    for mask, values in zip(masks, residuals):
+        e = np.full(mask.shape, np.nan)
+        e[mask] = values
         H, W = e.shape
         for dy, dx in CORRELATION_LAGS:
             a, b = e[:H - dy, :W - dx], e[dy:, dx:]
@@ -824,7 +887,7 @@ def _pose_covariance(blocks, pmap, dof: int, observed_px, params) -> ParameterCo
 
 
 def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models, noise, dropped, observations, elapsed_s,
-            target):
+            target, whitening=None):
     full = pmap.full(g)
     try:
         camera = camera_from_full(image_size, full)
@@ -853,24 +916,37 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
         npts += len(e)
     n_pix = int(sum(len(vm.data.observed) for vm in models))
     lay = models[0].layout
-    dof = n_pix - (len(g) + lay.m * len(models))
+    prob = _Problem(models, pmap, image_size, noise, [None] * len(models), np.inf, whitening=whitening)
+    n_res = prob.n_residuals()  # the whitened residuals: the pixels whose filter support is in the mask
+    dof = n_res - (len(g) + lay.m * len(models))
     chi2_dof = lm.blocks.cost / dof
-    message = (f"{lm.message}; chi-square / dof = {chi2_dof:.3f} over {n_pix} pixels in {len(models)} views "
-               f"(noise model: {noise.source})")
-    prob = _Problem(models, pmap, image_size, noise, [None] * len(models), np.inf)
+    message = (f"{lm.message}; chi-square / dof = {chi2_dof:.3f} over {n_res} pixels in {len(models)} views "
+               f"(noise model: {noise.source}" + ("; residuals whitened" if whitening is not None else "") + ")")
     renders = [vm.render(full, p) for vm, p in zip(models, P)]
     prob.weigh(g, P, renders)
-    rho = residual_correlation(models, renders, P, prob.predict, prob.sw)
-    rho1 = max(rho["0,1"], rho["1,0"])
+    masks = [vm.data.mask for vm in models]
+    raw = [prob.residual(v, R, p, whiten=False) for v, (R, p) in enumerate(zip(renders, P))]
+    rho = residual_correlation(masks, raw)
+    rho_fit = rho
+    if whitening is not None:  # the residuals the fit summed: whitened, at the filters' valid pixels (NaN elsewhere)
+        white = []
+        for f, R, p, v in zip(prob.filters, renders, P, range(len(models))):
+            r = np.full(len(R), np.nan)
+            r[f.valid] = prob.residual(v, R, p)
+            white.append(r)
+        rho_fit = residual_correlation(masks, white)
+    rho1 = max(rho_fit["0,1"], rho_fit["1,0"])
     if rho1 > CORRELATED_RHO:
         message += (f"; the residuals of neighbouring pixels are correlated ({rho1:.2f}): the standard deviations, "
-                    f"which take the pixels as independent, are too small")
+                    f"which take them as independent, are too small" + ("" if whitening is not None else
+                                                                         " (whiten='ar' fits through a filter)"))
     if dropped:
         message += f"; dropped {len(dropped)} view(s): " + "; ".join(f"{n}: {r}" for n, r in dropped)
     stages = {
         "photometric": {
             "chi2_dof": chi2_dof,
             "pixels": n_pix,
+            "residuals": n_res,
             # constant: [black, white]; affine: [b_0, b_u, b_v, w_0, w_u, w_v] (calib.photometric.model.level_basis)
             "levels": {n: [float(x) for x in p[lay.levels]] for n, p in zip(names, P)},
             "level_field": "constant" if lay.n_basis == 1 else "affine",
@@ -886,6 +962,10 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
                                  for vm in models} if isinstance(target, Chessboard) else None),
             # the weighted residuals' correlation at pixel offsets "dy,dx" (residual_correlation)
             "residual_correlation": rho,
+            # ... and of the residuals the fit summed, whitened (None without whitening), and the filter
+            "whitened_residual_correlation": (rho_fit if whitening is not None else None),
+            "whitening": ({"offsets": [list(o) for o in whitening.offsets], "coeffs": [float(a) for a in whitening.coeffs],
+                           "scale": whitening.scale} if whitening is not None else None),
             "noise_model": {"read_var": noise.read_var, "gain": noise.gain, "source": noise.source},
             "dropped": [list(d) for d in dropped],
             "elapsed_s": elapsed_s,
