@@ -153,11 +153,13 @@ REAL_SPLITS = 8
 def test_photometric_halves_on_real_photographs(camera, tmp_path):
     """Both webcams, 8 splits: photometric_sharp's halves agree as well as zhang's on refined corners, and far better than on SB.
 
-    Means over the 8 splits where both halves saw corners, measured: left 0.247 px (photometric) against
-    0.240 (refine) and 0.647 (SB); right 0.169 against 0.211 and 0.393. Photometric is better than refine
-    in 4 of 8 splits on the left and 5 of 8 on the right: the split-to-split spread (0.10-0.46 px for one
-    method) is larger than the methods' difference, so the test asks for what holds on both cameras,
-    photometric within 1.1 times refine's mean and under half SB's. Deterministic (fixed photographs).
+    Means over the 8 splits where both halves saw corners, measured with each view's tone curve fitted:
+    left 0.239 px (photometric) against 0.240 (refine) and 0.647 (SB); right 0.162 against 0.211 and 0.393.
+    Photometric is better than refine in 3 of 8 splits on the left and 6 of 8 on the right: the
+    split-to-split spread (0.10-0.52 px for one method) is larger than the methods' difference, and both
+    are limited by the board's own error (tests/test_board_residuals.py), so the test asks for what holds
+    on both cameras, photometric within 1.1 times refine's mean and under half SB's. Deterministic (fixed
+    photographs).
     """
     folder = _real_folder(camera, tmp_path)
     obs = detect_folder(folder, "9x6:0.025", "sb", progress=False)

@@ -147,12 +147,15 @@ class PhotometricOptions:
         standard deviations as the bound's (README).
     tone : "auto", "none", "quadratic" or "cubic"
         Each view's tone curve (:class:`calib.photometric.model.ViewLayout`): ``T(R)`` with one
-        (quadratic) or two (cubic) terms fitted per view, or none. ``auto``: cubic for
+        (quadratic) or two (cubic) terms fitted per view, or none. ``auto``: quadratic for
         images whose encoding is not known (a user's photographs: the camera's response,
         not the sRGB curve they are decoded with), none for a dataset's renders (its spec
         says they are sRGB). On OpenCV's left webcam the quadratic term alone takes the
         chi-square per degree of freedom from 1.91 to 1.11 at the fitted geometry, the
-        cubic to 1.06; a sharpening halo term, 0.003 (README). The fitted terms are in
+        cubic to 1.06, a sharpening halo term by 0.004 (README); fitted, the quadratic
+        ends at 1.21 in 7 steps, the cubic at 1.20 without meeting the stopping rule in
+        20 (its second term and the reweighting trade off in the two views near
+        saturation), with the same intrinsics to 0.05 px. The fitted terms are in
         ``stages["photometric"]["tone"]``.
     whiten : "none" or "ar"
         Correlated pixel noise (:mod:`calib.photometric.whiten`). ``none``: the pixels are
@@ -163,9 +166,9 @@ class PhotometricOptions:
         by generalised least squares through it; the coefficients are in
         ``stages["photometric"]["whitening"]``. On OpenCV's webcams it whitens the
         residuals (0.76-0.82 between neighbours -> within 0.05 of 0) and widens the
-        standard deviations by 1.5 times, but the halves of 8 splits agree no better
+        standard deviations by 1.6 times, but the halves of 8 splits agree no better
         (left 0.279 px against 0.239 without, right 0.166 against 0.162; README), and
-        it is 2-3 times slower: so not the default.
+        it takes twice as long (45 s against 23 s on the left webcam): so not the default.
     outer_squares : "measured" or "whole"
         A chessboard's outer squares: their widths measured in the images
         (:mod:`calib.photometric.trim`: a printed board trimmed through its
