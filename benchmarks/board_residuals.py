@@ -19,6 +19,13 @@ variance over its views); the rest is the board's. The part of a board error
 that a pose can follow (a shift, a turn, a scale of the whole board) is in the
 poses, not here.
 
+A board that is not flat shows too: a corner at height ``h`` off the plane
+(along the board's +z) is met by its ray at ``-h (d_x, d_y) / d_z`` from where
+it is, ``d`` the ray's direction in the board frame, so its apparent offset
+changes from view to view. Per corner, ``offset + h * slope`` is fitted to its
+residuals (3 numbers from 2 per view); the heights and the RMS left after the
+offsets alone and after both are reported.
+
 With two observation files of the same board (a stereo pair's two cameras)
 the two fields are compared at their common corners: one board gives one
 field, whatever the lens.
@@ -30,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -40,14 +48,15 @@ from scenes.errors import InputError
 from scenes.rotation import rvec_to_matrix
 
 
-def board_plane_residuals(obs: Observations, result) -> dict:
+def board_plane_residuals(obs: Observations, result, slopes: bool = False) -> dict:
     """Each view's corners carried onto its fitted board plane, less their design positions.
 
     Returns
     -------
     dict
         ``(x_m, y_m)`` design position (rounded to 0.1 um) -> (n_c, 2) ndarray of residuals, metres, one per
-        view that saw the corner (views the result does not have are skipped).
+        view that saw the corner (views the result does not have are skipped). With ``slopes``, the value is
+        ``(residuals, slopes)``, the slopes (n_c, 2) the ray's ``(d_x, d_y) / d_z`` in the board frame.
     """
     out: dict = {}
     index = {n: i for i, n in enumerate(result.view_names)}
@@ -63,10 +72,33 @@ def board_plane_residuals(obs: Observations, result) -> dict:
         s = (n @ t) / (rays @ n)
         X_board = (rays * s[:, None] - t) @ R  # camera -> board frame: R^T (X - t)
         d = X_board[:, :2] - v.object_points[:, :2]
-        for p, dd, good in zip(np.round(v.object_points[:, :2], 7), d, ok & np.isfinite(s)):
+        ray_board = rays @ R  # the rays' directions in the board frame
+        slope = ray_board[:, :2] / ray_board[:, 2:3]
+        for p, dd, sl, good in zip(np.round(v.object_points[:, :2], 7), d, slope, ok & np.isfinite(s)):
             if good:
-                out.setdefault((float(p[0]), float(p[1])), []).append(dd)
-    return {k: np.array(x) for k, x in out.items()}
+                out.setdefault((float(p[0]), float(p[1])), []).append((dd, sl))
+    if slopes:
+        return {k: (np.array([a for a, _ in x]), np.array([b for _, b in x])) for k, x in out.items()}
+    return {k: np.array([a for a, _ in x]) for k, x in out.items()}
+
+
+def corner_shape(residuals: np.ndarray, slopes: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """One corner's in-plane offset and height from its views: ``residual = offset - h * slope`` (module docstring).
+
+    Returns
+    -------
+    offset_m : (2,) ndarray
+    height_m : float
+    left_m : (n_c, 2) ndarray
+        The residuals less the fit.
+    """
+    n = len(residuals)
+    A = np.zeros((2 * n, 3))
+    A[0::2, 0] = 1.0
+    A[1::2, 1] = 1.0
+    A[:, 2] = -slopes.reshape(-1)
+    x = np.linalg.lstsq(A, residuals.reshape(-1), rcond=None)[0]
+    return x[:2], float(x[2]), (residuals.reshape(-1) - A @ x).reshape(n, 2)
 
 
 def board_error(obs: Observations, method: str = "zhang", model: dict | None = None, result=None) -> dict:
@@ -78,11 +110,14 @@ def board_error(obs: Observations, method: str = "zhang", model: dict | None = N
         ``corners_m`` (N, 2) design positions, ``mean_m`` (N, 2) mean residuals, ``count`` (N,) views;
         ``rms_m`` every residual's RMS, ``mean_rms_m`` the means' RMS, ``noise_rms_m`` what noise alone
         would give the means, ``board_rms_m`` = sqrt(mean_rms^2 - noise_rms^2) (0 if negative), over the
-        corners seen in at least 3 views.
+        corners seen in at least 3 views; ``height_m`` (N,) each corner's height (:func:`corner_shape`),
+        ``inplane_left_rms_m`` and ``shape_left_rms_m`` the residuals' RMS left after the means and after
+        the means and heights.
     """
     if result is None:
         result = calibrate_observations(method, obs, model or {})
-    res = board_plane_residuals(obs, result)
+    with_slopes = board_plane_residuals(obs, result, slopes=True)
+    res = {k: r for k, (r, _) in with_slopes.items()}
     keys = sorted(k for k, r in res.items() if len(r) >= 3)
     if len(keys) < 4:
         raise InputError(f"only {len(keys)} corners were seen in 3 views or more: no board error to measure")
@@ -93,13 +128,19 @@ def board_error(obs: Observations, method: str = "zhang", model: dict | None = N
     allr = np.concatenate([res[k] for k in keys])
     mean_rms = float(np.sqrt(np.mean(np.sum(mean * mean, axis=1))))
     noise_rms = float(np.sqrt(np.mean(var / count)))
+    shapes = [corner_shape(*with_slopes[k]) for k in keys]
+    height = np.array([h for _, h, _ in shapes])
+    left = np.concatenate([r for _, _, r in shapes])
+    inplane = allr - np.repeat(mean, count, axis=0)
     return {"corners_m": corners, "mean_m": mean, "count": count, "rms_m": float(np.sqrt(np.mean(np.sum(allr**2, 1)))),
             "mean_rms_m": mean_rms, "noise_rms_m": noise_rms,
-            "board_rms_m": float(np.sqrt(max(mean_rms**2 - noise_rms**2, 0.0))), "result": result}
+            "board_rms_m": float(np.sqrt(max(mean_rms**2 - noise_rms**2, 0.0))),
+            "height_m": height, "inplane_left_rms_m": float(np.sqrt(np.mean(np.sum(inplane**2, 1)))),
+            "shape_left_rms_m": float(np.sqrt(np.mean(np.sum(left**2, 1)))), "result": result}
 
 
 def field_agreement(a: dict, b: dict) -> dict:
-    """Two :func:`board_error` fields at their common corners: correlation of x and of y, RMS difference (metres)."""
+    """Two :func:`board_error` fields at their common corners: correlation of x, of y and of the heights, RMS difference (metres)."""
     ka = {tuple(c): i for i, c in enumerate(a["corners_m"])}
     common = [(ka[tuple(c)], j) for j, c in enumerate(b["corners_m"]) if tuple(c) in ka]
     if len(common) < 4:
@@ -108,32 +149,44 @@ def field_agreement(a: dict, b: dict) -> dict:
     ma, mb = a["mean_m"][ia], b["mean_m"][ib]
     return {"n": len(common), "corr_x": float(np.corrcoef(ma[:, 0], mb[:, 0])[0, 1]),
             "corr_y": float(np.corrcoef(ma[:, 1], mb[:, 1])[0, 1]),
+            "corr_height": float(np.corrcoef(a["height_m"][ia], b["height_m"][ib])[0, 1]),
             "rms_difference_m": float(np.sqrt(np.mean(np.sum((ma - mb) ** 2, axis=1))))}
 
 
 def plot(fields: list, labels: list, path: str) -> None:
-    """The fields as arrows on the board (magnified), one colour per file."""
+    """The in-plane fields as arrows on the board (magnified), one colour per file; the first file's heights beside."""
     import matplotlib  # noqa: PLC0415 (measured cost: ~0.5 s to import; only the figure needs it)
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
-    fig, ax = plt.subplots(figsize=(8, 6))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(14, 5.5))
     span = float(np.ptp(fields[0]["corners_m"][:, 0])) or 1.0
     big = max(float(np.max(np.abs(f["mean_m"]))) for f in fields) or 1.0
     scale = 0.08 * span / big
+    labels = [Path(x).name for x in labels]
     for f, lab, col in zip(fields, labels, ("C0", "C3", "C2", "C1")):
         c, m = f["corners_m"] * 1e3, f["mean_m"] * scale * 1e3
         ax.quiver(c[:, 0], c[:, 1], m[:, 0], m[:, 1], angles="xy", scale_units="xy", scale=1.0, color=col,
                   label=f"{lab}: {f['board_rms_m'] * 1e3:.3f} mm RMS beyond noise", width=0.004)
-    ax.set_aspect("equal")
-    ax.invert_yaxis()
-    ax.set_xlabel("board x, mm")
-    ax.set_ylabel("board y, mm")
     ax.set_title(f"each corner's mean residual on the board plane (arrows x {scale:.0f})")
     ax.legend(loc="upper right", fontsize=8)
+    c = fields[0]["corners_m"] * 1e3
+    h = fields[0]["height_m"] * 1e3
+    lim = float(np.max(np.abs(h))) or 1.0
+    sc = bx.scatter(c[:, 0], c[:, 1], c=h, cmap="coolwarm", vmin=-lim, vmax=lim, s=140)
+    fig.colorbar(sc, ax=bx, label="height, mm (board +z)")
+    title = f"{labels[0]}: each corner's height"
+    if len(fields) > 1:
+        title += f" (correlation with {labels[1]}: {field_agreement(fields[0], fields[1])['corr_height']:.2f})"
+    bx.set_title(title, fontsize=9)
+    for a in (ax, bx):
+        a.set_aspect("equal")
+        a.invert_yaxis()
+        a.set_xlabel("board x, mm")
+        a.set_ylabel("board y, mm")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
@@ -152,11 +205,14 @@ def main(argv=None) -> int:
             fields.append(f)
             print(f"{path}: {len(f['count'])} corners, {int(f['count'].sum())} residuals: RMS {f['rms_m'] * 1e3:.4f} mm; "
                   f"per-corner means {f['mean_rms_m'] * 1e3:.4f} mm RMS, of which noise {f['noise_rms_m'] * 1e3:.4f}, "
-                  f"the board {f['board_rms_m'] * 1e3:.4f} mm")
+                  f"the board {f['board_rms_m'] * 1e3:.4f} mm; left after the means {f['inplane_left_rms_m'] * 1e3:.4f} mm, "
+                  f"after the means and a height per corner {f['shape_left_rms_m'] * 1e3:.4f} mm (heights "
+                  f"{np.sqrt(np.mean(f['height_m'] ** 2)) * 1e3:.4f} mm RMS)")
         for i in range(1, len(fields)):
             g = field_agreement(fields[0], fields[i])
             print(f"{args.observations[0]} vs {args.observations[i]}: {g['n']} common corners, correlation x "
-                  f"{g['corr_x']:.3f}, y {g['corr_y']:.3f}, RMS difference {g['rms_difference_m'] * 1e3:.4f} mm")
+                  f"{g['corr_x']:.3f}, y {g['corr_y']:.3f}, heights {g['corr_height']:.3f}, RMS difference "
+                  f"{g['rms_difference_m'] * 1e3:.4f} mm")
         if args.plot:
             plot(fields, args.observations, args.plot)
             print(f"wrote {args.plot}")

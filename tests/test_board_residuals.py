@@ -56,6 +56,24 @@ def test_a_printed_boards_error_is_found_and_noise_is_not_taken_for_it():
     assert field_agreement(f, clean)["corr_x"] < 0.5
 
 
+def test_a_corners_height_is_found_from_its_views():
+    """A board bowed by 0.2 mm (heights -0.2 mm at the middle row, 0 at the top and bottom): the per-corner heights
+    follow it (correlation > 0.9) and take most of what the means leave (0.05 px noise)."""
+    v = make_views(12, camera=CAM, cols=COLS, rows=ROWS, noise_px=0.0, seed=6, margin_px=10.0, tilt_deg=(25.0, 50.0))
+    rng = np.random.default_rng(8)
+    views = []
+    for i, (o, r, t) in enumerate(zip(v.object_points, v.rvecs, v.tvecs)):
+        yv = 2.0 * o[:, 1] / o[:, 1].max() - 1.0
+        built = o.copy()
+        built[:, 2] = -0.2e-3 * (1.0 - yv**2)
+        views.append(ViewObservation(f"v{i:02d}", o, project(built, r, t, CAM) + rng.normal(0.0, 0.05, (len(o), 2))))
+    f = board_error(Observations(CAM.image_size, "oracle", views))
+    yv = 2.0 * f["corners_m"][:, 1] / f["corners_m"][:, 1].max() - 1.0
+    true = -0.2e-3 * (1.0 - yv**2)
+    assert np.corrcoef(f["height_m"], true)[0, 1] > 0.9
+    assert f["shape_left_rms_m"] < 0.8 * f["inplane_left_rms_m"]
+
+
 def test_cli_prints_and_plots(tmp_path, capsys):
     path = tmp_path / "obs.json"
     write_observations(path, _obs(0.05, True))
@@ -81,12 +99,19 @@ def test_opencv_stereo_pair_sees_one_board_error(tmp_path):
     assert g["corr_x"] > 0.9 and g["corr_y"] > 0.9, g
     for f in fields:
         assert f["board_rms_m"] > 2.5 * f["noise_rms_m"], f
+    # and the board is not flat: a height per corner (measured 0.079 and 0.084 mm RMS, a bow about the board's
+    # x axis) takes the residual left after the means from 0.075 to 0.062 mm and 0.077 to 0.058 (one more
+    # number per corner from 24-26 would take 2-4 % of it), and both cameras find the same heights (0.96)
+    assert g["corr_height"] > 0.8, g
+    for f in fields:
+        assert f["shape_left_rms_m"] < 0.9 * f["inplane_left_rms_m"], f
 
 
 def test_the_webcam_boards_error_alone_makes_the_halves_disagree(tmp_path):
     """Corners made from the left webcam's fitted camera and poses, 0.02 px of noise: with the measured board field
     the 8 splits' halves disagree by 0.28 px (the photographs: 0.24), without it by 0.02 (measured). The test asks
-    for 5 times. So no calibrator that takes the board for its design agrees better on these photographs."""
+    for 5 times: the board's error is enough to make the photographs' halves disagree as they do (README: moving
+    the corners by the other camera's measurement of it helps one camera's halves, not the other's)."""
     from benchmarks.halves import halves_difference
     from calib.detection.folders import detect_folder
     from tests.test_halves import _real_folder
