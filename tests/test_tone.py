@@ -188,7 +188,7 @@ def test_webcam_response_and_correlated_residuals(tmp_path):
 
     Measured: kappa -0.9 to -1.1 in 10 of the 12 views (-0.09 and -0.21 in left08 and left12, whose
     whites reach saturation), chi-square/dof 1.21 (1.91 without the tone curve), and the residuals'
-    correlation 0.6-0.7 between neighbouring pixels, which the message names; through the whitening
+    correlation 0.72-0.78 between neighbouring pixels, which the message names; through the whitening
     filter (``whiten = "ar"``: 0.76-0.82 between neighbours, 0.53-0.58 four apart, at its optimum) they
     come within 0.05 of 0 at every lag (its prediction error: 0.43 of the residuals').
     """

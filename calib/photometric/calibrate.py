@@ -820,10 +820,10 @@ CORRELATED_RHO = 0.3
 
 
 def residual_correlation(masks: list, residuals: list) -> dict:
-    """The residuals' correlation between pixels ``lag`` apart, pooled over the views' masks.
+    """The residuals' correlation between pixels ``lag`` apart, pooled over the views' masks (each about its mean).
 
     The model's standard deviations treat the pixels as independent: a demosaiced, denoised or
-    JPEG-compressed image is not (OpenCV's left webcam: 0.63-0.70 at one pixel, 0.26 at four).
+    JPEG-compressed image is not (OpenCV's left webcam: 0.72-0.78 at one pixel, 0.48-0.52 at four).
 
     Parameters
     ----------
@@ -839,7 +839,7 @@ def residual_correlation(masks: list, residuals: list) -> dict:
     acc = {lag: [0, 0.0, 0.0, 0.0, 0.0, 0.0] for lag in CORRELATION_LAGS}  # n, sums of a, b, ab, a^2, b^2
     for mask, values in zip(masks, residuals):
         e = np.full(mask.shape, np.nan)
-        e[mask] = values
+        e[mask] = values - np.nanmean(values)  # about each view's own mean: a view's offset is not a correlation
         H, W = e.shape
         for dy, dx in CORRELATION_LAGS:
             a, b = e[:H - dy, :W - dx], e[dy:, dx:]

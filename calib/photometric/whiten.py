@@ -3,7 +3,7 @@
 A camera's pixels are not independent: demosaicing interpolates each colour
 from its neighbours, denoising and sharpening filter the image, and JPEG
 quantises 8 x 8 blocks of its spectrum. On OpenCV's sample webcam the
-residuals of neighbouring pixels correlate by 0.6-0.7 (and by 0.3 four pixels
+residuals of neighbouring pixels correlate by 0.72-0.78 (and by 0.5 four pixels
 apart), so a fit that takes the pixels as independent weighs the same noise
 many times: its estimate is not the efficient one, and its standard
 deviations are several times too small.
@@ -19,9 +19,10 @@ ordinary least squares on ``r``, and the same filter applied to the
 Jacobian's rows (it is linear: ``dr/dtheta = (de/dtheta - sum_k a_k
 de_k/dtheta) / s``). A half-plane support makes the filter the prediction
 error of a causal predictor, whose output is white for any stationary field
-with a spectral density bounded away from 0 as the order grows; order 2 (12
-coefficients) is what the webcam's residuals need to come out below 0.1 at
-every lag (``tests/test_whiten.py`` shows the filter whitening a known field).
+with a spectral density bounded away from 0 as the order grows. With order 2
+(12 coefficients) the webcam's residuals come out within 0.05 of 0 at every
+lag the result reports (``tests/test_tone.py``; ``tests/test_whiten.py``
+recovers and whitens a known autoregression); lower orders were not tried.
 Only pixels whose whole support lies in the view's mask are whitened and used.
 The coefficients are fitted by least squares to the residuals of every view at
 once (:func:`fit_whitening`).
