@@ -199,6 +199,12 @@ def main(argv=None) -> int:
     try:
         if args.plot and not args.plot.lower().endswith(".png"):
             raise InputError(f"--plot {args.plot}: the figure is written as PNG (name it .png)")
+        if args.plot:  # the output checked before the work
+            folder = Path(args.plot).resolve().parent
+            if not folder.is_dir():
+                raise InputError(f"--plot {args.plot}: the folder {folder} does not exist")
+            if Path(args.plot).is_dir():
+                raise InputError(f"--plot {args.plot}: is a folder, not a file name")
         fields = []
         for path in args.observations:
             f = board_error(read_observations(path), args.method)

@@ -83,6 +83,9 @@ def test_cli_prints_and_plots(tmp_path, capsys):
     assert main([str(path), "--plot", str(tmp_path / "f.jpg")]) == 2
     assert "name it .png" in capsys.readouterr().err
     assert main([str(tmp_path / "missing.json")]) == 2
+    # the figure's folder is checked before any calibration runs
+    assert main([str(path), "--plot", str(tmp_path / "no" / "f.png")]) == 2
+    assert "does not exist" in capsys.readouterr().err
 
 
 def test_opencv_stereo_pair_sees_one_board_error(tmp_path):
