@@ -168,7 +168,8 @@ class PhotometricOptions:
         residuals (0.76-0.82 between neighbours -> within 0.05 of 0) and widens the
         standard deviations by 1.6 times, but the halves of 8 splits agree no better
         (left 0.279 px against 0.239 without, right 0.166 against 0.162; README), and
-        it takes twice as long (45 s against 23 s on the left webcam): so not the default.
+        it takes 2.7 times as long (55 s against 21 s on the left webcam,
+        ``benchmarks/perf/photometric.py --whiten ar``): so not the default.
     outer_squares : "measured" or "whole"
         A chessboard's outer squares: their widths measured in the images
         (:mod:`calib.photometric.trim`: a printed board trimmed through its
