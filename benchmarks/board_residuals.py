@@ -43,9 +43,8 @@ import numpy as np
 
 from calib.calibrators.registry import calibrate_observations
 from calib.observations import Observations, read_observations
-from scenes.camera import pixel_rays
+from calib.photometric.region import board_xy_of_pixels
 from scenes.errors import InputError
-from scenes.rotation import rvec_to_matrix
 
 
 def board_plane_residuals(obs: Observations, result, slopes: bool = False) -> dict:
@@ -64,17 +63,12 @@ def board_plane_residuals(obs: Observations, result, slopes: bool = False) -> di
         if v.name not in index:
             continue
         i = index[v.name]
-        R = rvec_to_matrix(np.asarray(result.rvecs[i], float))
-        t = np.asarray(result.tvecs[i], float).reshape(3)
-        xy, ok = pixel_rays(v.image_points, result.camera)
-        rays = np.c_[xy, np.ones(len(xy))]
-        n = R[:, 2]  # the board's normal in the camera frame; its plane holds t
-        s = (n @ t) / (rays @ n)
-        X_board = (rays * s[:, None] - t) @ R  # camera -> board frame: R^T (X - t)
-        d = X_board[:, :2] - v.object_points[:, :2]
-        ray_board = rays @ R  # the rays' directions in the board frame
-        slope = ray_board[:, :2] / ray_board[:, 2:3]
-        for p, dd, sl, good in zip(np.round(v.object_points[:, :2], 7), d, slope, ok & np.isfinite(s)):
+        xy_m, ok, ray_board = board_xy_of_pixels(result.camera, result.rvecs[i], result.tvecs[i], v.image_points,
+                                                 directions=True)
+        d = xy_m - v.object_points[:, :2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            slope = ray_board[:, :2] / ray_board[:, 2:3]
+        for p, dd, sl, good in zip(np.round(v.object_points[:, :2], 7), d, slope, ok):
             if good:
                 out.setdefault((float(p[0]), float(p[1])), []).append((dd, sl))
     if slopes:

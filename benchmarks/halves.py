@@ -52,6 +52,7 @@ from tqdm import tqdm
 from benchmarks.score import aligned_field, projection_field
 from scenes.camera import pixel_rays, pixel_rays_3d, project_jacobians, project_points
 from scenes.rotation import rvec_to_matrix
+from calib.zhang.jacobians import skew
 from calib.observations import Observations, read_observations
 from calib.calibrators.registry import calibrate_observations
 from calib.cli import image_set
@@ -132,10 +133,7 @@ def predicted_difference(ra, rb, uv_px: np.ndarray) -> float:
         cov = r.covariance
         idx = [list(r.camera.param_names).index(n) for n in cov.params]
         J = dq_di[:, :, idx].reshape(-1, len(idx))  # (2N, n)
-        px = np.zeros((len(p), 3, 3))  # [p]_x: d(w x p)/dw = -[p]_x
-        px[:, 0, 1], px[:, 0, 2], px[:, 1, 2] = -p[:, 2], p[:, 1], -p[:, 0]
-        px -= np.transpose(px, (0, 2, 1))
-        Jw = np.einsum("nij,njk->nik", dq_dp, -px).reshape(-1, 3)
+        Jw = -np.einsum("nij,njk->nik", dq_dp, skew(p)).reshape(-1, 3)  # d(w x p)/dw = -[p]_x
         Qb, _ = np.linalg.qr(Jw)
         w, V = np.linalg.eigh(cov.intrinsics)  # C = L L^T (a fixed parameter's zero row and column allowed)
         M = J @ (V * np.sqrt(np.clip(w, 0.0, None)))

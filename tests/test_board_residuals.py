@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from benchmarks.board_residuals import board_error, field_agreement, main
 from calib.observations import Observations, ViewObservation, write_observations

@@ -111,7 +111,7 @@ def test_mask_keeps_only_pixels_inside_the_squares_by_the_margin():
     d = region._distance_to_polyline(uv, poly)
     assert mask.sum() > 2000 and d.min() >= 2.0
     # and every kept pixel centre sees a point of the squares (board frame)
-    xy, ok = region._board_xy_of_pixels(cam, rvec, tvec, uv)
+    xy, ok = region.board_xy_of_pixels(cam, rvec, tvec, uv)
     x0, y0, x1, y1 = tgt.squares_outline_m()
     assert ok.all() and np.all((xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1))
     # the outline's own pixels are out
@@ -137,7 +137,7 @@ def test_mask_in_the_image_is_the_back_projected_one():
         u0, v0, u1, v1 = win
         vv, uu = np.mgrid[v0:v1, u0:u1]
         uv = np.stack([uu.ravel(), vv.ravel()], axis=1).astype(float)
-        xy, ok = region._board_xy_of_pixels(cam, rvec, tvec, uv)
+        xy, ok = region.board_xy_of_pixels(cam, rvec, tvec, uv)
         x0, y0, x1, y1 = tgt.squares_outline_m()
         inside = ok & (xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1)
         d = region._distance_to_polyline(uv, region.outline_px(cam, tgt, rvec, tvec))

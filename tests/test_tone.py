@@ -11,7 +11,6 @@ about the 2.4th power of the light.
 
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest
@@ -169,7 +168,7 @@ def test_refuses_an_unknown_tone(linear_code_folder):
 
 def test_residual_correlation_is_the_pixels_correlation():
     """White residuals: about 0 at every lag; a two-tap horizontal sum: 1/2 at (0, 1), 0 elsewhere (std 1/sqrt(n))."""
-    from calib.photometric.calibrate import CORRELATION_LAGS, residual_correlation
+    from calib.photometric.whiten import CORRELATION_LAGS, residual_correlation
 
     rng = np.random.default_rng(7)
     H, W = 120, 160

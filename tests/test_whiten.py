@@ -43,7 +43,7 @@ def test_fit_recovers_an_autoregression_and_whitens_it():
     assert np.all(np.abs(w.coeffs - want) < 8 / np.sqrt(n)), (w.coeffs.round(3), want)
     assert abs(w.scale - INNOVATION / np.std(np.concatenate([f[m] for f, m in zip(fields, masks)]))) < 0.02
     # the whitened field is white: its pixels' correlation at every lag within 4 / sqrt(n) of 0
-    from calib.photometric.calibrate import residual_correlation
+    from calib.photometric.whiten import residual_correlation
 
     white = []
     for f, m in zip(fields, masks):

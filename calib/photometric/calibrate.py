@@ -58,7 +58,7 @@ from calib.photometric import region
 from calib.photometric.trim import OUTER_NAMES, TrimmedChessboard, measure_outer_widths_m, outer_widths_m
 from calib.photometric.coverage import MIN_VAR_PX2
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
-from calib.photometric.whiten import ViewFilter, Whitening, fit_whitening
+from calib.photometric.whiten import ViewFilter, Whitening, fit_whitening, residual_correlation
 from calib.photometric.model import (INTRINSIC_PARAMS, SUPPORTS, RenderSettings, ViewData, ViewLayout, ViewModel,
                                      camera_from_full, fit_levels, level_basis, level_fields, level_jacobian, predict,
                                      tone_curve, tone_jacobian, tone_rises)
@@ -741,12 +741,18 @@ def _whitens(whiten: str) -> bool:
     return whiten == "ar"
 
 
-def _fitted_whitening(models, pmap, image_size, noise, g, P) -> Whitening:
-    """The whitening filter fitted to every view's residuals at ``(g, P)``, weighted by ``noise`` (:mod:`calib.photometric.whiten`)."""
-    prob = _Problem(models, pmap, image_size, noise, [None] * len(models), np.inf)
+def _weighed_at(models, pmap, image_size, noise, g, P, whitening=None):
+    """A :class:`_Problem` (no outline check) weighed by ``noise`` at ``(g, P)``, and every view's render there."""
+    prob = _Problem(models, pmap, image_size, noise, [None] * len(models), np.inf, whitening=whitening)
     full = pmap.full(g)
     renders = [vm.render(full, p) for vm, p in zip(models, P)]
     prob.weigh(g, P, renders)
+    return prob, renders
+
+
+def _fitted_whitening(models, pmap, image_size, noise, g, P) -> Whitening:
+    """The whitening filter fitted to every view's residuals at ``(g, P)``, weighted by ``noise`` (:mod:`calib.photometric.whiten`)."""
+    prob, renders = _weighed_at(models, pmap, image_size, noise, g, P)
     residuals = [prob.residual(v, R, p) for v, (R, p) in enumerate(zip(renders, P))]
     try:
         return fit_whitening([vm.data.mask for vm in models], residuals)
@@ -810,57 +816,11 @@ def _fitted_noise(unit: _Problem, models, g, P) -> AffineVariance:
     return fit_affine_variance(np.concatenate(ys), np.concatenate(rs), np.concatenate(qs), np.concatenate(flats))
 
 
-#: Pixel offsets (rows, columns) at which the residuals' correlation is reported (:func:`residual_correlation`).
-CORRELATION_LAGS = ((0, 1), (1, 0), (0, 2), (2, 0), (0, 4), (4, 0))
-
 #: A lag-1 correlation above this is named in the result's message: the standard deviations assume
 #: independent pixels (for a correlation falling as exp(-d / l), ``l = -1 / ln rho_1``, the variance of a
 #: parameter that many pixels determine grows by about the correlation's area, 2 pi l^2: 4 at rho_1 = 0.3,
 #: 24 at 0.6).
 CORRELATED_RHO = 0.3
-
-
-def residual_correlation(masks: list, residuals: list) -> dict:
-    """The residuals' correlation between pixels ``lag`` apart, pooled over the views' masks (each about its mean).
-
-    The model's standard deviations treat the pixels as independent: a demosaiced, denoised or
-    JPEG-compressed image is not (OpenCV's left webcam: 0.72-0.78 at one pixel, 0.48-0.52 at four).
-
-    Parameters
-    ----------
-    masks : list of (H_v, W_v) bool ndarray
-    residuals : list of (N_v,) ndarray
-        Each view's residuals at its mask's pixels (row-major); NaN where there is none.
-
-    Returns
-    -------
-    dict
-        ``"dy,dx"`` -> correlation coefficient, for each lag of :data:`CORRELATION_LAGS` (NaN without pairs).
-    """
-    acc = {lag: [0, 0.0, 0.0, 0.0, 0.0, 0.0] for lag in CORRELATION_LAGS}  # n, sums of a, b, ab, a^2, b^2
-    for mask, values in zip(masks, residuals):
-        e = np.full(mask.shape, np.nan)
-        e[mask] = values - np.nanmean(values)  # about each view's own mean: a view's offset is not a correlation
-        H, W = e.shape
-        for dy, dx in CORRELATION_LAGS:
-            a, b = e[:H - dy, :W - dx], e[dy:, dx:]
-            ok = np.isfinite(a) & np.isfinite(b)
-            a, b = a[ok], b[ok]
-            t = acc[(dy, dx)]
-            t[0] += a.size
-            t[1] += a.sum()
-            t[2] += b.sum()
-            t[3] += float(a @ b)
-            t[4] += float(a @ a)
-            t[5] += float(b @ b)
-    out = {}
-    for (dy, dx), (n, sa, sb, sab, saa, sbb) in acc.items():
-        if n < 2:
-            out[f"{dy},{dx}"] = float("nan")
-            continue
-        cov = sab / n - sa * sb / n**2
-        out[f"{dy},{dx}"] = float(cov / math.sqrt(max((saa / n - (sa / n) ** 2) * (sbb / n - (sb / n) ** 2), 1e-300)))
-    return out
 
 
 def _pose_covariance(blocks, pmap, dof: int, observed_px, params) -> ParameterCovariance | None:
@@ -920,14 +880,12 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
         npts += len(e)
     n_pix = int(sum(len(vm.data.observed) for vm in models))
     lay = models[0].layout
-    prob = _Problem(models, pmap, image_size, noise, [None] * len(models), np.inf, whitening=whitening)
+    prob, renders = _weighed_at(models, pmap, image_size, noise, g, P, whitening)
     n_res = prob.n_residuals()  # the whitened residuals: the pixels whose filter support is in the mask
     dof = n_res - (len(g) + lay.m * len(models))
     chi2_dof = lm.blocks.cost / dof
     message = (f"{lm.message}; chi-square / dof = {chi2_dof:.3f} over {n_res} pixels in {len(models)} views "
                f"(noise model: {noise.source}" + ("; residuals whitened" if whitening is not None else "") + ")")
-    renders = [vm.render(full, p) for vm, p in zip(models, P)]
-    prob.weigh(g, P, renders)
     masks = [vm.data.mask for vm in models]
     raw = [prob.residual(v, R, p, whiten=False) for v, (R, p) in enumerate(zip(renders, P))]
     rho = residual_correlation(masks, raw)

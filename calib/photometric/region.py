@@ -85,8 +85,12 @@ def board_window(camera: Camera, target, rvec, tvec_m, pad_px: float, where: str
     return (u0, v0, u1, v1)
 
 
-def _board_xy_of_pixels(camera: Camera, rvec, tvec_m, uv_px: np.ndarray):
-    """Board-plane point (metres) seen by each pixel centre, and whether the ray exists and hits the front."""
+def board_xy_of_pixels(camera: Camera, rvec, tvec_m, uv_px: np.ndarray, directions: bool = False):
+    """Board-plane point (metres) seen by each pixel centre, and whether the ray exists and hits the front.
+
+    Returns ``(xy_m (N, 2), ok (N,))``; with ``directions``, also the rays' directions in the board
+    frame ``(N, 3)`` (unnormalised, ``z`` = 1 in the camera).
+    """
     xy_n, ok = pixel_rays(uv_px, camera)
     R = rvec_to_matrix(np.asarray(rvec, float))
     t = np.asarray(tvec_m, float).reshape(3)
@@ -98,6 +102,8 @@ def _board_xy_of_pixels(camera: Camera, rvec, tvec_m, uv_px: np.ndarray):
     X_c = lam[:, None] * ray
     X_b = (X_c - t) @ R  # R^T (X_c - t)
     ok = ok & np.isfinite(lam) & (lam > 0)
+    if directions:
+        return X_b[:, :2], ok, ray @ R
     return X_b[:, :2], ok
 
 

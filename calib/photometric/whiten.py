@@ -25,12 +25,14 @@ lag the result reports (``tests/test_tone.py``; ``tests/test_whiten.py``
 recovers and whitens a known autoregression); lower orders were not tried.
 Only pixels whose whole support lies in the view's mask are whitened and used.
 The coefficients are fitted by least squares to the residuals of every view at
-once (:func:`fit_whitening`).
+once (:func:`fit_whitening`). :func:`residual_correlation` measures how far a
+fit's residuals are from independent, whitened or not.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -131,3 +133,49 @@ def fit_whitening(masks: list, residuals: list, offsets=SUPPORT) -> Whitening:
     a = np.linalg.lstsq(A, b, rcond=None)[0]
     err = b - A @ a
     return Whitening(tuple(offsets), a, float(np.sqrt(np.mean(err * err) / np.mean(b * b))))
+
+
+#: Pixel offsets (rows, columns) at which the residuals' correlation is reported (:func:`residual_correlation`).
+CORRELATION_LAGS = ((0, 1), (1, 0), (0, 2), (2, 0), (0, 4), (4, 0))
+
+def residual_correlation(masks: list, residuals: list) -> dict:
+    """The residuals' correlation between pixels ``lag`` apart, pooled over the views' masks (each about its mean).
+
+    The model's standard deviations treat the pixels as independent: a demosaiced, denoised or
+    JPEG-compressed image is not (OpenCV's left webcam: 0.72-0.78 at one pixel, 0.48-0.52 at four).
+
+    Parameters
+    ----------
+    masks : list of (H_v, W_v) bool ndarray
+    residuals : list of (N_v,) ndarray
+        Each view's residuals at its mask's pixels (row-major); NaN where there is none.
+
+    Returns
+    -------
+    dict
+        ``"dy,dx"`` -> correlation coefficient, for each lag of :data:`CORRELATION_LAGS` (NaN without pairs).
+    """
+    acc = {lag: [0, 0.0, 0.0, 0.0, 0.0, 0.0] for lag in CORRELATION_LAGS}  # n, sums of a, b, ab, a^2, b^2
+    for mask, values in zip(masks, residuals):
+        e = np.full(mask.shape, np.nan)
+        e[mask] = values - np.nanmean(values)  # about each view's own mean: a view's offset is not a correlation
+        H, W = e.shape
+        for dy, dx in CORRELATION_LAGS:
+            a, b = e[:H - dy, :W - dx], e[dy:, dx:]
+            ok = np.isfinite(a) & np.isfinite(b)
+            a, b = a[ok], b[ok]
+            t = acc[(dy, dx)]
+            t[0] += a.size
+            t[1] += a.sum()
+            t[2] += b.sum()
+            t[3] += float(a @ b)
+            t[4] += float(a @ a)
+            t[5] += float(b @ b)
+    out = {}
+    for (dy, dx), (n, sa, sb, sab, saa, sbb) in acc.items():
+        if n < 2:
+            out[f"{dy},{dx}"] = float("nan")
+            continue
+        cov = sab / n - sa * sb / n**2
+        out[f"{dy},{dx}"] = float(cov / math.sqrt(max((saa / n - (sa / n) ** 2) * (sbb / n - (sb / n) ** 2), 1e-300)))
+    return out

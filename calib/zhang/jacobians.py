@@ -46,7 +46,7 @@ _SKEW_BASIS = np.array([
 _I3 = np.eye(3)
 
 
-def _skew(v: np.ndarray) -> np.ndarray:
+def skew(v: np.ndarray) -> np.ndarray:
     """(..., 3) -> (..., 3, 3) cross-product matrices ``[v]_x`` (``[v]_x w = v x w``)."""
     return (v @ _SKEW_BASIS).reshape(v.shape[:-1] + (3, 3))
 
@@ -75,7 +75,7 @@ def rodrigues_jacobian(rvecs: np.ndarray):
     theta2 = np.einsum("vi,vi->v", rvecs, rvecs)
     small = theta2 < 1e-16
     any_small = bool(small.any())
-    vx = _skew(rvecs)  # (V, 3, 3)
+    vx = skew(rvecs)  # (V, 3, 3)
     # R itself by the Rodrigues formula R = I + sin(t)/t [v]_x + (1 - cos(t))/t^2 [v]_x^2
     # (the same matrix as scenes.rotation.rvec_to_matrix, computed here with the quantities
     # the derivative needs; series coefficients near t = 0).
@@ -91,11 +91,11 @@ def rodrigues_jacobian(rvecs: np.ndarray):
     R = _I3 + a[:, None, None] * vx
     R += b[:, None, None] * (vx @ vx)
     cross = vx @ (_I3 - R)  # column i is v x ((I - R) e_i)
-    inner = rvecs[:, :, None, None] * vx[:, None] + _skew(cross.transpose(0, 2, 1))  # (V, i, 3, 3)
+    inner = rvecs[:, :, None, None] * vx[:, None] + skew(cross.transpose(0, 2, 1))  # (V, i, 3, 3)
     dR = inner @ R[:, None]
     dR /= (safe * safe)[:, None, None, None]
     if any_small:
-        E = _skew(_I3)  # E[i] = [e_i]_x
+        E = skew(_I3)  # E[i] = [e_i]_x
         lim = E[None] + 0.5 * (E[None] @ vx[:, None] + vx[:, None] @ E[None])
         dR[small] = lim[small]
     return R, dR
