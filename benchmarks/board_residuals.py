@@ -22,9 +22,14 @@ poses, not here.
 A board that is not flat shows too: a corner at height ``h`` off the plane
 (along the board's +z) is met by its ray at ``-h (d_x, d_y) / d_z`` from where
 it is, ``d`` the ray's direction in the board frame, so its apparent offset
-changes from view to view. Per corner, ``offset + h * slope`` is fitted to its
-residuals (3 numbers from 2 per view); the heights and the RMS left after the
+changes from view to view. Per corner, ``offset - h * slope`` (``slope = (d_x, d_y) / d_z``)
+is fitted to its residuals (3 numbers from 2 per view); the heights and the RMS left after the
 offsets alone and after both are reported.
+
+The fitted offsets and heights are a board as built, :class:`MeasuredBoard`: given to
+another calibration of the same board (``PhotometricOptions.board_shape``), it draws the
+squares where this one measured them. Measured from one camera of a stereo pair and drawn
+for the other, it tests the board's error on independent data.
 
 With two observation files of the same board (a stereo pair's two cameras)
 the two fields are compared at their common corners: one board gives one
@@ -36,6 +41,7 @@ field, whatever the lens.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -104,7 +110,8 @@ def board_error(obs: Observations, method: str = "zhang", model: dict | None = N
         ``corners_m`` (N, 2) design positions, ``mean_m`` (N, 2) mean residuals, ``count`` (N,) views;
         ``rms_m`` every residual's RMS, ``mean_rms_m`` the means' RMS, ``noise_rms_m`` what noise alone
         would give the means, ``board_rms_m`` = sqrt(mean_rms^2 - noise_rms^2) (0 if negative), over the
-        corners seen in at least 3 views; ``height_m`` (N,) each corner's height (:func:`corner_shape`),
+        corners seen in at least 3 views; ``offset_m`` (N, 2) and ``height_m`` (N,) each corner's in-plane
+        offset and height fitted together (:func:`corner_shape`),
         ``inplane_left_rms_m`` and ``shape_left_rms_m`` the residuals' RMS left after the means and after
         the means and heights.
     """
@@ -123,14 +130,66 @@ def board_error(obs: Observations, method: str = "zhang", model: dict | None = N
     mean_rms = float(np.sqrt(np.mean(np.sum(mean * mean, axis=1))))
     noise_rms = float(np.sqrt(np.mean(var / count)))
     shapes = [corner_shape(*with_slopes[k]) for k in keys]
+    offset = np.array([o for o, _, _ in shapes])
     height = np.array([h for _, h, _ in shapes])
     left = np.concatenate([r for _, _, r in shapes])
     inplane = allr - np.repeat(mean, count, axis=0)
     return {"corners_m": corners, "mean_m": mean, "count": count, "rms_m": float(np.sqrt(np.mean(np.sum(allr**2, 1)))),
             "mean_rms_m": mean_rms, "noise_rms_m": noise_rms,
             "board_rms_m": float(np.sqrt(max(mean_rms**2 - noise_rms**2, 0.0))),
-            "height_m": height, "inplane_left_rms_m": float(np.sqrt(np.mean(np.sum(inplane**2, 1)))),
+            "offset_m": offset, "height_m": height, "inplane_left_rms_m": float(np.sqrt(np.mean(np.sum(inplane**2, 1)))),
             "shape_left_rms_m": float(np.sqrt(np.mean(np.sum(left**2, 1)))), "result": result}
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MeasuredBoard:
+    """A board as built, measured at its inner corners (:func:`board_error`): the shape protocol of
+    :class:`scenes.board_shape.BoardShape` (``is_design``, :meth:`built_points_m`).
+
+    Between the corners the offsets and heights are bilinear; beyond the outermost corners (the outer
+    squares, the border) they stay those of the nearest edge of the corner grid; a corner of the grid
+    that was not measured keeps its design position.
+
+    Attributes
+    ----------
+    corners_m : (N, 2) ndarray
+        Design positions of the measured corners, board frame, metres (on the ``square_m`` lattice).
+    offset_m : (N, 2) ndarray
+        Where each is built, less its design position, in the board plane, metres.
+    height_m : (N,) ndarray
+        Its height along the board's +z, metres.
+    """
+
+    corners_m: np.ndarray
+    offset_m: np.ndarray
+    height_m: np.ndarray
+
+    is_design = False
+
+    @classmethod
+    def from_error(cls, error: dict) -> "MeasuredBoard":
+        """The board of a :func:`board_error` result."""
+        return cls(np.asarray(error["corners_m"], float), np.asarray(error["offset_m"], float),
+                   np.asarray(error["height_m"], float))
+
+    def built_points_m(self, target, xy_m: np.ndarray) -> np.ndarray:
+        """(N, 3) ndarray, metres, board frame: where the design points ``xy_m`` ((N, 2) or (N, 3)) are built."""
+        xy = np.asarray(xy_m, float)[..., :2].reshape(-1, 2)
+        s = float(target.square_m)
+        idx = np.round(self.corners_m / s).astype(int)
+        lo = idx.min(axis=0)
+        n = idx.max(axis=0) - lo + 1
+        if np.any(n < 2):
+            raise InputError(f"a measured board needs corners in 2 columns and 2 rows at least, got {n.tolist()}")
+        F = np.zeros((n[1], n[0], 3))
+        F[idx[:, 1] - lo[1], idx[:, 0] - lo[0]] = np.column_stack([self.offset_m, self.height_m])
+        g = np.clip(xy / s - lo, 0.0, n - 1.0)
+        i0 = np.minimum(np.floor(g).astype(int), n - 2)
+        f = g - i0
+        fx, fy = f[:, :1], f[:, 1:]
+        d = (F[i0[:, 1], i0[:, 0]] * (1 - fx) * (1 - fy) + F[i0[:, 1], i0[:, 0] + 1] * fx * (1 - fy)
+             + F[i0[:, 1] + 1, i0[:, 0]] * (1 - fx) * fy + F[i0[:, 1] + 1, i0[:, 0] + 1] * fx * fy)
+        return np.column_stack([xy + d[:, :2], d[:, 2]])
 
 
 def field_agreement(a: dict, b: dict) -> dict:

@@ -75,11 +75,16 @@ class ImageSet:
     sensor : scenes.spec.SensorSpec or None
         The sensor model when known (a dataset's ``[sensor]``); None for a
         folder of a user's images. Never a ground truth.
+    board_shape : scenes.board_shape.BoardShape or None
+        The board as built, when it was measured (any object with ``is_design`` and
+        ``built_points_m(target, xy_m)``, e.g. :class:`benchmarks.board_residuals.MeasuredBoard`);
+        None: the design, flat and true to size. The photometric fit draws its squares there.
     """
 
     paths: dict
     target: Any
     sensor: Any = None
+    board_shape: Any = None
 
 
 def _resolve(spec: str):

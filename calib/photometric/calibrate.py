@@ -472,7 +472,13 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     model : dict
         The model flags (:data:`calib.result.DEFAULT_MODEL`).
     images : calib.calibrators.registry.ImageSet
-        The image file of every view, the target, and the sensor model when known.
+        The image file of every view, the target, and the sensor model when known. With a
+        ``board_shape`` (the board as built, measured), the sharp board's squares are drawn
+        with their vertices there (:func:`calib.photometric.coverage.sharp_board`; the masks
+        and the start stay the design's: the shapes meant are a fraction of a millimetre). On
+        OpenCV's left webcam the board measured from the right webcam's refined corners
+        (:class:`benchmarks.board_residuals.MeasuredBoard`) takes the chi-square per degree of
+        freedom from 1.21 to 1.09 (README).
     options : PhotometricOptions, optional
 
     Returns
@@ -519,11 +525,13 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     if known is None and images.sensor is not None:
         known = sensor_variance(images.sensor)
     _whitens(options.whiten)  # the option checked before any work
+    _check_board_shape(images.board_shape, sharp)
     # the first pass's slack: wider for the unit-weights pass (UNIT_PASS_SLACK)
     first = dataclasses.replace(options, slack_px=options.slack_px * (UNIT_PASS_SLACK if known is None else 1.0))
     dropped = [tuple(d) for d in (getattr(observations, "dropped", None) or [])]
     datas, P0 = _view_data(init, images, target, first, image_size, dropped, layout)
-    models = [ViewModel(d, _drawn(d.board, target), coarse or fine, image_size, layout) for d in datas]
+    models = [ViewModel(d, _drawn(d.board, target), coarse or fine, image_size, layout, images.board_shape)
+              for d in datas]
     _initial_levels(models, full0, P0)
     _initial_nuisances(models, full0, P0, options.psf_max_px)
     if _psf_reach_changed(models, P0):  # the masks were made for psf_sigma0_px: again, for the views' own start
@@ -734,6 +742,19 @@ def _fit_stages(models, pmap, g0, P0, known, coarse, fine, images, target, optio
 WHITEN = ("none", "ar")
 
 
+def _check_board_shape(shape, sharp: bool) -> None:
+    """``ImageSet.board_shape``: None, or a shape the sharp board can be drawn on."""
+    if shape is None:
+        return
+    if not (hasattr(shape, "is_design") and callable(getattr(shape, "built_points_m", None))):
+        raise PhotometricError(f"the images' board_shape must have is_design and built_points_m(target, "
+                               f"xy_m) (scenes.board_shape.BoardShape), got {type(shape).__name__}")
+    if not sharp and not shape.is_design:
+        raise PhotometricError("the images' board_shape needs photometric option board='sharp' (the analytic board "
+                               "draws it; "
+                               "the bilinear board's AD renders draw the design)")
+
+
 def _whitens(whiten: str) -> bool:
     """Whether the fit whitens its residuals (``PhotometricOptions.whiten``)."""
     if whiten not in WHITEN:
@@ -932,7 +953,9 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
             "dropped": [list(d) for d in dropped],
             "elapsed_s": elapsed_s,
             "pose_stddev": np.sqrt(np.maximum(C_p[:, :6], 0.0)),
-            "board_model": (("sharp, analytic pixel-area coverage" + (", Gaussian PSF per view" if lay.psf else ""))
+            "board_model": (("sharp, analytic pixel-area coverage" + (", Gaussian PSF per view" if lay.psf else "")
+                             + ("" if models[0].shape is None or models[0].shape.is_design else
+                                f", drawn on the board as built ({type(models[0].shape).__name__})"))
                             if target.model == "exact" else f"bilinear, {target.texels_per_square} texels per square"),
         },
         "initial": init,

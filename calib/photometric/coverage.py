@@ -51,7 +51,7 @@ from typing import Sequence
 import numpy as np
 
 from calib.photometric.trim import outer_widths_m
-from calib.zhang.jacobians import INTRINSIC_NAMES, project_views
+from calib.zhang.jacobians import INTRINSIC_NAMES, project_views, rodrigues_jacobian
 
 POSE_NAMES = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
 #: The parameters of a brown_conrady camera; any other lens's are :func:`all_names` of it.
@@ -197,23 +197,45 @@ def _accumulate(poly_uv: list, poly_J: list, window, n_params: int, weights=None
     return cover.reshape(H, W), dcov.reshape(H, W, n_params)
 
 
-def _project_polys(polys_m: list, camera, rvec, tvec_m, rows: list, pose: bool):
-    """Project board polylines; return per-polyline ``uv`` (K, 2) and ``J`` (K, 2, P)."""
+def _project_polys(polys_m: list, camera, rvec, tvec_m, rows: list, pose: bool, target=None, shape=None):
+    """Project board polylines; return per-polyline ``uv`` (K, 2) and ``J`` (K, 2, P).
+
+    With a ``shape`` (a board as built, :class:`scenes.board_shape.BoardShape` or any object with its
+    ``is_design`` and ``built_points_m(target, xy_m)``), each design vertex is projected where the built
+    board has it, ``P = (x', y', z)`` in the board frame: the planar projection of ``(x', y')`` at the
+    vertex's own translation ``t + z r_3`` (``r_3`` the board's normal in the camera), whose rotation
+    derivative gains ``z (d uv / d t) (d R / d rvec_i) e_3`` (as :mod:`calib.zhang.board_warp`).
+    """
     sizes = [len(p) for p in polys_m]
-    xy = np.concatenate(polys_m)[None]
-    uv, J = project_views(xy, camera.to_vector(), np.asarray(rvec, float)[None], np.asarray(tvec_m, float)[None],
-                          jacobian=True, rows=rows, combined=True, lens=camera.lens)
-    uv = uv[0].T  # (N, 2)
-    J = J[0]  # (len(rows) + 6, 2, N)
-    if not pose:
-        J = J[:len(rows)]
-    J = J.transpose(2, 1, 0)  # (N, 2, P)
     cuts = np.cumsum(sizes)[:-1]
+    rvec = np.asarray(rvec, float).reshape(3)
+    tvec = np.asarray(tvec_m, float).reshape(3)
+    xy = np.concatenate(polys_m)
+    if shape is None or shape.is_design:
+        uv, J = project_views(xy[None], camera.to_vector(), rvec[None], tvec[None],
+                              jacobian=True, rows=rows, combined=True, lens=camera.lens)
+        uv, J = uv[0].T, J[0].transpose(2, 1, 0)  # (N, 2), (N, 2, P)
+    else:
+        built = np.asarray(shape.built_points_m(target, xy), float)  # (N, 3), board frame
+        z = built[:, 2]
+        R, dR = rodrigues_jacobian(rvec[None])
+        t_point = tvec[None] + z[:, None] * R[0, :, 2][None]
+        n = len(xy)
+        uv, J = project_views(built[:, None, :2], camera.to_vector(), np.repeat(rvec[None], n, axis=0), t_point,
+                              jacobian=True, rows=rows, combined=True, lens=camera.lens)
+        uv, J = uv[:, :, 0], J[:, :, :, 0].transpose(0, 2, 1)  # (N, 2), (N, 2, P): pose columns last
+        k = len(rows)
+        d_dt = J[:, :, k + 3:k + 6]  # (N, 2, 3) d uv / d t
+        J[:, :, k:k + 3] += z[:, None, None] * np.einsum("nmj,ij->nmi", d_dt, dR[0, :, :, 2])
+    if not pose:
+        J = J[:, :, :len(rows)]
     return np.split(uv, cuts), np.split(J, cuts)
 
 
-def _board_polylines(camera, target, rvec, tvec_m, params, seg_px: float):
+def _board_polylines(camera, target, rvec, tvec_m, params, seg_px: float, shape=None):
     """The dark squares' and the board outline's projected polylines, pixels, and their Jacobians.
+
+    ``shape``: the board as built (:func:`_project_polys`; None, the design).
 
     Returns
     -------
@@ -241,7 +263,8 @@ def _board_polylines(camera, target, rvec, tvec_m, params, seg_px: float):
     dark_polys = _rectangle_vertices(dark, np.full(len(dark), n))
     outline_n = [max(1, int(math.ceil(n * (r[2] - r[0]) / target.square_m))) for r in outline]
     outline_polys = _rectangle_vertices(outline, outline_n)
-    uv, J = _project_polys(dark_polys + outline_polys, camera, rvec, tvec_m, rows, pose=True)
+    uv, J = _project_polys(dark_polys + outline_polys, camera, rvec, tvec_m, rows, pose=True, target=target,
+                           shape=shape)
     idx = [names.index(p) for p in params]
     return uv, [j[:, :, idx] for j in J], len(dark_polys), params
 
@@ -258,7 +281,7 @@ def _radiance(uv, J, n_dark: int, window, levels, background: float, n_params: i
 
 
 def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], window,
-                params: Sequence[str] | None = None, seg_px: float = 1.0, background: float = 0.0):
+                params: Sequence[str] | None = None, seg_px: float = 1.0, background: float = 0.0, shape=None):
     """The sharp board's pixel-area image of one view and its analytic Jacobian.
 
     Parameters
@@ -278,6 +301,9 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
         Longest straight piece of an edge, pixels (the chord approximation of a distorted edge).
     background : float
         Radiance off the board.
+    shape : scenes.board_shape.BoardShape, optional
+        The board as built (its squares' vertices where the built board has them, :func:`_project_polys`);
+        None: the design, flat and true to size.
 
     Returns
     -------
@@ -288,7 +314,7 @@ def sharp_board(camera, target, rvec, tvec_m, *, levels: tuple[float, float], wi
     coverage : (H_w, W_w) ndarray
         Area of each pixel on the board (1: fully on it).
     """
-    uv, J, nd, params = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
+    uv, J, nd, params = _board_polylines(camera, target, rvec, tvec_m, params, seg_px, shape)
     return _radiance(uv, J, nd, window, levels, background, len(params))
 
 
@@ -393,12 +419,12 @@ def _strided_filter(a: np.ndarray, taps: np.ndarray, s: int, n_out: int, axis: i
 
 def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float], window, var_px2: float,
                     params: Sequence[str] | None = None, seg_px: float = 1.0, background: float = 0.0,
-                    subsamples: int = PSF_SUBSAMPLES, var_derivative: bool = True):
+                    subsamples: int = PSF_SUBSAMPLES, var_derivative: bool = True, shape=None):
     """The sharp board through a Gaussian PSF, integrated over the pixel area, and its analytic Jacobian.
 
     Parameters
     ----------
-    camera, target, rvec, tvec_m, levels, window, params, seg_px, background
+    camera, target, rvec, tvec_m, levels, window, params, seg_px, background, shape
         As :func:`sharp_board`.
     var_px2 : float
         The PSF's variance ``sigma^2``, pixels^2 (0 is :func:`sharp_board`'s model; at least
@@ -430,7 +456,7 @@ def sharp_board_psf(camera, target, rvec, tvec_m, *, levels: tuple[float, float]
     taps, dtaps = np.convolve(box, k), np.convolve(box, dk)
     # the sub-pixel grid of the window widened by rp pixels, in its own units: sub-pixel (i, j) is
     # [i, i + 1] x [j, j + 1] about the origin (u0 - rp - 1/2, v0 - rp - 1/2) pixels, side 1 / s
-    uv, J, nd, params = _board_polylines(camera, target, rvec, tvec_m, params, seg_px)
+    uv, J, nd, params = _board_polylines(camera, target, rvec, tvec_m, params, seg_px, shape)
     origin = np.array([u0 - rp - 0.5, v0 - rp - 0.5])
     uv_sub = [s * (q - origin) - 0.5 for q in uv]  # _accumulate's pixel (i, j) covers [i -+ 1/2] x [j -+ 1/2]
     J_sub = [s * j for j in J]

@@ -218,8 +218,10 @@ class ViewData:
 class ViewModel:
     """Renders of one view's model at given parameters (a thin layer over :mod:`renderer.jacobian`)."""
 
-    def __init__(self, data: ViewData, target, settings: RenderSettings, image_size, layout: ViewLayout = ViewLayout()):
+    def __init__(self, data: ViewData, target, settings: RenderSettings, image_size, layout: ViewLayout = ViewLayout(),
+                 shape=None):
         self.data = data
+        self.shape = shape  # the board as built (sharp board only; None: the design)
         self.target = target
         self.settings = settings
         self.image_size = tuple(image_size)
@@ -235,10 +237,11 @@ class ViewModel:
         levels = (float(self.target.dark), float(self.target.light))  # emissive at unit radiance, as the renders
         if not self.layout.psf:
             image, jac, _ = sharp_board(cam, self.target, p[:3], p[3:6], levels=levels, window=self.data.window,
-                                        params=names)
+                                        params=names, shape=self.shape)
             return image, jac, None
         return sharp_board_psf(cam, self.target, p[:3], p[3:6], levels=levels, window=self.data.window,
-                               var_px2=self.layout.var_px2(p), params=names, var_derivative=var_derivative)
+                               var_px2=self.layout.var_px2(p), params=names, var_derivative=var_derivative,
+                               shape=self.shape)
 
     def render(self, full: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """(N,) render ``R`` at the masked pixels (``pose``: the view's vector, pose first)."""
