@@ -172,10 +172,23 @@ class MeasuredBoard:
         return cls(np.asarray(error["corners_m"], float), np.asarray(error["offset_m"], float),
                    np.asarray(error["height_m"], float))
 
+    @property
+    def square_m(self) -> float:
+        """The corners' lattice spacing, metres (the smallest step between their distinct x or y)."""
+        steps = [np.diff(np.unique(np.round(self.corners_m[:, k], 7))) for k in (0, 1)]
+        steps = np.concatenate([d[d > 0] for d in steps])
+        if not len(steps):
+            raise InputError("a measured board needs corners in 2 columns and 2 rows at least")
+        return float(steps.min())
+
     def built_points_m(self, target, xy_m: np.ndarray) -> np.ndarray:
-        """(N, 3) ndarray, metres, board frame: where the design points ``xy_m`` ((N, 2) or (N, 3)) are built."""
+        """(N, 3) ndarray, metres, board frame: where the design points ``xy_m`` ((N, 2) or (N, 3)) are built.
+
+        ``target`` is the shape protocol's (:meth:`scenes.board_shape.BoardShape.built_points_m`); the corners'
+        own lattice places the points.
+        """
         xy = np.asarray(xy_m, float)[..., :2].reshape(-1, 2)
-        s = float(target.square_m)
+        s = self.square_m
         idx = np.round(self.corners_m / s).astype(int)
         lo = idx.min(axis=0)
         n = idx.max(axis=0) - lo + 1
@@ -190,6 +203,13 @@ class MeasuredBoard:
         d = (F[i0[:, 1], i0[:, 0]] * (1 - fx) * (1 - fy) + F[i0[:, 1], i0[:, 0] + 1] * fx * (1 - fy)
              + F[i0[:, 1] + 1, i0[:, 0]] * (1 - fx) * fy + F[i0[:, 1] + 1, i0[:, 0] + 1] * fx * fy)
         return np.column_stack([xy + d[:, :2], d[:, 2]])
+
+
+def built_observations(obs: Observations, board) -> Observations:
+    """``obs`` with every view's object points where ``board`` (:class:`MeasuredBoard`) has them built: (N, 3),
+    for a calibrator that takes a built board's heights (zhang: :data:`calib.zhang.inputs.BUILT_TOL`)."""
+    views = [dataclasses.replace(v, object_points=board.built_points_m(None, v.object_points)) for v in obs.views]
+    return dataclasses.replace(obs, views=views)
 
 
 def field_agreement(a: dict, b: dict) -> dict:

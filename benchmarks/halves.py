@@ -36,9 +36,10 @@ A calibrator that fits the images (``--method photometric_sharp``) needs them:
 were detected in; :func:`calib.cli.image_set`). Each half then runs with the
 calibrator's default options, as ``zhangbench calibrate FOLDER --method ...``.
 
-``--board-from OTHER.json`` draws, for a method that fits the images, the board as measured from
-other observations of it (:class:`benchmarks.board_residuals.MeasuredBoard`; a stereo pair's other
-camera: independent data).
+``--board-from OTHER.json`` calibrates on the board as measured from other observations of it
+(:class:`benchmarks.board_residuals.MeasuredBoard`; a stereo pair's other camera: independent data):
+a method that fits the images draws it (``ImageSet.board_shape``), the others get the corners' object
+points where it is built (zhang takes their heights in its last stage, :data:`calib.zhang.inputs.BUILT_TOL`).
 
 Run: ``python -m benchmarks.halves OBS.json [OBS.json ...] [--method zhang] [--weights auto|none]
 [--images FOLDER --board 9x6:0.025 [--board-from OTHER.json]] [--splits K]``.
@@ -53,7 +54,7 @@ import sys
 import numpy as np
 from tqdm import tqdm
 
-from benchmarks.board_residuals import MeasuredBoard, board_error
+from benchmarks.board_residuals import MeasuredBoard, board_error, built_observations
 from benchmarks.score import aligned_field, projection_field
 from scenes.camera import pixel_rays, pixel_rays_3d, project_jacobians, project_points
 from scenes.rotation import rvec_to_matrix
@@ -224,18 +225,14 @@ def main(argv=None) -> int:
     parser.add_argument("--images", metavar="FOLDER", help="the images (for a --method that fits them)")
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M", help="the board of --images")
     parser.add_argument("--board-from", metavar="OBS.json",
-                        help="draw the board measured from these observations (benchmarks.board_residuals."
-                             "MeasuredBoard: another camera of the same board), for a --method that fits the images")
+                        help="calibrate on the board measured from these observations (benchmarks.board_residuals."
+                             "MeasuredBoard: another camera of the same board)")
     parser.add_argument("--splits", type=int, default=1, metavar="K",
                         help="score K splits (the even/odd one, then seeded random halves) and their mean (default 1)")
     args = parser.parse_args(argv)
     if args.splits < 1:
         parser.error(f"--splits must be >= 1, got {args.splits}")
     try:
-        if args.board_from and not args.images:
-            raise InputError(f"--board-from {args.board_from}: the measured board is drawn by a method that fits the "
-                             "images (--method photometric_sharp --images FOLDER --board ...); zhang's planar method "
-                             "takes the design board")
         all_obs = [read_observations(p) for p in args.observations]
         shape = MeasuredBoard.from_error(board_error(read_observations(args.board_from))) if args.board_from else None
         if args.common:
@@ -243,8 +240,10 @@ def main(argv=None) -> int:
             all_obs = [dataclasses.replace(o, views=[v for v in o.views if v.name in names]) for o in all_obs]
         for path, obs in zip(args.observations, all_obs):
             images = image_set(args.images, args.board, obs) if args.images else None
-            if shape is not None:
+            if shape is not None and images is not None:  # drawn by a method that fits the images
                 images = dataclasses.replace(images, board_shape=shape)
+            elif shape is not None:  # the corners' object points where it is built
+                obs = built_observations(obs, shape)
             scores = []
             bar = tqdm(range(args.splits), desc="halves", unit="split", file=sys.stderr, dynamic_ncols=True,
                        disable=args.splits == 1)

@@ -99,7 +99,8 @@ def test_the_other_webcams_board_fits_this_webcams_pixels(tmp_path):
     fit's chi-square per degree of freedom from 1.206 to 1.090 (the left's own corners' board: 1.085), over 1.06 M
     pixels, where a board that is not the photographs' would raise it. The pixels are independent of the corners
     that measured the board (another camera). Deterministic (fixed photographs); the test asks for a decrease of
-    at least 5 %, half the measured one, and for the design's chi-square as measured to 2 %."""
+    at least 5 %, half the measured one, and for the design's chi-square as measured to 2 %. The same board
+    takes zhang's RMS on the left's refined corners from 0.165 to 0.092 px."""
     from benchmarks.board_residuals import board_error
     from calib.calibrators.registry import check_model
     from calib.cli import image_set
@@ -121,13 +122,40 @@ def test_the_other_webcams_board_fits_this_webcams_pixels(tmp_path):
             assert "drawn on the board as built (MeasuredBoard)" in r.stages["photometric"]["board_model"]
     assert abs(chi2["design"] - 1.206) < 0.02 * 1.206, chi2
     assert chi2["right's board"] < 0.95 * chi2["design"], chi2
+    # and the left's refined corners, given to zhang on the right's board (object points with its heights):
+    # RMS 0.165 -> 0.092 px measured; asked: under 0.7 times the design's
+    from benchmarks.board_residuals import built_observations
+    from calib.calibrators.registry import calibrate_observations
+
+    refined = detect_folder(left, "9x6:0.025", "refine", progress=False)
+    flat = calibrate_observations("zhang", refined).rms
+    built = calibrate_observations("zhang", built_observations(refined, MeasuredBoard.from_error(right))).rms
+    assert built < 0.7 * flat, (built, flat)
 
 
-def test_halves_draws_a_measured_board_only_for_a_method_that_fits_the_images(tmp_path, capsys):
-    # zhang's planar method takes the design board: --board-from without --images is one error line, exit 2,
-    # before anything is read (the file named does not even exist)
+def test_a_board_measured_through_other_views_corrects_these(tmp_path, capsys):
+    # two independent sets of 12 views of one printed board whose columns are off their pitch by 0.1 mm RMS
+    # (tests/test_board_residuals.py), 0.05 px of noise: the board measured from the second set, given to
+    # zhang as the first set's built object points, takes its RMS from the board's error down to about the
+    # noise's (measured 0.114 -> 0.077 px; the same views of a perfect board: 0.070). The measured board
+    # carries its own noise, each corner averaged over ~12 views: sqrt(1 + 1/12) = 1.04 times the noise's RMS
+    # expected, 1.15 allowed; halves --board-from runs it
+    from benchmarks.board_residuals import board_error, built_observations
     from benchmarks.halves import main
+    from calib.calibrators.registry import calibrate_observations
+    from calib.observations import write_observations
+    from tests.test_board_residuals import _obs
 
-    assert main([str(tmp_path / "obs.json"), "--board-from", str(tmp_path / "other.json")]) == 2
-    err = capsys.readouterr().err
-    assert "--board-from" in err and "fits the images" in err and "Traceback" not in err
+    a, b = _obs(0.05, True, seed=4), _obs(0.05, True, seed=9)
+    board = MeasuredBoard.from_error(board_error(b))
+    assert board.square_m == pytest.approx(0.025)
+    built = built_observations(a, board)
+    assert all(v.object_points.shape[1] == 3 for v in built.views)
+    flat, corrected = calibrate_observations("zhang", a), calibrate_observations("zhang", built)
+    noise = 0.05 * np.sqrt(2.0)
+    assert corrected.rms < 1.15 * noise and flat.rms > 1.4 * noise, (corrected.rms, flat.rms)
+    pa, pb = tmp_path / "a.json", tmp_path / "b.json"
+    write_observations(pa, a)
+    write_observations(pb, b)
+    assert main([str(pa), "--board-from", str(pb)]) == 0
+    assert "halves differ by" in capsys.readouterr().out

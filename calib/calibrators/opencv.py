@@ -149,7 +149,7 @@ def calibrate(
                                  criteria=criteria, view_names=view_names)
     if not (np.isfinite(aspect_ratio) and aspect_ratio > 0):
         raise CalibrationError("bad_option", f"aspect_ratio must be a positive number (fx / fy), got {aspect_ratio!r}")
-    views = pack_views(object_points, image_points, image_size, view_names)
+    views = _planar(pack_views(object_points, image_points, image_size, view_names))
     obj, img = _cv_points(views, cv2.__version__)
     size = tuple(views.image_size)
     K0 = np.diag([float(aspect_ratio), 1.0, 1.0])
@@ -221,6 +221,16 @@ def fisheye_flags_for(model: Model, use_intrinsic_guess: bool = False) -> int:
     return flags
 
 
+def _planar(views):
+    """``views``, refused when their object points have a built board's heights (OpenCV would take z = 0)."""
+    if views.board_z is not None:
+        i = int(np.flatnonzero(np.any(views.board_z != 0, axis=1))[0])
+        raise CalibrationError("non_planar", f"view {i} ({views.names[i]!r}): object points off z = 0 (a built "
+                               "board's heights); OpenCV's planar calibration here takes z = 0, so it would "
+                               "calibrate the board as flat: calibrate a built board with zhang")
+    return views
+
+
 def _cv_points(views, cv2_version: str) -> tuple[list, list]:
     """The views' (N, 3) board points and (N, 2) pixels as the lists OpenCV takes, in the dtype it accepts."""
     # OpenCV 4.x accepts only float32 points (its collectCalibrationData asserts CV_32FC3 / CV_32FC2);
@@ -254,7 +264,7 @@ def calibrate_fisheye(object_points, image_points, image_size, model: Model, *, 
     """
     import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
-    views = pack_views(object_points, image_points, image_size, view_names)
+    views = _planar(pack_views(object_points, image_points, image_size, view_names))
     obj = [np.concatenate([views.board_xy[i, :n], np.zeros((n, 1))], axis=1).reshape(-1, 1, 3).astype(np.float64)
            for i, n in enumerate(views.counts)]
     img = [np.ascontiguousarray(views.uv_px[i, :n], dtype=np.float64).reshape(-1, 1, 2)

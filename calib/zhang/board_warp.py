@@ -80,6 +80,7 @@ class WarpedProblem:
         self.n_free = self.n_global + 6 * V
         self._xy = views.board_xy
         self._basis = warp_basis(views.board_xy, views.mask)
+        self._z0 = views.board_z
         self._obs = views.uv_px.transpose(0, 2, 1).reshape(V, 2 * N)  # component-major, as ReprojectionProblem
         self.mask_uv = np.concatenate([views.mask, views.mask], axis=1)
         self._rows = params.selection if params.selection is not None else list(range(params.n_full))
@@ -100,6 +101,8 @@ class WarpedProblem:
         full = self.params.full(np.asarray(g[:ng], float))
         R, dR = rodrigues_jacobian(poses[:, :3])
         z = self._basis @ np.asarray(g[ng:], float)  # (V, N) heights, metres
+        if self._z0 is not None:  # a built board's own heights, the bow on top
+            z = z + self._z0
         r3 = R[:, :, 2]  # (V, 3)
         t_point = poses[:, None, 3:] + z[..., None] * r3[:, None, :]  # (V, N, 3): t' = t + z r_3
         uv, J_i, J_p = project_views(self._xy.reshape(V * N, 1, 2), full,

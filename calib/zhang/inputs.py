@@ -17,6 +17,10 @@ from calib.errors import CalibrationError
 
 #: |z| of an object point, relative to the board's extent, above which the board is not planar.
 PLANAR_TOL = 1e-9
+#: The largest height off z = 0 a view's object points may have, over the board's extent: a built board
+#: (bowed, measured), whose heights the final stage takes (:class:`PackedViews` ``board_z``) while the
+#: closed form takes the points' (x, y). A real board bows by a few millimetres over tens of centimetres.
+BUILT_TOL = 0.02
 #: Second singular value / first of a view's centred points below which they are collinear.
 COLLINEAR_TOL = 1e-6
 
@@ -41,6 +45,11 @@ class PackedViews:
     whiten : (V, N, 2, 2) ndarray or None
         Each point's ``L^-1`` (its covariance ``L L^T``) when the points are weighted
         (:func:`calib.zhang.weights.with_covariances`); None: unweighted.
+    board_z : (V, N) ndarray or None
+        The points' heights off the plane (a built board's: object points with a small z, at most
+        :data:`BUILT_TOL` of the board's extent), board units, 0 at padding. Stages 1-4 (the
+        homographies and the closed form) take ``board_xy``; the maximum-likelihood stage projects
+        ``(x, y, z)`` (:func:`calib.zhang.jacobians.fill_jacobian`). None: a flat board.
     """
 
     board_xy: np.ndarray
@@ -50,6 +59,7 @@ class PackedViews:
     names: list
     image_size: tuple
     whiten: np.ndarray | None = None
+    board_z: np.ndarray | None = None
 
     @property
     def n_views(self) -> int:
@@ -71,7 +81,8 @@ def pack_views(
     Parameters
     ----------
     object_points : list of (N_i, 3) or (N_i, 2) array_like
-        Board points per view; with 3 columns the third (z) must be 0.
+        Board points per view; with 3 columns the third (z) must be 0, or a built board's heights
+        within :data:`BUILT_TOL` of the board's extent (:class:`PackedViews` ``board_z``).
     image_points : list of (N_i, 2) array_like, pixels
     image_size : (int, int)
         ``(width, height)``, pixels.
@@ -154,17 +165,21 @@ def _check_numbers(board, uv_px, mask, counts, names, image_size) -> PackedViews
             f"({int(bad[i].sum())} such point(s) in this view)",
         )
     xy = board[..., :2]
+    board_z = None
     if board[..., 2].any():  # boards given on z = 0 exactly need no planarity test
         extent = np.max(xy.max(axis=1) - xy.min(axis=1), axis=1)
         zmax = np.max(np.abs(board[..., 2]), axis=1)
-        bad = zmax > PLANAR_TOL * np.maximum(extent, 1e-300)
+        bad = zmax > BUILT_TOL * np.maximum(extent, 1e-300)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise CalibrationError(
                 "non_planar",
                 f"view {i} ({names[i]!r}): object points must lie on the board plane z = 0 (Zhang's method is for "
-                f"planar targets); max |z| = {zmax[i]:g} for a board {extent[i]:g} across",
+                f"planar targets; a built board's heights up to {BUILT_TOL:.0%} of its extent are taken); "
+                f"max |z| = {zmax[i]:g} for a board {extent[i]:g} across",
             )
+        if np.any(zmax > PLANAR_TOL * np.maximum(extent, 1e-300)):
+            board_z = np.ascontiguousarray(board[..., 2] * mask)
     ratios = _spread_ratio(np.concatenate([xy, uv_px], axis=2), mask, counts)  # (V, 2)
     for k, what in enumerate(("object points", "image points")):
         bad = ~(ratios[:, k] >= COLLINEAR_TOL)
@@ -176,7 +191,7 @@ def _check_numbers(board, uv_px, mask, counts, names, image_size) -> PackedViews
                 f"view {i} ({names[i]!r}): all {what} lie on one line{hint}; a homography needs points "
                 "spanning the plane",
             )
-    return PackedViews(np.ascontiguousarray(xy), uv_px, mask, counts, names, tuple(image_size))
+    return PackedViews(np.ascontiguousarray(xy), uv_px, mask, counts, names, tuple(image_size), board_z=board_z)
 
 
 def _spread_ratio(pts: np.ndarray, mask: np.ndarray, counts: np.ndarray) -> np.ndarray:

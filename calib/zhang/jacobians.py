@@ -124,7 +124,8 @@ def jacobian_buffer(n_views: int, n_points: int, rows, extra_rows: int = 0) -> n
 
 
 def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray, tvecs: np.ndarray, rows,
-                  buf: np.ndarray, lens: lenses.LensModel = lenses.LENSES[lenses.DEFAULT]) -> np.ndarray:
+                  buf: np.ndarray, lens: lenses.LensModel = lenses.LENSES[lenses.DEFAULT],
+                  board_z: np.ndarray | None = None) -> np.ndarray:
     """Project the board points of all views and write the Jacobian into ``buf``.
 
     Parameters
@@ -140,6 +141,9 @@ def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray
         From :func:`jacobian_buffer` with the same ``rows``; rows ``0 .. len(rows) + 5`` are written.
     lens : LensModel
         The lens model (default brown_conrady).
+    board_z : (V, N) ndarray, optional
+        The points' heights off the plane (a built board's, :class:`calib.zhang.inputs.PackedViews`),
+        board units along the board's +z: ``X_c = X r_1 + Y r_2 + Z r_3 + t``. None: 0.
 
     Returns
     -------
@@ -151,6 +155,8 @@ def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray
     R, dR = rodrigues_jacobian(rvecs)
     # X_c = X r1 + Y r2 + t, component-major (V, 3, N)
     Xc = R[:, :, :2] @ board_T
+    if board_z is not None:
+        Xc += R[:, :, 2:3] * board_z[:, None, :]
     Xc += tvecs[:, :, None]
     inv_z = 1.0 / Xc[:, 2]
     x = Xc[:, 0] * inv_z  # (V, N), contiguous: every later operation on them runs as one loop
@@ -182,14 +188,17 @@ def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray
     np.multiply(Dt[:, 0], x[:, None], out=tz)
     tz += Dt[:, 1] * y[:, None]
     np.negative(tz, out=tz)
-    # d X_c[j] / d rvec[i] = dR_i[j, 0] X + dR_i[j, 1] Y, so
-    # d uv / d rvec_i = sum_(k, j) dR_i[j, k] (d uv / d X_c[j]) P_k with P = (X, Y):
-    # one (V, 3, 6) @ (V, 6, 2 N) product.
-    E = np.empty((V, 2, 3, 2, N))  # E[v, k, j, c, n] = (d uv_c / d X_c[j]) P_k
+    # d X_c[j] / d rvec[i] = dR_i[j, 0] X + dR_i[j, 1] Y (+ dR_i[j, 2] Z), so
+    # d uv / d rvec_i = sum_(k, j) dR_i[j, k] (d uv / d X_c[j]) P_k with P = (X, Y) (or (X, Y, Z)):
+    # one (V, 3, 3 n_P) @ (V, 3 n_P, 2 N) product.
+    n_p = 2 if board_z is None else 3
+    E = np.empty((V, n_p, 3, 2, N))  # E[v, k, j, c, n] = (d uv_c / d X_c[j]) P_k
     np.multiply(Dt, board_T[:, 0, None, None, :], out=E[:, 0])
     np.multiply(Dt, board_T[:, 1, None, None, :], out=E[:, 1])
-    M = dR[:, :, :, :2].transpose(0, 1, 3, 2).reshape(V, 3, 6)  # M[v, i, 3 k + j] = dR_i[j, k]
-    np.matmul(M, E.reshape(V, 6, 2 * N), out=buf[:, nr:nr + 3])
+    if board_z is not None:
+        np.multiply(Dt, board_z[:, None, None, :], out=E[:, 2])
+    M = dR[:, :, :, :n_p].transpose(0, 1, 3, 2).reshape(V, 3, 3 * n_p)  # M[v, i, 3 k + j] = dR_i[j, k]
+    np.matmul(M, E.reshape(V, 3 * n_p, 2 * N), out=buf[:, nr:nr + 3])
     for r, k in enumerate(rows):
         if k == FX:
             buf[:, r, :N] = xd

@@ -155,6 +155,7 @@ class ReprojectionProblem:
         # Component-major observations (V, 2 N) and board points (V, 2, N).
         self._obs = views.uv_px.transpose(0, 2, 1).reshape(V, 2 * N)
         self._board_T = np.ascontiguousarray(views.board_xy.transpose(0, 2, 1))
+        self._board_z = views.board_z  # a built board's heights (V, N), or None: flat
         self.mask_uv = np.concatenate([views.mask, views.mask], axis=1)
         self._padded = not np.all(views.mask == 1.0)
         self._whiten = views.whiten  # weighted points: residual and Jacobian rows whitened (calib.zhang.weights)
@@ -206,7 +207,8 @@ class ReprojectionProblem:
     def _chunk(self, full, poses, a, b):
         """Residuals (n, 2 N) and per-view Gram matrices of ``[J_g; J_p; e]`` for views ``a .. b-1``."""
         buf = self._buffers[b - a]
-        uv = fill_jacobian(self._board_T[a:b], full, poses[a:b, :3], poses[a:b, 3:], self._rows, buf, self._lens)
+        z = None if self._board_z is None else self._board_z[a:b]
+        uv = fill_jacobian(self._board_T[a:b], full, poses[a:b, :3], poses[a:b, 3:], self._rows, buf, self._lens, z)
         np.subtract(uv.reshape(b - a, -1), self._obs[a:b], out=buf[:, -1])
         nf = self._n_full
         J = buf if self.params.selection is not None else np.concatenate([self._AT @ buf[:, :nf], buf[:, nf:]], axis=1)
