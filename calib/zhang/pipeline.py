@@ -114,7 +114,9 @@ def calibrate(
     ----------
     object_points : list of (N_i, 3) or (N_i, 2) array_like
         Board points per view on the plane z = 0 (metres, or any unit: the
-        translations come out in it).
+        translations come out in it), or a built board's points with small
+        heights (within :data:`calib.zhang.inputs.BUILT_TOL` of the board's
+        extent), which the maximum-likelihood stage takes.
     image_points : list of (N_i, 2) array_like, pixels
         Where each board point was seen (:mod:`scenes.conventions`).
     image_size : (int, int)
