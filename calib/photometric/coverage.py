@@ -51,7 +51,7 @@ from typing import Sequence
 import numpy as np
 
 from calib.photometric.trim import outer_widths_m
-from calib.zhang.jacobians import INTRINSIC_NAMES, project_views, rodrigues_jacobian
+from calib.zhang.jacobians import INTRINSIC_NAMES, project_views
 
 POSE_NAMES = ("rvec_x", "rvec_y", "rvec_z", "tvec_x_m", "tvec_y_m", "tvec_z_m")
 #: The parameters of a brown_conrady camera; any other lens's are :func:`all_names` of it.
@@ -202,9 +202,8 @@ def _project_polys(polys_m: list, camera, rvec, tvec_m, rows: list, pose: bool, 
 
     With a ``shape`` (a board as built, :class:`scenes.board_shape.BoardShape` or any object with its
     ``is_design`` and ``built_points_m(target, xy_m)``), each design vertex is projected where the built
-    board has it, ``P = (x', y', z)`` in the board frame: the planar projection of ``(x', y')`` at the
-    vertex's own translation ``t + z r_3`` (``r_3`` the board's normal in the camera), whose rotation
-    derivative gains ``z (d uv / d t) (d R / d rvec_i) e_3`` (as :mod:`calib.zhang.board_warp`).
+    board has it, ``P = (x', y', z)`` in the board frame (:func:`calib.zhang.jacobians.project_views`'s
+    ``board_z``: ``X_c = x' r_1 + y' r_2 + z r_3 + t``, its rotation derivative included).
     """
     sizes = [len(p) for p in polys_m]
     cuts = np.cumsum(sizes)[:-1]
@@ -212,21 +211,13 @@ def _project_polys(polys_m: list, camera, rvec, tvec_m, rows: list, pose: bool, 
     tvec = np.asarray(tvec_m, float).reshape(3)
     xy = np.concatenate(polys_m)
     if shape is None or shape.is_design:
-        uv, J = project_views(xy[None], camera.to_vector(), rvec[None], tvec[None],
-                              jacobian=True, rows=rows, combined=True, lens=camera.lens)
-        uv, J = uv[0].T, J[0].transpose(2, 1, 0)  # (N, 2), (N, 2, P)
+        pts, z = xy, None
     else:
         built = np.asarray(shape.built_points_m(target, xy), float)  # (N, 3), board frame
-        z = built[:, 2]
-        R, dR = rodrigues_jacobian(rvec[None])
-        t_point = tvec[None] + z[:, None] * R[0, :, 2][None]
-        n = len(xy)
-        uv, J = project_views(built[:, None, :2], camera.to_vector(), np.repeat(rvec[None], n, axis=0), t_point,
-                              jacobian=True, rows=rows, combined=True, lens=camera.lens)
-        uv, J = uv[:, :, 0], J[:, :, :, 0].transpose(0, 2, 1)  # (N, 2), (N, 2, P): pose columns last
-        k = len(rows)
-        d_dt = J[:, :, k + 3:k + 6]  # (N, 2, 3) d uv / d t
-        J[:, :, k:k + 3] += z[:, None, None] * np.einsum("nmj,ij->nmi", d_dt, dR[0, :, :, 2])
+        pts, z = built[:, :2], built[None, :, 2]
+    uv, J = project_views(pts[None], camera.to_vector(), rvec[None], tvec[None], jacobian=True, rows=rows,
+                          combined=True, lens=camera.lens, board_z=z)
+    uv, J = uv[0].T, J[0].transpose(2, 1, 0)  # (N, 2), (N, 2, P)
     if not pose:
         J = J[:, :, :len(rows)]
     return np.split(uv, cuts), np.split(J, cuts)

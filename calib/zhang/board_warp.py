@@ -15,13 +15,14 @@ minimises it as it is.
 
 Jacobians (analytic; ``tests/test_zhang_board_warp.py`` checks them against
 central differences). A point ``P = (X, Y, z)`` of view ``v`` is, in the camera,
-``X_c = R P + t = R (X, Y, 0) + (t + z r_3)``: the planar projection of
-:func:`calib.zhang.jacobians.project_views` at a per-point translation
-``t' = t + z r_3``. That gives ``d uv / d intrinsics`` and ``d uv / d X_c``
-(its ``d / dt`` rows) as they are, and::
+``X_c = R P + t = X r_1 + Y r_2 + z r_3 + t``: :func:`calib.zhang.jacobians.project_views`
+with the heights as its ``board_z`` gives ``d uv / d intrinsics`` and ``d uv / d (rvec, t)``
+(the rotation's through all three columns of ``R``), and::
 
-    d uv / d rvec_i = (planar d / d rvec_i) + z (d uv / d X_c) (dR / d rvec_i) e_3
     d uv / d w_x    = (d uv / d X_c) r_3 (1 - u^2),    d uv / d w_y likewise with (1 - v^2)
+
+(``d uv / d X_c`` is the ``d / dt`` rows). A built board's own heights
+(:class:`calib.zhang.inputs.PackedViews` ``board_z``) are added to the bow's.
 
 The result's ``covariance`` holds the intrinsics' covariance with the warp
 marginalised (the intrinsic block of ``sigma^2 (J^T J)^-1`` over every
@@ -40,7 +41,8 @@ import numpy as np
 from calib.covariance import ParameterCovariance
 from calib.solve.arrow import arrow_inverse
 from calib.zhang.inputs import PackedViews
-from calib.zhang.jacobians import project_views, rodrigues_jacobian
+from calib.zhang.jacobians import project_views
+from scenes.rotation import rvec_to_matrix
 from calib.zhang.lm import NormalBlocks, levenberg_marquardt
 from calib.zhang.problem import ParameterMap
 
@@ -99,30 +101,20 @@ class WarpedProblem:
         V, N = self._xy.shape[:2]
         ng = self.n_global - 2
         full = self.params.full(np.asarray(g[:ng], float))
-        R, dR = rodrigues_jacobian(poses[:, :3])
+        R = rvec_to_matrix(poses[:, :3]).reshape(V, 3, 3)
         z = self._basis @ np.asarray(g[ng:], float)  # (V, N) heights, metres
         if self._z0 is not None:  # a built board's own heights, the bow on top
             z = z + self._z0
-        r3 = R[:, :, 2]  # (V, 3)
-        t_point = poses[:, None, 3:] + z[..., None] * r3[:, None, :]  # (V, N, 3): t' = t + z r_3
-        uv, J_i, J_p = project_views(self._xy.reshape(V * N, 1, 2), full,
-                                     np.repeat(poses[:, :3], N, axis=0), t_point.reshape(V * N, 3),
-                                     jacobian=True, rows=self._rows, lens=self.params.lens)
-        # per point: (V N, k, 2) -> (V, k, 2, N) -> (V, k, 2 N), component-major
-        def per_view(a):
-            return a[..., 0].reshape(V, N, a.shape[1], 2).transpose(0, 2, 3, 1).reshape(V, a.shape[1], 2 * N)
-
-        J_i, J_p = per_view(J_i), per_view(J_p)
+        # the points at (X, Y, z): project_views' board_z (its rotation derivative included)
+        uv, J_i, J_p = project_views(self._xy, full, poses[:, :3], poses[:, 3:], jacobian=True, rows=self._rows,
+                                     lens=self.params.lens, board_z=z)
+        J_i, J_p = J_i.reshape(V, -1, 2 * N), J_p.reshape(V, 6, 2 * N)  # component-major already
         if self.params.selection is None:
             J_i = np.einsum("kg,vkm->vgm", self.params.A, J_i)
-        D = J_p[:, 3:6]  # d uv / d X_c, (V, 3, 2 N)
-        zz = np.concatenate([z, z], axis=1)[:, None, :]  # (V, 1, 2 N)
-        J_p[:, :3] += zz * np.einsum("vij,vjm->vim", dR[..., 2], D)  # dR[v, i][j, 2]: (d R / d rvec_i) e_3
-        d_dz = np.einsum("vj,vjm->vm", r3, D)  # d uv / d z
+        d_dz = np.einsum("vj,vjm->vm", R[:, :, 2], J_p[:, 3:6])  # d uv / d z = (d uv / d X_c) r_3
         B = np.concatenate([self._basis, self._basis], axis=1)  # (V, 2 N, 2)
         J_w = d_dz[:, None, :] * B.transpose(0, 2, 1)
-        uv_cm = uv[..., 0].reshape(V, N, 2).transpose(0, 2, 1).reshape(V, 2 * N)
-        return uv_cm, np.concatenate([J_i, J_w], axis=1), J_p
+        return uv.reshape(V, 2 * N), np.concatenate([J_i, J_w], axis=1), J_p
 
     def evaluate(self, g: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, NormalBlocks]:
         """Residuals (V, 2 N) and the blocks of ``J^T J``, ``J^T e`` (:class:`calib.zhang.lm.Problem`)."""

@@ -217,7 +217,7 @@ def fill_jacobian(board_T: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray
 
 def project_views(board_xy: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarray, tvecs: np.ndarray,
                   jacobian: bool = False, rows=None, combined: bool = False,
-                  lens: lenses.LensModel = lenses.LENSES[lenses.DEFAULT]):
+                  lens: lenses.LensModel = lenses.LENSES[lenses.DEFAULT], board_z: np.ndarray | None = None):
     """Project the board points of all views.
 
     The outputs are *component-major*: ``uv[v, 0, j]`` is the ``u`` pixel
@@ -245,6 +245,8 @@ def project_views(board_xy: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarra
         (what :mod:`calib.zhang.lm` multiplies by itself).
     lens : LensModel
         The lens model (default brown_conrady).
+    board_z : (V, N) ndarray, optional
+        The points' heights off the plane (a built board), as :func:`fill_jacobian`'s.
 
     Returns
     -------
@@ -259,11 +261,12 @@ def project_views(board_xy: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarra
     tvecs = np.asarray(tvecs, float).reshape(-1, 3)
     intrinsics = np.asarray(intrinsics, float)
     V, _, N = board_T.shape
+    z = None if board_z is None else np.ascontiguousarray(np.asarray(board_z, float).reshape(V, N))
     if jacobian:
         rows = list(range(len(lens.param_names))) if rows is None else list(rows)
         nr = len(rows)
         buf = jacobian_buffer(V, N, rows)
-        uv = fill_jacobian(board_T, intrinsics, rvecs, tvecs, rows, buf, lens)
+        uv = fill_jacobian(board_T, intrinsics, rvecs, tvecs, rows, buf, lens, z)
         J_all = buf.reshape(V, nr + 6, 2, N)
         if combined:
             return uv, J_all
@@ -271,6 +274,8 @@ def project_views(board_xy: np.ndarray, intrinsics: np.ndarray, rvecs: np.ndarra
     fx, fy, cx, cy, s = intrinsics[[FX, FY, CX, CY, SKEW]]
     R = rvec_to_matrix(rvecs).reshape(-1, 3, 3)
     Xc = R[:, :, :2] @ board_T + tvecs[:, :, None]
+    if z is not None:
+        Xc += R[:, :, 2:3] * z[:, None, :]
     inv_z = 1.0 / Xc[:, 2]
     xd, yd = lens.components(Xc[:, 0] * inv_z, Xc[:, 1] * inv_z, intrinsics[COEFF0:])
     uv = np.empty((V, 2, N))
