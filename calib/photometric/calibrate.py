@@ -751,8 +751,7 @@ def _check_board_shape(shape, sharp: bool) -> None:
                                f"xy_m) (scenes.board_shape.BoardShape), got {type(shape).__name__}")
     if not sharp and not shape.is_design:
         raise PhotometricError("the images' board_shape needs photometric option board='sharp' (the analytic board "
-                               "draws it; "
-                               "the bilinear board's AD renders draw the design)")
+                               "draws it; the bilinear board's AD renders draw the design)")
 
 
 def _whitens(whiten: str) -> bool:
