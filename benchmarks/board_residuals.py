@@ -27,7 +27,7 @@ is fitted to its residuals (3 numbers from 2 per view); the heights and the RMS 
 offsets alone and after both are reported.
 
 The fitted offsets and heights are a board as built, :class:`MeasuredBoard`: given to
-another calibration of the same board (``PhotometricOptions.board_shape``), it draws the
+another calibration of the same board (``ImageSet.board_shape``; zhang: :func:`built_observations`), it draws the
 squares where this one measured them. Measured from one camera of a stereo pair and drawn
 for the other, it tests the board's error on independent data.
 
