@@ -96,11 +96,12 @@ def test_a_photometric_fit_refuses_a_shape_it_cannot_draw(tmp_path):
 def test_the_other_webcams_board_fits_this_webcams_pixels(tmp_path):
     """OpenCV's stereo pair photographed one board. Measured from the right webcam's refined corners (offsets and
     heights, benchmarks.board_residuals) and drawn for the left webcam's photographs, it takes their photometric
-    fit's chi-square per degree of freedom from 1.206 to 1.090 (the left's own corners' board: 1.085), over 1.06 M
-    pixels, where a board that is not the photographs' would raise it. The pixels are independent of the corners
+    fit's chi-square per degree of freedom from 1.303 to 1.173 over 1.18 M pixels of its 13 photographs (12, before
+    SB's fallback flags found left05: 1.206 to 1.090, the left's own corners' board 1.085), where a board that is
+    not the photographs' would raise it. The pixels are independent of the corners
     that measured the board (another camera). Deterministic (fixed photographs); the test asks for a decrease of
     at least 5 %, half the measured one, and for the design's chi-square as measured to 2 %. The same board
-    takes zhang's RMS on the left's refined corners from 0.165 to 0.092 px."""
+    takes zhang's RMS on the left's refined corners from 0.164 to 0.090 px."""
     from benchmarks.board_residuals import board_error
     from calib.calibrators.registry import check_model
     from calib.cli import image_set
@@ -120,10 +121,10 @@ def test_the_other_webcams_board_fits_this_webcams_pixels(tmp_path):
         chi2[label] = r.stages["photometric"]["chi2_dof"]
         if shape is not None:
             assert "drawn on the board as built (MeasuredBoard)" in r.stages["photometric"]["board_model"]
-    assert abs(chi2["design"] - 1.206) < 0.02 * 1.206, chi2
+    assert abs(chi2["design"] - 1.303) < 0.02 * 1.303, chi2
     assert chi2["right's board"] < 0.95 * chi2["design"], chi2
     # and the left's refined corners, given to zhang on the right's board (object points with its heights):
-    # RMS 0.165 -> 0.092 px measured; asked: under 0.7 times the design's
+    # RMS 0.164 -> 0.090 px measured; asked: under 0.7 times the design's
     from benchmarks.board_residuals import built_observations
     from calib.calibrators.registry import calibrate_observations
 

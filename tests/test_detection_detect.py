@@ -326,3 +326,79 @@ def test_detect_image_folder(tmp_path, dataset):
         D.detect_image_folder(empty, 9, 6, 0.025)
     with pytest.raises(InputError, match="target.cols"):
         D.detect_image_folder(folder, 1, 6, 0.025)
+
+
+def test_sb_falls_back_to_other_flag_sets(upright, monkeypatch):
+    """SB tries its flag sets in order until one finds the board, and names them all when none does."""
+    _, _, img = upright
+    real = cv2.findChessboardCornersSB
+    wanted = sum(getattr(cv2, "CALIB_CB_" + p) for p in D.SB_FLAG_SETS[2].split("|"))
+    tried = []
+
+    def only_the_third(image, size, flags=0):
+        tried.append(flags)
+        return real(image, size, flags=flags) if flags == wanted else (False, None)
+
+    monkeypatch.setattr(cv2, "findChessboardCornersSB", only_the_third)
+    uv = D.detect_image(img, BOARD, "sb")
+    assert len(tried) == 3 and tried[-1] == wanted and len(set(tried)) == 3
+    assert tried[0] == cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY  # the default first: its corners unchanged
+    rvec, tvec, _ = upright
+    assert _errors(uv, rvec, tvec)[1] < 0.15  # the fallback's corners, in object-point order
+    tried.clear()
+    monkeypatch.setattr(cv2, "findChessboardCornersSB", lambda image, size, flags=0: (tried.append(flags), (False, None))[1])
+    with pytest.raises(D.DetectionError, match=r"found no 9x6 chessboard \(tried 5 flag sets: EXHAUSTIVE\|ACCURACY, "):
+        D.detect_image(img, BOARD, "sb")
+    assert len(tried) == len(D.SB_FLAG_SETS)
+
+
+def _webcam_folder():
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / ".cache" / "opencv-samples"
+    files = sorted(folder.glob("left[01][0-9].jpg"))
+    if len(files) < 13:
+        pytest.skip(f"OpenCV's sample photographs left01..14.jpg are not in {folder} (.ci/setup downloads them from "
+                    "Debian's opencv-doc)")
+    return files
+
+
+def test_sb_finds_the_webcam_view_its_default_flags_miss():
+    """OpenCV's left webcam photograph left05.jpg: SB's default flags find no board; a fallback set does.
+
+    The view is an ordinary one: zhang on SB's corners of all 13 views gives it an RMS of 0.275 px, the
+    others 0.17-0.31 px (measured), so the test asks for under 0.5 px (a wrong or misordered grid misfits by
+    whole squares)."""
+    from calib.detection.folders import detect_folder
+    from calib.zhang import calibrate
+
+    files = _webcam_folder()
+    gray = cv2.imread(str(files[0].parent / "left05.jpg"), cv2.IMREAD_GRAYSCALE)
+    assert not cv2.findChessboardCornersSB(gray, (9, 6), flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)[0]
+    obs = detect_folder(files[0].parent, "9x6:0.025", "sb", progress=False)
+    names = [v.name for v in obs.views]
+    assert "left05" in names and len(names) == 13
+    res = calibrate([v.object_points for v in obs.views], [v.image_points for v in obs.views], obs.image_size,
+                    view_names=names)
+    assert res.per_view_rms[names.index("left05")] < 0.5
+
+
+def test_sb_finds_every_board_of_a_larger_image():
+    """The same 13 photographs upsampled to 1280 x 960 (a camera of more pixels, softer edges in pixels).
+
+    SB's default flags find the board in 7 of them (measured); with the fallback flag sets all 13 are found,
+    and each grid is the native one's, scaled: measured 0.13-0.44 px RMS apart (two SB detections, each
+    scattered by 0.2-0.3 px); the test allows 1 px, where a misordered or shifted grid is off by a square (20 px and more)."""
+    files = _webcam_folder()
+    default = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
+    missed = 0
+    for f in files:
+        gray = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        big = cv2.resize(gray, (1280, 960), interpolation=cv2.INTER_CUBIC)
+        missed += not cv2.findChessboardCornersSB(big, (9, 6), flags=default)[0]
+        uv_big = D.detect_image(big, BOARD, "sb")
+        uv = D.detect_image(gray, BOARD, "sb")
+        # pixel centres at integers: a native pixel's centre u sits at 2 u + 0.5 in the upsampled image
+        err = np.sqrt(np.mean(np.sum(((uv_big - 0.5) / 2 - uv) ** 2, axis=1)))
+        assert err < 1.0, f.name
+    assert missed >= 3  # what the fallback is for (6 of 13 measured)

@@ -183,13 +183,14 @@ def test_residual_correlation_is_the_pixels_correlation():
 
 
 def test_webcam_response_and_correlated_residuals(tmp_path):
-    """OpenCV's left webcam (12 views): its codes are nearly linear, and its pixels' residuals are correlated.
+    """OpenCV's left webcam (13 views): its codes are nearly linear, and its pixels' residuals are correlated.
 
-    Measured: kappa -0.50 to -1.10 in 10 of the 12 views (-0.9 to -1.1 in 7; -0.09 and -0.21 in left08 and left12, whose
-    whites reach saturation), chi-square/dof 1.21 (1.91 without the tone curve), and the residuals'
-    correlation 0.72-0.78 between neighbouring pixels, which the message names; through the whitening
+    Measured: kappa -0.50 to -1.10 in 10 of the 13 views (-0.9 to -1.1 in 7; -0.02 in left05; -0.09 and -0.21 in left08
+    and left12, whose whites reach saturation), chi-square/dof 1.30 (on the 12 views other than left05, which SB
+    found only once it fell back to other flags: 1.21, and 1.91 without the tone curve), and the residuals'
+    correlation 0.70-0.77 between neighbouring pixels, which the message names; through the whitening
     filter (``whiten = "ar"``: 0.76-0.82 between neighbours, 0.53-0.58 four apart, at its optimum) they
-    come within 0.05 of 0 at every lag (its prediction error: 0.43 of the residuals').
+    come within 0.05 of 0 at every lag (its prediction error: 0.43 of the residuals'; measured on the 12 views).
     """
     from calib.calibrators.registry import calibrate_observations
     from calib.cli import image_set
@@ -222,3 +223,30 @@ def test_refuses_an_unknown_whiten(linear_code_folder):
     folder, spec, _ = linear_code_folder
     with pytest.raises(PhotometricError, match="whiten must be one of"):
         _fit(folder, spec, "auto", whiten="ar2")
+
+
+def test_chi2_per_pixel_names_the_view_that_misfits(linear_code_folder, tmp_path):
+    """One view's codes given extra noise (4 codes std, twice the sensor's at white): its chi-square per pixel
+    stands out.
+
+    Its variance is (2^2 + 4^2) / 2^2 = 5 times the others' at white, more in the darks; the noise model,
+    fitted to all views' residuals, takes in part of it. Measured: the noisy view 1.88, the others
+    0.28-0.29, chi-square/dof 0.74. The test asks for the noisy view over twice every other, and for the
+    views' plain mean within 30 % of the chi-square/dof (measured 7 %: the views' pixel counts differ)."""
+    import shutil
+
+    import cv2
+
+    folder, spec, _ = linear_code_folder
+    noisy = tmp_path / "noisy"
+    shutil.copytree(folder, noisy)
+    first = sorted(noisy.glob("*.png"))[0]
+    codes = cv2.imread(str(first), cv2.IMREAD_GRAYSCALE).astype(float)
+    codes += np.random.default_rng(5).normal(0.0, 4.0, codes.shape)
+    cv2.imwrite(str(first), np.clip(np.rint(codes), 0, 255).astype(np.uint8))
+    st = _fit(noisy, spec, "auto").stages["photometric"]
+    chi2 = st["chi2_per_pixel"]
+    assert sorted(chi2) == sorted(p.stem for p in noisy.glob("*.png")), chi2
+    others = [c for n, c in chi2.items() if n != first.stem]
+    assert chi2[first.stem] > 2.0 * max(others), chi2
+    assert abs(np.mean(list(chi2.values())) / st["chi2_dof"] - 1.0) < 0.3, (chi2, st["chi2_dof"])

@@ -12,8 +12,9 @@ Detectors
     ``cv2.findChessboardCorners`` then ``cv2.cornerSubPix`` (window sized to
     the squares seen in the image).
 ``"sb"``
-    ``cv2.findChessboardCornersSB`` (``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY``),
-    the sector-based detector.
+    ``cv2.findChessboardCornersSB``, the sector-based detector, with
+    ``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY``; where that finds no board, the
+    other flag sets of :data:`SB_FLAG_SETS` in turn.
 ``"refine"``, ``"refine:START"``
     Any chessboard detector's corners (``START``: a built-in or plug-in
     detector; ``sb`` by default) refined by a fit of a blurred sharp
@@ -170,17 +171,33 @@ def _min_spacing_px(grid: np.ndarray) -> float:
     return float(min(d))
 
 
+#: ``findChessboardCornersSB``'s flag sets, tried in this order until one finds the board. SB's search
+#: is not monotone in its flags: on OpenCV's left webcam ``EXHAUSTIVE | ACCURACY`` misses left05, which
+#: ``NORMALIZE_IMAGE`` finds, and on the same photographs upsampled to 1280 x 960 it misses 6 of 13,
+#: which the later sets find. The first set is the default because on renders with a dark
+#: background ``NORMALIZE_IMAGE``'s histogram equalisation made SB miss 2 of 6 default views and
+#: tripled its corner error; the others are tried only when it finds nothing, so they can only add
+#: views (tests/test_detect.py::test_sb_falls_back_to_other_flag_sets).
+SB_FLAG_SETS = ("EXHAUSTIVE|ACCURACY", "NORMALIZE_IMAGE|EXHAUSTIVE|ACCURACY", "NORMALIZE_IMAGE|EXHAUSTIVE",
+                "ACCURACY", "NONE")
+
+
+def _sb_flag_sets(cv2):
+    """:data:`SB_FLAG_SETS` as OpenCV's integer flags."""
+    for name in SB_FLAG_SETS:
+        yield sum(getattr(cv2, "CALIB_CB_" + part) for part in name.split("|") if part != "NONE")
+
+
 def _opencv_corners(gray8: np.ndarray, cols: int, rows: int, detector: str) -> np.ndarray:
     import cv2  # noqa: PLC0415 (measured cost: OpenCV takes ~0.4 s to import; only where it runs)
 
     if detector == "sb":
-        # No CALIB_CB_NORMALIZE_IMAGE: on renders with a dark background its histogram
-        # equalisation made SB miss 2 of 6 default views and tripled its corner error.
-        flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
-        found, corners = cv2.findChessboardCornersSB(gray8, (cols, rows), flags=flags)
-        if not found or corners is None:
-            raise DetectionError(f"findChessboardCornersSB found no {cols}x{rows} chessboard")
-        return corners.reshape(-1, 2).astype(np.float64)
+        for flags in _sb_flag_sets(cv2):
+            found, corners = cv2.findChessboardCornersSB(gray8, (cols, rows), flags=flags)
+            if found and corners is not None:
+                return corners.reshape(-1, 2).astype(np.float64)
+        raise DetectionError(f"findChessboardCornersSB found no {cols}x{rows} chessboard "
+                             f"(tried {len(SB_FLAG_SETS)} flag sets: {', '.join(SB_FLAG_SETS)})")
     if detector == "classic":
         flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
         found, corners = cv2.findChessboardCorners(gray8, (cols, rows), flags=flags)

@@ -907,6 +907,8 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
     message = (f"{lm.message}; chi-square / dof = {chi2_dof:.3f} over {n_res} pixels in {len(models)} views "
                f"(noise model: {noise.source}" + ("; residuals whitened" if whitening is not None else "") + ")")
     masks = [vm.data.mask for vm in models]
+    summed = [prob.residual(v, R, p) for v, (R, p) in enumerate(zip(renders, P))]
+    chi2_view = {n: float(e @ e) / max(len(e), 1) for n, e in zip(names, summed)}
     raw = [prob.residual(v, R, p, whiten=False) for v, (R, p) in enumerate(zip(renders, P))]
     rho = residual_correlation(masks, raw)
     rho_fit = rho
@@ -927,6 +929,9 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
     stages = {
         "photometric": {
             "chi2_dof": chi2_dof,
+            # per view, the mean square of the residuals the fit summed (1: the noise model's; a view far above
+            # the others misfits: blur the PSF cannot draw, motion, a board it does not show)
+            "chi2_per_pixel": chi2_view,
             "pixels": n_pix,
             "residuals": n_res,
             # constant: [black, white]; affine: [b_0, b_u, b_v, w_0, w_u, w_v] (calib.photometric.model.level_basis)
