@@ -177,7 +177,7 @@ def _min_spacing_px(grid: np.ndarray) -> float:
 #: which the later sets find. The first set is the default because on renders with a dark
 #: background ``NORMALIZE_IMAGE``'s histogram equalisation made SB miss 2 of 6 default views and
 #: tripled its corner error; the others are tried only when it finds nothing, so they can only add
-#: views (tests/test_detect.py::test_sb_falls_back_to_other_flag_sets).
+#: views (tests/test_detection_detect.py::test_sb_falls_back_to_other_flag_sets).
 SB_FLAG_SETS = ("EXHAUSTIVE|ACCURACY", "NORMALIZE_IMAGE|EXHAUSTIVE|ACCURACY", "NORMALIZE_IMAGE|EXHAUSTIVE",
                 "ACCURACY", "NONE")
 

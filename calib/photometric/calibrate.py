@@ -909,14 +909,15 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
     masks = [vm.data.mask for vm in models]
     summed = [prob.residual(v, R, p) for v, (R, p) in enumerate(zip(renders, P))]
     chi2_view = {n: float(e @ e) / max(len(e), 1) for n, e in zip(names, summed)}
-    raw = [prob.residual(v, R, p, whiten=False) for v, (R, p) in enumerate(zip(renders, P))]
+    raw = (summed if whitening is None else
+           [prob.residual(v, R, p, whiten=False) for v, (R, p) in enumerate(zip(renders, P))])
     rho = residual_correlation(masks, raw)
     rho_fit = rho
     if whitening is not None:  # the residuals the fit summed: whitened, at the filters' valid pixels (NaN elsewhere)
         white = []
-        for f, R, p, v in zip(prob.filters, renders, P, range(len(models))):
+        for f, R, e in zip(prob.filters, renders, summed):
             r = np.full(len(R), np.nan)
-            r[f.valid] = prob.residual(v, R, p)
+            r[f.valid] = e
             white.append(r)
         rho_fit = residual_correlation(masks, white)
     rho1 = max(rho_fit["0,1"], rho_fit["1,0"])
