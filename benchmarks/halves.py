@@ -41,8 +41,11 @@ calibrator's default options, as ``zhangbench calibrate FOLDER --method ...``.
 a method that fits the images draws it (``ImageSet.board_shape``), the others get the corners' object
 points where it is built (zhang takes their heights in its last stage, :data:`calib.zhang.inputs.BUILT_TOL`).
 
+``--pixels corners|edges`` (with ``--corner-radius PX``) fits a photometric method on the inner corners'
+discs only, or on the edges between them (``PhotometricOptions.pixels``).
+
 Run: ``python -m benchmarks.halves OBS.json [OBS.json ...] [--method zhang] [--weights auto|none]
-[--images FOLDER --board 9x6:0.025 [--board-from OTHER.json]] [--splits K]``.
+[--images FOLDER --board 9x6:0.025 [--board-from OTHER.json] [--pixels all|corners|edges]] [--splits K]``.
 """
 
 from __future__ import annotations
@@ -60,7 +63,7 @@ from scenes.camera import pixel_rays, pixel_rays_3d, project_jacobians, project_
 from scenes.rotation import rvec_to_matrix
 from calib.zhang.jacobians import skew
 from calib.observations import Observations, read_observations
-from calib.calibrators.registry import calibrate_observations
+from calib.calibrators.registry import calibrate_observations, check_model
 from calib.cli import image_set
 from scenes.errors import InputError
 
@@ -87,9 +90,10 @@ def split_halves(obs: Observations, split: int = 0) -> tuple[Observations, Obser
 
 
 def halves_difference(obs: Observations, method: str = "zhang", model: dict | None = None,
-                      weights: str = "auto", images=None, split: int = 0) -> dict:
+                      weights: str = "auto", images=None, split: int = 0, options=None) -> dict:
     """Calibrate each half and compare (``images``: the :class:`~calib.calibrators.registry.ImageSet`, for a
-    calibrator that fits the images).
+    calibrator that fits the images; ``options``: a :class:`calib.photometric.PhotometricOptions` for
+    ``method`` photometric or photometric_sharp, instead of its defaults).
 
     Returns
     -------
@@ -100,8 +104,11 @@ def halves_difference(obs: Observations, method: str = "zhang", model: dict | No
         ``rms_a_px`` / ``rms_b_px`` (each half's reprojection RMS) and the two cameras.
     """
     a, b = split_halves(obs, split)
-    ra = calibrate_observations(method, a, model or {}, weights=weights, images=images)
-    rb = calibrate_observations(method, b, model or {}, weights=weights, images=images)
+    if options is None:
+        ra = calibrate_observations(method, a, model or {}, weights=weights, images=images)
+        rb = calibrate_observations(method, b, model or {}, weights=weights, images=images)
+    else:
+        ra, rb = (_photometric(method, half, model, images, options) for half in (a, b))
     aligned, _ = aligned_field(ra.camera, rb.camera)
     plain = projection_field(ra.camera, rb.camera)
     rms = lambda f: float(np.sqrt(np.nanmean(np.sum(f.error_px[f.valid] ** 2, axis=1))))  # noqa: E731
@@ -112,6 +119,23 @@ def halves_difference(obs: Observations, method: str = "zhang", model: dict | No
             "common_predicted_px": predicted_difference(ra, rb, common),
             "common_fraction": len(common) / len(observed), "cell_px": cell_px,
             "rms_a_px": ra.rms, "rms_b_px": rb.rms, "camera_a": ra.camera, "camera_b": rb.camera}
+
+
+#: The calibrators that take :class:`calib.photometric.PhotometricOptions` (``halves_difference``'s ``options``).
+PHOTOMETRIC = ("photometric", "photometric_sharp")
+
+
+def _photometric(method: str, obs: Observations, model, images, options):
+    """One half by the photometric calibrator ``method`` with ``options`` (the sharp board for photometric_sharp)."""
+    from calib.photometric import calibrate_photometric  # noqa: PLC0415 (only where it runs)
+
+    if method not in PHOTOMETRIC:
+        raise InputError(f"photometric options need --method {' or '.join(PHOTOMETRIC)}, got {method!r}")
+    if images is None:
+        raise InputError(f"--method {method} fits the images: give --images FOLDER --board COLSxROWS:SQUARE_M")
+    if method == "photometric_sharp":
+        options = dataclasses.replace(options, board="sharp")
+    return calibrate_photometric(obs, check_model(model or {}), images, options)
 
 
 def predicted_difference(ra, rb, uv_px: np.ndarray) -> float:
@@ -227,11 +251,28 @@ def main(argv=None) -> int:
     parser.add_argument("--board-from", metavar="OBS.json",
                         help="calibrate on the board measured from these observations (benchmarks.board_residuals."
                              "MeasuredBoard: another camera of the same board)")
+    parser.add_argument("--pixels", choices=("all", "corners", "edges"),
+                        help="with --method photometric(_sharp): fit only the inner corners' discs, or only the "
+                             "edges between them (PhotometricOptions.pixels; default all)")
+    parser.add_argument("--corner-radius", type=float, metavar="PX",
+                        help="the corner discs' radius for --pixels, pixels (default 8)")
     parser.add_argument("--splits", type=int, default=1, metavar="K",
                         help="score K splits (the even/odd one, then seeded random halves) and their mean (default 1)")
     args = parser.parse_args(argv)
     if args.splits < 1:
         parser.error(f"--splits must be >= 1, got {args.splits}")
+    options = None
+    if args.pixels is not None or args.corner_radius is not None:
+        if args.method not in PHOTOMETRIC:
+            parser.error(f"--pixels and --corner-radius are options of --method {' or '.join(PHOTOMETRIC)}, "
+                         f"not {args.method}")
+        from calib.photometric import PhotometricOptions  # noqa: PLC0415 (only where it runs)
+
+        if args.pixels is None:
+            parser.error("--corner-radius is the radius of --pixels corners|edges: give --pixels")
+        options = PhotometricOptions(pixels=args.pixels)
+        if args.corner_radius is not None:
+            options = dataclasses.replace(options, corner_radius_px=args.corner_radius)
     try:
         all_obs = [read_observations(p) for p in args.observations]
         shape = MeasuredBoard.from_error(board_error(read_observations(args.board_from))) if args.board_from else None
@@ -249,7 +290,7 @@ def main(argv=None) -> int:
                        disable=args.splits == 1)
             for k in bar:
                 d = halves_difference(obs, args.method, {"radial": args.radial}, weights=args.weights, images=images,
-                                      split=k)
+                                      split=k, options=options)
                 scores.append([d["common_rms_px"], d["observed_rms_px"], d["common_predicted_px"]])
                 tag = f" split {k}" if args.splits > 1 else ""
                 bar.write(f"{path}{tag}: {obs.detector}, {len(obs.views)} views -> halves differ by "

@@ -77,6 +77,23 @@ def test_a_method_that_fits_the_images_needs_them(tmp_path, capsys):
     assert len(err) == 1 and "--board" in err[0]
 
 
+def test_pixel_options_are_checked_before_any_work(tmp_path, capsys):
+    # --pixels / --corner-radius: only with a photometric method, the radius only with --pixels, a bad radius
+    # refused by the calibrator's own check; each one error line (argparse's usage error: exit 2)
+    from benchmarks.halves import main
+    from calib.observations import write_observations
+
+    path = write_observations(tmp_path / "obs.json", _obs(0.0))
+    with pytest.raises(SystemExit) as exc:
+        main([str(path), "--pixels", "corners"])
+    assert exc.value.code == 2 and "options of --method photometric" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        main([str(path), "--method", "photometric_sharp", "--corner-radius", "3"])
+    assert exc.value.code == 2 and "give --pixels" in capsys.readouterr().err
+    assert main([str(path), "--method", "photometric_sharp", "--pixels", "edges"]) == 2
+    assert "fits the images" in capsys.readouterr().err
+
+
 def test_common_corners_are_where_both_halves_saw_corners():
     """A corner counts only if its cell (one corner spacing wide) also holds a corner of the other half:
     half a sees only the left of the image, so b's corners on the right are left out, and so is a

@@ -178,6 +178,15 @@ class PhotometricOptions:
         whole squares. Measured again whenever the masks are made, at the
         current estimate; the widths are in ``stages["photometric"]["outer_squares_m"]``.
         On whole-square boards they are measured as whole and nothing changes.
+    pixels : "all", "corners" or "edges"
+        Which of the board's pixels the fit uses: all of them inside the squares (the default); only
+        those within ``corner_radius_px`` of a projected inner corner (a chessboard's; at the current
+        estimate, whenever the masks are made), which carry what a corner detector sees; or only the
+        others, the edges between the corners. A diagnosis: an error the images carry along the edges
+        and not at the corners (or the other way round) shows as a difference between the two fits
+        (README, "Photometric calibration": on OpenCV's left webcam the edges' fit is the one off).
+    corner_radius_px : float
+        The discs' radius for ``pixels = "corners"`` or ``"edges"``, pixels (> 0).
     """
 
     spp: int = 1024
@@ -201,6 +210,8 @@ class PhotometricOptions:
     tone: str = "auto"
     whiten: str = "none"
     outer_squares: str = "measured"
+    pixels: str = "all"
+    corner_radius_px: float = 8.0
 
 
 def _render_settings(spp: int, jacobian_spp: int) -> RenderSettings:
@@ -260,6 +271,8 @@ def _margin_px(camera, target, rvec, tvec, slack_px: float, sigma_px: float = 0.
 
 
 OUTER_SQUARES = ("measured", "whole")
+#: PhotometricOptions.pixels: the board's pixels the fit uses.
+PIXELS = ("all", "corners", "edges")
 
 #: ``PhotometricOptions.tone`` and the terms of each view's tone curve it fits ("auto": :func:`_tone_terms`).
 TONES = {"none": 0, "quadratic": 1, "cubic": 2}
@@ -306,6 +319,9 @@ def _prepare_view(name, image, camera, target, rvec, tvec, window, options, wher
     # a clipped pixel (saturated white, crushed black) bounds its intensity but does not measure it
     clipped = np.broadcast_to(image.clipped(), image.y.shape)[v0:v1, u0:u1]
     mask = region.board_mask(camera, board, rvec, tvec, window, margin) & ~clipped
+    if options.pixels != "all":
+        near = region.near_corners(camera, board, rvec, tvec, window, options.corner_radius_px)
+        mask &= near if options.pixels == "corners" else ~near
     n = int(mask.sum())
     if n < options.min_pixels:
         raise PhotometricError(f"{where}: only {n} pixels lie inside the squares by the margin of {margin:.2f} px "
@@ -517,6 +533,15 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     if options.outer_squares not in OUTER_SQUARES:
         raise PhotometricError(f"photometric option outer_squares must be one of {list(OUTER_SQUARES)}, "
                                f"got {options.outer_squares!r}")
+    if options.pixels not in PIXELS:
+        raise PhotometricError(f"photometric option pixels must be one of {list(PIXELS)}, got {options.pixels!r}")
+    if not (isinstance(options.corner_radius_px, (int, float)) and math.isfinite(options.corner_radius_px)
+            and options.corner_radius_px > 0):
+        raise PhotometricError(f"photometric option corner_radius_px must be a finite number > 0, "
+                               f"got {options.corner_radius_px!r}")
+    if options.pixels != "all" and not isinstance(images.target, Chessboard):
+        raise PhotometricError(f"photometric option pixels={options.pixels!r} needs a chessboard's inner corners, "
+                               f"the target is a {type(images.target).__name__}")
     layout = ViewLayout.of(options.levels, sharp and options.psf, _tone_terms(options.tone, images.sensor))
     if layout.psf and not (math.isfinite(options.psf_sigma0_px) and 0.0 < options.psf_sigma0_px < options.psf_max_px):
         raise PhotometricError(f"photometric option psf_sigma0_px must be > 0 and < psf_max_px "
@@ -539,7 +564,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     g, P, result_lm, history, iterations, noise, whitening = _fit_stages(models, pmap, pmap.free(full0), P0, known, coarse, fine,
                                                               images, target, options, image_size, first.slack_px)
     return _result(init, pmap, flags, image_size, g, P, result_lm, history, iterations, models, noise, dropped,
-                   observations, time.perf_counter() - t_start, target, whitening)
+                   observations, time.perf_counter() - t_start, target, options, whitening)
 
 
 def _initial_estimate(observations, flags: dict, options: PhotometricOptions) -> CalibrationResult:
@@ -871,7 +896,7 @@ def _pose_covariance(blocks, pmap, dof: int, observed_px, params) -> ParameterCo
 
 
 def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models, noise, dropped, observations, elapsed_s,
-            target, whitening=None):
+            target, options, whitening=None):
     full = pmap.full(g)
     try:
         camera = camera_from_full(image_size, full)
@@ -933,6 +958,8 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
             # per view, the mean square of the residuals the fit summed (1: the noise model's; a view far above
             # the others misfits: blur the PSF cannot draw, motion, a board it does not show)
             "chi2_per_pixel": chi2_view,
+            # the board's pixels used (PhotometricOptions.pixels) and the corner discs' radius
+            "pixel_region": {"pixels": options.pixels, "corner_radius_px": float(options.corner_radius_px)},
             "pixels": n_pix,
             "residuals": n_res,
             # constant: [black, white]; affine: [b_0, b_u, b_v, w_0, w_u, w_v] (calib.photometric.model.level_basis)

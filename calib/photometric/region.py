@@ -155,6 +155,38 @@ def distance_beyond(p: np.ndarray, poly: np.ndarray, threshold: float, step: int
     return out
 
 
+def near_corners(camera: Camera, target, rvec, tvec_m, window, radius_px: float) -> np.ndarray:
+    """Pixels of ``window`` whose centre is within ``radius_px`` of a projected inner corner of the board.
+
+    Parameters
+    ----------
+    camera : scenes.camera.Camera
+    target : scenes.target.Chessboard
+        Its inner corners (``object_points``, the design's) are projected.
+    rvec, tvec_m : (3,) array_like
+        Board-to-camera pose (radians, metres).
+    window : (u0, v0, u1, v1)
+    radius_px : float
+        Pixels; > 0.
+
+    Returns
+    -------
+    (v1 - v0, u1 - u0) bool ndarray
+    """
+    u0, v0, u1, v1 = window
+    near = np.zeros((v1 - v0, u1 - u0), bool)
+    uv = project(target.object_points(), np.asarray(rvec, float), np.asarray(tvec_m, float), camera)
+    r = float(radius_px)
+    for u, v in uv[np.all(np.isfinite(uv), axis=1)]:
+        a, b = max(int(math.floor(u - r)), u0), min(int(math.ceil(u + r)) + 1, u1)
+        c, d = max(int(math.floor(v - r)), v0), min(int(math.ceil(v + r)) + 1, v1)
+        if a >= b or c >= d:
+            continue
+        vv, uu = np.mgrid[c:d, a:b]
+        near[c - v0:d - v0, a - u0:b - u0] |= (uu - u) ** 2 + (vv - v) ** 2 <= r * r
+    return near
+
+
 def board_mask(camera: Camera, target, rvec, tvec_m, window, margin_px: float) -> np.ndarray:
     """Pixels of ``window`` whose footprint lies inside the squares' outline by at least ``margin_px``.
 
