@@ -126,16 +126,14 @@ PHOTOMETRIC = ("photometric", "photometric_sharp")
 
 
 def _photometric(method: str, obs: Observations, model, images, options):
-    """One half by the photometric calibrator ``method`` with ``options`` (the sharp board for photometric_sharp)."""
-    from calib.photometric import calibrate_photometric  # noqa: PLC0415 (only where it runs)
+    """One half by the photometric calibrator ``method`` (the registry's function of that name) with ``options``."""
+    from calib import photometric  # noqa: PLC0415 (only where it runs)
 
     if method not in PHOTOMETRIC:
         raise InputError(f"photometric options need --method {' or '.join(PHOTOMETRIC)}, got {method!r}")
     if images is None:
         raise InputError(f"--method {method} fits the images: give --images FOLDER --board COLSxROWS:SQUARE_M")
-    if method == "photometric_sharp":
-        options = dataclasses.replace(options, board="sharp")
-    return calibrate_photometric(obs, check_model(model or {}), images, options)
+    return getattr(photometric, f"calibrate_{method}")(obs, check_model(model or {}), images, options)
 
 
 def predicted_difference(ra, rb, uv_px: np.ndarray) -> float:
