@@ -41,11 +41,12 @@ calibrator's default options, as ``zhangbench calibrate FOLDER --method ...``.
 a method that fits the images draws it (``ImageSet.board_shape``), the others get the corners' object
 points where it is built (zhang takes their heights in its last stage, :data:`calib.zhang.inputs.BUILT_TOL`).
 
-``--pixels corners|edges`` (with ``--corner-radius PX``) fits a photometric method on the inner corners'
-discs only, or on the edges between them (``PhotometricOptions.pixels``).
+``--pixels auto|all|corners|edges`` (with ``--corner-radius PX``) fits a photometric method on all the
+board's pixels, on the inner corners' discs only, or on the edges between them; ``auto`` (the default) is
+all, unless the corners' fit refutes it (``PhotometricOptions.pixels``).
 
 Run: ``python -m benchmarks.halves OBS.json [OBS.json ...] [--method zhang] [--weights auto|none]
-[--images FOLDER --board 9x6:0.025 [--board-from OTHER.json] [--pixels all|corners|edges]] [--splits K]``.
+[--images FOLDER --board 9x6:0.025 [--board-from OTHER.json] [--pixels auto|all|corners|edges]] [--splits K]``.
 """
 
 from __future__ import annotations
@@ -101,7 +102,9 @@ def halves_difference(obs: Observations, method: str = "zhang", model: dict | No
         ``aligned_rms_px`` (the field after the implied rotation), ``rms_px``
         (as is), ``common_rms_px`` (the score) and ``common_predicted_px`` (what
         the halves' noise alone predicts for it, :func:`predicted_difference`),
-        ``rms_a_px`` / ``rms_b_px`` (each half's reprojection RMS) and the two cameras.
+        ``rms_a_px`` / ``rms_b_px`` (each half's reprojection RMS), the two cameras, and ``pixels_used``: for
+        a photometric method, the board's pixels each half's fit used (``stages["photometric"]["pixel_region"]``:
+        ``"all"``, ``"corners"`` or ``"edges"``; with ``pixels = "auto"``, what its edge test chose), else None.
     """
     a, b = split_halves(obs, split)
     if options is None:
@@ -118,7 +121,16 @@ def halves_difference(obs: Observations, method: str = "zhang", model: dict | No
             ra.camera, rb.camera, observed), "common_rms_px": observed_difference(ra.camera, rb.camera, common),
             "common_predicted_px": predicted_difference(ra, rb, common),
             "common_fraction": len(common) / len(observed), "cell_px": cell_px,
-            "rms_a_px": ra.rms, "rms_b_px": rb.rms, "camera_a": ra.camera, "camera_b": rb.camera}
+            "rms_a_px": ra.rms, "rms_b_px": rb.rms, "camera_a": ra.camera, "camera_b": rb.camera,
+            "pixels_used": _pixels_used(ra, rb)}
+
+
+def _pixels_used(*results):
+    """Per result, the board's pixels its photometric fit used (None for a method that fits no pixels)."""
+    regions = [r.stages.get("photometric", {}).get("pixel_region") for r in results]
+    if any(reg is None for reg in regions):
+        return None
+    return tuple(reg.get("used", reg["pixels"]) for reg in regions)
 
 
 #: The calibrators that take :class:`calib.photometric.PhotometricOptions` (``halves_difference``'s ``options``).
@@ -249,11 +261,14 @@ def main(argv=None) -> int:
     parser.add_argument("--board-from", metavar="OBS.json",
                         help="calibrate on the board measured from these observations (benchmarks.board_residuals."
                              "MeasuredBoard: another camera of the same board)")
-    parser.add_argument("--pixels", choices=("all", "corners", "edges"),
-                        help="with --method photometric(_sharp): fit only the inner corners' discs, or only the "
-                             "edges between them (PhotometricOptions.pixels; default all)")
+    parser.add_argument("--pixels", choices=("auto", "all", "corners", "edges"),
+                        help="with --method photometric(_sharp): fit all the board's pixels, only the inner corners' "
+                             "discs, or only the edges between them; auto: all, or on photographs the corners' discs where "
+                             "the edge test refutes the edges "
+                             "(PhotometricOptions.pixels; default auto)")
     parser.add_argument("--corner-radius", type=float, metavar="PX",
-                        help="the corner discs' radius for --pixels, pixels (default 8)")
+                        help="the corner discs' radius for --pixels auto|corners|edges, pixels (default 8; at most a quarter of "
+                             "each corner's spacing, PhotometricOptions.corner_radius_squares)")
     parser.add_argument("--splits", type=int, default=1, metavar="K",
                         help="score K splits (the even/odd one, then seeded random halves) and their mean (default 1)")
     args = parser.parse_args(argv)
@@ -267,7 +282,7 @@ def main(argv=None) -> int:
         from calib.photometric import PhotometricOptions  # noqa: PLC0415 (only where it runs)
 
         if args.pixels is None:
-            parser.error("--corner-radius is the radius of --pixels corners|edges: give --pixels")
+            parser.error("--corner-radius is the radius of --pixels auto|corners|edges: give --pixels")
         options = PhotometricOptions(pixels=args.pixels)
         if args.corner_radius is not None:
             options = dataclasses.replace(options, corner_radius_px=args.corner_radius)
@@ -297,7 +312,8 @@ def main(argv=None) -> int:
                           f"({100 * d['common_fraction']:.0f} % of the corners, {d['cell_px']:.0f}-pixel cells), "
                           f"{d['observed_rms_px']:.4f} px at every corner, {d['aligned_rms_px']:.4f} px over the whole "
                           f"image (aligned; {d['rms_px']:.4f} px as is); reprojection RMS {d['rms_a_px']:.4f} / "
-                          f"{d['rms_b_px']:.4f} px", file=sys.stdout)
+                          f"{d['rms_b_px']:.4f} px" + (f"; pixels {' / '.join(d['pixels_used'])}" if d["pixels_used"] else ""),
+                          file=sys.stdout)
             bar.close()
             if args.splits > 1:
                 c, o, _ = np.array(scores).T

@@ -108,7 +108,7 @@ def test_the_other_webcams_board_fits_this_webcams_pixels(tmp_path):
     from calib.detection.folders import detect_folder
     import dataclasses
 
-    from calib.photometric.calibrate import calibrate_photometric_sharp
+    from calib.photometric.calibrate import PhotometricOptions, calibrate_photometric_sharp
     from tests.test_halves import _real_folder
 
     right = board_error(detect_folder(_real_folder("right", tmp_path), "9x6:0.025", "refine", progress=False))
@@ -117,7 +117,9 @@ def test_the_other_webcams_board_fits_this_webcams_pixels(tmp_path):
     images = image_set(str(left), "9x6:0.025", obs)
     chi2 = {}
     for label, shape in (("design", None), ("right's board", MeasuredBoard.from_error(right))):
-        r = calibrate_photometric_sharp(obs, check_model({}), dataclasses.replace(images, board_shape=shape))
+        # the all-pixel model (pixels "auto" keeps the corners' discs on these photographs: README)
+        r = calibrate_photometric_sharp(obs, check_model({}), dataclasses.replace(images, board_shape=shape),
+                                        PhotometricOptions(pixels="all"))
         chi2[label] = r.stages["photometric"]["chi2_dof"]
         if shape is not None:
             assert "drawn on the board as built (MeasuredBoard)" in r.stages["photometric"]["board_model"]

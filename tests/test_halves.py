@@ -168,27 +168,36 @@ REAL_SPLITS = 8
 
 @pytest.mark.parametrize("camera", ["left", "right"])
 def test_photometric_halves_on_real_photographs(camera, tmp_path):
-    """Both webcams, 8 splits: photometric_sharp's halves agree at least twice as well as zhang's on SB's corners.
+    """Both webcams, 8 splits: photometric_sharp's halves agree better than zhang's on refined corners, which agree
+    better than on SB's.
 
     Means over the 8 splits where both halves saw corners, 13 views per camera, each view's tone curve fitted
     (``python -m benchmarks.halves OBS.json --splits 8 [--method photometric_sharp --images FOLDER --board
-    9x6:0.025]``): left 0.319 px (photometric) against 0.269 (zhang on refined corners) and 0.673 (SB);
-    right 0.162 against 0.211 and 0.393. The photometric fit is the better of the two image-level methods on
-    the right and the worse on the left (on the left's 12 views other than left05, before SB's fallback flags
-    found it: 0.239 against 0.240): the split-to-split spread (0.07-0.75 px for one method) is larger than
-    their difference, and both are limited by errors the images carry and neither model draws (the board's,
-    tests/test_board_residuals.py), so the test asks for what holds on both cameras: photometric under half
-    SB's mean (measured 0.47 and 0.41 of it). Deterministic (fixed photographs).
+    9x6:0.025]``): left 0.258 px (photometric) against 0.269 (zhang on refined corners) and 0.673 (SB); right
+    0.204 against 0.211 and 0.393. On both cameras the edge test (``pixels = "auto"``, the default) refutes
+    the all-pixel fit in every half and the corners' discs are fitted (the all-pixel fit: left 0.319, right
+    0.162). The ordering asserted is the issue's as these fixed photographs give it (deterministic),
+    not a difference the splits resolve: paired over the same splits, photometric minus refine is -0.011 px
+    (standard error 0.028, better in 5 of 8) on the left and -0.007 (0.015, 4 of 8) on the right, while both
+    are 0.38-0.54 of SB's (README, "Corners or edges").
     """
     folder = _real_folder(camera, tmp_path)
     obs = detect_folder(folder, "9x6:0.025", "sb", progress=False)
     refined = detect_folder(folder, "9x6:0.025", "refine", progress=False)
     images = image_set(str(folder), "9x6:0.025", obs)
     mean = lambda f: float(np.mean([f(k)["common_rms_px"] for k in range(REAL_SPLITS)]))  # noqa: E731
-    photo = mean(lambda k: halves_difference(obs, "photometric_sharp", images=images, split=k))
+    used = []
+
+    def photometric(k):
+        d = halves_difference(obs, "photometric_sharp", images=images, split=k)
+        used.extend(d["pixels_used"])
+        return d
+
+    photo = mean(photometric)
     ref = mean(lambda k: halves_difference(refined, split=k))
     sb = mean(lambda k: halves_difference(obs, split=k))
-    assert photo < 0.5 * sb, (photo, ref, sb)
+    assert used == ["corners"] * (2 * REAL_SPLITS), used  # the edge test refuted every half's all-pixel fit
+    assert photo < ref < sb, (photo, ref, sb)
 
 
 def test_splits_are_disjoint_halves_of_every_view():

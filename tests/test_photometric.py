@@ -226,7 +226,8 @@ def test_recovers_the_truth_on_noise_free_renders_from_a_perturbed_start(clean_d
                               [np.asarray(v.tvec) * 1.002 for v in truth.views], np.zeros(len(names)))
     images = ImageSet({n: clean_dataset / "images" / f"{n}.png" for n in names}, spec.target, None)
     sigma = 3e-3  # linear units: about the residual RMS of these renders at 64 spp (checked below through chi2)
-    opts = PhotometricOptions(initial=start, variance=AffineVariance(sigma**2, 0.0), spp=64, coarse_spp=0)
+    opts = PhotometricOptions(initial=start, variance=AffineVariance(sigma**2, 0.0), spp=64, coarse_spp=0,
+                              pixels="all")  # a folder without its spec: pixels "auto" would test the edges too
     res = calibrate_photometric(obs, MODEL, images, opts)
     assert res.converged
     chi2 = res.stages["photometric"]["chi2_dof"]
@@ -331,7 +332,7 @@ def test_sharp_board_model_fits_an_exact_board_render(clean_exact_dataset):
                               [np.asarray(v.rvec) + 1e-3 for v in truth.views],
                               [np.asarray(v.tvec) * 1.002 for v in truth.views], np.zeros(len(names)))
     images = ImageSet({n: clean_exact_dataset / "images" / f"{n}.png" for n in names}, target, None)
-    opts = PhotometricOptions(initial=start, variance=AffineVariance(1e-6, 0.0), board="sharp")
+    opts = PhotometricOptions(initial=start, variance=AffineVariance(1e-6, 0.0), board="sharp", pixels="all")
     res = calibrate_photometric(obs, MODEL, images, opts)
     assert res.converged and res.stages["photometric"]["board_model"].startswith("sharp")
     assert abs(res.camera.cx - cam.cx) < 0.1 and abs(res.camera.cy - cam.cy) < 0.1

@@ -108,6 +108,7 @@ def _fit(folder, spec, tone, **options):
 
     obs = _detect(folder, spec.target)
     images = ImageSet({n: folder / f"{n}.png" for n in obs.names}, spec.target, None)
+    options.setdefault("pixels", "all")  # the all-pixel model these tests are about (a folder: "auto" tests the edges too)
     return calibrate_photometric(obs, DEFAULT_MODEL, images, PhotometricOptions(board="sharp", tone=tone, **options))
 
 
@@ -192,7 +193,6 @@ def test_webcam_response_and_correlated_residuals(tmp_path):
     filter (``whiten = "ar"``: 0.76-0.82 between neighbours, 0.53-0.58 four apart, at its optimum) they
     come within 0.05 of 0 at every lag (its prediction error: 0.43 of the residuals'; measured on the 12 views).
     """
-    from calib.calibrators.registry import calibrate_observations
     from calib.cli import image_set
     from calib.detection.folders import detect_folder
     from calib.photometric import PhotometricOptions, calibrate_photometric
@@ -202,7 +202,7 @@ def test_webcam_response_and_correlated_residuals(tmp_path):
     folder = _real_folder("left", tmp_path)
     obs = detect_folder(folder, "9x6:0.025", "refine", progress=False)
     images = image_set(str(folder), "9x6:0.025", obs)
-    res = calibrate_observations("photometric_sharp", obs, {}, images=images)
+    res = calibrate_photometric(obs, DEFAULT_MODEL, images, PhotometricOptions(board="sharp", pixels="all"))
     st = res.stages["photometric"]
     kappa = np.array([t[0] for t in st["tone"].values()])
     assert np.sum((-1.3 < kappa) & (kappa < -0.4)) >= 10 and np.all(kappa < 0.5), kappa
@@ -210,7 +210,7 @@ def test_webcam_response_and_correlated_residuals(tmp_path):
     rho = st["residual_correlation"]
     assert min(rho["0,1"], rho["1,0"]) > 0.4 and rho["0,4"] < rho["0,1"], rho
     assert "correlated" in res.message and st["whitening"] is None
-    res = calibrate_photometric(obs, DEFAULT_MODEL, images, PhotometricOptions(board="sharp", whiten="ar"))
+    res = calibrate_photometric(obs, DEFAULT_MODEL, images, PhotometricOptions(board="sharp", whiten="ar", pixels="all"))
     st = res.stages["photometric"]
     white = st["whitened_residual_correlation"]
     assert all(abs(r) < 0.1 for r in white.values()), white

@@ -47,6 +47,8 @@ def main(argv=None) -> int:
                         help="PhotometricOptions.tone (default: the calibrator's)")
     parser.add_argument("--whiten", default=None, choices=("none", "ar"),
                         help="PhotometricOptions.whiten (default: the calibrator's)")
+    parser.add_argument("--pixels", default=None, choices=("auto", "all", "corners", "edges"),
+                        help="PhotometricOptions.pixels (default: the calibrator's)")
     parser.add_argument("--images", metavar="FOLDER", help="time a folder of photographs instead of a render")
     parser.add_argument("--board", metavar="COLSxROWS:SQUARE_M", help="the board of --images")
     parser.add_argument("--start", default="sb", help="with --images: the detector whose corners Zhang starts the fit from")
@@ -92,16 +94,24 @@ def main(argv=None) -> int:
     sig = res_p.stages["photometric"]["psf_sigma_px"]
     if sig:
         print(f"fitted PSF sigma per view (the renders have none): {min(sig.values()):.3f}-{max(sig.values()):.3f} px")
-    print(f"options: psf {opts.psf}, levels {opts.levels}, tone {opts.tone}, whiten {opts.whiten}")
+    _print_options(res_p, opts)
     print(f"ratio photometric / Zhang on SB: {t_phot / t_zhang:.1f}  (target: photometric <= 60 s)")
     return 0
+
+
+def _print_options(res_p, opts) -> None:
+    """The options, and with ``pixels = "auto"`` which pixels the edge test kept and why."""
+    print(f"options: psf {opts.psf}, levels {opts.levels}, tone {opts.tone}, whiten {opts.whiten}, pixels {opts.pixels}")
+    test = res_p.stages["photometric"].get("edge_test")
+    if test is not None:
+        print(f"pixels used: {test['used']} ({test['reason']})")
 
 
 def _fit(obs, res_z, images, args):
     """The photometric fit from ``res_z``, timed (and profiled with ``--profile``): ``(result, seconds, options)``."""
     from calib.photometric import PhotometricOptions, calibrate_photometric
 
-    chosen = {k: getattr(args, k) for k in ("levels", "tone", "whiten") if getattr(args, k)}
+    chosen = {k: getattr(args, k) for k in ("levels", "tone", "whiten", "pixels") if getattr(args, k)}
     opts = PhotometricOptions(initial=res_z, board="sharp", progress=True, psf=not args.no_psf, **chosen)
     t0 = time.perf_counter()
     if args.profile:
@@ -138,7 +148,7 @@ def _photographs(args) -> int:
     print(f"Zhang on {args.start} (detection + calibration): {t_zhang:.2f} s, reprojection RMS {res_z.rms:.4f} px")
     print(f"photometric (sharp board): {t_phot:.2f} s, {res_p.iterations} accepted steps, converged {res_p.converged}, "
           f"chi-square/dof {st['chi2_dof']:.3f} over {st['pixels']} pixels")
-    print(f"options: psf {opts.psf}, levels {opts.levels}, tone {opts.tone}, whiten {opts.whiten}")
+    _print_options(res_p, opts)
     print(f"ratio photometric / Zhang on SB: {t_phot / t_zhang:.1f}  (target: photometric <= 60 s)")
     return 0
 

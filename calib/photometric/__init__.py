@@ -14,6 +14,7 @@ starting from Zhang's method on detected corners. Modules, one job each:
 - :mod:`~calib.photometric.coverage`: the sharp board over the pixel area, analytic (its image and Jacobian);
 - :mod:`~calib.detection.pixel_variance`: the weights (sensor model or fitted);
 - :mod:`~calib.photometric.lm`: Levenberg-Marquardt with the Schur complement;
+- :mod:`~calib.photometric.edge_test`: do the edges tell the camera the corners do (``pixels = "auto"``);
 - :mod:`~calib.photometric.calibrate`: the chain of these stages.
 """
 

@@ -29,7 +29,10 @@ The chain (each stage one module):
 6. standard deviations from the normal equations of the last pass
    (residuals in units of their standard deviation, so ``(J^T W J)^-1``
    itself, not rescaled: with the sensor model this is the inverse Fisher
-   information, comparable with the Cramér-Rao bound of :mod:`calib.uncertainty.bound`).
+   information, comparable with the Cramér-Rao bound of :mod:`calib.uncertainty.bound`);
+7. on a user's photographs of a chessboard (``pixels = "auto"``), stages 2-6 again on
+   the inner corners' discs alone, started at that fit, and the corners' fit kept when
+   the all-pixel estimate lies outside its confidence region (:mod:`calib.photometric.edge_test`).
 
 It reads only the images and the target's geometry (and, for a dataset
 folder, the sensor section of its spec): never a ground truth.
@@ -57,6 +60,7 @@ from calib.model import Model
 from calib.photometric import region
 from calib.photometric.trim import OUTER_NAMES, TrimmedChessboard, measure_outer_widths_m, outer_widths_m
 from calib.photometric.coverage import MIN_VAR_PX2
+from calib.photometric.edge_test import edge_test
 from calib.photometric.lm import Blocks, covariance, levenberg_marquardt
 from calib.photometric.whiten import ViewFilter, Whitening, fit_whitening, residual_correlation
 from calib.photometric.model import (INTRINSIC_PARAMS, SUPPORTS, RenderSettings, ViewData, ViewLayout, ViewModel,
@@ -178,15 +182,35 @@ class PhotometricOptions:
         whole squares. Measured again whenever the masks are made, at the
         current estimate; the widths are in ``stages["photometric"]["outer_squares_m"]``.
         On whole-square boards they are measured as whole and nothing changes.
-    pixels : "all", "corners" or "edges"
-        Which of the board's pixels the fit uses: all of them inside the squares (the default); only
-        those within ``corner_radius_px`` of a projected inner corner (a chessboard's; at the current
-        estimate, whenever the masks are made), which carry what a corner detector sees; or only the
-        others, the edges between the corners. A diagnosis: an error the images carry along the edges
-        and not at the corners (or the other way round) shows as a difference between the two fits
-        (README, "Photometric calibration": on OpenCV's left webcam the edges' fit is the one off).
-    corner_radius_px : float
-        The discs' radius for ``pixels = "corners"`` or ``"edges"``, pixels (> 0).
+    pixels : "auto", "all", "corners" or "edges"
+        Which of the board's pixels the fit uses: all of them inside the squares; only those in a disc
+        about each projected inner corner (a chessboard's; at the current estimate, whenever the masks
+        are made), which carry what a corner detector sees; or only the others, the
+        edges between the corners (a diagnosis: an error the images carry along the edges and not at the
+        corners shows as a difference between the two fits). ``auto`` (the default): for a dataset's
+        renders (its spec known, as ``tone = "auto"`` decides), all, the model drawing the board as the
+        renderer did; for a user's photographs, all the pixels, then the corners' discs started there, and
+        the corners' fit is kept when the two differ beyond their noise
+        (:func:`calib.photometric.edge_test.edge_test`, a Hausman test at level
+        :data:`calib.photometric.edge_test.ALPHA`: an X-junction's centre is unmoved by what shifts the
+        edges, ink spread, a tone curve acting on the blur, a PSF drawn wrong, edges that bend), else the
+        all-pixel fit; ``stages["photometric"]["edge_test"]`` says which and why. On a board other than a
+        chessboard, all. On OpenCV's webcams the test refutes the edges by chi-square 530-762 on 9
+        degrees of freedom (README, "Corners or edges"). Correlated residuals make the test's chi-square
+        larger than its nominal law (the standard deviations take the pixels as independent), so on
+        photographs it errs towards the corners, the consistent one of the two.
+    corner_radius_px : float or None
+        The discs' radius, pixels (> 0), at most ``corner_radius_squares`` of the corner's spacing. Default 8
+        (a quarter of the 35 px spacing of OpenCV's webcam board, for which it was chosen).
+    corner_radius_squares : float or None
+        The discs' radius at most this fraction of each corner's projected spacing (its mean image distance to
+        its grid neighbours, :func:`calib.photometric.region.corner_spacing_px`), in (0, 0.5); None: no
+        such cap. Default 0.25: a disc holds the X-junction and at most the first quarter of its four edges,
+        clear of its neighbours' and of a trimmed outer square down to about 0.3 of a square wide, at any
+        image scale (8 px alone is half a square at a 16 px spacing). The radius is in pixels first because
+        on OpenCV's left webcam the discs grown with the squares (0.25 of the spacing alone, 6-11 px) take in
+        more of the edges' error: the halves of two splits agree to 0.54 and 0.52 px against 0.37 and 0.41
+        with 8 px (README, "Corners or edges"). At least one of the two is given.
     """
 
     spp: int = 1024
@@ -210,8 +234,9 @@ class PhotometricOptions:
     tone: str = "auto"
     whiten: str = "none"
     outer_squares: str = "measured"
-    pixels: str = "all"
-    corner_radius_px: float = 8.0
+    pixels: str = "auto"
+    corner_radius_px: float | None = 8.0
+    corner_radius_squares: float | None = 0.25
 
 
 def _render_settings(spp: int, jacobian_spp: int) -> RenderSettings:
@@ -272,7 +297,7 @@ def _margin_px(camera, target, rvec, tvec, slack_px: float, sigma_px: float = 0.
 
 OUTER_SQUARES = ("measured", "whole")
 #: PhotometricOptions.pixels: the board's pixels the fit uses.
-PIXELS = ("all", "corners", "edges")
+PIXELS = ("auto", "all", "corners", "edges")
 
 #: ``PhotometricOptions.tone`` and the terms of each view's tone curve it fits ("auto": :func:`_tone_terms`).
 TONES = {"none": 0, "quadratic": 1, "cubic": 2}
@@ -320,7 +345,7 @@ def _prepare_view(name, image, camera, target, rvec, tvec, window, options, wher
     clipped = np.broadcast_to(image.clipped(), image.y.shape)[v0:v1, u0:u1]
     mask = region.board_mask(camera, board, rvec, tvec, window, margin) & ~clipped
     if options.pixels != "all":
-        near = region.near_corners(camera, board, rvec, tvec, window, options.corner_radius_px)
+        near = region.near_corners(camera, board, rvec, tvec, window, **_corner_radius(options))
         mask &= near if options.pixels == "corners" else ~near
     n = int(mask.sum())
     if n < options.min_pixels:
@@ -519,6 +544,9 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     problem = SUPPORTS.problem(Model.from_dict(model), "photometric")
     if problem:  # the registry refuses it before detection; a direct call is refused here, not dropped
         raise PhotometricError(problem)
+    _check_pixel_options(options, images.target)
+    if options.pixels == "auto":
+        return _auto_pixels(observations, model, images, options, t_start)
     flags = {k: model[k] for k in ("skew", "radial", "tangential", "fix_aspect", "fix_principal_point")}
     init = _initial_estimate(observations, flags, options)
     image_size = tuple(observations.image_size)
@@ -533,15 +561,6 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
     if options.outer_squares not in OUTER_SQUARES:
         raise PhotometricError(f"photometric option outer_squares must be one of {list(OUTER_SQUARES)}, "
                                f"got {options.outer_squares!r}")
-    if options.pixels not in PIXELS:
-        raise PhotometricError(f"photometric option pixels must be one of {list(PIXELS)}, got {options.pixels!r}")
-    if not (isinstance(options.corner_radius_px, (int, float)) and math.isfinite(options.corner_radius_px)
-            and options.corner_radius_px > 0):
-        raise PhotometricError(f"photometric option corner_radius_px must be a finite number > 0, "
-                               f"got {options.corner_radius_px!r}")
-    if options.pixels != "all" and not isinstance(images.target, Chessboard):
-        raise PhotometricError(f"photometric option pixels={options.pixels!r} needs a chessboard's inner corners, "
-                               f"the target is a {type(images.target).__name__}")
     layout = ViewLayout.of(options.levels, sharp and options.psf, _tone_terms(options.tone, images.sensor))
     if layout.psf and not (math.isfinite(options.psf_sigma0_px) and 0.0 < options.psf_sigma0_px < options.psf_max_px):
         raise PhotometricError(f"photometric option psf_sigma0_px must be > 0 and < psf_max_px "
@@ -565,6 +584,78 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
                                                               images, target, options, image_size, first.slack_px)
     return _result(init, pmap, flags, image_size, g, P, result_lm, history, iterations, models, noise, dropped,
                    observations, time.perf_counter() - t_start, target, options, whitening)
+
+
+def _check_pixel_options(options: PhotometricOptions, target) -> None:
+    """``pixels`` and ``corner_radius_px`` checked before any work."""
+    if options.pixels not in PIXELS:
+        raise PhotometricError(f"photometric option pixels must be one of {list(PIXELS)}, got {options.pixels!r}")
+    r = options.corner_radius_px
+    if r is not None and not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
+        raise PhotometricError(f"photometric option corner_radius_px must be None or a finite number > 0, got {r!r}")
+    f = options.corner_radius_squares
+    if f is not None and not (isinstance(f, (int, float)) and 0.0 < f < 0.5):
+        raise PhotometricError(f"photometric option corner_radius_squares must be None or in (0, 0.5), got {f!r}")
+    if r is None and f is None:
+        raise PhotometricError("photometric options corner_radius_px and corner_radius_squares are both None: "
+                               "the corner discs need a radius")
+
+
+def _corner_radius(options: PhotometricOptions) -> dict:
+    """The corner discs' radius, as :func:`calib.photometric.region.near_corners` takes it (and the stages record it)."""
+    r, f = options.corner_radius_px, options.corner_radius_squares
+    return {"radius_px": None if r is None else float(r), "radius_squares": None if f is None else float(f)}
+    if options.pixels in ("corners", "edges") and not isinstance(target, Chessboard):
+        raise PhotometricError(f"photometric option pixels={options.pixels!r} needs a chessboard's inner corners, "
+                               f"the target is a {type(target).__name__}")
+
+
+def _auto_pixels(observations, model: dict, images, options: PhotometricOptions, t_start: float) -> CalibrationResult:
+    """``pixels = "auto"``: the all-pixel fit, kept unless the corners' discs' fit refutes it (:mod:`~calib.photometric.edge_test`).
+
+    The corners' fit starts at the all-pixel estimate with its noise model (the same weights: the test's
+    covariance is the difference of the two fits' only then). A corners' fit that fails, or that keeps
+    other views, leaves the all-pixel fit, with the reason.
+    """
+    radius = _corner_radius(options)
+    whole = calibrate_photometric(observations, model, images, dataclasses.replace(options, pixels="all"))
+    st = whole.stages["photometric"]
+    if images.sensor is not None:
+        return _with_edge_test(whole, None, "all", radius, t_start,
+                               "not tested: a dataset's renders, whose spec says how the board was drawn")
+    if not isinstance(images.target, Chessboard):
+        return _with_edge_test(whole, None, "all", radius, t_start,
+                               f"not tested: a {type(images.target).__name__} has no chessboard corners")
+    nm = st["noise_model"]
+    noise = AffineVariance(nm["read_var"], nm["gain"], "the all-pixel fit's: " + nm["source"])
+    try:
+        corners = calibrate_photometric(observations, model, images, dataclasses.replace(
+            options, pixels="corners", initial=whole, variance=noise))
+    except (PhotometricError, DivergenceError) as exc:
+        return _with_edge_test(whole, None, "all", radius, t_start, f"not tested: the corners' fit failed ({exc})")
+    if list(corners.view_names) != list(whole.view_names):
+        return _with_edge_test(whole, None, "all", radius, t_start,
+                               "not tested: the corners' fit kept other views "
+                               f"({sorted(set(whole.view_names) ^ set(corners.view_names))})")
+    if whole.covariance is None or corners.covariance is None:
+        return _with_edge_test(whole, None, "all", radius, t_start, "not tested: a fit has no covariance")
+    test = edge_test(whole.camera.to_vector(), whole.covariance.intrinsics, corners.camera.to_vector(),
+                     corners.covariance.intrinsics, INTRINSIC_PARAMS)
+    if test.refuted:
+        out = _with_edge_test(corners, test, "corners", radius, t_start, test.reason)
+        out.stages["photometric"]["all_pixels"] = {n: float(x) for n, x in zip(INTRINSIC_PARAMS, whole.camera.to_vector())}
+        return out
+    return _with_edge_test(whole, test, "all", radius, t_start, test.reason)
+
+
+def _with_edge_test(result: CalibrationResult, test, used: str, radius: dict, t_start: float, reason: str):
+    """``result`` with ``stages["photometric"]``'s ``edge_test`` and ``pixel_region`` of ``pixels = "auto"``."""
+    st = result.stages["photometric"]
+    st["pixel_region"] = {"pixels": "auto", "used": used, **radius}
+    st["edge_test"] = dict(test.to_dict() if test is not None else {"refuted": False}, reason=reason, used=used)
+    st["elapsed_s"] = time.perf_counter() - t_start
+    message = result.message + f"; pixels: {used} ({reason})"
+    return dataclasses.replace(result, message=message)
 
 
 def _initial_estimate(observations, flags: dict, options: PhotometricOptions) -> CalibrationResult:
@@ -959,7 +1050,7 @@ def _result(init, pmap, flags, image_size, g, P, lm, history, iterations, models
             # the others misfits: blur the PSF cannot draw, motion, a board it does not show)
             "chi2_per_pixel": chi2_view,
             # the board's pixels used (PhotometricOptions.pixels) and the corner discs' radius
-            "pixel_region": {"pixels": options.pixels, "corner_radius_px": float(options.corner_radius_px)},
+            "pixel_region": {"pixels": options.pixels, **_corner_radius(options)},
             "pixels": n_pix,
             "residuals": n_res,
             # constant: [black, white]; affine: [b_0, b_u, b_v, w_0, w_u, w_v] (calib.photometric.model.level_basis)

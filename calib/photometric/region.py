@@ -155,29 +155,43 @@ def distance_beyond(p: np.ndarray, poly: np.ndarray, threshold: float, step: int
     return out
 
 
-def near_corners(camera: Camera, target, rvec, tvec_m, window, radius_px: float) -> np.ndarray:
-    """Pixels of ``window`` whose centre is within ``radius_px`` of a projected inner corner of the board.
+def near_corners(camera: Camera, target, rvec, tvec_m, window, radius_px: float | None = None,
+                 radius_squares: float | None = None) -> np.ndarray:
+    """Pixels of ``window`` whose centre is within a disc's radius of a projected inner corner of the board.
 
     Parameters
     ----------
     camera : scenes.camera.Camera
     target : scenes.target.Chessboard
-        Its inner corners (``object_points``, the design's) are projected.
+        Its inner corners (``object_points``, the design's, index ``r * cols + c``) are projected.
     rvec, tvec_m : (3,) array_like
         Board-to-camera pose (radians, metres).
     window : (u0, v0, u1, v1)
-    radius_px : float
-        Pixels; > 0.
+    radius_px : float, optional
+        Every disc's radius, pixels; > 0.
+    radius_squares : float, optional
+        Each disc's radius as a fraction of its corner's projected spacing: the mean image distance to its
+        neighbours along the grid's rows and columns (:func:`corner_spacing_px`), the same part of each square
+        at any scale and slant; ``0 < radius_squares < 0.5``, so that neighbouring discs never meet. With
+        ``radius_px`` too, each disc's radius is the smaller of the two. At least one is given.
 
     Returns
     -------
     (v1 - v0, u1 - u0) bool ndarray
     """
+    if radius_px is None and radius_squares is None:
+        raise ValueError("near_corners: give radius_px, radius_squares or both")
     u0, v0, u1, v1 = window
     near = np.zeros((v1 - v0, u1 - u0), bool)
     uv = project(target.object_points(), np.asarray(rvec, float), np.asarray(tvec_m, float), camera)
-    r = float(radius_px)
-    for u, v in uv[np.all(np.isfinite(uv), axis=1)]:
+    radii = np.full(len(uv), np.inf if radius_px is None else float(radius_px))
+    if radius_squares is not None:
+        if not 0.0 < radius_squares < 0.5:
+            raise ValueError(f"near_corners: radius_squares must be in (0, 0.5), got {radius_squares!r}")
+        radii = np.minimum(radii, radius_squares * corner_spacing_px(uv, target.cols, target.rows))
+    for (u, v), r in zip(uv, radii):
+        if not (math.isfinite(u) and math.isfinite(v) and math.isfinite(r)):
+            continue
         a, b = max(int(math.floor(u - r)), u0), min(int(math.ceil(u + r)) + 1, u1)
         c, d = max(int(math.floor(v - r)), v0), min(int(math.ceil(v + r)) + 1, v1)
         if a >= b or c >= d:
@@ -185,6 +199,35 @@ def near_corners(camera: Camera, target, rvec, tvec_m, window, radius_px: float)
         vv, uu = np.mgrid[c:d, a:b]
         near[c - v0:d - v0, a - u0:b - u0] |= (uu - u) ** 2 + (vv - v) ** 2 <= r * r
     return near
+
+
+def corner_spacing_px(uv: np.ndarray, cols: int, rows: int) -> np.ndarray:
+    """Each inner corner's mean image distance to its neighbours along the grid's rows and columns, pixels.
+
+    Parameters
+    ----------
+    uv : (rows * cols, 2) ndarray
+        The projected inner corners, index ``r * cols + c``, pixels (non-finite where a corner does not project).
+    cols, rows : int
+        The grid's inner corners per row and per column (each >= 2).
+
+    Returns
+    -------
+    (rows * cols,) ndarray
+        Pixels; NaN for a corner with no finite neighbour.
+    """
+    g = np.asarray(uv, float).reshape(rows, cols, 2)
+    dx = np.linalg.norm(np.diff(g, axis=1), axis=2)  # (rows, cols - 1): between row neighbours
+    dy = np.linalg.norm(np.diff(g, axis=0), axis=2)  # (rows - 1, cols)
+    total, count = np.zeros((rows, cols)), np.zeros((rows, cols))
+    for d, sl_a, sl_b in ((dx, (slice(None), slice(None, -1)), (slice(None), slice(1, None))),
+                          (dy, (slice(None, -1), slice(None)), (slice(1, None), slice(None)))):
+        ok = np.isfinite(d)
+        for sl in (sl_a, sl_b):
+            total[sl] += np.where(ok, d, 0.0)
+            count[sl] += ok
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / count, np.nan).ravel()
 
 
 def board_mask(camera: Camera, target, rvec, tvec_m, window, margin_px: float) -> np.ndarray:
