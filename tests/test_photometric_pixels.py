@@ -194,3 +194,15 @@ def test_auto_pixels_are_all_on_a_dataset(linear_code_folder):  # noqa: F811
     st = res.stages["photometric"]
     assert st["edge_test"]["used"] == "all" and "not tested: a dataset" in st["edge_test"]["reason"]
     assert st["pixel_region"] == {"pixels": "auto", "used": "all", "radius_px": 8.0, "radius_squares": 0.25}
+
+
+@pytest.mark.parametrize("pixels", ["corners", "edges"])
+def test_corner_discs_need_a_chessboard(pixels):
+    """A ChArUco board's corners are not an X-junction grid the discs are made for: refused before any work (no
+    observations are read)."""
+    from calib.calibrators.registry import ImageSet
+    from scenes.target import Charuco
+
+    images = ImageSet({}, Charuco(5, 4, 0.04, 0.03, "DICT_5X5_100"), None)
+    with pytest.raises(PhotometricError, match=f"pixels='{pixels}' needs a chessboard's inner corners, the target is a Charuco"):
+        calibrate_photometric(None, DEFAULT_MODEL, images, PhotometricOptions(board="sharp", pixels=pixels))

@@ -190,8 +190,8 @@ class PhotometricOptions:
         corners shows as a difference between the two fits). ``auto`` (the default): for a dataset's
         renders (its spec known, as ``tone = "auto"`` decides), all, the model drawing the board as the
         renderer did; for a user's photographs, all the pixels, then the corners' discs started there, and
-        the corners' fit is kept when the two differ beyond their noise
-        (:func:`calib.photometric.edge_test.edge_test`, a Hausman test at level
+        the corners' fit is kept when the all-pixel estimate lies outside its confidence region
+        (:func:`calib.photometric.edge_test.edge_test`, a conservative form of Hausman's test, at level
         :data:`calib.photometric.edge_test.ALPHA`: an X-junction's centre is unmoved by what shifts the
         edges, ink spread, a tone curve acting on the blur, a PSF drawn wrong, edges that bend), else the
         all-pixel fit; ``stages["photometric"]["edge_test"]`` says which and why. On a board other than a
@@ -587,7 +587,7 @@ def calibrate_photometric(observations, model: dict, images, options: Photometri
 
 
 def _check_pixel_options(options: PhotometricOptions, target) -> None:
-    """``pixels`` and ``corner_radius_px`` checked before any work."""
+    """``pixels``, ``corner_radius_px`` and ``corner_radius_squares`` checked before any work."""
     if options.pixels not in PIXELS:
         raise PhotometricError(f"photometric option pixels must be one of {list(PIXELS)}, got {options.pixels!r}")
     r = options.corner_radius_px
@@ -599,15 +599,15 @@ def _check_pixel_options(options: PhotometricOptions, target) -> None:
     if r is None and f is None:
         raise PhotometricError("photometric options corner_radius_px and corner_radius_squares are both None: "
                                "the corner discs need a radius")
+    if options.pixels in ("corners", "edges") and not isinstance(target, Chessboard):
+        raise PhotometricError(f"photometric option pixels={options.pixels!r} needs a chessboard's inner corners, "
+                               f"the target is a {type(target).__name__}")
 
 
 def _corner_radius(options: PhotometricOptions) -> dict:
     """The corner discs' radius, as :func:`calib.photometric.region.near_corners` takes it (and the stages record it)."""
     r, f = options.corner_radius_px, options.corner_radius_squares
     return {"radius_px": None if r is None else float(r), "radius_squares": None if f is None else float(f)}
-    if options.pixels in ("corners", "edges") and not isinstance(target, Chessboard):
-        raise PhotometricError(f"photometric option pixels={options.pixels!r} needs a chessboard's inner corners, "
-                               f"the target is a {type(target).__name__}")
 
 
 def _auto_pixels(observations, model: dict, images, options: PhotometricOptions, t_start: float) -> CalibrationResult:
