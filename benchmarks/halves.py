@@ -43,7 +43,7 @@ points where it is built (zhang takes their heights in its last stage, :data:`ca
 
 ``--pixels auto|all|corners|edges`` (with ``--corner-radius PX``) fits a photometric method on all the
 board's pixels, on the inner corners' discs only, or on the edges between them; ``auto`` (the default) is
-all, unless the corners' fit refutes it (``PhotometricOptions.pixels``).
+all, or on photographs the corners' discs where the edge test refutes the edges (``PhotometricOptions.pixels``).
 
 Run: ``python -m benchmarks.halves OBS.json [OBS.json ...] [--method zhang] [--weights auto|none]
 [--images FOLDER --board 9x6:0.025 [--board-from OTHER.json] [--pixels auto|all|corners|edges]] [--splits K]``.

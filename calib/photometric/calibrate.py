@@ -617,14 +617,13 @@ def _auto_pixels(observations, model: dict, images, options: PhotometricOptions,
     covariance is the difference of the two fits' only then). A corners' fit that fails, or that keeps
     other views, leaves the all-pixel fit, with the reason.
     """
-    radius = _corner_radius(options)
     whole = calibrate_photometric(observations, model, images, dataclasses.replace(options, pixels="all"))
     st = whole.stages["photometric"]
     if images.sensor is not None:
-        return _with_edge_test(whole, None, "all", radius, t_start,
+        return _with_edge_test(whole, None, "all", t_start,
                                "not tested: a dataset's renders, whose spec says how the board was drawn")
     if not isinstance(images.target, Chessboard):
-        return _with_edge_test(whole, None, "all", radius, t_start,
+        return _with_edge_test(whole, None, "all", t_start,
                                f"not tested: a {type(images.target).__name__} has no chessboard corners")
     nm = st["noise_model"]
     noise = AffineVariance(nm["read_var"], nm["gain"], "the all-pixel fit's: " + nm["source"])
@@ -632,26 +631,26 @@ def _auto_pixels(observations, model: dict, images, options: PhotometricOptions,
         corners = calibrate_photometric(observations, model, images, dataclasses.replace(
             options, pixels="corners", initial=whole, variance=noise))
     except (PhotometricError, DivergenceError) as exc:
-        return _with_edge_test(whole, None, "all", radius, t_start, f"not tested: the corners' fit failed ({exc})")
+        return _with_edge_test(whole, None, "all", t_start, f"not tested: the corners' fit failed ({exc})")
     if list(corners.view_names) != list(whole.view_names):
-        return _with_edge_test(whole, None, "all", radius, t_start,
+        return _with_edge_test(whole, None, "all", t_start,
                                "not tested: the corners' fit kept other views "
                                f"({sorted(set(whole.view_names) ^ set(corners.view_names))})")
     if whole.covariance is None or corners.covariance is None:
-        return _with_edge_test(whole, None, "all", radius, t_start, "not tested: a fit has no covariance")
+        return _with_edge_test(whole, None, "all", t_start, "not tested: a fit has no covariance")
     test = edge_test(whole.camera.to_vector(), whole.covariance.intrinsics, corners.camera.to_vector(),
                      corners.covariance.intrinsics, INTRINSIC_PARAMS)
     if test.refuted:
-        out = _with_edge_test(corners, test, "corners", radius, t_start, test.reason)
+        out = _with_edge_test(corners, test, "corners", t_start, test.reason)
         out.stages["photometric"]["all_pixels"] = {n: float(x) for n, x in zip(INTRINSIC_PARAMS, whole.camera.to_vector())}
         return out
-    return _with_edge_test(whole, test, "all", radius, t_start, test.reason)
+    return _with_edge_test(whole, test, "all", t_start, test.reason)
 
 
-def _with_edge_test(result: CalibrationResult, test, used: str, radius: dict, t_start: float, reason: str):
-    """``result`` with ``stages["photometric"]``'s ``edge_test`` and ``pixel_region`` of ``pixels = "auto"``."""
+def _with_edge_test(result: CalibrationResult, test, used: str, t_start: float, reason: str):
+    """``result`` (the fit of ``used`` pixels) with ``stages["photometric"]``'s ``edge_test``, its ``pixel_region`` marked ``auto``."""
     st = result.stages["photometric"]
-    st["pixel_region"] = {"pixels": "auto", "used": used, **radius}
+    st["pixel_region"] = {**st["pixel_region"], "pixels": "auto", "used": used}
     st["edge_test"] = dict(test.to_dict() if test is not None else {"refuted": False}, reason=reason, used=used)
     st["elapsed_s"] = time.perf_counter() - t_start
     message = result.message + f"; pixels: {used} ({reason})"
